@@ -1,0 +1,185 @@
+# One actuator: hall counter -> position and speed; position loop -> speed set point (+ feed-
+# forward) -> speed PID -> command -> ESCON (thesis Fig. 5.10 cascade). The thesis had every
+# piece twice (M1_/M2_); here a board holds two Channel objects.
+from time import ticks_diff
+from micropython import const
+
+from common.pid import PID
+from motor.hall import EDGE_MASK
+from motor.units import FULL, MILLI, PULSE_SPEED_US, speed_from_mm_s
+
+# From the gains' units (motor.defaults.GAINS) to the loops' integer units (motor.units):
+# position: (pulses/s per pulse) -> (0.1 mm/s per milli-pulse); velocity: (% per m/s) ->
+# (0.01 % per 0.1 mm/s). i_clamp is in the output unit: pulses/s -> 0.1 mm/s, % -> 0.01 %.
+_GAIN_SCALE = {"position": (0.0127, 12.7), "velocity": (0.01, 100.0)}
+
+_SPEED_TIMEOUT_US = const(500000)  # no edge for 500 ms: speed is 0 (thesis Counter_conf.h)
+_HOLD_BAND_MP = const(500)  # |target - position| < half a pulse: on target, hold still
+
+
+class Channel:
+    """Control of one leg. All state is ints in motor.units; no allocation per tick.
+
+    motor   the leg's number n (topics M<n>)
+    hall    a HallCounter; drive: a Drive
+    m       the board's motion settings (see motor.defaults.MOTION)
+    """
+
+    def __init__(self, motor, hall, drive, motion, gains):
+        self.motor = motor
+        self.hall = hall
+        self.drive = drive
+        self.v_max = speed_from_mm_s(motion["v_max_mm_s"])  # speed units at full command
+        self.lag_ms = motion["lag_ms"]
+        self.soft_min = motion["soft_min"]
+        self.soft_max = motion["soft_max"]
+        self.stall_ms = motion["stall_ms"]
+        self.stall_command = int(motion["stall_speed"] * FULL)
+        self.tick_ms = 1000 // gains["velocity_hz"]
+        self.position_every = gains["velocity_hz"] // gains["position_hz"]
+        self.position_pid = PID(self.v_max, self.tick_ms * self.position_every,
+                                dead_band=_HOLD_BAND_MP - 1)
+        self.speed_pid = PID(FULL, self.tick_ms,
+                             dead_band=speed_from_mm_s(gains["dead_band"] * 1000))
+        self.gains = {"position": {}, "velocity": {}}  # as set, in the units of motor.defaults
+        self.set_gains("position", gains["position"])
+        self.set_gains("velocity", gains["velocity"])
+        self.count = 0  # position, pulses (0 = retracted end after homing)
+        self.speed = 0  # measured speed, speed units, signed
+        self.accel = 0  # its change, speed units per second
+        self.target_mp = 0  # position target, milli-pulses
+        self.feed_forward = 0  # speed units, from set_point_dot
+        self.speed_set = 0  # speed set point of the speed loop, speed units
+        self.command = 0  # last command, 0.01 % of full speed
+        self.enabled = False
+        self.homing = False  # homing may drive below soft_min
+        self.stalled = False
+        self._seen = hall.edges
+        self._sign = 1
+        self._model = 0  # modelled actuator speed, speed units
+        self._driven_ms = 0
+        self._speed_valid = False
+
+    def set_gains(self, loop, g):
+        """Set any of p, i, d, i_clamp, antiwindup of loop "position" or "velocity"."""
+        k, k_clamp = _GAIN_SCALE[loop]
+        pid = self.position_pid if loop == "position" else self.speed_pid
+        pid.set(p=g["p"] * k if "p" in g else None,
+                i=g["i"] * k if "i" in g else None,
+                d=g["d"] * k if "d" in g else None,
+                i_clamp=g["i_clamp"] * k_clamp if "i_clamp" in g else None,
+                antiwindup=g.get("antiwindup"))
+        self.gains[loop].update(g)
+
+    # -- sensing ---------------------------------------------------------------------------
+    def sense(self, now_us, dt_ms):
+        """Fold new hall edges into the position, estimate speed, watch for a stall."""
+        edges = self.hall.edges
+        n = (edges - self._seen) & EDGE_MASK
+        if n:
+            self._seen = edges
+            self.count += n if self._sign > 0 else -n
+            self._speed_valid = True
+        v = self.speed
+        self._sense_speed(now_us)
+        self.accel = (self.speed - v) * 1000 // dt_ms
+        self._model_speed(dt_ms)
+        c = self.command
+        driven = self.enabled and (c >= self.stall_command or c <= -self.stall_command)
+        self._driven_ms = self._driven_ms + dt_ms if driven and not n else 0
+        self.stalled = self._driven_ms >= self.stall_ms
+        return n
+
+    def _sense_speed(self, now_us):
+        v = 0
+        if self._speed_valid:
+            since = ticks_diff(now_us, self.hall.last_us)
+            if since < 0 or since >= _SPEED_TIMEOUT_US:
+                self._speed_valid = False  # stays invalid until the next edge (no ticks wrap)
+            else:
+                w = self.hall.interval_us
+                if w < since:
+                    w = since  # no edge yet for longer than the last interval: slower now
+                if w > 0:
+                    v = PULSE_SPEED_US // w
+                    if self._sign < 0:
+                        v = -v
+        self.speed = v
+
+    def _model_speed(self, dt_ms):
+        # Edges carry no direction. The DIR pin is the wrong sign while the actuator still
+        # coasts after a reversal (FACTS F), so sign them by a first-order model of the speed
+        # the ESCON is actually running: its sign flips when the modelled speed crosses zero.
+        target = self.command * self.v_max // FULL if self.enabled else 0
+        if dt_ms >= self.lag_ms:
+            self._model = target
+        else:
+            d = (target - self._model) * dt_ms
+            self._model += d // self.lag_ms if d >= 0 else -(-d // self.lag_ms)
+        if self._model > 0:
+            self._sign = 1
+        elif self._model < 0:
+            self._sign = -1
+
+    # -- control ---------------------------------------------------------------------------
+    def position_step(self):
+        """Position loop: speed set point from the position error (+ feed-forward)."""
+        v = self.position_pid.update(self.target_mp - self.count * MILLI) + self.feed_forward
+        lim = self.v_max
+        self.speed_set = lim if v > lim else (-lim if v < -lim else v)
+
+    def speed_step(self):
+        """Speed loop: feed-forward of the set point plus PID on the measured speed."""
+        v = self.speed_set
+        if v == 0 and self.position_pid.e == 0:
+            self.speed_pid.reset()  # on target: stand still, no integral creep
+            self.apply(0)
+            return
+        y = self.speed_pid.update(v - self.speed)
+        self.apply(v * FULL // self.v_max + y)
+
+    def apply(self, command):
+        """Send a command to the ESCON, never past the soft range (SPEC §9.3)."""
+        if command > FULL:
+            command = FULL
+        elif command < -FULL:
+            command = -FULL
+        if not self.homing:
+            if command > 0 and self.count >= self.soft_max:
+                command = 0
+            elif command < 0 and self.count <= self.soft_min:
+                command = 0
+        self.command = command
+        if self.enabled:
+            self.drive.command(command)
+
+    def stop(self):
+        """Standstill with the drive on."""
+        self.speed_set = 0
+        self.feed_forward = 0
+        self.speed_pid.reset()
+        self.apply(0)
+
+    def enable(self, on):
+        self.enabled = on
+        self.command = 0
+        self.speed_set = 0
+        self.stalled = False
+        self._driven_ms = 0
+        self.position_pid.reset()
+        self.speed_pid.reset()
+        if on:
+            self.drive.command(0)
+        else:
+            self.drive.off()
+
+    def hold(self, target_pulses):
+        """Aim at a whole-pulse target (milli-pulses stay for set points with fractions)."""
+        self.target_mp = target_pulses * MILLI
+        self.feed_forward = 0
+
+    def zero(self):
+        """Homed: this is position 0."""
+        self.count = 0
+        self.target_mp = 0
+        self._model = 0

@@ -1,0 +1,37 @@
+# Hall pulse counter of one actuator: 1.27 mm of stroke per falling edge (SPEC §2).
+#
+# On the ESP32, Pin.irq handlers are soft (FACTS B1): they run from the scheduler queue,
+# between bytecodes, and a full queue drops edges. The handler therefore does integer work
+# only and allocates nothing: it debounces, timestamps and counts. Direction, position and
+# speed are worked out by the control loop (Channel.sense), which reads the counter
+# without disabling interrupts: it keeps its own copy of `edges` and takes the difference.
+from machine import Pin
+from time import ticks_diff, ticks_us
+from micropython import const
+
+EDGE_MASK = const(0xFFFFFF)  # `edges` wraps here, well inside the small-int range
+
+
+class HallCounter:
+    """Counts debounced falling edges of `pin`; `ticks_us` is injectable for tests."""
+
+    def __init__(self, pin, debounce_us=5000, ticks_us=ticks_us):
+        self.debounce_us = debounce_us
+        self._ticks_us = ticks_us
+        self.edges = 0  # accepted edges, modulo EDGE_MASK + 1
+        self.last_us = ticks_us()  # time of the last accepted edge
+        self.interval_us = 0  # time between the last two accepted edges (0: none yet)
+        self.rejected = 0  # edges ignored as contact bounce
+        self._handler = self.on_edge  # bind once: creating a bound method allocates
+        if pin is not None:
+            pin.irq(handler=self._handler, trigger=Pin.IRQ_FALLING)
+
+    def on_edge(self, _pin):
+        now = self._ticks_us()
+        d = ticks_diff(now, self.last_us)
+        if 0 <= d < self.debounce_us:  # d < 0: the last edge is older than ticks' half period
+            self.rejected = (self.rejected + 1) & EDGE_MASK
+            return
+        self.interval_us = d
+        self.last_us = now
+        self.edges = (self.edges + 1) & EDGE_MASK

@@ -1,0 +1,423 @@
+# The motor board: state machine START / IDLE / DRIVE / ERROR / TUNE (SPEC §3), driven by the
+# explicit commands of SPEC §9.2, for both channels together, and the safety rules of §9.3.
+#
+# poll() is the whole node: the main loop calls it and sleeps for what it returns. A control
+# tick folds the hall counts, runs the state's logic and the cascade of each channel. Message
+# handling and publishing may allocate; the control tick does not.
+import json
+from time import ticks_diff, ticks_ms, ticks_us
+from micropython import const
+
+from common import wire
+from common.clock import Every, Uptime
+from common.log import log
+from motor import tune
+from motor.units import FULL, MILLI, speed_from_pulses_s, speed_to_m_s
+
+VERSION = "0.1.0"
+
+START = const(0)
+IDLE = const(1)
+DRIVE = const(2)
+ERROR = const(3)
+TUNE = const(4)
+STATE_NAMES = ("START", "IDLE", "DRIVE", "ERROR", "TUNE")
+
+_GAIN_KEYS = ("p", "i", "d", "i_clamp", "antiwindup")
+_ERROR_GAP_MS = const(200)  # errors closer than this are counted, not each published
+
+
+class MotorNode:
+    kind = "motor"
+
+    def __init__(self, config, channels, enable_pin, link, wdt=None):
+        self.name = config["node"]
+        self.motion = config["motion"]
+        self.channels = channels
+        self._enable_pin = enable_pin
+        self.link = link
+        self.wdt = wdt
+        self.state = START
+        self.homed = False
+        self.homing = False
+        self.fault = None  # why the board is in ERROR
+        self.halted = None  # why motion stands still (stop, link_timeout, link_lost), or None
+        now = ticks_ms()
+        tick_ms = channels[0].tick_ms
+        self._tick = Every(tick_ms, now)
+        self._tick_n = 0
+        self._position_every = channels[0].position_every
+        self._telemetry = Every(1000 // self.motion["state_hz"], now)
+        self._status_every = Every(self.motion["status_ms"], now)
+        self._uptime = Uptime(now)
+        self._since_ms = now  # start of homing / tune; time of the last valid set point
+        self._seq = 0
+        self._last_error_ms = ticks_diff(now, 10 * _ERROR_GAP_MS)
+        self.errors_suppressed = 0
+        self._responses = [tune.StepResponse() for _ in channels]
+        self._tune_command = 0
+        prefix = config["mqtt"]["prefix"]
+        own = prefix + "/node/" + self.name
+        self.topic_status = own + "/status"
+        self.topic_error = own + "/error"
+        self._handlers = {
+            (prefix + "/cmd").encode(): self._on_cmd,
+            (own + "/cmd").encode(): self._on_cmd,
+            (prefix + "/setpoints").encode(): self._on_setpoints,
+        }
+        self._topics = []  # per channel: P state, V state, tune
+        for ch in channels:
+            m = "%s/M%d/" % (prefix, ch.motor)
+            self._handlers[(m + "P_Controller_Setting").encode()] = self._setting(ch, "position")
+            self._handlers[(m + "V_Controller_Setting").encode()] = self._setting(ch, "velocity")
+            self._topics.append((m + "P_Controller_State", m + "V_Controller_State", m + "tune"))
+        self._commands = {"home": self._cmd_home, "idle": self._cmd_idle,
+                          "drive": self._cmd_drive, "stop": self._cmd_stop,
+                          "tune": self._cmd_tune, "reset": self._cmd_reset}
+        link.subscriptions = [t.decode() for t in self._handlers]
+        link.on_message = self.on_message
+        link.on_up = self.publish_status
+        link.on_down = self._on_link_down
+        link.before_block = self._before_block
+        link.will = (self.topic_status, json.dumps({"online": False, "node": self.name}))
+        self._drives(False)
+        log("motor", "%s boots in START, legs %s" % (self.name, [c.motor for c in channels]))
+
+    # -- the loop --------------------------------------------------------------------------
+    def poll(self):
+        """Service the link, run a control tick when due; returns ms until the next one."""
+        now = ticks_ms()
+        self.link.poll(now)
+        if self._tick.due(now):
+            self.control_tick(ticks_us(), now)
+            self._uptime.update(now)
+            if self._telemetry.due(now):
+                self.publish_state()
+            if self._status_every.due(now):
+                self.publish_status()
+        if self.wdt is not None:
+            self.wdt.feed()
+        return self._tick.wait_ms(ticks_ms())
+
+    def shutdown(self):
+        """Drives off (enable low, PWM off), whatever the state."""
+        self._drives(False)
+
+    def control_tick(self, now_us, now_ms):
+        chs = self.channels
+        dt = chs[0].tick_ms
+        for ch in chs:
+            ch.sense(now_us, dt)
+        st = self.state
+        if st == ERROR:
+            return
+        if st == START:
+            if self.homing:
+                self._homing_step(now_ms)
+            return
+        for ch in chs:
+            if ch.stalled:
+                self._fail("stall", "M%d driven with no hall edge for %d ms"
+                           % (ch.motor, ch.stall_ms))
+                return
+        if self.halted is not None:
+            return  # channels stand still (stop() when halted)
+        if st == TUNE:
+            self._tune_step(now_us, now_ms)
+            return
+        if st == DRIVE and ticks_diff(now_ms, self._since_ms) > self.motion["link_timeout_ms"]:
+            self._halt("link_timeout")
+            self.report("setpoints", "no valid set point for %d ms: legs stopped, send drive"
+                        % self.motion["link_timeout_ms"])
+            return
+        self._tick_n += 1
+        if self._tick_n >= self._position_every:
+            self._tick_n = 0
+            for ch in chs:
+                ch.position_step()
+        for ch in chs:
+            ch.speed_step()
+
+    # -- states ----------------------------------------------------------------------------
+    def _enter(self, state):
+        if state != self.state:
+            log("motor", "%s -> %s" % (STATE_NAMES[self.state], STATE_NAMES[state]))
+        self.state = state
+        self._tick_n = 0
+        self.publish_status()
+
+    def _drives(self, on):
+        self._enable_pin.value(1 if on else 0)
+        for ch in self.channels:
+            ch.enable(on)
+
+    def _homing_step(self, now_ms):
+        done = True
+        for ch in self.channels:
+            if ch.homing:
+                if ch.stalled:  # no edge while retracting: the mechanical end (SPEC §3)
+                    ch.homing = False
+                    ch.zero()
+                    ch.stop()
+                else:
+                    ch.apply(-self._home_command)
+                    done = False
+        if done:
+            self.homing = False
+            self.homed = True
+            self._park()
+        elif ticks_diff(now_ms, self._since_ms) > self.motion["home_timeout_ms"]:
+            self._fail("homing_timeout", "hall edges did not stop within %d ms of retracting"
+                       % self.motion["home_timeout_ms"])
+
+    def _park(self):
+        for ch in self.channels:
+            ch.hold(self.motion["park"])
+        self.halted = None
+        self._enter(IDLE)
+
+    def _halt(self, reason):
+        self.halted = reason
+        for ch in self.channels:
+            ch.stop()
+        self.publish_status()
+
+    def _fail(self, fault, detail):
+        """ERROR: drives disabled at once; only reset leaves it (SPEC §3)."""
+        self._drives(False)
+        self.homing = False
+        self.fault = fault
+        log("motor", "ERROR %s: %s" % (fault, detail))
+        self._enter(ERROR)
+        self.report("fault", fault + ": " + detail, force=True)
+
+    def _tune_step(self, now_us, now_ms):
+        done = ticks_diff(now_ms, self._since_ms) >= self.motion["tune_ms"]
+        for k, ch in enumerate(self.channels):
+            rec = self._responses[k]
+            rec.record(ch.hall.last_us, ch.count)
+            if ch.count >= ch.soft_max - self.motion["tune_margin"] or rec.full():
+                done = True
+            ch.apply(self._tune_command)
+        if done:
+            for ch in self.channels:
+                ch.stop()
+            self._publish_tune()
+            self._park()
+
+    def _publish_tune(self):
+        step = self._tune_command / FULL
+        for k, ch in enumerate(self.channels):
+            rec = self._responses[k]
+            try:
+                r = tune.analyse(rec.t_us, rec.count, rec.n, step)
+                r["duty"] = self.motion["tune_duty"]
+                r["samples"] = rec.n
+                log("tune", "M%d %s" % (ch.motor, r))
+            except ValueError as e:
+                r = {"error": str(e), "samples": rec.n}
+                self.report("tune", "M%d: %s" % (ch.motor, e))
+            self.link.publish(self._topics[k][2], json.dumps(r))
+
+    # -- commands (SPEC §9.2); each returns None when done, or why it was refused ---------
+    def _cmd_home(self, d):
+        if self.state == ERROR:
+            return "in ERROR: send reset first"
+        if self.state == TUNE:
+            return "tuning: send stop first"
+        self._drives(True)
+        for ch in self.channels:
+            ch.homing = True
+        self.homing = True
+        self.homed = False
+        self.halted = None
+        self._home_command = int(self.motion["home_speed"] * FULL)
+        self._since_ms = ticks_ms()
+        self._enter(START)
+
+    def _cmd_idle(self, d):
+        if self.state == ERROR:
+            return "in ERROR: send reset first"
+        if not self.homed:
+            return "not homed: send home first"
+        self._park()
+
+    def _cmd_drive(self, d):
+        if self.state not in (IDLE, DRIVE):
+            return "drive needs IDLE (homed and parked), state is " + STATE_NAMES[self.state]
+        for ch in self.channels:  # hold still until the first set point
+            ch.hold(ch.count)
+        self.halted = None
+        self._since_ms = ticks_ms()
+        self._enter(DRIVE)
+
+    def _cmd_stop(self, d):
+        if self.state == ERROR:
+            return None  # already disabled
+        if self.state == START:
+            self.homing = False
+            for ch in self.channels:
+                ch.homing = False
+                ch.stop()
+            self.publish_status()
+            return None
+        if self.state == TUNE:
+            self._park()
+        self._halt("stop")
+
+    def _cmd_tune(self, d):
+        if self.state != IDLE or self.halted is not None:
+            return "tune needs IDLE and parked, state is " + STATE_NAMES[self.state]
+        duty = wire.number(d.get("duty", self.motion["tune_duty"]), "duty", 10, 90)
+        self._tune_command = int((duty - 10) * FULL / 80)
+        if self._tune_command <= 0:
+            return "duty 10 % is standstill: no step"
+        self._since_ms = ticks_ms()
+        for k, ch in enumerate(self.channels):
+            self._responses[k].start(ticks_us(), ch.count)
+        self._enter(TUNE)
+
+    def _cmd_reset(self, d):
+        if self.state != ERROR:
+            return "reset leaves ERROR only; state is " + STATE_NAMES[self.state]
+        self.fault = None
+        self.homed = False
+        self.halted = None
+        self._enter(START)
+
+    # -- messages --------------------------------------------------------------------------
+    def on_message(self, topic, msg):
+        handler = self._handlers.get(topic)
+        if handler is None:
+            return
+        try:
+            handler(msg)
+        except ValueError as e:
+            self.report(topic.decode(), str(e))
+        except Exception as e:  # a bug must not take the board down with drives running
+            self.report(topic.decode(), "internal error: %r" % e, force=True)
+
+    def _on_cmd(self, msg):
+        d = wire.decode(msg)
+        name = d.get("cmd")
+        handler = self._commands.get(name) if isinstance(name, str) else None
+        if handler is None:
+            raise ValueError("unknown cmd %r (one of home, idle, drive, stop, tune, reset)"
+                             % (name,))
+        why = handler(d)
+        if why is not None:
+            self.report("cmd", "%s refused: %s" % (name, why), force=True)
+
+    def _on_setpoints(self, msg):
+        d = wire.decode(msg)
+        wire.only(d, ("stamp", "set_point", "set_point_dot"), "setpoints")
+        sp = wire.numbers(d.get("set_point"), "set_point", 6)
+        spd = d.get("set_point_dot")
+        if spd is not None:
+            wire.numbers(spd, "set_point_dot", 6)
+        if "stamp" in d:
+            wire.number(d["stamp"], "stamp")
+        targets = []
+        for ch in self.channels:
+            k = ch.motor - 1
+            targets.append(self._check_target(ch, sp[k], "set_point[%d]" % k))
+            if spd is not None:
+                wire.number(spd[k], "set_point_dot[%d]" % k, -1000, 1000)
+        for k, ch in enumerate(self.channels):
+            self._set_target(ch, targets[k], spd[ch.motor - 1] if spd is not None else 0)
+
+    def _setting(self, ch, loop):
+        def handle(msg):
+            d = wire.decode(msg)
+            keys = _GAIN_KEYS + ("set_point",) if loop == "position" else _GAIN_KEYS
+            wire.only(d, keys, "M%d %s setting" % (ch.motor, loop))
+            g = {}
+            for k in _GAIN_KEYS:
+                if k in d:
+                    if k == "antiwindup":
+                        g[k] = wire.flag(d[k], k)
+                    else:
+                        g[k] = float(wire.number(d[k], k, 0, 1e6))
+            target = None
+            if "set_point" in d:
+                target = self._check_target(ch, d["set_point"], "set_point")
+            ch.set_gains(loop, g)
+            if target is not None:
+                self._set_target(ch, target, 0)
+        return handle
+
+    def _check_target(self, ch, x, name):
+        """A set point in pulses: finite and inside the soft range, or ValueError (§9.3)."""
+        return wire.number(x, name, ch.soft_min, ch.soft_max)
+
+    def _set_target(self, ch, pulses, pulses_s):
+        if self.state != DRIVE:
+            return  # valid, but only DRIVE follows set points
+        ch.target_mp = int(pulses * MILLI + 0.5)
+        ch.feed_forward = speed_from_pulses_s(pulses_s)
+        self._since_ms = ticks_ms()
+
+    def _on_link_down(self):
+        if self.state == DRIVE and self.halted is None:
+            self._halt("link_lost")
+
+    def _before_block(self):
+        # The link is about to make a call that may block (connect): no leg may keep moving.
+        if self.state != ERROR:
+            for ch in self.channels:
+                if ch.enabled:
+                    ch.apply(0)
+
+    # -- publishing ------------------------------------------------------------------------
+    def report(self, what, reason, force=False):
+        """An error on the wire and in the log; bursts are counted, not each sent."""
+        now = ticks_ms()
+        if not force and ticks_diff(now, self._last_error_ms) < _ERROR_GAP_MS:
+            self.errors_suppressed += 1
+            return
+        self._last_error_ms = now
+        log("error", "%s: %s" % (what, reason))
+        self.link.publish(self.topic_error, json.dumps({
+            "node": self.name, "about": what, "error": reason,
+            "state": STATE_NAMES[self.state], "suppressed": self.errors_suppressed}))
+        self.errors_suppressed = 0
+
+    def status(self):
+        return {"online": True, "node": self.name, "kind": self.kind,
+                "state": STATE_NAMES[self.state], "fault": self.fault, "halted": self.halted,
+                "homed": self.homed, "legs": [ch.motor for ch in self.channels],
+                "uptime_ms": self._uptime.ms, "version": VERSION}
+
+    def publish_status(self):
+        self.link.publish(self.topic_status, json.dumps(self.status()), True)
+
+    def publish_state(self):
+        if not self.link.connected:
+            return
+        self._seq += 1
+        stamp = self._uptime.ms / 1000
+        state = STATE_NAMES[self.state]
+        for k, ch in enumerate(self.channels):
+            p_topic, v_topic, _ = self._topics[k]
+            pg = ch.gains["position"]
+            vg = ch.gains["velocity"]
+            head = '{"header": {"seq": %d, "stamp": %.3f, "frame_id": "M%d"}' % (
+                self._seq, stamp, ch.motor)
+            self.link.publish(p_topic, head + _STATE % (
+                ch.target_mp / MILLI, ch.count, speed_to_m_s(ch.speed),
+                ch.target_mp / MILLI - ch.count, ch.position_pid.ta_ms / 1000,
+                speed_to_m_s(ch.speed_set), pg["p"], pg["i"], pg["d"], pg["i_clamp"],
+                "true" if pg["antiwindup"] else "false", state))
+            self.link.publish(v_topic, head + _STATE % (
+                speed_to_m_s(ch.speed_set), speed_to_m_s(ch.speed), speed_to_m_s(ch.accel),
+                speed_to_m_s(ch.speed_set - ch.speed), ch.speed_pid.ta_ms / 1000,
+                ch.command / 100, vg["p"], vg["i"], vg["d"], vg["i_clamp"],
+                "true" if vg["antiwindup"] else "false", state))
+
+
+# control_msgs/JointControllerState after the header (SPEC §9.2). Position loop: set_point,
+# process_value, error in pulses, process_value_dot in m/s, command = speed set point (m/s).
+# Velocity loop: m/s, command in % of full speed (negative = retract).
+_STATE = (', "set_point": %.3f, "process_value": %.3f, "process_value_dot": %.4f, '
+          '"error": %.3f, "time_step": %.3f, "command": %.4f, "p": %g, "i": %g, "d": %g, '
+          '"i_clamp": %g, "antiwindup": %s, "state": "%s"}')

@@ -1,0 +1,127 @@
+"""Moteck ID10 linear actuator behind a Maxon ESCON 50/5 in speed mode, with its hall sensor.
+
+- Set value (SPEC §2/§3): PWM duty 10 % = standstill … 90 % = full speed `v_max_mm_s`
+  (72.1 mm/s datasheet, 112 mm/s measured); a duty outside 10 … 90 %, a PWM frequency the
+  ESCON cannot read (its PWM input takes 10 Hz … 5 kHz) or no PWM at all means standstill;
+  DIR low = extend; enable low = disabled (the motor runs down).
+- The ESCON's speed loop and the motor answer like a first-order lag `lag_ms`, optionally
+  after a dead time `dead_ms`; `gain` scales the speed (mismatch between actuators).
+- End stops at 0 and `stroke_mm` (457 mm).
+- Hall: the level is a function of the position (FACTS F): high on the first half of each
+  1.27 mm pitch, low on the second. Falling edges sit at k·p + p/2 going out and at k·p
+  coming back. `bounce` adds that many extra low/high chatters after each falling edge,
+  within `bounce_us`.
+"""
+
+import math
+import random
+
+ESCON_PWM_HZ = (10, 5000)
+
+
+class Actuator:
+    def __init__(self, board, pwm_pin, dir_pin, enable_pin, hall_pin, *, v_max_mm_s=112.0,
+                 lag_ms=30.0, dead_ms=0.0, gain=1.0, stroke_mm=457.0, pulse_mm=1.27,
+                 position_mm=0.0, bounce=0, bounce_us=800, seed=0, name="leg"):
+        self.board = board
+        self.name = name
+        self._pwm_pin = pwm_pin
+        self._dir = board.gpio(dir_pin)
+        self._enable = board.gpio(enable_pin)
+        self._hall = board.gpio(hall_pin)
+        self.v_max_mm_s = v_max_mm_s
+        self.lag_s = lag_ms / 1000
+        self.dead_us = int(dead_ms * 1000)
+        self.gain = gain
+        self.stroke_mm = stroke_mm
+        self.pulse_mm = pulse_mm
+        self.x = float(position_mm)  # mm from the retracted end
+        self.v = 0.0  # mm/s
+        self.bounce = bounce
+        self.bounce_us = bounce_us
+        self._rng = random.Random(seed)
+        self._later = []  # (t_us, level) of bounce edges past the current step
+        self._delayed = []  # (t_us, set value) waiting out the dead time
+        self._cmd = 0.0
+        self.jammed = False  # stuck: no motion whatever the set value (a stall, for tests)
+        self.falling_edges = 0  # true falling edges emitted (without bounce)
+        self.trace = None  # set to a list to record (t_us, x_mm, v_mm_s, set value)
+        self._hall.ext_level = self._level(self.x)
+
+    # -- the ESCON's reading of its inputs -----------------------------------------------------
+    def set_value(self):
+        """Speed the ESCON is asked for, mm/s (signed), from the pins right now."""
+        if self._enable.level() == 0:
+            return 0.0
+        pd = self.board.pwm_duty(self._pwm_pin)
+        if pd is None:
+            return 0.0
+        duty, freq = pd
+        if not ESCON_PWM_HZ[0] <= freq <= ESCON_PWM_HZ[1] or not 0.1 <= duty <= 0.9:
+            return 0.0
+        v = (duty - 0.1) / 0.8 * self.v_max_mm_s * self.gain
+        return -v if self._dir.level() else v
+
+    def _command(self, t_us):
+        sv = self.set_value()
+        if not self.dead_us:
+            return sv
+        if not self._delayed or self._delayed[-1][1] != sv:
+            self._delayed.append((t_us + self.dead_us, sv))
+        while len(self._delayed) > 1 and self._delayed[1][0] <= t_us:
+            self._delayed.pop(0)
+        head_t, head_v = self._delayed[0]
+        if head_t <= t_us:
+            self._cmd = head_v
+        return self._cmd
+
+    # -- motion -----------------------------------------------------------------------------------
+    def _level(self, x):
+        return 1 if math.floor(x / (self.pulse_mm / 2)) % 2 == 0 else 0
+
+    @property
+    def position_pulses(self):
+        return self.x / self.pulse_mm
+
+    def step(self, t0, t1):
+        dt = (t1 - t0) / 1e6
+        vc = self._command(t0)
+        if self.jammed:
+            self.v = vc = 0.0
+        a = math.exp(-dt / self.lag_s) if self.lag_s > 0 else 0.0
+        x0 = self.x
+        v1 = vc + (self.v - vc) * a
+        x1 = x0 + vc * dt + (self.v - vc) * self.lag_s * (1 - a)
+        if x1 <= 0.0:
+            x1, v1 = 0.0, max(v1, 0.0) if vc > 0 else 0.0
+        elif x1 >= self.stroke_mm:
+            x1, v1 = self.stroke_mm, min(v1, 0.0) if vc < 0 else 0.0
+        self.x, self.v = x1, v1
+        if self.trace is not None:
+            self.trace.append((t1, x1, v1, vc))
+        events = [e for e in self._later if e[0] <= t1]
+        self._later = [e for e in self._later if e[0] > t1]
+        h = self.pulse_mm / 2
+        i0, i1 = math.floor(x0 / h), math.floor(x1 / h)
+        if i1 != i0:
+            up = i1 > i0
+            for m in (range(i0 + 1, i1 + 1) if up else range(i0, i1, -1)):
+                tb = t0 + int((m * h - x0) / (x1 - x0) * (t1 - t0))
+                level = (1 if m % 2 == 0 else 0) if up else (1 if (m - 1) % 2 == 0 else 0)
+                events.append((tb, self._hall, level))
+                if level == 0:
+                    self.falling_edges += 1
+                    self._chatter(tb, t1, events)
+        return events
+
+    def _chatter(self, t, t1, events):
+        for _ in range(self.bounce):
+            for level in (1, 0):
+                t += self._rng.randint(20, max(21, self.bounce_us // (2 * self.bounce)))
+                (events if t <= t1 else self._later).append((t, self._hall, level))
+
+
+def motor_board_actuators(board, pins, positions_mm=(0.0, 0.0), names=("A", "B"), **kw):
+    """The two actuators of a motor board wired as `pins` (motor.defaults.PINS layout)."""
+    return [Actuator(board, pins["pwm"][k], pins["dir"][k], pins["enable"], pins["hall"][k],
+                     position_mm=positions_mm[k], name=names[k], **kw) for k in range(2)]

@@ -1,0 +1,177 @@
+"""One emulated ESP32: its GPIOs, PWM channels, I2C buses, scheduler queue and watchdog.
+
+`machine` objects are thin handles onto the board that was active when they were made
+(`with board.active():`), so several boards can live in one process (lockstep mode) while
+the firmware, unmodified, just calls `machine.Pin(21)`.
+"""
+
+import collections
+import contextlib
+
+# ESP32 (WROOM/WROVER) GPIOs usable by MicroPython; 34–39 are input only (ESP32 TRM §4.10).
+VALID_GPIOS = frozenset([0, 1, 2, 3, 4, 5, 12, 13, 14, 15, 16, 17, 18, 19, 21, 22, 23, 25, 26,
+                         27, 32, 33, 34, 35, 36, 37, 38, 39])
+INPUT_ONLY = frozenset(range(34, 40))
+SCHED_DEPTH = 8  # MICROPY_SCHEDULER_DEPTH on the ESP32 port (FACTS B1)
+
+
+class BoardReset(BaseException):
+    """machine.reset() or a watchdog bite: the board reboots. BaseException, so firmware's
+    `except Exception` cannot swallow it, as no code survives a real reset."""
+
+
+class Gpio:
+    """The electrical state of one GPIO."""
+
+    def __init__(self, board, num):
+        self.board = board
+        self.num = num
+        self.mode = None  # None (reset state: input, floating), "in", "out", "od"
+        self.pull = None
+        self.out_level = 0
+        self.ext_level = None  # driven from outside (a sensor), None = floating
+        self.irq_handler = None
+        self.irq_trigger = 0
+        self.pwm = None  # the PWM attached to this pin, if any
+        self.history = []  # (t_us, level) of output changes, for tests
+        self.record = False
+
+    def level(self):
+        if self.mode in ("out", "od") and self.pwm is None:
+            return self.out_level
+        if self.ext_level is not None:
+            return self.ext_level
+        return 1 if self.pull == "up" else 0
+
+    def set_output(self, level, t_us):
+        if level != self.out_level and self.record:
+            self.history.append((t_us, level))
+        self.out_level = level
+
+    def drive(self, level):
+        """A device outside drives the pin: fires the IRQ on a matching edge."""
+        old = self.level()
+        self.ext_level = level
+        new = self.level()
+        if old == new or self.irq_handler is None:
+            return
+        from host_emulator.machine import Pin  # the constants
+        edge = Pin.IRQ_RISING if new else Pin.IRQ_FALLING
+        if self.irq_trigger & edge:
+            self.board.scheduler.push_irq(self.irq_handler, self.board.pin_object(self.num))
+
+
+class Scheduler:
+    """micropython.schedule's queue: soft IRQs wait here until the VM is between bytecodes
+    (here: until the world drains it). A full queue drops pin edges (FACTS B1)."""
+
+    def __init__(self, depth=SCHED_DEPTH):
+        self.depth = depth
+        self.queue = collections.deque()
+        self.dropped = 0
+        self.ran = 0
+        self.locked = 0  # machine.disable_irq() nesting
+
+    def push(self, fn, arg):
+        if len(self.queue) >= self.depth:
+            raise RuntimeError("schedule queue full")
+        self.queue.append((fn, arg))
+
+    def push_irq(self, fn, arg):
+        if len(self.queue) >= self.depth:
+            self.dropped += 1  # the port ignores mp_sched_schedule's return value
+            return
+        self.queue.append((fn, arg))
+
+    def run(self):
+        if self.locked:
+            return
+        while self.queue:
+            fn, arg = self.queue.popleft()
+            self.ran += 1
+            fn(arg)
+
+
+class EmulatedBoard:
+    def __init__(self, name="board"):
+        self.name = name
+        self.gpios = {}
+        self.scheduler = Scheduler()
+        self.i2c_buses = {}  # (scl, sda) -> I2CBus
+        self.wdt_timeout_ms = None
+        self.wdt_fed_us = 0
+        self.reset_cause = None
+        self.resets = 0
+        self._pin_objects = {}
+
+    def gpio(self, num):
+        if num not in VALID_GPIOS:
+            raise ValueError("invalid pin")
+        g = self.gpios.get(num)
+        if g is None:
+            g = self.gpios[num] = Gpio(self, num)
+        return g
+
+    def pin_object(self, num):
+        p = self._pin_objects.get(num)
+        if p is None:
+            from host_emulator.machine import Pin
+            with self.active():
+                p = self._pin_objects[num] = Pin(num)
+        return p
+
+    def i2c_bus(self, scl, sda):
+        from host_emulator.i2c import I2CBus
+        key = (scl, sda)
+        if key not in self.i2c_buses:
+            self.i2c_buses[key] = I2CBus()
+        return self.i2c_buses[key]
+
+    def pwm_duty(self, num):
+        """(duty fraction, freq) of the PWM on GPIO num, or None when it carries none."""
+        g = self.gpios.get(num)
+        if g is None or g.pwm is None or not g.pwm.active:
+            return None
+        return g.pwm.duty_fraction(), g.pwm.freq_hz
+
+    def check_watchdog(self, t_us):
+        if self.wdt_timeout_ms is not None and self.reset_cause is None:
+            if t_us - self.wdt_fed_us > self.wdt_timeout_ms * 1000:
+                self.reset_cause = "watchdog"
+
+    def hard_reset(self):
+        """What a reset does to the hardware: every pin back to a floating input, PWM off,
+        watchdog gone. The ESCONs see their enable input low and stop."""
+        for g in self.gpios.values():
+            g.mode = None
+            g.pull = None
+            g.out_level = 0
+            g.irq_handler = None
+            g.irq_trigger = 0
+            if g.pwm is not None:
+                g.pwm.active = False
+                g.pwm = None
+        self.scheduler = Scheduler()
+        self.wdt_timeout_ms = None
+        self.reset_cause = None
+        self.resets += 1
+        self._pin_objects = {}
+
+    @contextlib.contextmanager
+    def active(self):
+        global _current
+        prev = _current
+        _current = self
+        try:
+            yield self
+        finally:
+            _current = prev
+
+
+_current = None
+
+
+def current():
+    if _current is None:
+        raise RuntimeError("no emulated board is active (use `with board.active():`)")
+    return _current

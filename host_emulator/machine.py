@@ -1,0 +1,300 @@
+"""Stand-in for MicroPython's `machine` on the ESP32 port, as strict as the port.
+
+Only what the firmware may use (SPEC §9.1) and the errors the port raises for misuse:
+ESP32 `Pin.irq` accepts handler/trigger/wake only (FACTS B1: `hard=` raises TypeError) and is
+always soft; PWM checks its ranges; I2C raises OSError(ENODEV) for an absent address.
+"""
+
+import errno
+
+from host_emulator import board as _board
+from host_emulator import clock as _clock
+from host_emulator.board import BoardReset, INPUT_ONLY
+
+
+def _world_sync():
+    from host_emulator import runtime
+    runtime.sync()
+
+
+class Pin:
+    # ESP32 port values (ports/esp32/machine_pin.c, ESP-IDF gpio_types.h)
+    IN = 1
+    OUT = 3
+    OPEN_DRAIN = 7
+    PULL_UP = 1
+    PULL_DOWN = 2
+    IRQ_RISING = 1
+    IRQ_FALLING = 2
+    WAKE_LOW = 4
+    WAKE_HIGH = 5
+    DRIVE_0, DRIVE_1, DRIVE_2, DRIVE_3 = 0, 1, 2, 3
+
+    def __init__(self, id, mode=-1, pull=-1, *, value=None, drive=None, hold=None):
+        if not isinstance(id, int):
+            raise TypeError("can't convert %s to int" % type(id).__name__)
+        self._board = _board.current()
+        self._g = self._board.gpio(id)
+        self.id = id
+        self.init(mode, pull, value=value, drive=drive, hold=hold)
+
+    def init(self, mode=-1, pull=-1, *, value=None, drive=None, hold=None):
+        g = self._g
+        if mode not in (-1, None, Pin.IN, Pin.OUT, Pin.OPEN_DRAIN):
+            raise ValueError("invalid pin mode")
+        if mode in (Pin.OUT, Pin.OPEN_DRAIN) and self.id in INPUT_ONLY:
+            raise ValueError("pin can only be input")
+        if pull not in (-1, None, Pin.PULL_UP, Pin.PULL_DOWN):
+            raise ValueError("invalid pull")
+        if value is not None:
+            g.set_output(1 if value else 0, _clock.now_us())
+        if mode == Pin.IN:
+            g.mode = "in"
+        elif mode == Pin.OUT:
+            g.mode = "out"
+        elif mode == Pin.OPEN_DRAIN:
+            g.mode = "od"
+        if pull == Pin.PULL_UP:
+            g.pull = "up"
+        elif pull == Pin.PULL_DOWN:
+            g.pull = "down"
+        elif pull is None:
+            g.pull = None
+
+    def value(self, *args):
+        if len(args) > 1:
+            raise TypeError("function takes at most 2 positional arguments")
+        if not args:
+            return self._g.level()
+        _world_sync()
+        self._g.set_output(1 if args[0] else 0, _clock.now_us())
+        return None
+
+    __call__ = value
+
+    def on(self):
+        self.value(1)
+
+    def off(self):
+        self.value(0)
+
+    def irq(self, handler=None, trigger=IRQ_FALLING | IRQ_RISING, wake=None, **extra):
+        if extra:  # `hard=`, `priority=`: not on the ESP32 port (py/argcheck.c)
+            raise TypeError("extra keyword arguments given")
+        if handler is not None and not callable(handler):
+            raise TypeError("handler must be callable")
+        if not isinstance(trigger, int) or trigger & ~(Pin.IRQ_RISING | Pin.IRQ_FALLING):
+            raise ValueError("bad trigger")
+        self._g.irq_handler = handler
+        self._g.irq_trigger = trigger if handler is not None else 0
+        return _IRQ(self._g)
+
+    def __repr__(self):
+        return "Pin(%d)" % self.id
+
+
+class _IRQ:
+    def __init__(self, g):
+        self._g = g
+
+    def trigger(self):
+        return self._g.irq_trigger
+
+
+class PWM:
+    """LEDC PWM: 1 Hz … 40 MHz; duty_u16 0…65535, duty_ns 0…period, legacy duty 0…1023."""
+
+    def __init__(self, dest, *, freq=None, duty=None, duty_u16=None, duty_ns=None,
+                 invert=False):
+        pin = dest if isinstance(dest, Pin) else Pin(dest)
+        self._pin = pin
+        self._g = pin._g
+        self.active = False
+        self.freq_hz = 5000
+        self._u16 = 0
+        self.invert = bool(invert)
+        self.history = []  # (t_us, duty_u16) of every change, when the gpio records
+        self.init(freq=freq, duty=duty, duty_u16=duty_u16, duty_ns=duty_ns)
+
+    def init(self, *, freq=None, duty=None, duty_u16=None, duty_ns=None, invert=None):
+        given = [x for x in (duty, duty_u16, duty_ns) if x is not None]
+        if len(given) > 1:
+            raise ValueError("only one of parameters 'duty', 'duty_u16' or 'duty_ns' is allowed")
+        if freq is not None:
+            self._set_freq(freq)
+        if invert is not None:
+            self.invert = bool(invert)
+        self.active = True
+        self._g.pwm = self
+        if duty is not None:
+            self.duty(duty)
+        elif duty_u16 is not None:
+            self.duty_u16(duty_u16)
+        elif duty_ns is not None:
+            self.duty_ns(duty_ns)
+
+    def deinit(self):
+        _world_sync()
+        self.active = False
+        if self._g.pwm is self:
+            self._g.pwm = None
+
+    def _check(self):
+        if not self.active:
+            raise ValueError("PWM not initialised: call init()")
+
+    def _set_freq(self, f):
+        if not isinstance(f, int) or isinstance(f, bool):
+            raise TypeError("can't convert %s to int" % type(f).__name__)
+        if not 1 <= f <= 40_000_000:
+            raise ValueError("frequency must be from 1Hz to 40MHz")
+        _world_sync()
+        self.freq_hz = f
+
+    def freq(self, f=None):
+        if f is None:
+            return self.freq_hz
+        self._check()
+        self._set_freq(f)
+
+    def duty_u16(self, value=None):
+        self._check()
+        if value is None:
+            return self._u16
+        if not isinstance(value, int) or isinstance(value, bool):
+            raise TypeError("can't convert %s to int" % type(value).__name__)
+        if not 0 <= value <= 65535:
+            raise ValueError("duty_u16 must be from 0 to 65535")
+        _world_sync()
+        if value != self._u16 and self._g.record:
+            self.history.append((_clock.now_us(), value))
+        self._u16 = value
+
+    def duty(self, value=None):
+        if value is None:
+            return self.duty_u16() >> 6
+        if not 0 <= value <= 1023:
+            raise ValueError("duty must be from 0 to 1023")
+        self.duty_u16(value * 65535 // 1023)
+
+    def duty_ns(self, value=None):
+        period_ns = 1_000_000_000 // self.freq_hz
+        if value is None:
+            return self.duty_u16() * period_ns // 65535
+        if not 0 <= value <= period_ns:
+            raise ValueError("duty_ns must be from 0 to %d ns" % period_ns)
+        self.duty_u16(value * 65535 // period_ns)
+
+    def duty_fraction(self):
+        d = self._u16 / 65535
+        return 1 - d if self.invert else d
+
+    def __repr__(self):
+        return "PWM(Pin(%d), freq=%d, duty_u16=%d)" % (self._pin.id, self.freq_hz, self._u16)
+
+
+class WDT:
+    def __init__(self, id=0, timeout=5000):
+        if id != 0:
+            raise ValueError("WDT id must be 0")
+        if timeout <= 0:
+            raise ValueError("WDT timeout too short")
+        b = _board.current()
+        self._board = b
+        b.wdt_timeout_ms = max(timeout, 1000) if b.wdt_timeout_ms is None else b.wdt_timeout_ms
+        b.wdt_fed_us = _clock.now_us()
+
+    def feed(self):
+        self._board.wdt_fed_us = _clock.now_us()
+
+
+class I2C:
+    """Hardware I2C: I2C(id, scl=, sda=, freq=400000, timeout=50000 µs)."""
+
+    _DEFAULT_PINS = {0: (18, 19), 1: (25, 26)}  # ESP32 quickref
+
+    def __init__(self, id=0, *, scl=None, sda=None, freq=400000, timeout=50000):
+        if id not in (0, 1):
+            raise ValueError("I2C(%s) doesn't exist" % id)
+        d_scl, d_sda = self._DEFAULT_PINS[id]
+        self._setup(scl if scl is not None else d_scl, sda if sda is not None else d_sda,
+                    freq, timeout)
+
+    def _setup(self, scl, sda, freq, timeout):
+        scl = scl if isinstance(scl, Pin) else Pin(scl)
+        sda = sda if isinstance(sda, Pin) else Pin(sda)
+        self.freq = freq
+        self.timeout_us = timeout
+        self._bus = _board.current().i2c_bus(scl.id, sda.id)
+
+    def scan(self):
+        return sorted(self._bus.devices)
+
+    def _dev(self, addr):
+        return self._bus.device(addr, self)
+
+    def readfrom_mem(self, addr, memaddr, nbytes, *, addrsize=8):
+        return bytes(self._dev(addr).read(memaddr, nbytes))
+
+    def readfrom_mem_into(self, addr, memaddr, buf, *, addrsize=8):
+        data = self._dev(addr).read(memaddr, len(buf))
+        memoryview(buf)[:] = data
+
+    def writeto_mem(self, addr, memaddr, buf, *, addrsize=8):
+        try:
+            data = bytes(memoryview(buf))
+        except TypeError:
+            raise TypeError("object with buffer protocol required")
+        self._dev(addr).write(memaddr, data)
+
+    def readfrom(self, addr, nbytes, stop=True):
+        return bytes(self._dev(addr).read(None, nbytes))
+
+    def writeto(self, addr, buf, stop=True):
+        self._dev(addr).write(None, bytes(memoryview(buf)))
+        return len(buf)
+
+
+class SoftI2C(I2C):
+    """Bit-banged I2C: SoftI2C(scl, sda, *, freq=400000, timeout=50000 µs)."""
+
+    def __init__(self, scl, sda, *, freq=400000, timeout=50000):
+        self._setup(scl, sda, freq, timeout)
+
+
+def reset():
+    raise BoardReset("machine.reset()")
+
+
+def soft_reset():
+    raise BoardReset("machine.soft_reset()")
+
+
+def unique_id():
+    return bytes(b"\x24\x0a\xc4") + _board.current().name.encode()[:3].ljust(3, b"\0")
+
+
+def freq(hz=None):
+    return 240_000_000 if hz is None else None
+
+
+def disable_irq():
+    s = _board.current().scheduler
+    s.locked += 1
+    return s.locked - 1
+
+
+def enable_irq(state=0):
+    s = _board.current().scheduler
+    s.locked = state
+    if not state:
+        s.run()
+
+
+def idle():
+    from host_emulator import runtime
+    runtime.sleep_us(100)
+
+
+__all__ = ["Pin", "PWM", "WDT", "I2C", "SoftI2C", "reset", "soft_reset", "unique_id", "freq",
+           "disable_irq", "enable_irq", "idle", "BoardReset", "errno"]

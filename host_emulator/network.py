@@ -1,0 +1,413 @@
+"""Stand-in for MicroPython's ESP32 `network` module, station (STA) mode only.
+
+Modelled on micropython ports/esp32/network_wlan.c, network_common.c and modnetwork.h
+(HEAD 1c3c201); constant values agree with micropython-esp32-stubs 1.27 (ESP32_GENERIC).
+
+The access point the station sees is `environment` (reset it in test fixtures):
+`ssid`, `password` (None accepts any), `connect_delay_ms` (300), `up` (set False to take the
+AP away), and the addresses DHCP hands out. Time is the emulator clock
+(`host_emulator.clock.now_us()`): `connect()` returns at once and the station gets its IP
+`connect_delay_ms` later; every query brings the station up to date first.
+
+Simplifications: a lost AP is noticed at once (a real ESP32 waits for a beacon timeout);
+`active(False)` also forgets the connect request; one WLAN(AP_IF) object exists but AP mode
+is not emulated.
+"""
+
+from host_emulator import clock
+
+# Interfaces (WIFI_IF_STA / WIFI_IF_AP)
+STA_IF = 0
+AP_IF = 1
+
+# status() values: modnetwork.h STAT_*, and ESP-IDF wifi_err_reason_t for the errors
+STAT_IDLE = 1000
+STAT_CONNECTING = 1001
+STAT_GOT_IP = 1010
+STAT_BEACON_TIMEOUT = 200
+STAT_NO_AP_FOUND = 201
+STAT_WRONG_PASSWORD = 202  # WIFI_REASON_AUTH_FAIL
+STAT_ASSOC_FAIL = 203  # deprecated alias of STAT_CONNECT_FAIL
+STAT_CONNECT_FAIL = 203  # WIFI_REASON_ASSOC_FAIL
+STAT_HANDSHAKE_TIMEOUT = 204
+STAT_NO_AP_FOUND_W_COMPATIBLE_SECURITY = 210
+STAT_NO_AP_FOUND_IN_AUTHMODE_THRESHOLD = 211
+STAT_NO_AP_FOUND_IN_RSSI_THRESHOLD = 212
+_REASON_ASSOC_LEAVE = 8  # after disconnect(): status() reads STAT_IDLE
+_REASON_CONNECTION_FAIL = 205
+
+_HOSTNAME_DEFAULT = "mpy-esp32"  # ports/esp32/mpconfigport.h
+_MIN_RETRY_US = 1000  # a failed attempt takes at least 1 ms before the next one
+
+
+class Environment:
+    """The emulated WiFi access point (module-level `environment`)."""
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self):
+        """Default AP, station off, hostname back to default (for test fixtures)."""
+        self.ssid = None  # None: any SSID is found
+        self.password = None  # None: any key is accepted
+        self.connect_delay_ms = 300
+        self.ip = "192.168.4.2"
+        self.netmask = "255.255.255.0"
+        self.gateway = "192.168.4.1"
+        self.dns = "192.168.4.1"
+        self.mac = b"\x24\x0a\xc4\x00\x00\x01"
+        self.rssi = -55
+        self.channel = 1
+        self._up = True
+        self._changes = []  # [(t_us, up)]: when the AP went away or came back
+        _sta.reset()
+        global _hostname
+        _hostname = _HOSTNAME_DEFAULT
+
+    @property
+    def up(self):
+        return self._up
+
+    @up.setter
+    def up(self, value):
+        value = bool(value)
+        if value != self._up:
+            self._up = value
+            self._changes.append((clock.now_us(), value))
+
+    def up_at(self, t_us):
+        """Was the AP up at time t_us?"""
+        state = self._up
+        for t, up in reversed(self._changes):
+            if t <= t_us:
+                return up
+            state = not up
+        return state
+
+    def went_down_after(self, t_us):
+        """First time after t_us at which the AP went away, or None."""
+        for t, up in self._changes:
+            if t > t_us and not up:
+                return t
+        return None
+
+
+class _Station:
+    """The ESP32's one STA state (network_wlan.c keeps it in statics)."""
+
+    def reset(self):
+        self.active = False
+        self.requested = False  # wifi_sta_connect_requested
+        self.connected = False  # wifi_sta_connected (has an IP)
+        self.reason = 0  # wifi_sta_disconn_reason, 0 = none
+        self.conf_reconnects = 0  # 0 = retry forever, else number of attempts
+        self.failures = 0  # wifi_sta_reconnects
+        self.attempt_start = None  # when the current attempt began, None = not trying
+        self.connected_since = None
+        self.ssid = ""
+        self.key = ""
+        self.static = None  # (ip, netmask, gw, dns) set with ifconfig()
+
+    def update(self):
+        """Play the station's life forward to now."""
+        env = environment
+        now = clock.now_us()
+        while True:
+            if self.connected:
+                t = env.went_down_after(self.connected_since)
+                if t is None or t > now:
+                    return
+                self.connected = False
+                self.reason = STAT_BEACON_TIMEOUT
+                self._failed(t)
+                continue
+            if not (self.active and self.requested) or self.attempt_start is None:
+                return
+            done = self.attempt_start + max(0, int(env.connect_delay_ms * 1000))
+            if done > now:
+                return
+            if not env.up_at(done) or (env.ssid is not None and self.ssid != env.ssid):
+                self.reason = STAT_NO_AP_FOUND
+                self._failed(done)
+            elif env.password is not None and self.key != env.password:
+                self.reason = STAT_WRONG_PASSWORD
+                self._failed(done)
+            else:
+                self.connected = True
+                self.connected_since = done
+                self.reason = 0  # IP_EVENT_STA_GOT_IP clears the error
+
+    def _failed(self, t):
+        # WIFI_EVENT_STA_DISCONNECTED: retry unless `reconnects` is used up.
+        if not self.requested:
+            self.attempt_start = None
+            return
+        self.failures += 1
+        if self.conf_reconnects and self.failures >= self.conf_reconnects:
+            self.attempt_start = None
+            return
+        gap = max(int(environment.connect_delay_ms * 1000), _MIN_RETRY_US)
+        self.attempt_start = t + gap - max(0, int(environment.connect_delay_ms * 1000))
+
+
+_sta = _Station()
+_hostname = _HOSTNAME_DEFAULT
+environment = Environment()
+
+
+def hostname(name=None):
+    """network.hostname([name]) (extmod/modnetwork.c)."""
+    global _hostname
+    if name is None:
+        return _hostname
+    _hostname = str(name)
+
+
+def ipconfig(*args, **kwargs):
+    """Module-level ipconfig: only 'dns' (network_common.c esp_network_ipconfig)."""
+    if kwargs:
+        if args:
+            raise TypeError("can't specify pos and kw args")
+        for key, value in kwargs.items():
+            if key != "dns":
+                raise ValueError("unexpected key")
+            environment.dns = str(value)
+        return None
+    if len(args) != 1:
+        raise TypeError("must query one param")
+    if args[0] != "dns":
+        raise ValueError("unexpected key")
+    return environment.dns
+
+
+class WLAN:
+    IF_STA = STA_IF
+    IF_AP = AP_IF
+    PM_NONE = 0
+    PM_PERFORMANCE = 1
+    PM_POWERSAVE = 2
+
+    _instances = {}
+
+    def __new__(cls, interface_id=STA_IF):
+        # The ESP32 returns one static object per interface.
+        if interface_id not in (STA_IF, AP_IF):
+            raise ValueError("invalid WLAN interface identifier")
+        obj = cls._instances.get(interface_id)
+        if obj is None:
+            obj = object.__new__(cls)
+            obj._if = interface_id
+            cls._instances[interface_id] = obj
+        return obj
+
+    def __repr__(self):
+        return "<WLAN %s>" % ("STA" if self._if == STA_IF else "AP")
+
+    def _sta_only(self):
+        if self._if != STA_IF:
+            raise NotImplementedError("emulator: AP mode is not emulated")
+
+    def active(self, *args):
+        if self._if != STA_IF:
+            if args and args[0]:
+                self._sta_only()
+            return False
+        if args:
+            on = bool(args[0])
+            if on and not _sta.active:
+                _sta.active = True
+                _sta.failures = 0  # WIFI_EVENT_STA_START
+            elif not on and _sta.active:
+                _sta.update()
+                if _sta.connected or _sta.attempt_start is not None:
+                    _sta.reason = _REASON_ASSOC_LEAVE
+                _sta.active = False
+                _sta.connected = False
+                _sta.requested = False
+                _sta.attempt_start = None
+        return _sta.active
+
+    def connect(self, ssid=None, key=None, *, bssid=None):
+        """Start connecting and return at once (esp_wifi_connect)."""
+        self._sta_only()
+        if ssid is not None:
+            _sta.ssid = ssid.decode() if isinstance(ssid, bytes) else str(ssid)
+        if key is not None:
+            _sta.key = key.decode() if isinstance(key, bytes) else str(key)
+        if bssid is not None and len(bssid) != 6:
+            raise ValueError()
+        if not _sta.active:
+            raise OSError("Wifi Not Started")  # ESP_ERR_WIFI_NOT_STARTED (network_common.c)
+        _sta.update()
+        # A new request restarts the attempt. The old disconnect reason stays until an event
+        # replaces it, as on the ESP32 (e.g. STAT_IDLE after disconnect() until GOT_IP).
+        _sta.connected = False
+        _sta.failures = 0
+        _sta.attempt_start = clock.now_us()
+        _sta.requested = True
+
+    def disconnect(self):
+        self._sta_only()
+        if not _sta.active:
+            raise OSError("Wifi Not Started")
+        _sta.update()
+        _sta.requested = False
+        if _sta.connected or _sta.attempt_start is not None:
+            _sta.reason = _REASON_ASSOC_LEAVE
+        _sta.connected = False
+        _sta.attempt_start = None
+
+    def isconnected(self):
+        if self._if != STA_IF:
+            return False
+        _sta.update()
+        return _sta.connected
+
+    def status(self, param=None):
+        if param is None:
+            if self._if != STA_IF:
+                return None
+            _sta.update()
+            r = _sta.reason
+            # Same order as network_wlan_status()
+            if _sta.connected:
+                return STAT_GOT_IP
+            if r in (STAT_NO_AP_FOUND, STAT_NO_AP_FOUND_IN_RSSI_THRESHOLD,
+                     STAT_NO_AP_FOUND_IN_AUTHMODE_THRESHOLD,
+                     STAT_NO_AP_FOUND_W_COMPATIBLE_SECURITY):
+                return r
+            if r in (STAT_WRONG_PASSWORD, _REASON_CONNECTION_FAIL):
+                return STAT_WRONG_PASSWORD
+            if r == _REASON_ASSOC_LEAVE:
+                return STAT_IDLE
+            if _sta.requested and (_sta.conf_reconnects == 0
+                                   or _sta.failures < _sta.conf_reconnects):
+                return STAT_CONNECTING
+            if r == 0:
+                return STAT_IDLE
+            return r
+        if param == "rssi":
+            self._sta_only()
+            _sta.update()
+            if not _sta.connected:
+                raise OSError("Wifi Not Connected")
+            return environment.rssi
+        if param == "stations":
+            raise OSError("AP required")
+        raise ValueError("unknown status param")
+
+    def scan(self):
+        self._sta_only()
+        if not _sta.active:
+            raise OSError("STA must be active")
+        if not environment.up:
+            return []
+        ssid = (environment.ssid or "emulated-ap").encode()
+        return [(ssid, b"\x02\x00\x00\x00\x00\x01", environment.channel, environment.rssi, 3,
+                 False)]
+
+    def _addresses(self):
+        _sta.update()
+        if _sta.static is not None:
+            return _sta.static
+        if self._if == STA_IF and _sta.connected:
+            env = environment
+            return (env.ip, env.netmask, env.gateway, env.dns)
+        return ("0.0.0.0", "0.0.0.0", "0.0.0.0", "0.0.0.0")
+
+    def ifconfig(self, *args):
+        """(ip, netmask, gateway, dns), or set them with a 4-tuple (static IP)."""
+        if not args:
+            return self._addresses()
+        cfg = args[0]
+        if isinstance(cfg, str):
+            if cfg != "dhcp" or self._if != STA_IF:
+                raise ValueError("invalid arguments")
+            _sta.static = None
+            return None
+        if len(cfg) != 4:
+            raise ValueError("requested length 4 but object has length %d" % len(cfg))
+        _sta.static = tuple(str(x) for x in cfg)
+
+    def ipconfig(self, *args, **kwargs):
+        """Query 'addr4' -> (ip, netmask), 'gw4', 'dhcp4'; set addr4=, gw4=, dhcp4=."""
+        if kwargs:
+            if args:
+                raise TypeError("can't specify pos and kw args")
+            ip, mask, gw, dns = self._addresses()
+            for key, value in kwargs.items():
+                if key == "dhcp4":
+                    if value:
+                        _sta.static = None
+                        continue
+                elif key == "addr4":
+                    if isinstance(value, str):
+                        ip, _, bits = value.partition("/")
+                        if bits:
+                            m = (0xFFFFFFFF << (32 - int(bits))) & 0xFFFFFFFF
+                            mask = ".".join(str((m >> s) & 255) for s in (24, 16, 8, 0))
+                    else:
+                        ip, mask = value
+                elif key == "gw4":
+                    gw = value
+                else:
+                    raise ValueError("unexpected key")
+                _sta.static = (ip, mask, gw, dns)
+            return None
+        if len(args) != 1:
+            raise TypeError("must query one param")
+        ip, mask, gw, _dns = self._addresses()
+        key = args[0]
+        if key == "addr4":
+            return (ip, mask)
+        if key == "gw4":
+            return gw
+        if key == "dhcp4":
+            return _sta.static is None
+        raise ValueError("unexpected key")
+
+    def config(self, *args, **kwargs):
+        if args and kwargs:
+            raise TypeError("either pos or kw args are allowed")
+        if kwargs:
+            for key, value in kwargs.items():
+                if key == "reconnects":
+                    self._sta_only()
+                    n = int(value)
+                    _sta.conf_reconnects = 0 if n == -1 else n + 1  # -1 = forever
+                elif key in ("hostname", "dhcp_hostname"):
+                    hostname(value)
+                elif key == "mac":
+                    if len(bytes(value)) != 6:
+                        raise ValueError("invalid buffer length")
+                    environment.mac = bytes(value)
+                elif key == "channel":
+                    environment.channel = int(value)
+                elif key in ("txpower", "pm", "protocol", "bandwidth"):
+                    setattr(_sta, "cfg_" + key, value)
+                elif key in ("ssid", "essid", "hidden", "security", "authmode", "key",
+                             "password", "max_clients"):
+                    raise OSError("AP required")
+                else:
+                    raise ValueError("unknown config param")
+            return None
+        if len(args) != 1:
+            raise TypeError("can query only one param")
+        key = args[0]
+        if key == "mac":
+            return environment.mac
+        if key in ("ssid", "essid"):
+            return _sta.ssid
+        if key in ("hostname", "dhcp_hostname"):
+            return _hostname
+        if key == "reconnects":
+            return _sta.conf_reconnects - 1
+        if key == "channel":
+            return environment.channel
+        if key == "txpower":
+            return getattr(_sta, "cfg_txpower", 20.0)
+        if key == "pm":
+            return getattr(_sta, "cfg_pm", WLAN.PM_PERFORMANCE)
+        if key in ("hidden", "security", "authmode", "max_clients"):
+            raise OSError("AP required")
+        raise ValueError("unknown config param")

@@ -1,0 +1,81 @@
+#!/usr/bin/env bash
+# Idempotent set-up for ./demo, ./test and .ci/run; silent when there is nothing to do.
+#   .venv (Python 3.11+) + requirements.txt, node_modules (npm ci), typings/ (MicroPython stubs),
+#   and with --mosquitto the mosquitto binary (installed with apt-get as root; never started here).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+need_mosquitto=0
+for arg in "$@"; do
+  case "$arg" in
+    --mosquitto) need_mosquitto=1 ;;
+    *) echo "setup: unknown option $arg" >&2; exit 2 ;;
+  esac
+done
+
+say() { echo "setup: $*" >&2; }
+die() { echo "setup: ERROR: $*" >&2; exit 1; }
+sha() { sha256sum "$1" | cut -d' ' -f1; }
+# Run quietly; show the output only if it fails.
+quiet() {
+  local log; log=$(mktemp)
+  if ! "$@" >"$log" 2>&1; then tail -n 40 "$log" >&2; rm -f "$log"; die "failed: $*"; fi
+  rm -f "$log"
+}
+root_apt() { [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; }
+apt_updated=0
+apt_install() {
+  [ "$apt_updated" = 1 ] || { quiet apt-get update; apt_updated=1; }
+  # A policy-rc.d that exits 101 keeps dpkg from starting services (Docker images ship one).
+  if [ ! -e /usr/sbin/policy-rc.d ]; then
+    printf '#!/bin/sh\nexit 101\n' >/usr/sbin/policy-rc.d && chmod +x /usr/sbin/policy-rc.d
+    trap 'rm -f /usr/sbin/policy-rc.d' EXIT
+  fi
+  DEBIAN_FRONTEND=noninteractive quiet apt-get install -y --no-install-recommends "$@"
+}
+
+# Python venv
+if ! .venv/bin/python -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+  py=""
+  for c in python3.11 python3; do
+    if command -v "$c" >/dev/null && "$c" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then py=$c; break; fi
+  done
+  [ -n "$py" ] || die "Python 3.11+ is needed (python3.11 or python3 on PATH)"
+  say "creating .venv with $py"
+  rm -rf .venv
+  if ! "$py" -m venv .venv 2>/dev/null; then
+    root_apt || die "'$py -m venv' failed (Debian: apt-get install python3-venv)"
+    apt_install python3-venv && rm -rf .venv && quiet "$py" -m venv .venv
+  fi
+fi
+req=$(sha requirements.txt)
+if [ "$(cat .venv/.requirements.sha256 2>/dev/null)" != "$req" ]; then
+  say "pip install -r requirements.txt"
+  quiet .venv/bin/python -m pip install --disable-pip-version-check -r requirements.txt
+  echo "$req" >.venv/.requirements.sha256
+fi
+
+# Node.js: the MicroPython WebAssembly VM and pyright
+if ! command -v node >/dev/null || ! command -v npm >/dev/null; then
+  root_apt || die "node and npm are needed (Debian: apt-get install nodejs npm)"
+  say "apt-get install nodejs npm"
+  apt_install nodejs npm
+fi
+lock=$(sha package-lock.json)
+if [ "$(cat node_modules/.package-lock.sha256 2>/dev/null)" != "$lock" ]; then
+  say "npm ci"
+  quiet npm ci --no-audit --no-fund
+  echo "$lock" >node_modules/.package-lock.sha256
+fi
+
+# MicroPython stubs for pyright (typings/)
+[ -f typings/.installed ] || say "installing the MicroPython stubs into typings/"
+quiet .venv/bin/python -m tools.checks stubs
+
+# mosquitto, for tests that start their own broker
+if [ "$need_mosquitto" = 1 ] && ! command -v mosquitto >/dev/null && [ ! -x /usr/sbin/mosquitto ]; then
+  root_apt || die "mosquitto is needed: install it (Debian: sudo apt-get install mosquitto) or run as root"
+  say "apt-get install mosquitto"
+  apt_install mosquitto
+fi
+exit 0
