@@ -95,6 +95,9 @@ class Environment:
 class _Station:
     """The ESP32's one STA state (network_wlan.c keeps it in statics)."""
 
+    def __init__(self):
+        self.reset()
+
     def reset(self):
         self.active = False
         self.requested = False  # wifi_sta_connect_requested
@@ -102,7 +105,7 @@ class _Station:
         self.reason = 0  # wifi_sta_disconn_reason, 0 = none
         self.conf_reconnects = 0  # 0 = retry forever, else number of attempts
         self.failures = 0  # wifi_sta_reconnects
-        self.attempt_start = None  # when the current attempt began, None = not trying
+        self.attempt_end = None  # when the current attempt succeeds or fails, None = not trying
         self.connected_since = None
         self.ssid = ""
         self.key = ""
@@ -121,9 +124,9 @@ class _Station:
                 self.reason = STAT_BEACON_TIMEOUT
                 self._failed(t)
                 continue
-            if not (self.active and self.requested) or self.attempt_start is None:
+            if not (self.active and self.requested) or self.attempt_end is None:
                 return
-            done = self.attempt_start + max(0, int(env.connect_delay_ms * 1000))
+            done = self.attempt_end
             if done > now:
                 return
             if not env.up_at(done) or (env.ssid is not None and self.ssid != env.ssid):
@@ -139,15 +142,17 @@ class _Station:
 
     def _failed(self, t):
         # WIFI_EVENT_STA_DISCONNECTED: retry unless `reconnects` is used up.
+        self.attempt_end = None
         if not self.requested:
-            self.attempt_start = None
             return
         self.failures += 1
         if self.conf_reconnects and self.failures >= self.conf_reconnects:
-            self.attempt_start = None
-            return
-        gap = max(int(environment.connect_delay_ms * 1000), _MIN_RETRY_US)
-        self.attempt_start = t + gap - max(0, int(environment.connect_delay_ms * 1000))
+            return  # gave up: `reconnects` retries are used
+        self.attempt_end = t + max(_delay_us(), _MIN_RETRY_US)
+
+
+def _delay_us():
+    return max(0, int(environment.connect_delay_ms * 1000))
 
 
 _sta = _Station()
@@ -219,12 +224,12 @@ class WLAN:
                 _sta.failures = 0  # WIFI_EVENT_STA_START
             elif not on and _sta.active:
                 _sta.update()
-                if _sta.connected or _sta.attempt_start is not None:
+                if _sta.connected or _sta.attempt_end is not None:
                     _sta.reason = _REASON_ASSOC_LEAVE
                 _sta.active = False
                 _sta.connected = False
                 _sta.requested = False
-                _sta.attempt_start = None
+                _sta.attempt_end = None
         return _sta.active
 
     def connect(self, ssid=None, key=None, *, bssid=None):
@@ -243,7 +248,7 @@ class WLAN:
         # replaces it, as on the ESP32 (e.g. STAT_IDLE after disconnect() until GOT_IP).
         _sta.connected = False
         _sta.failures = 0
-        _sta.attempt_start = clock.now_us()
+        _sta.attempt_end = clock.now_us() + _delay_us()
         _sta.requested = True
 
     def disconnect(self):
@@ -252,10 +257,10 @@ class WLAN:
             raise OSError("Wifi Not Started")
         _sta.update()
         _sta.requested = False
-        if _sta.connected or _sta.attempt_start is not None:
+        if _sta.connected or _sta.attempt_end is not None:
             _sta.reason = _REASON_ASSOC_LEAVE
         _sta.connected = False
-        _sta.attempt_start = None
+        _sta.attempt_end = None
 
     def isconnected(self):
         if self._if != STA_IF:

@@ -53,16 +53,19 @@ class Link:
 
     # -- up ---------------------------------------------------------------------------------
     def _service(self, now_ms):
+        c = self.client
+        if c is None:
+            return
         try:
             n = 0
             while n < _MAX_MSGS:
                 self._got = False
-                self.client.check_msg()
+                c.check_msg()
                 if not self._got:
                     break
                 n += 1
             if ticks_diff(now_ms, self._ping_ms) >= 0:
-                self.client.ping()  # the broker drops us after 1.5 × keepalive without one
+                c.ping()  # the broker drops us after 1.5 × keepalive without one
                 self._ping_ms = ticks_add(now_ms, self.keepalive_s * 500)
         except OSError as e:
             self._lost("connection lost: %r" % e, now_ms)
@@ -73,10 +76,11 @@ class Link:
             self.on_message(topic, msg)
 
     def publish(self, topic, payload, retain=False):
-        if not self.connected:
+        c = self.client
+        if c is None:
             return False
         try:
-            self.client.publish(topic, payload, retain)
+            c.publish(topic, payload, retain)
             return True
         except OSError as e:
             self._lost("publish failed: %r" % e, None)
@@ -121,8 +125,12 @@ class Link:
             for t in self.subscriptions:
                 c.subscribe(t)
         except MQTTException as e:  # the broker answered and refused (CONNACK code)
-            code = e.args[0] if e.args else "?"
-            why = {4: "bad user name or password", 5: "not authorised"}.get(code, "refused")
+            code = e.args[0] if e.args else 0
+            why = "refused"
+            if code == 4:
+                why = "bad user name or password"
+            elif code == 5:
+                why = "not authorised"
             self._fail_connect(c, "mqtt: %s (CONNACK %s)" % (why, code), now_ms)
             return
         except OSError as e:
@@ -149,8 +157,10 @@ class Link:
 
     def _lost(self, reason, now_ms):
         self.connected = False
+        c = self.client
         try:
-            self.client.sock.close()
+            if c is not None:
+                c.sock.close()  # no DISCONNECT: the broker sees a drop and sends our will
         except Exception:  # already gone
             pass
         self.client = None

@@ -13,7 +13,8 @@ GAINS = {
     # Position loop: error in pulses -> speed set point in pulses/s.
     #   p [1/s], i [1/s²], d [1], i_clamp [pulses/s]. The thesis sent p = 1 to a board
     #   constant of 225 whose units it never fixed; p = 12/s reaches a 50-pulse step within
-    #   a pulse in 0.73 s at 112 mm/s and 0.98 s at 72.1 mm/s (bench/motor_step.py).
+    #   a pulse in 0.62 s at 112 mm/s and 0.91 s at 72.1 mm/s, with no overshoot
+    #   in whole pulses (bench/motor_step.py).
     "position": {"p": 12.0, "i": 0.0, "d": 0.0, "i_clamp": 0.0, "antiwindup": True},
     # Speed loop: error in m/s -> correction in % of full speed, on top of the feed-forward
     #   of the set point (set point / v_max). p [%/(m/s)], i [%/m], d [%·s/m], i_clamp [%].
