@@ -3,6 +3,10 @@
 - `start_mosquitto(config_lines=(), port=None)`: a Mosquitto subprocess with a temporary config.
 - `start_embedded(port=None)`: amqtt's broker in a background thread with its own asyncio loop.
 
+amqtt 0.12.1 quirks seen in tests: a new client also gets the retained messages matching
+other clients' subscriptions, and a will is sometimes published after a clean DISCONNECT
+(a race in its session loop); Mosquitto is the reference.
+
 Both return a `Broker` (`host`, `port`, `stop()`, context manager):
 
     with start_mosquitto() as broker:

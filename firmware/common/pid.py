@@ -5,12 +5,15 @@
 # The gains are floats in the loop's own units and change rarely (set()); update() works on
 # small ints only. So a control step allocates nothing on the heap (floats are boxed on the
 # ESP32 port), and it gives bit-identical results on the ESP32, in the MicroPython VM and under
-# CPython. Each gain is stored as an integer multiple of 2**-q, where q is the largest shift
-# that keeps every term below 2**27 for this loop's y_max: the sum of three terms then stays a
-# small int (< 2**30) on a 32-bit port.
+# CPython. Each gain is stored as an integer multiple of 2**-q, with q chosen so that the
+# output range y_max·2**q stays below 2**27. The integral is clamped inside that range, and
+# the P and D inputs are clamped so that their terms stay within ±2**28 (twice the range or
+# more, where the output saturates anyway unless P and D cancel): the sum stays a small int
+# (< 2**30) on a 32-bit port.
 from micropython import const
 
-_TERM_BITS = const(27)
+_RANGE_BITS = const(27)
+_TERM_MAX = const(0x10000000)  # 2**28
 
 
 def _bits(n):
@@ -39,7 +42,7 @@ class PID:
     def __init__(self, y_max, ta_ms=10, p=0.0, i=0.0, d=0.0, i_clamp=0.0, antiwindup=True,
                  dead_band=0):
         self.y_max = int(y_max)
-        self._q = _TERM_BITS - _bits(self.y_max)
+        self._q = _RANGE_BITS - _bits(self.y_max)
         self.dead_band = int(dead_band)
         self.ta_ms = ta_ms
         self.p = self.i = self.d = self.i_clamp = 0.0
@@ -69,10 +72,10 @@ class PID:
         full = self.y_max << self._q
         lim = int(self.i_clamp * one + 0.5) if self.antiwindup else full
         self._i_lim = lim if lim < full else full
-        # Inputs beyond these saturate a term anyway: clamping them first keeps products small.
-        self._ep_max = full // self._kp + 1 if self._kp else 0
-        self._ei_max = full // self._ki + 1 if self._ki else 0
-        self._ed_max = full // self._kd + 1 if self._kd else 0
+        # Input clamps that keep each product within ±2**28.
+        self._ep_max = _TERM_MAX // self._kp if self._kp else 0
+        self._ei_max = _TERM_MAX // self._ki if self._ki else 0
+        self._ed_max = _TERM_MAX // self._kd if self._kd else 0
 
     def reset(self):
         """Forget the integral and the last error (bumpless restart from y = 0)."""

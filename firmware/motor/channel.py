@@ -1,7 +1,8 @@
 # One actuator: hall counter -> position and speed; position loop -> speed set point (+ feed-
 # forward) -> speed PID -> command -> ESCON (thesis Fig. 5.10 cascade). The thesis had every
 # piece twice (M1_/M2_); here a board holds two Channel objects.
-from time import ticks_diff
+import math
+from time import ticks_add, ticks_diff
 from micropython import const
 
 from common.pid import PID
@@ -57,6 +58,10 @@ class Channel:
         self._seen = hall.edges
         self._sign = 1
         self._model = 0  # modelled actuator speed, speed units
+        self._cross_us = 0  # when the modelled speed last crossed zero
+        # first-order lag over one tick and over 1 ms, as fractions of 2**16
+        self._alpha_tick = int(65536 * (1 - math.exp(-self.tick_ms / self.lag_ms)) + 0.5)
+        self._alpha_ms = int(65536 * (1 - math.exp(-1 / self.lag_ms)) + 0.5)
         self._driven_ms = 0
         self._speed_valid = False
 
@@ -74,16 +79,19 @@ class Channel:
     # -- sensing ---------------------------------------------------------------------------
     def sense(self, now_us, dt_ms):
         """Fold new hall edges into the position, estimate speed, watch for a stall."""
+        sign = self._sign  # the direction the leg was moving at the last tick
+        crossed = self._model_speed(now_us, dt_ms)
         edges = self.hall.edges
         n = (edges - self._seen) & EDGE_MASK
         if n:
             self._seen = edges
-            self.count += n if self._sign > 0 else -n
+            if crossed and ticks_diff(self.hall.last_us, self._cross_us) >= 0:
+                sign = self._sign  # the last edge came after the reversal
+            self.count += n if sign > 0 else -n
             self._speed_valid = True
         v = self.speed
         self._sense_speed(now_us)
         self.accel = (self.speed - v) * 1000 // dt_ms
-        self._model_speed(dt_ms)
         c = self.command
         driven = self.enabled and (c >= self.stall_command or c <= -self.stall_command)
         self._driven_ms = self._driven_ms + dt_ms if driven and not n else 0
@@ -106,20 +114,32 @@ class Channel:
                         v = -v
         self.speed = v
 
-    def _model_speed(self, dt_ms):
-        # Edges carry no direction. The DIR pin is the wrong sign while the actuator still
-        # coasts after a reversal (FACTS F), so sign them by a first-order model of the speed
-        # the ESCON is actually running: its sign flips when the modelled speed crosses zero.
+    def _model_speed(self, now_us, dt_ms):
+        # Edges carry no direction. The DIR pin gives the wrong sign while the actuator still
+        # coasts after a reversal (FACTS F), so edges are signed by a model of the speed the
+        # ESCON is actually running: a first-order lag (exact discretisation) of the command
+        # held since the last tick. If the modelled speed crosses zero within this tick, the
+        # time of the crossing is found in 1 ms steps, and an edge after it takes the new sign.
+        # Returns whether it crossed; ints only (while loop: `range` would allocate).
         target = self.command * self.v_max // FULL if self.enabled else 0
-        if dt_ms >= self.lag_ms:
-            self._model = target
-        else:
-            d = (target - self._model) * dt_ms
-            self._model += d // self.lag_ms if d >= 0 else -(-d // self.lag_ms)
-        if self._model > 0:
+        v0 = self._model
+        v1 = v0 + (((target - v0) * self._alpha_tick) >> 16)
+        self._model = v1
+        crossed = (v0 > 0 and v1 <= 0) or (v0 < 0 and v1 >= 0)
+        if crossed:
+            v = v0
+            k = 0
+            while k < dt_ms:
+                k += 1
+                v += ((target - v) * self._alpha_ms) >> 16
+                if (v0 > 0 and v <= 0) or (v0 < 0 and v >= 0):
+                    break
+            self._cross_us = ticks_add(now_us, (k - dt_ms) * 1000)
+        if v1 > 0:
             self._sign = 1
-        elif self._model < 0:
+        elif v1 < 0:
             self._sign = -1
+        return crossed
 
     # -- control ---------------------------------------------------------------------------
     def position_step(self):
