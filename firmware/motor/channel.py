@@ -15,7 +15,8 @@ from motor.units import FULL, MILLI, PULSE_SPEED_US, speed_from_mm_s
 _GAIN_SCALE = {"position": (0.0127, 12.7), "velocity": (0.01, 100.0)}
 
 _SPEED_TIMEOUT_US = const(500000)  # no edge for 500 ms: speed is 0 (thesis Counter_conf.h)
-_HOLD_BAND_MP = const(500)  # |target - position| < half a pulse: on target, hold still
+_HOLD_BAND_MP = const(200)  # |target - position| below this: on target, hold still
+_HALF_MP = const(500)  # half a pitch: where the hall level changes
 
 
 class Channel:
@@ -45,7 +46,10 @@ class Channel:
         self.gains = {"position": {}, "velocity": {}}  # as set, in the units of motor.defaults
         self.set_gains("position", gains["position"])
         self.set_gains("velocity", gains["velocity"])
-        self.count = 0  # position, pulses (0 = retracted end after homing)
+        self.position_mp = 0  # position estimate, milli-pulses (0 = retracted end)
+        self.count = 0  # the same, to the nearest pulse
+        self._low_mp = -MILLI  # the position estimate stays inside (low, high): the next
+        self._high_mp = _HALF_MP  # falling edge either way is there
         self.speed = 0  # measured speed, speed units, signed
         self.accel = 0  # its change, speed units per second
         self.target_mp = 0  # position target, milli-pulses
@@ -78,17 +82,45 @@ class Channel:
 
     # -- sensing ---------------------------------------------------------------------------
     def sense(self, now_us, dt_ms):
-        """Fold new hall edges into the position, estimate speed, watch for a stall."""
-        sign = self._sign  # the direction the leg was moving at the last tick
+        """Update the position from the model and the hall edges, estimate speed, watch for
+        a stall.
+
+        One hall channel counting falling edges cannot count position by itself: the level
+        is a function of the position (FACTS F), high on the first half of each pitch, so a
+        falling edge is at k·p + p/2 when moving out and at k·p when moving in, and a leg
+        dithering across k·p gives a falling edge on every inward crossing and none outward.
+        So the position is dead-reckoned from the modelled speed and, at each edge, snapped
+        to the nearest boundary of the kind that direction produces: exact at every edge,
+        sub-pulse in between, and never more than one pitch past the last edge (a jammed leg
+        cannot seem to move on).
+        """
+        sign = self._sign  # the direction at the last tick
+        v0 = self._model
         crossed = self._model_speed(now_us, dt_ms)
+        v1 = self._model
+        x = self.position_mp + (v0 + v1) * dt_ms * 500 // 12700  # 0.1 mm/s·ms -> mp
         edges = self.hall.edges
         n = (edges - self._seen) & EDGE_MASK
         if n:
             self._seen = edges
+            since_us = ticks_diff(now_us, self.hall.last_us)
             if crossed and ticks_diff(self.hall.last_us, self._cross_us) >= 0:
                 sign = self._sign  # the last edge came after the reversal
-            self.count += n if sign > 0 else -n
+            at_edge = x - v1 * since_us // 12700  # 0.1 mm/s·µs -> mp
+            if sign > 0:  # moving out: a falling edge at k·p + p/2
+                edge = (at_edge // MILLI) * MILLI + _HALF_MP
+                self._low_mp, self._high_mp = edge - _HALF_MP, edge + MILLI
+            else:  # moving in: a falling edge at k·p
+                edge = ((at_edge + _HALF_MP) // MILLI) * MILLI
+                self._low_mp, self._high_mp = edge - MILLI, edge + _HALF_MP
+            x = edge + (x - at_edge)
             self._speed_valid = True
+        if x <= self._low_mp:
+            x = self._low_mp + 1
+        elif x >= self._high_mp:
+            x = self._high_mp - 1
+        self.position_mp = x
+        self.count = (x + _HALF_MP) // MILLI
         v = self.speed
         self._sense_speed(now_us)
         self.accel = (self.speed - v) * 1000 // dt_ms
@@ -144,7 +176,7 @@ class Channel:
     # -- control ---------------------------------------------------------------------------
     def position_step(self):
         """Position loop: speed set point from the position error (+ feed-forward)."""
-        v = self.position_pid.update(self.target_mp - self.count * MILLI) + self.feed_forward
+        v = self.position_pid.update(self.target_mp - self.position_mp) + self.feed_forward
         lim = self.v_max
         self.speed_set = lim if v > lim else (-lim if v < -lim else v)
 
@@ -194,12 +226,15 @@ class Channel:
             self.drive.off()
 
     def hold(self, target_pulses):
-        """Aim at a whole-pulse target (milli-pulses stay for set points with fractions)."""
+        """Aim at a target in pulses and stand there."""
         self.target_mp = target_pulses * MILLI
         self.feed_forward = 0
 
     def zero(self):
-        """Homed: this is position 0."""
+        """Homed: against the retracted end stop, the start of a pitch (level high)."""
+        self.position_mp = 0
         self.count = 0
+        self._low_mp = -MILLI
+        self._high_mp = _HALF_MP
         self.target_mp = 0
         self._model = 0

@@ -246,7 +246,8 @@ class MotorNode:
         if self.state not in (IDLE, DRIVE):
             return "drive needs IDLE (homed and parked), state is " + STATE_NAMES[self.state]
         for ch in self.channels:  # hold still until the first set point
-            ch.hold(ch.count)
+            ch.target_mp = ch.position_mp
+            ch.feed_forward = 0
         self.halted = None
         self._since_ms = ticks_ms()
         self._enter(DRIVE)
@@ -404,8 +405,8 @@ class MotorNode:
             head = '{"header": {"seq": %d, "stamp": %.3f, "frame_id": "M%d"}' % (
                 self._seq, stamp, ch.motor)
             self.link.publish(p_topic, head + _STATE % (
-                ch.target_mp / MILLI, ch.count, speed_to_m_s(ch.speed),
-                ch.target_mp / MILLI - ch.count, ch.position_pid.ta_ms / 1000,
+                ch.target_mp / MILLI, ch.position_mp / MILLI, speed_to_m_s(ch.speed),
+                (ch.target_mp - ch.position_mp) / MILLI, ch.position_pid.ta_ms / 1000,
                 speed_to_m_s(ch.speed_set), pg["p"], pg["i"], pg["d"], pg["i_clamp"],
                 "true" if pg["antiwindup"] else "false", state))
             self.link.publish(v_topic, head + _STATE % (
