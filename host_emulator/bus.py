@@ -284,7 +284,8 @@ class Bus:
                 raise Refused(CONNACK_IDENTIFIER_REJECTED)  # [MQTT-3.1.3-8]
             self._auto_id += 1
             client_id = "auto-%d" % self._auto_id  # the server assigns one [MQTT-3.1.3-6]
-        if self.users is not None and (user is None or self.users.get(user) != password):
+        if (self.users is not None and not issubclass(_cls, HostClient)
+                and (user is None or self.users.get(user) != password)):
             raise Refused(CONNACK_NOT_AUTHORIZED)  # what Mosquitto 2.0 answers (tested)
         if will is not None:
             topic, payload = will[0], will[1]
@@ -307,7 +308,8 @@ class Bus:
         return s
 
     def host_client(self, client_id="host"):
-        """A HostClient (no will, no keep-alive); it takes over a client of the same id."""
+        """A HostClient (no will, no keep-alive, no login); it takes over a client of the
+        same id."""
         return self.connect(client_id, _cls=HostClient)
 
     def clients(self):

@@ -277,6 +277,19 @@ def test_bus_protocol_violation_closes_connection(bus):
         c.subscribe("a/#/b")
 
 
+def test_bus_non_ascii_str_is_miscounted_like_umqtt(bus):
+    got = []
+    bus.host_client("h").subscribe("#", lambda t, p: got.append((t, p)))
+    c = MQTTClient("m", "10.99.0.1")
+    c.connect()
+    c.publish("t", "22.5°C".encode())  # bytes: sized right
+    assert got == [("t", "22.5°C".encode())]
+    c.publish("t", "22.5°C")  # str: len() counts characters, the packet is malformed
+    assert len(got) == 1 and bus.clients().keys() == {"h"}
+    with pytest.raises(OSError):
+        c.check_msg()
+
+
 def test_bus_wait_msg_deadlock_and_on_block(bus):
     c = MQTTClient("m", "10.99.0.1")
     c.connect()

@@ -195,7 +195,7 @@ class MotorNode:
         done = ticks_diff(now_ms, self._since_ms) >= self.motion["tune_ms"]
         for k, ch in enumerate(self.channels):
             rec = self._responses[k]
-            rec.record(ch.hall.last_us, ch.count)
+            rec.record(ch.hall.last_us, ch.hall.edges)  # moving out: one edge per pitch
             if ch.count >= ch.soft_max - self.motion["tune_margin"] or rec.full():
                 done = True
             ch.apply(self._tune_command)
@@ -275,7 +275,7 @@ class MotorNode:
             return "duty 10 % is standstill: no step"
         self._since_ms = ticks_ms()
         for k, ch in enumerate(self.channels):
-            self._responses[k].start(ticks_us(), ch.count)
+            self._responses[k].start(ticks_us(), ch.hall.edges)
         self._enter(TUNE)
 
     def _cmd_reset(self, d):

@@ -56,6 +56,12 @@ def _bytes(x):
     raise TypeError("object of type '%s' has no len()" % type(x).__name__)
 
 
+def _miscounted(*items):
+    # simple.py sizes packets with len() of what it is given: for a str with non-ASCII text
+    # that counts characters, not the UTF-8 bytes written, so the packet is malformed.
+    return any(isinstance(x, str) and not x.isascii() for x in items)
+
+
 def _no_sock(attr):
     return AttributeError("'NoneType' object has no attribute '%s'" % attr)
 
@@ -132,6 +138,7 @@ class MQTTClient:
     def publish(self, topic, msg, retain=False, qos=0):
         if self.sock is None:
             raise _no_sock("write")
+        broken = _miscounted(topic, msg)
         topic = _bytes(topic)
         msg = _bytes(msg)
         sz = 2 + len(topic) + len(msg)
@@ -144,6 +151,9 @@ class MQTTClient:
             assert 0, "QoS 2 is not supported by umqtt.simple"
         if qos > 0:
             self.pid += 1
+        if broken:
+            self.sock.protocol_error()  # the broker drops a client sending garbage
+            return
         token = self.sock.publish(topic, msg, bool(retain), qos, self.pid)
         if qos == 1 and token is not None:
             with _blocking():
@@ -154,7 +164,11 @@ class MQTTClient:
         if self.sock is None:
             raise _no_sock("write")
         self.pid += 1
-        token = self.sock.subscribe(_bytes(topic), qos, self.pid)
+        if _miscounted(topic):
+            self.sock.protocol_error()
+            token = None
+        else:
+            token = self.sock.subscribe(_bytes(topic), qos, self.pid)
         with _blocking():
             code = self._wait_ack(_SUBACK, token)
         if code == 0x80:
@@ -295,6 +309,10 @@ class _BusLink:
     def ping(self):
         self._live().ping()
         self._queue(("ping",))
+
+    def protocol_error(self):
+        """We sent something malformed: the broker closes the connection."""
+        self._live().drop()
 
     def disconnect(self):
         self._live().disconnect()
@@ -503,8 +521,12 @@ class _PahoLink:
                 raise OSError(errno.ECONNRESET, "connection closed by the broker")
         return self.client
 
+    def protocol_error(self):
+        """We sent something malformed: the broker closes the connection; so do we, for it."""
+        self._live()
+        self._violation()
+
     def _violation(self):
-        # The broker closes the connection on a protocol violation; so do we, for it.
         with self._cond:
             self._lost = True
             self._cond.notify_all()
