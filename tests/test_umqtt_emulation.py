@@ -503,6 +503,13 @@ def test_real_refused_credentials(tmp_path):
         ok.disconnect()
 
 
+def test_start_mosquitto_without_binary_is_a_clear_error(monkeypatch):
+    monkeypatch.setattr(brokers, "MOSQUITTO_PATHS", ())
+    monkeypatch.setenv("PATH", "/nonexistent")
+    with pytest.raises(RuntimeError, match="mosquitto is not installed"):
+        brokers.start_mosquitto()
+
+
 def test_real_connection_refused():
     port = brokers.free_port()
     c = MQTTClient(uid(), "127.0.0.1", port)

@@ -132,16 +132,23 @@ def parse_mm(text):
     return xs
 
 
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
+                     argparse.ArgumentDefaultsHelpFormatter):
+    pass
+
+
 def build_parser():
     ap = argparse.ArgumentParser(
-        prog="demo", description=__doc__.split("\n\n")[0],
-        epilog="Example: ./demo --seconds 10     (or: .venv/bin/python -m tools.demo ...)",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        prog="demo", description=__doc__.split("\n\n", 1)[1],
+        epilog="Examples:\n  ./demo\n  ./demo --seconds 60 --start-mm 10,200\n"
+               "  ./demo --broker 127.0.0.1:1883     (e.g. a local mosquitto)\n"
+               "  .venv/bin/python -m tools.demo --seconds 5",
+        formatter_class=_HelpFormatter)
     ap.add_argument("--seconds", type=float, default=20.0,
                     help="how long to stream the demo set points (DRIVE), s")
     ap.add_argument("--broker", type=parse_broker, metavar="HOST:PORT",
                     help="use this MQTT broker instead of the embedded one (amqtt)")
-    ap.add_argument("--start-mm", type=parse_mm, default=[40.0, 70.0], metavar="A,B",
+    ap.add_argument("--start-mm", type=parse_mm, default="40,70", metavar="A,B",
                     help="actuator positions at power-up, mm (homing finds the end stops)")
     ap.add_argument("--rate", type=float, default=50.0, help="set point rate, Hz")
     ap.add_argument("--center", type=float, default=150.0, help="sine centre, pulses")
@@ -183,7 +190,10 @@ def run(args, board_holder):
     else:
         say("host ", "MQTT broker %s:%d" % host_addr)
 
-    host = Host(host_addr[0], host_addr[1], client_id="demo-host")
+    try:
+        host = Host(host_addr[0], host_addr[1], client_id="demo-host")
+    except OSError as e:
+        raise DemoFailed("cannot reach the MQTT broker at %s:%d: %s" % (host_addr + (e,)))
     board_holder.append(host)
     tracking = Tracking(LEGS)
     host.listeners.append(tracking.on_message)
@@ -296,6 +306,8 @@ def main(argv=None):
         say("demo ", "ERROR: timed out: %s" % e)
     except DemoFailed as e:
         say("demo ", "ERROR: %s" % e)
+    except OSError as e:  # e.g. the broker given with --broker does not answer
+        say("demo ", "ERROR: %s" % (e,))
     except KeyboardInterrupt:
         say("demo ", "interrupted (Ctrl-C): shutting down")
         code = 130
