@@ -73,15 +73,16 @@ def test_motor_board_realtime_over_mosquitto(broker):
     host = None
     streamer = None
 
-    def expect(predicate, timeout, what):
+    def expect(predicate, timeout, what, client=None):
         try:
-            return host.wait(predicate, timeout, what)
-        except StepTimeout as e:
-            pytest.fail("%s\nboard process: %s\nlast status: %s\nlast P states: %s\n"
-                        "--- board console ---\n%s\n--- mosquitto log ---\n%s"
-                        % (e, "running" if board.alive() else "exited %s" % board.proc.returncode,
-                           host.status(NODE), [host.p_state(leg) for leg in LEGS],
-                           board.console(), broker.log()[-3000:]), pytrace=False)
+            return (client or host).wait(predicate, timeout, what)
+        except StepTimeout as timeout_error:
+            e = timeout_error
+        pytest.fail("%s\nboard process: %s\nlast status: %s\nlast P states: %s\n"
+                    "--- board console ---\n%s\n--- mosquitto log ---\n%s"
+                    % (e, "running" if board.alive() else "exited %s" % board.proc.returncode,
+                       host.status(NODE), [host.p_state(leg) for leg in LEGS],
+                       board.console(), broker.log()[-3000:]), pytrace=False)
 
     try:
         host = Host(broker.host, broker.port, client_id="test-host")
@@ -92,6 +93,13 @@ def test_motor_board_realtime_over_mosquitto(broker):
                15, "retained status {online: true, state: START} on " + STATUS)
         st = host.status(NODE)
         assert st["node"] == NODE and st["kind"] == "motor" and st["homed"] is False, st
+        late = Host(broker.host, broker.port, client_id="test-late")  # joins after the boot
+        try:
+            expect(lambda: late.status(NODE).get("online") is True, 3,
+                   "a retained status for a client that subscribes later", client=late)
+            assert late.retained[STATUS], "the status was not delivered as retained"
+        finally:
+            late.close()
 
         # 2. home -> homing to the end stops -> IDLE, parked at 100 pulses.
         host.cmd("home")

@@ -230,7 +230,7 @@ def run(args, board_holder):
     wait(lambda: host.parked(LEGS, PARK, PARK_TOL) and all(
         abs(host.p_state(leg)["process_value_dot"]) < 1e-3 for leg in LEGS),
         "both legs parked at %g ± %g pulses and standing still" % (PARK, PARK_TOL))
-    say("host ", "IDLE, parked: M1 %.0f, M2 %.0f pulses"
+    say("host ", "IDLE, parked: M1 %.1f, M2 %.1f pulses"
         % tuple(host.p_state(leg)["process_value"] for leg in LEGS))
 
     say("host ", "-> drive")
@@ -262,7 +262,7 @@ def run(args, board_holder):
             parts = []
             for leg in LEGS:
                 s = host.p_state(leg) or {}
-                parts.append("M%d sp %6.1f pv %4.0f err %+5.1f" % (
+                parts.append("M%d sp %6.1f pv %6.1f err %+5.1f" % (
                     leg, s.get("set_point", float("nan")),
                     s.get("process_value", float("nan")),
                     s.get("set_point", float("nan")) - s.get("process_value", float("nan"))))
@@ -281,15 +281,20 @@ def run(args, board_holder):
     wait(lambda: status().get("halted") == "stop", "the board halted after stop")
     say("host ", "stopped: state %s, halted %s" % (status()["state"], status()["halted"]))
 
-    total = sum(host.counts.values())
-    states = sum(n for topic, n in host.counts.items() if "_Controller_State" in topic)
+    # What the board sent (the host's own set points and commands come back on stewart/#).
+    own = ("stewart/setpoints", "stewart/cmd")
+    counts = dict(host.counts)
+    total = sum(n for topic, n in counts.items()
+                if topic not in own and not topic.endswith(("/cmd", "_Setting")))
+    states = sum(n for topic, n in counts.items() if "_Controller_State" in topic)
     legs = []
     for leg in LEGS:
         rms, mx = tracking.rms(leg), tracking.max[leg]
         legs.append("M%d rms %.2f pulses (%.2f mm), max %.2f pulses (%.2f mm), %d samples"
                     % (leg, rms, rms * MM_PER_PULSE, mx, mx * MM_PER_PULSE, tracking.n[leg]))
-    say("host ", "summary: tracking error over %.1f s of DRIVE: %s; messages received %d "
-        "(%d controller states); errors seen %d"
+    say("host ", "summary: tracking error (board's set_point - process_value) over %.1f s "
+        "of DRIVE: %s; messages received from the board %d (%d controller states); "
+        "errors seen %d"
         % (args.seconds, "; ".join(legs), total, states, len(tracking.errors)))
     return 0
 

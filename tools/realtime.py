@@ -152,6 +152,7 @@ class Host:
         self.history = collections.deque(maxlen=history)  # (t, topic, body)
         self.latest = {}  # topic -> (t, body)
         self.counts = collections.Counter()
+        self.retained = {}  # topic -> did its latest message come with the retain flag
         self.listeners = []
         self._cond = threading.Condition()
         self._connected = threading.Event()
@@ -191,6 +192,7 @@ class Host:
         with self._cond:
             self.history.append((t, msg.topic, body))
             self.latest[msg.topic] = (t, body)
+            self.retained[msg.topic] = bool(msg.retain)
             self.counts[msg.topic] += 1
             self._cond.notify_all()
         for f in self.listeners:
