@@ -72,10 +72,11 @@ class PID:
         full = self.y_max << self._q
         lim = int(self.i_clamp * one + 0.5) if self.antiwindup else full
         self._i_lim = lim if lim < full else full
-        # Input clamps that keep each product within ±2**28.
-        self._ep_max = _TERM_MAX // self._kp if self._kp else 0
-        self._ei_max = _TERM_MAX // self._ki if self._ki else 0
-        self._ed_max = _TERM_MAX // self._kd if self._kd else 0
+        # Input clamps that keep each product within ±2**28 (at least 1: a gain that large
+        # still saturates the output, at the price of a big int).
+        self._ep_max = max(1, _TERM_MAX // self._kp) if self._kp else 0
+        self._ei_max = max(1, _TERM_MAX // self._ki) if self._ki else 0
+        self._ed_max = max(1, _TERM_MAX // self._kd) if self._kd else 0
 
     def reset(self):
         """Forget the integral and the last error (bumpless restart from y = 0)."""

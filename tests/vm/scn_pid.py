@@ -19,18 +19,24 @@ GAIN_SETS = [
     ("pi_windup", dict(y_max=10000, ta_ms=10, p=0.5, i=50.0, i_clamp=2000.0,
                        antiwindup=False), None),
     ("pid", dict(y_max=10000, ta_ms=10, p=1.0, i=10.0, d=0.02, i_clamp=5000.0), None),
-    ("dead_band", dict(y_max=10000, ta_ms=10, p=1.0, i=20.0, dead_band=10), None),
+    ("dead_band", dict(y_max=10000, ta_ms=10, p=1.0, i=20.0, i_clamp=1000.0, dead_band=10),
+     None),
     ("output_clamp", dict(y_max=1120, ta_ms=10, p=3.0, d=0.01), None),
     # the firmware's own loops: position (v_max 1120, p=12/s scaled) and speed (FULL)
     ("position_loop", dict(y_max=1120, ta_ms=10, p=12.0 * 0.0127, dead_band=499), None),
     ("speed_loop", dict(y_max=10000, ta_ms=10, p=225.0 * 0.01, i=100.0 * 0.01,
                         i_clamp=15.0 * 100.0, dead_band=20), None),
+    # gains whose fixed-point value exceeds 2**28 (accepted over MQTT: 0 … 1e6): position
+    # p = 400000/s, speed d = 40000 %·s/m
+    ("huge_p", dict(y_max=1120, ta_ms=10, p=400000 * 0.0127), None),
+    ("huge_d", dict(y_max=10000, ta_ms=10, d=40000 * 0.01), None),
 ]
 
 
 def fixed_point(pid):
-    return [pid._q, pid._kp, pid._ki, pid._kd, pid._i_lim, pid._ep_max, pid._ei_max,
-            pid._ed_max]
+    # the gains as the integer path uses them (private names: None if renamed)
+    return [getattr(pid, n, None) for n in ("_q", "_kp", "_ki", "_kd", "_i_lim", "_ep_max",
+                                            "_ei_max", "_ed_max")]
 
 
 result = {"impl": vclock.IMPL, "sets": {}}

@@ -1,0 +1,199 @@
+"""Heap bytes the motor firmware allocates per call, in the genuine MicroPython VM (figures
+printed, not asserted).
+
+    .venv/bin/python bench/heap_per_tick.py
+
+Each row is one VM run (tools.mpvm): the set-up builds the objects on fake hardware
+(tests/vm/fakehw.py) with the VM's own `time` module, then the call runs once to warm up and
+n times with gc.collect() before and the GC disabled; the mean of gc.mem_alloc() growth per call
+is shown, less that of an empty call (as tools.mpvm.heap_per_call does). The control path
+(hall handler, a channel's tick, the node's control tick) should show 0; message handling and
+publishing allocate and are shown for scale.
+"""
+
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from tools import mpvm  # noqa: E402
+
+PATHS = {"/lib": "firmware", "/vm": "tests/vm"}
+N = 100
+
+# Module level in the VM. The VM's own time stays (the harness has imported it already);
+# /vm/mp is on the path for `machine` only (motor/hall.py imports Pin).
+SETUP = """\
+import sys, time
+sys.path.insert(0, "/vm/mp")
+assert not getattr(time, "__file__", "").startswith("/vm")
+import fakehw
+from motor import defaults
+from motor.channel import Channel
+from motor.drive import Drive
+from motor.hall import HallCounter
+from motor.node import MotorNode, STATE_NAMES
+
+T = [0]  # the hall counters' ticks_us, moved by the calls (small ints only)
+def fake_ticks():
+    return T[0]
+
+def make_channel(leg):
+    hall = HallCounter(None, debounce_us=5000, ticks_us=fake_ticks)
+    drive = Drive(fakehw.PWM(fakehw.Pin(14 + leg)), fakehw.Pin(leg))
+    return Channel(leg, hall, drive, defaults.MOTION, defaults.GAINS)
+"""
+
+# A board in DRIVE, both legs heading for 300 from 100: homed by stalling (no edges while
+# retracting), parked, then `drive` and one set point. now_ms stays the time of that set point
+# (no link timeout); the hall ticks are virtual.
+NODE = SETUP + """\
+A = make_channel(1)
+B = make_channel(2)
+link = fakehw.Link(record=False)
+node = MotorNode({"node": "motor1", "motion": defaults.MOTION, "mqtt": {"prefix": "stewart"}},
+                 [A, B], fakehw.Pin(19), link)
+node.on_message(b"stewart/cmd", b'{"cmd": "home"}')
+NOW_MS = time.ticks_ms()
+for _ in range(40):
+    T[0] += 10000
+    node.control_tick(T[0], NOW_MS)
+assert STATE_NAMES[node.state] == "IDLE", STATE_NAMES[node.state]
+for _ in range(20):  # parking: moving out
+    T[0] += 10000
+    A.hall.on_edge(None)
+    B.hall.on_edge(None)
+    node.control_tick(T[0], NOW_MS)
+node.on_message(b"stewart/cmd", b'{"cmd": "drive"}')
+SP_TOPIC = b"stewart/setpoints"
+SP_MSG = b'{"stamp": 1.5, "set_point": [300, 300, 100, 100, 100, 100]}'
+node.on_message(SP_TOPIC, SP_MSG)
+NOW_MS = node._since_ms
+assert STATE_NAMES[node.state] == "DRIVE" and node.halted is None
+"""
+
+CHECK_NODE = """\
+print("CHECK", STATE_NAMES[node.state], node.halted, A.count, B.count, A.command, B.command)
+"""
+
+ROWS = [
+    # (what, set-up, call, check after)
+    ("HallCounter.on_edge, edge accepted", SETUP + """\
+h = HallCounter(None, debounce_us=5000, ticks_us=fake_ticks)
+""", """\
+T[0] += 6000
+h.on_edge(None)
+""", 'print("CHECK edges", h.edges, "rejected", h.rejected)\n'),
+    ("HallCounter.on_edge, bounce rejected", SETUP + """\
+h = HallCounter(None, debounce_us=5000, ticks_us=fake_ticks)
+""", """\
+h.on_edge(None)
+""", 'print("CHECK edges", h.edges, "rejected", h.rejected)\n'),
+    ("Channel.sense+position_step+speed_step, moving (1 edge/tick)", SETUP + """\
+ch = make_channel(1)
+ch.enable(True)
+ch.hold(300)
+for _ in range(20):
+    T[0] += 10000
+    ch.hall.on_edge(None)
+    ch.sense(T[0], 10)
+    ch.position_step()
+    ch.speed_step()
+""", """\
+T[0] += 7000
+ch.hall.on_edge(None)
+ch.sense(T[0], 10)
+ch.position_step()
+ch.speed_step()
+""", 'print("CHECK count", ch.count, "speed", ch.speed, "command", ch.command)\n'),
+    ("Channel.sense+position_step+speed_step, holding on target", SETUP + """\
+ch = make_channel(1)
+ch.enable(True)
+ch.hold(0)
+""", """\
+T[0] += 10000
+ch.sense(T[0], 10)
+ch.position_step()
+ch.speed_step()
+""", 'print("CHECK count", ch.count, "speed", ch.speed, "command", ch.command)\n'),
+    ("Channel.apply+sense, reversing each tick (model crosses 0)", SETUP + """\
+ch = make_channel(1)
+ch.enable(True)
+S = [10000]
+X = [0]  # ticks in which the modelled speed crossed zero
+""", """\
+S[0] = -S[0]
+ch.apply(S[0])
+T[0] += 10000
+ch.hall.on_edge(None)
+c = ch._cross_us
+ch.sense(T[0], 10)
+if ch._cross_us != c:
+    X[0] += 1
+""", 'print("CHECK crossings", X[0], "model", ch._model, "sign", ch._sign)\n'),
+    ("MotorNode.control_tick, DRIVE, both legs moving", NODE, """\
+T[0] += 10000
+A.hall.on_edge(None)
+B.hall.on_edge(None)
+node.control_tick(T[0], NOW_MS)
+""", CHECK_NODE),
+    ("MotorNode.publish_state (4 messages)", NODE, """\
+node.publish_state()
+""", CHECK_NODE),
+    ("MotorNode.on_message, one set point", NODE, """\
+node.on_message(SP_TOPIC, SP_MSG)
+""", CHECK_NODE),
+]
+
+TEMPLATE = """\
+import gc
+{setup}
+def _call():
+{call}
+def _empty():
+    pass
+def _measure(f, n):
+    f()  # warm-up: first-call effects are not counted
+    gc.collect()
+    gc.disable()
+    a = gc.mem_alloc()
+    for _ in range(n):
+        f()
+    b = gc.mem_alloc()
+    gc.enable()
+    return b - a
+_used = _measure(_call, {n}) - _measure(_empty, {n})
+print("HEAP", _used)
+{check}"""
+
+
+def _indent(code):
+    return "".join("    " + ln + "\n" for ln in code.splitlines())
+
+
+def measure(setup, call, check, n=N):
+    out = mpvm.run(TEMPLATE.format(setup=setup, call=_indent(call), n=n, check=check),
+                   paths=PATHS, timeout=60)
+    heap = [ln for ln in out.splitlines() if ln.startswith("HEAP ")][-1]
+    checks = [ln[6:] for ln in out.splitlines() if ln.startswith("CHECK ")]
+    return int(heap.split()[1]) / n, checks[-1] if checks else ""
+
+
+def main():
+    version = mpvm.run("import sys\nprint(sys.implementation._machine, sys.version)").strip()
+    print("# .venv/bin/python bench/heap_per_tick.py")
+    print("# heap bytes per call, MicroPython VM (%s), mean of %d calls after a warm-up" %
+          (version, N))
+    print()
+    w = max(len(r[0]) for r in ROWS)
+    print("%-*s  %10s  %s" % (w, "call", "bytes/call", "state after"))
+    print("%s  %s  %s" % ("-" * w, "-" * 10, "-" * 11))
+    for what, setup, call, check in ROWS:
+        b, after = measure(setup, call, check)
+        print("%-*s  %10.1f  %s" % (w, what, b, after))
+
+
+if __name__ == "__main__":
+    main()
