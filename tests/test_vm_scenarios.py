@@ -114,11 +114,14 @@ def test_pid_expectations(runs):
     assert all(isinstance(y, int) for s in sets.values() for y in s["y"])
 
 
-# A fixed-point gain above 2**28 once got an input clamp of 0 (its term vanished).
+# A fixed-point gain above 2**28 (position p > 322520/s or d > 3225 s, speed d > 32768; all
+# accepted over MQTT, <= 1e6) once got an input clamp of 0, which turned its term off.
 def test_pid_huge_gain_saturates(runs):
     r, _ = _both(runs, "scn_pid.py")
     pos = dict(zip(r["errors"], r["sets"]["huge_p"]["y"]))
     assert pos[1000] == 1120 and pos[-500] == -1120
+    d = r["sets"]["huge_d"]["y"]
+    assert d[1] == 10000 and d[2] == -10000  # e: 0 -> 1 -> -1
 
 
 # -- (b) duty mapping ---------------------------------------------------------------------------

@@ -10,6 +10,7 @@ from time import ticks_diff, ticks_us
 from micropython import const
 
 EDGE_MASK = const(0xFFFFFF)  # `edges` wraps here, well inside the small-int range
+_LONG_AGO_US = const(0x1FFFFFFF)  # an interval beyond ticks_us' half period
 
 
 class HallCounter:
@@ -32,6 +33,6 @@ class HallCounter:
         if 0 <= d < self.debounce_us:  # d < 0: the last edge is older than ticks' half period
             self.rejected = (self.rejected + 1) & EDGE_MASK
             return
-        self.interval_us = d
+        self.interval_us = d if d >= 0 else _LONG_AGO_US  # after > 9 min: "very slow"
         self.last_us = now
         self.edges = (self.edges + 1) & EDGE_MASK

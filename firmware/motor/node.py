@@ -5,7 +5,7 @@
 # tick folds the hall counts, runs the state's logic and the cascade of each channel. Message
 # handling and publishing may allocate; the control tick does not.
 import json
-from time import ticks_diff, ticks_ms, ticks_us
+from time import ticks_add, ticks_diff, ticks_ms, ticks_us
 from micropython import const
 
 from common import wire
@@ -52,7 +52,7 @@ class MotorNode:
         self._uptime = Uptime(now)
         self._since_ms = now  # start of homing / tune; time of the last valid set point
         self._seq = 0
-        self._last_error_ms = ticks_diff(now, 10 * _ERROR_GAP_MS)
+        self._last_error_ms = ticks_add(now, -10 * _ERROR_GAP_MS)
         self.errors_suppressed = 0
         self._responses = [tune.StepResponse() for _ in channels]
         self._tune_command = 0
