@@ -6,7 +6,7 @@ printed, not asserted).
 Each row is one VM run (tools.mpvm): the set-up builds the objects on fake hardware
 (tests/vm/fakehw.py) with the VM's own `time` module, then the call runs once to warm up and
 n times with gc.collect() before and the GC disabled; the mean of gc.mem_alloc() growth per call
-is shown, less that of an empty call (as tools.mpvm.heap_per_call does). The control path
+is shown, less that of an empty call (tools.mpvm.heap_and_output). The control path
 (hall handler, a channel's tick, the node's control tick) should show 0; message handling and
 publishing allocate and are shown for scale.
 """
@@ -147,38 +147,10 @@ node.on_message(SP_TOPIC, SP_MSG)
 """, CHECK_NODE),
 ]
 
-TEMPLATE = """\
-import gc
-{setup}
-def _call():
-{call}
-def _empty():
-    pass
-def _measure(f, n):
-    f()  # warm-up: first-call effects are not counted
-    gc.collect()
-    gc.disable()
-    a = gc.mem_alloc()
-    for _ in range(n):
-        f()
-    b = gc.mem_alloc()
-    gc.enable()
-    return b - a
-_used = _measure(_call, {n}) - _measure(_empty, {n})
-print("HEAP", _used)
-{check}"""
-
-
-def _indent(code):
-    return "".join("    " + ln + "\n" for ln in code.splitlines())
-
-
 def measure(setup, call, check, n=N):
-    out = mpvm.run(TEMPLATE.format(setup=setup, call=_indent(call), n=n, check=check),
-                   paths=PATHS, timeout=60)
-    heap = [ln for ln in out.splitlines() if ln.startswith("HEAP ")][-1]
+    bytes_per_call, out = mpvm.heap_and_output(setup, call, check, n=n, paths=PATHS)
     checks = [ln[6:] for ln in out.splitlines() if ln.startswith("CHECK ")]
-    return int(heap.split()[1]) / n, checks[-1] if checks else ""
+    return bytes_per_call, checks[-1] if checks else ""
 
 
 def main():

@@ -33,8 +33,6 @@ class Gpio:
         self.irq_handler = None
         self.irq_trigger = 0
         self.pwm = None  # the PWM attached to this pin, if any
-        self.history = []  # (t_us, level) of output changes, for tests
-        self.record = False
 
     def level(self):
         if self.mode in ("out", "od") and self.pwm is None:
@@ -43,9 +41,7 @@ class Gpio:
             return self.ext_level
         return 1 if self.pull == "up" else 0
 
-    def set_output(self, level, t_us):
-        if level != self.out_level and self.record:
-            self.history.append((t_us, level))
+    def set_output(self, level):
         self.out_level = level
 
     def drive(self, level):

@@ -78,7 +78,3 @@ def use(clock):
 
 def now_us():
     return _clock.now_us()
-
-
-def now_ms():
-    return _clock.now_us() // 1000

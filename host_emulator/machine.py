@@ -47,7 +47,7 @@ class Pin:
         if pull not in (-1, None, Pin.PULL_UP, Pin.PULL_DOWN):
             raise ValueError("invalid pull")
         if value is not None:
-            g.set_output(1 if value else 0, _clock.now_us())
+            g.set_output(1 if value else 0)
         if mode == Pin.IN:
             g.mode = "in"
         elif mode == Pin.OUT:
@@ -67,7 +67,7 @@ class Pin:
         if not args:
             return self._g.level()
         _world_sync()
-        self._g.set_output(1 if args[0] else 0, _clock.now_us())
+        self._g.set_output(1 if args[0] else 0)
         return None
 
     __call__ = value
@@ -113,7 +113,6 @@ class PWM:
         self.freq_hz = 5000
         self._u16 = 0
         self.invert = bool(invert)
-        self.history = []  # (t_us, duty_u16) of every change, when the gpio records
         self.init(freq=freq, duty=duty, duty_u16=duty_u16, duty_ns=duty_ns)
 
     def init(self, *, freq=None, duty=None, duty_u16=None, duty_ns=None, invert=None):
@@ -166,8 +165,6 @@ class PWM:
         if not 0 <= value <= 65535:
             raise ValueError("duty_u16 must be from 0 to 65535")
         _world_sync()
-        if value != self._u16 and self._g.record:
-            self.history.append((_clock.now_us(), value))
         self._u16 = value
 
     def duty(self, value=None):

@@ -124,7 +124,7 @@ def _mpvm_measure(f, n):
     return b - a
 _mpvm_used = _mpvm_measure(_mpvm_call, {n}) - _mpvm_measure(_mpvm_empty, {n})
 print("MPVM-HEAP", _mpvm_used)
-"""
+{after}"""
 
 
 def heap_per_call(setup_code, call_code, n=100, paths=None, timeout=60):
@@ -133,10 +133,16 @@ def heap_per_call(setup_code, call_code, n=100, paths=None, timeout=60):
     `setup_code` runs at module level; `call_code` becomes the body of a function, so names
     it assigns are locals and the module's globals are readable. gc.collect() runs before and
     the GC is disabled during the n calls; the cost of an empty call is subtracted."""
-    code = _HEAP_TEMPLATE.format(setup=setup_code, call=_indent(call_code), n=int(n))
+    return heap_and_output(setup_code, call_code, "", n, paths, timeout)[0]
+
+
+def heap_and_output(setup_code, call_code, after_code="", n=100, paths=None, timeout=60):
+    """heap_per_call, then `after_code` at module level; returns (bytes per call, output)."""
+    code = _HEAP_TEMPLATE.format(setup=setup_code, call=_indent(call_code), n=int(n),
+                                 after=after_code)
     out = run(code, paths=paths, timeout=timeout)
     line = [ln for ln in out.splitlines() if ln.startswith("MPVM-HEAP ")][-1]
-    return int(line.split()[1]) / n
+    return int(line.split()[1]) / n, out
 
 
 _LOCK_TEMPLATE = """\

@@ -7,7 +7,7 @@ from micropython import const
 
 from common.pid import PID
 from motor.hall import EDGE_MASK
-from motor.units import FULL, MILLI, PULSE_SPEED_US, speed_from_mm_s
+from motor.units import FULL, MILLI, PULSE_SPEED_US, SPEED_US_PER_MP, speed_from_mm_s
 
 # From the gains' units (motor.defaults.GAINS) to the loops' integer units (motor.units):
 # position: (pulses/s per pulse) -> (0.1 mm/s per milli-pulse); velocity: (% per m/s) ->
@@ -24,7 +24,7 @@ class Channel:
 
     motor   the leg's number n (topics M<n>)
     hall    a HallCounter; drive: a Drive
-    m       the board's motion settings (see motor.defaults.MOTION)
+    motion, gains   the board's settings (motor.defaults.MOTION, GAINS, merged)
     """
 
     def __init__(self, motor, hall, drive, motion, gains):
@@ -48,11 +48,13 @@ class Channel:
         self.set_gains("velocity", gains["velocity"])
         self.position_mp = 0  # position estimate, milli-pulses (0 = retracted end)
         self.count = 0  # the same, to the nearest pulse
-        self._low_mp = -MILLI  # the position estimate stays inside (low, high): the next
-        self._high_mp = _HALF_MP  # falling edge either way is there
+        self._low_mp = 0  # the position estimate stays inside (low, high): the next
+        self._high_mp = 0  # falling edge either way is there
         self.speed = 0  # measured speed, speed units, signed
         self.accel = 0  # its change, speed units per second
         self.target_mp = 0  # position target, milli-pulses
+        self._model = 0  # modelled actuator speed, speed units
+        self.zero()  # until homed, the power-up position counts as 0
         self.feed_forward = 0  # speed units, from set_point_dot
         self.speed_set = 0  # speed set point of the speed loop, speed units
         self.command = 0  # last command, 0.01 % of full speed
@@ -61,7 +63,6 @@ class Channel:
         self.stalled = False
         self._seen = hall.edges
         self._sign = 1
-        self._model = 0  # modelled actuator speed, speed units
         self._cross_us = 0  # when the modelled speed last crossed zero
         # first-order lag over one tick and over 1 ms, as fractions of 2**16
         self._alpha_tick = int(65536 * (1 - math.exp(-self.tick_ms / self.lag_ms)) + 0.5)
@@ -98,7 +99,7 @@ class Channel:
         v0 = self._model
         crossed = self._model_speed(now_us, dt_ms)
         v1 = self._model
-        x = self.position_mp + (v0 + v1) * dt_ms * 500 // 12700  # 0.1 mm/s·ms -> mp
+        x = self.position_mp + (v0 + v1) * dt_ms * 500 // SPEED_US_PER_MP  # mean speed · dt
         edges = self.hall.edges
         n = (edges - self._seen) & EDGE_MASK
         if n:
@@ -106,7 +107,7 @@ class Channel:
             since_us = ticks_diff(now_us, self.hall.last_us)
             if crossed and ticks_diff(self.hall.last_us, self._cross_us) >= 0:
                 sign = self._sign  # the last edge came after the reversal
-            at_edge = x - v1 * since_us // 12700  # 0.1 mm/s·µs -> mp
+            at_edge = x - v1 * since_us // SPEED_US_PER_MP
             if sign > 0:  # moving out: a falling edge at k·p + p/2
                 edge = (at_edge // MILLI) * MILLI + _HALF_MP
                 self._low_mp, self._high_mp = edge - _HALF_MP, edge + MILLI

@@ -11,6 +11,7 @@ FULL = const(10000)  # command for full speed
 MILLI = const(1000)  # milli-pulses per pulse
 PULSE_MM = 1.27  # stroke per hall pulse (SPEC §2)
 PULSE_SPEED_US = const(12700000)  # one pulse in 0.1 mm, times 1e6 µs/s: speed = this / interval
+SPEED_US_PER_MP = const(12700)  # milli-pulses = speed · µs / this
 
 
 def speed_from_mm_s(mm_s):
