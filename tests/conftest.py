@@ -18,3 +18,14 @@ def mosquitto():
     broker = brokers.start_mosquitto()
     yield broker
     broker.stop()
+
+
+@pytest.fixture
+def vclock():
+    """The emulator on a virtual clock for one test; the previous clock afterwards."""
+    from host_emulator import clock
+
+    old = clock.get()
+    c = clock.use(clock.VirtualClock())
+    yield c
+    clock.use(old)

@@ -5,20 +5,11 @@ import json
 import pytest
 
 from host_emulator import bus as B
-from host_emulator import clock
 
 
 @pytest.fixture
 def bus():
     return B.Bus("test")
-
-
-@pytest.fixture
-def vclock():
-    old = clock.get()
-    c = clock.use(clock.VirtualClock())
-    yield c
-    clock.use(old)
 
 
 def drain(session):

@@ -12,7 +12,7 @@ import paho.mqtt.client as paho
 import pytest
 
 import host_emulator
-from host_emulator import brokers, clock
+from host_emulator import brokers
 from host_emulator import bus as B
 from host_emulator.umqtt.simple import MQTTClient, MQTTException
 
@@ -73,14 +73,6 @@ def bus():
     b = B.register("10.99.0.1", 1883, B.Bus("test"))
     yield b
     B.unregister("10.99.0.1", 1883)
-
-
-@pytest.fixture
-def vclock():
-    old = clock.get()
-    c = clock.use(clock.VirtualClock())
-    yield c
-    clock.use(old)
 
 
 @pytest.fixture
