@@ -22,7 +22,7 @@ from tools import mpvm
 REPO = Path(__file__).resolve().parent.parent
 VM_DIR = REPO / "tests" / "vm"
 PATHS = {"/lib": "firmware", "/vm": "tests/vm"}
-SCENARIOS = ("scn_pid.py", "scn_duty.py", "scn_hall.py", "scn_node.py")
+SCENARIOS = ("scn_pid.py", "scn_duty.py", "scn_hall.py", "scn_node.py", "scn_imu.py")
 _VENV_PY = REPO / ".venv" / "bin" / "python"
 PYTHON = str(_VENV_PY) if _VENV_PY.exists() else sys.executable
 TIMEOUT = 60
@@ -273,3 +273,39 @@ def test_node_expectations(runs):
     assert r["will"] == ["stewart/node/motor1/status", {"online": False, "node": "motor1"}]
     first = json.loads(r["first_state_msgs"]["stewart/M1/P_Controller_State"])
     assert first["state"] == "START" and first["header"]["frame_id"] == "M1"
+
+
+# -- (e) ImuNode --------------------------------------------------------------------------------
+def test_imu_expectations(runs):
+    r, _ = _both(runs, "scn_imu.py")
+    assert r["states"] == ["START", "RUN", "FAULT", "START", "RUN", "FAULT", "START", "RUN",
+                           "FAULT", "START", "RUN", "CALIBRATE", "RUN"]
+    # CONFIG, reset, page 0, normal power, units, axis map and sign, the offsets, NDOF
+    assert r["write_sequence"] == [0x3D, 0x3F, 0x07, 0x3E, 0x3B, 0x41, 0x42, 0x55, 0x3D]
+    (offsets,) = r["offsets_written"]
+    le = [v & 0xFF if k % 2 == 0 else (v >> 8) & 0xFF
+          for v in (-22, -13, -29, -1820, 230, 70, -2, -2, 1, 1000, 816) for k in (0, 1)]
+    assert offsets == le  # the thesis' averages, little-endian, accel mag gyro radii
+    assert r["published_before_fault"] in (75, 76)  # 100 Hz from the end of configuration
+    assert r["stamp_gaps_ms"][1] <= 10 and r["stamp_gaps_ms"][0] >= 9
+    assert r["seq_increasing"] and r["imu_messages"] == r["mag_messages"]
+    first = r["first"]
+    assert first["frame_id"] == "imu_bno055"
+    # fake sample 1: QUA w 16383, x 1420 (/2**14); GYR x -159 (/16 dps -> rad/s); LIA x 40 (/100)
+    assert first["orientation"] == [round(1420 / 16384 * 1e5), 0, 0, round(16383 / 16384 * 1e5)]
+    assert first["angular_velocity"] == [round(-159 / 16 * 3.141592653589793 / 180 * 1e5), 0, 0]
+    assert first["linear_acceleration"] == [40000, 0, 0]
+    errors = r["errors"]
+    assert errors[0] == "read failed: OSError 19 (ENODEV: no ACK); re-initialising in 100 ms"
+    assert errors[1].endswith("re-initialising in 200 ms")  # the back-off doubles
+    assert errors[2].startswith("the chip left its mode") and "0x00" in errors[2]
+    assert errors[3].startswith("calibrate refused: not calibrated yet (sys 0, gyro 0")
+    assert errors[4:] == ["unknown cmd 'home' (one of calibrate, reset)",  # own topic only
+                          "force must be true or false", "payload is not JSON"]
+    assert r["retried"] == 1  # one NACK is covered by a retry, no fault
+    assert r["status"] == {"state": "RUN", "fault": None, "offsets": "stored", "i2c_faults": 3,
+                           "kind": "imu"}
+    assert r["saves"] == 1 and r["offsets_msg"] == {"source": "stored", "stored": True}
+    assert r["stored"] == {"accel": [-22, -13, -29], "mag": [-1820, 230, 70],
+                           "gyro": [-2, -2, 1], "accel_radius": 1000, "mag_radius": 816}
+    assert r["max_wait_ms"] <= 10  # the loop never sleeps past a sample or the link

@@ -5,16 +5,15 @@
 # tick folds the hall counts, runs the state's logic and the cascade of each channel. Message
 # handling and publishing may allocate; the control tick does not.
 import json
-from time import ticks_add, ticks_diff, ticks_ms, ticks_us
+from time import ticks_diff, ticks_ms, ticks_us
 from micropython import const
 
 from common import wire
-from common.clock import Every, Uptime
+from common.clock import Every
 from common.log import log
+from common.node import Node
 from motor import tune
 from motor.units import FULL, MILLI, speed_from_pulses_s, speed_to_m_s
-
-VERSION = "0.1.0"
 
 START = const(0)
 IDLE = const(1)
@@ -24,14 +23,13 @@ TUNE = const(4)
 STATE_NAMES = ("START", "IDLE", "DRIVE", "ERROR", "TUNE")
 
 _GAIN_KEYS = ("p", "i", "d", "i_clamp", "antiwindup")
-_ERROR_GAP_MS = const(200)  # errors closer than this are counted, not each published
 
 
-class MotorNode:
+class MotorNode(Node):
     kind = "motor"
 
     def __init__(self, config, channels, enable_pin, link, wdt=None):
-        self.name = config["node"]
+        Node.__init__(self, config, link)
         self.motion = config["motion"]
         self.channels = channels
         self._enable_pin = enable_pin
@@ -40,7 +38,6 @@ class MotorNode:
         self.state = START
         self.homed = False
         self.homing = False
-        self.fault = None  # why the board is in ERROR
         self.halted = None  # why motion stands still (stop, link_timeout, link_lost), or None
         now = ticks_ms()
         tick_ms = channels[0].tick_ms
@@ -49,37 +46,25 @@ class MotorNode:
         self._position_every = channels[0].position_every
         self._telemetry = Every(1000 // self.motion["state_hz"], now)
         self._status_every = Every(self.motion["status_ms"], now)
-        self._uptime = Uptime(now)
         self._since_ms = now  # start of homing / tune; time of the last valid set point
         self._seq = 0
-        self._last_error_ms = ticks_add(now, -10 * _ERROR_GAP_MS)
-        self.errors_suppressed = 0
         self._responses = [tune.StepResponse() for _ in channels]
         self._tune_command = 0
-        prefix = config["mqtt"]["prefix"]
-        own = prefix + "/node/" + self.name
-        self.topic_status = own + "/status"
-        self.topic_error = own + "/error"
-        self._handlers = {
-            (prefix + "/cmd").encode(): self._on_cmd,
-            (own + "/cmd").encode(): self._on_cmd,
-            (prefix + "/setpoints").encode(): self._on_setpoints,
-        }
+        self.handle(self.prefix + "/setpoints", self._on_setpoints)
         self._topics = []  # per channel: P state, V state, tune
         for ch in channels:
-            m = "%s/M%d/" % (prefix, ch.motor)
-            self._handlers[(m + "P_Controller_Setting").encode()] = self._setting(ch, "position")
-            self._handlers[(m + "V_Controller_Setting").encode()] = self._setting(ch, "velocity")
+            m = "%s/M%d/" % (self.prefix, ch.motor)
+            self.handle(m + "P_Controller_Setting", self._setting(ch, "position"))
+            self.handle(m + "V_Controller_Setting", self._setting(ch, "velocity"))
             self._topics.append((m + "P_Controller_State", m + "V_Controller_State", m + "tune"))
-        self._commands = {"home": self._cmd_home, "idle": self._cmd_idle,
-                          "drive": self._cmd_drive, "stop": self._cmd_stop,
-                          "tune": self._cmd_tune, "reset": self._cmd_reset}
-        link.subscriptions = [t.decode() for t in self._handlers]
-        link.on_message = self.on_message
-        link.on_up = self.publish_status
+        self.command("home", self._cmd_home)
+        self.command("idle", self._cmd_idle)
+        self.command("drive", self._cmd_drive)
+        self.command("stop", self._cmd_stop)
+        self.command("tune", self._cmd_tune)
+        self.command("reset", self._cmd_reset)
         link.on_down = self._on_link_down
         link.before_block = self._before_block
-        link.will = (self.topic_status, json.dumps({"online": False, "node": self.name}))
         self._drives(False)
         log("motor", "%s boots in START, legs %s" % (self.name, [c.motor for c in channels]))
 
@@ -287,28 +272,6 @@ class MotorNode:
         self._enter(START)
 
     # -- messages --------------------------------------------------------------------------
-    def on_message(self, topic, msg):
-        handler = self._handlers.get(topic)
-        if handler is None:
-            return
-        try:
-            handler(msg)
-        except ValueError as e:
-            self.report(topic.decode(), str(e))
-        except Exception as e:  # a bug must not take the board down with drives running
-            self.report(topic.decode(), "internal error: %r" % e, force=True)
-
-    def _on_cmd(self, msg):
-        d = wire.decode(msg)
-        name = d.get("cmd")
-        handler = self._commands.get(name) if isinstance(name, str) else None
-        if handler is None:
-            raise ValueError("unknown cmd %r (one of home, idle, drive, stop, tune, reset)"
-                             % (name,))
-        why = handler(d)
-        if why is not None:
-            self.report("cmd", "%s refused: %s" % (name, why), force=True)
-
     def _on_setpoints(self, msg):
         d = wire.decode(msg)
         wire.only(d, ("stamp", "set_point", "set_point_dot"), "setpoints")
@@ -370,27 +333,15 @@ class MotorNode:
                     ch.apply(0)
 
     # -- publishing ------------------------------------------------------------------------
-    def report(self, what, reason, force=False):
-        """An error on the wire and in the log; bursts are counted, not each sent."""
-        now = ticks_ms()
-        if not force and ticks_diff(now, self._last_error_ms) < _ERROR_GAP_MS:
-            self.errors_suppressed += 1
-            return
-        self._last_error_ms = now
-        log("error", "%s: %s" % (what, reason))
-        self.link.publish(self.topic_error, json.dumps({
-            "node": self.name, "about": what, "error": reason,
-            "state": STATE_NAMES[self.state], "suppressed": self.errors_suppressed}))
-        self.errors_suppressed = 0
+    def state_name(self):
+        return STATE_NAMES[self.state]
 
     def status(self):
-        return {"online": True, "node": self.name, "kind": self.kind,
-                "state": STATE_NAMES[self.state], "fault": self.fault, "halted": self.halted,
-                "homed": self.homed, "legs": [ch.motor for ch in self.channels],
-                "uptime_ms": self._uptime.ms, "version": VERSION}
-
-    def publish_status(self):
-        self.link.publish(self.topic_status, json.dumps(self.status()), True)
+        d = Node.status(self)
+        d["halted"] = self.halted
+        d["homed"] = self.homed
+        d["legs"] = [ch.motor for ch in self.channels]
+        return d
 
     def publish_state(self):
         if not self.link.connected:

@@ -81,3 +81,119 @@ class Link:
 
     def poll(self, now_ms):
         self.polls += 1
+
+
+class BNO055Bus:
+    """An I2C bus with a minimal BNO055 at 0x28 (FACTS A1): chip id, OPR_MODE (outputs zero
+    in CONFIG), offsets and axis map writable in CONFIG only, RST_SYS, a fixed sample pattern
+    in fusion modes, CALIB_STAT; `nack` transfers fail with OSError(ENODEV) (after a reset:
+    `boot_nacks`). The host emulator's register model (host_emulator/bno055.py) is the full
+    chip; this one also runs in the MicroPython VM. Reads allocate nothing."""
+
+    def __init__(self, nack=0, boot_nacks=3):
+        self.regs = bytearray(0x80)
+        self.nack = nack
+        self.boot_nacks = boot_nacks
+        self.writes = []  # (register, bytes) of every write
+        self.resets = 0
+        self.k = 0  # samples read
+        self.calib = 0x00
+        self.power_on()
+
+    def power_on(self):
+        r = self.regs
+        i = 0
+        while i < len(r):
+            r[i] = 0
+            i += 1
+        r[0x00] = 0xA0
+        r[0x41] = 0x24
+        r[0x36] = 0x0F
+
+    def reset(self):
+        self.power_on()
+        self.resets += 1
+        self.nack = self.boot_nacks
+
+    def _check(self, addr):
+        if addr != 0x28:
+            raise OSError(19)
+        if self.nack > 0:
+            self.nack -= 1
+            raise OSError(19)
+
+    def _fill(self):
+        r = self.regs
+        mode = r[0x3D]
+        z = 0
+        if mode == 0:
+            while z < 0x34 - 0x08:  # ACC .. GRV read zero in CONFIG
+                r[0x08 + z] = 0
+                z += 1
+            r[0x35] = 0
+            r[0x39] = 0
+            return
+        self.k += 1
+        k = self.k
+        r[0x20] = 0x00  # QUA w = 16384 - k (a unit quaternion near identity, then x)
+        w = 16384 - (k & 63)
+        r[0x20] = w & 0xFF
+        r[0x21] = w >> 8
+        x = 1400 + (k & 63) * 20  # QUA x
+        r[0x22] = x & 0xFF
+        r[0x23] = x >> 8
+        g = -160 + k % 320  # GYR x: -10 ... +10 dps
+        r[0x14] = g & 0xFF
+        r[0x15] = (g >> 8) & 0xFF
+        r[0x28] = 40  # LIA x: 0.40 m/s²
+        r[0x0E] = 0x20  # MAG x: 0x0320 = 800 LSB = 50 µT
+        r[0x0F] = 0x03
+        r[0x35] = self.calib
+        r[0x39] = 5  # fusion running
+
+    def readfrom_mem_into(self, addr, reg, buf):
+        self._check(addr)
+        if reg == 0x0E:
+            self._fill()
+        r = self.regs
+        n = len(buf)
+        i = 0
+        while i < n:
+            buf[i] = r[reg + i]
+            i += 1
+
+    def writeto_mem(self, addr, reg, data):
+        self._check(addr)
+        self.writes.append((reg, bytes(data)))
+        r = self.regs
+        if reg == 0x3F and data[0] & 0x20:
+            self.reset()
+            return
+        config = r[0x3D] == 0
+        if reg == 0x41 and data[0] in (0x24, 0x21):
+            if config:
+                r[reg] = data[0]
+            return
+        if reg == 0x3D or config:
+            i = 0
+            while i < len(data):
+                r[reg + i] = data[i]
+                i += 1
+
+
+class OffsetsStore:
+    """What ImuNode needs of imu.offsets_file.OffsetsFile, in memory."""
+
+    def __init__(self, stored=None):
+        self.stored = stored
+        self.saves = 0
+
+    def load(self):
+        return self.stored
+
+    def save(self, offsets):
+        self.stored = offsets
+        self.saves += 1
+
+    def clear(self):
+        self.stored = None
