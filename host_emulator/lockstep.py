@@ -9,6 +9,7 @@ main.py runs; only the loop around it is the harness's.
 import copy
 import pathlib
 import sys
+import tempfile
 
 from host_emulator import board as emulated
 from host_emulator import bus as message_bus
@@ -38,6 +39,21 @@ class MotorBoard:
         return [ch.count for ch in self.node.channels]
 
 
+class ImuBoard:
+    """An emulated IMU board: its hardware, its node and its BNO055 model."""
+
+    def __init__(self, hw, node, chip, config):
+        self.hw = hw
+        self.node = node
+        self.chip = chip
+        self.config = config
+
+    @property
+    def state(self):
+        from imu.node import STATE_NAMES
+        return STATE_NAMES[self.node.state]
+
+
 class Lockstep:
     def __init__(self, step_us=500, ticks_offset_ms=0):
         self.clock = clock.VirtualClock()
@@ -48,9 +64,18 @@ class Lockstep:
         message_bus.register(BUS_HOST, BUS_PORT, self.bus)
         self.boards = []
         self.host = self.bus.host_client("host")
+        self._flash = None
 
     def close(self):
         message_bus.unregister(BUS_HOST, BUS_PORT)
+        if self._flash is not None:
+            self._flash.cleanup()
+
+    def flash_path(self, name):
+        """A file in this run's scratch "flash" (the boards share the process' cwd)."""
+        if self._flash is None:
+            self._flash = tempfile.TemporaryDirectory(prefix="lockstep-flash-")
+        return str(pathlib.Path(self._flash.name) / name)
 
     def board_config(self, node="motor1", legs=(1, 2), **sections):
         cfg = {"node": node, "kind": "motor", "legs": list(legs),
@@ -70,6 +95,30 @@ class Lockstep:
         with hw.active():
             node = motor_board.build(cfg)
         b = MotorBoard(hw, node, actuators, cfg)
+        self.boards.append(b)
+        return b
+
+    def imu_config(self, node="imu", **sections):
+        cfg = {"node": node, "kind": "imu", "mqtt": {"host": BUS_HOST, "port": BUS_PORT}}
+        cfg.update(copy.deepcopy(sections))
+        imu = cfg.setdefault("imu", {})
+        imu.setdefault("offsets_file", self.flash_path(node + "-calibration.json"))
+        return cfg
+
+    def add_imu_board(self, config=None, motion=None, **chip):
+        """Boot an IMU board from `config` (a board.json dict) on a BNO055 model moved by
+        `motion` (a host_emulator.sea source; default the sine sea); `chip`: BNO055 options."""
+        from host_emulator.bno055 import BNO055
+        from host_emulator.sea import SineSea
+        from imu import board as imu_board
+        cfg = config if config is not None else self.imu_config()
+        pins = imu_board.settings(cfg)["pins"]
+        hw = self.world.add_board(emulated.EmulatedBoard(cfg["node"]))
+        model = BNO055(motion if motion is not None else SineSea(), **chip)
+        hw.i2c_bus(pins["scl"], pins["sda"]).attach(pins["address"], model)
+        with hw.active():
+            node = imu_board.build(cfg)
+        b = ImuBoard(hw, node, model, cfg)
         self.boards.append(b)
         return b
 

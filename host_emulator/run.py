@@ -1,11 +1,13 @@
 """Run a board's firmware in the emulator, in real time, one board per process.
 
     python -m host_emulator.run --kind motor --board board.json [--flash DIR] [actuator options]
+    python -m host_emulator.run --kind imu --board board.json [--sea sine|irregular|still]
 
-The board's image (main.py, board.json, common/, motor/) is laid out in a flash directory
+The board's image (main.py, board.json, common/, <kind>/) is laid out in a flash directory
 (tools/image.py, as `deploy` puts it on a real board); the process changes into it and runs
 main.py unmodified against the emulated machine, network and umqtt modules, a real broker
-and the actuator models. machine.reset() and a watchdog bite reboot the board: pins go back
+and the hardware models: a motor board's two actuators, or an IMU board's BNO055 on the
+emulated sea. machine.reset() and a watchdog bite reboot the board: pins go back
 to inputs (drives off), the firmware's modules are forgotten and main.py runs again.
 """
 
@@ -20,6 +22,18 @@ import tempfile
 from host_emulator import board as emulated
 from host_emulator import clock, runtime
 from host_emulator.actuator import motor_board_actuators
+from host_emulator.bno055 import BNO055
+
+
+def make_sea(name="sine", seed=1):
+    from host_emulator import sea
+    if name == "irregular":
+        return sea.IrregularSea(seed=seed)
+    if name == "sine":
+        return sea.SineSea()
+    if name == "still":
+        return sea.Still()
+    raise ValueError("unknown sea %r (sine, irregular, still)" % name)
 
 
 def _forget_firmware_modules():
@@ -28,17 +42,33 @@ def _forget_firmware_modules():
             del sys.modules[name]
 
 
-def motor_pins(flash, board_json):
+def board_pins(flash, kind, board_json):
     """The wiring: board.json's pins over the firmware's defaults (as the firmware sees it)."""
     sys.path.insert(0, str(flash))
     try:
-        from motor import defaults
-        pins = dict(defaults.PINS)
+        import importlib
+        pins = dict(importlib.import_module(kind + ".defaults").PINS)
     finally:
         sys.path.remove(str(flash))
         _forget_firmware_modules()
     pins.update(board_json.get("pins", {}))
     return pins
+
+
+def attach_models(world, hw, kind, flash, board_json, v_max=112.0, lag_ms=30.0,
+                  start_mm=(0.0, 0.0), bounce=0, sea="sine", seed=1):
+    """The hardware a board of `kind` is wired to, on the pins its firmware will use: a motor
+    board's two actuators, or an IMU board's BNO055 moved by the sea. Returns the models."""
+    pins = board_pins(flash, kind, board_json)
+    if kind == "motor":
+        models = motor_board_actuators(hw, pins, start_mm, v_max_mm_s=v_max, lag_ms=lag_ms,
+                                       bounce=bounce)
+        for a in models:
+            world.add_device(a)
+        return models
+    chip = BNO055(make_sea(sea, seed))
+    hw.i2c_bus(pins["scl"], pins["sda"]).attach(pins["address"], chip)
+    return [chip]
 
 
 def boot(flash, hw, max_boots=None):
@@ -64,13 +94,16 @@ def boot(flash, hw, max_boots=None):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--kind", default="motor", choices=["motor"])
+    ap.add_argument("--kind", default="motor", choices=["motor", "imu"])
     ap.add_argument("--board", required=True, help="board.json to boot with")
     ap.add_argument("--flash", help="flash directory (default: a new temporary one)")
     ap.add_argument("--v-max", type=float, default=112.0, help="actuator speed at 90 %% duty, mm/s")
     ap.add_argument("--lag-ms", type=float, default=30.0, help="actuator speed lag")
     ap.add_argument("--start-mm", default="0,0", help="actuator positions at power-up, mm")
     ap.add_argument("--bounce", type=int, default=0, help="hall contact bounces per edge")
+    ap.add_argument("--sea", default="sine", choices=["sine", "irregular", "still"],
+                    help="IMU board: the boat's motion")
+    ap.add_argument("--seed", type=int, default=1, help="IMU board: the irregular sea's seed")
     args = ap.parse_args(argv)
 
     from tools import image
@@ -80,10 +113,9 @@ def main(argv=None):
 
     world = runtime.install(clock.RealClock())
     hw = world.add_board(emulated.EmulatedBoard(board_json["node"]))
-    start = [float(x) for x in args.start_mm.split(",")]
-    for a in motor_board_actuators(hw, motor_pins(flash, board_json), start, v_max_mm_s=args.v_max,
-                                   lag_ms=args.lag_ms, bounce=args.bounce):
-        world.add_device(a)
+    attach_models(world, hw, args.kind, flash, board_json, v_max=args.v_max,
+                  lag_ms=args.lag_ms, start_mm=[float(x) for x in args.start_mm.split(",")],
+                  bounce=args.bounce, sea=args.sea, seed=args.seed)
     sys.stdout.reconfigure(line_buffering=True)
     try:
         return boot(flash, hw)

@@ -296,6 +296,9 @@ class BNO055:
     def calib_byte(self):
         return self._burst[_B_CALIB]
 
-    def system(self):
-        """(SYS_STATUS, SYS_ERR) of the last burst (FACTS A1)."""
-        return self._burst[_B_SYS_STATUS], self._burst[_B_SYS_ERR]
+    def sys_status(self):
+        """SYS_STATUS of the last burst: 1 system error, 5 fusion running (FACTS A1)."""
+        return self._burst[_B_SYS_STATUS]
+
+    def sys_err(self):
+        return self._burst[_B_SYS_ERR]

@@ -10,7 +10,7 @@ PINS = {
 }
 
 # Offsets the thesis averaged over 10 calibrations (SPEC §4, thesis table 5.2), chip LSB units:
-# accel 1 mg, mag 1/16 µT, gyro 1/16 dps; radii in LSB.
+# accel 0.01 m/s² (UNIT_SEL m/s²), mag 1/16 µT, gyro 1/16 dps; radii in LSB.
 THESIS_OFFSETS = {
     "accel": [-22, -13, -29],
     "mag": [-1820, 230, 70],

@@ -178,9 +178,8 @@ class ImuNode(Node):
             self._fail("the chip left its mode (a reset or brown-out): OPR_MODE reads 0x%02x"
                        % chip.opr_mode())
             return
-        status, err = chip.system()
-        if status == 1:  # SYS_STATUS "system error" (FACTS A1)
-            self._fail("the chip reports system error %d (SYS_ERR)" % err)
+        if chip.sys_status() == 1:  # "system error" (FACTS A1)
+            self._fail("the chip reports system error %d (SYS_ERR)" % chip.sys_err())
             return
         if not chip.quaternion_ok():
             self.skipped += 1
