@@ -127,9 +127,12 @@ class Lockstep:
         return self.clock.now_us() // 1000
 
     def run(self, ms, until=None):
-        """Run `ms` milliseconds, or until `until()` is true (checked every ms)."""
-        for _ in range(int(ms)):
-            self.world.advance_to(self.clock.now_us() + 1000)
+        """Run `ms` milliseconds, or until `until()` is true (checked every ms). A board's
+        poll may take virtual time of its own (an I2C transfer): the end is a time, not a
+        number of steps."""
+        end = self.clock.now_us() + int(ms) * 1000
+        while self.clock.now_us() < end:
+            self.world.advance_to(min(self.clock.now_us() + 1000, end))
             for b in self.boards:
                 with b.hw.active():
                     b.node.poll()

@@ -86,16 +86,19 @@ class BNO055Error(Exception):
 
 
 def axis_map(placement):
-    """(AXIS_MAP_CONFIG, AXIS_MAP_SIGN) for a placement 0..7 or [config, sign] raw values."""
+    """(AXIS_MAP_CONFIG, AXIS_MAP_SIGN) for a placement 0..7 or "P0".."P7", or
+    [config, sign] raw values."""
+    if isinstance(placement, str) and len(placement) == 2 and placement[0] == "P":
+        placement = ord(placement[1]) - 48  # "P5" -> 5 (a non-digit fails the range check)
     if isinstance(placement, int) and not isinstance(placement, bool):
         if not 0 <= placement <= 7:
-            raise ValueError("placement must be 0..7 (P0..P7), not %r" % placement)
+            raise ValueError("placement must be 0..7 or P0..P7, not %r" % placement)
         return PLACEMENTS[placement]
     if (isinstance(placement, (list, tuple)) and len(placement) == 2
             and all(isinstance(v, int) for v in placement)
             and 0 <= placement[0] <= 0x3F and 0 <= placement[1] <= 0x07):
         return placement[0], placement[1]
-    raise ValueError("placement must be 0..7 or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN], not %r"
+    raise ValueError("placement must be 0..7, P0..P7 or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN], not %r"
                      % (placement,))
 
 

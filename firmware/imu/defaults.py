@@ -21,7 +21,7 @@ THESIS_OFFSETS = {
 
 IMU = {
     "mode": "NDOF",  # fusion mode (bno055.MODES)
-    "placement": 1,  # P0..P7 (DS p.25), or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN]; P1: as shipped
+    "placement": "P1",  # "P0".."P7" (DS p.25) or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN]; P1: as shipped
     "offsets": THESIS_OFFSETS,  # written at every start unless a calibrate command stored others
     "offsets_file": "calibration.json",  # where calibrate stores the chip's offsets
     "rate_hz": 100,  # stewart/imu (the BNO055's fusion rate)

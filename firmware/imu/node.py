@@ -36,6 +36,8 @@ _ERRNO_NAMES = {19: "ENODEV: no ACK", 5: "EIO", 110: "ETIMEDOUT: clock stretched
 
 
 def describe(e):
+    if isinstance(e, bno055.BNO055Error):
+        return str(e)
     if isinstance(e, OSError) and e.args and e.args[0] in _ERRNO_NAMES:
         return "OSError %d (%s)" % (e.args[0], _ERRNO_NAMES[e.args[0]])
     return repr(e)
