@@ -1,5 +1,6 @@
-"""The README's demo (tools/demo.py, run by ./demo) end to end: embedded broker, one emulated
-motor board in real time, home -> IDLE -> drive -> 3 s of set points -> stop -> summary."""
+"""The README's demo (tools/demo.py, run by ./demo) end to end: embedded broker, an emulated
+motor board and the IMU board in real time, home -> IDLE -> drive -> 3 s of set points -> stop
+-> summary."""
 
 import os
 import re
@@ -27,3 +28,7 @@ def test_demo_runs_and_prints_summary():
     assert re.search(r"M2 rms [\d.]+ pulses", summary[0]), summary
     assert "errors seen 0" in summary[0], summary
     assert "board | " in r.stdout, "the board's console is not shown:\n" + out
+    imu = [line for line in summary if "IMU board" in line]
+    assert imu and re.search(r"IMU board \d+ stewart/imu messages", imu[0]), summary
+    assert int(re.search(r"IMU board (\d+) stewart/imu", imu[0]).group(1)) > 100  # 3 s at 100 Hz
+    assert "imu   | " in r.stdout and "BNO055 configured" in r.stdout, out

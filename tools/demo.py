@@ -1,16 +1,18 @@
-"""The demo: one emulated motor board in real time, driven by the host over MQTT.
+"""The demo: an emulated motor board and the IMU board in real time, over MQTT.
 
-    ./demo [--seconds 20] [--broker HOST:PORT] [--start-mm 40,70]
+    ./demo [--seconds 20] [--broker HOST:PORT] [--start-mm 40,70] [--sea sine]
     .venv/bin/python -m tools.demo --help
 
 It starts an MQTT broker (amqtt, embedded in this process, 127.0.0.1 at a free port; or uses
 the one given with --broker), boots the motor board's firmware unmodified in the emulator
-(`python -m host_emulator.run`, its actuators at --start-mm), and then does what the host
-does: waits for the board online, sends `home`, waits for IDLE and both legs parked at 100
+(`python -m host_emulator.run`, its actuators at --start-mm) and the IMU board's beside it
+(its BNO055 model moved by the emulated --sea), and then does what the host does: waits for
+both boards (the IMU board configured and publishing), sends `home`, waits for IDLE and both legs parked at 100
 pulses, sends `drive`, streams set points at 50 Hz for --seconds (legs 1 and 2 on smooth
 sines around 150 pulses, faded in from park, set_point_dot their analytic derivative),
-sends `stop` and prints the tracking error per leg. The board's own console lines are shown
-prefixed with "board | ", the host's with "host  | ".
+sends `stop` and prints the tracking error per leg and the IMU stream's figures (rate, gaps,
+the boat's peak tilt). The boards' console lines are shown prefixed with "board | " and
+"imu   | ", the host's with "host  | ".
 
 Exit code 0 on success; 1 if a step timed out or the board failed (the message says which);
 130 on Ctrl-C. The board process and the embedded broker are shut down in every case.
@@ -22,10 +24,12 @@ import sys
 import threading
 import time
 
-from tools.realtime import BoardProcess, Host, StepTimeout, board_config, legs_vector
+from tools.realtime import (BoardProcess, Host, StepTimeout, board_config, imu_config,
+                            legs_vector)
 
 MM_PER_PULSE = 1.27  # one hall pulse of the actuator (SPEC §3)
 NODE = "motor1"
+IMU_NODE = "imu"
 LEGS = (1, 2)
 PARK = 100.0  # IDLE position, pulses (firmware default)
 PARK_TOL = 3.0
@@ -113,6 +117,48 @@ class Tracking:
         return math.sqrt(self.sq[leg] / self.n[leg]) if self.n[leg] else float("nan")
 
 
+class ImuWatch:
+    """The IMU board's stream as the host receives it: message count, largest gap between
+    header stamps (board time), the boat's latest roll and pitch (SPEC §4 ZYX), calibration."""
+
+    def __init__(self):
+        self.active = False
+        self.n = 0
+        self.first_t = self.last_t = None
+        self.max_gap = 0.0
+        self.last_stamp = None
+        self.roll = self.pitch = float("nan")
+        self.peak_tilt = 0.0
+        self.calibration = None
+        self._lock = threading.Lock()
+
+    def on_message(self, topic, body, t):
+        if topic == "stewart/imu/calibration":
+            self.calibration = body
+        if topic != "stewart/imu" or not isinstance(body, dict):
+            return
+        o = body["orientation"]
+        w, x, y, z = o["w"], o["x"], o["y"], o["z"]
+        roll = math.degrees(math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+        pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
+        with self._lock:
+            self.roll, self.pitch = roll, pitch
+            if not self.active:
+                return
+            stamp = body["header"]["stamp"]
+            if self.last_stamp is not None:
+                self.max_gap = max(self.max_gap, stamp - self.last_stamp)
+            self.last_stamp = stamp
+            self.n += 1
+            self.first_t = t if self.first_t is None else self.first_t
+            self.last_t = t
+            self.peak_tilt = max(self.peak_tilt, math.hypot(roll, pitch))
+
+    def rate(self):
+        span = (self.last_t or 0) - (self.first_t or 0)
+        return (self.n - 1) / span if self.n > 1 and span > 0 else float("nan")
+
+
 # --- the host's steps ---------------------------------------------------------------------
 
 def parse_broker(text):
@@ -150,6 +196,8 @@ def build_parser():
                     help="use this MQTT broker instead of the embedded one (amqtt)")
     ap.add_argument("--start-mm", type=parse_mm, default="40,70", metavar="A,B",
                     help="actuator positions at power-up, mm (homing finds the end stops)")
+    ap.add_argument("--sea", choices=["sine", "irregular", "still"], default="sine",
+                    help="the boat's motion the IMU board measures")
     ap.add_argument("--rate", type=float, default=50.0, help="set point rate, Hz")
     ap.add_argument("--center", type=float, default=150.0, help="sine centre, pulses")
     ap.add_argument("--amplitude", type=float, default=40.0, help="sine amplitude, pulses")
@@ -204,12 +252,20 @@ def run(args, board_holder):
     board = BoardProcess(board_config(host_addr[0], host_addr[1], node=NODE, legs=LEGS),
                          start_mm=args.start_mm, echo=lambda line: say("board", line))
     board_holder.append(board)
+    imu_watch = ImuWatch()
+    host.listeners.append(imu_watch.on_message)
+    say("host ", "starting emulated IMU board %s (BNO055 model on the %s sea)"
+        % (IMU_NODE, args.sea))
+    imu_board = BoardProcess(imu_config(host_addr[0], host_addr[1], node=IMU_NODE),
+                             echo=lambda line: say("imu  ", line), extra_args=("--sea", args.sea))
+    board_holder.append(imu_board)
 
     def wait(predicate, what, timeout=args.timeout):
         def check():
-            if not board.alive():
-                raise BoardDied("the board process exited (code %s) while waiting for %s"
-                                % (board.proc.returncode, what))
+            for b, name in ((board, "motor board"), (imu_board, "IMU board")):
+                if not b.alive():
+                    raise BoardDied("the %s process exited (code %s) while waiting for %s"
+                                    % (name, b.proc.returncode, what))
             return predicate()
         return host.wait(check, timeout, what)
 
@@ -220,6 +276,12 @@ def run(args, board_holder):
     wait(lambda: any(b.get("online") is True for _, _, b in host.since(t_boot, status_topic)
                      if isinstance(b, dict)), "the board online (status on %s)" % status_topic)
     say("host ", "board online: state %s, homed %s" % (status()["state"], status()["homed"]))
+    imu_status = "stewart/node/%s/status" % IMU_NODE
+    wait(lambda: any(isinstance(b, dict) and b.get("state") == "RUN"
+                     for _, _, b in host.since(t_boot, imu_status)),
+         "the IMU board running (state RUN on %s)" % imu_status)
+    say("host ", "IMU board running: %s offsets, stewart/imu at 100 Hz"
+        % host.status(IMU_NODE).get("offsets"))
 
     say("host ", "-> home")
     host.cmd("home")
@@ -246,6 +308,7 @@ def run(args, board_holder):
     t0 = time.monotonic()
     tick, next_print, sent = t0, t0, 0
     tracking.active = True
+    imu_watch.active = True
     while True:
         now = time.monotonic()
         t = now - t0
@@ -266,8 +329,9 @@ def run(args, board_holder):
                     leg, s.get("set_point", float("nan")),
                     s.get("process_value", float("nan")),
                     s.get("set_point", float("nan")) - s.get("process_value", float("nan"))))
-            say("host ", "%6.2f s  %-5s  %s" % (now - t_start, st.get("state"),
-                                                 "  |  ".join(parts)))
+            say("host ", "%6.2f s  %-5s  %s  |  boat roll %+5.2f° pitch %+5.2f°"
+                % (now - t_start, st.get("state"), "  |  ".join(parts), imu_watch.roll,
+                   imu_watch.pitch))
         tick += period
         delay = tick - time.monotonic()
         if delay > 0:
@@ -275,6 +339,7 @@ def run(args, board_holder):
         elif delay < -0.5:  # fell far behind (a stalled machine): do not burst to catch up
             tick = time.monotonic()
     tracking.active = False
+    imu_watch.active = False
 
     say("host ", "-> stop (%d set points sent)" % sent)
     host.cmd("stop")
@@ -293,9 +358,13 @@ def run(args, board_holder):
         legs.append("M%d rms %.2f pulses (%.2f mm), max %.2f pulses (%.2f mm), %d samples"
                     % (leg, rms, rms * MM_PER_PULSE, mx, mx * MM_PER_PULSE, tracking.n[leg]))
     say("host ", "summary: tracking error (board's set_point - process_value) over %.1f s "
-        "of DRIVE: %s; messages received from the board %d (%d controller states); "
+        "of DRIVE: %s; messages received from the boards %d (%d controller states); "
         "errors seen %d"
         % (args.seconds, "; ".join(legs), total, states, len(tracking.errors)))
+    say("host ", "summary: IMU board %d stewart/imu messages at %.1f/s (host clock), largest "
+        "gap between stamps %.0f ms (board clock), peak boat tilt %.2f°, calibration %s"
+        % (imu_watch.n, imu_watch.rate(), imu_watch.max_gap * 1000, imu_watch.peak_tilt,
+           imu_watch.calibration))
     return 0
 
 

@@ -47,12 +47,21 @@ def board_config(host, port, node="motor1", legs=(1, 2), prefix="stewart", **ext
     return cfg
 
 
+def imu_config(host, port, node="imu", prefix="stewart", **extra):
+    """An IMU board's board.json (SPEC §9.1) for a broker at host:port."""
+    cfg = {"node": node, "kind": "imu",
+           "wifi": {"ssid": "emulated-ap", "password": "emulated"},
+           "mqtt": {"host": host, "port": int(port), "prefix": prefix}}
+    cfg.update(extra)
+    return cfg
+
+
 # --- the board ------------------------------------------------------------------------------
 
 class BoardProcess:
-    """`python -m host_emulator.run --kind motor` on a board.json (dict), in its own temporary
-    directory (board.json and the flash image). `echo(line)` is called for every console
-    line, from a reader thread."""
+    """`python -m host_emulator.run --kind <board.json's kind>` on a board.json (dict), in its
+    own temporary directory (board.json and the flash image). `echo(line)` is called for every
+    console line, from a reader thread. start_mm / v_max: a motor board's actuators."""
 
     def __init__(self, board_json, start_mm=(0.0, 0.0), v_max=None, echo=None,
                  python=None, extra_args=()):
@@ -63,7 +72,8 @@ class BoardProcess:
         self.workdir = pathlib.Path(tempfile.mkdtemp(prefix="board-%s-" % board_json["node"]))
         path = self.workdir / "board.json"
         path.write_text(json.dumps(board_json, indent=2) + "\n")
-        args = [python or sys.executable, "-u", "-m", "host_emulator.run", "--kind", "motor",
+        args = [python or sys.executable, "-u", "-m", "host_emulator.run",
+                "--kind", board_json.get("kind", "motor"),
                 "--board", str(path), "--flash", str(self.workdir / "flash"),
                 "--start-mm", ",".join("%g" % x for x in start_mm)]
         if v_max is not None:

@@ -1,6 +1,6 @@
 """The IMU board's figures (printed, not asserted).
 
-    .venv/bin/python bench/imu.py
+    .venv/bin/python bench/imu_board.py
 
 1. Heap bytes per call in the genuine MicroPython VM (tools.mpvm.heap_and_output): the node and
    driver on the fake BNO055 bus of tests/vm/fakehw.py, after a warm-up, mean of N calls less
@@ -108,7 +108,7 @@ def rate_row(seconds=20):
 
 
 def main():
-    print("# .venv/bin/python bench/imu.py")
+    print("# .venv/bin/python bench/imu_board.py")
     print()
     heap_rows()
     rate_row()
