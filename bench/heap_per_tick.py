@@ -153,18 +153,23 @@ def measure(setup, call, check, n=N):
     return bytes_per_call, checks[-1] if checks else ""
 
 
-def main():
+def print_table(rows, after="state after", n=N):
+    """One line per (what, set-up, call, check) row: heap bytes per call in the VM."""
     version = mpvm.run("import sys\nprint(sys.implementation._machine, sys.version)").strip()
-    print("# .venv/bin/python bench/heap_per_tick.py")
     print("# heap bytes per call, MicroPython VM (%s), mean of %d calls after a warm-up" %
-          (version, N))
+          (version, n))
     print()
-    w = max(len(r[0]) for r in ROWS)
-    print("%-*s  %10s  %s" % (w, "call", "bytes/call", "state after"))
-    print("%s  %s  %s" % ("-" * w, "-" * 10, "-" * 11))
-    for what, setup, call, check in ROWS:
-        b, after = measure(setup, call, check)
-        print("%-*s  %10.1f  %s" % (w, what, b, after))
+    w = max(len(r[0]) for r in rows)
+    print("%-*s  %10s  %s" % (w, "call", "bytes/call", after))
+    print("%s  %s  %s" % ("-" * w, "-" * 10, "-" * len(after)))
+    for what, setup, call, check in rows:
+        b, state = measure(setup, call, check, n)
+        print("%-*s  %10.1f  %s" % (w, what, b, state))
+
+
+def main():
+    print("# .venv/bin/python bench/heap_per_tick.py")
+    print_table(ROWS)
 
 
 if __name__ == "__main__":

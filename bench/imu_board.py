@@ -13,18 +13,9 @@
 """
 
 import json
-import pathlib
-import sys
 import time
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-from tools import mpvm  # noqa: E402
-
-PATHS = {"/lib": "firmware", "/vm": "tests/vm"}
-N = 100
+from heap_per_tick import print_table  # bench/ is the script's directory; it puts the repo on sys.path
 
 SETUP = """\
 import sys, time
@@ -58,20 +49,6 @@ chip.quaternion_ok()
      "node.sample(NOW)\n", CHECK),
     ("ImuNode.sample, publishing Imu + MagneticField", SETUP, "node.sample(NOW)\n", CHECK),
 ]
-
-
-def heap_rows():
-    version = mpvm.run("import sys\nprint(sys.implementation._machine, sys.version)").strip()
-    print("## heap bytes per call, MicroPython VM (%s), mean of %d calls after a warm-up" %
-          (version, N))
-    print()
-    w = max(len(r[0]) for r in ROWS)
-    print("%-*s  %10s  %s" % (w, "call", "bytes/call", "state, samples, skipped, published"))
-    print("%s  %s  %s" % ("-" * w, "-" * 10, "-" * 34))
-    for what, setup, call, check in ROWS:
-        b, out = mpvm.heap_and_output(setup, call, check, n=N, paths=PATHS)
-        checks = [ln[6:] for ln in out.splitlines() if ln.startswith("CHECK ")]
-        print("%-*s  %10.1f  %s" % (w, what, b, checks[-1] if checks else ""))
 
 
 def rate_row(seconds=20):
@@ -109,8 +86,7 @@ def rate_row(seconds=20):
 
 def main():
     print("# .venv/bin/python bench/imu_board.py")
-    print()
-    heap_rows()
+    print_table(ROWS, "state, samples, skipped, published")
     rate_row()
 
 

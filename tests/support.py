@@ -5,13 +5,24 @@ import json
 from host_emulator.lockstep import Lockstep
 
 
+def recorder(messages, now_ms):
+    """A bus callback that appends (now_ms(), topic, JSON body or raw bytes) to `messages`."""
+    def record(topic, payload):
+        try:
+            body = json.loads(payload)
+        except ValueError:
+            body = payload
+        messages.append((now_ms(), topic, body))
+    return record
+
+
 class Rig:
     """A lockstep emulator with one motor board and a host client on the bus."""
 
     def __init__(self, config=None, positions_mm=(30.0, 50.0), ticks_offset_ms=0, **actuator):
         self.ls = Lockstep(ticks_offset_ms=ticks_offset_ms)
         self.messages = []  # (t_ms, topic, payload dict or raw bytes)
-        self.ls.host.subscribe("stewart/#", self._record)
+        self.ls.host.subscribe("stewart/#", recorder(self.messages, lambda: self.ls.now_ms))
         self.board = self.ls.add_motor_board(config, positions_mm, **actuator)
         self.node = self.board.node
         self.name = self.node.name
@@ -19,13 +30,6 @@ class Rig:
 
     def close(self):
         self.ls.close()
-
-    def _record(self, topic, payload):
-        try:
-            body = json.loads(payload)
-        except ValueError:
-            body = payload
-        self.messages.append((self.ls.now_ms, topic, body))
 
     # -- driving it -------------------------------------------------------------------------
     def run(self, ms, until=None):

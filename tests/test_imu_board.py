@@ -12,6 +12,7 @@ import pytest
 from host_emulator import bno055 as chipmodel
 from host_emulator import sea
 from host_emulator.lockstep import Lockstep
+from support import recorder
 
 DEG = math.pi / 180
 
@@ -20,19 +21,12 @@ class ImuRig:
     def __init__(self, motion=None, imu=None, config=None, **chip):
         self.ls = Lockstep()
         self.messages = []
-        self.ls.host.subscribe("stewart/#", self._record)
+        self.ls.host.subscribe("stewart/#", recorder(self.messages, lambda: self.ls.now_ms))
         sections = {"imu": dict(imu or {})}
         cfg = config if config is not None else self.ls.imu_config(**sections)
         self.board = self.ls.add_imu_board(cfg, motion, **chip)
         self.node = self.board.node
         self.chip = self.board.chip
-
-    def _record(self, topic, payload):
-        try:
-            body = json.loads(payload)
-        except ValueError:
-            body = payload
-        self.messages.append((self.ls.now_ms, topic, body))
 
     def run(self, ms, until=None):
         return self.ls.run(ms, until)
