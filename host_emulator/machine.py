@@ -205,8 +205,52 @@ class WDT:
         self._board.wdt_fed_us = _clock.now_us()
 
 
+HW_I2C_MAX_TIMEOUT_US = 13107  # ESP32: I2C_LL_MAX_TIMEOUT, a 20-bit count of 80 MHz APB cycles
+
+
+def _int_arg(x):
+    if not isinstance(x, int) or isinstance(x, bool):
+        raise TypeError("can't convert %s to int" % type(x).__name__)
+    return x
+
+
+def _read_buffer(buf):
+    """bytes of an object with the buffer protocol (MicroPython: str too), else TypeError."""
+    if isinstance(buf, str):
+        return buf.encode()
+    try:
+        return memoryview(buf).cast("B").tobytes()
+    except TypeError:
+        raise TypeError("object with buffer protocol required") from None
+
+
+def _write_buffer(buf):
+    """A writable byte view of buf, else TypeError (bytes and str are read-only buffers)."""
+    try:
+        mv = memoryview(buf)
+    except TypeError:
+        raise TypeError("object with buffer protocol required") from None
+    if mv.readonly:
+        raise TypeError("object with buffer protocol required")
+    return mv.cast("B")
+
+
+def _memaddr(memaddr, addrsize):
+    _int_arg(memaddr)
+    _int_arg(addrsize)
+    if addrsize & 7 or not 0 <= addrsize <= 32:  # extmod/machine_i2c.c fill_memaddr_buf
+        raise ValueError("invalid addrsize")
+    n = addrsize // 8
+    return (memaddr & ((1 << addrsize) - 1) if n else None), n
+
+
 class I2C:
-    """Hardware I2C: I2C(id, scl=, sda=, freq=400000, timeout=50000 µs)."""
+    """Hardware I2C: I2C(id, scl=, sda=, freq=400000, timeout=50000 µs).
+
+    Every transfer takes its bus time (host_emulator.i2c: 9 bits per byte at `freq`, plus
+    the device's clock stretching) and the emulator's time advances by it. The clock-stretch
+    timeout is clamped to HW_I2C_MAX_TIMEOUT_US (ports/esp32/machine_i2c.c, FACTS A6);
+    stretching beyond it raises OSError(ETIMEDOUT), a NACK OSError(ENODEV)."""
 
     _DEFAULT_PINS = {0: (18, 19), 1: (25, 26)}  # ESP32 quickref
 
@@ -220,43 +264,66 @@ class I2C:
     def _setup(self, scl, sda, freq, timeout):
         scl = scl if isinstance(scl, Pin) else Pin(scl)
         sda = sda if isinstance(sda, Pin) else Pin(sda)
+        _int_arg(freq)
+        _int_arg(timeout)
+        if freq <= 0:
+            raise ValueError("freq must be positive")
         self.freq = freq
         self.timeout_us = timeout
         self._bus = _board.current().i2c_bus(scl.id, sda.id)
 
-    def scan(self):
-        return sorted(self._bus.devices)
+    @property
+    def effective_timeout_us(self):
+        return min(self.timeout_us, HW_I2C_MAX_TIMEOUT_US)
 
-    def _dev(self, addr):
-        return self._bus.device(addr, self)
+    def _xfer(self, addr, **kw):
+        return self._bus.transfer(_int_arg(addr), self.freq, self.effective_timeout_us, **kw)
+
+    def scan(self):
+        return [a for a in range(0x08, 0x78)
+                if self._bus.probe(a, self.freq, self.effective_timeout_us)]
 
     def readfrom_mem(self, addr, memaddr, nbytes, *, addrsize=8):
-        return bytes(self._dev(addr).read(memaddr, nbytes))
+        mem, n = _memaddr(memaddr, addrsize)
+        if _int_arg(nbytes) < 0:
+            raise ValueError("negative length")
+        return self._xfer(addr, memaddr=mem, memaddr_len=n, nread=nbytes)
 
     def readfrom_mem_into(self, addr, memaddr, buf, *, addrsize=8):
-        data = self._dev(addr).read(memaddr, len(buf))
-        memoryview(buf)[:] = data
+        mv = _write_buffer(buf)
+        mem, n = _memaddr(memaddr, addrsize)
+        mv[:] = self._xfer(addr, memaddr=mem, memaddr_len=n, nread=len(mv))
 
     def writeto_mem(self, addr, memaddr, buf, *, addrsize=8):
-        try:
-            data = bytes(memoryview(buf))
-        except TypeError:
-            raise TypeError("object with buffer protocol required")
-        self._dev(addr).write(memaddr, data)
+        data = _read_buffer(buf)
+        mem, n = _memaddr(memaddr, addrsize)
+        self._xfer(addr, memaddr=mem, memaddr_len=n, data=data)
 
     def readfrom(self, addr, nbytes, stop=True):
-        return bytes(self._dev(addr).read(None, nbytes))
+        if _int_arg(nbytes) < 0:
+            raise ValueError("negative length")
+        return self._xfer(addr, nread=nbytes)
+
+    def readfrom_into(self, addr, buf, stop=True):
+        mv = _write_buffer(buf)
+        mv[:] = self._xfer(addr, nread=len(mv))
 
     def writeto(self, addr, buf, stop=True):
-        self._dev(addr).write(None, bytes(memoryview(buf)))
-        return len(buf)
+        data = _read_buffer(buf)
+        self._xfer(addr, data=data)
+        return len(data)  # the number of ACKs: every byte
 
 
 class SoftI2C(I2C):
-    """Bit-banged I2C: SoftI2C(scl, sda, *, freq=400000, timeout=50000 µs)."""
+    """Bit-banged I2C: SoftI2C(scl, sda, *, freq=400000, timeout=50000 µs); its clock-stretch
+    timeout is the one given (no clamp)."""
 
     def __init__(self, scl, sda, *, freq=400000, timeout=50000):
         self._setup(scl, sda, freq, timeout)
+
+    @property
+    def effective_timeout_us(self):
+        return self.timeout_us
 
 
 def reset():

@@ -106,6 +106,25 @@ def end_native():
     _native_depth -= 1
 
 
+def spend_us(us):
+    """The time a native blocking call takes (an I2C transfer on the wire): the world moves on
+    by `us` without draining the scheduler queue (soft IRQs wait, as in native code). Real
+    time: waits only for spans of a millisecond or more (a timeout, a long clock stretch);
+    shorter ones are lost in the host's own overhead."""
+    if us <= 0:
+        return
+    clock = _clock.get()
+    if clock.realtime:
+        if us >= 1000:
+            clock.wall_wait_until(clock.now_us() + us)
+        world.advance_to(clock.now_us(), drain=False)
+        return
+    target = clock.now_us() + int(us)
+    world.advance_to(target, drain=False)
+    if clock.now_us() < target:  # a world that was not installed on this clock
+        clock.advance_to(target)
+
+
 def _check_reset():
     b = _board._current
     if b is not None and b.reset_cause is not None:

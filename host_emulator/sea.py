@@ -1,0 +1,336 @@
+"""The boat's motion: analytic motion sources for the IMU model and the platform benchmarks.
+
+Frames and conventions (SPEC §4):
+- World: z up (gravity is −g·z). x is whatever the yaw is measured from; the BNO055 model
+  takes world x as magnetic north unless told otherwise (so the world is north-west-up).
+- Body: the boat, x forward, y left, z up (ROS REP-103).
+- Attitude: ZYX Euler angles, R = Rz(yaw)·Ry(pitch)·Rx(roll), body → world
+  (v_world = R·v_body); `q` = (w, x, y, z) of the same rotation, w ≥ 0.
+- `omega_body`: the body-frame angular velocity, exact from the Euler rates:
+  ω = (φ' − ψ'·sinθ,  θ'·cosφ + ψ'·sinφ·cosθ,  −θ'·sinφ + ψ'·cosφ·cosθ).
+- `acc_world`: the boat's linear acceleration in the world frame (heave on z), m/s²;
+  `heave`: the z displacement, m.
+
+Every source has `state(t_s)` → MotionState; all derivatives are analytic, so a state is
+exact at any t and sources are pure functions of time (deterministic for a given seed).
+
+Sources: `Still` (a fixed attitude), `SineSea` (the thesis profile, SPEC §6: roll and pitch
+±2° at ±12°/s, heave acceleration ±0.4 m/s², slow yaw), `IrregularSea` (a seeded
+Pierson-Moskowitz/JONSWAP sum of sinusoids scaled to the same peaks) and `Stations` (hold a
+list of attitudes in turn with smooth moves between them: the "six faces" of a manual
+accelerometer calibration).
+"""
+
+import math
+import random
+
+G = 9.80665  # standard gravity, m/s²
+DEG = math.pi / 180
+
+
+# -- rotations ---------------------------------------------------------------------------------
+def quat_from_euler(roll, pitch, yaw):
+    """(w, x, y, z) of Rz(yaw)·Ry(pitch)·Rx(roll), w ≥ 0."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    q = (cr * cp * cy + sr * sp * sy,
+         sr * cp * cy - cr * sp * sy,
+         cr * sp * cy + sr * cp * sy,
+         cr * cp * sy - sr * sp * cy)
+    return q if q[0] >= 0 else tuple(-c for c in q)
+
+
+def euler_from_quat(q):
+    """(roll, pitch, yaw) of a unit quaternion: thesis eq. 5.7 (SPEC §4), ZYX."""
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def matrix_from_quat(q):
+    """3×3 rotation matrix (tuple of rows) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
+def matrix_from_euler(roll, pitch, yaw):
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+            (-sp, cp * sr, cp * cr))
+
+
+def quat_from_matrix(m):
+    """Unit quaternion (w ≥ 0) of a proper rotation matrix (Shepperd's method)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+    tr = m00 + m11 + m22
+    if tr > 0:
+        s = 2 * math.sqrt(1 + tr)
+        q = (s / 4, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2 * math.sqrt(1 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, s / 4, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2 * math.sqrt(1 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, s / 4, (m12 + m21) / s)
+    else:
+        s = 2 * math.sqrt(1 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, s / 4)
+    n = math.sqrt(sum(c * c for c in q))
+    q = tuple(c / n for c in q)
+    return q if q[0] >= 0 else tuple(-c for c in q)
+
+
+def mat_mul(a, b):
+    return tuple(tuple(sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3))
+                 for i in range(3))
+
+
+def mat_vec(m, v):
+    return tuple(m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2] for i in range(3))
+
+
+def transpose(m):
+    return tuple(tuple(m[j][i] for j in range(3)) for i in range(3))
+
+
+def omega_from_euler_rates(roll, pitch, droll, dpitch, dyaw):
+    """Body-frame angular velocity of R = Rz(ψ)·Ry(θ)·Rx(φ) from the Euler rates (exact)."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    return (droll - dyaw * sp,
+            dpitch * cr + dyaw * sr * cp,
+            -dpitch * sr + dyaw * cr * cp)
+
+
+# -- the state ---------------------------------------------------------------------------------
+class MotionState:
+    """The boat at one instant (see the module docstring for frames and units)."""
+
+    __slots__ = ("t", "roll", "pitch", "yaw", "droll", "dpitch", "dyaw", "q", "omega_body",
+                 "acc_world", "heave", "heave_rate")
+
+    def __init__(self, t, roll, pitch, yaw, droll=0.0, dpitch=0.0, dyaw=0.0,
+                 acc_world=(0.0, 0.0, 0.0), heave=0.0, heave_rate=0.0):
+        self.t = t
+        self.roll, self.pitch, self.yaw = roll, pitch, yaw
+        self.droll, self.dpitch, self.dyaw = droll, dpitch, dyaw
+        self.q = quat_from_euler(roll, pitch, yaw)
+        self.omega_body = omega_from_euler_rates(roll, pitch, droll, dpitch, dyaw)
+        self.acc_world = tuple(acc_world)
+        self.heave = heave
+        self.heave_rate = heave_rate
+
+    def matrix(self):
+        """R, body → world."""
+        return matrix_from_euler(self.roll, self.pitch, self.yaw)
+
+    def tilt(self):
+        """Angle between body z and world z, rad."""
+        return math.acos(max(-1.0, min(1.0, math.cos(self.roll) * math.cos(self.pitch))))
+
+    def specific_force_body(self, g=G):
+        """What an ideal accelerometer on the boat reads: Rᵀ·(acc_world + g·z_up), m/s²."""
+        a = self.acc_world
+        return mat_vec(transpose(self.matrix()), (a[0], a[1], a[2] + g))
+
+    def __repr__(self):
+        return ("MotionState(t=%.3f, roll=%.3f°, pitch=%.3f°, yaw=%.3f°, heave=%.4f m)"
+                % (self.t, self.roll / DEG, self.pitch / DEG, self.yaw / DEG, self.heave))
+
+
+class MotionSource:
+    def state(self, t_s):
+        raise NotImplementedError
+
+    def tilt_deg(self, t_s):
+        """Total tilt (body z against world z) at t, degrees."""
+        return self.state(t_s).tilt() / DEG
+
+
+# -- sources -----------------------------------------------------------------------------------
+class Still(MotionSource):
+    """A boat (or a bench) that does not move: a fixed attitude, degrees."""
+
+    def __init__(self, roll_deg=0.0, pitch_deg=0.0, yaw_deg=0.0):
+        self.roll, self.pitch, self.yaw = roll_deg * DEG, pitch_deg * DEG, yaw_deg * DEG
+
+    def state(self, t_s):
+        return MotionState(t_s, self.roll, self.pitch, self.yaw)
+
+
+class _Sines:
+    """Σ a_i·sin(w_i·t + p_i) with its first two derivatives."""
+
+    __slots__ = ("terms",)
+
+    def __init__(self, terms):
+        self.terms = tuple(terms)  # (a, w, p)
+
+    def scaled(self, k):
+        return _Sines((a * k, w, p) for a, w, p in self.terms)
+
+    def value(self, t):
+        return sum(a * math.sin(w * t + p) for a, w, p in self.terms)
+
+    def all(self, t):
+        """(x, x', x'')."""
+        x = dx = ddx = 0.0
+        for a, w, p in self.terms:
+            s, c = math.sin(w * t + p), math.cos(w * t + p)
+            x += a * s
+            dx += a * w * c
+            ddx -= a * w * w * s
+        return x, dx, ddx
+
+
+class SineSea(MotionSource):
+    """The thesis profile (SPEC §6) as pure sines.
+
+    roll = roll_deg·sin(ωt), pitch = pitch_deg·sin(ωt + pitch_phase): peak rate = amplitude·ω
+    (2° · 6 rad/s = 12°/s). Heave acceleration = heave_acc·sin(ω_h·t + heave_phase)
+    (ω_h = ω unless given), displacement −heave_acc/ω_h²·sin(…). Yaw = yaw_deg +
+    yaw_amp_deg·sin(yaw_omega·t) + yaw_rate_deg_s·t (a slow oscillation and/or drift).
+    """
+
+    def __init__(self, roll_deg=2.0, pitch_deg=2.0, omega=6.0, pitch_phase=1.1, heave_acc=0.4,
+                 heave_omega=None, heave_phase=0.4, yaw_deg=0.0, yaw_amp_deg=5.0,
+                 yaw_omega=0.1, yaw_rate_deg_s=0.0):
+        self.roll = _Sines([(roll_deg * DEG, omega, 0.0)])
+        self.pitch = _Sines([(pitch_deg * DEG, omega, pitch_phase)])
+        wh = omega if heave_omega is None else heave_omega
+        self.heave = _Sines([(-heave_acc / (wh * wh), wh, heave_phase)]) if heave_acc else None
+        self.yaw0 = yaw_deg * DEG
+        self.yaw = _Sines([(yaw_amp_deg * DEG, yaw_omega, 0.0)])
+        self.yaw_rate = yaw_rate_deg_s * DEG
+
+    def state(self, t_s):
+        return _state(t_s, self.roll, self.pitch, self.yaw, self.yaw0, self.yaw_rate,
+                      self.heave)
+
+
+def _state(t, roll, pitch, yaw, yaw0, yaw_rate, heave):
+    r, dr, _ = roll.all(t)
+    p, dp, _ = pitch.all(t)
+    y, dy, _ = yaw.all(t)
+    z = dz = ddz = 0.0
+    if heave is not None:
+        z, dz, ddz = heave.all(t)
+    return MotionState(t, r, p, yaw0 + y + yaw_rate * t, dr, dp, dy + yaw_rate,
+                       (0.0, 0.0, ddz), z, dz)
+
+
+def pm_spectrum(w, wp, gamma=1.0):
+    """Pierson-Moskowitz shape with peak ωp, JONSWAP peak enhancement γ (γ = 1: PM)."""
+    s = w ** -5 * math.exp(-1.25 * (wp / w) ** 4)
+    if gamma != 1.0:
+        sigma = 0.07 if w <= wp else 0.09
+        s *= gamma ** math.exp(-((w - wp) ** 2) / (2 * sigma * sigma * wp * wp))
+    return s
+
+
+class IrregularSea(MotionSource):
+    """A seeded irregular sea: roll, pitch and heave each a sum of `n` sinusoids drawn from a
+    JONSWAP spectrum (peak `omega_p` rad/s, enhancement `gamma`), random phases and jittered
+    frequencies from `random.Random(seed)`.
+
+    Scaling: over [0, horizon_s] (sampled every 10 ms) each channel is scaled by one factor so
+    that its peak rate is `peak_rate_deg_s` or its peak angle `peak_angle_deg`, whichever is
+    reached first (so neither is exceeded there; with the defaults the rate is the binding
+    one and the angle peaks near 2°); heave acceleration peaks at `heave_acc`. Outside the
+    horizon a sum of sines can peak somewhat higher. `peaks` holds the scaled peaks.
+    Yaw: yaw_deg + a slow random oscillation of `yaw_amp_deg` (periods of tens of seconds) +
+    yaw_rate_deg_s·t.
+    """
+
+    SCALE_DT = 0.01
+
+    def __init__(self, seed=0, n=20, omega_p=5.0, gamma=3.3, peak_angle_deg=2.0,
+                 peak_rate_deg_s=12.0, heave_acc=0.4, yaw_deg=0.0, yaw_amp_deg=5.0,
+                 yaw_rate_deg_s=0.0, horizon_s=120.0, w_range=(0.6, 2.5)):
+        rng = random.Random(seed)
+        self.seed = seed
+        w_lo, w_hi = w_range[0] * omega_p, w_range[1] * omega_p
+        dw = (w_hi - w_lo) / n
+
+        def channel():
+            terms = []
+            for i in range(n):
+                w = w_lo + (i + rng.random()) * dw
+                a = math.sqrt(2 * pm_spectrum(w, omega_p, gamma) * dw)
+                terms.append((a, w, rng.uniform(0, 2 * math.pi)))
+            return _Sines(terms)
+
+        steps = int(horizon_s / self.SCALE_DT) + 1
+        ts = [k * self.SCALE_DT for k in range(steps)]
+        self.peaks = {}
+
+        def angle_channel(name):
+            c = channel()
+            vals = [c.all(t) for t in ts]
+            pa = max(abs(v[0]) for v in vals)
+            pr = max(abs(v[1]) for v in vals)
+            k = min(peak_angle_deg * DEG / pa, peak_rate_deg_s * DEG / pr)
+            self.peaks[name + "_deg"] = pa * k / DEG
+            self.peaks[name + "_rate_deg_s"] = pr * k / DEG
+            return c.scaled(k)
+
+        self.roll = angle_channel("roll")
+        self.pitch = angle_channel("pitch")
+        self.heave = None
+        if heave_acc:
+            c = channel()
+            # displacement terms: acceleration a·sin → displacement −a/w²·sin
+            c = _Sines((-a / (w * w), w, p) for a, w, p in c.terms)
+            pk = max(abs(c.all(t)[2]) for t in ts)
+            self.heave = c.scaled(heave_acc / pk)
+            self.peaks["heave_acc"] = heave_acc
+        yaw_terms = [(1.0, rng.uniform(0.05, 0.2), rng.uniform(0, 2 * math.pi))
+                     for _ in range(3)]
+        ya = sum(a for a, _, _ in yaw_terms)
+        self.yaw = _Sines((yaw_amp_deg * DEG * a / ya, w, p) for a, w, p in yaw_terms)
+        self.yaw0 = yaw_deg * DEG
+        self.yaw_rate = yaw_rate_deg_s * DEG
+
+    def state(self, t_s):
+        return _state(t_s, self.roll, self.pitch, self.yaw, self.yaw0, self.yaw_rate,
+                      self.heave)
+
+
+def _smoothstep(u):
+    """(s, ds/du) of 3u² − 2u³ on [0, 1]: starts and ends at rest."""
+    return u * u * (3 - 2 * u), 6 * u * (1 - u)
+
+
+class Stations(MotionSource):
+    """Hold each attitude of `attitudes_deg` [(roll, pitch, yaw), …] for `dwell_s`, moving to
+    the next in `move_s` (smoothstep in each Euler angle: at rest at both ends), then stay
+    at the last one. FACES: the six faces of a manual accelerometer calibration."""
+
+    FACES = ((0, 0, 0), (180, 0, 0), (90, 0, 0), (-90, 0, 0), (0, 89, 0), (0, -89, 0))
+
+    def __init__(self, attitudes_deg=FACES, dwell_s=1.5, move_s=1.0):
+        self.att = [tuple(a * DEG for a in att) for att in attitudes_deg]
+        self.dwell = dwell_s
+        self.move = move_s
+
+    def state(self, t_s):
+        period = self.dwell + self.move
+        k = int(max(t_s, 0.0) // period)
+        if k >= len(self.att) - 1:
+            return MotionState(t_s, *self.att[-1])
+        u = max(t_s, 0.0) - k * period - self.dwell
+        a, b = self.att[k], self.att[k + 1]
+        if u <= 0:
+            return MotionState(t_s, *a)
+        s, ds = _smoothstep(u / self.move)
+        ang = [x + (y - x) * s for x, y in zip(a, b)]
+        rates = [(y - x) * ds / self.move for x, y in zip(a, b)]
+        return MotionState(t_s, *ang, *rates)
