@@ -245,6 +245,7 @@ class BNO055(I2CDevice):
         self.placement = placement
         a_p = remap_matrix(*PLACEMENTS[placement])
         self._chip_from_body = sea.transpose(a_p)  # chip = A_Pnᵀ·body
+        self._remap_cache = (None, None)
         self.boot_us = int(boot_ms * 1000)
         self.reset_us = int(reset_ms * 1000)
         self.reset_write_raises = reset_write_raises
@@ -661,9 +662,12 @@ class BNO055(I2CDevice):
 
     # -- outputs -------------------------------------------------------------------------------
     def _remap(self):
-        m = remap_matrix(self.p0[AXIS_MAP_CONFIG], self.p0[AXIS_MAP_SIGN])
-        assert m is not None  # AXIS_MAP_CONFIG only ever holds valid maps
-        return m
+        key = (self.p0[AXIS_MAP_CONFIG], self.p0[AXIS_MAP_SIGN])
+        if self._remap_cache[0] != key:
+            m = remap_matrix(*key)
+            assert m is not None  # AXIS_MAP_CONFIG only ever holds valid maps
+            self._remap_cache = (key, m)
+        return self._remap_cache[1]
 
     def _out_from_body(self):
         return sea.mat_mul(self._remap(), self._chip_from_body)

@@ -142,6 +142,7 @@ class BusSession:
         self.connected = True
         self.inbox = deque()  # Delivery((topic: bytes, payload: bytes)), in publish order
         self._filters = filters  # filter -> None (or callback, HostClient)
+        self._match_cache = {}  # topic -> does any filter match (cleared when filters change)
         self.last_seen_us = clock.now_us()
 
     def __repr__(self):
@@ -164,12 +165,14 @@ class BusSession:
         self._active()
         f = check_topic_filter(topic_filter)
         self._filters[f] = None  # a repeated filter replaces the old one (§3.8.4)
+        self._match_cache.clear()
         self.bus._send_retained(self, f)
         return 0
 
     def unsubscribe(self, topic_filter):
         self._active()
         self._filters.pop(check_topic_filter(topic_filter), None)
+        self._match_cache.clear()
 
     def publish(self, topic, payload, retain=False):
         self._active()
@@ -191,7 +194,10 @@ class BusSession:
 
     # routing, called by the bus
     def _matches(self, topic):
-        return any(topic_matches(f, topic) for f in self._filters)
+        hit = self._match_cache.get(topic)
+        if hit is None:
+            hit = self._match_cache[topic] = any(topic_matches(f, topic) for f in self._filters)
+        return hit
 
     def _offer(self, msg):
         # Overlapping subscriptions deliver one copy per client (§3.3.5).

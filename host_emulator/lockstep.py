@@ -24,6 +24,8 @@ BUS_PORT = 1883
 class MotorBoard:
     """An emulated motor board: its hardware, its node and its two actuators."""
 
+    wake_us = 0  # when its main loop's sleep ends (Lockstep(sleep=True))
+
     def __init__(self, hw, node, actuators, config):
         self.hw = hw
         self.node = node
@@ -42,6 +44,8 @@ class MotorBoard:
 class ImuBoard:
     """An emulated IMU board: its hardware, its node and its BNO055 model."""
 
+    wake_us = 0
+
     def __init__(self, hw, node, chip, config):
         self.hw = hw
         self.node = node
@@ -55,7 +59,11 @@ class ImuBoard:
 
 
 class Lockstep:
-    def __init__(self, step_us=500, ticks_offset_ms=0):
+    def __init__(self, step_us=500, ticks_offset_ms=0, sleep=False):
+        """sleep=True: a board polls again only when the sleep its poll() asked for is over,
+        as main.py's `time.sleep_ms(node.poll())` (faster; messages wait for the next poll
+        as on the board); False: every board polls every millisecond."""
+        self.sleep = sleep
         self.clock = clock.VirtualClock()
         self.world = runtime.install(self.clock, step_us, ticks_offset_ms)
         if str(FIRMWARE) not in sys.path:
@@ -64,6 +72,7 @@ class Lockstep:
         message_bus.register(BUS_HOST, BUS_PORT, self.bus)
         self.boards = []
         self.host = self.bus.host_client("host")
+        self.hooks = []  # hook(now_us), each step after the world moved, before the boards poll
         self._flash = None
 
     def close(self):
@@ -133,9 +142,15 @@ class Lockstep:
         end = self.clock.now_us() + int(ms) * 1000
         while self.clock.now_us() < end:
             self.world.advance_to(min(self.clock.now_us() + 1000, end))
+            for hook in self.hooks:
+                hook(self.clock.now_us())
+            now = self.clock.now_us()
             for b in self.boards:
+                if self.sleep and now < b.wake_us:
+                    continue
                 with b.hw.active():
-                    b.node.poll()
+                    wait_ms = b.node.poll()
+                b.wake_us = now + (wait_ms if wait_ms and wait_ms > 0 else 0) * 1000
             if until is not None and until():
                 return True
         return False

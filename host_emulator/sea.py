@@ -89,16 +89,23 @@ def quat_from_matrix(m):
 
 
 def mat_mul(a, b):
-    return tuple(tuple(sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3))
-                 for i in range(3))
+    # written out: the BNO055 model and the platform's physics call these per sample
+    (a0, a1, a2), (b0, b1, b2) = a, b
+    return tuple((r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
+                  r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
+                  r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2]) for r in (a0, a1, a2))
 
 
 def mat_vec(m, v):
-    return tuple(m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2] for i in range(3))
+    x, y, z = v
+    return (m[0][0] * x + m[0][1] * y + m[0][2] * z,
+            m[1][0] * x + m[1][1] * y + m[1][2] * z,
+            m[2][0] * x + m[2][1] * y + m[2][2] * z)
 
 
 def transpose(m):
-    return tuple(tuple(m[j][i] for j in range(3)) for i in range(3))
+    (a, b, c), (d, e, f), (g, h, i) = m
+    return ((a, d, g), (b, e, h), (c, f, i))
 
 
 def omega_from_euler_rates(roll, pitch, droll, dpitch, dyaw):

@@ -1,0 +1,261 @@
+"""The whole platform in the emulator: three motor boards, the IMU board, the host's
+controller and the physics that says how still the sensor head really stays.
+
+    p = Platform(sea.SineSea(), v_max_mm_s=72.1, hop_ms=10)
+    p.start()                  # boot, home, park, drive (the controller's sequence)
+    p.measure(30)              # 30 s of compensation
+    print(p.report())
+
+Ground truth: the boat's attitude comes from the sea (the same source the BNO055 model reads);
+the six leg lengths from the actuator models (0.88 m + the actuator's extension, SPEC §5);
+forward kinematics (tools/kinematics.py, Newton from the last pose) gives the platform's pose
+on the base, and the boat's rotation times that gives its attitude in the world. Tilt is the
+angle between a body's z axis and the world's vertical.
+
+Links: every message that crosses a WiFi hop (published by a board, or sent by the host to
+the boards) is held for `hop_ms` (+ uniform jitter up to `jitter_ms`); with probability
+`loss` a message is lost on the air and TCP resends it after `rto_ms`, holding back the
+sender's later messages (TCP keeps order). End-to-end IMU → host → motor board is two hops.
+
+Latency, IMU sample to PWM update: the time from the IMU node's read of the sample (the
+chip's burst) to the first control tick of a motor board after it took in a set point made
+from that sample (matched by the set point's `stamp`, the IMU header stamp).
+
+Runs in lockstep (virtual clock, in-process bus, deterministic, faster than real time).
+"""
+
+import json
+import math
+import random
+
+from host_emulator.lockstep import Lockstep
+from tools import kinematics as K
+
+MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
+L_ZERO = 0.88  # m: leg length at 0 pulses (the retracted end stop, SPEC §5)
+
+
+def tilt_deg(r):
+    """Angle between the z axis of rotation r (row-major 9-tuple or 3×3) and the vertical."""
+    zz = r[8] if len(r) == 9 else r[2][2]
+    return math.degrees(math.acos(max(-1.0, min(1.0, zz))))
+
+
+def _mat9(m):
+    return m if len(m) == 9 else tuple(x for row in m for x in row)
+
+
+class LinkModel:
+    """Latency, jitter and loss per WiFi hop on the lockstep bus (bus.on_publish)."""
+
+    def __init__(self, bus, hop_ms=0.0, jitter_ms=0.0, loss=0.0, rto_ms=200.0, seed=0):
+        self.bus = bus
+        self.hop_us = hop_ms * 1000
+        self.jitter_us = jitter_ms * 1000
+        self.loss = loss
+        self.rto_us = rto_ms * 1000
+        self._rng = random.Random(seed)
+        self._held = []  # [due_us, n, msg], in due order per sender
+        self._last_due = {}  # sender -> due of its last held message
+        self._n = 0
+        self.lost = 0
+        self.now_us = 0
+        if hop_ms or jitter_ms or loss:
+            bus.on_publish = self._hold
+
+    def _hold(self, msg):
+        d = self.hop_us + (self._rng.uniform(0, self.jitter_us) if self.jitter_us else 0)
+        if self.loss and self._rng.random() < self.loss:
+            self.lost += 1
+            d += self.rto_us
+        due = max(self.now_us + d, self._last_due.get(msg.sender, 0))
+        self._last_due[msg.sender] = due
+        self._n += 1
+        self._held.append((due, self._n, msg))
+        return True
+
+    def pump(self, now_us):
+        self.now_us = now_us
+        if not self._held:
+            return
+        due = [h for h in self._held if h[0] <= now_us]
+        if not due:
+            return
+        self._held = [h for h in self._held if h[0] > now_us]
+        for _, _, msg in sorted(due, key=lambda h: (h[0], h[1])):
+            self.bus.deliver(msg)
+
+
+class Truth:
+    """The platform's real attitude, sampled every `every_ms`."""
+
+    def __init__(self, sea, actuators, every_ms=10):
+        self.sea = sea
+        self.actuators = actuators  # legs 1..6 in order
+        self.every_us = every_ms * 1000
+        self._next_us = 0
+        self._pose = K.HOME
+        self.rows = []  # (t_s, boat tilt °, platform tilt °, max |leg speed| mm/s)
+        self.recording = False
+        self.fk_failures = 0
+
+    def lengths(self):
+        return [L_ZERO + a.x / 1000.0 for a in self.actuators]
+
+    def pose(self):
+        pose, (_, _, converged) = K.forward(self.lengths(), self._pose, tol=1e-9)
+        if converged:
+            self._pose = pose
+        else:
+            self.fk_failures += 1
+        return self._pose
+
+    def platform_world(self, t_s):
+        boat = _mat9(self.sea.state(t_s).matrix())
+        p = self.pose()
+        return boat, K.mat_mul(boat, K.rot_xyz(p[3], p[4], p[5]))
+
+    def sample(self, now_us):
+        if not self.recording or now_us < self._next_us:
+            return
+        self._next_us = now_us + self.every_us
+        t = now_us / 1e6
+        boat, plat = self.platform_world(t)
+        speed = max(abs(a.v) for a in self.actuators)
+        self.rows.append((t, tilt_deg(boat), tilt_deg(plat), speed))
+
+
+def _rms(xs):
+    return math.sqrt(sum(x * x for x in xs) / len(xs)) if xs else float("nan")
+
+
+def _percentile(xs, q):
+    if not xs:
+        return float("nan")
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]
+
+
+class Platform:
+    def __init__(self, sea, controller_factory, v_max_mm_s=72.1, lag_ms=30.0, hop_ms=0.0,
+                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None):
+        """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
+        with on_message(topic, payload) and poll(), and a `state` attribute."""
+        self.sea = sea
+        # the actuators move in 1 ms steps (edges at their exact times); boards sleep as main.py
+        self.ls = ls = Lockstep(step_us=1000, sleep=True)
+        self.link = LinkModel(ls.bus, hop_ms, jitter_ms, loss, seed=seed)
+        rng = random.Random(seed)
+        self.motor_boards = []
+        actuators = []
+        for node, legs in MOTOR_BOARDS:
+            sections = {"motion": {"v_max_mm_s": v_max_mm_s}}
+            if motor_gains:
+                sections["gains"] = motor_gains
+            cfg = ls.board_config(node=node, legs=legs, **sections)
+            pos = start_mm or (rng.uniform(10, 60), rng.uniform(10, 60))
+            b = ls.add_motor_board(cfg, positions_mm=pos, v_max_mm_s=v_max_mm_s, lag_ms=lag_ms)
+            self.motor_boards.append(b)
+            actuators.extend(b.actuators)
+        self.imu_board = ls.add_imu_board(motion=sea, seed=seed)
+        self.truth = Truth(sea, actuators)
+        self.controller = controller_factory(
+            lambda topic, payload, retain=False: ls.host.publish(topic, payload, retain),
+            lambda: ls.clock.now_us() / 1e6)
+        ls.host.subscribe("stewart/#", self.controller.on_message)
+        ls.hooks.append(self._step)
+        self._instrument()
+
+    def close(self):
+        self.ls.close()
+
+    def _step(self, now_us):
+        self.link.pump(now_us)
+        self.controller.poll()
+        self.truth.sample(now_us)
+
+    # -- latency: IMU sample -> PWM update --------------------------------------------------------
+    def _instrument(self):
+        self.sample_us = {}  # IMU header stamp -> virtual µs of the read
+        self.latencies_ms = []
+        node = self.imu_board.node
+        publish_imu = node.publish_imu
+        clock = self.ls.clock
+
+        def timed_publish_imu(stamp):
+            self.sample_us[round(stamp, 3)] = self._imu_read_us
+            publish_imu(stamp)
+
+        sample = node.sample
+
+        def timed_sample(now):
+            self._imu_read_us = clock.now_us()
+            sample(now)
+
+        node.publish_imu = timed_publish_imu
+        node.sample = timed_sample
+        for b in self.motor_boards:
+            self._instrument_motor(b.node, clock)
+
+    def _instrument_motor(self, node, clock):
+        topic = (node.prefix + "/setpoints").encode()
+        handler = node._handlers[topic]
+        pending = []
+        control_tick = node.control_tick
+
+        def timed_setpoints(msg):
+            handler(msg)
+            try:
+                stamp = json.loads(msg)["stamp"]
+            except (ValueError, KeyError, TypeError):
+                return
+            pending.append(round(stamp, 3))
+
+        def timed_tick(now_us, now_ms):
+            control_tick(now_us, now_ms)
+            if pending and self.truth.recording:
+                t = clock.now_us()
+                for stamp in pending:
+                    t0 = self.sample_us.get(stamp)
+                    if t0 is not None:
+                        self.latencies_ms.append((t - t0) / 1000)
+            pending.clear()
+
+        node._handlers[topic] = timed_setpoints
+        node.control_tick = timed_tick
+
+    # -- running ----------------------------------------------------------------------------
+    def start(self, timeout_s=120):
+        """Run until the controller drives (it boots, homes and parks the boards first)."""
+        ok = self.ls.run(timeout_s * 1000, lambda: self.controller.state == "DRIVE")
+        if not ok:
+            raise RuntimeError("the controller did not reach DRIVE within %d s (state %s)"
+                               % (timeout_s, self.controller.state))
+
+    def measure(self, seconds, settle_s=2.0):
+        """Let the compensation settle, then record `seconds` of ground truth."""
+        self.ls.run(settle_s * 1000)
+        self.truth.recording = True
+        self.ls.run(seconds * 1000)
+        self.truth.recording = False
+
+    def report(self):
+        rows = self.truth.rows
+        boat = [r[1] for r in rows]
+        plat = [r[2] for r in rows]
+        rb, rp = _rms(boat), _rms(plat)
+        return {
+            "seconds": rows[-1][0] - rows[0][0] if rows else 0.0,
+            "boat_tilt_rms_deg": rb, "boat_tilt_peak_deg": max(boat, default=float("nan")),
+            "platform_tilt_rms_deg": rp,
+            "platform_tilt_peak_deg": max(plat, default=float("nan")),
+            "ratio": 1 - rp / rb if rb else float("nan"),
+            "peak_leg_speed_mm_s": max((r[3] for r in rows), default=float("nan")),
+            "latency_p50_ms": _percentile(self.latencies_ms, 0.5),
+            "latency_p99_ms": _percentile(self.latencies_ms, 0.99),
+            "latency_samples": len(self.latencies_ms),
+            "lost": self.link.lost,
+            "fk_failures": self.truth.fk_failures,
+            "controller_state": self.controller.state,
+            "motor_states": [b.state for b in self.motor_boards],
+        }
