@@ -40,8 +40,10 @@ class VirtualClock:
 class RealClock:
     realtime = True
 
-    def __init__(self):
-        self._t0 = _host_time.monotonic_ns()
+    def __init__(self, epoch_ns=None):
+        """epoch_ns: time 0 as a time.monotonic_ns() reading (the default: now). Processes
+        given the same epoch read the same emulator time (CLOCK_MONOTONIC is system-wide)."""
+        self._t0 = _host_time.monotonic_ns() if epoch_ns is None else int(epoch_ns)
         self._held = None
 
     def _real_us(self):

@@ -24,10 +24,10 @@ from that sample (matched by the set point's `stamp`, the IMU header stamp).
 Runs in lockstep (virtual clock, in-process bus, deterministic, faster than real time).
 """
 
-import json
 import math
 import random
 
+from host_emulator import probes
 from host_emulator.lockstep import Lockstep
 from tools import kinematics as K
 
@@ -129,7 +129,7 @@ def _rms(xs):
     return math.sqrt(sum(x * x for x in xs) / len(xs)) if xs else float("nan")
 
 
-def _percentile(xs, q):
+def percentile(xs, q):
     if not xs:
         return float("nan")
     s = sorted(xs)
@@ -157,6 +157,8 @@ class Platform:
             b = ls.add_motor_board(cfg, positions_mm=pos, v_max_mm_s=v_max_mm_s, lag_ms=lag_ms)
             self.motor_boards.append(b)
             actuators.extend(b.actuators)
+            ls.run(rng.randint(0, 9))  # boards power up at different moments: their 10 ms
+            # control ticks do not line up with each other or with the IMU's samples
         self.imu_board = ls.add_imu_board(motion=sea, seed=seed)
         self.truth = Truth(sea, actuators)
         self.controller = controller_factory(
@@ -176,53 +178,11 @@ class Platform:
 
     # -- latency: IMU sample -> PWM update --------------------------------------------------------
     def _instrument(self):
-        self.sample_us = {}  # IMU header stamp -> virtual µs of the read
-        self.latencies_ms = []
-        node = self.imu_board.node
-        publish_imu = node.publish_imu
-        clock = self.ls.clock
-
-        def timed_publish_imu(stamp):
-            self.sample_us[round(stamp, 3)] = self._imu_read_us
-            publish_imu(stamp)
-
-        sample = node.sample
-
-        def timed_sample(now):
-            self._imu_read_us = clock.now_us()
-            sample(now)
-
-        node.publish_imu = timed_publish_imu
-        node.sample = timed_sample
+        self.latency = probes.Latency()
+        self.latency.recording = False
+        probes.probe_imu(self.imu_board.node, self.ls.clock, self.latency)
         for b in self.motor_boards:
-            self._instrument_motor(b.node, clock)
-
-    def _instrument_motor(self, node, clock):
-        topic = (node.prefix + "/setpoints").encode()
-        handler = node._handlers[topic]
-        pending = []
-        control_tick = node.control_tick
-
-        def timed_setpoints(msg):
-            handler(msg)
-            try:
-                stamp = json.loads(msg)["stamp"]
-            except (ValueError, KeyError, TypeError):
-                return
-            pending.append(round(stamp, 3))
-
-        def timed_tick(now_us, now_ms):
-            control_tick(now_us, now_ms)
-            if pending and self.truth.recording:
-                t = clock.now_us()
-                for stamp in pending:
-                    t0 = self.sample_us.get(stamp)
-                    if t0 is not None:
-                        self.latencies_ms.append((t - t0) / 1000)
-            pending.clear()
-
-        node._handlers[topic] = timed_setpoints
-        node.control_tick = timed_tick
+            probes.probe_motor(b.node, self.ls.clock, self.latency)
 
     # -- running ----------------------------------------------------------------------------
     def start(self, timeout_s=120):
@@ -235,9 +195,9 @@ class Platform:
     def measure(self, seconds, settle_s=2.0):
         """Let the compensation settle, then record `seconds` of ground truth."""
         self.ls.run(settle_s * 1000)
-        self.truth.recording = True
+        self.truth.recording = self.latency.recording = True
         self.ls.run(seconds * 1000)
-        self.truth.recording = False
+        self.truth.recording = self.latency.recording = False
 
     def report(self):
         rows = self.truth.rows
@@ -251,9 +211,9 @@ class Platform:
             "platform_tilt_peak_deg": max(plat, default=float("nan")),
             "ratio": 1 - rp / rb if rb else float("nan"),
             "peak_leg_speed_mm_s": max((r[3] for r in rows), default=float("nan")),
-            "latency_p50_ms": _percentile(self.latencies_ms, 0.5),
-            "latency_p99_ms": _percentile(self.latencies_ms, 0.99),
-            "latency_samples": len(self.latencies_ms),
+            "latency_p50_ms": percentile(self.latency.ms, 0.5),
+            "latency_p99_ms": percentile(self.latency.ms, 0.99),
+            "latency_samples": len(self.latency.ms),
             "lost": self.link.lost,
             "fk_failures": self.truth.fk_failures,
             "controller_state": self.controller.state,

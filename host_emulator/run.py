@@ -12,12 +12,14 @@ to inputs (drives off), the firmware's modules are forgotten and main.py runs ag
 """
 
 import argparse
+import atexit
 import json
 import os
 import pathlib
 import runpy
 import sys
 import tempfile
+import time as _host_time
 
 from host_emulator import board as emulated
 from host_emulator import clock, runtime
@@ -36,7 +38,7 @@ def make_sea(name="sine", seed=1):
     raise ValueError("unknown sea %r (sine, irregular, still)" % name)
 
 
-def _forget_firmware_modules():
+def forget_firmware_modules():
     for name in list(sys.modules):
         if name.split(".")[0] in ("common", "motor", "imu", "main"):
             del sys.modules[name]
@@ -50,7 +52,7 @@ def board_pins(flash, kind, board_json):
         pins = dict(importlib.import_module(kind + ".defaults").PINS)
     finally:
         sys.path.remove(str(flash))
-        _forget_firmware_modules()
+        forget_firmware_modules()
     pins.update(board_json.get("pins", {}))
     return pins
 
@@ -71,13 +73,17 @@ def attach_models(world, hw, kind, flash, board_json, v_max=112.0, lag_ms=30.0,
     return [chip]
 
 
-def boot(flash, hw, max_boots=None):
-    """Run main.py from `flash` until it ends; reboot on machine.reset() / watchdog."""
+def boot(flash, hw, max_boots=None, on_node=None):
+    """Run main.py from `flash` until it ends; reboot on machine.reset() / watchdog.
+    on_node(node): called with the node main.py builds (the board module's build() is
+    wrapped for it), e.g. to attach probes."""
     os.chdir(flash)
     boots = 0
     while True:
         boots += 1
         sys.path.insert(0, str(flash))
+        if on_node is not None:
+            _wrap_build(on_node)
         try:
             with hw.active():
                 runpy.run_path("main.py", run_name="__main__")
@@ -89,7 +95,37 @@ def boot(flash, hw, max_boots=None):
                 return 1
         finally:
             sys.path.remove(str(flash))
-            _forget_firmware_modules()
+            forget_firmware_modules()
+
+
+def _wrap_build(on_node):
+    import importlib
+    kind = json.loads(pathlib.Path("board.json").read_text()).get("kind", "motor")
+    module = importlib.import_module(kind + ".board")
+    build = module.build
+
+    def build_and_tell(raw):
+        node = build(raw)
+        on_node(node)
+        return node
+
+    module.build = build_and_tell
+
+
+class EventLog:
+    """JSON lines to a file, flushed every second: probes and traces of a real-time run."""
+
+    def __init__(self, path):
+        self._f = open(path, "w")
+        self._flushed = 0.0
+        atexit.register(self._f.flush)
+
+    def __call__(self, *event):
+        self._f.write(json.dumps(event) + "\n")
+        now = _host_time.monotonic()
+        if now - self._flushed > 1.0:
+            self._f.flush()
+            self._flushed = now
 
 
 def main(argv=None):
@@ -104,6 +140,11 @@ def main(argv=None):
     ap.add_argument("--sea", default="sine", choices=["sine", "irregular", "still"],
                     help="IMU board: the boat's motion")
     ap.add_argument("--seed", type=int, default=1, help="IMU board: the irregular sea's seed")
+    ap.add_argument("--epoch-ns", type=int,
+                    help="emulator time 0 as a time.monotonic_ns() reading, shared by the "
+                         "processes of one platform (and the sea's time)")
+    ap.add_argument("--probe", help="write IMU-sample / PWM-update events here (JSON lines)")
+    ap.add_argument("--trace", help="motor board: write the actuator positions here every 10 ms")
     args = ap.parse_args(argv)
 
     from tools import image
@@ -111,14 +152,28 @@ def main(argv=None):
     flash = pathlib.Path(args.flash or tempfile.mkdtemp(prefix="flash-%s-" % board_json["node"]))
     image.build(args.kind, board_json, flash)
 
-    world = runtime.install(clock.RealClock())
+    real = clock.RealClock(args.epoch_ns)
+    world = runtime.install(real)
     hw = world.add_board(emulated.EmulatedBoard(board_json["node"]))
-    attach_models(world, hw, args.kind, flash, board_json, v_max=args.v_max,
-                  lag_ms=args.lag_ms, start_mm=[float(x) for x in args.start_mm.split(",")],
-                  bounce=args.bounce, sea=args.sea, seed=args.seed)
+    models = attach_models(world, hw, args.kind, flash, board_json, v_max=args.v_max,
+                           lag_ms=args.lag_ms,
+                           start_mm=[float(x) for x in args.start_mm.split(",")],
+                           bounce=args.bounce, sea=args.sea, seed=args.seed)
+    on_node = None
+    if args.probe:
+        from host_emulator import probes
+        probe = probes.probe_imu if args.kind == "imu" else probes.probe_motor
+        log = EventLog(args.probe)
+
+        def on_node(node):
+            probe(node, real, log)
+    if args.trace and args.kind == "motor":
+        from host_emulator.probes import ActuatorTrace
+        trace = EventLog(args.trace)
+        world.add_device(ActuatorTrace(models, 10, lambda t, xs: trace(t, xs)))
     sys.stdout.reconfigure(line_buffering=True)
     try:
-        return boot(flash, hw)
+        return boot(flash, hw, on_node=on_node)
     except KeyboardInterrupt:
         return 130
 

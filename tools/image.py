@@ -9,12 +9,69 @@ The emulator boots from such an image exactly as a board boots from its flash; t
 tool copies the same image to a real board. Emulator modules never go into it.
 """
 
+import hashlib
 import json
 import pathlib
 import shutil
+import subprocess
 
 FIRMWARE = pathlib.Path(__file__).resolve().parent.parent / "firmware"
+EMULATOR = pathlib.Path(__file__).resolve().parent.parent / "host_emulator"
 KINDS = ("motor", "imu")
+
+# Top-level names that must never be files on a board: from v1.21 a machine.py/time.py/...
+# on the flash overrides the built-in module (FACTS B3); the emulator's stand-ins of
+# machine, network, micropython and umqtt are exactly such files.
+SHADOWS = frozenset(("machine", "network", "micropython", "umqtt", "time", "utime", "json",
+                     "os", "sys", "esp", "esp32", "socket", "select", "struct", "gc", "math",
+                     "io", "errno", "binascii", "hashlib", "random", "re", "asyncio",
+                     "uasyncio", "collections", "array", "neopixel", "onewire", "vfs",
+                     "_thread", "bluetooth", "ssl", "tls", "requests", "mip", "ntptime",
+                     "webrepl", "dht", "ds18x20", "inisetup", "_boot", "flashbdev"))
+
+
+class ImageError(ValueError):
+    """The image would not be a correct board image (names the file and why)."""
+
+
+def check_files(files):
+    """Refuse emulator modules and files that would shadow MicroPython's built-ins (FACTS B3).
+    `files` is [(source path, path on the board)] as firmware_files() gives."""
+    for src, rel in files:
+        src = pathlib.Path(src).resolve()
+        if src == EMULATOR or EMULATOR in src.parents:
+            raise ImageError("refusing to put %s on a board: it is the host emulator's "
+                             "stand-in (%s), not firmware" % (rel, src))
+        top = rel.split("/")[0]
+        for ext in (".py", ".mpy"):
+            if top.endswith(ext):
+                top = top[:-len(ext)]
+        if top in SHADOWS:
+            raise ImageError("refusing to put %s on a board: a file or package named %r "
+                             "shadows MicroPython's built-in module (FACTS B3)" % (rel, top))
+    return files
+
+
+def sha256(path):
+    with open(path, "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def mpy_cross_command():
+    """The mpy-cross of this venv (PyPI mpy-cross, pinned in requirements.txt)."""
+    import mpy_cross  # the package holds the native binary
+    mpy_cross.fix_perms()
+    return [mpy_cross.mpy_cross]
+
+
+def compile_mpy(src, dest, board_path, march="xtensawin"):
+    """mpy-cross `src` into `dest`; the traceback names `board_path`. ImageError on failure."""
+    cmd = mpy_cross_command() + ["-o", str(dest), "-s", board_path]
+    if march:
+        cmd.append("-march=" + march)
+    r = subprocess.run(cmd + [str(src)], capture_output=True, text=True, timeout=60)
+    if r.returncode != 0:
+        raise ImageError("mpy-cross failed on %s: %s" % (src, (r.stderr + r.stdout).strip()))
 
 
 def firmware_files(kind):
@@ -28,13 +85,31 @@ def firmware_files(kind):
     return files
 
 
-def build(kind, board_json, dest):
-    """Write the image for a board of `kind` with configuration `board_json` (a dict)."""
+def build(kind, board_json, dest, mpy=False, march="xtensawin"):
+    """Write the image for a board of `kind` with configuration `board_json` (a dict).
+    With `mpy`, every module but main.py is precompiled to .mpy (mpy-cross, bytecode for
+    MicroPython v1.22+; `march` only matters for @native/@viper code)."""
     dest = pathlib.Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
-    for src, rel in firmware_files(kind):
+    for src, rel in check_files(firmware_files(kind)):
+        if mpy and rel != "main.py":
+            rel = rel[:-3] + ".mpy"
+            target = dest / rel
+            target.parent.mkdir(parents=True, exist_ok=True)
+            compile_mpy(src, target, rel[:-4] + ".py", march)
+            continue
         target = dest / rel
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(src, target)
     (dest / "board.json").write_text(json.dumps(board_json, indent=2) + "\n")
     return dest
+
+
+def listing(dest):
+    """{path on the board: (size, sha256 hex)} of every file of a built image."""
+    dest = pathlib.Path(dest)
+    out = {}
+    for p in sorted(dest.rglob("*")):
+        if p.is_file():
+            out[p.relative_to(dest).as_posix()] = (p.stat().st_size, sha256(p))
+    return out
