@@ -31,6 +31,7 @@ from host_emulator import probes
 from host_emulator.lockstep import Lockstep
 from tools import kinematics as K
 
+STAGGER = 1
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 L_ZERO = 0.88  # m: leg length at 0 pulses (the retracted end stop, SPEC §5)
 
@@ -157,7 +158,7 @@ class Platform:
             b = ls.add_motor_board(cfg, positions_mm=pos, v_max_mm_s=v_max_mm_s, lag_ms=lag_ms)
             self.motor_boards.append(b)
             actuators.extend(b.actuators)
-            ls.run(rng.randint(0, 9))  # boards power up at different moments: their 10 ms
+            ls.run(rng.randint(0, 9) * STAGGER)  # boards power up at different moments: their 10 ms
             # control ticks do not line up with each other or with the IMU's samples
         self.imu_board = ls.add_imu_board(motion=sea, seed=seed)
         self.truth = Truth(sea, actuators)

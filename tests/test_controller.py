@@ -338,7 +338,7 @@ def test_normal_start_streams_set_points_at_the_imu_rate(platform):
     seen = []
     p.run(15000, lambda: seen.append(p.ctl.state) or p.ctl.done)
     order = [s for k, s in enumerate(seen) if k == 0 or seen[k - 1] != s]
-    assert order == ["WAIT_BOARDS", "HOMING", "PARKING", "DRIVE", "STOPPED"], p.ctl.reason
+    assert order == ["WAIT_BOARDS", "GAINS", "HOMING", "PARKING", "DRIVE", "STOPPED"], p.ctl.reason
     assert p.ctl.exit_code == 0
     drive_ms = int(p.ctl.since * 1000) - 3000
     sps = p.on("stewart/setpoints", drive_ms + 1000)

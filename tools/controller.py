@@ -113,6 +113,8 @@ ABORTED = "ABORTED"
 
 DEFAULT_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 
+INITIAL_LEAD_S = 0.03  # "auto" lead before the first round trip was measured
+
 DEFAULTS = {
     "prefix": "stewart",
     "boards": DEFAULT_BOARDS,  # [(node, legs)], [{"node", "legs"}] or {node: legs}
@@ -121,9 +123,10 @@ DEFAULTS = {
     "reference": "level",  # "level" | "first" | "drive" (see the module docstring)
     "centre": "platform",  # "platform" | "base"
     "predict": True,
-    "lead_s": 0.05,  # seconds, or "auto"
-    "lead_extra_s": 0.0,  # auto: added to the measured round trip (s)
+    "lead_s": "auto",  # seconds, or "auto"
+    "lead_extra_s": 0.005,  # auto: added to the measured round trip (s)
     "predict_accel": True,  # prediction also uses the angular acceleration (gyro differences)
+    "smooth_s": 0.0,  # attitude filter time constant (s): gyro-propagated, pulled to the IMU
     "alpha_tau_s": 0.01,  # its low-pass time constant (s)
     "feed_forward": True,
     "heave": False,
@@ -137,7 +140,10 @@ DEFAULTS = {
     "ramp_s": 2.0,
     "nominal_dt": 0.01,  # s, the IMU period when stamps are missing
     # sequencing
-    "gains": None,  # {"position": {...}, "velocity": {...}} sent to every leg, or None
+    # sent to every leg before homing (None: the boards' own): following a moving set point
+    # with its speed fed forward wants a stiffer position loop than the boards' default,
+    # tuned for steps (p 12/s: no overshoot); 60/s in the emulated platform (bench/compensation.py)
+    "gains": {"position": {"p": 60.0}},
     "park": 100.0,
     "park_tol": 3.0,
     "wait_s": 30.0,  # step timeouts
@@ -243,14 +249,15 @@ class ControlLaw:
         self.l_min = K.L_ZERO + (K.SOFT_MIN + m) * K.PULSE_M
         self.l_max = K.L_ZERO + (K.SOFT_MAX - m) * K.PULSE_M
         self.v_max = c["v_max"]
-        # "auto": the default 50 ms until a round trip has been measured
-        self.lead = DEFAULTS["lead_s"] if c["lead_s"] == "auto" else float(c["lead_s"])
+        # "auto": INITIAL_LEAD_S until a round trip has been measured
+        self.lead = INITIAL_LEAD_S if c["lead_s"] == "auto" else float(c["lead_s"])
         self.q_ref = None
         self.limiter = L.PoseLimiter(self.l_min, self.l_max, self.v_max)
         self._ramp = None  # (start offset, t0) while ramping in
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
+        self._q_smooth = None
         self.heave_reset()
 
     # -- reference and start ------------------------------------------------------------
@@ -275,6 +282,7 @@ class ControlLaw:
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
+        self._q_smooth = None
         self.heave_reset()
 
     # -- the pose the boat asks for ------------------------------------------------------
@@ -338,6 +346,23 @@ class ControlLaw:
         self.h_cmd += rate_cmd * dt
         return self.h_cmd, rate_cmd
 
+    def _smooth(self, q, omega_body, dt, tau):
+        """A complementary attitude filter: the last estimate turned on by the gyro over dt,
+        pulled toward the IMU's fused attitude by dt/(tau + dt). The fused attitude's noise
+        is white from sample to sample; the gyro's rate noise integrates to far less over
+        tau; both have no lag of their own here (the propagation carries the motion)."""
+        qs = self._q_smooth
+        if qs is None:
+            self._q_smooth = q
+            return q
+        qs = K.quat_mul(qs, quat_exp(tuple(0.5 * w * dt for w in omega_body)))
+        if qs[0] * q[0] + qs[1] * q[1] + qs[2] * q[2] + qs[3] * q[3] < 0:
+            q = tuple(-x for x in q)
+        k = dt / (tau + dt)
+        qs = K.quat_normalize(tuple(a + k * (b - a) for a, b in zip(qs, q)))
+        self._q_smooth = qs
+        return qs
+
     def _alpha(self, omega_body, dt):
         """The body angular acceleration: differences of the gyro rates, low-passed with
         time constant alpha_tau_s (0 when `predict_accel` is off)."""
@@ -367,6 +392,8 @@ class ControlLaw:
                 dt = d
         if stamp is not None:
             self._last_stamp = stamp
+        if c["smooth_s"]:
+            q = self._smooth(q, omega_body, dt, c["smooth_s"])
         h = hd = 0.0
         if c["heave"]:
             h, hd = self._heave(q, acc_body, omega_body, dt)
@@ -894,7 +921,7 @@ def build_parser():
                     help="predict at a constant rate (no angular acceleration term)")
     ap.add_argument("--no-feed-forward", action="store_true", help="no set_point_dot")
     ap.add_argument("--heave", action="store_true", help="heave compensation (off: default)")
-    ap.add_argument("--lead-ms", type=parse_lead, default=0.05, metavar="MS|auto",
+    ap.add_argument("--lead-ms", type=parse_lead, default="auto", metavar="MS|auto",
                     help="prediction lead, ms, or auto (the measured round trip)")
     ap.add_argument("--centre", choices=["platform", "base"], default="platform",
                     help="rotation centre: platform origin (attitude only) or base origin "
@@ -905,7 +932,8 @@ def build_parser():
     ap.add_argument("--v-max", type=float, default=L.V_MAX * 1000, metavar="MM_S",
                     help="leg speed limit, mm/s")
     ap.add_argument("--gains", type=json.loads, metavar="JSON",
-                    help='e.g. \'{"position": {"p": 12}, "velocity": {"p": 225, "i": 100}}\'')
+                    help='gains sent to every leg before homing (default: position p 60); '
+                         'e.g. \'{"position": {"p": 40}}\', or {} for the boards\' own')
     ap.add_argument("--seconds", type=float, help="stop cleanly after this long in DRIVE")
     ap.add_argument("--wait", type=float, default=DEFAULTS["wait_s"],
                     help="how long to wait for the boards (online, IMU streaming), s")
@@ -923,7 +951,9 @@ def config_from_args(args):
            "home_s": args.home_timeout,
            "heave": args.heave, "lead_s": args.lead_ms, "centre": args.centre,
            "reference": args.reference, "v_max": args.v_max / 1000.0,
-           "gains": args.gains, "duration_s": args.seconds}
+           "duration_s": args.seconds}
+    if args.gains is not None:
+        cfg["gains"] = args.gains or None  # {} or null: the boards' own gains
     broker, user, password = args.broker, args.user, args.password
     if args.site:
         from tools import site as site_mod
@@ -953,37 +983,74 @@ def config_from_args(args):
     return cfg, broker, user, password
 
 
-def main(argv=None):
+class _Delay:
+    """Messages held for a fixed time (an emulated WiFi hop), delivered by pump()."""
+
+    def __init__(self, seconds, clock):
+        self.seconds = seconds
+        self.clock = clock
+        self._held = collections.deque()  # (due, fn, args), due in order
+
+    def __call__(self, fn, *args):
+        if self.seconds <= 0:
+            return fn(*args)
+        self._held.append((self.clock() + self.seconds, fn, args))
+
+    def pump(self):
+        now = self.clock()
+        while self._held and self._held[0][0] <= now:
+            _, fn, args = self._held.popleft()
+            fn(*args)
+
+    def flush(self):
+        while self._held:
+            _, fn, args = self._held.popleft()
+            fn(*args)
+
+
+def run_with_paho(make_controller, host, port, user=None, password=None, prefix="stewart",
+                  now=None, hop_ms=0.0, on_poll=None, stats=None, out=None):
+    """Run a PlatformController over paho-mqtt until it is done; returns its exit code (0
+    stopped, 1 aborted or no broker, 130 Ctrl-C after sending stop).
+
+    make_controller(publish, now) -> the controller (publish(topic, payload, retain=False);
+    now() -> s: `now`, default time.monotonic() since the start). hop_ms: every message the
+    controller receives and every one it sends is held that long (an emulated WiFi hop each
+    way; IMU -> host -> motor board is then two hops). on_poll(ctl): called after each poll
+    (under the lock), may call ctl.abort(). stats: a dict, kept up to date with "received"
+    and "sent" message counts. out(line): where the connection problems go (print)."""
     import socket
     import threading
     import time
 
     import paho.mqtt.client as mqtt
 
-    args = build_parser().parse_args(argv)
-    cfg, (host, port), user, password = config_from_args(args)
-    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stdout)
+    out = out or (lambda line: print(line, flush=True))
+    if now is None:
+        t0 = time.monotonic()
+        now = lambda: time.monotonic() - t0  # noqa: E731
+    stats = {} if stats is None else stats
+    stats.setdefault("received", 0)
+    stats.setdefault("sent", 0)
     lock = threading.RLock()
-    t0 = time.monotonic()
+    delay = _Delay(hop_ms / 1000.0, time.monotonic)
     client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2,
                          client_id="controller-%d" % (time.time_ns() % 1000000),
                          protocol=mqtt.MQTTv311)
     if user:
         client.username_pw_set(user, password)
-    prefix = cfg.get("prefix", "stewart")
     client.will_set(prefix + "/controller/status",
                     json.dumps({"state": "OFFLINE", "reason": "controller connection lost"}),
                     retain=True)
 
-    def publish(topic, payload, retain=False):
+    def send(topic, payload, retain):
         client.publish(topic, payload, qos=1 if "/cmd" in topic else 0, retain=retain)
+        stats["sent"] += 1
 
-    def on_status(d):
-        if not args.quiet or d["state"] in (STOPPED, ABORTED):
-            print("controller | " + format_status(d), flush=True)
+    def publish(topic, payload, retain=False):
+        delay(send, topic, payload, retain)
 
-    ctl = PlatformController(publish, lambda: time.monotonic() - t0, cfg, on_status=on_status,
-                             log=lambda s: print(s, flush=True))
+    ctl = make_controller(publish, now)
     connected = threading.Event()
 
     def on_socket_open(c, userdata, sock):
@@ -994,14 +1061,15 @@ def main(argv=None):
 
     def on_connect(c, userdata, flags, reason_code, properties):
         if reason_code.is_failure:
-            print("controller: broker refused the connection: %s" % reason_code, flush=True)
+            out("controller: broker refused the connection: %s" % reason_code)
             return
         c.subscribe(prefix + "/#", qos=0)
         connected.set()
 
     def on_message(c, userdata, msg):
         with lock:
-            ctl.on_message(msg.topic, msg.payload)
+            stats["received"] += 1
+            delay(ctl.on_message, msg.topic, msg.payload)
 
     client.on_socket_open = on_socket_open
     client.on_connect = on_connect
@@ -1009,30 +1077,52 @@ def main(argv=None):
     try:
         client.connect(host, port, keepalive=10)
     except OSError as e:
-        print("controller: cannot reach the broker at %s:%d: %s" % (host, port, e))
+        out("controller: cannot reach the broker at %s:%d: %s" % (host, port, e))
         return 1
     client.loop_start()
     try:
         if not connected.wait(10):
-            print("controller: no connection to the broker at %s:%d" % (host, port))
+            out("controller: no connection to the broker at %s:%d" % (host, port))
             return 1
+        pause = 0.001 if hop_ms > 0 else 0.005
         while True:
             with lock:
+                delay.pump()
                 ctl.poll()
+                if on_poll is not None and not ctl.done:
+                    on_poll(ctl)
                 if ctl.done:
                     break
-            time.sleep(0.005)
+            time.sleep(pause)
         if ctl.state == ABORTED:
-            print("controller: ABORTED: %s" % ctl.reason, flush=True)
+            out("controller: ABORTED: %s" % ctl.reason)
         return ctl.exit_code
     except KeyboardInterrupt:
         with lock:
             ctl.stop("Ctrl-C")
         return 130
     finally:
+        with lock:
+            delay.flush()  # the stop commands go out now
         time.sleep(0.2)  # let the stop commands and the last status go out
         client.disconnect()
         client.loop_stop()
+
+
+def main(argv=None):
+    args = build_parser().parse_args(argv)
+    cfg, (host, port), user, password = config_from_args(args)
+    logging.basicConfig(level=logging.INFO, format="%(message)s", stream=sys.stdout)
+
+    def on_status(d):
+        if not args.quiet or d["state"] in (STOPPED, ABORTED):
+            print("controller | " + format_status(d), flush=True)
+
+    def make(publish, now):
+        return PlatformController(publish, now, cfg, on_status=on_status,
+                                  log=lambda s: print(s, flush=True))
+
+    return run_with_paho(make, host, port, user, password, prefix=cfg.get("prefix", "stewart"))
 
 
 if __name__ == "__main__":

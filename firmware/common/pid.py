@@ -100,6 +100,11 @@ class PID:
         self.y = y
         return y
 
+    def i_term(self):
+        """The integral term, in output units, rounded (an int: no allocation)."""
+        q = self._q
+        return (self._acc + (1 << (q - 1))) >> q
+
     def integral(self):
         """The integral term, in output units (for telemetry)."""
         return self._acc / (1 << self._q)

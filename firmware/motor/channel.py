@@ -17,6 +17,7 @@ _GAIN_SCALE = {"position": (0.0127, 12.7), "velocity": (0.01, 100.0)}
 _SPEED_TIMEOUT_US = const(500000)  # no edge for 500 ms: speed is 0 (thesis Counter_conf.h)
 _HOLD_BAND_MP = const(200)  # |target - position| below this: on target, hold still
 _HALF_MP = const(500)  # half a pitch: where the hall level changes
+_FOLLOW_MS = const(50)  # a set point's target moves on with its speed for this long at most
 
 
 class Channel:
@@ -56,6 +57,9 @@ class Channel:
         self._model = 0  # modelled actuator speed, speed units
         self.zero()  # until homed, the power-up position counts as 0
         self.feed_forward = 0  # speed units, from set_point_dot
+        self.lead = 0  # speed units: the ESCON lag's compensation, lag · d(set_point_dot)/dt
+        self._ff_stamp = None  # the set point's stamp (ms), for that derivative
+        self._follow_ms = 0  # how long the target may still move on with feed_forward
         self.speed_set = 0  # speed set point of the speed loop, speed units
         self.command = 0  # last command, 0.01 % of full speed
         self.enabled = False
@@ -69,6 +73,8 @@ class Channel:
         self._alpha_ms = int(65536 * (1 - math.exp(-1 / self.lag_ms)) + 0.5)
         self._driven_ms = 0
         self._speed_valid = False
+        self._plausible = self.v_max // 10  # hall speed trusted this close to the model's
+        self._slow = self.v_max // 20  # below this modelled speed an edge's sign is unsure
 
     def set_gains(self, loop, g):
         """Set any of p, i, d, i_clamp, antiwindup of loop "position" or "velocity"."""
@@ -105,9 +111,18 @@ class Channel:
         if n:
             self._seen = edges
             since_us = ticks_diff(now_us, self.hall.last_us)
-            if crossed and ticks_diff(self.hall.last_us, self._cross_us) >= 0:
-                sign = self._sign  # the last edge came after the reversal
+            if v0 == 0 or (crossed and ticks_diff(self.hall.last_us, self._cross_us) >= 0):
+                sign = self._sign  # it started from standstill, or the edge came after
+                # the reversal: the new direction
             at_edge = x - v1 * since_us // SPEED_US_PER_MP
+            if -self._slow < v1 < self._slow:
+                # Turning (or nearly standing): the model's sign is no guide, but the
+                # dead-reckoned position is close: take the nearer boundary of either kind.
+                out = (at_edge // MILLI) * MILLI + _HALF_MP
+                inward = ((at_edge + _HALF_MP) // MILLI) * MILLI
+                da = out - at_edge
+                db = inward - at_edge
+                sign = 1 if (da if da >= 0 else -da) <= (db if db >= 0 else -db) else -1
             if sign > 0:  # moving out: a falling edge at k·p + p/2
                 edge = (at_edge // MILLI) * MILLI + _HALF_MP
                 self._low_mp, self._high_mp = edge - _HALF_MP, edge + MILLI
@@ -175,21 +190,59 @@ class Channel:
         return crossed
 
     # -- control ---------------------------------------------------------------------------
+    def follow(self, target_mp, speed, stamp_ms):
+        """A set point: the target (milli-pulses) and its speed (speed units), stamped with
+        the time it is for (ms on the sender's clock; None: not stamped). The ESCON follows
+        a command through a first-order lag (lag_ms), so the command leads the speed set
+        point by lag · its rate of change, taken from consecutive stamped set points."""
+        lead = 0
+        last = self._ff_stamp
+        if stamp_ms is not None and last is not None:
+            d = stamp_ms - last
+            if 0 < d <= 100:
+                lead = (speed - self.feed_forward) * self.lag_ms // d
+        lim = self.v_max
+        self.lead = lim if lead > lim else (-lim if lead < -lim else lead)
+        self._ff_stamp = stamp_ms
+        self.target_mp = target_mp
+        self.feed_forward = speed
+        self._follow_ms = -1  # the first position step takes the target as it came
+
     def position_step(self):
-        """Position loop: speed set point from the position error (+ feed-forward)."""
+        """Position loop: speed set point from the position error (+ feed-forward). Between
+        set points (one late, two in one tick) the target moves on with its speed, for
+        _FOLLOW_MS at most."""
+        ta = self.position_pid.ta_ms
+        if self._follow_ms < 0:
+            self._follow_ms = _FOLLOW_MS
+        elif self._follow_ms > 0 and self.feed_forward:
+            self._follow_ms -= ta
+            d = self.feed_forward * ta * 1000
+            t = self.target_mp + (d // SPEED_US_PER_MP if d >= 0 else -(-d // SPEED_US_PER_MP))
+            lo = self.soft_min * MILLI
+            hi = self.soft_max * MILLI
+            self.target_mp = lo if t < lo else (hi if t > hi else t)
         v = self.position_pid.update(self.target_mp - self.position_mp) + self.feed_forward
         lim = self.v_max
         self.speed_set = lim if v > lim else (-lim if v < -lim else v)
 
     def speed_step(self):
-        """Speed loop: feed-forward of the set point plus PID on the measured speed."""
+        """Speed loop: feed-forward of the set point (+ the lag's lead) plus PID on the
+        measured speed. The hall speed (a pitch over the time between two edges) is a poor
+        measure when the leg turns near an edge: two edges close together read as a large
+        speed, whose correction starts a limit cycle. So the measured speed the PID sees is
+        kept within a tenth of full speed of the modelled one."""
         v = self.speed_set
         if v == 0 and self.position_pid.e == 0:
             self.speed_pid.reset()  # on target: stand still, no integral creep
             self.apply(0)
             return
-        y = self.speed_pid.update(v - self.speed)
-        self.apply(v * FULL // self.v_max + y)
+        m = self._model
+        d = self._plausible
+        meas = self.speed
+        meas = m + d if meas > m + d else (m - d if meas < m - d else meas)
+        y = self.speed_pid.update(v - meas)
+        self.apply((v + self.lead) * FULL // self.v_max + y)
 
     def apply(self, command):
         """Send a command to the ESCON, never past the soft range (SPEC §9.3)."""
@@ -210,6 +263,9 @@ class Channel:
         """Standstill with the drive on."""
         self.speed_set = 0
         self.feed_forward = 0
+        self.lead = 0
+        self._ff_stamp = None
+        self._follow_ms = 0
         self.speed_pid.reset()
         self.apply(0)
 
@@ -230,6 +286,9 @@ class Channel:
         """Aim at a target in pulses and stand there."""
         self.target_mp = target_pulses * MILLI
         self.feed_forward = 0
+        self.lead = 0
+        self._ff_stamp = None
+        self._follow_ms = 0
 
     def zero(self):
         """Homed: against the retracted end stop, the start of a pitch (level high)."""

@@ -231,8 +231,8 @@ class MotorNode(Node):
         if self.state not in (IDLE, DRIVE):
             return "drive needs IDLE (homed and parked), state is " + STATE_NAMES[self.state]
         for ch in self.channels:  # hold still until the first set point
+            ch.hold(0)
             ch.target_mp = ch.position_mp
-            ch.feed_forward = 0
         self.halted = None
         self._since_ms = ticks_ms()
         self._enter(DRIVE)
@@ -279,8 +279,9 @@ class MotorNode(Node):
         spd = d.get("set_point_dot")
         if spd is not None:
             wire.numbers(spd, "set_point_dot", 6)
+        stamp_ms = None
         if "stamp" in d:
-            wire.number(d["stamp"], "stamp")
+            stamp_ms = int(wire.number(d["stamp"], "stamp", -1e10, 1e10) * 1000 + 0.5)
         targets = []
         for ch in self.channels:
             k = ch.motor - 1
@@ -288,7 +289,8 @@ class MotorNode(Node):
             if spd is not None:
                 wire.number(spd[k], "set_point_dot[%d]" % k, -1000, 1000)
         for k, ch in enumerate(self.channels):
-            self._set_target(ch, targets[k], spd[ch.motor - 1] if spd is not None else 0)
+            self._set_target(ch, targets[k], spd[ch.motor - 1] if spd is not None else 0,
+                             stamp_ms)
 
     def _setting(self, ch, loop):
         def handle(msg):
@@ -307,18 +309,17 @@ class MotorNode(Node):
                 target = self._check_target(ch, d["set_point"], "set_point")
             ch.set_gains(loop, g)
             if target is not None:
-                self._set_target(ch, target, 0)
+                self._set_target(ch, target, 0, None)
         return handle
 
     def _check_target(self, ch, x, name):
         """A set point in pulses: finite and inside the soft range, or ValueError (§9.3)."""
         return wire.number(x, name, ch.soft_min, ch.soft_max)
 
-    def _set_target(self, ch, pulses, pulses_s):
+    def _set_target(self, ch, pulses, pulses_s, stamp_ms):
         if self.state != DRIVE:
             return  # valid, but only DRIVE follows set points
-        ch.target_mp = int(pulses * MILLI + 0.5)
-        ch.feed_forward = speed_from_pulses_s(pulses_s)
+        ch.follow(int(pulses * MILLI + 0.5), speed_from_pulses_s(pulses_s), stamp_ms)
         self._since_ms = ticks_ms()
 
     def _on_link_down(self):
