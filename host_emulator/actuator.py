@@ -41,6 +41,7 @@ class Actuator:
         self.bounce_us = bounce_us
         self._rng = random.Random(seed)
         self._later = []  # (t_us, level) of bounce edges past the current step
+        self._decay = {}  # step length (µs) -> exp(-dt / lag)
         self._delayed = []  # (t_us, set value) waiting out the dead time
         self._cmd = 0.0
         self.jammed = False  # stuck: no motion whatever the set value (a stall, for tests)
@@ -88,7 +89,11 @@ class Actuator:
         vc = self._command(t0)
         if self.jammed:
             self.v = vc = 0.0
-        a = math.exp(-dt / self.lag_s) if self.lag_s > 0 else 0.0
+        a = self._decay.get(t1 - t0)
+        if a is None:  # the lag's decay over this step length (a handful of lengths recur)
+            a = math.exp(-dt / self.lag_s) if self.lag_s > 0 else 0.0
+            if len(self._decay) < 64:
+                self._decay[t1 - t0] = a
         x0 = self.x
         v1 = vc + (self.v - vc) * a
         x1 = x0 + vc * dt + (self.v - vc) * self.lag_s * (1 - a)
@@ -99,8 +104,10 @@ class Actuator:
         self.x, self.v = x1, v1
         if self.trace is not None:
             self.trace.append((t1, x1, v1, vc))
-        events = [e for e in self._later if e[0] <= t1]
-        self._later = [e for e in self._later if e[0] > t1]
+        events = []
+        if self._later:
+            events = [e for e in self._later if e[0] <= t1]
+            self._later = [e for e in self._later if e[0] > t1]
         h = self.pulse_mm / 2
         i0, i1 = math.floor(x0 / h), math.floor(x1 / h)
         if i1 != i0:

@@ -270,6 +270,7 @@ class Bus:
         self._callbacks = deque()  # host callbacks waiting to run, in publish order
         self._dispatching = False
         self._auto_id = 0
+        self._expired_at = None
 
     def __repr__(self):
         return "<Bus %r: %d clients, %d retained>" % (self.name, len(self._clients),
@@ -335,6 +336,9 @@ class Bus:
         """Drop clients silent for more than 1.5 x keep-alive on the emulator clock
         ([MQTT-3.1.2-24]); their wills are published."""
         now = clock.now_us() if now_us is None else now_us
+        if now == self._expired_at:
+            return  # already looked at this instant
+        self._expired_at = now
         for s in list(self._clients.values()):
             if s.keepalive and s.connected and now - s.last_seen_us > s.keepalive * 1_500_000:
                 s.drop()

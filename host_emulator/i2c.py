@@ -108,14 +108,17 @@ class I2CBus:
         if stretch > timeout_us:
             self._spend_bits(head * BITS_PER_BYTE + START_STOP_BITS, freq, timeout_us)
             raise timeout_error()
-        self._spend_bits(head * BITS_PER_BYTE + START_STOP_BITS, freq)
+        # The device answers as of the address phase (the BNO055 latches a burst's data
+        # registers when it starts); the whole transaction's bus time is spent after it,
+        # in one step of the world.
+        head_bits = head * BITS_PER_BYTE + START_STOP_BITS
         if nread is not None:
             out = bytes(d.read(memaddr, nread)) if nread else b""
             if len(out) != nread:
                 raise RuntimeError("device model returned %d bytes, not %d" % (len(out), nread))
-            self._spend_bits(nread * BITS_PER_BYTE, freq, stretch)
+            self._spend_bits(head_bits + nread * BITS_PER_BYTE, freq, stretch)
             return out
         if data or memaddr_len:
             d.write(memaddr, bytes(data))
-        self._spend_bits(len(data) * BITS_PER_BYTE, freq, stretch)
+        self._spend_bits(head_bits + len(data) * BITS_PER_BYTE, freq, stretch)
         return None

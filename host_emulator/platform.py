@@ -24,6 +24,7 @@ from that sample (matched by the set point's `stamp`, the IMU header stamp).
 Runs in lockstep (virtual clock, in-process bus, deterministic, faster than real time).
 """
 
+import heapq
 import math
 import random
 
@@ -56,7 +57,7 @@ class LinkModel:
         self.loss = loss
         self.rto_us = rto_ms * 1000
         self._rng = random.Random(seed)
-        self._held = []  # [due_us, n, msg], in due order per sender
+        self._held = []  # heap of (due_us, n, msg)
         self._last_due = {}  # sender -> due of its last held message
         self._n = 0
         self.lost = 0
@@ -72,25 +73,20 @@ class LinkModel:
         due = max(self.now_us + d, self._last_due.get(msg.sender, 0))
         self._last_due[msg.sender] = due
         self._n += 1
-        self._held.append((due, self._n, msg))
+        heapq.heappush(self._held, (due, self._n, msg))
         return True
 
     def pump(self, now_us):
         self.now_us = now_us
-        if not self._held:
-            return
-        due = [h for h in self._held if h[0] <= now_us]
-        if not due:
-            return
-        self._held = [h for h in self._held if h[0] > now_us]
-        for _, _, msg in sorted(due, key=lambda h: (h[0], h[1])):
-            self.bus.deliver(msg)
+        held = self._held
+        while held and held[0][0] <= now_us:
+            self.bus.deliver(heapq.heappop(held)[2])
 
 
 class Truth:
     """The platform's real attitude, sampled every `every_ms`."""
 
-    def __init__(self, sea, actuators, every_ms=10):
+    def __init__(self, sea, actuators, every_ms=20):
         self.sea = sea
         self.actuators = actuators  # legs 1..6 in order
         self.every_us = every_ms * 1000
@@ -139,7 +135,7 @@ def percentile(xs, q):
 
 class Platform:
     def __init__(self, sea, controller_factory, v_max_mm_s=72.1, lag_ms=30.0, hop_ms=0.0,
-                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None):
+                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute."""
         self.sea = sea
@@ -150,7 +146,9 @@ class Platform:
         self.motor_boards = []
         actuators = []
         for node, legs in MOTOR_BOARDS:
-            sections = {"motion": {"v_max_mm_s": v_max_mm_s}}
+            # telemetry at SPEC §9.2's 20 Hz (the boards' default is 50): the controller
+            # needs it only to park and to measure the round trip
+            sections = {"motion": {"v_max_mm_s": v_max_mm_s, "state_hz": state_hz}}
             if motor_gains:
                 sections["gains"] = motor_gains
             cfg = ls.board_config(node=node, legs=legs, **sections)

@@ -150,7 +150,9 @@ def _int(x):
 
 
 def ticks_diff(ticks1, ticks2):
-    return ((_int(ticks1) - _int(ticks2) + _HALF) & _MASK) - _HALF
+    if type(ticks1) is not int or type(ticks2) is not int:  # fast path: plain ints
+        _int(ticks1), _int(ticks2)
+    return ((ticks1 - ticks2 + _HALF) & _MASK) - _HALF
 
 
 def ticks_add(ticks, delta):

@@ -1,6 +1,9 @@
-"""The README's demo (tools/demo.py, run by ./demo) end to end: embedded broker, an emulated
-motor board and the IMU board in real time, home -> IDLE -> drive -> 3 s of set points -> stop
--> summary."""
+"""The README's demo (tools/demo.py, run by ./demo) end to end: embedded broker, the whole
+emulated platform in real time (three motor boards, the IMU board, the controller), start-up
+-> homing -> parking -> 5 s of compensation -> stop -> figures and the PNG.
+
+No timed assertions: on a loaded machine the figures vary; they are only checked to be there
+and to make sense."""
 
 import os
 import re
@@ -8,27 +11,50 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+NUM = r"(-?[\d.]+|nan)"
 
 
-def test_demo_runs_and_prints_summary():
+def test_demo_runs_the_platform_and_prints_the_figures(tmp_path):
     env = dict(os.environ)
     env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+    png = tmp_path / "run.png"
     try:
-        r = subprocess.run([sys.executable, "-m", "tools.demo", "--seconds", "3"], cwd=ROOT,
-                           env=env, stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                           timeout=90)
+        r = subprocess.run([sys.executable, "-m", "tools.demo", "--seconds", "5",
+                            "--plot", str(png)], cwd=str(tmp_path), env=env,
+                           stdin=subprocess.DEVNULL, capture_output=True, text=True,
+                           timeout=150)
     except subprocess.TimeoutExpired as e:
-        raise AssertionError("demo did not end within 90 s; output so far:\n%s\n%s"
+        raise AssertionError("demo did not end within 150 s; output so far:\n%s\n%s"
                              % (e.stdout, e.stderr)) from None
     out = r.stdout + r.stderr
     assert r.returncode == 0, "demo exited %d:\n%s" % (r.returncode, out)
-    summary = [line for line in r.stdout.splitlines() if "summary:" in line]
-    assert summary, "no summary line:\n" + out
-    assert re.search(r"M1 rms [\d.]+ pulses \([\d.]+ mm\), max [\d.]+ pulses", summary[0]), summary
-    assert re.search(r"M2 rms [\d.]+ pulses", summary[0]), summary
-    assert "errors seen 0" in summary[0], summary
-    assert "board | " in r.stdout, "the board's console is not shown:\n" + out
-    imu = [line for line in summary if "IMU board" in line]
-    assert imu and re.search(r"IMU board \d+ stewart/imu messages", imu[0]), summary
-    assert int(re.search(r"IMU board (\d+) stewart/imu", imu[0]).group(1)) > 100  # 3 s at 100 Hz
-    assert "imu   | " in r.stdout and "BNO055 configured" in r.stdout, out
+    # the sequence, as the controller and the boards report it
+    for state in ("HOMING", "PARKING", "DRIVE", "STOPPED"):
+        assert "-> %s" % state in r.stdout, (state, out)
+    for node in ("motor1", "motor2", "motor3"):
+        assert re.search(r"^%s\s+\| .*IDLE -> DRIVE" % node, r.stdout, re.M), (node, out)
+    assert re.search(r"^imu\s+\| .*BNO055 configured", r.stdout, re.M), out
+    assert re.search(r"^controller \| DRIVE .*boat r .*headroom", r.stdout, re.M), out
+    # the figures
+    summary = "\n".join(line for line in r.stdout.splitlines() if "summary:" in line)
+    m = re.search(r"boat tilt\s+rms %s° +peak %s°" % (NUM, NUM), summary)
+    assert m and 0.5 < float(m.group(1)) <= float(m.group(2)) < 10, summary
+    m = re.search(r"platform tilt rms %s° +peak %s°" % (NUM, NUM), summary)
+    assert m and 0 <= float(m.group(1)) <= float(m.group(2)), summary
+    m = re.search(r"compensation ratio %s" % NUM, summary)
+    assert m, summary
+    ratio = float(m.group(1))
+    assert 0 < ratio <= 1, summary  # a loose guard: the platform moved against the boat
+    m = re.search(r"peak leg speed used %s mm/s" % NUM, summary)
+    assert m and 0 < float(m.group(1)) < 200, summary
+    m = re.search(r"latency IMU sample -> PWM update p50 %s ms +p99 %s ms +\((\d+) pairs\)"
+                  % (NUM, NUM), summary)
+    assert m and 0 < float(m.group(1)) <= float(m.group(2)) and int(m.group(3)) > 100, summary
+    m = re.search(r"messages (\d+)/s", summary)
+    assert m and int(m.group(1)) > 100, summary
+    assert "board errors 0" in summary, summary
+    assert "Traceback" not in out, out
+    # the plot
+    assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", out
+    assert png.stat().st_size > 10000
+    assert "plot written to %s" % png in r.stdout, out

@@ -426,6 +426,31 @@ class ControlLaw:
 
 
 # -- the controller ------------------------------------------------------------------------
+def _parse(payload):
+    """A JSON object, or None."""
+    try:
+        body = json.loads(payload)
+    except (ValueError, TypeError, UnicodeDecodeError):
+        return None
+    return body if isinstance(body, dict) else None
+
+
+class _State(tuple):
+    """(arrival time, body): a controller state message, parsed on first access of [1]."""
+
+    def __new__(cls, t, payload):
+        self = tuple.__new__(cls, (t, payload))
+        self._body = None
+        return self
+
+    def __getitem__(self, k):
+        if k == 1:
+            if self._body is None:
+                self._body = _parse(tuple.__getitem__(self, 1)) or {}
+            return self._body
+        return tuple.__getitem__(self, k)
+
+
 class _Board:
     def __init__(self, node, legs=(), kind="motor"):
         self.node = node
@@ -522,13 +547,24 @@ class PlatformController:
         sub = topic[len(p):]
         if sub in ("setpoints", "cmd") or sub.startswith("controller/"):
             return  # our own
-        try:
-            body = json.loads(payload)
-        except (ValueError, TypeError, UnicodeDecodeError):
-            return
-        if not isinstance(body, dict):
-            return
         now = self.now()
+        if sub.startswith("M") and "/" in sub:
+            # Six legs × two loops at 50 Hz: kept as they came, parsed when read (_State)
+            m, _, kind = sub.partition("/")
+            try:
+                leg = int(m[1:])
+            except ValueError:
+                return
+            if kind == "P_Controller_State":
+                st = self.p_state[leg] = _State(now, payload)
+                if leg == self.motors[0].legs[0] and self.state == DRIVE:
+                    self._round_trip(st[1].get("set_point"), now)
+            elif kind == "V_Controller_State":
+                self.v_state[leg] = _State(now, payload)
+            return
+        body = _parse(payload)
+        if body is None:
+            return
         if sub == "imu":
             self._counts["imu"] += 1
             self._on_imu(body, now)
@@ -542,18 +578,6 @@ class PlatformController:
             elif parts[2] == "error":
                 self.errors.append((now, b.node, body.get("error")))
                 self.log("controller: %s reports: %s" % (b.node, body.get("error")))
-        elif sub.startswith("M") and "/" in sub:
-            m, _, kind = sub.partition("/")
-            try:
-                leg = int(m[1:])
-            except ValueError:
-                return
-            if kind == "P_Controller_State":
-                self.p_state[leg] = (now, body)
-                if leg == self.motors[0].legs[0] and self.state == DRIVE:
-                    self._round_trip(body.get("set_point"), now)
-            elif kind == "V_Controller_State":
-                self.v_state[leg] = (now, body)
 
     def _on_status(self, b, st):
         b.status = st

@@ -1,165 +1,242 @@
-"""The demo: an emulated motor board and the IMU board in real time, over MQTT.
+"""The demo: the whole emulated platform in real time, over MQTT, compensating the sea.
 
-    ./demo [--seconds 20] [--broker HOST:PORT] [--start-mm 40,70] [--sea sine]
+    ./demo [--seconds 30] [--broker HOST:PORT] [--sea sine|irregular] [--seed 1] [--plot PNG]
     .venv/bin/python -m tools.demo --help
 
 It starts an MQTT broker (amqtt, embedded in this process, 127.0.0.1 at a free port; or uses
-the one given with --broker), boots the motor board's firmware unmodified in the emulator
-(`python -m host_emulator.run`, its actuators at --start-mm) and the IMU board's beside it
-(its BNO055 model moved by the emulated --sea), and then does what the host does: waits for
-both boards (the IMU board configured and publishing), sends `home`, waits for IDLE and both legs parked at 100
-pulses, sends `drive`, streams set points at 50 Hz for --seconds (legs 1 and 2 on smooth
-sines around 150 pulses, faded in from park, set_point_dot their analytic derivative),
-sends `stop` and prints the tracking error per leg and the IMU stream's figures (rate, gaps,
-the boat's peak tilt). The boards' console lines are shown prefixed with "board | " and
-"imu   | ", the host's with "host  | ".
+the one given with --broker), boots four boards' firmware unmodified in the emulator, each in
+its own process on one shared clock (`python -m host_emulator.run --epoch-ns`): motor1 (legs
+1, 2), motor2 (3, 4), motor3 (5, 6), their actuators at seeded random positions, and the IMU
+board, its BNO055 model moved by the emulated --sea. Then the platform controller
+(tools/controller.py, in this process) does what the host does: waits for the boards, homes
+them, parks the six legs and drives them against the boat's motion for --seconds, then
+stops. It prints its status every second and the boards' console lines ("motor1 | ...").
 
-Exit code 0 on success; 1 if a step timed out or the board failed (the message says which);
-130 on Ctrl-C. The board process and the embedded broker are shut down in every case.
+At the end it prints the figures, from ground truth (the boards' actuator traces, forward
+kinematics, the same sea at the same emulator time; tools/platform_figures.py) over the
+DRIVE time after the --settle: rms and peak tilt of the boat and of the platform, the
+compensation ratio 1 - rms(platform)/rms(boat), the peak leg speed used, the latency IMU
+sample -> PWM update (p50, p99; from probes on the boards) and the messages per second; and
+writes a PNG of the boat's and the platform's tilt against time (--plot).
+
+Exit code 0 on success; 1 if a step timed out or a board failed (the message says which);
+130 on Ctrl-C. The board processes and the embedded broker are shut down in every case.
+
+For a bench: `run_realtime(broker_host, broker_port, seconds, ...)` does all of it on a
+broker of your choice (e.g. host_emulator.brokers.start_mosquitto()) and returns the figures.
 """
 
 import argparse
-import math
+import os
+import random
+import re
+import shutil
+import socket
 import sys
+import tempfile
 import threading
 import time
 
-from tools.realtime import (BoardProcess, Host, StepTimeout, board_config, imu_config,
-                            legs_vector)
+from tools.realtime import BoardProcess, StepTimeout, board_config, imu_config
 
-MM_PER_PULSE = 1.27  # one hall pulse of the actuator (SPEC §3)
-NODE = "motor1"
+MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 IMU_NODE = "imu"
-LEGS = (1, 2)
-PARK = 100.0  # IDLE position, pulses (firmware default)
-PARK_TOL = 3.0
-SOFT_MAX = 354.0  # soft range 0 ... 354 pulses (SPEC §9.3)
-LEG_SPEED = 112.0 / MM_PER_PULSE  # pulses/s at 90 % duty (firmware default v_max_mm_s)
 
 _print_lock = threading.Lock()
 
 
 def say(prefix, text):
     with _print_lock:
-        print("%s | %s" % (prefix, text), flush=True)
+        print("%-10s | %s" % (prefix, text), flush=True)
 
 
 class DemoFailed(Exception):
     pass
 
 
-class BoardDied(DemoFailed):
-    pass
+# Board console lines shown without --verbose: state changes, errors, boots, faults.
+_INTERESTING = re.compile(r"->|error|fault|boots|reset|refused|lost|traceback|exception|"
+                          r"configured|timeout|halt|stop|watchdog|connected",
+                          re.IGNORECASE)
 
 
-# --- the set point stream -----------------------------------------------------------------
-
-class Sines:
-    """Leg k: x(t) = p0_k + s(t)·(c + a·sin(ω t + φ_k) − p0_k), where s is a smoothstep
-    fade-in over `fade` seconds from where the leg stands (p0_k, default park); dx/dt
-    analytic."""
-
-    def __init__(self, center, amplitude, period, fade, phases, p0=None):
-        self.c, self.a, self.w, self.fade = center, amplitude, 2 * math.pi / period, fade
-        self.phases = phases
-        self.p0 = dict(p0) if p0 else {leg: PARK for leg in phases}
-
-    def __call__(self, t):
-        if self.fade > 0 and t < self.fade:
-            x = t / self.fade
-            s, sd = 3 * x * x - 2 * x ** 3, (6 * x - 6 * x * x) / self.fade
-        else:
-            s, sd = 1.0, 0.0
-        sp, dot = {}, {}
-        for leg, phi in self.phases.items():
-            g = self.c + self.a * math.sin(self.w * t + phi)
-            gd = self.a * self.w * math.cos(self.w * t + phi)
-            p0 = self.p0[leg]
-            sp[leg] = p0 + s * (g - p0)
-            dot[leg] = sd * (g - p0) + s * gd
-        return sp, dot
-
-    def peak_speed(self, seconds):
-        n = int(max(seconds, self.fade) * 1000) + 1
-        return max(abs(v) for i in range(n) for v in self(i / 1000.0)[1].values())
+def _board_echo(echo, node, verbose, errors):
+    def f(line):
+        low = line.lower()
+        if "traceback" in low or "error" in low:
+            errors.append((node, line))
+        if verbose or _INTERESTING.search(line):
+            echo(node, line)
+    return f
 
 
-class Tracking:
-    """Tracking error per leg from the board's P_Controller_State (error = set_point −
-    process_value, pulses) while the host streams and the board is in DRIVE."""
+def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72.1, hop_ms=0,
+                 controller_config=None, echo=None, *, settle_s=2.0, verbose=False,
+                 light_telemetry=False, keep_dir=None):
+    """Run the emulated platform in real time on the broker at broker_host:broker_port:
+    three motor boards and the IMU board (one process each, shared epoch), the platform
+    controller over paho (tools.controller.run_with_paho) for `seconds` of DRIVE, then the
+    figures from the boards' traces and probes (tools.platform_figures) over DRIVE after
+    `settle_s` (the controller's ramp-in).
 
-    def __init__(self, legs):
-        self.legs = legs
-        self.active = False
-        self.sq = {leg: 0.0 for leg in legs}
-        self.max = {leg: 0.0 for leg in legs}
-        self.n = {leg: 0 for leg in legs}
-        self.errors = []
-        self._lock = threading.Lock()
+    sea / seed: the IMU board's sea (and the ground truth's); seed also draws the actuators'
+    start positions. v_max: the actuators' speed at 90 % duty (mm/s), also the boards'
+    motion.v_max_mm_s and the controller's limit. hop_ms: held at the controller per message
+    each way (an emulated WiFi hop). controller_config: overrides tools.controller.DEFAULTS.
+    echo(prefix, line): progress, status and console lines (None: silent). verbose: every
+    console line (else only state changes, errors and the like). light_telemetry: the motor
+    boards' state_hz 20 and the IMU's mag_every 10 (for a broker that cannot keep up).
+    keep_dir: write the probe and trace files there (kept) instead of a temporary directory.
 
-    def on_message(self, topic, body, t):
-        if topic == "stewart/node/%s/error" % NODE:
-            with self._lock:
-                self.errors.append(body)
-            say("host ", "board error: %s" % (body,))
-            return
-        if not self.active or not isinstance(body, dict) or body.get("state") != "DRIVE":
-            return
-        for leg in self.legs:
-            if topic == "stewart/M%d/P_Controller_State" % leg:
-                e = float(body["set_point"]) - float(body["process_value"])
-                with self._lock:
-                    self.sq[leg] += e * e
-                    self.max[leg] = max(self.max[leg], abs(e))
-                    self.n[leg] += 1
+    Returns the figures (tools.platform_figures.figures) plus messages_per_s,
+    received_per_s, sent_per_s, board_errors (a list), start_mm, controller_state,
+    controller_reason and `rows` (the ground truth series, for a plot). Raises DemoFailed
+    (the controller aborted, a board died), KeyboardInterrupt (Ctrl-C, after a clean stop)."""
+    from tools import controller as C
+    from tools import platform_figures as F
+    from host_emulator.run import make_sea
 
-    def rms(self, leg):
-        return math.sqrt(self.sq[leg] / self.n[leg]) if self.n[leg] else float("nan")
+    echo = echo or (lambda prefix, line: None)
+    try:  # before any board starts: a board without a broker only retries
+        socket.create_connection((broker_host, int(broker_port)), timeout=5).close()
+    except OSError as e:
+        raise DemoFailed("cannot reach the MQTT broker at %s:%s: %s"
+                         % (broker_host, broker_port, e))
+    workdir = keep_dir or tempfile.mkdtemp(prefix="demo-platform-")
+    os.makedirs(workdir, exist_ok=True)
+    boards = []
+    console_errors = []
+    try:
+        epoch = time.monotonic_ns()
+        rng = random.Random(seed)
+        motion = {"v_max_mm_s": v_max}
+        imu_section = {}
+        if light_telemetry:
+            motion["state_hz"] = 20
+            imu_section["mag_every"] = 10
+        files = {}
+        for node, legs in MOTOR_BOARDS:
+            start = (round(rng.uniform(10, 60), 1), round(rng.uniform(10, 60), 1))
+            files[node] = (os.path.join(workdir, node + ".probe.jsonl"),
+                           os.path.join(workdir, node + ".trace.jsonl"))
+            echo("demo", "starting %s (legs %d, %d; actuators at %g, %g mm, %g mm/s)"
+                 % (node, legs[0], legs[1], start[0], start[1], v_max))
+            cfg = board_config(broker_host, broker_port, node=node, legs=legs,
+                               motion=dict(motion))
+            boards.append((node, legs, start, BoardProcess(
+                cfg, start_mm=start, v_max=v_max,
+                echo=_board_echo(echo, node, verbose, console_errors),
+                extra_args=("--epoch-ns", str(epoch), "--probe", files[node][0],
+                            "--trace", files[node][1]))))
+        files[IMU_NODE] = (os.path.join(workdir, "imu.probe.jsonl"), None)
+        echo("demo", "starting %s (BNO055 model on the %s sea%s)"
+             % (IMU_NODE, sea, ", seed %d" % seed if sea == "irregular" else ""))
+        icfg = imu_config(broker_host, broker_port, node=IMU_NODE,
+                          **({"imu": imu_section} if imu_section else {}))
+        boards.append((IMU_NODE, (), None, BoardProcess(
+            icfg, echo=_board_echo(echo, IMU_NODE, verbose, console_errors),
+            extra_args=("--sea", sea, "--seed", str(seed), "--epoch-ns", str(epoch),
+                        "--probe", files[IMU_NODE][0]))))
+
+        def now():
+            return (time.monotonic_ns() - epoch) / 1e9  # emulator time: the boards' and sea's
+
+        cfg = {"boards": MOTOR_BOARDS, "imu": IMU_NODE, "v_max": v_max / 1000.0,
+               "duration_s": seconds}
+        cfg.update(controller_config or {})
+        stats = {}
+        window = {}  # DRIVE: t0, first/last (t, received, sent)
+
+        def on_status(d):
+            echo("controller", C.format_status(d))
+
+        held = []
+
+        def make(publish, now_):
+            held.append(C.PlatformController(publish, now_, cfg, on_status=on_status,
+                                             log=lambda s: echo("controller", s)))
+            return held[0]
+
+        def on_poll(ctl):
+            for node, _, _, b in boards:
+                if not b.alive():
+                    return ctl.abort("the %s process exited (code %s)"
+                                     % (node, b.proc.returncode))
+            if ctl.state == C.DRIVE:
+                mark = (now(), stats["received"], stats["sent"])
+                window.setdefault("t0", ctl.drive_t0)
+                if "first" not in window and mark[0] >= ctl.drive_t0 + settle_s:
+                    window["first"] = mark
+                window["last"] = mark
+
+        code = C.run_with_paho(make, broker_host, broker_port, now=now, hop_ms=hop_ms,
+                               on_poll=on_poll, stats=stats,
+                               out=lambda line: echo("controller", line))
+        ctl = held[0] if held else None
+        ctl_state = ctl.state if ctl else None
+        ctl_reason = ctl.reason if ctl else None
+        if code == 130:
+            raise KeyboardInterrupt
+        if code != 0:
+            raise DemoFailed("the controller %s: %s" % (
+                "aborted" if ctl_state == C.ABORTED else "did not run",
+                ctl_reason or "no connection to the broker"))
+        time.sleep(0.3)  # the stop commands reach the boards; the legs stand still
+        echo("demo", "stopping the boards (SIGINT; they write their traces and probes out)")
+        for _, _, _, b in boards:
+            b.interrupt()
+        for node, _, _, b in boards:
+            rc = b.stop()
+            if rc not in (0, 130, -2):
+                echo("demo", "%s exited with code %s" % (node, rc))
+
+        if "first" not in window or "last" not in window:
+            raise DemoFailed("DRIVE ended before the settle time (%g s): nothing to measure"
+                             % settle_s)
+        t0, t1 = window["first"][0], window["last"][0]
+        traces = {legs: F.read_jsonl(files[node][1]) for node, legs, _, _ in boards if legs}
+        events = []
+        for node, _, _, _ in boards:
+            events += F.read_jsonl(files[node][0])
+        s = make_sea(sea, seed)
+        rows = F.truth_rows(s, traces, t0, t1)
+        if not rows:
+            raise DemoFailed("no ground truth between %.2f and %.2f s: the traces are empty "
+                             "(%s)" % (t0, t1, ", ".join("%s %d lines" % (n, len(traces[l]))
+                                                        for n, l, _, _ in boards if l)))
+        fig = F.figures(rows, F.latency_ms(events, t0, t1))
+        span = window["last"][0] - window["first"][0]
+        rec = window["last"][1] - window["first"][1]
+        sent = window["last"][2] - window["first"][2]
+        fig.update({
+            "messages_per_s": (rec + sent) / span if span > 0 else float("nan"),
+            "received_per_s": rec / span if span > 0 else float("nan"),
+            "sent_per_s": sent / span if span > 0 else float("nan"),
+            "board_errors": console_errors,
+            "start_mm": {node: start for node, legs, start, _ in boards if legs},
+            "controller_state": ctl_state, "controller_reason": ctl_reason,
+            "light_telemetry": light_telemetry, "sea": sea, "seed": seed, "v_max": v_max,
+            "hop_ms": hop_ms, "rows": rows,
+        })
+        return fig
+    finally:
+        for _, _, _, b in boards:
+            try:
+                b.interrupt()
+            except Exception:
+                pass
+        for node, _, _, b in boards:
+            try:
+                b.close()
+            except KeyboardInterrupt:
+                b.kill()
+            except Exception as e:  # shutdown must go on for the rest
+                echo("demo", "shutdown of %s failed: %r" % (node, e))
+        if keep_dir is None:
+            shutil.rmtree(workdir, ignore_errors=True)
 
 
-class ImuWatch:
-    """The IMU board's stream as the host receives it: message count, largest gap between
-    header stamps (board time), the boat's latest roll and pitch (SPEC §4 ZYX), calibration."""
-
-    def __init__(self):
-        self.active = False
-        self.n = 0
-        self.first_t = self.last_t = None
-        self.max_gap = 0.0
-        self.last_stamp = None
-        self.roll = self.pitch = float("nan")
-        self.peak_tilt = 0.0
-        self.calibration = None
-        self._lock = threading.Lock()
-
-    def on_message(self, topic, body, t):
-        if topic == "stewart/imu/calibration":
-            self.calibration = body
-        if topic != "stewart/imu" or not isinstance(body, dict):
-            return
-        o = body["orientation"]
-        w, x, y, z = o["w"], o["x"], o["y"], o["z"]
-        roll = math.degrees(math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
-        pitch = math.degrees(math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))))
-        with self._lock:
-            self.roll, self.pitch = roll, pitch
-            if not self.active:
-                return
-            stamp = body["header"]["stamp"]
-            if self.last_stamp is not None:
-                self.max_gap = max(self.max_gap, stamp - self.last_stamp)
-            self.last_stamp = stamp
-            self.n += 1
-            self.first_t = t if self.first_t is None else self.first_t
-            self.last_t = t
-            self.peak_tilt = max(self.peak_tilt, math.hypot(roll, pitch))
-
-    def rate(self):
-        span = (self.last_t or 0) - (self.first_t or 0)
-        return (self.n - 1) / span if self.n > 1 and span > 0 else float("nan")
-
-
-# --- the host's steps ---------------------------------------------------------------------
+# --- the command line --------------------------------------------------------------------------
 
 def parse_broker(text):
     host, sep, port = text.rpartition(":")
@@ -168,14 +245,17 @@ def parse_broker(text):
     return host, int(port)
 
 
-def parse_mm(text):
-    try:
-        xs = [float(x) for x in text.split(",")]
-    except ValueError:
-        xs = []
-    if len(xs) != 2 or any(not 0 <= x <= 400 for x in xs):
-        raise argparse.ArgumentTypeError("expected two positions in mm, e.g. 40,70")
-    return xs
+def _lead_text(lead_s):
+    """The controller's lead as text: "auto" or "50 ms" (None: the controller's default)."""
+    if lead_s is None:
+        from tools.controller import DEFAULTS
+        lead_s = DEFAULTS["lead_s"]
+    return "auto" if lead_s == "auto" else "%g ms" % (1000 * float(lead_s))
+
+
+def _parse_lead(text):
+    from tools.controller import parse_lead
+    return parse_lead(text)
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
@@ -186,217 +266,96 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
 def build_parser():
     ap = argparse.ArgumentParser(
         prog="demo", description=__doc__.split("\n\n", 1)[1],
-        epilog="Examples:\n  ./demo\n  ./demo --seconds 60 --start-mm 10,200\n"
+        epilog="Examples:\n  ./demo\n  ./demo --seconds 60 --sea irregular --seed 3\n"
                "  ./demo --broker 127.0.0.1:1883     (e.g. a local mosquitto)\n"
-               "  .venv/bin/python -m tools.demo --seconds 5",
+               "  ./demo --hop-ms 20 --lead-ms 50    (WiFi-like links)\n"
+               "  .venv/bin/python -m tools.demo --seconds 5 --plot /tmp/run.png",
         formatter_class=_HelpFormatter)
-    ap.add_argument("--seconds", type=float, default=20.0,
-                    help="how long to stream the demo set points (DRIVE), s")
+    ap.add_argument("--seconds", type=float, default=30.0,
+                    help="how long the platform compensates (DRIVE), s")
     ap.add_argument("--broker", type=parse_broker, metavar="HOST:PORT",
                     help="use this MQTT broker instead of the embedded one (amqtt)")
-    ap.add_argument("--start-mm", type=parse_mm, default="40,70", metavar="A,B",
-                    help="actuator positions at power-up, mm (homing finds the end stops)")
-    ap.add_argument("--sea", choices=["sine", "irregular", "still"], default="sine",
-                    help="the boat's motion the IMU board measures")
-    ap.add_argument("--rate", type=float, default=50.0, help="set point rate, Hz")
-    ap.add_argument("--center", type=float, default=150.0, help="sine centre, pulses")
-    ap.add_argument("--amplitude", type=float, default=40.0, help="sine amplitude, pulses")
-    ap.add_argument("--period", type=float, default=8.0, help="sine period, s")
-    ap.add_argument("--fade", type=float, default=4.0,
-                    help="fade-in from the park position to the sines, s")
-    ap.add_argument("--print-every", type=float, default=0.5, help="progress line period, s")
-    ap.add_argument("--timeout", type=float, default=30.0,
-                    help="longest wait for any one step (online, homing, parking, ...), s")
+    ap.add_argument("--sea", choices=["sine", "irregular"], default="sine",
+                    help="the boat's motion: the thesis profile as a sine, or an irregular sea")
+    ap.add_argument("--seed", type=int, default=1,
+                    help="the irregular sea's seed and the actuators' start positions'")
+    ap.add_argument("--v-max", type=float, default=72.1, metavar="MM_S",
+                    help="actuator speed at 90 %% duty (and the controller's limit), mm/s")
+    ap.add_argument("--lead-ms", type=_parse_lead, default=None, metavar="MS|auto",
+                    help="the controller's prediction lead, ms, or auto (the measured round "
+                         "trip); default: the controller's (%s)" % _lead_text(None))
+    ap.add_argument("--hop-ms", type=float, default=0.0,
+                    help="hold every message at the controller this long each way (an "
+                         "emulated WiFi hop: IMU -> controller -> motor board is two)")
+    ap.add_argument("--settle", type=float, default=2.0,
+                    help="DRIVE time left out of the figures (the controller ramps in), s")
+    ap.add_argument("--plot", default="demo-platform.png", metavar="PATH",
+                    help="where to write the PNG (boat and platform tilt against time)")
+    ap.add_argument("--light-telemetry", action="store_true",
+                    help="motor boards' controller states at 20 Hz (not 50), stewart/mag "
+                         "every 10th sample: for a broker that cannot keep up")
+    ap.add_argument("--verbose", action="store_true",
+                    help="every console line of the boards (else: state changes, errors)")
     return ap
-
-
-def check_args(ap, args):
-    if args.seconds <= 0 or args.rate <= 0 or args.period <= 0 or args.fade < 0:
-        ap.error("--seconds, --rate and --period must be > 0, --fade >= 0")
-    lo, hi = args.center - args.amplitude, args.center + args.amplitude
-    if not (0 <= min(lo, PARK) and max(hi, PARK) <= SOFT_MAX):
-        ap.error("the sines leave the soft range 0 ... %g pulses" % SOFT_MAX)
-
-
-def run(args, board_holder):
-    t_start = time.monotonic()
-    status_topic = "stewart/node/%s/status" % NODE
-    phases = {1: 0.0, 2: 2 * math.pi / 3}
-    stream = Sines(args.center, args.amplitude, args.period, args.fade, phases)
-    peak = stream.peak_speed(args.seconds)
-    if peak > 0.8 * LEG_SPEED:
-        raise DemoFailed("the set points need %.0f pulses/s, more than 80 %% of the leg speed "
-                         "(%.0f pulses/s): use a longer --period or --fade, or a smaller "
-                         "--amplitude" % (peak, LEG_SPEED))
-    host_addr, broker = args.broker, None
-    if host_addr is None:
-        from host_emulator.brokers import start_embedded
-        broker = start_embedded()
-        board_holder.append(broker)
-        host_addr = (broker.host, broker.port)
-        say("host ", "embedded MQTT broker (amqtt) on %s:%d" % host_addr)
-    else:
-        say("host ", "MQTT broker %s:%d" % host_addr)
-
-    try:
-        host = Host(host_addr[0], host_addr[1], client_id="demo-host")
-    except OSError as e:
-        raise DemoFailed("cannot reach the MQTT broker at %s:%d: %s" % (host_addr + (e,)))
-    board_holder.append(host)
-    tracking = Tracking(LEGS)
-    host.listeners.append(tracking.on_message)
-
-    t_boot = time.monotonic()
-    say("host ", "starting emulated motor board %s (legs %s, actuators at %s mm)"
-        % (NODE, list(LEGS), ",".join("%g" % x for x in args.start_mm)))
-    board = BoardProcess(board_config(host_addr[0], host_addr[1], node=NODE, legs=LEGS),
-                         start_mm=args.start_mm, echo=lambda line: say("board", line))
-    board_holder.append(board)
-    imu_watch = ImuWatch()
-    host.listeners.append(imu_watch.on_message)
-    say("host ", "starting emulated IMU board %s (BNO055 model on the %s sea)"
-        % (IMU_NODE, args.sea))
-    imu_board = BoardProcess(imu_config(host_addr[0], host_addr[1], node=IMU_NODE),
-                             echo=lambda line: say("imu  ", line), extra_args=("--sea", args.sea))
-    board_holder.append(imu_board)
-
-    def wait(predicate, what, timeout=args.timeout):
-        def check():
-            for b, name in ((board, "motor board"), (imu_board, "IMU board")):
-                if not b.alive():
-                    raise BoardDied("the %s process exited (code %s) while waiting for %s"
-                                    % (name, b.proc.returncode, what))
-            return predicate()
-        return host.wait(check, timeout, what)
-
-    def status():
-        return host.status(NODE)
-
-    # A status that arrived after the boot (a retained one from an earlier run does not count).
-    wait(lambda: any(b.get("online") is True for _, _, b in host.since(t_boot, status_topic)
-                     if isinstance(b, dict)), "the board online (status on %s)" % status_topic)
-    say("host ", "board online: state %s, homed %s" % (status()["state"], status()["homed"]))
-    imu_status = "stewart/node/%s/status" % IMU_NODE
-    wait(lambda: any(isinstance(b, dict) and b.get("state") == "RUN"
-                     for _, _, b in host.since(t_boot, imu_status)),
-         "the IMU board running (state RUN on %s)" % imu_status)
-    say("host ", "IMU board running: %s offsets, stewart/imu at 100 Hz"
-        % host.status(IMU_NODE).get("offsets"))
-
-    say("host ", "-> home")
-    host.cmd("home")
-    wait(lambda: status().get("state") == "IDLE" or status().get("state") == "ERROR",
-         "homing done (state IDLE)")
-    if status().get("state") == "ERROR":
-        raise DemoFailed("the board went to ERROR while homing: %s" % status())
-    wait(lambda: host.parked(LEGS, PARK, PARK_TOL) and all(
-        abs(host.p_state(leg)["process_value_dot"]) < 1e-3 for leg in LEGS),
-        "both legs parked at %g ± %g pulses and standing still" % (PARK, PARK_TOL))
-    say("host ", "IDLE, parked: M1 %.1f, M2 %.1f pulses"
-        % tuple(host.p_state(leg)["process_value"] for leg in LEGS))
-
-    say("host ", "-> drive")
-    host.cmd("drive")
-    wait(lambda: status().get("state") == "DRIVE", "state DRIVE")
-    stream.p0 = {leg: host.p_state(leg)["process_value"] for leg in LEGS}  # fade in from here
-    say("host ", "streaming set points at %g Hz for %g s: sines %g ± %g pulses, period %g s, "
-        "fade-in %g s, peak speed %.0f pulses/s (%.0f mm/s)"
-        % (args.rate, args.seconds, args.center, args.amplitude, args.period, args.fade,
-           peak, peak * MM_PER_PULSE))
-
-    period = 1.0 / args.rate
-    t0 = time.monotonic()
-    tick, next_print, sent = t0, t0, 0
-    tracking.active = True
-    imu_watch.active = True
-    while True:
-        now = time.monotonic()
-        t = now - t0
-        if t >= args.seconds:
-            break
-        sp, dot = stream(t)
-        host.setpoints(legs_vector(sp, PARK), legs_vector(dot, 0.0), stamp=round(t, 4))
-        sent += 1
-        st = status()
-        if st.get("state") != "DRIVE" or st.get("halted") is not None or not board.alive():
-            raise DemoFailed("the board left DRIVE while following the set points: %s" % st)
-        if now >= next_print:
-            next_print += args.print_every
-            parts = []
-            for leg in LEGS:
-                s = host.p_state(leg) or {}
-                parts.append("M%d sp %6.1f pv %6.1f err %+5.1f" % (
-                    leg, s.get("set_point", float("nan")),
-                    s.get("process_value", float("nan")),
-                    s.get("set_point", float("nan")) - s.get("process_value", float("nan"))))
-            say("host ", "%6.2f s  %-5s  %s  |  boat roll %+5.2f° pitch %+5.2f°"
-                % (now - t_start, st.get("state"), "  |  ".join(parts), imu_watch.roll,
-                   imu_watch.pitch))
-        tick += period
-        delay = tick - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        elif delay < -0.5:  # fell far behind (a stalled machine): do not burst to catch up
-            tick = time.monotonic()
-    tracking.active = False
-    imu_watch.active = False
-
-    say("host ", "-> stop (%d set points sent)" % sent)
-    host.cmd("stop")
-    wait(lambda: status().get("halted") == "stop", "the board halted after stop")
-    say("host ", "stopped: state %s, halted %s" % (status()["state"], status()["halted"]))
-
-    # What the board sent (the host's own set points and commands come back on stewart/#).
-    own = ("stewart/setpoints", "stewart/cmd")
-    counts = dict(host.counts)
-    total = sum(n for topic, n in counts.items()
-                if topic not in own and not topic.endswith(("/cmd", "_Setting")))
-    states = sum(n for topic, n in counts.items() if "_Controller_State" in topic)
-    legs = []
-    for leg in LEGS:
-        rms, mx = tracking.rms(leg), tracking.max[leg]
-        legs.append("M%d rms %.2f pulses (%.2f mm), max %.2f pulses (%.2f mm), %d samples"
-                    % (leg, rms, rms * MM_PER_PULSE, mx, mx * MM_PER_PULSE, tracking.n[leg]))
-    say("host ", "summary: tracking error (board's set_point - process_value) over %.1f s "
-        "of DRIVE: %s; messages received from the boards %d (%d controller states); "
-        "errors seen %d"
-        % (args.seconds, "; ".join(legs), total, states, len(tracking.errors)))
-    say("host ", "summary: IMU board %d stewart/imu messages at %.1f/s (host clock), largest "
-        "gap between stamps %.0f ms (board clock), peak boat tilt %.2f°, calibration %s"
-        % (imu_watch.n, imu_watch.rate(), imu_watch.max_gap * 1000, imu_watch.peak_tilt,
-           imu_watch.calibration))
-    return 0
 
 
 def main(argv=None):
     ap = build_parser()
     args = ap.parse_args(argv)
-    check_args(ap, args)
-    held = []  # broker, host, board: closed in reverse order whatever happens
+    if args.seconds <= args.settle or args.settle < 0 or args.v_max <= 0 or args.hop_ms < 0:
+        ap.error("--seconds must be > --settle >= 0, --v-max > 0 and --hop-ms >= 0")
+    controller_config = {} if args.lead_ms is None else {"lead_s": args.lead_ms}
+    broker = None
     code = 1
     try:
-        code = run(args, held)
+        if args.broker is None:
+            from host_emulator.brokers import start_embedded
+            broker = start_embedded()
+            host, port = broker.host, broker.port
+            say("demo", "embedded MQTT broker (amqtt) on %s:%d" % (host, port))
+        else:
+            host, port = args.broker
+            say("demo", "MQTT broker %s:%d" % (host, port))
+        if args.light_telemetry:
+            say("demo", "light telemetry: motor boards' P/V_Controller_State at 20 Hz, "
+                        "stewart/mag every 10th IMU sample")
+        fig = run_realtime(host, port, args.seconds, sea=args.sea, seed=args.seed,
+                           v_max=args.v_max, hop_ms=args.hop_ms,
+                           controller_config=controller_config, echo=say, settle_s=args.settle,
+                           verbose=args.verbose, light_telemetry=args.light_telemetry)
+        from tools import platform_figures as F
+        title = "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: " \
+            "ratio %.2f" % (
+                args.sea, " (seed %d)" % args.seed if args.sea == "irregular" else "",
+                fig["seconds"], "amqtt" if broker else "%s:%d" % (host, port),
+                ", hops %g ms" % args.hop_ms if args.hop_ms else "",
+                _lead_text(args.lead_ms),
+                args.v_max, fig["ratio"])
+        F.plot(fig["rows"], args.plot, title)
+        for line in F.format_figures(fig):
+            say("demo", line)
+        say("demo", "summary: board errors %d%s" % (
+            len(fig["board_errors"]),
+            "".join("; %s: %s" % e for e in fig["board_errors"][:5])))
+        say("demo", "plot written to %s" % os.path.abspath(args.plot))
+        code = 0
     except StepTimeout as e:
-        say("demo ", "ERROR: timed out: %s" % e)
+        say("demo", "ERROR: timed out: %s" % e)
     except DemoFailed as e:
-        say("demo ", "ERROR: %s" % e)
-    except OSError as e:  # e.g. the broker given with --broker does not answer
-        say("demo ", "ERROR: %s" % (e,))
+        say("demo", "ERROR: %s" % e)
+    except (OSError, RuntimeError) as e:  # the broker does not start / answer
+        say("demo", "ERROR: %s" % (e,))
     except KeyboardInterrupt:
-        say("demo ", "interrupted (Ctrl-C): shutting down")
+        say("demo", "interrupted (Ctrl-C): shut down")
         code = 130
     finally:
-        for thing in reversed(held):
+        if broker is not None:
             try:
-                thing.close() if hasattr(thing, "close") else thing.stop()
+                broker.stop()
             except KeyboardInterrupt:
-                pass  # a second Ctrl-C: keep shutting down
-            except Exception as e:  # shutdown must go on for the rest
-                say("demo ", "shutdown of %r failed: %r" % (thing, e))
-    if code == 1:
-        for thing in held:
-            if isinstance(thing, BoardProcess):
-                say("demo ", "board process exit code %s" % thing.proc.returncode)
+                pass
+            except Exception as e:
+                say("demo", "shutdown of the broker failed: %r" % (e,))
     return code
 
 

@@ -151,16 +151,22 @@ def _in_range(lengths, l_min, l_max):
     return True
 
 
+_HOME_OK = {}  # (l_min, l_max) -> is home inside
+
+
 def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_MAX,
-               iterations=24):
+               iterations=24, prev_lengths=None):
     """Limit a desired pose offset (see the module docstring); returns a Limited.
 
     offset, prev_offset: (x, y, z, phi, theta, psi) from HOME (m, rad); rate: its time
     derivative (m/s, rad/s; None = unknown, no feed-forward check); dt: the tick (s);
     l_min/l_max: leg length range (m; default the soft range less 2 pulses each end);
     v_max: leg speed limit (m/s). prev_offset must itself be within range (a previous
-    output of this function, or HOME's offset (0,)*6 at start)."""
-    ok_home = _in_range(K.leg_lengths(K.HOME), l_min, l_max)
+    output of this function, or HOME's offset (0,)*6 at start); prev_lengths: its leg
+    lengths, if known (saves an inverse kinematics)."""
+    ok_home = _HOME_OK.get((l_min, l_max))
+    if ok_home is None:
+        ok_home = _HOME_OK[(l_min, l_max)] = _in_range(K.leg_lengths(K.HOME), l_min, l_max)
     if not ok_home:
         raise ValueError("home is outside the leg length range")
 
@@ -193,7 +199,8 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
     target = tuple(s * v for v in offset)
     lengths, speeds = r
 
-    prev_lengths = K.leg_lengths(from_offset(prev_offset))
+    if prev_lengths is None:
+        prev_lengths = K.leg_lengths(from_offset(prev_offset))
     step = v_max * dt
 
     def stage2(u):
@@ -207,7 +214,8 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
         return o, ls
 
     u = 1.0
-    if stage2(1.0) is None:
+    # u = 1 is the target itself, whose lengths stage 1 has (in range): only the step
+    if any(abs(lengths[i] - prev_lengths[i]) > step for i in range(6)):
         lo, hi = 0.0, 1.0
         best = (tuple(prev_offset), prev_lengths)
         for _ in range(iterations):
@@ -233,7 +241,18 @@ class PoseLimiter:
         self.l_min = l_min
         self.l_max = l_max
         self.v_max = v_max
+        self._prev_lengths = None  # of prev, once a step computed them
         self.prev = (0.0,) * 6 if start is None else tuple(start)
+
+    @property
+    def prev(self):
+        """The previous commanded offset (setting it forgets its cached leg lengths)."""
+        return self._prev
+
+    @prev.setter
+    def prev(self, offset):
+        self._prev = tuple(offset)
+        self._prev_lengths = None
 
     def reset_from_lengths(self, lengths, guess=K.HOME):
         """Start from the pose the legs are at (forward kinematics)."""
@@ -244,6 +263,8 @@ class PoseLimiter:
         return self.prev
 
     def step(self, offset, rate, dt):
-        r = limit_pose(offset, rate, self.prev, dt, self.l_min, self.l_max, self.v_max)
+        r = limit_pose(offset, rate, self.prev, dt, self.l_min, self.l_max, self.v_max,
+                       prev_lengths=self._prev_lengths)
         self.prev = r.offset
+        self._prev_lengths = r.lengths
         return r

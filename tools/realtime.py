@@ -69,6 +69,7 @@ class BoardProcess:
         self.echo = echo
         self._lines = []
         self._lock = threading.Lock()
+        self._interrupted = False
         self.workdir = pathlib.Path(tempfile.mkdtemp(prefix="board-%s-" % board_json["node"]))
         path = self.workdir / "board.json"
         path.write_text(json.dumps(board_json, indent=2) + "\n")
@@ -121,10 +122,17 @@ class BoardProcess:
             self.proc.send_signal(signal.SIGKILL)
         self.proc.wait(timeout=10)
 
+    def interrupt(self):
+        """SIGINT once, without waiting (to stop several boards at the same time; stop()
+        then waits for this one)."""
+        if self.alive() and not self._interrupted:
+            self._interrupted = True
+            self.proc.send_signal(signal.SIGINT)
+
     def stop(self, timeout=5.0):
         """SIGINT (run.py ends main.py, whose `finally` turns the drives off), then SIGKILL."""
         if self.alive():
-            self.proc.send_signal(signal.SIGINT)
+            self.interrupt()
             try:
                 self.proc.wait(timeout=timeout)
             except subprocess.TimeoutExpired:

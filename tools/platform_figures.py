@@ -1,0 +1,212 @@
+"""The figures of a real-time platform run, from the files its board processes wrote.
+
+The boards (`python -m host_emulator.run ... --epoch-ns E`) share one time base: emulator
+time 0 is the time.monotonic_ns() reading E, and the sea is read at that same time. Files:
+
+- motor board `--trace FILE`: JSON lines [t_us, [x_mm_A, x_mm_B]] every 10 ms, the actuators'
+  extensions (leg length = 0.88 m + x/1000);
+- IMU board `--probe FILE`: ["sample", stamp, t_us] (the read of the sample published with
+  header.stamp = stamp); motor board `--probe FILE`: ["pwm", stamp, t_us] (the control tick
+  that wrote the PWM after taking in the set point with that stamp).
+
+Ground truth, as host_emulator.platform.Truth does it in lockstep: the six leg lengths
+interpolated from the three traces onto a common grid, forward kinematics (warm-started from
+the previous pose) for the platform's pose on the base, the boat's rotation from the same sea
+(same kind, same seed) at t = t_us/1e6, the platform in the world = boat · rot_xyz(pose
+angles); tilt = the angle of a body's z axis from the vertical.
+
+    rows = truth_rows(make_sea("sine"), {(1, 2): trace1, (3, 4): trace2, (5, 6): trace3},
+                      t0_s, t1_s)
+    fig = figures(rows, latency_ms(probe_files))
+    plot(rows, "demo-platform.png")
+"""
+
+import bisect
+import json
+import math
+
+from host_emulator.platform import L_ZERO, _rms, percentile, tilt_deg
+from tools import kinematics as K
+
+__all__ = ["read_jsonl", "truth_rows", "latency_ms", "figures", "plot", "format_figures"]
+
+
+def read_jsonl(path):
+    """The JSON lines of `path` ([] if missing); a cut-off last line is skipped."""
+    out = []
+    try:
+        f = open(path)
+    except FileNotFoundError:
+        return out
+    with f:
+        for line in f:
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                pass  # the writer was killed mid-line
+    return out
+
+
+def _interp(ts, xs, t):
+    """Linear interpolation of samples (ts ascending) at t; None outside [ts[0], ts[-1]]."""
+    if not ts or t < ts[0] or t > ts[-1]:
+        return None
+    i = bisect.bisect_left(ts, t)
+    if ts[i] == t or i == 0:
+        return xs[i]
+    t0, t1 = ts[i - 1], ts[i]
+    a = (t - t0) / (t1 - t0)
+    return [x0 + a * (x1 - x0) for x0, x1 in zip(xs[i - 1], xs[i])]
+
+
+def _rpy(r):
+    """ZYX roll and pitch (degrees) of a row-major rotation matrix."""
+    return (math.degrees(math.atan2(r[7], r[8])),
+            math.degrees(math.asin(max(-1.0, min(1.0, -r[6])))))
+
+
+def _mat9(m):
+    return tuple(m) if len(m) == 9 else tuple(x for row in m for x in row)
+
+
+def truth_rows(sea, traces, t0_s, t1_s, every_s=0.01):
+    """Ground truth on a grid t0_s, t0_s + every_s, ... ≤ t1_s (emulator seconds) where all
+    traces have data. traces: {(leg_a, leg_b): [[t_us, [x_a, x_b]], ...]} covering legs 1..6.
+    Rows: dicts t, boat_roll, boat_pitch, boat_tilt, plat_roll, plat_pitch, plat_tilt (°),
+    leg_speed (mm/s: the largest |dx/dt| of the six legs over the grid step), fk_ok."""
+    series = []  # (legs, ts_s, xs)
+    for legs, rows in traces.items():
+        rows = sorted((r for r in rows if isinstance(r, list) and len(r) == 2),
+                      key=lambda r: r[0])
+        series.append((tuple(legs), [r[0] / 1e6 for r in rows], [r[1] for r in rows]))
+    got = sorted(leg for legs, _, _ in series for leg in legs)
+    if got != [1, 2, 3, 4, 5, 6]:
+        raise ValueError("the traces must cover legs 1..6 once each, got %s" % got)
+    pose = K.HOME
+    out = []
+    prev = None  # (t, x_mm[6])
+    n = int(math.floor((t1_s - t0_s) / every_s + 1e-9)) + 1
+    for k in range(max(n, 0)):
+        t = t0_s + k * every_s
+        x = [None] * 6
+        for legs, ts, xs in series:
+            v = _interp(ts, xs, t)
+            if v is None:
+                break
+            for leg, xi in zip(legs, v):
+                x[leg - 1] = xi
+        if any(xi is None for xi in x):
+            prev = None
+            continue
+        lengths = [L_ZERO + xi / 1000.0 for xi in x]
+        new, (_, _, ok) = K.forward(lengths, pose, tol=1e-9)
+        if ok:
+            pose = new
+        boat = _mat9(sea.state(t).matrix())
+        plat = K.mat_mul(boat, K.rot_xyz(pose[3], pose[4], pose[5]))
+        plat = _mat9(plat)
+        speed = 0.0
+        if prev is not None and t > prev[0]:
+            speed = max(abs(a - b) for a, b in zip(x, prev[1])) / (t - prev[0])
+        prev = (t, x)
+        br, bp = _rpy(boat)
+        pr, pp = _rpy(plat)
+        out.append({"t": t, "boat_roll": br, "boat_pitch": bp, "boat_tilt": tilt_deg(boat),
+                    "plat_roll": pr, "plat_pitch": pp, "plat_tilt": tilt_deg(plat),
+                    "leg_speed": speed, "fk_ok": bool(ok)})
+    return out
+
+
+def latency_ms(events, t0_s=None, t1_s=None):
+    """IMU sample -> PWM update latencies (ms) from probe events (["sample"|"pwm", stamp,
+    t_us], any order, any number of files concatenated): one per PWM event whose stamp was
+    sampled, for samples read within [t0_s, t1_s] (emulator s; None: no bound)."""
+    sample_us = {}
+    for e in events:
+        if len(e) == 3 and e[0] == "sample":
+            sample_us[e[1]] = e[2]
+    out = []
+    for e in events:
+        if len(e) != 3 or e[0] != "pwm":
+            continue
+        t = sample_us.get(e[1])
+        if t is None:
+            continue
+        if (t0_s is not None and t < t0_s * 1e6) or (t1_s is not None and t > t1_s * 1e6):
+            continue
+        out.append((e[2] - t) / 1000.0)
+    return out
+
+
+def figures(rows, latencies=()):
+    """The run's figures (the keys of host_emulator.platform.Platform.report where they
+    apply): boat and platform tilt rms/peak (°), ratio = 1 - rms(platform)/rms(boat), peak
+    leg speed (mm/s), latency p50/p99 (ms) and the number of samples, FK failures."""
+    boat = [r["boat_tilt"] for r in rows]
+    plat = [r["plat_tilt"] for r in rows]
+    rb, rp = _rms(boat), _rms(plat)
+    lat = list(latencies)
+    return {
+        "seconds": rows[-1]["t"] - rows[0]["t"] if rows else 0.0,
+        "boat_tilt_rms_deg": rb, "boat_tilt_peak_deg": max(boat, default=float("nan")),
+        "platform_tilt_rms_deg": rp,
+        "platform_tilt_peak_deg": max(plat, default=float("nan")),
+        "ratio": 1 - rp / rb if rb else float("nan"),
+        "peak_leg_speed_mm_s": max((r["leg_speed"] for r in rows), default=float("nan")),
+        "latency_p50_ms": percentile(lat, 0.5),
+        "latency_p99_ms": percentile(lat, 0.99),
+        "latency_samples": len(lat),
+        "fk_failures": sum(1 for r in rows if not r["fk_ok"]),
+    }
+
+
+def format_figures(f):
+    """The figures as summary lines (each starts with "summary:")."""
+    lines = [
+        "summary: %.1f s of compensation measured (ground truth every 10 ms: %s)" % (
+            f["seconds"], "forward kinematics of the traced legs, boat from the sea"
+            + ("" if not f.get("fk_failures") else "; %d FK failures" % f["fk_failures"])),
+        "summary: boat tilt     rms %.3f°  peak %.3f°" % (f["boat_tilt_rms_deg"],
+                                                         f["boat_tilt_peak_deg"]),
+        "summary: platform tilt rms %.3f°  peak %.3f°" % (f["platform_tilt_rms_deg"],
+                                                         f["platform_tilt_peak_deg"]),
+        "summary: compensation ratio %.3f  (1 - rms platform / rms boat)" % f["ratio"],
+        "summary: peak leg speed used %.1f mm/s" % f["peak_leg_speed_mm_s"],
+        "summary: latency IMU sample -> PWM update p50 %.1f ms  p99 %.1f ms  (%d pairs)" % (
+            f["latency_p50_ms"], f["latency_p99_ms"], f["latency_samples"]),
+    ]
+    if "messages_per_s" in f:
+        lines.append("summary: messages %.0f/s through the broker at the controller "
+                     "(%.0f/s received, %.0f/s sent)" % (
+                         f["messages_per_s"], f["received_per_s"], f["sent_per_s"]))
+    return lines
+
+
+def plot(rows, path, title=None):
+    """A PNG: boat tilt and platform tilt against time (top), roll and pitch (bottom)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = [r["t"] - rows[0]["t"] for r in rows] if rows else []
+    fig, (a, b) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    a.plot(t, [r["boat_tilt"] for r in rows], label="boat tilt", color="tab:blue")
+    a.plot(t, [r["plat_tilt"] for r in rows], label="platform tilt", color="tab:red")
+    a.set_ylabel("tilt from vertical (°)")
+    a.legend(loc="upper right")
+    a.grid(True, alpha=0.3)
+    if title:
+        a.set_title(title)
+    b.plot(t, [r["boat_roll"] for r in rows], label="boat roll", color="tab:blue", lw=0.8)
+    b.plot(t, [r["boat_pitch"] for r in rows], label="boat pitch", color="tab:cyan", lw=0.8)
+    b.plot(t, [r["plat_roll"] for r in rows], label="platform roll", color="tab:red", lw=0.8)
+    b.plot(t, [r["plat_pitch"] for r in rows], label="platform pitch", color="tab:orange",
+           lw=0.8)
+    b.set_xlabel("time in compensation (s)")
+    b.set_ylabel("attitude in the world (°)")
+    b.legend(loc="upper right", ncol=4, fontsize="small")
+    b.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
