@@ -135,7 +135,7 @@ def percentile(xs, q):
 
 class Platform:
     def __init__(self, sea, controller_factory, v_max_mm_s=72.1, lag_ms=30.0, hop_ms=0.0,
-                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20):
+                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=50):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute."""
         self.sea = sea
@@ -146,8 +146,6 @@ class Platform:
         self.motor_boards = []
         actuators = []
         for node, legs in MOTOR_BOARDS:
-            # telemetry at SPEC §9.2's 20 Hz (the boards' default is 50): the controller
-            # needs it only to park and to measure the round trip
             sections = {"motion": {"v_max_mm_s": v_max_mm_s, "state_hz": state_hz}}
             if motor_gains:
                 sections["gains"] = motor_gains

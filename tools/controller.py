@@ -36,18 +36,20 @@ Control law, at each IMU sample (class ControlLaw; frames and signs):
       "drive": like "first", re-taken at the first sample of DRIVE.
     "level" is the default because the goal (SPEC §1) is a sensor head still in the world,
     and a tilt at reference time would otherwise be an error as large as the sea itself.
-  - Prediction (`predict`, default on): q_p = q ⊗ exp(½·(ω_b·T + ½·α·T²)), T = `lead_s`
-    (0.05 s: link latency + the board's 10 ms tick + the ESCON's 30 ms speed lag), α the
-    body angular acceleration (gyro differences, low-passed over `alpha_tau_s`;
-    `predict_accel`, default on); exact for a constant body rate. The feed-forward then uses
-    the predicted rate ω_b + α·T: with the current rate instead, set_point_dot disagrees
-    with the predicted set points' own rate by α·T (30 % of the peak rate on the thesis
-    sea at T = 50 ms), and the boards' tracking error doubled in the emulator. `lead_s = "auto"`: the measured round trip host -> board -> host
-    (the minimum over recent set points echoed in P_Controller_State; ≈ IMU -> host +
-    host -> board if both links are alike, + the phase of the board's 50 Hz telemetry) +
-    `lead_extra_s` (default 0: in the emulator, 20 ms per link, 72.1 mm/s legs, the best
-    fixed lead was 50 ms and the round trip 49 ms; the boards' speed feed-forward hides
-    most of the ESCON's lag).
+  - Prediction (`predict`, default on): q_p = q ⊗ exp(½·(ω_b·T + ½·α·T²)), T = `lead_s`,
+    the time from the IMU's sample to the PWM update it causes; α the body angular
+    acceleration (gyro differences, low-passed over `alpha_tau_s`; `predict_accel`, default
+    on); exact for a constant body rate. The feed-forward then uses the predicted rate
+    ω_b + α·T: with the current rate instead, set_point_dot disagrees with the predicted set
+    points' own rate by α·T, and the boards' tracking error doubled in the emulator.
+    `lead_s = "auto"` (default): the mean over the motor boards of each one's shortest
+    round trip host -> board -> host (set points echoed in P_Controller_State: host ->
+    board + the wait for the board's control tick + board -> host ≈ IMU -> host -> board
+    + the tick wait) + `lead_extra_s` (0); INITIAL_LEAD_S until every board has one. The
+    ESCON's 30 ms speed lag is not in it: the motor boards compensate it themselves
+    (motor/channel.py: the command leads by lag · d(set_point_dot)/dt). In the emulated
+    platform with 20 ms end to end, auto gives 23–26 ms (the measured IMU -> PWM latency
+    is 26.5 ms p50), and a lead 5 ms too long costs about 0.03 of compensation ratio.
   - Boat rotation since the reference q_rel = q_ref⁻¹ ⊗ q_p -> ZYX roll/pitch/yaw, clamped
     to ±5°, ±5°, ±10° (tools.limiter), heave h (below), then
     tools.limiter.compensating_pose_rpy: platform R = Rb^T, XYZ angles (-roll, -pitch, -yaw),
@@ -124,7 +126,7 @@ DEFAULTS = {
     "centre": "platform",  # "platform" | "base"
     "predict": True,
     "lead_s": "auto",  # seconds, or "auto"
-    "lead_extra_s": 0.005,  # auto: added to the measured round trip (s)
+    "lead_extra_s": 0.0,  # auto: added to the measured round trip (s)
     "predict_accel": True,  # prediction also uses the angular acceleration (gyro differences)
     "smooth_s": 0.0,  # attitude filter time constant (s): gyro-propagated, pulled to the IMU
     "alpha_tau_s": 0.01,  # its low-pass time constant (s)
@@ -494,8 +496,12 @@ class PlatformController:
         self._rate_since = now()
         self._rates = {}
         self._status_at = None
-        self._sent = collections.deque(maxlen=64)  # (leg-1 set point, host time): round trip
-        self._rtt = collections.deque(maxlen=50)
+        # round trip per motor board, through its first leg: (set point, host time) sent,
+        # and the recent round trips. Each board's control tick has its own phase, so the
+        # lead uses the mean over the boards of each one's shortest round trip.
+        self._rtt_legs = {b.legs[0]: b.node for b in self.motors}
+        self._sent = {leg: collections.deque(maxlen=64) for leg in self._rtt_legs}
+        self._rtt = {leg: collections.deque(maxlen=50) for leg in self._rtt_legs}
         self.log("controller: waiting for %s and %s" % (
             ", ".join("%s (legs %s)" % (b.node, ",".join(map(str, b.legs)))
                       for b in self.motors), self.imu.node))
@@ -557,8 +563,8 @@ class PlatformController:
                 return
             if kind == "P_Controller_State":
                 st = self.p_state[leg] = _State(now, payload)
-                if leg == self.motors[0].legs[0] and self.state == DRIVE:
-                    self._round_trip(st[1].get("set_point"), now)
+                if leg in self._rtt_legs and self.state == DRIVE:
+                    self._round_trip(leg, st[1].get("set_point"), now)
             elif kind == "V_Controller_State":
                 self.v_state[leg] = _State(now, payload)
             return
@@ -585,23 +591,30 @@ class PlatformController:
             b.seen_start = True
         self._check_boards()
 
-    def _round_trip(self, sp, now):
+    def _round_trip(self, leg, sp, now):
         """The board echoes its target in P_Controller_State: the time since we sent that
         value (only if exactly one recent set point matches it)."""
         if not isinstance(sp, (int, float)):
             return
-        hits = [k for k, (x, _) in enumerate(self._sent) if abs(x - sp) < 0.0011]
+        sent = self._sent[leg]
+        hits = [k for k, (x, _) in enumerate(sent) if abs(x - sp) < 0.0011]
         if len(hits) != 1:
             return
         k = hits[0]
-        self._rtt.append(now - self._sent[k][1])
+        self._rtt[leg].append(now - sent[k][1])
         for _ in range(k + 1):
-            self._sent.popleft()
-        if self.cfg["lead_s"] == "auto":
-            self.law.lead = min(0.3, min(self._rtt) + self.cfg["lead_extra_s"])
+            sent.popleft()
+        rtt = self.rtt()
+        if self.cfg["lead_s"] == "auto" and rtt is not None:
+            self.law.lead = min(0.3, rtt + self.cfg["lead_extra_s"])
 
     def rtt(self):
-        return min(self._rtt) if self._rtt else None
+        """The mean over the motor boards of each one's shortest recent round trip (s), or
+        None before every board has one."""
+        mins = [min(r) for r in self._rtt.values() if r]
+        if len(mins) < len(self._rtt):
+            return None
+        return sum(mins) / len(mins)
 
     # -- checks ----------------------------------------------------------------------------
     def _check_boards(self):
@@ -812,7 +825,8 @@ class PlatformController:
             body["set_point_dot"] = [round(x, 3) for x in dot]
         self.publish(self.prefix + "/setpoints", body)
         self.last_sent = (list(sp), now)
-        self._sent.append((body["set_point"][self.motors[0].legs[0] - 1], now))
+        for leg, q in self._sent.items():
+            q.append((body["set_point"][leg - 1], now))
         self._counts["setpoints"] += 1
 
     # -- status ----------------------------------------------------------------------------

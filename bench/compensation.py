@@ -1,0 +1,153 @@
+"""How still the platform stays: the whole emulated platform, figures printed, not asserted.
+
+    .venv/bin/python bench/compensation.py [--seconds 20] [--quick]
+
+Side by side in one run, in the lockstep emulator (host_emulator/platform.py: three motor
+boards and the IMU board running their firmware, the platform controller, ground truth by
+forward kinematics of the actuator models), for every combination of
+    configuration   thesis-like: the boards' position loop at 10 Hz, P only (p 5/s), the
+                    controller without prediction and without feed-forward;
+                    this project: the defaults (100 Hz cascade, p 60/s sent at start-up,
+                    prediction with the measured lead, set_point_dot feed-forward)
+    sea             sine: roll 2°·sin(6t), pitch 2°·sin(6t + 1.1); irregular: seeded
+                    JONSWAP sum of the same 12°/s peak rate (host_emulator/sea.py)
+    actuators       72.1 mm/s (datasheet) and 112 mm/s (measured), 1.27 mm per hall pulse
+    latency         end to end 0, 20 and 100 ms (two WiFi hops, IMU -> host -> motor board)
+it prints the rms and peak residual tilt of the platform in the world, the compensation ratio
+1 − rms(platform tilt)/rms(boat tilt), the peak leg speed used, the latency p50/p99 from the
+IMU's read of a sample to the PWM update it causes, and how fast the emulator ran.
+
+Then, in real time over a real Mosquitto (four board processes, the controller over paho;
+tools/demo.py's run_realtime): this project's defaults on the sine sea with no added latency,
+for the latency p50/p99 through a real broker.
+"""
+
+import argparse
+import contextlib
+import io
+import math
+import pathlib
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+CONFIGS = {
+    "thesis-like": {"controller": {"predict": False, "feed_forward": False, "gains": None},
+                    "motor_gains": {"position_hz": 10, "position": {"p": 5.0}}},
+    "this project": {"controller": {}, "motor_gains": None},
+}
+SEAS = ("sine", "irregular")
+V_MAX = (72.1, 112.0)
+LATENCY_MS = (0, 20, 100)
+SEED = 1
+
+
+def make_sea(name):
+    from host_emulator import sea
+    return sea.SineSea() if name == "sine" else sea.IrregularSea(seed=SEED)
+
+
+def one_run(args):
+    """One configuration in lockstep; returns its row (a dict)."""
+    config, sea_name, v_max, latency_ms, seconds = args
+    from host_emulator.platform import Platform
+    from tools.controller import PlatformController
+
+    c = CONFIGS[config]
+    cfg = dict(c["controller"], v_max=v_max / 1000.0)
+    with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
+        t0 = time.perf_counter()
+        p = Platform(make_sea(sea_name), lambda pub, now: PlatformController(pub, now, cfg),
+                     v_max_mm_s=v_max, hop_ms=latency_ms / 2, seed=SEED,
+                     motor_gains=c["motor_gains"])
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            p.start()
+            v0 = p.ls.clock.now_us()
+            p.measure(seconds)
+            wall = time.perf_counter() - t0
+            virtual = p.ls.clock.now_us() / 1e6
+            drive_virtual = (p.ls.clock.now_us() - v0) / 1e6
+        r = p.report()
+    finally:
+        p.close()
+    r.update(config=config, sea=sea_name, v_max=v_max, latency_ms=latency_ms,
+             speed=virtual / wall, drive_virtual_s=drive_virtual)
+    return r
+
+
+def realtime_row(seconds):
+    from host_emulator import brokers
+    from tools.demo import run_realtime
+
+    if brokers.find_mosquitto() is None:
+        return None
+    broker = brokers.start_mosquitto()
+    try:
+        return run_realtime(broker.host, broker.port, seconds, sea="sine", seed=SEED)
+    finally:
+        broker.stop()
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="measured compensation per run")
+    ap.add_argument("--quick", action="store_true", help="72.1 mm/s and 20 ms only")
+    ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
+    ap.add_argument("--no-realtime", action="store_true", help="skip the Mosquitto run")
+    args = ap.parse_args(argv)
+    v_maxes = (72.1,) if args.quick else V_MAX
+    latencies = (20,) if args.quick else LATENCY_MS
+    runs = [(c, s, v, lat, args.seconds) for v in v_maxes for lat in latencies for s in SEAS
+            for c in CONFIGS]
+    print("# .venv/bin/python bench/compensation.py%s" % (" " + " ".join(argv or sys.argv[1:])
+                                                         if (argv or sys.argv[1:]) else ""))
+    print("# lockstep emulator, %g s measured per run after 2 s of settling, seed %d"
+          % (args.seconds, SEED))
+    print()
+    head = ("%-12s %-9s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %6s"
+            % ("config", "sea", "v mm/s", "lat ms", "boat rms", "boat pk", "plat rms",
+               "plat pk", "ratio", "leg v", "lat p50", "lat p99", "speed"))
+    print(head)
+    print("-" * len(head))
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        rows = list(pool.map(one_run, runs))
+    for r in rows:
+        print("%-12s %-9s %6.1f %7d | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | %7.1f %7.1f | %5.1f×"
+              % (r["config"], r["sea"], r["v_max"], r["latency_ms"], r["boat_tilt_rms_deg"],
+                 r["boat_tilt_peak_deg"], r["platform_tilt_rms_deg"],
+                 r["platform_tilt_peak_deg"], r["ratio"], r["peak_leg_speed_mm_s"],
+                 r["latency_p50_ms"], r["latency_p99_ms"], r["speed"]))
+        if r["controller_state"] != "DRIVE" or r["fk_failures"]:
+            print("   ! controller %s, FK failures %d" % (r["controller_state"], r["fk_failures"]))
+    print()
+    print("ratio: 1 - rms(platform tilt)/rms(boat tilt); leg v: peak leg speed used, mm/s; "
+          "lat: IMU sample read -> PWM update, ms;")
+    print("speed: virtual s per wall s of the whole run (boot, homing, parking, compensation), "
+          "%d runs on %d processes" % (len(rows), args.jobs))
+    speeds = [r["speed"] for r in rows]
+    print("lockstep emulator, whole platform: %.1f× real time (mean of the runs; min %.1f×)"
+          % (sum(speeds) / len(speeds), min(speeds)))
+    if args.no_realtime:
+        return 0
+    print()
+    print("# real time over Mosquitto: four board processes, the controller over paho, "
+          "this project's defaults, sine sea, 72.1 mm/s, no added latency, %g s" % args.seconds)
+    r = realtime_row(args.seconds)
+    if r is None:
+        print("mosquitto is not installed: skipped")
+        return 0
+    print("ratio %.3f  platform tilt rms %.3f° peak %.3f°  boat rms %.3f°  latency p50 %.1f ms "
+          "p99 %.1f ms (%d pairs)  messages %.0f/s"
+          % (r["ratio"], r["platform_tilt_rms_deg"], r["platform_tilt_peak_deg"],
+             r["boat_tilt_rms_deg"], r["latency_p50_ms"], r["latency_p99_ms"],
+             r.get("latency_pairs", r.get("latency_samples", 0)), r.get("messages_per_s", math.nan)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
