@@ -130,8 +130,11 @@ def main(argv=None):
     print("speed: virtual s per wall s of the whole run (boot, homing, parking, compensation), "
           "%d runs on %d processes" % (len(rows), args.jobs))
     speeds = [r["speed"] for r in rows]
-    print("lockstep emulator, whole platform: %.1f× real time (mean of the runs; min %.1f×)"
-          % (sum(speeds) / len(speeds), min(speeds)))
+    print("lockstep emulator, whole platform, %d runs side by side: %.1f× real time (mean; "
+          "min %.1f×)" % (args.jobs, sum(speeds) / len(speeds), min(speeds)))
+    solo = one_run(("this project", "sine", 72.1, 20, args.seconds))
+    print("lockstep emulator, whole platform, one run alone (this project, sine, 72.1 mm/s, "
+          "20 ms): %.1f× real time" % solo["speed"])
     if args.no_realtime:
         return 0
     print()

@@ -33,6 +33,7 @@ from host_emulator.lockstep import Lockstep
 from tools import kinematics as K
 
 STAGGER = 1
+CONTROLLER_POLL_US = 5000  # how often the controller's poll() runs (sequencing, timeouts)
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 L_ZERO = 0.88  # m: leg length at 0 pulses (the retracted end stop, SPEC §5)
 
@@ -135,7 +136,7 @@ def percentile(xs, q):
 
 class Platform:
     def __init__(self, sea, controller_factory, v_max_mm_s=72.1, lag_ms=30.0, hop_ms=0.0,
-                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=50):
+                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute."""
         self.sea = sea
@@ -146,6 +147,8 @@ class Platform:
         self.motor_boards = []
         actuators = []
         for node, legs in MOTOR_BOARDS:
+            # state_hz: P/V_Controller_State at SPEC §9.2's 20 Hz (the boards' default is
+            # 50): the controller needs them to park and for the round trip only
             sections = {"motion": {"v_max_mm_s": v_max_mm_s, "state_hz": state_hz}}
             if motor_gains:
                 sections["gains"] = motor_gains
@@ -162,6 +165,7 @@ class Platform:
             lambda topic, payload, retain=False: ls.host.publish(topic, payload, retain),
             lambda: ls.clock.now_us() / 1e6)
         ls.host.subscribe("stewart/#", self.controller.on_message)
+        self._poll_us = 0
         ls.hooks.append(self._step)
         self._instrument()
 
@@ -170,7 +174,9 @@ class Platform:
 
     def _step(self, now_us):
         self.link.pump(now_us)
-        self.controller.poll()
+        if now_us >= self._poll_us:  # its messages come as they arrive; poll() is timeouts
+            self._poll_us = now_us + CONTROLLER_POLL_US
+            self.controller.poll()
         self.truth.sample(now_us)
 
     # -- latency: IMU sample -> PWM update --------------------------------------------------------
