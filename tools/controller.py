@@ -568,6 +568,8 @@ class PlatformController:
             elif kind == "V_Controller_State":
                 self.v_state[leg] = _State(now, payload)
             return
+        if sub != "imu" and not sub.startswith("node/"):
+            return  # stewart/mag, stewart/imu/..., the controller's own: not needed
         body = _parse(payload)
         if body is None:
             return
