@@ -1,0 +1,92 @@
+"""The whole platform in lockstep (host_emulator/platform.py): three motor boards, the IMU
+board and the controller, closed loop against ground truth. Loose floors only: they guard
+against regressions; the figures themselves are bench/compensation.py's."""
+
+import contextlib
+import io
+
+import pytest
+
+from host_emulator import bus as message_bus
+from host_emulator import sea
+from host_emulator.platform import LinkModel, Platform, tilt_deg
+from tools.controller import PlatformController
+
+
+def _platform(motion, config=None, **kw):
+    with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
+        return Platform(motion, lambda pub, now: PlatformController(pub, now, config or {}),
+                        **kw)
+
+
+@pytest.fixture
+def platforms():
+    made = []
+    yield made
+    for p in made:
+        p.close()
+
+
+def test_closed_loop_compensates_the_sine_sea(platforms):
+    p = _platform(sea.SineSea(), v_max_mm_s=72.1, hop_ms=10, seed=3)
+    platforms.append(p)
+    with contextlib.redirect_stdout(io.StringIO()):
+        p.start()
+        p.measure(5)
+    r = p.report()
+    assert r["controller_state"] == "DRIVE" and r["motor_states"] == ["DRIVE"] * 3
+    assert r["fk_failures"] == 0
+    assert r["boat_tilt_rms_deg"] == pytest.approx(2.0, abs=0.1)  # the sea: ±2°
+    assert r["ratio"] > 0.85  # bench: ~0.98
+    assert r["peak_leg_speed_mm_s"] <= 72.1 + 0.5
+    # two 10 ms hops, then the next 10 ms control tick of the board
+    assert 20 <= r["latency_p50_ms"] <= 32 and r["latency_samples"] > 1000
+
+
+def test_without_feed_forward_and_prediction_it_does_worse(platforms):
+    ratios = []
+    for cfg in ({}, {"predict": False, "feed_forward": False}):
+        p = _platform(sea.SineSea(), cfg, v_max_mm_s=72.1, hop_ms=10, seed=3)
+        platforms.append(p)
+        with contextlib.redirect_stdout(io.StringIO()):
+            p.start()
+            p.measure(4)
+        ratios.append(p.report()["ratio"])
+    assert ratios[0] > ratios[1] + 0.2
+
+
+def test_platform_level_when_the_boat_is_still(platforms):
+    p = _platform(sea.Still(3.0, -2.0, 20.0), v_max_mm_s=72.1, seed=5)
+    platforms.append(p)
+    with contextlib.redirect_stdout(io.StringIO()):
+        p.start()
+        p.measure(3, settle_s=3)
+    r = p.report()
+    assert r["boat_tilt_rms_deg"] == pytest.approx(3.6, abs=0.05)
+    assert r["platform_tilt_rms_deg"] < 0.15  # a pulse on one leg is ~0.135°
+
+
+def test_tilt_deg():
+    assert tilt_deg((1, 0, 0, 0, 1, 0, 0, 0, 1)) == 0.0
+    assert tilt_deg(((1, 0, 0), (0, 0, -1), (0, 1, 0))) == pytest.approx(90.0)
+
+
+def test_link_model_holds_in_order_and_resends_lost_ones(vclock):
+    bus = message_bus.Bus("t")
+    got = []
+    host = bus.host_client("host")
+    host.subscribe("x/#", lambda t, p: got.append((vclock.now_us(), p)))
+    board = bus.connect("board")
+    link = LinkModel(bus, hop_ms=10, loss=0.5, rto_ms=200, seed=2)
+    for k in range(20):
+        link.pump(vclock.now_us())
+        board.publish("x/y", str(k).encode())
+        vclock.advance_to(vclock.now_us() + 1000)
+    for _ in range(2000):
+        vclock.advance_to(vclock.now_us() + 1000)
+        link.pump(vclock.now_us())
+    assert [int(p) for _, p in got] == list(range(20))  # TCP: in order, none missing
+    assert link.lost > 0
+    first_lost_delay = min(t for t, _ in got)
+    assert first_lost_delay >= 10_000  # at least one hop
+    assert max(t for t, _ in got) >= 200_000  # a resend took an RTO
