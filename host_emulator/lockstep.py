@@ -21,41 +21,39 @@ BUS_HOST = "lockstep.bus"
 BUS_PORT = 1883
 
 
-class MotorBoard:
-    """An emulated motor board: its hardware, its node and its two actuators."""
+class Board:
+    """An emulated board in lockstep: its hardware, its node (the firmware's object) and its
+    board.json."""
 
     wake_us = 0  # when its main loop's sleep ends (Lockstep(sleep=True))
 
-    def __init__(self, hw, node, actuators, config):
+    def __init__(self, hw, node, config):
         self.hw = hw
         self.node = node
-        self.actuators = actuators
         self.config = config
 
     @property
     def state(self):
-        from motor.node import STATE_NAMES
-        return STATE_NAMES[self.node.state]
+        return self.node.state_name()
+
+
+class MotorBoard(Board):
+    """A motor board and its two actuators."""
+
+    def __init__(self, hw, node, actuators, config):
+        Board.__init__(self, hw, node, config)
+        self.actuators = actuators
 
     def counts(self):
         return [ch.count for ch in self.node.channels]
 
 
-class ImuBoard:
-    """An emulated IMU board: its hardware, its node and its BNO055 model."""
-
-    wake_us = 0
+class ImuBoard(Board):
+    """The IMU board and its BNO055 model."""
 
     def __init__(self, hw, node, chip, config):
-        self.hw = hw
-        self.node = node
+        Board.__init__(self, hw, node, config)
         self.chip = chip
-        self.config = config
-
-    @property
-    def state(self):
-        from imu.node import STATE_NAMES
-        return STATE_NAMES[self.node.state]
 
 
 class Lockstep:

@@ -5,6 +5,23 @@ import json
 from host_emulator.lockstep import Lockstep
 
 
+def closing(make):
+    """For a fixture (`yield from closing(Rig)`): a factory of make(...) objects, each closed
+    after the test."""
+    made = []
+
+    def factory(*args, **kwargs):
+        x = make(*args, **kwargs)
+        made.append(x)
+        return x
+
+    try:
+        yield factory
+    finally:
+        for x in made:
+            x.close()
+
+
 def recorder(messages, now_ms):
     """A bus callback that appends (now_ms(), topic, JSON body or raw bytes) to `messages`."""
     def record(topic, payload):

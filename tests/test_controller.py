@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from host_emulator import sea as S
 from host_emulator.lockstep import Lockstep
+from support import closing
 from tools import controller as C
 from tools import kinematics as K
 from tools import limiter as L
@@ -321,16 +322,7 @@ class Platform:
 
 @pytest.fixture
 def platform():
-    made = []
-
-    def make(*a, **kw):
-        p = Platform(*a, **kw)
-        made.append(p)
-        return p
-
-    yield make
-    for p in made:
-        p.close()
+    yield from closing(Platform)
 
 
 def test_normal_start_streams_set_points_at_the_imu_rate(platform):

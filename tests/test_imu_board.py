@@ -12,7 +12,7 @@ import pytest
 from host_emulator import bno055 as chipmodel
 from host_emulator import sea
 from host_emulator.lockstep import Lockstep
-from support import recorder
+from support import closing, recorder
 
 DEG = math.pi / 180
 
@@ -49,17 +49,8 @@ class ImuRig:
 
 
 @pytest.fixture
-def rig(request):
-    made = []
-
-    def make(*args, **kwargs):
-        r = ImuRig(*args, **kwargs)
-        made.append(r)
-        return r
-
-    yield make
-    for r in made:
-        r.close()
+def rig():
+    yield from closing(ImuRig)
 
 
 # -- start-up ------------------------------------------------------------------------------------

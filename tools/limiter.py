@@ -154,6 +154,20 @@ def _in_range(lengths, l_min, l_max):
 _HOME_OK = {}  # (l_min, l_max) -> is home inside
 
 
+def _largest(feasible, iterations, at_zero):
+    """(x, feasible(x)) for the largest x in [0, 1] found by bisection where feasible(x) is
+    not None; at_zero: the result for 0 (taken to be feasible)."""
+    lo, hi, best = 0.0, 1.0, at_zero
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        r = feasible(mid)
+        if r is None:
+            hi = mid
+        else:
+            lo, best = mid, r
+    return lo, best
+
+
 def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_MAX,
                iterations=24, prev_lengths=None):
     """Limit a desired pose offset (see the module docstring); returns a Limited.
@@ -186,16 +200,7 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
     s = 1.0
     r = stage1(1.0)
     if r is None:
-        lo, hi = 0.0, 1.0
-        r = stage1(0.0)
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            rm = stage1(mid)
-            if rm is None:
-                hi = mid
-            else:
-                lo, r = mid, rm
-        s = lo
+        s, r = _largest(stage1, iterations, stage1(0.0))
     target = tuple(s * v for v in offset)
     lengths, speeds = r
 
@@ -216,17 +221,7 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
     u = 1.0
     # u = 1 is the target itself, whose lengths stage 1 has (in range): only the step
     if any(abs(lengths[i] - prev_lengths[i]) > step for i in range(6)):
-        lo, hi = 0.0, 1.0
-        best = (tuple(prev_offset), prev_lengths)
-        for _ in range(iterations):
-            mid = 0.5 * (lo + hi)
-            rm = stage2(mid)
-            if rm is None:
-                hi = mid
-            else:
-                lo, best = mid, rm
-        u = lo
-        target, lengths = best
+        u, (target, lengths) = _largest(stage2, iterations, (tuple(prev_offset), prev_lengths))
         # feed-forward: the speed this step implies (<= v_max by construction)
         speeds = [(lengths[i] - prev_lengths[i]) / dt for i in range(6)] if dt > 0 else [0.0] * 6
     elif speeds is None:
