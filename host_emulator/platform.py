@@ -136,7 +136,7 @@ def percentile(xs, q):
 
 class Platform:
     def __init__(self, sea, controller_factory, v_max_mm_s=72.1, lag_ms=30.0, hop_ms=0.0,
-                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20):
+                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20, mag_every=10):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute."""
         self.sea = sea
@@ -159,7 +159,9 @@ class Platform:
             actuators.extend(b.actuators)
             ls.run(rng.randint(0, 9) * STAGGER)  # boards power up at different moments: their 10 ms
             # control ticks do not line up with each other or with the IMU's samples
-        self.imu_board = ls.add_imu_board(motion=sea, seed=seed)
+        # stewart/mag with every 10th sample: nothing here uses it (the boards' default: all)
+        self.imu_board = ls.add_imu_board(ls.imu_config(imu={"mag_every": mag_every}),
+                                          motion=sea, seed=seed)
         self.truth = Truth(sea, actuators)
         self.controller = controller_factory(
             lambda topic, payload, retain=False: ls.host.publish(topic, payload, retain),
