@@ -3,7 +3,7 @@
 # to and does not resubscribe). Nothing here blocks for long: WiFi is polled, the one blocking
 # call (connect) has a socket timeout and is preceded by before_block(), so the node can put
 # its drives to standstill first; reads are non-blocking (check_msg).
-from time import ticks_add, ticks_diff
+from time import ticks_add, ticks_diff, ticks_ms
 
 from common.log import log
 
@@ -15,6 +15,7 @@ except ImportError:  # a port without WiFi (the unix port): the broker is reache
 from umqtt.simple import MQTTClient, MQTTException
 
 _MAX_MSGS = 8  # inbound messages handled per poll, so a flood cannot starve the control loop
+_RELOG_MS = 30000  # an unchanged connection error is logged again this often
 
 
 class Link:
@@ -44,6 +45,7 @@ class Link:
         self._ping_ms = 0
         self._wifi_started = False
         self._got = False
+        self._logged_ms = 0
 
     def poll(self, now_ms):
         if self.connected:
@@ -170,6 +172,10 @@ class Link:
             self.on_down()
 
     def _error(self, reason):
-        if reason != self.last_error:
+        # a new reason at once; the same again every _RELOG_MS, so a console opened later
+        # (monitor) still shows why the board is not connected
+        now = ticks_ms()
+        if reason != self.last_error or ticks_diff(now, self._logged_ms) >= _RELOG_MS:
             log("link", reason)
+            self._logged_ms = now
         self.last_error = reason
