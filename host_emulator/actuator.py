@@ -42,6 +42,8 @@ class Actuator:
         self._rng = random.Random(seed)
         self._later = []  # (t_us, level) of bounce edges past the current step
         self._decay = {}  # step length (µs) -> exp(-dt / lag)
+        self._sv_key = None  # set_value's inputs when it was last computed, and its result
+        self._sv = 0.0
         self._delayed = []  # (t_us, set value) waiting out the dead time
         self._cmd = 0.0
         self.jammed = False  # stuck: no motion whatever the set value (a stall, for tests)
@@ -51,7 +53,22 @@ class Actuator:
 
     # -- the ESCON's reading of its inputs -----------------------------------------------------
     def set_value(self):
-        """Speed the ESCON is asked for, mm/s (signed), from the pins right now."""
+        """Speed the ESCON is asked for, mm/s (signed), from the pins right now (recomputed
+        only when one of its inputs changed: it is read every step)."""
+        en, dr = self._enable, self._dir
+        g = self.board.gpios.get(self._pwm_pin)
+        pwm = g.pwm if g is not None else None
+        key = (en.mode, en.out_level, en.ext_level, en.pull, en.pwm, dr.mode, dr.out_level,
+               dr.ext_level, dr.pull, dr.pwm, pwm, pwm.active if pwm else None,
+               pwm._u16 if pwm else None, pwm.freq_hz if pwm else None,
+               pwm.invert if pwm else None)
+        if key == self._sv_key:
+            return self._sv
+        self._sv_key = key
+        self._sv = v = self._set_value()
+        return v
+
+    def _set_value(self):
         if self._enable.level() == 0:
             return 0.0
         pd = self.board.pwm_duty(self._pwm_pin)
