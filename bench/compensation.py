@@ -68,15 +68,18 @@ def one_run(args):
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
             v0 = p.ls.clock.now_us()
+            t1 = time.perf_counter()
             p.measure(seconds)
-            wall = time.perf_counter() - t0
+            t2 = time.perf_counter()
+            wall = t2 - t0
             virtual = p.ls.clock.now_us() / 1e6
             drive_virtual = (p.ls.clock.now_us() - v0) / 1e6
         r = p.report()
     finally:
         p.close()
     r.update(config=config, sea=sea_name, v_max=v_max, latency_ms=latency_ms,
-             speed=virtual / wall, drive_virtual_s=drive_virtual)
+             speed=virtual / wall, drive_speed=drive_virtual / (t2 - t1),
+             drive_virtual_s=drive_virtual)
     return r
 
 
@@ -134,7 +137,8 @@ def main(argv=None):
           "min %.1f×)" % (args.jobs, sum(speeds) / len(speeds), min(speeds)))
     solo = one_run(("this project", "sine", 72.1, 20, args.seconds))
     print("lockstep emulator, whole platform, one run alone (this project, sine, 72.1 mm/s, "
-          "20 ms): %.1f× real time" % solo["speed"])
+          "20 ms): %.1f× real time while compensating, %.1f× over the whole run"
+          % (solo["drive_speed"], solo["speed"]))
     if args.no_realtime:
         return 0
     print()

@@ -13,7 +13,22 @@ firmware's code is untouched. Stamps are rounded to the 1 ms they are sent with.
 positions `sink(t_us, [x_mm, ...])` on a fixed grid (the ground truth of a real-time run).
 """
 
-import json
+import re
+
+
+_STAMP = re.compile(rb'"stamp"\s*:\s*(-?[0-9.eE+-]+)')
+
+
+def _stamp(msg):
+    """The set point's "stamp", rounded to ms (a regular expression: the probe runs with every
+    set point on every board, and the node has parsed the JSON already), or None."""
+    m = _STAMP.search(msg if isinstance(msg, (bytes, bytearray)) else msg.encode())
+    if m is None:
+        return None
+    try:
+        return round(float(m.group(1)), 3)
+    except ValueError:
+        return None
 
 
 def probe_imu(node, clock, sink):
@@ -41,10 +56,9 @@ def probe_motor(node, clock, sink):
 
     def timed_setpoints(msg):
         handler(msg)
-        try:
-            pending.append(round(json.loads(msg)["stamp"], 3))
-        except (ValueError, KeyError, TypeError):  # refused by the handler too
-            pass
+        stamp = _stamp(msg)
+        if stamp is not None:
+            pending.append(stamp)
 
     def timed_tick(now_us, now_ms):
         control_tick(now_us, now_ms)
