@@ -53,7 +53,6 @@ import threading
 import time as _host_time
 import traceback
 import types
-import weakref
 
 from host_emulator import board as emulated
 from host_emulator import clock, runtime
@@ -413,25 +412,6 @@ class Flash:
 
 # --- the board -------------------------------------------------------------------------------
 
-_mqtt_links = weakref.WeakSet()
-
-
-def _track_mqtt_links():
-    """Remember every emulated MQTT connection, so a reset can drop them as the chip does."""
-    from host_emulator.umqtt import simple
-    for cls_name in ("_PahoLink", "_BusLink"):
-        cls = getattr(simple, cls_name, None)
-        if cls is None or getattr(cls, "_serial_board_tracked", False):
-            continue
-        orig = cls.__init__
-
-        def init(self, *a, _orig=orig, **k):
-            _orig(self, *a, **k)
-            _mqtt_links.add(self)
-        cls.__init__ = init
-        cls._serial_board_tracked = True
-
-
 class SerialBoard:
     def __init__(self, flash, line, options):
         self.flash_dir = str(pathlib.Path(flash).resolve())
@@ -718,12 +698,8 @@ class SerialBoard:
             self.idle()
 
     def drop_links(self):
-        for link in list(_mqtt_links):
-            try:
-                link.close()
-            except Exception:
-                pass
-        _mqtt_links.clear()
+        from host_emulator.umqtt import simple
+        simple.close_all()
         _host_gc.collect()
 
     def hard_reset(self, cause):
@@ -1016,7 +992,6 @@ def main(argv=None):
         network.environment.ssid = args.wifi_ssid
     if args.wifi_password is not None:
         network.environment.password = args.wifi_password
-    _track_mqtt_links()
 
     line = Line(port=args.tcp_port)
     b = SerialBoard(flash, line, args)

@@ -176,6 +176,22 @@ def test_bus_retained_and_will_on_socket_close(bus):
     assert e.value.errno == errno.EBADF
 
 
+def test_close_all_drops_every_connection_like_a_reset(bus):
+    from host_emulator.umqtt import simple
+    seen = []
+    bus.host_client("host").subscribe("st/+", lambda t, p: seen.append(t))
+    clients = []
+    for name in ("a", "b"):
+        c = MQTTClient(name, "10.99.0.1")
+        c.set_last_will("st/" + name, WILL)
+        c.connect()
+        clients.append(c)
+    simple.close_all()
+    assert sorted(seen) == ["st/a", "st/b"] and bus.clients() == {"host": bus.clients()["host"]}
+    with pytest.raises(OSError):
+        clients[0].publish("st/x", "y")
+
+
 def test_bus_clean_disconnect_sends_no_will(bus):
     c = MQTTClient("m", "10.99.0.1")
     c.set_last_will("st/m", WILL)

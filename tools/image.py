@@ -78,10 +78,12 @@ def firmware_files(kind):
     """(source path, path on the board) of every firmware file for `kind`."""
     if kind not in KINDS:
         raise ValueError("unknown board kind %r (one of %s)" % (kind, ", ".join(KINDS)))
-    files = [(FIRMWARE / kind / "main.py", "main.py")]
+    entry = FIRMWARE / kind / "main.py"
+    files = [(entry, "main.py")]  # at the top only: the board runs /main.py
     for pkg in ("common", kind):
         for src in sorted((FIRMWARE / pkg).rglob("*.py")):
-            files.append((src, "%s/%s" % (pkg, src.relative_to(FIRMWARE / pkg).as_posix())))
+            if src != entry:
+                files.append((src, "%s/%s" % (pkg, src.relative_to(FIRMWARE / pkg).as_posix())))
     return files
 
 

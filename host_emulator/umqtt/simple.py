@@ -22,6 +22,7 @@ import socket
 import struct
 import threading
 import time
+import weakref
 from collections import deque
 
 from host_emulator import bus as _bus
@@ -226,11 +227,26 @@ class MQTTClient:
 
 # --- backend: in-process bus -------------------------------------------------------------------
 
+_open_links = weakref.WeakSet()  # every connection made, for close_all()
+
+
+def close_all():
+    """Close every emulated MQTT connection of this process without DISCONNECT, as a board's
+    reset does (the brokers publish the wills)."""
+    for link in list(_open_links):
+        try:
+            link.close()
+        except Exception:  # already gone
+            pass
+    _open_links.clear()
+
+
 class _BusLink:
     """A connection to a Bus. Acks and PINGRESPs are answered at once but queued behind the
     messages already in the inbox, as they would be in a socket's receive buffer."""
 
     def __init__(self, bus):
+        _open_links.add(self)
         self.bus = bus
         self.session = None
         self.closed = False
@@ -413,6 +429,7 @@ class _PahoLink:
     """A TCP connection to a real broker, run by paho in a background thread."""
 
     def __init__(self, host, port):
+        _open_links.add(self)
         self.host = host
         self.port = port
         self.client = None
