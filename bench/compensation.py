@@ -46,22 +46,18 @@ LATENCY_MS = (0, 20, 100)
 SEED = 1
 
 
-def make_sea(name):
-    from host_emulator import sea
-    return sea.SineSea() if name == "sine" else sea.IrregularSea(seed=SEED)
-
-
 def one_run(args):
     """One configuration in lockstep; returns its row (a dict)."""
     config, sea_name, v_max, latency_ms, seconds = args
     from host_emulator.platform import Platform
+    from host_emulator.run import make_sea
     from tools.controller import PlatformController
 
     c = CONFIGS[config]
     cfg = dict(c["controller"], v_max=v_max / 1000.0)
     with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
         t0 = time.perf_counter()
-        p = Platform(make_sea(sea_name), lambda pub, now: PlatformController(pub, now, cfg),
+        p = Platform(make_sea(sea_name, SEED), lambda pub, now: PlatformController(pub, now, cfg),
                      v_max_mm_s=v_max, hop_ms=latency_ms / 2, seed=SEED,
                      motor_gains=c["motor_gains"])
     try:
@@ -78,8 +74,7 @@ def one_run(args):
     finally:
         p.close()
     r.update(config=config, sea=sea_name, v_max=v_max, latency_ms=latency_ms,
-             speed=virtual / wall, drive_speed=drive_virtual / (t2 - t1),
-             drive_virtual_s=drive_virtual)
+             speed=virtual / wall, drive_speed=drive_virtual / (t2 - t1))
     return r
 
 

@@ -84,8 +84,32 @@ class LinkModel:
             self.bus.deliver(heapq.heappop(held)[2])
 
 
+def _rpy_deg(r):
+    """ZYX roll and pitch (degrees) of a row-major rotation matrix (9-tuple)."""
+    return (math.degrees(math.atan2(r[7], r[8])),
+            math.degrees(math.asin(max(-1.0, min(1.0, -r[6])))))
+
+
+def ground_truth(sea, t_s, lengths, guess):
+    """The boat and the platform in the world at t_s (s) from the six leg lengths (m):
+    (row, pose). The pose on the base by forward kinematics from `guess` (the last pose;
+    kept when Newton does not converge: fk_ok False); the platform in the world = the boat's
+    rotation (from the sea) × the pose's. Row: t, boat_roll, boat_pitch, boat_tilt,
+    plat_roll, plat_pitch, plat_tilt (°), fk_ok."""
+    new, (_, _, ok) = K.forward(lengths, guess, tol=1e-9)
+    pose = new if ok else guess
+    boat = _mat9(sea.state(t_s).matrix())
+    plat = K.mat_mul(boat, K.rot_xyz(pose[3], pose[4], pose[5]))
+    br, bp = _rpy_deg(boat)
+    pr, pp = _rpy_deg(plat)
+    return ({"t": t_s, "boat_roll": br, "boat_pitch": bp, "boat_tilt": tilt_deg(boat),
+             "plat_roll": pr, "plat_pitch": pp, "plat_tilt": tilt_deg(plat),
+             "fk_ok": bool(ok)}, pose)
+
+
 class Truth:
-    """The platform's real attitude, sampled every `every_ms`."""
+    """The platform's real attitude (ground_truth rows), sampled every `every_ms`, with the
+    largest actuator speed (leg_speed, mm/s)."""
 
     def __init__(self, sea, actuators, every_ms=20):
         self.sea = sea
@@ -93,34 +117,17 @@ class Truth:
         self.every_us = every_ms * 1000
         self._next_us = 0
         self._pose = K.HOME
-        self.rows = []  # (t_s, boat tilt °, platform tilt °, max |leg speed| mm/s)
+        self.rows = []
         self.recording = False
-        self.fk_failures = 0
-
-    def lengths(self):
-        return [L_ZERO + a.x / 1000.0 for a in self.actuators]
-
-    def pose(self):
-        pose, (_, _, converged) = K.forward(self.lengths(), self._pose, tol=1e-9)
-        if converged:
-            self._pose = pose
-        else:
-            self.fk_failures += 1
-        return self._pose
-
-    def platform_world(self, t_s):
-        boat = _mat9(self.sea.state(t_s).matrix())
-        p = self.pose()
-        return boat, K.mat_mul(boat, K.rot_xyz(p[3], p[4], p[5]))
 
     def sample(self, now_us):
         if not self.recording or now_us < self._next_us:
             return
         self._next_us = now_us + self.every_us
-        t = now_us / 1e6
-        boat, plat = self.platform_world(t)
-        speed = max(abs(a.v) for a in self.actuators)
-        self.rows.append((t, tilt_deg(boat), tilt_deg(plat), speed))
+        lengths = [L_ZERO + a.x / 1000.0 for a in self.actuators]
+        row, self._pose = ground_truth(self.sea, now_us / 1e6, lengths, self._pose)
+        row["leg_speed"] = max(abs(a.v) for a in self.actuators)
+        self.rows.append(row)
 
 
 def _rms(xs):
@@ -132,6 +139,28 @@ def percentile(xs, q):
         return float("nan")
     s = sorted(xs)
     return s[min(len(s) - 1, int(q * (len(s) - 1) + 0.5))]
+
+
+def figures(rows, latencies=()):
+    """A run's figures from ground_truth rows (with leg_speed) and IMU-sample-to-PWM
+    latencies (ms): boat and platform tilt rms/peak (°), ratio = 1 - rms(platform)/rms(boat),
+    peak leg speed (mm/s), latency p50/p99 (ms) and their number, FK failures."""
+    boat = [r["boat_tilt"] for r in rows]
+    plat = [r["plat_tilt"] for r in rows]
+    rb, rp = _rms(boat), _rms(plat)
+    lat = list(latencies)
+    return {
+        "seconds": rows[-1]["t"] - rows[0]["t"] if rows else 0.0,
+        "boat_tilt_rms_deg": rb, "boat_tilt_peak_deg": max(boat, default=float("nan")),
+        "platform_tilt_rms_deg": rp,
+        "platform_tilt_peak_deg": max(plat, default=float("nan")),
+        "ratio": 1 - rp / rb if rb else float("nan"),
+        "peak_leg_speed_mm_s": max((r["leg_speed"] for r in rows), default=float("nan")),
+        "latency_p50_ms": percentile(lat, 0.5),
+        "latency_p99_ms": percentile(lat, 0.99),
+        "latency_samples": len(lat),
+        "fk_failures": sum(1 for r in rows if not r["fk_ok"]),
+    }
 
 
 class Platform:
@@ -205,22 +234,7 @@ class Platform:
         self.truth.recording = self.latency.recording = False
 
     def report(self):
-        rows = self.truth.rows
-        boat = [r[1] for r in rows]
-        plat = [r[2] for r in rows]
-        rb, rp = _rms(boat), _rms(plat)
-        return {
-            "seconds": rows[-1][0] - rows[0][0] if rows else 0.0,
-            "boat_tilt_rms_deg": rb, "boat_tilt_peak_deg": max(boat, default=float("nan")),
-            "platform_tilt_rms_deg": rp,
-            "platform_tilt_peak_deg": max(plat, default=float("nan")),
-            "ratio": 1 - rp / rb if rb else float("nan"),
-            "peak_leg_speed_mm_s": max((r[3] for r in rows), default=float("nan")),
-            "latency_p50_ms": percentile(self.latency.ms, 0.5),
-            "latency_p99_ms": percentile(self.latency.ms, 0.99),
-            "latency_samples": len(self.latency.ms),
-            "lost": self.link.lost,
-            "fk_failures": self.truth.fk_failures,
-            "controller_state": self.controller.state,
-            "motor_states": [b.state for b in self.motor_boards],
-        }
+        r = figures(self.truth.rows, self.latency.ms)
+        r.update(lost=self.link.lost, controller_state=self.controller.state,
+                 motor_states=[b.state for b in self.motor_boards])
+        return r

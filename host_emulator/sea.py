@@ -24,30 +24,20 @@ accelerometer calibration).
 import math
 import random
 
+from tools import kinematics as K
+
 G = 9.80665  # standard gravity, m/s²
 DEG = math.pi / 180
 
 
 # -- rotations ---------------------------------------------------------------------------------
 def quat_from_euler(roll, pitch, yaw):
-    """(w, x, y, z) of Rz(yaw)·Ry(pitch)·Rx(roll), w ≥ 0."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    q = (cr * cp * cy + sr * sp * sy,
-         sr * cp * cy - cr * sp * sy,
-         cr * sp * cy + sr * cp * sy,
-         cr * cp * sy - sr * sp * cy)
+    """(w, x, y, z) of Rz(yaw)·Ry(pitch)·Rx(roll), w ≥ 0 (kinematics.quat_from_rpy)."""
+    q = K.quat_from_rpy(roll, pitch, yaw)
     return q if q[0] >= 0 else tuple(-c for c in q)
 
 
-def euler_from_quat(q):
-    """(roll, pitch, yaw) of a unit quaternion: thesis eq. 5.7 (SPEC §4), ZYX."""
-    w, x, y, z = q
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+euler_from_quat = K.quat_to_rpy  # (roll, pitch, yaw), ZYX: thesis eq. 5.7 (SPEC §4)
 
 
 def matrix_from_quat(q):

@@ -128,7 +128,6 @@ DEFAULTS = {
     "lead_s": "auto",  # seconds, or "auto"
     "lead_extra_s": 0.0,  # auto: added to the measured round trip (s)
     "predict_accel": True,  # prediction also uses the angular acceleration (gyro differences)
-    "smooth_s": 0.0,  # attitude filter time constant (s): gyro-propagated, pulled to the IMU
     "alpha_tau_s": 0.01,  # its low-pass time constant (s)
     "feed_forward": True,
     "heave": False,
@@ -259,7 +258,6 @@ class ControlLaw:
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
-        self._q_smooth = None
         self.heave_reset()
 
     # -- reference and start ------------------------------------------------------------
@@ -284,7 +282,6 @@ class ControlLaw:
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
-        self._q_smooth = None
         self.heave_reset()
 
     # -- the pose the boat asks for ------------------------------------------------------
@@ -348,23 +345,6 @@ class ControlLaw:
         self.h_cmd += rate_cmd * dt
         return self.h_cmd, rate_cmd
 
-    def _smooth(self, q, omega_body, dt, tau):
-        """A complementary attitude filter: the last estimate turned on by the gyro over dt,
-        pulled toward the IMU's fused attitude by dt/(tau + dt). The fused attitude's noise
-        is white from sample to sample; the gyro's rate noise integrates to far less over
-        tau; both have no lag of their own here (the propagation carries the motion)."""
-        qs = self._q_smooth
-        if qs is None:
-            self._q_smooth = q
-            return q
-        qs = K.quat_mul(qs, quat_exp(tuple(0.5 * w * dt for w in omega_body)))
-        if qs[0] * q[0] + qs[1] * q[1] + qs[2] * q[2] + qs[3] * q[3] < 0:
-            q = tuple(-x for x in q)
-        k = dt / (tau + dt)
-        qs = K.quat_normalize(tuple(a + k * (b - a) for a, b in zip(qs, q)))
-        self._q_smooth = qs
-        return qs
-
     def _alpha(self, omega_body, dt):
         """The body angular acceleration: differences of the gyro rates, low-passed with
         time constant alpha_tau_s (0 when `predict_accel` is off)."""
@@ -394,8 +374,6 @@ class ControlLaw:
                 dt = d
         if stamp is not None:
             self._last_stamp = stamp
-        if c["smooth_s"]:
-            q = self._smooth(q, omega_body, dt, c["smooth_s"])
         h = hd = 0.0
         if c["heave"]:
             h, hd = self._heave(q, acc_body, omega_body, dt)

@@ -37,6 +37,7 @@ import tempfile
 import threading
 import time
 
+from tools.controller import parse_broker, parse_lead
 from tools.realtime import BoardProcess, StepTimeout, board_config, imu_config
 
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
@@ -238,24 +239,12 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
 
 # --- the command line --------------------------------------------------------------------------
 
-def parse_broker(text):
-    host, sep, port = text.rpartition(":")
-    if not sep or not host or not port.isdigit():
-        raise argparse.ArgumentTypeError("expected HOST:PORT, e.g. 127.0.0.1:1883")
-    return host, int(port)
-
-
 def _lead_text(lead_s):
     """The controller's lead as text: "auto" or "50 ms" (None: the controller's default)."""
     if lead_s is None:
         from tools.controller import DEFAULTS
         lead_s = DEFAULTS["lead_s"]
     return "auto" if lead_s == "auto" else "%g ms" % (1000 * float(lead_s))
-
-
-def _parse_lead(text):
-    from tools.controller import parse_lead
-    return parse_lead(text)
 
 
 class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
@@ -281,7 +270,7 @@ def build_parser():
                     help="the irregular sea's seed and the actuators' start positions'")
     ap.add_argument("--v-max", type=float, default=72.1, metavar="MM_S",
                     help="actuator speed at 90 %% duty (and the controller's limit), mm/s")
-    ap.add_argument("--lead-ms", type=_parse_lead, default=None, metavar="MS|auto",
+    ap.add_argument("--lead-ms", type=parse_lead, default=None, metavar="MS|auto",
                     help="the controller's prediction lead, ms, or auto (the measured round "
                          "trip); default: the controller's (%s)" % _lead_text(None))
     ap.add_argument("--hop-ms", type=float, default=0.0,

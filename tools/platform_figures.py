@@ -25,10 +25,12 @@ import bisect
 import json
 import math
 
-from host_emulator.platform import L_ZERO, _rms, percentile, tilt_deg
+from host_emulator import probes
+from host_emulator.platform import L_ZERO, figures, ground_truth
 from tools import kinematics as K
 
 __all__ = ["read_jsonl", "truth_rows", "latency_ms", "figures", "plot", "format_figures"]
+# figures() is host_emulator.platform's: the same figures in lockstep and in real time
 
 
 def read_jsonl(path):
@@ -57,16 +59,6 @@ def _interp(ts, xs, t):
     t0, t1 = ts[i - 1], ts[i]
     a = (t - t0) / (t1 - t0)
     return [x0 + a * (x1 - x0) for x0, x1 in zip(xs[i - 1], xs[i])]
-
-
-def _rpy(r):
-    """ZYX roll and pitch (degrees) of a row-major rotation matrix."""
-    return (math.degrees(math.atan2(r[7], r[8])),
-            math.degrees(math.asin(max(-1.0, min(1.0, -r[6])))))
-
-
-def _mat9(m):
-    return tuple(m) if len(m) == 9 else tuple(x for row in m for x in row)
 
 
 def truth_rows(sea, traces, t0_s, t1_s, every_s=0.01):
@@ -98,66 +90,31 @@ def truth_rows(sea, traces, t0_s, t1_s, every_s=0.01):
         if any(xi is None for xi in x):
             prev = None
             continue
-        lengths = [L_ZERO + xi / 1000.0 for xi in x]
-        new, (_, _, ok) = K.forward(lengths, pose, tol=1e-9)
-        if ok:
-            pose = new
-        boat = _mat9(sea.state(t).matrix())
-        plat = K.mat_mul(boat, K.rot_xyz(pose[3], pose[4], pose[5]))
-        plat = _mat9(plat)
+        row, pose = ground_truth(sea, t, [L_ZERO + xi / 1000.0 for xi in x], pose)
         speed = 0.0
         if prev is not None and t > prev[0]:
             speed = max(abs(a - b) for a, b in zip(x, prev[1])) / (t - prev[0])
         prev = (t, x)
-        br, bp = _rpy(boat)
-        pr, pp = _rpy(plat)
-        out.append({"t": t, "boat_roll": br, "boat_pitch": bp, "boat_tilt": tilt_deg(boat),
-                    "plat_roll": pr, "plat_pitch": pp, "plat_tilt": tilt_deg(plat),
-                    "leg_speed": speed, "fk_ok": bool(ok)})
+        row["leg_speed"] = speed
+        out.append(row)
     return out
 
 
 def latency_ms(events, t0_s=None, t1_s=None):
     """IMU sample -> PWM update latencies (ms) from probe events (["sample"|"pwm", stamp,
-    t_us], any order, any number of files concatenated): one per PWM event whose stamp was
-    sampled, for samples read within [t0_s, t1_s] (emulator s; None: no bound)."""
-    sample_us = {}
+    t_us], any order, any number of files concatenated), paired by probes.Latency: one per
+    PWM event whose stamp was sampled, for samples read within [t0_s, t1_s] (emulator s;
+    None: no bound)."""
+    pairs = probes.Latency()
     for e in events:
         if len(e) == 3 and e[0] == "sample":
-            sample_us[e[1]] = e[2]
-    out = []
+            t = e[2]
+            if (t0_s is None or t >= t0_s * 1e6) and (t1_s is None or t <= t1_s * 1e6):
+                pairs(*e)
     for e in events:
-        if len(e) != 3 or e[0] != "pwm":
-            continue
-        t = sample_us.get(e[1])
-        if t is None:
-            continue
-        if (t0_s is not None and t < t0_s * 1e6) or (t1_s is not None and t > t1_s * 1e6):
-            continue
-        out.append((e[2] - t) / 1000.0)
-    return out
-
-
-def figures(rows, latencies=()):
-    """The run's figures (the keys of host_emulator.platform.Platform.report where they
-    apply): boat and platform tilt rms/peak (°), ratio = 1 - rms(platform)/rms(boat), peak
-    leg speed (mm/s), latency p50/p99 (ms) and the number of samples, FK failures."""
-    boat = [r["boat_tilt"] for r in rows]
-    plat = [r["plat_tilt"] for r in rows]
-    rb, rp = _rms(boat), _rms(plat)
-    lat = list(latencies)
-    return {
-        "seconds": rows[-1]["t"] - rows[0]["t"] if rows else 0.0,
-        "boat_tilt_rms_deg": rb, "boat_tilt_peak_deg": max(boat, default=float("nan")),
-        "platform_tilt_rms_deg": rp,
-        "platform_tilt_peak_deg": max(plat, default=float("nan")),
-        "ratio": 1 - rp / rb if rb else float("nan"),
-        "peak_leg_speed_mm_s": max((r["leg_speed"] for r in rows), default=float("nan")),
-        "latency_p50_ms": percentile(lat, 0.5),
-        "latency_p99_ms": percentile(lat, 0.99),
-        "latency_samples": len(lat),
-        "fk_failures": sum(1 for r in rows if not r["fk_ok"]),
-    }
+        if len(e) == 3 and e[0] == "pwm":
+            pairs(*e)
+    return pairs.ms
 
 
 def format_figures(f):

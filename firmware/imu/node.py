@@ -90,6 +90,7 @@ class ImuNode(Node):
     def poll(self):
         """Serve the link, step the chip's job or read a sample when due; returns ms to sleep."""
         now = ticks_ms()
+        self._uptime.update(now)
         self.link.poll(now)
         wait = _MAX_SLEEP_MS
         if self._job is not None:
@@ -104,7 +105,6 @@ class ImuNode(Node):
             if ticks_diff(now, self._retry_ms) >= 0:
                 self._configure()
             wait = ticks_diff(self._retry_ms, ticks_ms())
-        self._uptime.update(now)
         if self._status_every.due(now):
             self.publish_status()
         if self.wdt is not None:
@@ -193,7 +193,7 @@ class ImuNode(Node):
         self._seq += 1
         if not self.link.connected:
             return
-        stamp = self._uptime.update(now) / 1000
+        stamp = self._uptime.ms / 1000  # poll() brought it up to `now`
         self.publish_imu(stamp)
         self._mag_n += 1
         if self._mag_n >= self.cfg["mag_every"]:
