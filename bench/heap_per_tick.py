@@ -47,8 +47,8 @@ def make_channel(leg):
 """
 
 # A board in DRIVE, both legs heading for 300 from 100: homed by stalling (no edges while
-# retracting), parked, then `drive` and one set point. now_ms stays the time of that set point
-# (no link timeout); the hall ticks are virtual.
+# retracting), parked, then `drive` and one set point. now_ms then stays the time of that set
+# point (no link timeout; each measured control tick counts as 1 ms); the hall ticks are virtual.
 NODE = SETUP + """\
 A = make_channel(1)
 B = make_channel(2)
@@ -57,12 +57,14 @@ node = MotorNode({"node": "motor1", "motion": defaults.MOTION, "mqtt": {"prefix"
                  [A, B], fakehw.Pin(19), link)
 node.on_message(b"stewart/cmd", b'{"cmd": "home"}')
 NOW_MS = time.ticks_ms()
-for _ in range(40):
+for _ in range(40):  # the ticks' own clock moves with them: a stall needs 300 ms of them
     T[0] += 10000
+    NOW_MS = time.ticks_add(NOW_MS, 10)
     node.control_tick(T[0], NOW_MS)
 assert STATE_NAMES[node.state] == "IDLE", STATE_NAMES[node.state]
 for _ in range(20):  # parking: moving out
     T[0] += 10000
+    NOW_MS = time.ticks_add(NOW_MS, 10)
     A.hall.on_edge(None)
     B.hall.on_edge(None)
     node.control_tick(T[0], NOW_MS)

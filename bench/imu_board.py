@@ -30,7 +30,7 @@ link = fakehw.Link(record=False)
 node = ImuNode({"node": "imu", "mqtt": {"prefix": "stewart"}, "imu": defaults.IMU}, chip, link,
                fakehw.OffsetsStore())
 while node._job is not None:  # configure (the waits are the generator's, not slept here)
-    node._step(time.ticks_ms())
+    node._step()
 assert STATE_NAMES[node.state] == "RUN", STATE_NAMES[node.state]
 NOW = time.ticks_ms()
 """

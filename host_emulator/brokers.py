@@ -166,6 +166,25 @@ def mosquitto_passwd(path, user, password):
 
 # --- amqtt (embedded) ------------------------------------------------------------------------
 
+class _SnapshotDict(dict):
+    """amqtt 0.12.1 iterates its subscription table across awaits while other sessions
+    subscribe, and deletes from it while iterating it (broker.py: _handle_client_session,
+    _del_all_subscriptions, broadcasting): "RuntimeError: dictionary changed size during
+    iteration", the session dropped. Iterating a snapshot is what that code means."""
+
+    def __iter__(self):
+        return iter(list(dict.keys(self)))
+
+    def keys(self):
+        return list(dict.keys(self))
+
+    def items(self):
+        return list(dict.items(self))
+
+    def values(self):
+        return list(dict.values(self))
+
+
 class EmbeddedBroker(Broker):
     kind = "amqtt"
 
@@ -209,6 +228,7 @@ class EmbeddedBroker(Broker):
                         {"allow_anonymous": True}},
         }
         self._broker = AmqttBroker(config)
+        self._broker._subscriptions = _SnapshotDict()  # see _SnapshotDict
         self._done = asyncio.Event()
         await self._broker.start()
         ready.set()

@@ -106,3 +106,34 @@ def test_a_stalled_loop_loses_edges_like_the_board():
         assert sched.dropped >= emitted - 8
     finally:
         rig.close()
+
+
+def test_a_late_control_tick_moves_the_position_on_by_all_of_its_time():
+    # The loop held up now and then (GC, a slow WiFi call): every few ticks one comes 25–45 ms
+    # late while the legs move. The position model must integrate the whole gap, or the next
+    # edge is snapped to the wrong boundary and the count drifts for good.
+    cfg = {"node": "motor1", "kind": "motor", "legs": [1, 2],
+           "mqtt": {"host": "lockstep.bus", "port": 1883}, "motion": {"v_max_mm_s": 72.1}}
+    rig = Rig(cfg, v_max_mm_s=72.1)
+    try:
+        rig.home()
+        assert rig.park()
+        rig.send("drive")
+        b = rig.board
+        worst = 0.0
+        for k, target in enumerate((300, 120, 280, 105, 250, 140)):
+            for n in range(300):
+                rig.setpoints({1: target, 2: 400 - target})
+                if n % 7 == 3:  # the loop is held up: the world and the IRQs go on
+                    rig.ls.boards.remove(b)
+                    rig.run(25 + (n * 7 + k * 3) % 21)
+                    rig.ls.boards.append(b)
+                rig.run(10)
+                for c, x in zip(rig.counts(), rig.true_pulses()):
+                    worst = max(worst, abs(c - x))
+        for c, x in zip(rig.counts(), rig.true_pulses()):
+            assert abs(c - x) < 1.5  # at rest at the end: no pulse lost or gained
+        assert worst < 1.5 + 72.1 / 1.27 * 0.046  # plus what the leg moves in the longest gap
+        assert rig.errors() == []
+    finally:
+        rig.close()

@@ -314,3 +314,11 @@ def test_board_json_errors():
                      ({"kind": "motor"}, "is not an IMU board")):
         with pytest.raises(ValueError, match=msg):
             imu_board.settings(dict(base, **bad))
+
+
+def test_waits_count_from_the_end_of_slow_transfers(rig):
+    # every transfer is stretched 2.5 ms: a start-up step with several transfers takes longer
+    # than the mode switch it then waits for; the wait must start after them, not before
+    r = rig(stretch_us=2500)
+    assert r.run(3000, lambda: r.board.state == "RUN"), r.errors()
+    assert r.errors() == [] and r.chip.too_fast == 0

@@ -137,6 +137,20 @@ def test_out_of_range_or_non_finite_set_point_is_refused_and_last_target_kept(ri
     assert rig.state == "DRIVE"
 
 
+def test_state_reports_the_set_point_as_commanded_while_the_target_moves_on(rig):
+    # between set points the loop's target moves on with set_point_dot; P_Controller_State
+    # still reports the set point the host sent (the host's round trip matches on it)
+    driving(rig)
+    rig.setpoints({1: 150.0, 2: 130.0}, dot={1: 20.0, 2: 0.0}, stamp=1.0)
+    t = rig.ls.now_ms
+    rig.run(45)
+    ch = rig.node.channels[0]
+    assert ch.target_mp > 150_000  # moved on: 20 pulses/s for up to 50 ms
+    states = [m for m in rig.on("stewart/M1/P_Controller_State", t) if m["state"] == "DRIVE"]
+    assert states and all(m["set_point"] == 150.0 for m in states)
+    assert states[-1]["error"] == pytest.approx(150.0 - states[-1]["process_value"], abs=2e-3)
+
+
 def test_link_timeout_stops_both_legs_until_a_new_drive(rig):
     driving(rig)
     rig.setpoints({1: 250, 2: 250})

@@ -63,8 +63,11 @@ _INTERESTING = re.compile(r"->|error|fault|boots|reset|refused|lost|traceback|ex
 
 def _board_echo(echo, node, verbose, errors):
     def f(line):
-        low = line.lower()
-        if "traceback" in low or "error" in low:
+        # the firmware's log lines are "<ms> <tag> <text>" (common/log.py): its errors carry
+        # the tag "error" or "fatal"; a "link" line is the link retrying (a broker's hiccup)
+        parts = line.split(None, 2)
+        tag = parts[1] if len(parts) > 1 and parts[0].isdigit() else None
+        if tag in ("error", "fatal") or "Traceback" in line:
             errors.append((node, line))
         if verbose or _INTERESTING.search(line):
             echo(node, line)

@@ -95,7 +95,7 @@ class ImuNode(Node):
         wait = _MAX_SLEEP_MS
         if self._job is not None:
             if ticks_diff(now, self._job_ms) >= 0:
-                self._step(now)
+                self._step()
             wait = ticks_diff(self._job_ms, ticks_ms())
         elif self.state == RUN:
             if self._sample.due(now):
@@ -122,9 +122,9 @@ class ImuNode(Node):
         self._job_done = done
         self._job_ms = ticks_ms()
         self.state = state
-        self._step(self._job_ms)
+        self._step()
 
-    def _step(self, now):
+    def _step(self):
         job = self._job
         done = self._job_done
         if job is None or done is None:
@@ -139,7 +139,8 @@ class ImuNode(Node):
             self._job = None
             self._fail(describe(e))
             return
-        self._job_ms = ticks_add(now, ms)
+        # the wait counts from the end of the step: its transfers took time of their own
+        self._job_ms = ticks_add(ticks_ms(), ms)
 
     def _configure(self):
         c = self.cfg

@@ -18,6 +18,7 @@ _SPEED_TIMEOUT_US = const(500000)  # no edge for 500 ms: speed is 0 (thesis Coun
 _HOLD_BAND_MP = const(200)  # |target - position| below this: on target, hold still
 _HALF_MP = const(500)  # half a pitch: where the hall level changes
 _FOLLOW_MS = const(50)  # a set point's target moves on with its speed for this long at most
+_MAX_DT_MS = const(200)  # a tick later than this is integrated as this long
 
 
 class Channel:
@@ -53,7 +54,8 @@ class Channel:
         self._high_mp = 0  # falling edge either way is there
         self.speed = 0  # measured speed, speed units, signed
         self.accel = 0  # its change, speed units per second
-        self.target_mp = 0  # position target, milli-pulses
+        self.target_mp = 0  # position target, milli-pulses (moves on between set points)
+        self.set_point_mp = 0  # the set point as commanded (telemetry's set_point)
         self._model = 0  # modelled actuator speed, speed units
         self.zero()  # until homed, the power-up position counts as 0
         self.feed_forward = 0  # speed units, from set_point_dot
@@ -68,9 +70,9 @@ class Channel:
         self._seen = hall.edges
         self._sign = 1
         self._cross_us = 0  # when the modelled speed last crossed zero
-        # first-order lag over one tick and over 1 ms, as fractions of 2**16
-        self._alpha_tick = int(65536 * (1 - math.exp(-self.tick_ms / self.lag_ms)) + 0.5)
-        self._alpha_ms = int(65536 * (1 - math.exp(-1 / self.lag_ms)) + 0.5)
+        # first-order lag over 0 … _MAX_DT_MS ms, as fractions of 2**16 (a tick may come late)
+        self._alphas = [int(65536 * (1 - math.exp(-k / self.lag_ms)) + 0.5)
+                        for k in range(_MAX_DT_MS + 1)]
         self._driven_ms = 0
         self._speed_valid = False
         self._plausible = self.v_max // 10  # hall speed trusted this close to the model's
@@ -101,6 +103,7 @@ class Channel:
         sub-pulse in between, and never more than one pitch past the last edge (a jammed leg
         cannot seem to move on).
         """
+        dt_ms = 1 if dt_ms < 1 else (_MAX_DT_MS if dt_ms > _MAX_DT_MS else dt_ms)
         sign = self._sign  # the direction at the last tick
         v0 = self._model
         crossed = self._model_speed(now_us, dt_ms)
@@ -171,7 +174,7 @@ class Channel:
         # Returns whether it crossed; ints only (while loop: `range` would allocate).
         target = self.command * self.v_max // FULL if self.enabled else 0
         v0 = self._model
-        v1 = v0 + (((target - v0) * self._alpha_tick) >> 16)
+        v1 = v0 + (((target - v0) * self._alphas[dt_ms]) >> 16)
         self._model = v1
         crossed = (v0 > 0 and v1 <= 0) or (v0 < 0 and v1 >= 0)
         if crossed:
@@ -179,7 +182,7 @@ class Channel:
             k = 0
             while k < dt_ms:
                 k += 1
-                v += ((target - v) * self._alpha_ms) >> 16
+                v += ((target - v) * self._alphas[1]) >> 16
                 if (v0 > 0 and v <= 0) or (v0 < 0 and v >= 0):
                     break
             self._cross_us = ticks_add(now_us, (k - dt_ms) * 1000)
@@ -204,7 +207,7 @@ class Channel:
         lim = self.v_max
         self.lead = lim if lead > lim else (-lim if lead < -lim else lead)
         self._ff_stamp = stamp_ms
-        self.target_mp = target_mp
+        self.target_mp = self.set_point_mp = target_mp
         self.feed_forward = speed
         self._follow_ms = -1  # the first position step takes the target as it came
 
@@ -284,7 +287,11 @@ class Channel:
 
     def hold(self, target_pulses):
         """Aim at a target in pulses and stand there."""
-        self.target_mp = target_pulses * MILLI
+        self.hold_mp(target_pulses * MILLI)
+
+    def hold_mp(self, target_mp):
+        """Aim at a target in milli-pulses and stand there."""
+        self.target_mp = self.set_point_mp = target_mp
         self.feed_forward = 0
         self.lead = 0
         self._ff_stamp = None
@@ -296,5 +303,5 @@ class Channel:
         self.count = 0
         self._low_mp = -MILLI
         self._high_mp = _HALF_MP
-        self.target_mp = 0
+        self.target_mp = self.set_point_mp = 0
         self._model = 0

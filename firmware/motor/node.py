@@ -42,6 +42,7 @@ class MotorNode(Node):
         now = ticks_ms()
         tick_ms = channels[0].tick_ms
         self._tick = Every(tick_ms, now)
+        self._last_tick_ms = None
         self._tick_n = 0
         self._position_every = channels[0].position_every
         self._telemetry = Every(1000 // self.motion["state_hz"], now)
@@ -90,7 +91,11 @@ class MotorNode(Node):
 
     def control_tick(self, now_us, now_ms):
         chs = self.channels
-        dt = chs[0].tick_ms
+        # the time since the last tick: one that came late (the loop was held up) must move
+        # the position model on by all of it, or it snaps the next edge to the wrong boundary
+        last = self._last_tick_ms
+        dt = chs[0].tick_ms if last is None else ticks_diff(now_ms, last)
+        self._last_tick_ms = now_ms
         for ch in chs:
             ch.sense(now_us, dt)
         st = self.state
@@ -231,8 +236,7 @@ class MotorNode(Node):
         if self.state not in (IDLE, DRIVE):
             return "drive needs IDLE (homed and parked), state is " + STATE_NAMES[self.state]
         for ch in self.channels:  # hold still until the first set point
-            ch.hold(0)
-            ch.target_mp = ch.position_mp
+            ch.hold_mp(ch.position_mp)
         self.halted = None
         self._since_ms = ticks_ms()
         self._enter(DRIVE)
@@ -357,8 +361,8 @@ class MotorNode(Node):
             head = '{"header": {"seq": %d, "stamp": %.3f, "frame_id": "M%d"}' % (
                 self._seq, stamp, ch.motor)
             self.link.publish(p_topic, head + _STATE % (
-                ch.target_mp / MILLI, ch.position_mp / MILLI, speed_to_m_s(ch.speed),
-                (ch.target_mp - ch.position_mp) / MILLI, ch.position_pid.ta_ms / 1000,
+                ch.set_point_mp / MILLI, ch.position_mp / MILLI, speed_to_m_s(ch.speed),
+                (ch.set_point_mp - ch.position_mp) / MILLI, ch.position_pid.ta_ms / 1000,
                 speed_to_m_s(ch.speed_set), pg["p"], pg["i"], pg["d"], pg["i_clamp"],
                 "true" if pg["antiwindup"] else "false", state))
             self.link.publish(v_topic, head + _STATE % (
@@ -368,8 +372,9 @@ class MotorNode(Node):
                 "true" if vg["antiwindup"] else "false", state))
 
 
-# control_msgs/JointControllerState after the header (SPEC §9.2). Position loop: set_point,
-# process_value, error in pulses, process_value_dot in m/s, command = speed set point (m/s).
+# control_msgs/JointControllerState after the header (SPEC §9.2). Position loop: set_point
+# (as commanded; the loop's target moves on from it between set points), process_value,
+# error = set_point - process_value in pulses, process_value_dot in m/s, command = speed set point (m/s).
 # Velocity loop: m/s, command in % of full speed (negative = retract).
 _STATE = (', "set_point": %.3f, "process_value": %.3f, "process_value_dot": %.4f, '
           '"error": %.3f, "time_step": %.3f, "command": %.4f, "p": %g, "i": %g, "d": %g, '
