@@ -106,6 +106,7 @@ class Line:
         self.host, self.port = self.server.getsockname()[:2]
         self.url = "socket://%s:%d" % (self.host, self.port)
         self.client = None
+        self._broken = None  # the client whose write failed, until the I/O thread drops it
         self._out = threading.Lock()
         self._cond = threading.Condition()
         self._inbox = bytearray()
@@ -117,19 +118,21 @@ class Line:
         self._thread.start()
 
     def _serve(self):
-        try:
-            self._serve_forever()
-        except (OSError, ValueError):
-            if not self.closed:
-                raise
+        while not self.closed:
+            try:
+                self._serve_forever()
+            except (OSError, ValueError):
+                # A client socket went bad under select()/recv(): drop it and go on serving,
+                # as a UART keeps answering whatever a host did to its end of the cable.
+                if self.client is not None:
+                    self._drop(self.client)
 
     def _serve_forever(self):
+        """The I/O thread: the only one that closes a client socket (closing a socket that
+        another thread is in select() on leaves that select() with a dead descriptor)."""
         while not self.closed:
             socks = [self.server] + ([self.client] if self.client is not None else [])
-            try:
-                ready, _, _ = select.select(socks, [], [], 0.5)
-            except (OSError, ValueError):
-                return
+            ready, _, _ = select.select(socks, [], [], 0.5)
             # The client first: a program that closed the port just before the next one
             # opened it must be gone before the newcomer is judged.
             for s in sorted(ready, key=lambda x: x is self.server):
@@ -144,6 +147,7 @@ class Line:
                     conn.settimeout(2.0)
                     with self._out:
                         self.client = conn
+                        self._broken = None
                 else:
                     try:
                         data = s.recv(4096)
@@ -187,16 +191,18 @@ class Line:
             pass
 
     def write(self, data):
+        """Bytes out (any thread). A host that has gone makes the write fail: the socket is
+        shut down, which wakes the I/O thread's select(), and that thread closes it."""
         with self._out:
             c = self.client
-            if c is None:
+            if c is None or c is self._broken:
                 return
             try:
                 c.sendall(data)
             except OSError:
-                self.client = None
+                self._broken = c
                 try:
-                    c.close()
+                    c.shutdown(socket.SHUT_RDWR)
                 except OSError:
                     pass
 
