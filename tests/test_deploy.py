@@ -5,6 +5,7 @@ with the rig's configuration (mosquitto/stewart.conf, per-node users, ACL)."""
 
 import json
 import pathlib
+import re
 import subprocess
 import sys
 import threading
@@ -157,7 +158,8 @@ def test_deploy_boots_the_board_and_it_joins_the_broker(tmp_path, broker, board)
     # a second deploy copies only what changed (main.py: removed first, copied last)
     r = run("tools.deploy", "--site", str(site_path), "--no-reset")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "(1 copied, 20 up to date)" in r.stdout or "up to date" in r.stdout, r.stdout
+    copied = re.search(r"\((\d+) copied, (\d+) up to date\)", r.stdout)
+    assert copied and copied.group(1) == "1" and int(copied.group(2)) > 0, r.stdout
 
 
 def test_unplugged_during_deploy_then_a_rerun_finishes(tmp_path, broker, board):
@@ -220,3 +222,31 @@ def test_deploy_plan_steps():
     assert cmds[0] == "fs rm :main.py" and cmds[-1] == "fs cp /stage/main.py :main.py"
     assert "fs rm :common/old.py" in cmds and "fs rm :network.py" in cmds
     assert not any("boot.py" in c for c in cmds) and not any("mkdir" in c for c in cmds)
+
+
+def test_a_board_unplugged_mid_copy_is_not_blamed_on_its_firmware():
+    """mpremote on a vanished port also fails to leave the raw REPL: the disconnect is the
+    cause, and deploy says so rather than asking whether MicroPython is flashed."""
+    s = site.load(REPO / "site" / "thesis-rig.json")
+    d = deploy.BoardDeploy(s, s.board("motor1"))
+    err = ("mpremote: socket disconnected\n"
+           "mpremote.transport.TransportError: could not enter raw repl\n")
+    r = subprocess.CompletedProcess(["mpremote"], 1, stdout="", stderr=err)
+    text = d._explain("copy", r)
+    assert "lost the board on /dev/ttyUSB0 in the middle of it" in text, text
+    assert "is MicroPython flashed" not in text
+    r = subprocess.CompletedProcess(["mpremote"], 1, stdout="",
+                                    stderr="mpremote.transport.TransportError: "
+                                           "could not enter raw repl\n")
+    assert "is MicroPython flashed on it" in d._explain("survey", r)
+
+
+def test_the_serial_board_answers_session_after_session(tmp_path, board):
+    """A real ESP32 never stops answering: thirty mpremote sessions in a row, each one
+    leaving while the board still writes (its prompt after the result), all answered."""
+    b = board()
+    for i in range(30):
+        r = subprocess.run([sys.executable, "-m", "mpremote", "connect", b.url, "eval",
+                            "%d*3" % i], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and r.stdout.strip() == str(i * 3), \
+            "session %d: %s%s%s" % (i, r.stdout, r.stderr, b.log())

@@ -187,16 +187,18 @@ class BoardDeploy:
             return ("%s: cannot open %s (%s): is the board plugged in, is this its port, and "
                     "is no other program (monitor, a serial terminal) using it? %s"
                     % (step, self.port, last, again))
-        if "could not enter raw repl" in err:
-            return ("%s: the board on %s does not answer like MicroPython's REPL (%s): is "
-                    "MicroPython flashed on it (README, On real hardware)? Press its EN/RST "
-                    "button, %s" % (step, self.port, last, again))
+        # A board that vanished mid-step also fails to enter the raw REPL on the way out:
+        # the disconnect is the cause, so it is looked for first.
         if re.search(r"socket disconnected|write failed|read failed|device disconnected|"
                      r"device reports readiness|Input/output error|Errno 5|"
                      r"SerialException|Broken pipe|Connection reset|ECONNRESET", err) \
                 or "TypeError" in err:  # mpremote 1.29 on a vanished port: os.strerror(None)
             return ("%s: lost the board on %s in the middle of it (%s). Check its USB cable "
                     "and power; %s" % (step, self.port, last, again))
+        if "could not enter raw repl" in err:
+            return ("%s: the board on %s does not answer like MicroPython's REPL (%s): is "
+                    "MicroPython flashed on it (README, On real hardware)? Press its EN/RST "
+                    "button, %s" % (step, self.port, last, again))
         return "%s: mpremote failed (%s); %s" % (step, last, again)
 
     # -- steps -------------------------------------------------------------------------------
