@@ -18,7 +18,7 @@ it prints the rms and peak residual tilt of the platform in the world, the compe
 IMU's read of a sample to the PWM update it causes, and how fast the emulator ran.
 
 Then, in real time over a real Mosquitto (four board processes, the controller over paho;
-tools/demo.py's run_realtime): this project's defaults on the sine sea with no added latency,
+tools/dev/demo.py's run_realtime): this project's defaults on the sine sea with no added latency,
 for the latency p50/p99 through a real broker.
 """
 
@@ -51,7 +51,7 @@ def one_run(args):
     config, sea_name, v_max, latency_ms, seconds = args
     from host_emulator.platform import Platform
     from host_emulator.run import make_sea
-    from tools.controller import PlatformController
+    from tools.rig.controller import PlatformController
 
     c = CONFIGS[config]
     cfg = dict(c["controller"], v_max=v_max / 1000.0)
@@ -79,8 +79,8 @@ def one_run(args):
 
 
 def realtime_row(seconds):
-    from host_emulator import brokers
-    from tools.demo import run_realtime
+    from tools.dev import brokers
+    from tools.dev.demo import run_realtime
 
     if brokers.find_mosquitto() is None:
         return None

@@ -3,10 +3,10 @@ printed, not asserted).
 
     .venv/bin/python bench/heap_per_tick.py
 
-Each row is one VM run (tools.mpvm): the set-up builds the objects on fake hardware
+Each row is one VM run (tools.dev.mpvm): the set-up builds the objects on fake hardware
 (tests/vm/fakehw.py) with the VM's own `time` module, then the call runs once to warm up and
 n times with gc.collect() before and the GC disabled; the mean of gc.mem_alloc() growth per call
-is shown, less that of an empty call (tools.mpvm.heap_and_output). The control path
+is shown, less that of an empty call (tools.dev.mpvm.heap_and_output). The control path
 (hall handler, a channel's tick, the node's control tick) should show 0; message handling and
 publishing allocate and are shown for scale.
 """
@@ -18,7 +18,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from tools import mpvm  # noqa: E402
+from tools.dev import mpvm  # noqa: E402
 
 PATHS = {"/lib": "firmware", "/vm": "tests/vm"}
 N = 100

@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/imu_board.py
 
-1. Heap bytes per call in the genuine MicroPython VM (tools.mpvm.heap_and_output): the node and
+1. Heap bytes per call in the genuine MicroPython VM (tools.dev.mpvm.heap_and_output): the node and
    driver on the fake BNO055 bus of tests/vm/fakehw.py, after a warm-up, mean of N calls less
    an empty call. Reading and checking a sample should show 0; publishing it (two messages,
    formatted with %) allocates and is shown for scale.

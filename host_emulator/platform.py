@@ -8,7 +8,7 @@ controller and the physics that says how still the sensor head really stays.
 
 Ground truth: the boat's attitude comes from the sea (the same source the BNO055 model reads);
 the six leg lengths from the actuator models (0.88 m + the actuator's extension, SPEC §5);
-forward kinematics (tools/kinematics.py, Newton from the last pose) gives the platform's pose
+forward kinematics (tools/geometry/kinematics.py, Newton from the last pose) gives the platform's pose
 on the base, and the boat's rotation times that gives its attitude in the world. Tilt is the
 angle between a body's z axis and the world's vertical.
 
@@ -30,7 +30,7 @@ import random
 
 from host_emulator import probes
 from host_emulator.lockstep import Lockstep
-from tools import kinematics as K
+from tools.geometry import kinematics as K
 
 STAGGER = 1
 CONTROLLER_POLL_US = 5000  # how often the controller's poll() runs (sequencing, timeouts)

@@ -1,10 +1,10 @@
 """Run a board's firmware in the emulator, in real time, one board per process.
 
-    python -m host_emulator.run --kind motor --board board.json [--flash DIR] [actuator options]
-    python -m host_emulator.run --kind imu --board board.json [--sea sine|irregular|still]
+    python -m host_emulator.run --kind motor --flash DIR [actuator options]
+    python -m host_emulator.run --kind imu --flash DIR [--sea sine|irregular|still]
 
 The board's image (main.py, board.json, common/, <kind>/) is laid out in a flash directory
-(tools/image.py, as `deploy` puts it on a real board); the process changes into it and runs
+(tools/rig/image.py, as `deploy` puts it on a real board); the process changes into it and runs
 main.py unmodified against the emulated machine, network and umqtt modules, a real broker
 and the hardware models: a motor board's two actuators, or an IMU board's BNO055 on the
 emulated sea. machine.reset() and a watchdog bite reboot the board: pins go back
@@ -18,7 +18,6 @@ import os
 import pathlib
 import runpy
 import sys
-import tempfile
 import time as _host_time
 
 from host_emulator import board as emulated
@@ -131,8 +130,9 @@ class EventLog:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kind", default="motor", choices=["motor", "imu"])
-    ap.add_argument("--board", required=True, help="board.json to boot with")
-    ap.add_argument("--flash", help="flash directory (default: a new temporary one)")
+    ap.add_argument("--flash", required=True,
+                    help="the board's flash: its image (main.py, board.json, common/, <kind>/) "
+                         "as deploy lays it out (tools.rig.image.build)")
     ap.add_argument("--v-max", type=float, default=112.0, help="actuator speed at 90 %% duty, mm/s")
     ap.add_argument("--lag-ms", type=float, default=30.0, help="actuator speed lag")
     ap.add_argument("--start-mm", default="0,0", help="actuator positions at power-up, mm")
@@ -147,10 +147,8 @@ def main(argv=None):
     ap.add_argument("--trace", help="motor board: write the actuator positions here every 10 ms")
     args = ap.parse_args(argv)
 
-    from tools import image
-    board_json = json.loads(pathlib.Path(args.board).read_text())
-    flash = pathlib.Path(args.flash or tempfile.mkdtemp(prefix="flash-%s-" % board_json["node"]))
-    image.build(args.kind, board_json, flash)
+    flash = pathlib.Path(args.flash)
+    board_json = json.loads((flash / "board.json").read_text())
 
     real = clock.RealClock(args.epoch_ns)
     world = runtime.install(real)

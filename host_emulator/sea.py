@@ -24,7 +24,7 @@ accelerometer calibration).
 import math
 import random
 
-from tools import kinematics as K
+from tools.geometry import kinematics as K
 
 G = 9.80665  # standard gravity, m/s²
 DEG = math.pi / 180

@@ -70,7 +70,7 @@ fi
 
 # MicroPython stubs for pyright (typings/)
 [ -f typings/.installed ] || say "installing the MicroPython stubs into typings/"
-quiet .venv/bin/python -m tools.checks stubs
+quiet .venv/bin/python -m tools.dev.checks stubs
 
 # mosquitto, for tests that start their own broker
 if [ "$need_mosquitto" = 1 ] && ! command -v mosquitto >/dev/null && [ ! -x /usr/sbin/mosquitto ]; then

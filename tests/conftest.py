@@ -11,7 +11,7 @@ if ROOT not in sys.path:
 @pytest.fixture(scope="session")
 def mosquitto():
     """A Mosquitto broker on 127.0.0.1 at a free port, shared by the session."""
-    from host_emulator import brokers
+    from tools.dev import brokers
 
     if brokers.find_mosquitto() is None:
         pytest.skip("mosquitto is not installed")

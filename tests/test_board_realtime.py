@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from host_emulator import brokers
-from tools.realtime import BoardProcess, Host, StepTimeout, board_config, legs_vector
+from tools.dev import brokers
+from tools.dev.realtime import BoardProcess, Host, StepTimeout, board_config, legs_vector
 
 NODE = "motor1"
 LEGS = (1, 2)

@@ -1,4 +1,4 @@
-"""tools/controller.py: the control law (unit) and the sequencing against the emulated boards
+"""tools/rig/controller.py: the control law (unit) and the sequencing against the emulated boards
 (lockstep: three motor boards and the IMU board on the virtual clock)."""
 
 import json
@@ -11,9 +11,9 @@ from hypothesis import strategies as st
 from host_emulator import sea as S
 from host_emulator.lockstep import Lockstep
 from support import closing
-from tools import controller as C
-from tools import kinematics as K
-from tools import limiter as L
+from tools.rig import controller as C
+from tools.geometry import kinematics as K
+from tools.geometry import limiter as L
 
 D = math.pi / 180
 V_MAX_P = L.V_MAX / K.PULSE_M  # pulses/s

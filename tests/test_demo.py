@@ -1,4 +1,4 @@
-"""The README's demo (tools/demo.py, run by ./demo) end to end: embedded broker, the whole
+"""The README's demo (tools/dev/demo.py, run by ./demo) end to end: embedded broker, the whole
 emulated platform in real time (three motor boards, the IMU board, the controller), start-up
 -> homing -> parking -> 5 s of compensation -> stop -> figures and the PNG.
 
@@ -19,7 +19,7 @@ def test_demo_runs_the_platform_and_prints_the_figures(tmp_path):
     env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     png = tmp_path / "run.png"
     try:
-        r = subprocess.run([sys.executable, "-m", "tools.demo", "--seconds", "5",
+        r = subprocess.run([sys.executable, "-m", "tools.dev.demo", "--seconds", "5",
                             "--plot", str(png)], cwd=str(tmp_path), env=env,
                            stdin=subprocess.DEVNULL, capture_output=True, text=True,
                            timeout=150)

@@ -1,4 +1,4 @@
-"""tools/deploy.py end to end, without hardware: the real `mpremote` copies into an emulated
+"""tools/rig/deploy.py end to end, without hardware: the real `mpremote` copies into an emulated
 ESP32 (host_emulator/serial_board.py, reached at socket://127.0.0.1:PORT and speaking
 MicroPython's raw REPL), which then boots the deployed main.py and joins a Mosquitto started
 with the rig's configuration (mosquitto/stewart.conf, per-node users, ACL)."""
@@ -13,9 +13,9 @@ import uuid
 
 import pytest
 
-from host_emulator import brokers
+from tools.dev import brokers
 from host_emulator.serial_board import SerialBoardProcess
-from tools import deploy, image, site
+from tools.rig import deploy, image, site
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 SECRETS = {"wifi": {"password": "emulated"},
@@ -45,7 +45,7 @@ def broker(tmp_path_factory):
         pytest.skip("mosquitto is not installed")
     tmp = tmp_path_factory.mktemp("broker")
     path = make_site(tmp, "socket://127.0.0.1:1", 1)
-    b = site.start_broker(site.load(path), tmp / "mosquitto")
+    b = brokers.start_site_broker(site.load(path), tmp / "mosquitto")
     yield b
     b.stop()
 
@@ -107,7 +107,7 @@ def test_dry_run_prints_the_plan_and_touches_nothing(tmp_path):
     secrets.write_text(json.dumps({"wifi": {"password": "w"},
                                    "mqtt": {u: "x" for u in ("motor1", "motor2", "motor3",
                                                              "imu", "host")}}))
-    r = run("tools.deploy", "--site", "site/thesis-rig.json", "--secrets", str(secrets),
+    r = run("tools.rig.deploy", "--site", "site/thesis-rig.json", "--secrets", str(secrets),
             "--dry-run", "motor2", "imu", "--mpy")
     assert r.returncode == 0, r.stderr
     out = r.stdout
@@ -138,7 +138,7 @@ def test_deploy_boots_the_board_and_it_joins_the_broker(tmp_path, broker, board)
     (flash / "calibration.json").write_text("{}")  # data the user keeps
     b = board()
     site_path = make_site(tmp_path, b.url, broker.port)
-    r = run("tools.deploy", "--site", str(site_path))
+    r = run("tools.rig.deploy", "--site", str(site_path))
     assert r.returncode == 0, r.stdout + r.stderr + b.log()
     assert "motor1   OK" in r.stdout and "joined the broker" in r.stdout, r.stdout
     assert "removed common/old.py machine.py" in r.stdout
@@ -148,7 +148,7 @@ def test_deploy_boots_the_board_and_it_joins_the_broker(tmp_path, broker, board)
     assert status and status["online"] is True and status["node"] == "motor1", status
 
     # monitor shows its console: a soft reboot runs the deployed main.py again
-    r = run("tools.monitor", "--site", str(site_path), "--soft-reboot",
+    r = run("tools.rig.monitor", "--site", str(site_path), "--soft-reboot",
             "--until", "mqtt: connected", "--seconds", str(TIMEOUT))
     assert r.returncode == 0, r.stdout + b.log()
     lines = r.stdout.splitlines()
@@ -156,7 +156,7 @@ def test_deploy_boots_the_board_and_it_joins_the_broker(tmp_path, broker, board)
     assert any("motor1 | " in ln and "boots in START, legs [1, 2]" in ln for ln in lines)
 
     # a second deploy copies only what changed (main.py: removed first, copied last)
-    r = run("tools.deploy", "--site", str(site_path), "--no-reset")
+    r = run("tools.rig.deploy", "--site", str(site_path), "--no-reset")
     assert r.returncode == 0, r.stdout + r.stderr
     copied = re.search(r"\((\d+) copied, (\d+) up to date\)", r.stdout)
     assert copied and copied.group(1) == "1" and int(copied.group(2)) > 0, r.stdout
@@ -165,18 +165,18 @@ def test_deploy_boots_the_board_and_it_joins_the_broker(tmp_path, broker, board)
 def test_unplugged_during_deploy_then_a_rerun_finishes(tmp_path, broker, board):
     b = board("--unplug-after-writes", "6")
     site_path = make_site(tmp_path, b.url, broker.port)
-    r = run("tools.deploy", "--site", str(site_path))
+    r = run("tools.rig.deploy", "--site", str(site_path))
     assert r.returncode == 1
     err = r.stderr + r.stdout
     assert "motor1: FAILED: copy: lost the board on %s" % b.url in err, err
-    assert "run deploy again" in err and "tools.deploy --site" in err
+    assert "run deploy again" in err and "tools.rig.deploy --site" in err
     assert b.wait_exit(TIMEOUT) == 3  # it was unplugged
     flash = tmp_path / "flash"
     assert not (flash / "main.py").exists()  # half a deploy never boots
-    r = run("tools.deploy", "--site", str(site_path))  # nobody plugged it back in
+    r = run("tools.rig.deploy", "--site", str(site_path))  # nobody plugged it back in
     assert r.returncode == 1 and "cannot open %s" % b.url in r.stderr, r.stderr
     b.plug([])
-    r = run("tools.deploy", "--site", str(site_path))
+    r = run("tools.rig.deploy", "--site", str(site_path))
     assert r.returncode == 0, r.stdout + r.stderr + b.log()
     assert "up to date" in r.stdout and "joined the broker" in r.stdout
     assert flash_matches_image(flash, site_path)
@@ -186,12 +186,12 @@ def test_wrong_mqtt_password_is_reported(tmp_path, broker, board):
     b = board()
     wrong = dict(SECRETS, mqtt={"motor1": "not-the-password", "host": "host-pw"})
     site_path = make_site(tmp_path, b.url, broker.port, secrets=wrong)
-    r = run("tools.deploy", "--site", str(site_path))
+    r = run("tools.rig.deploy", "--site", str(site_path))
     assert r.returncode == 1
     assert "refused the board's MQTT login" in r.stderr and "motor1" in r.stderr, r.stderr
     assert "not authorised (CONNACK 5)" in r.stderr or "bad user name" in r.stderr
     # in the monitor: the board says so on its console after every boot
-    r = run("tools.monitor", "--port", "motor1=" + b.url, "--soft-reboot", "--until",
+    r = run("tools.rig.monitor", "--port", "motor1=" + b.url, "--soft-reboot", "--until",
             "mqtt: (bad user name or password|not authorised)", "--seconds", str(TIMEOUT))
     assert r.returncode == 0, r.stdout + b.log()
     # and in the node's status: it never comes online (a board without a connection cannot
@@ -203,7 +203,7 @@ def test_wrong_mqtt_password_is_reported(tmp_path, broker, board):
 def test_old_micropython_is_refused(tmp_path, broker, board):
     b = board("--mp-version", "1.20.0")
     site_path = make_site(tmp_path, b.url, broker.port)
-    r = run("tools.deploy", "--site", str(site_path))
+    r = run("tools.rig.deploy", "--site", str(site_path))
     assert r.returncode == 1
     assert "MicroPython v1.20.0; this firmware needs v1.22 or later" in r.stderr, r.stderr
     assert not (tmp_path / "flash" / "main.py").exists()

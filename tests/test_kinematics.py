@@ -1,4 +1,4 @@
-"""tools/kinematics.py against values worked out independently (SPEC §5), and the same module
+"""tools/geometry/kinematics.py against values worked out independently (SPEC §5), and the same module
 in the genuine MicroPython VM (tests/vm/scn_kinematics.py, compared with CPython)."""
 
 import json
@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tools import kinematics as K
-from tools import mpvm
+from tools.geometry import kinematics as K
+from tools.dev import mpvm
 
 REPO = Path(__file__).resolve().parent.parent
 D = math.pi / 180
@@ -259,8 +259,8 @@ def _close(a, b, path="", tol=1e-9):
 
 @pytest.fixture(scope="module")
 def vm_and_cpython():
-    vm = mpvm.run(SCENARIO.read_text(), paths={"/lib": "tools"}, timeout=60)
-    env = dict(os.environ, PYTHONPATH=str(REPO / "tools"))
+    vm = mpvm.run(SCENARIO.read_text(), paths={"/lib": "tools/geometry"}, timeout=60)
+    env = dict(os.environ, PYTHONPATH=str(REPO / "tools" / "geometry"))
     p = subprocess.run([sys.executable, str(SCENARIO)], cwd=str(REPO / "tests"),
                        capture_output=True, text=True, env=env, timeout=60)
     assert p.returncode == 0, p.stderr

@@ -1,4 +1,4 @@
-"""tools/limiter.py: the controller's attitude handling (SPEC §7) and the pose limiter."""
+"""tools/geometry/limiter.py: the controller's attitude handling (SPEC §7) and the pose limiter."""
 
 import math
 
@@ -7,8 +7,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from tools import kinematics as K
-from tools import limiter as L
+from tools.geometry import kinematics as K
+from tools.geometry import limiter as L
 
 D = math.pi / 180
 TOL = 1e-9

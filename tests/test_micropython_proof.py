@@ -3,7 +3,7 @@ ESP32 stubs, and the harness that runs code in the real MicroPython VM works."""
 
 import pytest
 
-from tools import checks, mpvm
+from tools.dev import checks, mpvm
 
 FIRMWARE = checks.REPO / "firmware"
 FILES = checks.firmware_files()

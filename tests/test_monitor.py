@@ -1,4 +1,4 @@
-"""tools/monitor.py: several consoles at once, stamped lines prefixed with the node's name,
+"""tools/rig/monitor.py: several consoles at once, stamped lines prefixed with the node's name,
 a log file, reconnection when a board is unplugged and comes back. The boards here are TCP
 servers reached with pyserial's socket:// URLs (the end-to-end run against the emulated
 ESP32 is in test_deploy.py)."""
@@ -8,7 +8,7 @@ import re
 import socket
 import threading
 
-from tools import monitor
+from tools.rig import monitor
 
 TIMEOUT = 10.0  # guards only
 LINE = re.compile(r"^\d\d:\d\d:\d\d\.\d{3} (\S+) +\| (.*)$")

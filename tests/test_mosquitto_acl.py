@@ -1,5 +1,5 @@
 """The shipped Mosquitto configuration (mosquitto/stewart.conf + the ACL and password file that
-tools/site.py makes): per-node users, each board publishes only its own topics and reads only
+tools/rig/site.py makes): per-node users, each board publishes only its own topics and reads only
 what it needs; the controller reads and writes everything. A real Mosquitto enforces it."""
 
 import json
@@ -9,8 +9,8 @@ import uuid
 
 import pytest
 
-from host_emulator import brokers
-from tools import site
+from tools.dev import brokers
+from tools.rig import site
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 SECRETS = {"wifi": {"password": "w"},
@@ -26,7 +26,7 @@ def rig_broker(tmp_path_factory):
     secrets = tmp / "thesis-rig.secrets.json"
     secrets.write_text(json.dumps(SECRETS))
     s = site.load(REPO / "site" / "thesis-rig.json", secrets)
-    broker = site.start_broker(s, tmp / "mosquitto")
+    broker = brokers.start_site_broker(s, tmp / "mosquitto")
     yield broker
     broker.stop()
 

@@ -10,7 +10,7 @@ import pytest
 from host_emulator import bus as message_bus
 from host_emulator import sea
 from host_emulator.platform import LinkModel, Platform, tilt_deg
-from tools.controller import PlatformController
+from tools.rig.controller import PlatformController
 
 
 def _platform(motion, config=None, **kw):

@@ -1,4 +1,4 @@
-"""tools/site.py: the rig's site configuration, its secrets, board.json and Mosquitto files."""
+"""tools/rig/site.py: the rig's site configuration, its secrets, board.json and Mosquitto files."""
 
 import json
 import pathlib
@@ -6,7 +6,7 @@ import subprocess
 
 import pytest
 
-from tools import site
+from tools.rig import site
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 THESIS = REPO / "site" / "thesis-rig.json"

@@ -12,7 +12,7 @@ import paho.mqtt.client as paho
 import pytest
 
 import host_emulator
-from host_emulator import brokers
+from tools.dev import brokers
 from host_emulator import bus as B
 from host_emulator.umqtt.simple import MQTTClient, MQTTException
 

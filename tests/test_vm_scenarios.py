@@ -1,6 +1,6 @@
 """The firmware's control logic is MicroPython, and it behaves the same there and under CPython.
 
-Each scenario in tests/vm runs unchanged twice: in the genuine MicroPython VM (tools.mpvm, the
+Each scenario in tests/vm runs unchanged twice: in the genuine MicroPython VM (tools.dev.mpvm, the
 npm WebAssembly port) and under CPython with the host emulator (a subprocess of the venv's
 python, so the emulator's sys.modules patching stays out of this process). Both print one JSON
 line; the control path is integer-only, so the two must be exactly equal. Hand-checked
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from tools import mpvm
+from tools.dev import mpvm
 
 REPO = Path(__file__).resolve().parent.parent
 VM_DIR = REPO / "tests" / "vm"

@@ -1,4 +1,4 @@
-"""tools/workspace.py on small grids (fast), against tools/kinematics.py and by hand."""
+"""tools/dev/workspace.py on small grids (fast), against tools/geometry/kinematics.py and by hand."""
 
 import io
 import math
@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from tools import kinematics as K
-from tools import workspace as W
+from tools.geometry import kinematics as K
+from tools.dev import workspace as W
 
 D = math.pi / 180
 H2 = 0.408 ** 2 + 0.210 ** 2 - 2 * 0.408 * 0.210 * math.cos(35 * D)  # horizontal leg², level
@@ -76,7 +76,7 @@ def test_requirement_box_returns_margins():
 
 
 def test_compensating_poses_match_the_limiter():
-    from tools import limiter as L
+    from tools.geometry import limiter as L
 
     for cz in (0.0, K.HOME_Z):
         p = W.compensating_poses(np.array([3 * D]), np.array([-2 * D]), np.array([5 * D]),

@@ -3,7 +3,7 @@
 #
 # - MicroPython VM: puts mp/ (a fake `time` with virtual ticks, a fake `machine`) first on
 #   sys.path and drops the `time` already imported: the pyscript build's asyncio, which the
-#   tools/mpvm.mjs harness imports before the script, has loaded its frozen time.py, so a
+#   tools/dev/mpvm.mjs harness imports before the script, has loaded its frozen time.py, so a
 #   time.py on the path alone would not be seen.
 # - CPython: host_emulator.runtime.install(VirtualClock()) (emulated machine, micropython, and
 #   MicroPython's ticks_* in CPython's time).

@@ -1,6 +1,6 @@
 """Workspace analysis of the Stewart platform (SPEC §5/§6), vectorised with numpy.
 
-    .venv/bin/python -m tools.workspace [--step 0.02] [--thesis-grid] [--plot out.png]
+    .venv/bin/python -m tools.dev.workspace [--step 0.02] [--thesis-grid] [--plot out.png]
 
 Prints a report: (1) the thesis' grid workspace (x -1.5…1.5, y -1.5…0, z 0…4; a point is
 inside when all six legs are within limits; default step 2 cm, --thesis-grid uses the
@@ -44,7 +44,7 @@ import time
 
 import numpy as np
 
-from tools import kinematics as K
+from tools.geometry import kinematics as K
 
 DEG = math.pi / 180.0
 B = np.array(K.B)  # (6, 3)
@@ -440,7 +440,7 @@ def _plot(path, xs, ys, zs, masks, rows):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m tools.workspace", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.dev.workspace", description=__doc__.split("\n\n")[0])
     ap.add_argument("--step", type=float, default=None,
                     help="one grid step (m) for x, y, z; default the thesis' 0.01 / 0.005 / 0.01")
     ap.add_argument("--plot", metavar="PNG", help="write the workspace slices and heave range vs yaw")

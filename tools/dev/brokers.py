@@ -23,6 +23,8 @@ import tempfile
 import threading
 import time
 
+from tools.rig import site as sitemod
+
 HOST = "127.0.0.1"
 MOSQUITTO_PATHS = ("/usr/sbin/mosquitto", "/usr/local/sbin/mosquitto")
 
@@ -262,3 +264,12 @@ def start_embedded(port=None, timeout=5.0):
         broker.stop()
         raise
     return broker  # start() returned: the listening socket is open (no probe: amqtt logs it)
+
+
+def start_site_broker(site, workdir):
+    """Mosquitto on 127.0.0.1 at a free port with a site's password file, ACL and
+    mosquitto/stewart.conf (tools.rig.site.write_mosquitto); for tests and trials."""
+    conf = sitemod.write_mosquitto(site, workdir)
+    lines = [ln for ln in conf.read_text().splitlines()
+             if ln.strip() and not ln.startswith("#") and not ln.startswith("listener")]
+    return start_mosquitto(lines)

@@ -1,7 +1,7 @@
 """Watch what the boards print on their serial consoles, several at once.
 
-    .venv/bin/python -m tools.monitor --site site/thesis-rig.json [BOARD ...]   # all by default
-    .venv/bin/python -m tools.monitor --port /dev/ttyUSB0 [--port motor2=/dev/ttyUSB1 ...]
+    .venv/bin/python -m tools.rig.monitor --site site/thesis-rig.json [BOARD ...]   # all by default
+    .venv/bin/python -m tools.rig.monitor --port /dev/ttyUSB0 [--port motor2=/dev/ttyUSB1 ...]
         [--log FILE] [--soft-reboot] [--until REGEX] [--seconds S]
 
 Every line is printed as `HH:MM:SS.mmm node | text` (a partial line, such as a `>>> ` prompt,
@@ -150,7 +150,7 @@ def _reason(e):
 def ports_from_args(args):
     ports = []
     if args.site:
-        from tools import site as sitemod
+        from tools.rig import site as sitemod
         s = sitemod.load(args.site, args.secrets)
         for b in s.select(args.boards):
             ports.append((b.node, b.port))

@@ -1,19 +1,19 @@
 """The demo: the whole emulated platform in real time, over MQTT, compensating the sea.
 
     ./demo [--seconds 30] [--broker HOST:PORT] [--sea sine|irregular] [--seed 1] [--plot PNG]
-    .venv/bin/python -m tools.demo --help
+    .venv/bin/python -m tools.dev.demo --help
 
 It starts an MQTT broker (amqtt, embedded in this process, 127.0.0.1 at a free port; or uses
 the one given with --broker), boots four boards' firmware unmodified in the emulator, each in
 its own process on one shared clock (`python -m host_emulator.run --epoch-ns`): motor1 (legs
 1, 2), motor2 (3, 4), motor3 (5, 6), their actuators at seeded random positions, and the IMU
 board, its BNO055 model moved by the emulated --sea. Then the platform controller
-(tools/controller.py, in this process) does what the host does: waits for the boards, homes
+(tools/rig/controller.py, in this process) does what the host does: waits for the boards, homes
 them, parks the six legs and drives them against the boat's motion for --seconds, then
 stops. It prints its status every second and the boards' console lines ("motor1 | ...").
 
 At the end it prints the figures, from ground truth (the boards' actuator traces, forward
-kinematics, the same sea at the same emulator time; tools/platform_figures.py) over the
+kinematics, the same sea at the same emulator time; tools/dev/platform_figures.py) over the
 DRIVE time after the --settle: rms and peak tilt of the boat and of the platform, the
 compensation ratio 1 - rms(platform)/rms(boat), the peak leg speed used, the latency IMU
 sample -> PWM update (p50, p99; from probes on the boards) and the messages per second; and
@@ -23,7 +23,7 @@ Exit code 0 on success; 1 if a step timed out or a board failed (the message say
 130 on Ctrl-C. The board processes and the embedded broker are shut down in every case.
 
 For a bench: `run_realtime(broker_host, broker_port, seconds, ...)` does all of it on a
-broker of your choice (e.g. host_emulator.brokers.start_mosquitto()) and returns the figures.
+broker of your choice (e.g. tools.dev.brokers.start_mosquitto()) and returns the figures.
 """
 
 import argparse
@@ -37,8 +37,8 @@ import tempfile
 import threading
 import time
 
-from tools.controller import parse_broker, parse_lead
-from tools.realtime import BoardProcess, StepTimeout, board_config, imu_config
+from tools.rig.controller import parse_broker, parse_lead
+from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
 
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 IMU_NODE = "imu"
@@ -79,25 +79,25 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
                  light_telemetry=False, keep_dir=None):
     """Run the emulated platform in real time on the broker at broker_host:broker_port:
     three motor boards and the IMU board (one process each, shared epoch), the platform
-    controller over paho (tools.controller.run_with_paho) for `seconds` of DRIVE, then the
-    figures from the boards' traces and probes (tools.platform_figures) over DRIVE after
+    controller over paho (tools.rig.controller.run_with_paho) for `seconds` of DRIVE, then the
+    figures from the boards' traces and probes (tools.dev.platform_figures) over DRIVE after
     `settle_s` (the controller's ramp-in).
 
     sea / seed: the IMU board's sea (and the ground truth's); seed also draws the actuators'
     start positions. v_max: the actuators' speed at 90 % duty (mm/s), also the boards'
     motion.v_max_mm_s and the controller's limit. hop_ms: held at the controller per message
-    each way (an emulated WiFi hop). controller_config: overrides tools.controller.DEFAULTS.
+    each way (an emulated WiFi hop). controller_config: overrides tools.rig.controller.DEFAULTS.
     echo(prefix, line): progress, status and console lines (None: silent). verbose: every
     console line (else only state changes, errors and the like). light_telemetry: the motor
     boards' state_hz 20 and the IMU's mag_every 10 (for a broker that cannot keep up).
     keep_dir: write the probe and trace files there (kept) instead of a temporary directory.
 
-    Returns the figures (tools.platform_figures.figures) plus messages_per_s,
+    Returns the figures (tools.dev.platform_figures.figures) plus messages_per_s,
     received_per_s, sent_per_s, board_errors (a list), start_mm, controller_state,
     controller_reason and `rows` (the ground truth series, for a plot). Raises DemoFailed
     (the controller aborted, a board died), KeyboardInterrupt (Ctrl-C, after a clean stop)."""
-    from tools import controller as C
-    from tools import platform_figures as F
+    from tools.rig import controller as C
+    from tools.dev import platform_figures as F
     from host_emulator.run import make_sea
 
     echo = echo or (lambda prefix, line: None)
@@ -245,7 +245,7 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
 def _lead_text(lead_s):
     """The controller's lead as text: "auto" or "50 ms" (None: the controller's default)."""
     if lead_s is None:
-        from tools.controller import DEFAULTS
+        from tools.rig.controller import DEFAULTS
         lead_s = DEFAULTS["lead_s"]
     return "auto" if lead_s == "auto" else "%g ms" % (1000 * float(lead_s))
 
@@ -261,7 +261,7 @@ def build_parser():
         epilog="Examples:\n  ./demo\n  ./demo --seconds 60 --sea irregular --seed 3\n"
                "  ./demo --broker 127.0.0.1:1883     (e.g. a local mosquitto)\n"
                "  ./demo --hop-ms 20 --lead-ms 50    (WiFi-like links)\n"
-               "  .venv/bin/python -m tools.demo --seconds 5 --plot /tmp/run.png",
+               "  .venv/bin/python -m tools.dev.demo --seconds 5 --plot /tmp/run.png",
         formatter_class=_HelpFormatter)
     ap.add_argument("--seconds", type=float, default=30.0,
                     help="how long the platform compensates (DRIVE), s")
@@ -301,7 +301,7 @@ def main(argv=None):
     code = 1
     try:
         if args.broker is None:
-            from host_emulator.brokers import start_embedded
+            from tools.dev.brokers import start_embedded
             broker = start_embedded()
             host, port = broker.host, broker.port
             say("demo", "embedded MQTT broker (amqtt) on %s:%d" % (host, port))
@@ -315,7 +315,7 @@ def main(argv=None):
                            v_max=args.v_max, hop_ms=args.hop_ms,
                            controller_config=controller_config, echo=say, settle_s=args.settle,
                            verbose=args.verbose, light_telemetry=args.light_telemetry)
-        from tools import platform_figures as F
+        from tools.dev import platform_figures as F
         title = "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: " \
             "ratio %.2f" % (
                 args.sea, " (seed %d)" % args.seed if args.sea == "irregular" else "",

@@ -15,8 +15,8 @@ import pathlib
 import shutil
 import subprocess
 
-FIRMWARE = pathlib.Path(__file__).resolve().parent.parent / "firmware"
-EMULATOR = pathlib.Path(__file__).resolve().parent.parent / "host_emulator"
+FIRMWARE = pathlib.Path(__file__).resolve().parents[2] / "firmware"
+EMULATOR = pathlib.Path(__file__).resolve().parents[2] / "host_emulator"
 KINDS = ("motor", "imu")
 
 # Top-level names that must never be files on a board: from v1.21 a machine.py/time.py/...

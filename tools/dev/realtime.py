@@ -5,7 +5,7 @@
 - `Host`: the host's MQTT client (paho-mqtt 2.x, CallbackAPIVersion.VERSION2, TCP_NODELAY)
   that records what the boards publish and waits for conditions on it, each wait bounded.
 
-Used by tools/demo.py and tests/test_board_realtime.py.
+Used by tools/dev/demo.py and tests/test_board_realtime.py.
 
     with BoardProcess(board_json, start_mm=(40, 70)) as board, Host(broker) as host:
         host.wait(lambda: host.status("motor1").get("online"), 10, "board online")
@@ -25,7 +25,9 @@ import tempfile
 import threading
 import time
 
-REPO = pathlib.Path(__file__).resolve().parent.parent
+from tools.rig import image
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
 
 
 class StepTimeout(Exception):
@@ -71,11 +73,10 @@ class BoardProcess:
         self._lock = threading.Lock()
         self._interrupted = False
         self.workdir = pathlib.Path(tempfile.mkdtemp(prefix="board-%s-" % board_json["node"]))
-        path = self.workdir / "board.json"
-        path.write_text(json.dumps(board_json, indent=2) + "\n")
-        args = [python or sys.executable, "-u", "-m", "host_emulator.run",
-                "--kind", board_json.get("kind", "motor"),
-                "--board", str(path), "--flash", str(self.workdir / "flash"),
+        kind = board_json.get("kind", "motor")
+        image.build(kind, board_json, self.workdir / "flash")
+        args = [python or sys.executable, "-u", "-m", "host_emulator.run", "--kind", kind,
+                "--flash", str(self.workdir / "flash"),
                 "--start-mm", ",".join("%g" % x for x in start_mm)]
         if v_max is not None:
             args += ["--v-max", "%g" % v_max]

@@ -1,9 +1,9 @@
 """Static checks of the MicroPython firmware: mpy-cross compiles it, pyright type-checks it.
 
-    .venv/bin/python -m tools.checks            # both; exit 1 on any failure
-    .venv/bin/python -m tools.checks mpy        # mpy-cross only
-    .venv/bin/python -m tools.checks pyright    # pyright only
-    .venv/bin/python -m tools.checks stubs      # install the MicroPython stubs into typings/ if missing
+    .venv/bin/python -m tools.dev.checks            # both; exit 1 on any failure
+    .venv/bin/python -m tools.dev.checks mpy        # mpy-cross only
+    .venv/bin/python -m tools.dev.checks pyright    # pyright only
+    .venv/bin/python -m tools.dev.checks stubs      # install the MicroPython stubs into typings/ if missing
 
 pyright uses firmware/pyrightconfig.json: the ESP32 stubs in typings/ as its typeshed, and
 an empty stand-in venv (typings/.novenv) so that nothing from the host's CPython resolves.
@@ -17,7 +17,7 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
+REPO = Path(__file__).resolve().parents[2]
 TYPINGS = REPO / "typings"
 PYRIGHT = REPO / "node_modules" / ".bin" / "pyright"
 PYRIGHT_CONFIG = REPO / "firmware" / "pyrightconfig.json"

@@ -1,11 +1,11 @@
 """Put the firmware and its configuration on the rig's boards, with the real `mpremote`.
 
-    .venv/bin/python -m tools.deploy --site site/thesis-rig.json [BOARD ...|all] [--dry-run]
+    .venv/bin/python -m tools.rig.deploy --site site/thesis-rig.json [BOARD ...|all] [--dry-run]
                                      [--mpy] [--port URL] [--no-reset] [--boot-timeout S]
 
 For each board named (all of the site's by default):
-1. build its image (tools/image.py): main.py, common/, <kind>/ and the board.json made from
-   the site and its secrets (tools/site.py); with --mpy every module but main.py is
+1. build its image (tools/rig/image.py): main.py, common/, <kind>/ and the board.json made from
+   the site and its secrets (tools/rig/site.py); with --mpy every module but main.py is
    precompiled with mpy-cross. Emulator modules and files shadowing MicroPython's built-ins
    (machine.py, ...: FACTS B3) are refused.
 2. survey the board (`mpremote connect PORT exec ...`): its MicroPython version (v1.22 or
@@ -35,7 +35,7 @@ import sys
 import tempfile
 import time
 
-from tools import image, site as sitemod
+from tools.rig import image, site as sitemod
 
 MIN_MICROPYTHON = (1, 22)
 WDT_GUARD_MS = 3600 * 1000
@@ -62,7 +62,7 @@ OK_LINE = re.compile(r"mqtt: connected to")
 BAD_LINES = [
     (re.compile(r"mqtt: (bad user name or password|not authorised)"),
      "the broker refused the board's MQTT login ({line}): check the password for user {node!r} "
-     "in {secrets} and the broker's password file (tools.site mosquitto), then deploy again"),
+     "in {secrets} and the broker's password file (tools.rig.site mosquitto), then deploy again"),
     (re.compile(r"wifi: wrong password"),
      "the board cannot join the WiFi ({line}): check the WiFi password in {secrets}"),
     (re.compile(r"\bfatal\b|^Traceback"), "the firmware stopped at boot: {line}"),
@@ -181,7 +181,7 @@ class BoardDeploy:
         last = [ln for ln in err.strip().splitlines() if ln.strip()]
         last = last[-1].strip() if last else "exit %d" % r.returncode
         again = ("then run deploy again for this board (files already on it are skipped by "
-                 "their SHA-256): .venv/bin/python -m tools.deploy --site %s %s"
+                 "their SHA-256): .venv/bin/python -m tools.rig.deploy --site %s %s"
                  % (_short(self.site.path), self.board.node))
         if "failed to access" in err or "no device found" in err:
             return ("%s: cannot open %s (%s): is the board plugged in, is this its port, and "
@@ -301,7 +301,7 @@ class BoardDeploy:
             ser.close()
         tail = "; last lines: " + " | ".join(lines[-5:]) if lines else " (it printed nothing)"
         raise DeployError("boot: the board did not report joining the broker within %.0f s%s%s."
-                          " Watch it with: .venv/bin/python -m tools.monitor --site %s %s"
+                          " Watch it with: .venv/bin/python -m tools.rig.monitor --site %s %s"
                           % (self.boot_timeout, ": " + slow if slow else "", tail,
                              _short(self.site.path), self.board.node))
 

@@ -8,9 +8,9 @@ where they differ from the firmware's defaults, and the secrets in a separate un
 From them it makes each board's board.json (SPEC §9.1) and the rig's Mosquitto files
 (password file via mosquitto_passwd, ACL, config from mosquitto/stewart.conf):
 
-    .venv/bin/python -m tools.site check site/thesis-rig.json
-    .venv/bin/python -m tools.site board-json site/thesis-rig.json motor1   # passwords masked
-    .venv/bin/python -m tools.site mosquitto site/thesis-rig.json --out DIR [--listener 1883]
+    .venv/bin/python -m tools.rig.site check site/thesis-rig.json
+    .venv/bin/python -m tools.rig.site board-json site/thesis-rig.json motor1   # passwords masked
+    .venv/bin/python -m tools.rig.site mosquitto site/thesis-rig.json --out DIR [--listener 1883]
 
 Site file:
 
@@ -38,9 +38,9 @@ import shutil
 import subprocess
 import sys
 
-from tools import image
+from tools.rig import image
 
-REPO = pathlib.Path(__file__).resolve().parent.parent
+REPO = pathlib.Path(__file__).resolve().parents[2]
 MOSQUITTO_TEMPLATE = REPO / "mosquitto" / "stewart.conf"
 DEFAULT_CONF_DIR = "/etc/mosquitto/stewart"
 PLACEHOLDER = "CHANGE-ME"
@@ -356,9 +356,9 @@ def _display(path):
 
 def acl_text(site):
     p = site.prefix
-    lines = ["# Mosquitto ACL for the rig %s, made by tools/site.py from %s;"
+    lines = ["# Mosquitto ACL for the rig %s, made by tools/rig/site.py from %s;"
              % (site.rig, _display(site.path)),
-             "# regenerate it, do not edit it: .venv/bin/python -m tools.site mosquitto %s --out DIR"
+             "# regenerate it, do not edit it: .venv/bin/python -m tools.rig.site mosquitto %s --out DIR"
              % _display(site.path),
              "#",
              "# Every board logs in as its node name (%u): it writes its own status and error",
@@ -367,7 +367,7 @@ def acl_text(site):
              "pattern write %s/node/%%u/error" % p,
              "pattern read %s/node/%%u/cmd" % p,
              "",
-             "# The platform controller (tools/controller.py) and operators' tools: everything.",
+             "# The platform controller (tools/rig/controller.py) and operators' tools: everything.",
              "user %s" % site.controller_user,
              "topic readwrite %s/#" % p]
     for b in site.boards:
@@ -424,16 +424,6 @@ def write_mosquitto(site, out, listener=None, conf_dir=None):
     conf = out / "stewart.conf"
     conf.write_text(mosquitto_conf(site, conf_dir or out.resolve(), listener))
     return conf
-
-
-def start_broker(site, workdir):
-    """Mosquitto on 127.0.0.1 at a free port with this site's password file, ACL and
-    mosquitto/stewart.conf (host_emulator.brokers.start_mosquitto); for tests and trials."""
-    from host_emulator import brokers
-    conf = write_mosquitto(site, workdir)
-    lines = [ln for ln in conf.read_text().splitlines()
-             if ln.strip() and not ln.startswith("#") and not ln.startswith("listener")]
-    return brokers.start_mosquitto(lines)
 
 
 # --- command line ----------------------------------------------------------------------------

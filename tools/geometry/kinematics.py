@@ -2,7 +2,7 @@
 
 Runs unchanged under CPython and MicroPython (only `math`; no numpy, dataclasses, typing or
 f-strings): the host's platform controller and the emulator's physics import it as
-`tools.kinematics`, the MicroPython VM as `kinematics` (tests map tools/ to /lib).
+`tools.geometry.kinematics`, the MicroPython VM as `kinematics` (tests map tools/ to /lib).
 
 Frames and units
   base frame B0: origin at the centre of the base, z up; metres, radians.
@@ -18,7 +18,7 @@ Attitude conventions: the IMU's quaternion -> Euler (thesis eq. 5.7) is ZYX, i.e
 rotation is Rz(yaw)·Ry(pitch)·Rx(roll), while the platform pose uses XYZ. They meet exactly
 in the compensation: the platform's rotation relative to the base is the transpose of the
 boat's, (Rz(y)Ry(p)Rx(r))^T = Rx(-r)·Ry(-p)·Rz(-y), so the XYZ pose angles are simply
-(phi, theta, psi) = (-roll, -pitch, -yaw) (tools/limiter.py, compensating_pose).
+(phi, theta, psi) = (-roll, -pitch, -yaw) (tools/geometry/limiter.py, compensating_pose).
 
 Main functions
   rot_xyz(phi, theta, psi) -> R (flat row-major 9-tuple; rot_zyx for roll/pitch/yaw)

@@ -1,13 +1,13 @@
 """Run code in the genuine MicroPython VM (the npm WebAssembly port, v1.27) from Python.
 
-One node process per call (~0.1 s). See tools/mpvm.mjs for how a run works.
+One node process per call (~0.1 s). See tools/dev/mpvm.mjs for how a run works.
 
     run(code, paths={"/lib": "firmware"})   # -> everything the script printed
     run_file("script.py", paths=...)
     heap_per_call(setup_code, call_code, n) # -> bytes the VM allocates per call
     locked_call(setup_code, call_code)      # -> True if the call allocates (MemoryError under heap_lock)
 
-CLI:  .venv/bin/python -m tools.mpvm script.py --path /lib=firmware [--heapsize N] [--timeout S]
+CLI:  .venv/bin/python -m tools.dev.mpvm script.py --path /lib=firmware [--heapsize N] [--timeout S]
 
 Differences from an ESP32 worth knowing: floats are double precision; the heap grows on
 demand (so `heapsize` is only the start size and a big allocation never runs out); there is
@@ -27,8 +27,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parent.parent
-MJS = REPO / "tools" / "mpvm.mjs"
+REPO = Path(__file__).resolve().parents[2]
+MJS = Path(__file__).with_name("mpvm.mjs")
 MARKER = "\x01MPVM-EXCEPTION"
 
 
@@ -173,7 +173,7 @@ def locked_call(setup_code, call_code, paths=None, timeout=60):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m tools.mpvm", description="Run a script in the MicroPython VM.")
+    ap = argparse.ArgumentParser(prog="python -m tools.dev.mpvm", description="Run a script in the MicroPython VM.")
     ap.add_argument("script")
     ap.add_argument("--path", action="append", default=[], metavar="VMDIR=HOSTDIR")
     ap.add_argument("--heapsize", type=int, default=2 * 1024 * 1024)

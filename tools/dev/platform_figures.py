@@ -27,7 +27,7 @@ import math
 
 from host_emulator import probes
 from host_emulator.platform import L_ZERO, figures, ground_truth
-from tools import kinematics as K
+from tools.geometry import kinematics as K
 
 __all__ = ["read_jsonl", "truth_rows", "latency_ms", "figures", "plot", "format_figures"]
 # figures() is host_emulator.platform's: the same figures in lockstep and in real time

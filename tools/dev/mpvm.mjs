@@ -1,5 +1,5 @@
-// Run MicroPython code in the genuine MicroPython VM (npm WebAssembly port). Driven by tools/mpvm.py.
-//   node tools/mpvm.mjs [--heapsize BYTES] [--path VMDIR=HOSTDIR]... < script.py
+// Run MicroPython code in the genuine MicroPython VM (npm WebAssembly port). Driven by tools/dev/mpvm.py.
+//   node tools/dev/mpvm.mjs [--heapsize BYTES] [--path VMDIR=HOSTDIR]... < script.py
 // - The script's stdout and stderr go to our stdout (one console, like the board's UART).
 // - --path copies HOSTDIR's .py files (recursively, skipping __pycache__) to VMDIR and puts VMDIR on sys.path.
 // - Code runs with runPythonAsync, so top-level `await` works. `asyncio.run(coro)` cannot block in this VM:

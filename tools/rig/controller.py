@@ -1,7 +1,7 @@
 """The platform controller (SPEC §7, issue #4): IMU attitude -> leg set points for six legs.
 
-    .venv/bin/python -m tools.controller --broker HOST:PORT [--seconds 60] [--no-predict] ...
-    .venv/bin/python -m tools.controller --help
+    .venv/bin/python -m tools.rig.controller --broker HOST:PORT [--seconds 60] [--no-predict] ...
+    .venv/bin/python -m tools.rig.controller --help
 
 Sequencing (one state machine for the whole platform):
     WAIT_BOARDS  every motor board and the IMU board online (retained status), no motor
@@ -51,15 +51,15 @@ Control law, at each IMU sample (class ControlLaw; frames and signs):
     platform with 20 ms end to end, auto gives 23–26 ms (the measured IMU -> PWM latency
     is 26.5 ms p50), and a lead 5 ms too long costs about 0.03 of compensation ratio.
   - Boat rotation since the reference q_rel = q_ref⁻¹ ⊗ q_p -> ZYX roll/pitch/yaw, clamped
-    to ±5°, ±5°, ±10° (tools.limiter), heave h (below), then
-    tools.limiter.compensating_pose_rpy: platform R = Rb^T, XYZ angles (-roll, -pitch, -yaw),
+    to ±5°, ±5°, ±10° (tools.geometry.limiter), heave h (below), then
+    tools.geometry.limiter.compensating_pose_rpy: platform R = Rb^T, XYZ angles (-roll, -pitch, -yaw),
     t = c + Rb^T·((0, 0, 1.2 - h) - c), c = (0, 0, centre_z).
   - Rotation centre (`centre`): "platform" (default): c = the platform origin (HOME_Z): the
     platform only tilts against the boat and stays level; its origin stays at home in the
     base frame (it sways with the boat by 1.2 m × tilt). This needs 48.5 mm/s of leg speed
     on the thesis sea (2° at 6 rad/s, 12°/s) — within the 72.1 mm/s of the actuators.
     "base": c = the base origin (the thesis' ROS node): the platform origin is also held
-    fixed in the world, which costs 105 mm/s on the same sea (tools/workspace.py): more than
+    fixed in the world, which costs 105 mm/s on the same sea (tools/dev/workspace.py): more than
     the legs have, so the limiter would scale every pose back and the compensation suffers.
   - Feed-forward (`feed_forward`, default on): the platform's angular velocity in the base
     frame. R_rel = R_ref^T·R_q moves as dR_rel/dt = R_rel·[ω_b]×, so R_p = R_rel^T moves as
@@ -68,7 +68,7 @@ Control law, at each IMU sample (class ControlLaw; frames and signs):
     angle rates, mapped back to ω_p (kinematics.euler_rates_to_omega; = -ω_b when nothing
     is clamped); ṫ = ω_p × (t - c) - R_p·ẑ·ḣ; leg speeds = J(pose)·[ṫ; ω_p] (pulses/s) as
     `set_point_dot`. Off: no set_point_dot in the message (the board's feed-forward is 0).
-  - Limits (tools.limiter.PoseLimiter): every command is scaled toward home by one factor s
+  - Limits (tools.geometry.limiter.PoseLimiter): every command is scaled toward home by one factor s
     (legs within the soft range less 2 pulses, feed-forward speeds ≤ v_max), then rate
     limited by one factor u (no leg moves more than v_max·dt in a sample); never clipped leg
     by leg. The status reports s, u and the smallest headroom (pulses) with its leg.
@@ -100,8 +100,8 @@ import logging
 import math
 import sys
 
-from tools import kinematics as K
-from tools import limiter as L
+from tools.geometry import kinematics as K
+from tools.geometry import limiter as L
 
 DEG = math.pi / 180.0
 
@@ -919,11 +919,11 @@ class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
 
 def build_parser():
     ap = argparse.ArgumentParser(
-        prog="python -m tools.controller",
+        prog="python -m tools.rig.controller",
         description="The platform controller: homes and parks the six legs, then holds the "
                     "platform level against the boat's motion measured by the IMU board.",
-        epilog="Examples:\n  .venv/bin/python -m tools.controller --broker 127.0.0.1:1883 "
-               "--seconds 60\n  .venv/bin/python -m tools.controller --site "
+        epilog="Examples:\n  .venv/bin/python -m tools.rig.controller --broker 127.0.0.1:1883 "
+               "--seconds 60\n  .venv/bin/python -m tools.rig.controller --site "
                "site/thesis-rig.json --lead-ms auto\n\nExit code: 0 clean stop after "
                "--seconds, 1 abort (reason printed), 130 Ctrl-C (stop sent).",
         formatter_class=_HelpFormatter)
@@ -957,7 +957,7 @@ def build_parser():
                     help="how long to wait for the boards (online, IMU streaming), s")
     ap.add_argument("--home-timeout", type=float, default=DEFAULTS["home_s"],
                     help="how long homing may take, s")
-    ap.add_argument("--site", help="a site file (tools/site.py): broker, boards, user")
+    ap.add_argument("--site", help="a site file (tools/rig/site.py): broker, boards, user")
     ap.add_argument("--quiet", action="store_true", help="no status line per second")
     return ap
 
@@ -974,7 +974,7 @@ def config_from_args(args):
         cfg["gains"] = args.gains or None  # {} or null: the boards' own gains
     broker, user, password = args.broker, args.user, args.password
     if args.site:
-        from tools import site as site_mod
+        from tools.rig import site as site_mod
         s = site_mod.load(args.site)
         if broker is None:
             broker = (s.broker["host"], s.broker["port"])
