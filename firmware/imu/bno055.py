@@ -1,5 +1,5 @@
 # Bosch BNO055 over I2C: start-up, calibration offsets, axis remap, fusion outputs.
-# Register map, scales and timing: ../shared/FACTS.md A (datasheet BST-BNO055-DS000, Bosch
+# Register map, scales and timing: docs/FACTS.md A (datasheet BST-BNO055-DS000, Bosch
 # BNO055_driver, Adafruit and Hinch's drivers). The chip has no EEPROM: the offsets are
 # written at every start, in CONFIG mode, before the fusion mode (thesis uC_IMU_Node.ino).
 #
