@@ -1,6 +1,7 @@
 """The repository stands on its own: every "SPEC §n" and "FACTS Xn" cited anywhere names a
 section of docs/SPEC.md or docs/FACTS.md, no tracked file points outside the repository, and
-the paths and links the documents give exist."""
+the paths and links the documents give exist, and every board.json key the firmware accepts is
+documented in the contract."""
 
 import os
 import pathlib
@@ -144,3 +145,25 @@ def test_links_and_paths_of_a_document_exist(doc):
             if not (REPO / p.rstrip("/")).exists():
                 bad.append("path `%s`: no such file or directory" % p)
     assert not bad, "%s:\n  %s" % (doc, "\n  ".join(bad))
+
+
+def _defaults(kind):
+    """{section: dict} of firmware/<kind>/defaults.py (plain dicts: no hardware imported)."""
+    scope = {}
+    path = REPO / "firmware" / kind / "defaults.py"
+    exec(compile(path.read_text(), str(path), "exec"), scope)
+    return {name.lower(): v for name, v in scope.items() if name.isupper() and isinstance(v, dict)}
+
+
+@pytest.mark.parametrize("kind", ["motor", "imu"])
+def test_every_board_json_key_is_in_the_contract(kind):
+    """board.json is a contract (SPEC §9.1): a key the firmware accepts is documented there."""
+    text = (DOCS / "SPEC.md").read_text()
+    contract = text[text.index("### 9.1"):text.index("### 9.2")]
+    sections = _defaults(kind)
+    sections.pop("thesis_offsets", None)  # the value of imu.offsets, not a section
+    assert sections, kind
+    missing = ["%s.%s" % (name, key) for name, keys in sections.items() for key in keys
+               if "`%s`" % key not in contract]
+    assert not missing, ("board.json keys of a %s board that docs/SPEC.md §9.1 does not "
+                         "describe: %s" % (kind, ", ".join(missing)))
