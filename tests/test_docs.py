@@ -1,6 +1,6 @@
 """The repository stands on its own: every "SPEC §n" and "FACTS Xn" cited anywhere names a
-section of docs/SPEC.md or docs/FACTS.md, no tracked file points outside the repository, and
-the paths and links the documents give exist, and every board.json key the firmware accepts is
+section of docs/SPEC.md or docs/FACTS.md, no tracked file points outside the repository, the
+paths and links the documents give exist, and every board.json key the firmware accepts is
 documented in the contract."""
 
 import os
