@@ -8,11 +8,16 @@ the firmware, unmodified, just calls `machine.Pin(21)`.
 import collections
 import contextlib
 
+from host_emulator import world as _world
+from host_emulator.i2c import I2CBus
+
 # ESP32 (WROOM/WROVER) GPIOs usable by MicroPython; 34–39 are input only (ESP32 TRM §4.10).
 VALID_GPIOS = frozenset([0, 1, 2, 3, 4, 5, 12, 13, 14, 15, 16, 17, 18, 19, 21, 22, 23, 25, 26,
                          27, 32, 33, 34, 35, 36, 37, 38, 39])
 INPUT_ONLY = frozenset(range(34, 40))
 SCHED_DEPTH = 8  # MICROPY_SCHEDULER_DEPTH on the ESP32 port (FACTS B1)
+IRQ_RISING = 1  # machine.Pin.IRQ_RISING, IRQ_FALLING on the ESP32 port (ports/esp32/machine_pin.c)
+IRQ_FALLING = 2
 
 
 class BoardReset(BaseException):
@@ -32,6 +37,7 @@ class Gpio:
         self.ext_level = None  # driven from outside (a sensor), None = floating
         self.irq_handler = None
         self.irq_trigger = 0
+        self.irq_pin = None  # the machine.Pin the handler is called with
         self.pwm = None  # the PWM attached to this pin, if any
 
     def level(self):
@@ -51,10 +57,9 @@ class Gpio:
         new = self.level()
         if old == new or self.irq_handler is None:
             return
-        from host_emulator.machine import Pin  # the constants
-        edge = Pin.IRQ_RISING if new else Pin.IRQ_FALLING
+        edge = IRQ_RISING if new else IRQ_FALLING
         if self.irq_trigger & edge:
-            self.board.scheduler.push_irq(self.irq_handler, self.board.pin_object(self.num))
+            self.board.scheduler.push_irq(self.irq_handler, self.irq_pin)
 
 
 class Scheduler:
@@ -89,8 +94,12 @@ class Scheduler:
 
 
 class EmulatedBoard:
-    def __init__(self, name="board"):
+    """`spend_us(us)`: what the time of a native blocking call does to the world (the I2C
+    buses' transfers spend it); by default the current world's (host_emulator.world)."""
+
+    def __init__(self, name="board", spend_us=_world.spend_us):
         self.name = name
+        self.spend_us = spend_us
         self.gpios = {}
         self.scheduler = Scheduler()
         self.i2c_buses = {}  # (scl, sda) -> I2CBus
@@ -98,7 +107,6 @@ class EmulatedBoard:
         self.wdt_fed_us = 0
         self.reset_cause = None
         self.resets = 0
-        self._pin_objects = {}
 
     def gpio(self, num):
         if num not in VALID_GPIOS:
@@ -108,19 +116,10 @@ class EmulatedBoard:
             g = self.gpios[num] = Gpio(self, num)
         return g
 
-    def pin_object(self, num):
-        p = self._pin_objects.get(num)
-        if p is None:
-            from host_emulator.machine import Pin
-            with self.active():
-                p = self._pin_objects[num] = Pin(num)
-        return p
-
     def i2c_bus(self, scl, sda):
-        from host_emulator.i2c import I2CBus
         key = (scl, sda)
         if key not in self.i2c_buses:
-            self.i2c_buses[key] = I2CBus()
+            self.i2c_buses[key] = I2CBus(self.spend_us)
         return self.i2c_buses[key]
 
     def pwm_duty(self, num):
@@ -144,6 +143,7 @@ class EmulatedBoard:
             g.out_level = 0
             g.irq_handler = None
             g.irq_trigger = 0
+            g.irq_pin = None
             if g.pwm is not None:
                 g.pwm.active = False
                 g.pwm = None
@@ -151,7 +151,6 @@ class EmulatedBoard:
         self.wdt_timeout_ms = None
         self.reset_cause = None
         self.resets += 1
-        self._pin_objects = {}
 
     @contextlib.contextmanager
     def active(self):
@@ -165,6 +164,10 @@ class EmulatedBoard:
 
 
 _current = None
+
+
+def active_or_none():
+    return _current
 
 
 def current():

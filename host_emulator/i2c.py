@@ -9,8 +9,9 @@ A transfer, as the master sees it (FACTS A6):
    timeout has elapsed.
 3. The memory-address bytes, (for a read) a repeated START and the address again, the data
    bytes, STOP: 9 bit times per byte (8 bits + ACK) plus START/STOP, at the master's `freq`,
-   plus the stretching. The emulator's time advances by that (`runtime.spend_us`: the world
-   moves, the scheduler queue is not drained, as in a native call).
+   plus the stretching. The emulator's time advances by that (the bus's `spend_us`, given by
+   its board: host_emulator.world.spend_us moves the world on without draining the scheduler
+   queue, as in a native call).
 
 The device's `read`/`write` run after the address (and memory-address) bytes, so a device
 that reads the clock sees the time its data is latched.
@@ -48,13 +49,9 @@ class I2CDevice:
         raise OSError(errno.EIO)
 
 
-def _spend(us):
-    from host_emulator import runtime
-    runtime.spend_us(us)
-
-
 class I2CBus:
-    def __init__(self):
+    def __init__(self, spend_us):
+        self._spend_us = spend_us  # spend_us(us): the world moves on by a transfer's bus time
         self.devices = {}
         self.transfers = 0  # transfers started (including NACKed ones)
         self.bus_us = 0.0  # total bus time spent
@@ -79,7 +76,7 @@ class I2CBus:
         whole = int(us)
         self._frac = us - whole
         self.bus_us += bits * 1e6 / freq + extra_us
-        _spend(whole)
+        self._spend_us(whole)
 
     def probe(self, addr, freq, timeout_us):
         """An address-only transfer (scan): True when the address is ACKed."""

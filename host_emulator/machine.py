@@ -9,12 +9,10 @@ import errno
 
 from host_emulator import board as _board
 from host_emulator import clock as _clock
+from host_emulator import mptime as _mptime
+from host_emulator import world as _world
 from host_emulator.board import BoardReset, INPUT_ONLY
 
-
-def _world_sync():
-    from host_emulator import runtime
-    runtime.sync()
 
 
 class Pin:
@@ -24,8 +22,8 @@ class Pin:
     OPEN_DRAIN = 7
     PULL_UP = 1
     PULL_DOWN = 2
-    IRQ_RISING = 1
-    IRQ_FALLING = 2
+    IRQ_RISING = _board.IRQ_RISING
+    IRQ_FALLING = _board.IRQ_FALLING
     WAKE_LOW = 4
     WAKE_HIGH = 5
     DRIVE_0, DRIVE_1, DRIVE_2, DRIVE_3 = 0, 1, 2, 3
@@ -66,7 +64,7 @@ class Pin:
             raise TypeError("function takes at most 2 positional arguments")
         if not args:
             return self._g.level()
-        _world_sync()
+        _world.sync()
         self._g.set_output(1 if args[0] else 0)
         return None
 
@@ -87,6 +85,7 @@ class Pin:
             raise ValueError("bad trigger")
         self._g.irq_handler = handler
         self._g.irq_trigger = trigger if handler is not None else 0
+        self._g.irq_pin = self if handler is not None else None
         return _IRQ(self._g)
 
     def __repr__(self):
@@ -133,7 +132,7 @@ class PWM:
             self.duty_ns(duty_ns)
 
     def deinit(self):
-        _world_sync()
+        _world.sync()
         self.active = False
         if self._g.pwm is self:
             self._g.pwm = None
@@ -147,7 +146,7 @@ class PWM:
             raise TypeError("can't convert %s to int" % type(f).__name__)
         if not 1 <= f <= 40_000_000:
             raise ValueError("frequency must be from 1Hz to 40MHz")
-        _world_sync()
+        _world.sync()
         self.freq_hz = f
 
     def freq(self, f=None):
@@ -164,7 +163,7 @@ class PWM:
             raise TypeError("can't convert %s to int" % type(value).__name__)
         if not 0 <= value <= 65535:
             raise ValueError("duty_u16 must be from 0 to 65535")
-        _world_sync()
+        _world.sync()
         self._u16 = value
 
     def duty(self, value=None):
@@ -356,8 +355,7 @@ def enable_irq(state=0):
 
 
 def idle():
-    from host_emulator import runtime
-    runtime.sleep_us(100)
+    _mptime.sleep_us(100)
 
 
 __all__ = ["Pin", "PWM", "WDT", "I2C", "SoftI2C", "reset", "soft_reset", "unique_id", "freq",

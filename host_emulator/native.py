@@ -7,12 +7,13 @@ call, the emulator advances the world without draining the queue.
 
 import contextlib
 
+from host_emulator import world as _world
+
 
 @contextlib.contextmanager
 def blocking():
-    from host_emulator import runtime
-    runtime.begin_native()
+    _world.begin_native()
     try:
         yield
     finally:
-        runtime.end_native()
+        _world.end_native()

@@ -13,6 +13,7 @@ to inputs (drives off), the firmware's modules are forgotten and main.py runs ag
 
 import argparse
 import atexit
+import importlib
 import json
 import os
 import pathlib
@@ -21,13 +22,12 @@ import sys
 import time as _host_time
 
 from host_emulator import board as emulated
-from host_emulator import clock, runtime
+from host_emulator import clock, probes, runtime, sea
 from host_emulator.actuator import motor_board_actuators
 from host_emulator.bno055 import BNO055
 
 
 def make_sea(name="sine", seed=1):
-    from host_emulator import sea
     if name == "irregular":
         return sea.IrregularSea(seed=seed)
     if name == "sine":
@@ -46,8 +46,7 @@ def forget_firmware_modules():
 def board_pins(flash, kind, board_json):
     """The wiring: board.json's pins over the firmware's defaults (as the firmware sees it)."""
     sys.path.insert(0, str(flash))
-    try:
-        import importlib
+    try:  # the firmware's own module, imported from the flash as the board does
         pins = dict(importlib.import_module(kind + ".defaults").PINS)
     finally:
         sys.path.remove(str(flash))
@@ -98,7 +97,6 @@ def boot(flash, hw, max_boots=None, on_node=None):
 
 
 def _wrap_build(on_node):
-    import importlib
     kind = json.loads(pathlib.Path("board.json").read_text()).get("kind", "motor")
     module = importlib.import_module(kind + ".board")
     build = module.build
@@ -159,16 +157,14 @@ def main(argv=None):
                            bounce=args.bounce, sea=args.sea, seed=args.seed)
     on_node = None
     if args.probe:
-        from host_emulator import probes
         probe = probes.probe_imu if args.kind == "imu" else probes.probe_motor
         log = EventLog(args.probe)
 
         def on_node(node):
             probe(node, real, log)
     if args.trace and args.kind == "motor":
-        from host_emulator.probes import ActuatorTrace
         trace = EventLog(args.trace)
-        world.add_device(ActuatorTrace(models, 10, lambda t, xs: trace(t, xs)))
+        world.add_device(probes.ActuatorTrace(models, 10, lambda t, xs: trace(t, xs)))
     sys.stdout.reconfigure(line_buffering=True)
     try:
         return boot(flash, hw, on_node=on_node)

@@ -48,6 +48,7 @@ import select
 import signal
 import socket
 import struct
+import subprocess
 import sys
 import threading
 import time as _host_time
@@ -55,7 +56,11 @@ import traceback
 import types
 
 from host_emulator import board as emulated
-from host_emulator import clock, runtime
+from host_emulator import clock, mptime, network, runtime
+from host_emulator import world as emulated_world
+from host_emulator import machine as emulated_machine
+from host_emulator import run as emulator_run
+from host_emulator.umqtt import simple as umqtt_simple
 
 BANNER = ("MicroPython v%s on 2024-11-29; Generic ESP32 module with ESP32\r\n"
           "Type \"help()\" for more information.\r\n")
@@ -427,7 +432,7 @@ class SerialBoard:
         self.writes = 0
         self.flash = Flash(self.flash_dir, on_write_open=self._write_opened)
         self.hw = emulated.EmulatedBoard(options.name)
-        self.world = runtime.world
+        self.world = emulated_world.current()
         self.world.add_board(self.hw)
         self.devices = []
         self.device_key = None
@@ -517,10 +522,9 @@ class SerialBoard:
         sysm.exit = sys.exit
         sysm.print_exception = lambda e, f=None: self.out(self.traceback_text(e))
         timem = types.ModuleType("time")
-        for name in ("ticks_ms", "ticks_us", "ticks_cpu", "ticks_diff", "ticks_add",
-                     "sleep_ms", "sleep_us"):
-            setattr(timem, name, getattr(runtime, name))
-        timem.sleep = lambda s: runtime.sleep_us(int(s * 1e6))
+        for name in mptime.NAMES:
+            setattr(timem, name, getattr(mptime, name))
+        timem.sleep = lambda s: mptime.sleep_us(int(s * 1e6))
         timem.time = _host_time.time
         timem.time_ns = _host_time.time_ns
         timem.localtime = _host_time.localtime
@@ -543,7 +547,6 @@ class SerialBoard:
         return mods
 
     def _machine(self):
-        from host_emulator import machine as emulated_machine
         board = self
         m = types.ModuleType("machine")
         for name in ("Pin", "PWM", "I2C", "SoftI2C", "unique_id", "freq", "disable_irq",
@@ -618,7 +621,6 @@ class SerialBoard:
         if not os.path.isfile(os.path.join(self.flash_dir, "main.py")):
             return
         self.attach_devices()
-        from host_emulator import run as emulator_run
 
         def go():
             os.chdir(self.flash_dir)
@@ -637,7 +639,6 @@ class SerialBoard:
         """The hardware around the chip, wired as the flash's board.json says (host_emulator.run
         attach_models: a motor board's actuators, an IMU board's BNO055). It stays across
         resets: a leg does not move because its board rebooted."""
-        from host_emulator import run as emulator_run
         try:
             cfg = json.loads(pathlib.Path(self.flash_dir, "board.json").read_text())
             kind = cfg.get("kind")
@@ -687,7 +688,7 @@ class SerialBoard:
     def idle(self):
         """While the REPL waits: the world goes on, and so does the watchdog."""
         with self.hw.active():
-            runtime.sync()
+            emulated_world.sync()
         hw = self.hw
         if hw.wdt_timeout_ms is not None:
             hw.check_watchdog(clock.now_us())
@@ -704,8 +705,7 @@ class SerialBoard:
             self.idle()
 
     def drop_links(self):
-        from host_emulator.umqtt import simple
-        simple.close_all()
+        umqtt_simple.close_all()
         _host_gc.collect()
 
     def hard_reset(self, cause):
@@ -723,7 +723,7 @@ class SerialBoard:
         while _host_time.monotonic() < deadline:
             _host_time.sleep(0.01)
             with self.hw.active():
-                runtime.sync()
+                emulated_world.sync()
 
     def soft_reset(self):
         self.drop_links()
@@ -909,7 +909,6 @@ class SerialBoardProcess:
         self.log_path = self.flash.parent / (self.flash.name + ".log")
 
     def plug(self, extra_args=None, timeout=15.0):
-        import subprocess
         if extra_args is not None:
             self.extra_args = list(extra_args)
         self.port_file.unlink(missing_ok=True)
@@ -993,7 +992,6 @@ def main(argv=None):
     flash = pathlib.Path(args.flash)
     flash.mkdir(parents=True, exist_ok=True)
     runtime.install(clock.RealClock())
-    from host_emulator import network
     if args.wifi_ssid is not None:
         network.environment.ssid = args.wifi_ssid
     if args.wifi_password is not None:

@@ -7,7 +7,7 @@ import struct
 
 import pytest
 
-from host_emulator import board, clock, machine, runtime, sea
+from host_emulator import board, clock, machine, mptime, runtime, sea
 from host_emulator import bno055 as B
 
 SCL, SDA = 22, 21
@@ -20,7 +20,7 @@ THESIS_OFFSETS = struct.pack("<11h", *B.THESIS_ACC_OFFSETS, *B.THESIS_MAG_OFFSET
 class Rig:
     def __init__(self, motion=None, i2c_cls="hw", freq=400000, timeout=50000, **chip):
         self.clock = clock.VirtualClock()
-        runtime.install(self.clock)
+        self.world = runtime.install(self.clock)
         self.hw = board.EmulatedBoard("imu")
         self.chip = B.BNO055(motion, **chip)
         self.hw.i2c_bus(SCL, SDA).attach(ADDR, self.chip)
@@ -38,7 +38,7 @@ class Rig:
         return self.now_us / 1e6
 
     def wait_ms(self, ms):
-        runtime.sleep_ms(ms)
+        mptime.sleep_ms(ms)
 
     def rd(self, reg, n=1):
         return self.i2c.readfrom_mem(ADDR, reg, n)
@@ -63,11 +63,10 @@ class Rig:
 
 @pytest.fixture
 def rig():
-    """Rig(...) factory; the emulator's previous clock and world come back afterwards."""
-    old_clock, old_world = clock.get(), runtime.world
+    """Rig(...) factory; the emulator as it was comes back afterwards."""
+    before = runtime.snapshot()
     yield Rig
-    clock.use(old_clock)
-    runtime.world = old_world
+    runtime.restore(before)
 
 
 def _errno(exc):
@@ -474,7 +473,7 @@ def test_transfer_time_advances_the_virtual_clock(rig, freq):
 
 def test_soft_irqs_wait_during_a_transfer(rig):
     r = rig(booted=True)
-    runtime.world.add_board(r.hw)
+    r.world.add_board(r.hw)
     ran = []
     r.hw.scheduler.push(ran.append, 1)
     r.chip.stretch(5000)

@@ -23,6 +23,8 @@ import tempfile
 import threading
 import time
 
+from amqtt.broker import Broker as AmqttBroker  # amqtt 0.12.1
+
 from tools.rig import site as sitemod
 
 HOST = "127.0.0.1"
@@ -221,8 +223,6 @@ class EmbeddedBroker(Broker):
             raise RuntimeError("amqtt broker failed to start: %r" % (error[0],)) from error[0]
 
     async def _serve(self, ready):
-        from amqtt.broker import Broker as AmqttBroker  # amqtt 0.12.1
-
         config = {
             "listeners": {"default": {"type": "tcp", "bind": "%s:%d" % (self.host, self.port)}},
             # Only anonymous auth: no $SYS, no packet logging, no files, no network.

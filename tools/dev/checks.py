@@ -17,6 +17,8 @@ import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import mpy_cross as mpy_cross_package  # PyPI mpy-cross: the package holds the native binary
+
 REPO = Path(__file__).resolve().parents[2]
 TYPINGS = REPO / "typings"
 PYRIGHT = REPO / "node_modules" / ".bin" / "pyright"
@@ -38,10 +40,8 @@ def firmware_files(root="firmware"):
 
 
 def _mpy_cross_binary():
-    import mpy_cross  # from the venv (PyPI mpy-cross); the package holds the native binary
-
-    mpy_cross.fix_perms()
-    return mpy_cross.mpy_cross
+    mpy_cross_package.fix_perms()
+    return mpy_cross_package.mpy_cross
 
 
 def mpy_cross(path, march=None):

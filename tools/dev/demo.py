@@ -37,8 +37,12 @@ import tempfile
 import threading
 import time
 
-from tools.rig.controller import parse_broker, parse_lead
+from host_emulator.run import make_sea
+from tools.dev import platform_figures as F
+from tools.dev.brokers import start_embedded
 from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
+from tools.rig import controller as C
+from tools.rig.controller import DEFAULTS, parse_broker, parse_lead
 
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 IMU_NODE = "imu"
@@ -96,10 +100,6 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
     received_per_s, sent_per_s, board_errors (a list), start_mm, controller_state,
     controller_reason and `rows` (the ground truth series, for a plot). Raises DemoFailed
     (the controller aborted, a board died), KeyboardInterrupt (Ctrl-C, after a clean stop)."""
-    from tools.rig import controller as C
-    from tools.dev import platform_figures as F
-    from host_emulator.run import make_sea
-
     echo = echo or (lambda prefix, line: None)
     try:  # before any board starts: a board without a broker only retries
         socket.create_connection((broker_host, int(broker_port)), timeout=5).close()
@@ -245,7 +245,6 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
 def _lead_text(lead_s):
     """The controller's lead as text: "auto" or "50 ms" (None: the controller's default)."""
     if lead_s is None:
-        from tools.rig.controller import DEFAULTS
         lead_s = DEFAULTS["lead_s"]
     return "auto" if lead_s == "auto" else "%g ms" % (1000 * float(lead_s))
 
@@ -301,7 +300,6 @@ def main(argv=None):
     code = 1
     try:
         if args.broker is None:
-            from tools.dev.brokers import start_embedded
             broker = start_embedded()
             host, port = broker.host, broker.port
             say("demo", "embedded MQTT broker (amqtt) on %s:%d" % (host, port))
@@ -315,7 +313,6 @@ def main(argv=None):
                            v_max=args.v_max, hop_ms=args.hop_ms,
                            controller_config=controller_config, echo=say, settle_s=args.settle,
                            verbose=args.verbose, light_telemetry=args.light_telemetry)
-        from tools.dev import platform_figures as F
         title = "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: " \
             "ratio %.2f" % (
                 args.sea, " (seed %d)" % args.seed if args.sea == "irregular" else "",

@@ -25,6 +25,8 @@ import bisect
 import json
 import math
 
+from matplotlib.figure import Figure  # no pyplot: no global backend, nothing to close
+
 from host_emulator import probes
 from host_emulator.platform import L_ZERO, figures, ground_truth
 from tools.geometry import kinematics as K
@@ -141,12 +143,9 @@ def format_figures(f):
 
 def plot(rows, path, title=None):
     """A PNG: boat tilt and platform tilt against time (top), roll and pitch (bottom)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     t = [r["t"] - rows[0]["t"] for r in rows] if rows else []
-    fig, (a, b) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    fig = Figure(figsize=(10, 6.5))
+    a, b = fig.subplots(2, 1, sharex=True)
     a.plot(t, [r["boat_tilt"] for r in rows], label="boat tilt", color="tab:blue")
     a.plot(t, [r["plat_tilt"] for r in rows], label="platform tilt", color="tab:red")
     a.set_ylabel("tilt from vertical (°)")
@@ -165,5 +164,4 @@ def plot(rows, path, title=None):
     b.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path

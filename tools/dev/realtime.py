@@ -25,6 +25,8 @@ import tempfile
 import threading
 import time
 
+import paho.mqtt.client as mqtt
+
 from tools.rig import image
 
 REPO = pathlib.Path(__file__).resolve().parents[2]
@@ -165,8 +167,6 @@ class Host:
 
     def __init__(self, host, port, prefix="stewart", client_id=None, history=20000,
                  connect_timeout=10.0):
-        import paho.mqtt.client as mqtt
-
         self.prefix = prefix
         self.history = collections.deque(maxlen=history)  # (t, topic, body)
         self.latest = {}  # topic -> (t, body)

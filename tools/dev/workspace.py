@@ -43,6 +43,7 @@ import sys
 import time
 
 import numpy as np
+from matplotlib.figure import Figure  # no pyplot: no global backend, nothing to close
 
 from tools.geometry import kinematics as K
 
@@ -402,11 +403,8 @@ def report(step=None, plot=None, out=sys.stdout):
 
 
 def _plot(path, xs, ys, zs, masks, rows):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axs = plt.subplots(1, 3, figsize=(15, 4.8))
+    fig = Figure(figsize=(15, 4.8))
+    axs = fig.subplots(1, 3)
     j = int(np.argmin(np.abs(ys)))  # the y = 0 plane (the thesis' cut, Fig. 3.3b)
     for ax, psi_deg in zip(axs[:2], (0.0, 45.0)):
         m = masks[psi_deg][:, j, :]
@@ -436,7 +434,6 @@ def _plot(path, xs, ys, zs, masks, rows):
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def main(argv=None):

@@ -1,0 +1,107 @@
+"""The world the boards live in: devices (actuators, sensors) and boards moved on together.
+
+The world moves in steps of `step_us`; each step's pin edges fire at their own time (the clock
+is held there while the IRQ handlers run), and the boards' scheduler queues are drained as a
+VM between bytecodes would, except inside native blocking calls (`begin_native`/`end_native`,
+host_emulator.native), where the queue fills and overflows as on the board.
+
+One world is current at a time (`current()`); host_emulator.runtime.install() puts a fresh one
+in place.
+"""
+
+from host_emulator import clock as _clock
+
+
+class World:
+    def __init__(self, step_us=500):
+        self.step_us = step_us
+        self.devices = []
+        self.boards = []
+        self.t_us = _clock.now_us()
+
+    def add_device(self, device):
+        self.devices.append(device)
+        return device
+
+    def add_board(self, b):
+        self.boards.append(b)
+        return b
+
+    def advance_to(self, t_us, drain=True):
+        clock = _clock.get()
+        try:
+            while self.t_us < t_us:
+                t0 = self.t_us
+                t1 = min(t0 + self.step_us, t_us)
+                events = []
+                for d in self.devices:
+                    events.extend(d.step(t0, t1))
+                if events:
+                    events.sort(key=lambda e: e[0])
+                    for te, gpio, level in events:
+                        clock.hold(te)
+                        gpio.drive(level)
+                        if drain:
+                            gpio.board.scheduler.run()
+                clock.hold(t1)
+                self.t_us = t1
+                for b in self.boards:
+                    b.check_watchdog(t1)
+                    if drain:
+                        b.scheduler.run()
+        finally:
+            clock.release()
+
+
+_world = World()
+_native_depth = 0
+
+
+def current():
+    """The world the emulated time functions move."""
+    return _world
+
+
+def use(world):
+    """Make `world` the current one; returns the one it replaces."""
+    global _world
+    prev, _world = _world, world
+    return prev
+
+
+def sync():
+    """Bring the world up to now (real time moves on its own; virtual time is there)."""
+    if _clock.get().realtime:
+        _world.advance_to(_clock.now_us(), drain=_native_depth == 0)
+
+
+def begin_native():
+    global _native_depth
+    sync()
+    _native_depth += 1
+
+
+def end_native():
+    global _native_depth
+    if _clock.get().realtime:
+        _world.advance_to(_clock.now_us(), drain=False)
+    _native_depth -= 1
+
+
+def spend_us(us):
+    """The time a native blocking call takes (an I2C transfer on the wire): the world moves on
+    by `us` without draining the scheduler queue (soft IRQs wait, as in native code). Real
+    time: waits only for spans of a millisecond or more (a timeout, a long clock stretch);
+    shorter ones are lost in the host's own overhead."""
+    if us <= 0:
+        return
+    clock = _clock.get()
+    if clock.realtime:
+        if us >= 1000:
+            clock.wall_wait_until(clock.now_us() + us)
+        _world.advance_to(clock.now_us(), drain=False)
+        return
+    target = clock.now_us() + int(us)
+    _world.advance_to(target, drain=False)
+    if clock.now_us() < target:  # a world that was not installed on this clock
+        clock.advance_to(target)
