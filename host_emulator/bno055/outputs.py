@@ -1,0 +1,166 @@
+"""The BNO055's outputs: the data registers sampled from the motion source.
+
+Frames
+- The boat's body frame (sea.py): x forward, y left, z up (REP-103); the world: z up, x =
+  magnetic north by default (`north_yaw_deg`: the world yaw of magnetic north).
+- `placement` ("P0"…"P7", FACTS A2) is how the chip sits on the boat, defined by the remap
+  that corrects it: with placement Pn, writing Pn's AXIS_MAP_CONFIG/SIGN makes every output
+  come out in the boat's body frame. Formally, let A(cfg, sign) be the remap matrix
+  (output = A·chip; row i picks chip axis `cfg` field i, sign bit negates it; DS p.24).
+  The chip's own axes are chip = A_Pnᵀ·body, and the outputs are A_reg·chip, i.e.
+  A_reg·A_Pnᵀ·body (= body when A_reg = A_Pn). P1 is the chip default (identity, 0x24/0x00).
+- Offsets and biases are in the chip's own (sensor) frame, before the remap.
+- Fusion outputs: the orientation of the output frame, W = Rz(−north)·R·(A_reg·A_Pnᵀ)ᵀ
+  (absolute modes COMPASS, NDOF_FMC_OFF, NDOF) or Rz(−ψ0)·… with ψ0 the yaw when the
+  fusion started (relative modes IMU, M4G: heading 0 at start). QUA = W as (w,x,y,z), w ≥ 0.
+  An improper remap (det −1) has no quaternion: the fusion then uses the map with its z row
+  negated (the real chip's behaviour there is unknown).
+- EUL (BNO055's own convention, DS Table 3-13, ranges as reported on hardware): from the
+  ZYX angles of W (ψ, θ about y, φ about x): heading = −ψ mod 360° (clockwise, compass),
+  EUL_Roll (0x1C) = θ (±90°), EUL_Pitch (0x1E) = φ (±180°) with UNIT_SEL bit7 = 0
+  (Windows), −φ with bit7 = 1 (Android; the DS reset value 0x80 has it set). Signs are not
+  verified on hardware: use the quaternion.
+- With A = A_reg·A_Pnᵀ (bias and offset terms in the chip frame, before A_reg):
+  ACC = A·Rᵀ·(acc_world + g·z) + bias − offset (the specific force);
+  LIA = A·Rᵀ·acc_world; GRV = A·Rᵀ·g·z (so ACC ≈ LIA + GRV); GYR = A·ω_body + bias − offset;
+  MAG = A·Rᵀ·B_world + hard iron − offset, B_world = `field_ut` (51 µT: the thesis' mag
+  radius 816/16) dipping `inclination_deg` below north.
+
+Other outputs: TEMP signed int8, 1 LSB = 1 °C or 2 °F (BOSCH TEMP_DIV_FAHRENHEIT 0.5);
+ranges clamp rather than wrap (accel ±4 g and gyro ±2000 dps in fusion modes, else page-1
+ACC_Config/GYR_Config0; int16 saturates). Noise: gaussian, `noise` × NOISE_SIGMA (override
+per quantity with `noise_sigma`), seeded per sample from `seed`: repeatable.
+"""
+
+import math
+import random
+
+from host_emulator import sea
+from host_emulator.bno055.registers import (
+    ABSOLUTE, ACC_CONFIG, ACC_DATA, ACC_LSB_PER_MG, ACC_LSB_PER_MS2, ACC_RANGE_G, AXIS_MAP_CONFIG,
+    AXIS_MAP_SIGN, CONFIG, EUL_DATA, EUL_LSB_PER_DEG, EUL_LSB_PER_RAD, FUSION, FUSION_ACC_RANGE_G,
+    FUSION_GYR_RANGE_DPS, GRV_DATA, GYR_CONFIG0, GYR_DATA, GYR_LSB_PER_DPS, GYR_LSB_PER_RPS,
+    GYR_RANGE_DPS, LIA_DATA, MAG_DATA, MAG_LSB_PER_UT, MAG_RANGE_UT, MODE_SENSORS, QUA_DATA,
+    QUA_LSB, TEMP, UNIT_SEL, pack_i16, remap_matrix)
+
+
+NOISE_SIGMA = {"acc": 0.012,  # m/s²: 150 µg/√Hz over ~62 Hz
+               "gyr": 0.1,  # dps: 0.014 dps/√Hz over ~47 Hz
+               "mag": 0.3,  # µT
+               "ori": 0.02}  # degrees, per axis, on the fused orientation
+
+
+def _det(m):
+    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+
+
+def _rot_z(a):
+    c, s = math.cos(a), math.sin(a)
+    return ((c, -s, 0.0), (s, c, 0.0), (0.0, 0.0, 1.0))
+
+
+class Outputs:
+    """The data registers: samples of the motion in the output frame (a mixin of BNO055)."""
+
+    def _remap(self):
+        key = (self.p0[AXIS_MAP_CONFIG], self.p0[AXIS_MAP_SIGN])
+        if self._remap_cache[0] != key:
+            m = remap_matrix(*key)
+            assert m is not None  # AXIS_MAP_CONFIG only ever holds valid maps
+            self._remap_cache = (key, m)
+        return self._remap_cache[1]
+
+    def _fusion_matrix(self, s, ref):
+        """W: the output frame's orientation, its yaw measured from `ref` (world yaw)."""
+        a = self._remap()
+        if _det(a) < 0:
+            a = (a[0], a[1], tuple(-x for x in a[2]))
+        c = sea.mat_mul(a, self._chip_from_body)
+        w = sea.mat_mul(s.matrix(), sea.transpose(c))
+        return sea.mat_mul(_rot_z(-ref), w)
+
+    def _fill_data(self, t):
+        p0 = self.p0
+        if self.mode == CONFIG:
+            p0[ACC_DATA:TEMP + 1] = bytes(TEMP + 1 - ACC_DATA)
+            return
+        k = (t - self._mode_t0) // self.period_us
+        ts = self._mode_t0 + k * self.period_us
+        self.sample_us = ts
+        key = (ts, self.mode, self._cfg_ver)
+        if self._cache == key:
+            return
+        self._cache = key
+        p0[ACC_DATA:TEMP + 1] = self._sample(ts)
+
+    def _sample(self, ts):
+        s = self.motion.state(ts / 1e6)
+        rng = random.Random(self.seed * 1_000_003 + ts)
+        nz = self.noise
+
+        def noisy(v, sigma):
+            if not nz or not sigma:
+                return v
+            return tuple(x + rng.gauss(0.0, sigma * nz) for x in v)
+
+        sens = MODE_SENSORS[self.mode]
+        fusion = self.mode in FUSION
+        unit = self.p0[UNIT_SEL]
+        rt = sea.transpose(s.matrix())
+        cb = self._chip_from_body
+        a_reg = self._remap()
+        out = bytearray(TEMP + 1 - ACC_DATA)
+
+        def put(reg, vals):
+            out[reg - ACC_DATA:reg - ACC_DATA + 2 * len(vals)] = pack_i16(vals)
+
+        acc_k = (1000 / sea.G) * ACC_LSB_PER_MG if unit & 1 else ACC_LSB_PER_MS2
+        if fusion:
+            acc_range = FUSION_ACC_RANGE_G * sea.G
+            gyr_range = FUSION_GYR_RANGE_DPS
+        else:
+            acc_range = ACC_RANGE_G[self.p1[ACC_CONFIG] & 3] * sea.G
+            gyr_range = GYR_RANGE_DPS[min(self.p1[GYR_CONFIG0] & 7, 4)]
+        if "a" in sens:
+            f = sea.mat_vec(cb, s.specific_force_body())
+            f = tuple(x + b - o for x, b, o in zip(f, self.acc_bias, self.offsets("acc")))
+            f = tuple(max(-acc_range, min(acc_range, x)) for x in noisy(f, self.sigma["acc"]))
+            put(ACC_DATA, [x * acc_k for x in sea.mat_vec(a_reg, f)])
+        if "m" in sens:
+            b = sea.mat_vec(cb, sea.mat_vec(rt, self.b_world))
+            b = tuple(x + h - o for x, h, o in zip(b, self.hard_iron, self.offsets("mag")))
+            b = tuple(max(-r, min(r, x)) for x, r in zip(noisy(b, self.sigma["mag"]),
+                                                         MAG_RANGE_UT))
+            put(MAG_DATA, [x * MAG_LSB_PER_UT for x in sea.mat_vec(a_reg, b)])
+        if "g" in sens:
+            w = sea.mat_vec(cb, tuple(math.degrees(x) for x in s.omega_body))
+            w = tuple(x + b - o for x, b, o in zip(w, self.gyro_bias, self.offsets("gyr")))
+            w = tuple(max(-gyr_range, min(gyr_range, x)) for x in noisy(w, self.sigma["gyr"]))
+            gk = GYR_LSB_PER_RPS * math.pi / 180 if unit & 2 else GYR_LSB_PER_DPS
+            put(GYR_DATA, [x * gk for x in sea.mat_vec(a_reg, w)])
+        if fusion:
+            wm = self._fusion_matrix(s, self.north if self.mode in ABSOLUTE else self._yaw_ref)
+            so = self.sigma["ori"] * nz
+            if so:
+                e = [math.radians(rng.gauss(0.0, so)) for _ in range(3)]
+                wm = sea.mat_mul(wm, sea.matrix_from_euler(*e))
+            q = sea.quat_from_matrix(wm)
+            put(QUA_DATA, [c * QUA_LSB for c in q])
+            phi = math.atan2(wm[2][1], wm[2][2])
+            theta = math.asin(max(-1.0, min(1.0, -wm[2][0])))
+            psi = math.atan2(wm[1][0], wm[0][0])
+            heading = (-psi) % (2 * math.pi)
+            pitch = -phi if unit & 0x80 else phi
+            ek = EUL_LSB_PER_RAD if unit & 4 else EUL_LSB_PER_DEG * 180 / math.pi
+            put(EUL_DATA, [heading * ek, theta * ek, pitch * ek])
+            c_out = sea.mat_mul(a_reg, cb)
+            lia = noisy(sea.mat_vec(c_out, sea.mat_vec(rt, s.acc_world)), self.sigma["acc"])
+            grv = sea.mat_vec(c_out, sea.mat_vec(rt, (0.0, 0.0, sea.G)))
+            put(LIA_DATA, [x * acc_k for x in lia])
+            put(GRV_DATA, [x * acc_k for x in grv])
+        tc = self.temp_c * 9 / 5 + 32 if unit & 0x10 else self.temp_c
+        tv = int(round(tc / 2 if unit & 0x10 else tc))  # BOSCH: 1 LSB = 1 °C or 2 °F
+        out[TEMP - ACC_DATA] = max(-128, min(127, tv)) & 0xFF
+        return bytes(out)
