@@ -119,6 +119,23 @@ def test_offsets_read_back_mismatch_is_detected(rig):
         ls.close()
 
 
+def test_a_bug_in_configure_is_not_an_i2c_fault(rig):
+    """Only the bus's OSError and the chip's BNO055Error are faults to retry: a programming
+    error ends the loop (common/loop.py logs it as fatal) instead of being retried forever."""
+    r = rig()
+    for bus in r.board.hw.i2c_buses.values():
+        bus.detach(0x28)  # the first configure fails on the bus: FAULT, a retry after 400 ms
+
+    def broken(*args):
+        raise TypeError("a bug")
+        yield  # a generator, as configure() is
+
+    r.node.chip.configure = broken  # the retry runs into a bug
+    with pytest.raises(TypeError, match="a bug"):
+        r.run(5000)
+    assert r.node.i2c_faults == 1 and not [e for e in r.errors() if "a bug" in e]
+
+
 def test_rejected_axis_map_is_detected(rig):
     r = rig(imu={"placement": [0x00, 0x00]})  # x, y and z all on x: the chip keeps 0x24
     r.run(1500)

@@ -296,9 +296,6 @@ class BNO055:
         c = self._burst[_B_CALIB]
         return (c >> 6) & 3, (c >> 4) & 3, (c >> 2) & 3, c & 3
 
-    def calib_byte(self):
-        return self._burst[_B_CALIB]
-
     def sys_status(self):
         """SYS_STATUS of the last burst: 1 system error, 5 fusion running (FACTS A1)."""
         return self._burst[_B_SYS_STATUS]

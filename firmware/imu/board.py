@@ -4,15 +4,14 @@
 from machine import I2C, WDT, Pin, SoftI2C
 
 from common import config as board_config
+from common.defaults import MQTT, WIFI
 from common.link import Link
 from imu import defaults
 from imu.bno055 import BNO055, MODES, axis_map, pack_offsets
 from imu.node import ImuNode
 from imu.offsets_file import OffsetsFile
 
-MQTT = {"host": "127.0.0.1", "port": 1883, "user": "", "password": "", "prefix": "stewart",
-        "keepalive": 10, "connect_timeout": 0.4}
-BOARD = {"node": "imu", "kind": "imu", "wifi": {"ssid": "", "password": ""}, "mqtt": MQTT,
+BOARD = {"node": "imu", "kind": "imu", "wifi": WIFI, "mqtt": MQTT,
          "pins": defaults.PINS, "gains": {}, "imu": defaults.IMU}
 
 

@@ -135,8 +135,8 @@ class ImuNode(Node):
             self._job = None
             done()
             return
-        except Exception as e:  # OSError from the bus, BNO055Error from the chip
-            self._job = None
+        except (OSError, bno055.BNO055Error) as e:  # the bus, the chip: a fault to retry
+            self._job = None  # (anything else is a bug: common/loop.py logs it as fatal)
             self._fail(describe(e))
             return
         # the wait counts from the end of the step: its transfers took time of their own

@@ -4,6 +4,7 @@
 from machine import PWM, WDT, Pin
 
 from common import config as board_config
+from common.defaults import MQTT, WIFI
 from common.link import Link
 from motor import defaults
 from motor.channel import Channel
@@ -11,10 +12,8 @@ from motor.drive import Drive
 from motor.hall import HallCounter
 from motor.node import MotorNode
 
-MQTT = {"host": "127.0.0.1", "port": 1883, "user": "", "password": "", "prefix": "stewart",
-        "keepalive": 10, "connect_timeout": 0.4}
 BOARD = {"node": "motor1", "kind": "motor", "legs": [1, 2],
-         "wifi": {"ssid": "", "password": ""}, "mqtt": MQTT,
+         "wifi": WIFI, "mqtt": MQTT,
          "pins": defaults.PINS, "gains": defaults.GAINS, "motion": defaults.MOTION}
 
 
