@@ -1,4 +1,9 @@
 # Fake hardware for the scenarios, the same in the MicroPython VM and under CPython.
+# Why not host_emulator/machine.py, the one strict emulation: the VM cannot import it (it lives
+# in the emulator's world of boards, clocks and devices, built on CPython's contextlib, time and
+# memoryview), and these must not allocate where the firmware's control path calls them (the
+# VM measures its heap). mp/machine.py, the VM's `machine`, is built on these; what they offer
+# stays a subset of the strict emulation's (tests/test_fake_machines.py checks it).
 # No *args anywhere: a call with *args builds a tuple on the heap, and the firmware calls these
 # from its control path (Drive.command), which must not allocate; the ESP32's are C functions.
 
@@ -41,12 +46,12 @@ class PWM:
         self.writes = 0
         self.duty_u16(duty_u16)
 
-    def duty_u16(self, d=None):
-        if d is None:
+    def duty_u16(self, value=None):
+        if value is None:
             return self.duty
-        if not 0 <= d <= 65535:
+        if not 0 <= value <= 65535:
             raise ValueError("duty_u16 must be from 0 to 65535")
-        self.duty = d
+        self.duty = value
         self.writes += 1
         return None
 

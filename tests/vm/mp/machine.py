@@ -1,5 +1,6 @@
 # VM-only stand-in for `machine` (the WebAssembly port has none): motor/hall.py imports Pin.
 # Scenarios hand the firmware fakehw objects directly; this only satisfies the imports.
+# Built on fakehw; a subset of host_emulator/machine.py (tests/test_fake_machines.py).
 from fakehw import PWM, Pin  # noqa: F401
 
 
