@@ -12,6 +12,7 @@ This is the emulator's top: nothing in host_emulator imports it but the entry po
 lockstep, the serial board).
 """
 
+import contextlib
 import sys
 import time as _host_time
 
@@ -63,6 +64,16 @@ def install(clock=None, step_us=500, ticks_offset_ms=0):
     for name in mptime.NAMES:
         setattr(_host_time, name, getattr(mptime, name))
     return world
+
+
+@contextlib.contextmanager
+def installed(clock=None, step_us=500, ticks_offset_ms=0):
+    """install() for the `with` block (a test module importing the firmware), undone after."""
+    before = snapshot()
+    try:
+        yield install(clock, step_us, ticks_offset_ms)
+    finally:
+        restore(before)
 
 
 def uninstall():

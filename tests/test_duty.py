@@ -4,10 +4,9 @@ from hypothesis import given, settings, strategies as st
 
 from host_emulator import runtime
 
-runtime.install()
-
-from motor.drive import Drive, duty_u16  # noqa: E402
-from motor.units import FULL  # noqa: E402
+with runtime.installed():  # the firmware needs the emulated `micropython` at import
+    from motor.drive import Drive, duty_u16
+    from motor.units import FULL
 
 from support import Rig  # noqa: E402
 

@@ -6,9 +6,8 @@ import pytest
 
 from host_emulator import runtime
 
-runtime.install()
-
-from motor.hall import HallCounter  # noqa: E402
+with runtime.installed():  # the firmware needs the emulated `micropython` at import
+    from motor.hall import HallCounter
 
 from support import Rig  # noqa: E402
 

@@ -5,9 +5,8 @@ from hypothesis import given, settings, strategies as st
 
 from host_emulator import runtime
 
-runtime.install()
-
-from common.pid import PID  # noqa: E402  (firmware; needs the emulated `micropython`)
+with runtime.installed():  # the firmware needs the emulated `micropython` at import
+    from common.pid import PID
 
 
 def test_p_only():
