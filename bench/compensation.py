@@ -115,7 +115,8 @@ def main(argv=None):
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         rows = list(pool.map(one_run, runs))
     for r in rows:
-        print("%-12s %-9s %6.1f %7d | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | %7.1f %7.1f | %5.1f×"
+        print("%-12s %-9s %6.1f %7d | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f "
+              "| %7.1f %7.1f | %5.1f×"
               % (r["config"], r["sea"], r["v_max"], r["latency_ms"], r["boat_tilt_rms_deg"],
                  r["boat_tilt_peak_deg"], r["platform_tilt_rms_deg"],
                  r["platform_tilt_peak_deg"], r["ratio"], r["peak_leg_speed_mm_s"],
@@ -147,7 +148,8 @@ def main(argv=None):
           "p99 %.1f ms (%d pairs)  messages %.0f/s"
           % (r["ratio"], r["platform_tilt_rms_deg"], r["platform_tilt_peak_deg"],
              r["boat_tilt_rms_deg"], r["latency_p50_ms"], r["latency_p99_ms"],
-             r.get("latency_pairs", r.get("latency_samples", 0)), r.get("messages_per_s", math.nan)))
+             r.get("latency_pairs", r.get("latency_samples", 0)),
+             r.get("messages_per_s", math.nan)))
     return 0
 
 

@@ -15,7 +15,8 @@
 import json
 import time
 
-from heap_per_tick import print_table  # bench/ is the script's directory; it puts the repo on sys.path
+from heap_per_tick import print_table  # bench/: the script's directory (it puts the repo on
+#                                        sys.path)
 
 SETUP = """\
 import sys, time

@@ -119,7 +119,7 @@ def test_prediction_with_angular_acceleration_tracks_a_sine_sea():
         lw = law(predict=True, lead_s=lead, predict_accel=accel, alpha_tau_s=0.0)
         lw.q_ref = (1.0, 0.0, 0.0, 0.0)
         e = []
-        for t, s, c in run_sea(lw, sea, 2.0):
+        for t, _s, c in run_sea(lw, sea, 2.0):
             truth = L.relative_attitude(lw.q_ref, sea.state(t + lead).q)
             e.append(max(abs(c.rpy[k] - truth[k]) for k in range(3)))
         errs[accel] = max(e[5:])

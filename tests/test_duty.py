@@ -8,7 +8,7 @@ with runtime.installed():  # the firmware needs the emulated `micropython` at im
     from motor.drive import Drive, duty_u16
     from motor.units import FULL
 
-from support import Rig  # noqa: E402
+from support import Rig
 
 
 def test_edges():

@@ -9,7 +9,7 @@ from host_emulator import runtime
 with runtime.installed():  # the firmware needs the emulated `micropython` at import
     from motor.hall import HallCounter
 
-from support import Rig  # noqa: E402
+from support import Rig
 
 
 class FakeTicks:

@@ -1,5 +1,5 @@
-"""tools/geometry/kinematics.py against values worked out independently (SPEC §5), and the same module
-in the genuine MicroPython VM (tests/vm/scn_kinematics.py, compared with CPython)."""
+"""tools/geometry/kinematics.py against values worked out independently (SPEC §5), and the same
+module in the genuine MicroPython VM (tests/vm/scn_kinematics.py, compared with CPython)."""
 
 import json
 import math
@@ -280,7 +280,7 @@ def test_vm_results_are_right(vm_and_cpython):
     vm = vm_and_cpython[0]
     want, _ = _home_length_by_hand()
     assert vm["lengths"][0] == pytest.approx([want] * 6, abs=1e-12)
-    for (pose, it, res, ok), q in zip(vm["fk"], [
+    for (pose, _it, _res, ok), q in zip(vm["fk"], [
             (0.0, 0.0, 1.30, 0.0, 0.0, 0.0), (0.03, -0.02, 1.25, 3 * D, -2 * D, 7 * D),
             (-0.05, 0.04, 1.12, -4 * D, 4.5 * D, -9 * D), (0.1, 0.1, 1.35, 8 * D, 6 * D, 20 * D),
             (0.03, -0.02, 1.25, 3 * D, -2 * D, 7 * D)]):

@@ -210,7 +210,8 @@ def test_hall_handler_allocates_nothing_under_heap_lock():
     out = mpvm.run(_LOCK_CODE, paths=PATHS, timeout=TIMEOUT)
     line = [ln for ln in out.splitlines() if ln.startswith("LOCK ")][-1].split()
     # 7000 ok, 7500 bounce, 12000 ok, 1073741000 ok (d < 0), 1073741823 bounce (823 µs),
-    # 200 bounce (1024 µs after 1073741000, across the wrap), 9000 ok (9824 µs after 1073741000, the wrap between)
+    # 200 bounce (1024 µs after 1073741000, across the wrap), 9000 ok (9824 µs after 1073741000,
+    # the wrap between)
     assert line[1:] == ["ok", "4", "3", "9824", "2"]
 
 

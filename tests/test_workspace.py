@@ -1,4 +1,5 @@
-"""tools/dev/workspace.py on small grids (fast), against tools/geometry/kinematics.py and by hand."""
+"""tools/dev/workspace.py on small grids (fast), against tools/geometry/kinematics.py and by
+hand."""
 
 import io
 import math

@@ -20,6 +20,5 @@ from host_emulator.bno055.calibration import CALIBRATION
 from host_emulator.bno055.chip import BNO055
 from host_emulator.bno055.outputs import NOISE_SIGMA
 from host_emulator.bno055.registers import *  # noqa: F403  (the register map, by name)
-from host_emulator.bno055.registers import __all__ as _register_names
 
-__all__ = ["BNO055", "CALIBRATION", "NOISE_SIGMA"] + _register_names
+__all__ = ["BNO055", "CALIBRATION", "NOISE_SIGMA"]  # and the register map's names

@@ -106,7 +106,3 @@ def pack_i16(vals):
 def unpack_i16(b, off):
     v = b[off] | (b[off + 1] << 8)
     return v - 0x10000 if v & 0x8000 else v
-
-
-__all__ = [name for name in dir() if name[0].isupper() or name in (
-    "remap_matrix", "clamp_i16", "pack_i16", "unpack_i16")]

@@ -136,11 +136,12 @@ class SerialBoard:
                 fn()
             return None
         except emulated.BoardReset as e:
-            raise HardReset("TG1WDT_SYS_RESET" if "watchdog" in str(e) else "SW_CPU_RESET")
+            raise HardReset("TG1WDT_SYS_RESET" if "watchdog" in str(e)
+                            else "SW_CPU_RESET") from None
         except (HardReset, SoftReboot, PowerOff):
             raise
         except SystemExit:
-            raise SoftReboot()
+            raise SoftReboot() from None
         except BaseException as e:  # KeyboardInterrupt included: the VM prints it
             return e
         finally:

@@ -1,6 +1,7 @@
-# Scenario: tools/geometry/kinematics.py and tools/geometry/limiter.py on fixed inputs. Runs unchanged in the
-# MicroPython VM (tools/ mapped to /lib: `import kinematics`) and under CPython (tools/ on
-# PYTHONPATH); prints one JSON line. Floats: compared with a tolerance (tests/test_kinematics).
+# Scenario: tools/geometry/kinematics.py and tools/geometry/limiter.py on fixed inputs. Runs
+# unchanged in the MicroPython VM (tools/ mapped to /lib: `import kinematics`) and under CPython
+# (tools/ on PYTHONPATH); prints one JSON line. Floats: compared with a tolerance
+# (tests/test_kinematics).
 import json
 import sys
 

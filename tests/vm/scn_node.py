@@ -223,7 +223,7 @@ for topic, payload, retain in link.published:
     elif topic.endswith("_State") and topic not in samples:
         samples[topic] = payload  # the first one of each, as formatted by the firmware
 last_state = {}
-for topic, payload, retain in link.published:
+for topic, payload, _retain in link.published:
     if topic.endswith("_State"):
         last_state[topic] = payload
 

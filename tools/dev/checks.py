@@ -3,7 +3,7 @@
     .venv/bin/python -m tools.dev.checks            # both; exit 1 on any failure
     .venv/bin/python -m tools.dev.checks mpy        # mpy-cross only
     .venv/bin/python -m tools.dev.checks pyright    # pyright only
-    .venv/bin/python -m tools.dev.checks stubs      # install the MicroPython stubs into typings/ if missing
+    .venv/bin/python -m tools.dev.checks stubs      # MicroPython's stubs into typings/, if missing
 
 pyright uses firmware/pyrightconfig.json: the ESP32 stubs in typings/ as its typeshed, and
 an empty stand-in venv (typings/.novenv) so that nothing from the host's CPython resolves.
@@ -45,7 +45,7 @@ def _mpy_cross_binary():
 
 
 def mpy_cross(path, march=None):
-    """Compile one file with mpy-cross into a temp dir; return the error text, or None if it compiled."""
+    """Compile one file with mpy-cross into a temp dir; the error text, or None if it compiled."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [_mpy_cross_binary(), "-o", os.path.join(tmp, "out.mpy")]
         if march:
@@ -74,7 +74,7 @@ def mpy_cross_all(root="firmware"):
 
 
 def install_stubs(force=False):
-    """pip-install the pinned stubs into typings/ unless already there. Returns True if it installed."""
+    """pip-install the pinned stubs into typings/ unless already there; True if it installed."""
     want = "\n".join(STUBS) + "\n"
     if not force and _STAMP.is_file() and _STAMP.read_text() == want:
         return False
@@ -86,13 +86,13 @@ def install_stubs(force=False):
     )
     if r.returncode != 0:
         raise RuntimeError("pip install of the stubs failed:\n" + r.stdout + r.stderr)
-    _NOVENV.mkdir(parents=True, exist_ok=True)  # pyright's "venv": empty, so no host packages resolve
+    _NOVENV.mkdir(parents=True, exist_ok=True)  # pyright's "venv": empty, no host package resolves
     _STAMP.write_text(want)
     return True
 
 
 def pyright_firmware():
-    """Run pyright on firmware/ against the ESP32 stubs. Returns (returncode, report); 0 means no errors."""
+    """Run pyright on firmware/ against the ESP32 stubs: (returncode, report); 0 is no errors."""
     install_stubs()
     if not PYRIGHT.exists():
         return 2, "pyright not found at %s: run scripts/setup.sh (npm ci)" % PYRIGHT

@@ -105,7 +105,7 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
         socket.create_connection((broker_host, int(broker_port)), timeout=5).close()
     except OSError as e:
         raise DemoFailed("cannot reach the MQTT broker at %s:%s: %s"
-                         % (broker_host, broker_port, e))
+                         % (broker_host, broker_port, e)) from e
     workdir = keep_dir or tempfile.mkdtemp(prefix="demo-platform-")
     os.makedirs(workdir, exist_ok=True)
     boards = []

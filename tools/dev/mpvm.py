@@ -5,7 +5,8 @@ One node process per call (~0.1 s). See tools/dev/mpvm.mjs for how a run works.
     run(code, paths={"/lib": "firmware"})   # -> everything the script printed
     run_file("script.py", paths=...)
     heap_per_call(setup_code, call_code, n) # -> bytes the VM allocates per call
-    locked_call(setup_code, call_code)      # -> True if the call allocates (MemoryError under heap_lock)
+    locked_call(setup_code, call_code)      # -> True if the call allocates (MemoryError under
+                                            #    heap_lock)
 
 CLI:  .venv/bin/python -m tools.dev.mpvm script.py --path /lib=firmware [--heapsize N] [--timeout S]
 
@@ -85,7 +86,8 @@ def run(code, paths=None, heapsize=2 * 1024 * 1024, timeout=60):
     in (keeping sub-folders); the VM directory is put on sys.path. Raises MicroPythonError if
     the script raised, MicroPythonTimeout if it ran longer than `timeout` seconds."""
     proc = subprocess.Popen(
-        _command(paths, heapsize), stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE
+        _command(paths, heapsize), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE
     )
     try:
         out, err = proc.communicate(code.encode(), timeout=timeout)
@@ -173,7 +175,8 @@ def locked_call(setup_code, call_code, paths=None, timeout=60):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m tools.dev.mpvm", description="Run a script in the MicroPython VM.")
+    ap = argparse.ArgumentParser(prog="python -m tools.dev.mpvm",
+                                 description="Run a script in the MicroPython VM.")
     ap.add_argument("script")
     ap.add_argument("--path", action="append", default=[], metavar="VMDIR=HOSTDIR")
     ap.add_argument("--heapsize", type=int, default=2 * 1024 * 1024)

@@ -102,7 +102,8 @@ def grid_workspace(xs, ys, zs, phi=0.0, theta=0.0, psi=0.0, limits=LIMITS["code"
     d = _fixed_rotation_offsets(phi, theta, psi)  # (3, 6)
     lo2, hi2 = limits[0] ** 2, limits[1] ** 2
     # (x + dx)^2 + (y + dy)^2 per leg: (6, ny, nx), reused for every z
-    h2 = (xs[None, None, :] + d[0][:, None, None]) ** 2 + (ys[None, :, None] + d[1][:, None, None]) ** 2
+    h2 = ((xs[None, None, :] + d[0][:, None, None]) ** 2
+          + (ys[None, :, None] + d[1][:, None, None]) ** 2)
     hmin = h2.min(axis=0)
     hmax = h2.max(axis=0)
     out = np.zeros((len(zs), len(ys), len(xs)), bool)
@@ -124,8 +125,12 @@ def thesis_grid(step=None):
     """The thesis' axes (x -1.5…1.5 by 0.01, y -1.5…0 by 0.005, z 0…4 by 0.01), or all
     three by `step` (m)."""
     if step is None:
-        return (np.linspace(-1.5, 1.5, 301), np.linspace(-1.5, 0.0, 301), np.linspace(0.0, 4.0, 401))
-    n = lambda a, b: int(round((b - a) / step)) + 1
+        return (np.linspace(-1.5, 1.5, 301), np.linspace(-1.5, 0.0, 301),
+                np.linspace(0.0, 4.0, 401))
+
+    def n(a, b):
+        return int(round((b - a) / step)) + 1
+
     return (np.linspace(-1.5, 1.5, n(-1.5, 1.5)), np.linspace(-1.5, 0.0, n(-1.5, 0.0)),
             np.linspace(0.0, 4.0, n(0.0, 4.0)))
 
@@ -248,7 +253,8 @@ def compensating_poses(roll, pitch, yaw, heave, centre_z=0.0):
     """Platform poses (n, 6) in the base frame for boat attitudes (ZYX) and heave (arrays):
     R = Rx(-roll)Ry(-pitch)Rz(-yaw), t = c + R·((0, 0, 1.2 - heave) - c), c = (0, 0,
     centre_z) the rotation centre (tools/limiter.compensating_pose)."""
-    roll, pitch, yaw, heave = np.broadcast_arrays(*(np.asarray(v, float) for v in (roll, pitch, yaw, heave)))
+    roll, pitch, yaw, heave = np.broadcast_arrays(
+        *(np.asarray(v, float) for v in (roll, pitch, yaw, heave)))
     r = rot_xyz(-roll, -pitch, -yaw)
     zero = np.zeros_like(heave)
     t = r @ np.stack([zero, zero, K.HOME_Z - heave - centre_z], axis=-1)[..., None]
@@ -278,8 +284,11 @@ def max_heave_amplitude(v_leg, omega, amp_deg=2.0, rot_omega=6.0, centre_z=0.0):
     """Largest heave amplitude (m) at angular frequency omega whose leg speeds (with the
     roll/pitch sea on top, amp_deg at rot_omega; 0 = none) stay within v_leg (bisection)."""
     lo, hi = 0.0, 0.5
-    f = lambda a: sea_leg_speeds(amp_deg, rot_omega, heave_amp=a, heave_omega=omega,
-                                 centre_z=centre_z)[0]
+
+    def f(a):
+        return sea_leg_speeds(amp_deg, rot_omega, heave_amp=a, heave_omega=omega,
+                              centre_z=centre_z)[0]
+
     if f(0.0) > v_leg:
         return 0.0
     for _ in range(30):
@@ -293,7 +302,9 @@ def max_heave_amplitude(v_leg, omega, amp_deg=2.0, rot_omega=6.0, centre_z=0.0):
 
 # -- report --------------------------------------------------------------------------------
 def report(step=None, plot=None, out=sys.stdout):
-    w = lambda s="": print(s, file=out)
+    def w(s=""):
+        print(s, file=out)
+
     home_l = K.leg_lengths(K.HOME)
     w("Stewart platform workspace (SPEC §5 geometry; z = platform origin above base origin)")
     w("home: legs %.4f m = %.1f pulses (soft range %d…%d)" % (home_l[0], K.pulses(home_l)[0],
@@ -437,10 +448,12 @@ def _plot(path, xs, ys, zs, masks, rows):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m tools.dev.workspace", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m tools.dev.workspace",
+                                 description=__doc__.split("\n\n")[0])
     ap.add_argument("--step", type=float, default=None,
                     help="one grid step (m) for x, y, z; default the thesis' 0.01 / 0.005 / 0.01")
-    ap.add_argument("--plot", metavar="PNG", help="write the workspace slices and heave range vs yaw")
+    ap.add_argument("--plot", metavar="PNG",
+                    help="write the workspace slices and heave range vs yaw")
     a = ap.parse_args(argv)
     report(a.step, a.plot)
     return 0

@@ -1,6 +1,7 @@
 """The platform controller's attitude handling (SPEC §7) and pose limiter, in plain math.
 
-Runs under CPython (`tools.geometry.limiter`) and MicroPython (`limiter`, with kinematics.py beside it).
+Runs under CPython (`tools.geometry.limiter`) and MicroPython (`limiter`, with kinematics.py
+beside it).
 
 Compensation (compensating_pose). The first IMU attitude q_ref is the reference ("level");
 the boat's rotation since then is q_rel = q_ref^-1 ⊗ q_now (expressed in the reference frame),
@@ -15,10 +16,11 @@ i.e. exactly the inverse kinematics of the platform pose in the base frame
 Rotation centre: the base origin by default (as the thesis); `centre_z` moves it up the
 base's axis (HOME_Z: about the platform origin, attitude-only compensation; the platform then
 moves with the boat but needs far less leg speed, see tools/dev/workspace.py).
-Differences from the thesis' code, on purpose: its limits were 0.0523599 rad = 3° (roll, pitch) and 0.0872665 rad = 5° (yaw)
-although its comments say 5° and 10° (SPEC: 5/5/10); and it put the platform at world
-(0, 0, 1.2) with the reference attitude, so a tilted start shifted the platform sideways —
-here the reference attitude is the base's level and the platform starts exactly at home.
+Differences from the thesis' code, on purpose: its limits were 0.0523599 rad = 3° (roll, pitch)
+and 0.0872665 rad = 5° (yaw) although its comments say 5° and 10° (SPEC: 5/5/10); and it put
+the platform at world (0, 0, 1.2) with the reference attitude, so a tilted start shifted the
+platform sideways — here the reference attitude is the base's level and the platform starts
+exactly at home.
 
 Limiter (limit_pose / PoseLimiter). Given the desired pose offset from HOME
 d = (x, y, z, phi, theta, psi) (m, rad; XYZ angles), its rate, the previous commanded offset
