@@ -1,7 +1,7 @@
 """The IMU board's firmware against the register-level BNO055 model, in lockstep.
 
 The driver (firmware/imu/bno055.py) and the node (firmware/imu/node.py) run unmodified on the
-emulated I2C bus; the model (host_emulator/bno055.py) is the chip, moved by the emulated sea.
+emulated I2C bus; the model (host_emulator/bno055/) is the chip, moved by the emulated sea.
 """
 
 import json

@@ -92,7 +92,7 @@ class BNO055Bus:
     """An I2C bus with a minimal BNO055 at 0x28 (FACTS A1): chip id, OPR_MODE (outputs zero
     in CONFIG), offsets and axis map writable in CONFIG only, RST_SYS, a fixed sample pattern
     in fusion modes, CALIB_STAT; `nack` transfers fail with OSError(ENODEV) (after a reset:
-    `boot_nacks`). The host emulator's register model (host_emulator/bno055.py) is the full
+    `boot_nacks`). The host emulator's register model (host_emulator/bno055/) is the full
     chip; this one also runs in the MicroPython VM. Reads allocate nothing."""
 
     def __init__(self, nack=0, boot_nacks=3):
