@@ -98,6 +98,8 @@ def boot(flash, hw, max_boots=None, on_node=None):
 
 def _wrap_build(on_node):
     kind = json.loads(pathlib.Path("board.json").read_text()).get("kind", "motor")
+    # the firmware's board module, imported from the flash (on sys.path) into the installed
+    # runtime, as main.py's `from <kind> import board` will find it
     module = importlib.import_module(kind + ".board")
     build = module.build
 

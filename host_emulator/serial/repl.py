@@ -109,6 +109,8 @@ class SerialBoard:
         return {"__name__": "__main__", "__builtins__": b}
 
     def _import(self, name, globals=None, locals=None, fromlist=(), level=0):
+        """MicroPython's import, emulated (the VM's __import__): its built-in modules, the
+        u-aliases, then the flash's modules; nothing from the host."""
         if level:
             raise ImportError("can't perform relative import")
         name = vm.ALIASES.get(name, name)
