@@ -44,7 +44,7 @@ import sys
 from host_emulator import clock, network, runtime
 from host_emulator.serial.line import Console, Line
 from host_emulator.serial.process import SerialBoardProcess
-from host_emulator.serial.repl import SerialBoard
+from host_emulator.serial.board import SerialBoard
 from host_emulator.serial.resets import PowerOff
 
 __all__ = ["SerialBoard", "SerialBoardProcess", "main"]

@@ -4,6 +4,7 @@
 - flash.py: the flash filesystem in a host directory, and the `os` module over it;
 - vm.py: the VM's environment: MicroPython's sys, time, gc, machine, import, error text;
 - resets.py: what ends a run of the VM (hard reset, soft reboot, power off);
-- repl.py: the board: friendly and raw REPL, raw-paste, boot, resets, the watchdog;
+- repl.py: the REPL's protocol: friendly and raw REPL, raw-paste (what mpremote speaks);
+- board.py: the board: boot, main.py, soft reboot and hard reset, the watchdog, Ctrl-C;
 - process.py: the board as a subprocess, for tests and trials.
 """
