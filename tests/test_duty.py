@@ -4,12 +4,11 @@ from hypothesis import given, settings, strategies as st
 
 from host_emulator import runtime
 
-runtime.install()
+with runtime.installed():  # the firmware needs the emulated `micropython` at import
+    from motor.drive import Drive, duty_u16
+    from motor.units import FULL
 
-from motor.drive import Drive, duty_u16  # noqa: E402
-from motor.units import FULL  # noqa: E402
-
-from support import Rig  # noqa: E402
+from support import Rig
 
 
 def test_edges():

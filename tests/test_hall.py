@@ -6,11 +6,10 @@ import pytest
 
 from host_emulator import runtime
 
-runtime.install()
+with runtime.installed():  # the firmware needs the emulated `micropython` at import
+    from motor.hall import HallCounter
 
-from motor.hall import HallCounter  # noqa: E402
-
-from support import Rig  # noqa: E402
+from support import Rig
 
 
 class FakeTicks:
