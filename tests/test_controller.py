@@ -1,4 +1,4 @@
-"""tools/rig/controller.py: the control law (unit) and the sequencing against the emulated boards
+"""tools/rig/controller/: the control law (unit) and the sequencing against the emulated boards
 (lockstep: three motor boards and the IMU board on the virtual clock)."""
 
 import json

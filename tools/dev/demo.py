@@ -37,6 +37,7 @@ import tempfile
 import threading
 import time
 
+from tools.dev.hop import Hop
 from tools.rig.controller import parse_broker, parse_lead
 from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
 
@@ -173,7 +174,8 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
                     window["first"] = mark
                 window["last"] = mark
 
-        code = C.run_with_paho(make, broker_host, broker_port, now=now, hop_ms=hop_ms,
+        code = C.run_with_paho(make, broker_host, broker_port, now=now,
+                               relay=Hop(hop_ms / 1000.0, time.monotonic) if hop_ms else None,
                                on_poll=on_poll, stats=stats,
                                out=lambda line: echo("controller", line))
         ctl = held[0] if held else None

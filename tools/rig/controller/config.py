@@ -1,0 +1,70 @@
+"""The controller's configuration: every key with its default (the control law's and the
+sequencer's; see law.py and sequencer.py), and the boards' legs."""
+
+from tools.geometry import limiter as L
+
+DEFAULT_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
+
+DEFAULTS = {
+    "prefix": "stewart",
+    "boards": DEFAULT_BOARDS,  # [(node, legs)], [{"node", "legs"}] or {node: legs}
+    "imu": "imu",  # the IMU board's node name
+    # control law
+    "reference": "level",  # "level" | "first" | "drive" (see the module docstring)
+    "centre": "platform",  # "platform" | "base"
+    "predict": True,
+    "lead_s": "auto",  # seconds, or "auto"
+    "lead_extra_s": 0.0,  # auto: added to the measured round trip (s)
+    "predict_accel": True,  # prediction also uses the angular acceleration (gyro differences)
+    "alpha_tau_s": 0.01,  # its low-pass time constant (s)
+    "feed_forward": True,
+    "heave": False,
+    "heave_corner": 0.3,  # rad/s: the heave estimate's high-pass corner (ζ 0.7)
+    "heave_follow": 2.0,  # 1/s: how fast the commanded heave pulls to the estimate
+    "heave_budget": 0.9,  # share of v_max the legs may use for tilt + heave
+    "heave_limit": L.HEAVE_LIMIT,  # m
+    "limits_deg": (5.0, 5.0, 10.0),  # roll, pitch, yaw
+    "v_max": L.V_MAX,  # m/s, leg speed limit (datasheet 72.1 mm/s)
+    "margin_pulses": L.MARGIN_PULSES,  # kept from both ends of the soft range
+    "ramp_s": 2.0,
+    "nominal_dt": 0.01,  # s, the IMU period when stamps are missing
+    # sequencing
+    # sent to every leg before homing (None: the boards' own): following a moving set point
+    # with its speed fed forward wants a stiffer position loop than the boards' default,
+    # tuned for steps (p 12/s: no overshoot); 60/s in the emulated platform (bench/compensation.py)
+    "gains": {"position": {"p": 60.0}},
+    "park": 100.0,
+    "park_tol": 3.0,
+    "wait_s": 30.0,  # step timeouts
+    "gains_s": 5.0,
+    "home_s": 90.0,
+    "park_s": 30.0,
+    "drive_s": 3.0,  # every motor board to report DRIVE after the drive command
+    "imu_hold_s": 0.2,
+    "imu_abort_s": 1.0,
+    "hold_every_s": 0.05,
+    "duration_s": None,  # stop cleanly after this long in DRIVE (None: run until stopped)
+    "status_s": 1.0,
+}
+
+
+def boards_from(spec):
+    """[(node, (legs))] from [(node, legs)], [{"node", "legs"}, ...], {node: legs} or
+    ["motor1:1,2", ...]; every leg 1..6 exactly once."""
+    if isinstance(spec, dict):
+        items = list(spec.items())
+    else:
+        items = []
+        for b in spec:
+            if isinstance(b, str):
+                node, _, legs = b.partition(":")
+                items.append((node, [int(x) for x in legs.split(",") if x]))
+            elif isinstance(b, dict):
+                items.append((b["node"], b["legs"]))
+            else:
+                items.append((b[0], b[1]))
+    out = [(str(n), tuple(int(x) for x in legs)) for n, legs in items]
+    legs = sorted(x for _, ls in out for x in ls)
+    if legs != [1, 2, 3, 4, 5, 6]:
+        raise ValueError("the boards must drive legs 1..6 once each, got %s" % (out,))
+    return out

@@ -1,0 +1,458 @@
+"""The platform controller's core: the sequence and the stream of set points (SPEC §7).
+
+Sequencing (one state machine for the whole platform):
+    WAIT_BOARDS  every motor board and the IMU board online (retained status), no motor
+                 board in ERROR, and the IMU streaming
+    GAINS        (only if gains are configured) P/V_Controller_Setting to every leg, until
+                 the boards' P/V_Controller_State show them
+    HOMING       {"cmd": "home"} to each motor board; until each went through START and is
+                 IDLE and homed
+    PARKING      until all six process_value are within park ± park_tol (100 ± 3)
+    DRIVE        {"cmd": "drive"} to each motor board; then one stewart/setpoints per
+                 stewart/imu message: {"stamp", "set_point": [6 pulses], "set_point_dot"}
+    STOPPED      a clean stop (duration reached, stop()): {"cmd": "stop"} to every motor board
+    ABORTED      any board ERROR or offline (its last will), a motor board leaving DRIVE, a
+                 step timeout, no IMU data: {"cmd": "stop"} to every motor board; `reason`
+                 says why.
+IMU gap in DRIVE: the motor boards stop on their own after 500 ms without a set point
+(link_timeout), which would end the run. So after `imu_hold_s` (0.2 s) without an IMU sample
+the controller re-sends its last set point (set_point_dot 0: the legs hold still) every
+`hold_every_s`; after `imu_abort_s` (1 s) it aborts ("no IMU data"). A short WiFi hiccup of
+the IMU board is bridged, a dead IMU is not driven blind.
+
+Core use (no threads, no I/O; the CLI and the tests wrap it):
+    ctl = PlatformController(publish, now, config)   # publish(topic, payload_str, retain)
+    ... ctl.on_message(topic, payload_bytes) for everything under <prefix>/#
+    ... ctl.poll() periodically (every few ms): timeouts, IMU hold, status
+    ctl.state, ctl.reason, ctl.done, ctl.exit_code, ctl.status(), ctl.stop(), ctl.abort(why)
+Status: a dict every `status_s` (and on every state change) to on_status(d) and, retained,
+on <prefix>/controller/status; format_status(d) is the one-line text the CLI prints.
+"""
+
+import collections
+import copy
+import json
+import logging
+import math
+
+from tools.geometry import kinematics as K
+from tools.rig.controller.config import DEFAULTS, boards_from
+from tools.rig.controller.law import ControlLaw
+from tools.rig.controller.states import State
+from tools.rig.controller.status import Rates, status_of
+
+
+def _parse(payload):
+    """A JSON object, or None."""
+    try:
+        body = json.loads(payload)
+    except (ValueError, TypeError, UnicodeDecodeError):
+        return None
+    return body if isinstance(body, dict) else None
+
+
+class _Received(tuple):
+    """(arrival time, body): a controller state message, parsed on first access of [1]."""
+
+    def __new__(cls, t, payload):
+        self = tuple.__new__(cls, (t, payload))
+        self._body = None
+        return self
+
+    def __getitem__(self, k):
+        if k == 1:
+            if self._body is None:
+                self._body = _parse(tuple.__getitem__(self, 1)) or {}
+            return self._body
+        return tuple.__getitem__(self, k)
+
+
+class _Board:
+    def __init__(self, node, legs=(), kind="motor"):
+        self.node = node
+        self.legs = legs
+        self.kind = kind
+        self.status = None  # latest status dict
+        self.seen_start = False  # went through START after our home command
+        self.homed_at = None
+        self.in_drive = False  # reported DRIVE since our drive command
+
+
+class PlatformController:
+    """The sequencing and the stream; transport-agnostic (see the module docstring)."""
+
+    def __init__(self, publish, now, config=None, on_status=None, log=None):
+        c = copy.deepcopy(DEFAULTS)
+        c.update(config or {})
+        self.cfg = c
+        self._publish = publish
+        self.now = now
+        self.on_status = on_status
+        self.log = log or logging.getLogger("controller").info
+        self.prefix = c["prefix"]
+        self.law = ControlLaw(c)
+        self.motors = [_Board(n, legs) for n, legs in boards_from(c["boards"])]
+        self.imu = _Board(c["imu"], kind="imu")
+        self.boards = {b.node: b for b in self.motors + [self.imu]}
+        self.leg_board = {leg: b for b in self.motors for leg in b.legs}
+        self.p_state = {}  # leg -> (t, body)
+        self.v_state = {}
+        self.errors = collections.deque(maxlen=10)  # boards' error reports
+        self.state = State.WAIT_BOARDS
+        self.reason = None
+        self.since = now()
+        self.drive_t0 = None
+        self.last_imu_t = None  # host time of the last IMU sample
+        self.last_cmd = None
+        self.last_sent = None  # (set_point, host time) of the last set point message
+        self._last_hold = None
+        self.rates = Rates(now())
+        self.last_q = None  # the last IMU attitude
+        self._status_at = None
+        # round trip per motor board, through its first leg: (set point, host time) sent,
+        # and the recent round trips. Each board's control tick has its own phase, so the
+        # lead uses the mean over the boards of each one's shortest round trip.
+        self._rtt_legs = {b.legs[0]: b.node for b in self.motors}
+        self._sent = {leg: collections.deque(maxlen=64) for leg in self._rtt_legs}
+        self._rtt = {leg: collections.deque(maxlen=50) for leg in self._rtt_legs}
+        self.log("controller: waiting for %s and %s" % (
+            ", ".join("%s (legs %s)" % (b.node, ",".join(map(str, b.legs)))
+                      for b in self.motors), self.imu.node))
+
+    # -- outputs ---------------------------------------------------------------------------
+    def publish(self, topic, body, retain=False):
+        self._publish(topic, body if isinstance(body, str) else json.dumps(body), retain)
+
+    def command(self, board, cmd):
+        self.publish("%s/node/%s/cmd" % (self.prefix, board.node), {"cmd": cmd})
+
+    @property
+    def done(self):
+        return self.state in (State.STOPPED, State.ABORTED)
+
+    @property
+    def exit_code(self):
+        return None if not self.done else (0 if self.state == State.STOPPED else 1)
+
+    def _enter(self, state, reason=None):
+        self.state = state
+        self.since = self.now()
+        if reason is not None:
+            self.reason = reason
+        self.log("controller: -> %s%s" % (state, (": " + reason) if reason else ""))
+        self.report()
+
+    def stop(self, reason="stopped"):
+        """A clean stop: every motor board stands still."""
+        if self.done:
+            return
+        for b in self.motors:
+            self.command(b, "stop")
+        self._enter(State.STOPPED, reason)
+
+    def abort(self, reason):
+        """Stop every motor board and end with `reason`."""
+        if self.done:
+            return
+        for b in self.motors:
+            self.command(b, "stop")
+        self._enter(State.ABORTED, reason)
+
+    # -- inputs ----------------------------------------------------------------------------
+    def on_message(self, topic, payload):
+        p = self.prefix + "/"
+        if not topic.startswith(p):
+            return
+        sub = topic[len(p):]
+        if sub in ("setpoints", "cmd") or sub.startswith("controller/"):
+            return  # our own
+        now = self.now()
+        if sub.startswith("M") and "/" in sub:
+            # Six legs × two loops at 50 Hz: kept as they came, parsed when read (_Received)
+            m, _, kind = sub.partition("/")
+            try:
+                leg = int(m[1:])
+            except ValueError:
+                return
+            if kind == "P_Controller_State":
+                st = self.p_state[leg] = _Received(now, payload)
+                if leg in self._rtt_legs and self.state == State.DRIVE:
+                    self._round_trip(leg, st[1].get("set_point"), now)
+            elif kind == "V_Controller_State":
+                self.v_state[leg] = _Received(now, payload)
+            return
+        if sub != "imu" and not sub.startswith("node/"):
+            return  # stewart/mag, stewart/imu/..., the controller's own: not needed
+        body = _parse(payload)
+        if body is None:
+            return
+        if sub == "imu":
+            self.rates.count("imu")
+            self._on_imu(body, now)
+        elif sub.startswith("node/"):
+            parts = sub.split("/")
+            b = self.boards.get(parts[1]) if len(parts) == 3 else None
+            if b is None:
+                return
+            if parts[2] == "status":
+                self._on_status(b, body)
+            elif parts[2] == "error":
+                self.errors.append((now, b.node, body.get("error")))
+                self.log("controller: %s reports: %s" % (b.node, body.get("error")))
+
+    def _on_status(self, b, st):
+        b.status = st
+        if b.kind == "motor" and self.state == State.HOMING and st.get("state") == "START":
+            b.seen_start = True
+        self._check_boards()
+
+    def _round_trip(self, leg, sp, now):
+        """The board echoes its target in P_Controller_State: the time since we sent that
+        value (only if exactly one recent set point matches it)."""
+        if not isinstance(sp, (int, float)):
+            return
+        sent = self._sent[leg]
+        hits = [k for k, (x, _) in enumerate(sent) if abs(x - sp) < 0.0011]
+        if len(hits) != 1:
+            return
+        k = hits[0]
+        self._rtt[leg].append(now - sent[k][1])
+        for _ in range(k + 1):
+            sent.popleft()
+        rtt = self.rtt()
+        if self.cfg["lead_s"] == "auto" and rtt is not None:
+            self.law.lead = min(0.3, rtt + self.cfg["lead_extra_s"])
+
+    def rtt(self):
+        """The mean over the motor boards of each one's shortest recent round trip (s), or
+        None before every board has one."""
+        mins = [min(r) for r in self._rtt.values() if r]
+        if len(mins) < len(self._rtt):
+            return None
+        return sum(mins) / len(mins)
+
+    # -- checks ----------------------------------------------------------------------------
+    def _check_boards(self):
+        """Abort on a board that is offline or in ERROR (or, in DRIVE, left it)."""
+        if self.done or self.state == State.WAIT_BOARDS:
+            return
+        for b in self.motors + [self.imu]:
+            st = b.status or {}
+            if st.get("online") is False:
+                return self.abort("%s went offline (its last will)" % b.node)
+            if b.kind != "motor":
+                continue
+            if st.get("state") == "ERROR":
+                return self.abort("%s in ERROR: %s" % (b.node, st.get("fault")))
+            if self.state in (State.PARKING, State.DRIVE) and st.get("homed") is False:
+                return self.abort("%s is not homed any more (rebooted?)" % b.node)
+            if self.state == State.DRIVE:
+                if st.get("state") == "DRIVE":
+                    b.in_drive = True
+                    if st.get("halted"):
+                        return self.abort("%s stopped its legs in DRIVE: %s"
+                                          % (b.node, st["halted"]))
+                elif b.in_drive:
+                    return self.abort("%s left DRIVE: state %s" % (b.node, st.get("state")))
+
+    def _all_online(self):
+        for b in self.motors + [self.imu]:
+            if not (b.status or {}).get("online"):
+                return False
+        return True
+
+    def _imu_fresh(self, now):
+        return self.last_imu_t is not None and now - self.last_imu_t <= self.cfg["imu_hold_s"]
+
+    def _parked(self, since):
+        c = self.cfg
+        for leg in range(1, 7):
+            e = self.p_state.get(leg)
+            if e is None or e[0] < since or abs(e[1].get("process_value", 1e9) - c["park"]) \
+                    > c["park_tol"]:
+                return False
+        return True
+
+    def _gains_applied(self):
+        g = self.cfg["gains"] or {}
+        for loop, states in (("position", self.p_state), ("velocity", self.v_state)):
+            want = g.get(loop) or {}
+            if not want:
+                continue
+            for leg in range(1, 7):
+                e = states.get(leg)
+                if e is None or e[0] < self.since:
+                    return False
+                for k, v in want.items():
+                    if k == "set_point":
+                        continue
+                    have = e[1].get(k)
+                    if isinstance(v, bool) or isinstance(have, bool):
+                        if bool(have) != bool(v):
+                            return False
+                    elif not isinstance(have, (int, float)) or abs(have - v) > 1e-6 * max(
+                            1.0, abs(v)):
+                        return False
+        return True
+
+    # -- the sequence ----------------------------------------------------------------------
+    def poll(self):
+        """Advance the sequence: timeouts, IMU hold in DRIVE, the periodic status."""
+        now = self.now()
+        c = self.cfg
+        st = self.state
+        age = now - self.since
+        if st == State.WAIT_BOARDS:
+            bad = [b for b in self.motors if (b.status or {}).get("state") == "ERROR"]
+            if bad:
+                self.abort("%s in ERROR (fault %s) before start: send it reset" % (
+                    bad[0].node, (bad[0].status or {}).get("fault")))
+            elif self._all_online() and self._imu_fresh(now):
+                if c["gains"]:
+                    self._send_gains()
+                    self._enter(State.GAINS)
+                else:
+                    self._home()
+            elif age > c["wait_s"]:
+                missing = [b.node for b in self.motors + [self.imu]
+                           if not (b.status or {}).get("online")]
+                self.abort("timeout waiting for the boards: %s" % (
+                    ("%s not online" % ", ".join(missing)) if missing
+                    else "no IMU data on %s/imu" % self.prefix))
+        elif st == State.GAINS:
+            if self._gains_applied():
+                self._home()
+            elif age > c["gains_s"]:
+                self.abort("gains not confirmed by the boards' controller states within %g s"
+                           % c["gains_s"])
+        elif st == State.HOMING:
+            done = True
+            for b in self.motors:
+                s = b.status or {}
+                if b.seen_start and s.get("state") == "IDLE" and s.get("homed"):
+                    if b.homed_at is None:
+                        b.homed_at = now
+                else:
+                    done = False
+            if done:
+                self._enter(State.PARKING)
+            elif age > c["home_s"]:
+                late = [b.node for b in self.motors if b.homed_at is None]
+                self.abort("homing timeout: %s not homed within %g s" % (", ".join(late),
+                                                                        c["home_s"]))
+        elif st == State.PARKING:
+            if self._parked(self.since):
+                self._drive(now)
+            elif age > c["park_s"]:
+                far = ["M%d %s" % (leg, "-" if self.p_state.get(leg) is None else "%.1f" % (
+                    self.p_state[leg][1].get("process_value", float("nan"))))
+                    for leg in range(1, 7)]
+                self.abort("parking timeout: not all legs at %g ± %g pulses within %g s (%s)"
+                           % (c["park"], c["park_tol"], c["park_s"], ", ".join(far)))
+        elif st == State.DRIVE:
+            self._drive_poll(now, age)
+        if not self.done:
+            self._check_boards()
+        if self._status_at is None or now - self._status_at >= c["status_s"]:
+            self.report()
+
+    def _send_gains(self):
+        g = self.cfg["gains"]
+        for leg in range(1, 7):
+            if g.get("position"):
+                self.publish("%s/M%d/P_Controller_Setting" % (self.prefix, leg), g["position"])
+            if g.get("velocity"):
+                self.publish("%s/M%d/V_Controller_Setting" % (self.prefix, leg), g["velocity"])
+
+    def _home(self):
+        for b in self.motors:
+            b.seen_start = False
+            b.homed_at = None
+        self._enter(State.HOMING)
+        for b in self.motors:
+            self.command(b, "home")
+
+    def _drive(self, now):
+        pv = [self.p_state[leg][1]["process_value"] for leg in range(1, 7)]
+        if self.cfg["reference"] == "drive":
+            self.law.rereference()
+        self.law.start(K.lengths_from_pulses(pv))
+        self.last_cmd = None
+        self.last_sent = (pv, now)
+        self._last_hold = None
+        self.drive_t0 = now
+        for b in self.motors:
+            b.in_drive = False
+        self._enter(State.DRIVE)
+        for b in self.motors:
+            self.command(b, "drive")
+
+    def _drive_poll(self, now, age):
+        c = self.cfg
+        if c["duration_s"] is not None and age >= c["duration_s"]:
+            return self.stop("done: %g s in DRIVE" % c["duration_s"])
+        if age > c["drive_s"]:
+            late = [b.node for b in self.motors if (b.status or {}).get("state") != "DRIVE"]
+            if late:
+                return self.abort("%s not in DRIVE %g s after the drive command"
+                                  % (", ".join(late), c["drive_s"]))
+        last = self.last_imu_t if self.last_imu_t is not None else self.since
+        silent = now - max(last, self.since)
+        if silent > c["imu_abort_s"]:
+            return self.abort("no IMU data for %.2f s in DRIVE" % silent)
+        if silent > c["imu_hold_s"] and self.last_sent is not None and (
+                self._last_hold is None or now - self._last_hold >= c["hold_every_s"]):
+            self._last_hold = now
+            self._send_setpoints(self.last_sent[0], [0.0] * 6, now, now)
+            self.rates.count("hold")
+
+    def _on_imu(self, body, now):
+        try:
+            o = body["orientation"]
+            q = K.quat_normalize(K.quat_from_msg(o))
+            w = body.get("angular_velocity") or {}
+            omega = (float(w.get("x", 0.0)), float(w.get("y", 0.0)), float(w.get("z", 0.0)))
+            a = body.get("linear_acceleration") or {}
+            acc = (float(a.get("x", 0.0)), float(a.get("y", 0.0)), float(a.get("z", 0.0)))
+            stamp = (body.get("header") or {}).get("stamp")
+            stamp = float(stamp) if isinstance(stamp, (int, float)) else None
+        except (KeyError, TypeError, ValueError):
+            self.rates.count("bad_imu")
+            return
+        if not all(math.isfinite(x) for x in q + omega + acc):
+            self.rates.count("bad_imu")
+            return
+        self.last_imu_t = now
+        self.last_q = q
+        if self.state != State.DRIVE:
+            if self.law.q_ref is None and self.cfg["reference"] != "drive":
+                self.law.q_ref = self.law.reference_from(q)
+            return
+        cmd = self.law.step(q, omega, acc, stamp if stamp is not None else now)
+        self.last_cmd = cmd
+        dot = cmd.set_point_dot if self.cfg["feed_forward"] else None
+        self._send_setpoints(cmd.set_point, dot, stamp if stamp is not None else now, now)
+        self.rates.count("limited", 1 if cmd.limited.limited else 0)
+
+    def _send_setpoints(self, sp, dot, stamp, now):
+        body = {"stamp": round(stamp, 4), "set_point": [round(x, 4) for x in sp]}
+        if dot is not None:
+            body["set_point_dot"] = [round(x, 3) for x in dot]
+        self.publish(self.prefix + "/setpoints", body)
+        self.last_sent = (list(sp), now)
+        for leg, q in self._sent.items():
+            q.append((body["set_point"][leg - 1], now))
+        self.rates.count("setpoints")
+
+    # -- status ----------------------------------------------------------------------------
+    def status(self):
+        return status_of(self, self.now())
+
+    def report(self):
+        self._status_at = self.now()
+        d = self.status()
+        self.publish(self.prefix + "/controller/status", d, retain=True)
+        if self.on_status is not None:
+            self.on_status(d)
+        return d
+

@@ -1,0 +1,102 @@
+"""The controller's status: event rates, the status dict (retained on
+<prefix>/controller/status and handed to on_status) and its one-line text for the CLI."""
+
+import collections
+
+from tools.geometry import kinematics as K
+from tools.rig.controller.law import DEG
+from tools.rig.controller.states import State
+
+RATE_WINDOW_S = 0.5  # rates are counts over at least this long
+
+
+class Rates:
+    """Events counted by name (imu, setpoints, hold, limited, bad_imu), as rates per second
+    over the last window of at least RATE_WINDOW_S."""
+
+    def __init__(self, now):
+        self._counts = collections.Counter()
+        self._since = now
+        self._rates = {}
+
+    def count(self, name, n=1):
+        self._counts[name] += n
+
+    def rates(self, now):
+        span = now - self._since
+        if span >= RATE_WINDOW_S:
+            self._rates = {k: v / span for k, v in self._counts.items()}
+            self._counts.clear()
+            self._since = now
+        return self._rates
+
+
+def status_of(ctl, now):
+    """The status dict of a PlatformController at host time `now`."""
+    rates = ctl.rates.rates(now)
+    rtt = ctl.rtt()
+    d = {"state": str(ctl.state), "reason": ctl.reason, "t": round(now, 3),
+         "in_state_s": round(now - ctl.since, 3),
+         "boards": {b.node: (b.status or {}).get("state") if (b.status or {}).get(
+             "online") else "offline" for b in ctl.motors + [ctl.imu]},
+         "predict": ctl.cfg["predict"], "feed_forward": ctl.cfg["feed_forward"],
+         "heave": ctl.cfg["heave"], "centre": ctl.cfg["centre"],
+         "reference": ctl.cfg["reference"],
+         "lead_ms": round(ctl.law.lead * 1000, 1) if ctl.cfg["predict"] else 0.0,
+         "rtt_ms": None if rtt is None else round(rtt * 1000, 1),
+         "imu_hz": round(rates.get("imu", 0.0), 1),
+         "setpoints_hz": round(rates.get("setpoints", 0.0), 1),
+         "hold_hz": round(rates.get("hold", 0.0), 1),
+         "limited_hz": round(rates.get("limited", 0.0), 1)}
+    q = ctl.last_q
+    if q is not None:
+        r, p, y = K.quat_to_rpy(q)
+        d["boat_deg"] = {"roll": round(r / DEG, 3), "pitch": round(p / DEG, 3),
+                         "yaw": round(y / DEG, 3)}
+    cmd = ctl.last_cmd
+    if cmd is not None and ctl.state in (State.DRIVE, State.STOPPED, State.ABORTED):
+        pose = cmd.pose
+        hr = cmd.headroom
+        i = min(range(6), key=lambda k: hr[k])
+        d["pose"] = {"x_mm": round(pose[0] * 1000, 2), "y_mm": round(pose[1] * 1000, 2),
+                     "z_mm": round(pose[2] * 1000, 2), "phi_deg": round(pose[3] / DEG, 3),
+                     "theta_deg": round(pose[4] / DEG, 3),
+                     "psi_deg": round(pose[5] / DEG, 3)}
+        d["headroom_pulses"] = [round(x, 1) for x in hr]
+        d["headroom_min"] = round(hr[i], 1)
+        d["headroom_leg"] = i + 1
+        d["s"] = round(cmd.s, 4)
+        d["u"] = round(cmd.u, 4)
+        d["ramp"] = round(cmd.ramp, 3)
+        d["heave_mm"] = round(cmd.heave * 1000, 2)
+        d["set_point"] = [round(x, 2) for x in cmd.set_point]
+    if ctl.errors:
+        t, node, err = ctl.errors[-1]
+        d["last_board_error"] = "%s: %s" % (node, err)
+    return d
+
+
+def format_status(d):
+    """One line of a status dict."""
+    out = ["%-11s %6.1fs" % (d["state"], d.get("in_state_s", 0.0))]
+    if d.get("reason"):
+        out.append(d["reason"])
+    b = d.get("boat_deg")
+    if b:
+        out.append("boat r %+5.2f p %+5.2f y %+6.2f°" % (b["roll"], b["pitch"], b["yaw"]))
+    p = d.get("pose")
+    if p:
+        out.append("cmd φ %+5.2f θ %+5.2f ψ %+6.2f° z %6.1f mm" % (
+            p["phi_deg"], p["theta_deg"], p["psi_deg"], p["z_mm"]))
+        out.append("headroom %.1f p (leg %d)" % (d["headroom_min"], d["headroom_leg"]))
+        out.append("s %.3f u %.3f" % (d["s"], d["u"]))
+    out.append("imu %.0f/s sp %.0f/s" % (d["imu_hz"], d["setpoints_hz"]))
+    if d.get("hold_hz"):
+        out.append("HOLD %.0f/s" % d["hold_hz"])
+    if d.get("rtt_ms") is not None:
+        out.append("rtt %.0f ms" % d["rtt_ms"])
+    out.append("lead %.0f ms" % d["lead_ms"])
+    if d["state"] not in (State.DRIVE,):
+        out.append(" ".join("%s:%s" % kv for kv in d["boards"].items()))
+    return " | ".join(out)
+
