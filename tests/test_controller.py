@@ -420,3 +420,82 @@ def test_board_in_error_before_start_is_refused(platform):
     p.motors[0].node._fail("stall", "test")
     assert p.run(3000, lambda: p.ctl.done)
     assert p.ctl.state == "ABORTED" and "motor1" in p.ctl.reason and "reset" in p.ctl.reason
+
+
+# -- the watch on the boards (SPEC §9.3: heartbeats in DRIVE) ----------------------------------
+def _leg_states_from(p, legs):
+    return [t for t, tp, _ in p.messages
+            if tp in ["stewart/M%d/P_Controller_State" % leg for leg in legs]]
+
+
+@pytest.mark.parametrize("fault", ["power loss", "wifi partition"])
+def test_a_board_that_goes_silent_stops_every_board_within_the_bound(platform, fault):
+    """No last will (power lost: the broker keeps the session until the keepalive runs out,
+    15 s; a WiFi partition: 1.5 s late): the P_Controller_State stream is the heartbeat."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(1500)
+    gone = p.motors[2]  # motor3, legs 5 and 6
+    if fault == "power loss":
+        p.ls.boards.remove(gone)
+    else:  # nothing it sends reaches the broker
+        p.ls.bus.on_publish = lambda msg: msg.sender == "motor3"
+    assert p.run(1000, lambda: p.ctl.done)
+    assert p.ctl.state == "ABORTED" and "motor3" in p.ctl.reason and "silent" in p.ctl.reason
+    last = max(_leg_states_from(p, (5, 6)))
+    bound_ms = C.DEFAULTS["heartbeat_s"] * 1000
+    assert bound_ms <= 200
+    stopped = {}  # the other boards: when their legs were stopped (halted "stop")
+    p.run(int(bound_ms) + 50, lambda: [stopped.setdefault(b.node.name, p.ls.now_ms)
+                                       for b in p.motors[:2] if b.node.halted == "stop"]
+          and len(stopped) == 2)
+    assert len(stopped) == 2, stopped
+    assert max(stopped.values()) - last <= bound_ms + 5  # + a poll and a tick
+
+
+def test_a_healthy_platform_stays_well_inside_the_bounds(platform):
+    """The longest silences in DRIVE (reported in the status) leave the bounds a margin."""
+    p = platform({"duration_s": 5.0})
+    assert p.run(20000, lambda: p.ctl.done)
+    assert p.ctl.state == "STOPPED", p.ctl.reason
+    worst = p.statuses[-1]["worst_silence_ms"]
+    assert set(worst) == {"motor1", "motor2", "motor3", "imu"}
+    assert max(worst.values()) < 0.5 * C.DEFAULTS["heartbeat_s"] * 1000, worst
+    assert p.ctl.imu_gaps == 0
+
+
+def test_a_bno055_reset_is_held_and_resumed(platform):
+    """The chip resets in DRIVE (1.1-1.35 s until it streams again, past the old 1.0 s limit):
+    the legs are held still at the last set point, then the run resumes with a short ramp."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)  # past the ramp
+    p.imu.chip.reset()
+    t0 = p.ls.now_ms
+    assert p.run(3000, lambda: p.ctl.holding_since is not None)
+    held_at = p.ls.now_ms
+    assert p.run(3000, lambda: p.ctl.holding_since is None)
+    back = p.ls.now_ms
+    assert 1000 <= back - t0 <= 1500 and p.ctl.state == "DRIVE" and p.ctl.imu_gaps == 1
+    # while held: the last set point, no feed-forward; the boards stayed in DRIVE
+    held = [m for m in p.on("stewart/setpoints", held_at) if m["set_point_dot"] == [0.0] * 6]
+    assert len(held) > 10 and all(m["set_point"] == held[0]["set_point"] for m in held)
+    assert all(b.node.halted is None for b in p.motors)
+    p.run(2000)
+    assert p.ctl.state == "DRIVE" and all(b.node.halted is None and b.state == "DRIVE"
+                                          for b in p.motors)
+    late = p.on("stewart/setpoints", p.ls.now_ms - 1000)
+    assert len(late) > 90 and all(any(v != 0.0 for v in m["set_point_dot"]) for m in late)
+    assert not [m for m in p.messages if m[1].endswith("/error") and m[0] >= t0
+                and "motor" in m[1]]
+
+
+def test_the_imu_silent_past_the_hold_aborts(platform):
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)
+    p.ls.boards.remove(p.imu)
+    t0 = p.ls.now_ms
+    assert p.run(5000, lambda: p.ctl.done)
+    assert p.ctl.state == "ABORTED" and "no IMU data" in p.ctl.reason
+    assert abs((p.ls.now_ms - t0) - C.DEFAULTS["imu_abort_s"] * 1000) <= 15

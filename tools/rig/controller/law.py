@@ -139,7 +139,7 @@ class ControlLaw:
         self.lead = INITIAL_LEAD_S if c["lead_s"] == "auto" else float(c["lead_s"])
         self.q_ref = None
         self.limiter = L.PoseLimiter(self.l_min, self.l_max, self.v_max)
-        self._ramp = None  # (start offset, t0) while ramping in
+        self._ramp = None  # (start offset, t0, ramp_s) while ramping in
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
@@ -155,15 +155,17 @@ class ControlLaw:
         """Take the next sample as the reference again."""
         self.q_ref = None
 
-    def start(self, lengths=None, t=None):
+    def start(self, lengths=None, t=None, ramp_s=None):
         """Start commanding from the legs' lengths (m; None: home), ramping in over ramp_s
-        from then on (t: the sample time of the start, None: the next sample)."""
+        (default: the configured ramp_s) from then on (t: the sample time of the start,
+        None: the next sample)."""
         if lengths is None:
             start = (0.0,) * 6
         else:
             start = self.limiter.reset_from_lengths(lengths)
         self.limiter.prev = start
-        self._ramp = (start, t) if self.cfg["ramp_s"] > 0 else None
+        ramp_s = self.cfg["ramp_s"] if ramp_s is None else ramp_s
+        self._ramp = (start, t, ramp_s) if ramp_s > 0 else None
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
@@ -273,17 +275,17 @@ class ControlLaw:
         off, rate, rpy = self.target(qp, wp, h, hd)
         ramp = 1.0
         if self._ramp is not None:
-            start, t0 = self._ramp
+            start, t0, ramp_s = self._ramp
             if t0 is None and stamp is not None:
                 t0 = stamp
-                self._ramp = (start, t0)
-            x = 0.0 if stamp is None or t0 is None else (stamp - t0) / c["ramp_s"]
+                self._ramp = (start, t0, ramp_s)
+            x = 0.0 if stamp is None or t0 is None else (stamp - t0) / ramp_s
             if x >= 1.0:
                 self._ramp = None
             else:
                 x = max(x, 0.0)
                 ramp = x * x * (3 - 2 * x)
-                sd = 6 * x * (1 - x) / c["ramp_s"]
+                sd = 6 * x * (1 - x) / ramp_s
                 rate = tuple(ramp * rate[k] + sd * (off[k] - start[k]) for k in range(6))
                 off = tuple(start[k] + ramp * (off[k] - start[k]) for k in range(6))
         lim = self.limiter.step(off, rate, dt)

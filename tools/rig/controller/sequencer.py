@@ -11,14 +11,19 @@ Sequencing (one state machine for the whole platform):
     DRIVE        {"cmd": "drive"} to each motor board; then one stewart/setpoints per
                  stewart/imu message: {"stamp", "set_point": [6 pulses], "set_point_dot"}
     STOPPED      a clean stop (duration reached, stop()): {"cmd": "stop"} to every motor board
-    ABORTED      any board ERROR or offline (its last will), a motor board leaving DRIVE, a
-                 step timeout, no IMU data: {"cmd": "stop"} to every motor board; `reason`
-                 says why.
-IMU gap in DRIVE: the motor boards stop on their own after 500 ms without a set point
-(link_timeout), which would end the run. So after `imu_hold_s` (0.2 s) without an IMU sample
-the controller re-sends its last set point (set_point_dot 0: the legs hold still) every
-`hold_every_s`; after `imu_abort_s` (1 s) it aborts ("no IMU data"). A short WiFi hiccup of
-the IMU board is bridged, a dead IMU is not driven blind.
+    ABORTED      any board ERROR or offline (its last will), a motor board leaving DRIVE or
+                 silent, a step timeout, no IMU data: {"cmd": "stop"} to every motor board;
+                 `reason` says why.
+The watch in DRIVE (SPEC §9.3; watch.py). Each motor board's P_Controller_State stream is its
+heartbeat (50 Hz by default, ≥ 20 Hz): silent for more than `heartbeat_s` (0.2 s) -> abort, so
+a board that loses power or its WiFi (no last will for 15 s, or 1.5 s late) stops every board
+within 0.2 s. The IMU stream (100 Hz): silent for more than `imu_hold_s` (0.2 s) -> hold: the
+last set point is re-sent every `hold_every_s` with set_point_dot 0 (the legs stand still, the
+boards stay in DRIVE: their 500 ms link_timeout is not reached). The IMU back within
+`imu_abort_s` (2 s; a BNO055 reset takes 1.1-1.35 s until it streams again) -> resume: the law
+ramps from the held set point to the compensating pose over `resume_ramp_s` (0.5 s). Silent
+for longer -> abort ("no IMU data"): a dead IMU is not driven blind. The status reports the
+longest silence of each stream in DRIVE (worst_silence_ms) and the gaps held (imu_gaps).
 
 Core use (no threads, no I/O; the CLI and the tests wrap it):
     ctl = PlatformController(publish, now, config)   # publish(topic, payload_str, retain)
@@ -40,6 +45,7 @@ from tools.rig.controller.config import DEFAULTS, boards_from
 from tools.rig.controller.law import ControlLaw
 from tools.rig.controller.states import State
 from tools.rig.controller.status import Rates, status_of
+from tools.rig.controller.watch import Heartbeats
 
 
 def _parse(payload):
@@ -106,6 +112,9 @@ class PlatformController:
         self.last_cmd = None
         self.last_sent = None  # (set_point, host time) of the last set point message
         self._last_hold = None
+        self.holding_since = None  # DRIVE: host time the IMU hold began, while it holds
+        self.imu_gaps = 0  # IMU gaps bridged by a hold (DRIVE)
+        self.heartbeats = Heartbeats()
         self.rates = Rates(now())
         self.last_q = None  # the last IMU attitude
         self._status_at = None
@@ -176,6 +185,9 @@ class PlatformController:
                 return
             if kind == "P_Controller_State":
                 st = self.p_state[leg] = _Received(now, payload)
+                b = self.leg_board.get(leg)
+                if b is not None:
+                    self.heartbeats.heard(b.node, now)
                 if leg in self._rtt_legs and self.state == State.DRIVE:
                     self._round_trip(leg, st[1].get("set_point"), now)
             elif kind == "V_Controller_State":
@@ -380,7 +392,9 @@ class PlatformController:
         self.last_cmd = None
         self.last_sent = (pv, now)
         self._last_hold = None
+        self.holding_since = None
         self.drive_t0 = now
+        self.heartbeats.arm(now)
         for b in self.motors:
             b.in_drive = False
         self._enter(State.DRIVE)
@@ -396,15 +410,32 @@ class PlatformController:
             if late:
                 return self.abort("%s not in DRIVE %g s after the drive command"
                                   % (", ".join(late), c["drive_s"]))
-        last = self.last_imu_t if self.last_imu_t is not None else self.since
-        silent = now - max(last, self.since)
+        for b in self.motors:
+            silent = self.heartbeats.silent(b.node, now)
+            if silent > c["heartbeat_s"]:
+                return self.abort("%s silent for %.2f s in DRIVE: no P_Controller_State "
+                                  "(power lost, WiFi, hung?)" % (b.node, silent))
+        silent = self.heartbeats.silent(self.imu.node, now)
         if silent > c["imu_abort_s"]:
             return self.abort("no IMU data for %.2f s in DRIVE" % silent)
-        if silent > c["imu_hold_s"] and self.last_sent is not None and (
-                self._last_hold is None or now - self._last_hold >= c["hold_every_s"]):
-            self._last_hold = now
-            self._send_setpoints(self.last_sent[0], [0.0] * 6, now, now)
-            self.rates.count("hold")
+        if silent > c["imu_hold_s"] and self.last_sent is not None:
+            if self.holding_since is None:
+                self.holding_since = now - silent
+                self.imu_gaps += 1
+                self.log("controller: no IMU data for %.2f s: holding the legs still" % silent)
+            if self._last_hold is None or now - self._last_hold >= c["hold_every_s"]:
+                self._last_hold = now
+                self._send_setpoints(self.last_sent[0], [0.0] * 6, now, now)
+                self.rates.count("hold")
+
+    def _resume(self, now):
+        """The IMU is back after a hold: ramp from the held set point to the compensating
+        pose over resume_ramp_s."""
+        gap = now - self.holding_since
+        self.holding_since = None
+        self._last_hold = None
+        self.law.start(K.lengths_from_pulses(self.last_sent[0]), ramp_s=self.cfg["resume_ramp_s"])
+        self.log("controller: IMU data again after %.2f s: resuming" % gap)
 
     def _on_imu(self, body, now):
         try:
@@ -424,10 +455,13 @@ class PlatformController:
             return
         self.last_imu_t = now
         self.last_q = q
+        self.heartbeats.heard(self.imu.node, now)
         if self.state != State.DRIVE:
             if self.law.q_ref is None and self.cfg["reference"] != "drive":
                 self.law.q_ref = self.law.reference_from(q)
             return
+        if self.holding_since is not None:
+            self._resume(now)
         cmd = self.law.step(q, omega, acc, stamp if stamp is not None else now)
         self.last_cmd = cmd
         dot = cmd.set_point_dot if self.cfg["feed_forward"] else None

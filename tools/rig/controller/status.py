@@ -47,7 +47,9 @@ def status_of(ctl, now):
          "imu_hz": round(rates.get("imu", 0.0), 1),
          "setpoints_hz": round(rates.get("setpoints", 0.0), 1),
          "hold_hz": round(rates.get("hold", 0.0), 1),
-         "limited_hz": round(rates.get("limited", 0.0), 1)}
+         "limited_hz": round(rates.get("limited", 0.0), 1),
+         "imu_gaps": ctl.imu_gaps, "holding": ctl.holding_since is not None,
+         "worst_silence_ms": ctl.heartbeats.worst_ms()}
     q = ctl.last_q
     if q is not None:
         r, p, y = K.quat_to_rpy(q)
@@ -98,5 +100,10 @@ def format_status(d):
     out.append("lead %.0f ms" % d["lead_ms"])
     if d["state"] not in (State.DRIVE,):
         out.append(" ".join("%s:%s" % kv for kv in d["boards"].items()))
+    if d["state"] in (State.STOPPED, State.ABORTED) and d.get("worst_silence_ms"):
+        out.append("longest silence in DRIVE " + " ".join(
+            "%s %.0f ms" % kv for kv in d["worst_silence_ms"].items()))
+    if d.get("imu_gaps"):
+        out.append("IMU gaps held %d" % d["imu_gaps"])
     return " | ".join(out)
 
