@@ -194,12 +194,13 @@ class SineSea(MotionSource):
     roll = roll_deg·sin(ωt), pitch = pitch_deg·sin(ωt + pitch_phase): peak rate = amplitude·ω
     (2° · 6 rad/s = 12°/s). Heave acceleration = heave_acc·sin(ω_h·t + heave_phase)
     (ω_h = ω unless given), displacement −heave_acc/ω_h²·sin(…). Yaw = yaw_deg +
-    yaw_amp_deg·sin(yaw_omega·t) + yaw_rate_deg_s·t (a slow oscillation and/or drift).
+    yaw_amp_deg·sin(yaw_omega·t) + yaw_rate_deg_s·t (a slow oscillation and/or drift)
+    + turn (a Turn: the boat changes course; None: it keeps it).
     """
 
     def __init__(self, roll_deg=2.0, pitch_deg=2.0, omega=6.0, pitch_phase=1.1, heave_acc=0.4,
                  heave_omega=None, heave_phase=0.4, yaw_deg=0.0, yaw_amp_deg=5.0,
-                 yaw_omega=0.1, yaw_rate_deg_s=0.0):
+                 yaw_omega=0.1, yaw_rate_deg_s=0.0, turn=None):
         self.roll = _Sines([(roll_deg * DEG, omega, 0.0)])
         self.pitch = _Sines([(pitch_deg * DEG, omega, pitch_phase)])
         wh = omega if heave_omega is None else heave_omega
@@ -207,16 +208,48 @@ class SineSea(MotionSource):
         self.yaw0 = yaw_deg * DEG
         self.yaw = _Sines([(yaw_amp_deg * DEG, yaw_omega, 0.0)])
         self.yaw_rate = yaw_rate_deg_s * DEG
+        self.turn = turn
 
     def state(self, t_s):
         return _state(t_s, self.roll, self.pitch, self.yaw, self.yaw0, self.yaw_rate,
-                      self.heave)
+                      self.heave, self.turn)
 
 
-def _state(t, roll, pitch, yaw, yaw0, yaw_rate, heave):
+class Turn:
+    """A change of course: from start_s the boat turns through `degrees` (sign: direction)
+    at `rate_deg_s`, reaching that rate and coming back to none over `ramp_s` each (a
+    trapezoid of yaw rate; a survey boat turns at 3-6 °/s)."""
+
+    def __init__(self, start_s, degrees, rate_deg_s=6.0, ramp_s=3.0):
+        self.start = start_s
+        self.rate = math.copysign(abs(rate_deg_s) * DEG, degrees)
+        self.ramp = ramp_s
+        # the angle is rate·(duration - ramp): the two ramps together turn rate·ramp
+        self.duration = abs(degrees) / abs(rate_deg_s) + ramp_s
+
+    def at(self, t):
+        """(yaw, yaw rate) the turn adds at t (rad, rad/s)."""
+        u = t - self.start
+        d, ramp, r = self.duration, self.ramp, self.rate
+        if u <= 0:
+            return 0.0, 0.0
+        if u >= d:
+            return r * (d - ramp), 0.0
+        if u < ramp:
+            return 0.5 * r * u * u / ramp, r * u / ramp
+        if u <= d - ramp:
+            return r * (u - 0.5 * ramp), r
+        v = d - u  # time left
+        return r * (d - ramp) - 0.5 * r * v * v / ramp, r * v / ramp
+
+
+def _state(t, roll, pitch, yaw, yaw0, yaw_rate, heave, turn=None):
     r, dr, _ = roll.all(t)
     p, dp, _ = pitch.all(t)
     y, dy, _ = yaw.all(t)
+    if turn is not None:
+        ty, tdy = turn.at(t)
+        y, dy = y + ty, dy + tdy
     z = dz = ddz = 0.0
     if heave is not None:
         z, dz, ddz = heave.all(t)
@@ -244,14 +277,14 @@ class IrregularSea(MotionSource):
     one and the angle peaks near 2°); heave acceleration peaks at `heave_acc`. Outside the
     horizon a sum of sines can peak somewhat higher. `peaks` holds the scaled peaks.
     Yaw: yaw_deg + a slow random oscillation of `yaw_amp_deg` (periods of tens of seconds) +
-    yaw_rate_deg_s·t.
+    yaw_rate_deg_s·t + turn (a Turn, or None).
     """
 
     SCALE_DT = 0.01
 
     def __init__(self, seed=0, n=20, omega_p=5.0, gamma=3.3, peak_angle_deg=2.0,
                  peak_rate_deg_s=12.0, heave_acc=0.4, yaw_deg=0.0, yaw_amp_deg=5.0,
-                 yaw_rate_deg_s=0.0, horizon_s=120.0, w_range=(0.6, 2.5)):
+                 yaw_rate_deg_s=0.0, horizon_s=120.0, w_range=(0.6, 2.5), turn=None):
         rng = random.Random(seed)
         self.seed = seed
         w_lo, w_hi = w_range[0] * omega_p, w_range[1] * omega_p
@@ -295,10 +328,11 @@ class IrregularSea(MotionSource):
         self.yaw = _Sines((yaw_amp_deg * DEG * a / ya, w, p) for a, w, p in yaw_terms)
         self.yaw0 = yaw_deg * DEG
         self.yaw_rate = yaw_rate_deg_s * DEG
+        self.turn = turn
 
     def state(self, t_s):
         return _state(t_s, self.roll, self.pitch, self.yaw, self.yaw0, self.yaw_rate,
-                      self.heave)
+                      self.heave, self.turn)
 
 
 def _smoothstep(u):

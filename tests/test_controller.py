@@ -20,7 +20,9 @@ V_MAX_P = L.V_MAX / K.PULSE_M  # pulses/s
 
 
 def law(**cfg):
+    """The law with no ramp-in and, unless asked, a fixed reference (no heading follower)."""
     cfg.setdefault("ramp_s", 0.0)
+    cfg.setdefault("heading_tau_s", None)
     return C.ControlLaw(cfg)
 
 
@@ -90,6 +92,7 @@ def test_clamp(rpy, want):
             assert rate[3 + k] == 0.0
 
 
+@settings(deadline=None)  # 2000 quaternion products: slow on a loaded machine
 @given(st.tuples(*[st.floats(-0.5, 0.5)] * 3), st.tuples(*[st.floats(-3 * D, 3 * D)] * 3),
        st.floats(0.0, 0.1))
 def test_prediction_is_exact_for_a_constant_rate(w, rpy0, lead):
@@ -499,3 +502,138 @@ def test_the_imu_silent_past_the_hold_aborts(platform):
     assert p.run(5000, lambda: p.ctl.done)
     assert p.ctl.state == "ABORTED" and "no IMU data" in p.ctl.reason
     assert abs((p.ls.now_ms - t0) - C.DEFAULTS["imu_abort_s"] * 1000) <= 15
+
+
+# -- the legs' speed budget from what the boards learned (issue 9 item 5) ------------------------
+def _legs(*speeds):
+    """A status "legs" field: {leg: (v_out, v_in) mm/s} -> the boards' report."""
+    return {str(leg): {"v_out_mm_s": v[0], "v_in_mm_s": v[1], "drift_pulses": None,
+                       "edge_faults": 0} for leg, v in speeds}
+
+
+def test_the_speed_budget_is_the_slowest_learned_leg_per_direction():
+    ctl = C.PlatformController(lambda *a: None, lambda: 0.0, {"v_max": 0.112},
+                               log=lambda s: None)
+    assert ctl.law.v_max == (0.112, 0.112)  # nothing learned yet: the configured speed
+
+    def status(node, legs):
+        ctl.on_message("stewart/node/%s/status" % node,
+                       json.dumps({"online": True, "state": "IDLE", "legs": legs}))
+
+    status("motor1", _legs((1, (70.0, 80.0)), (2, (75.0, 60.0))))
+    assert ctl.law.v_max == pytest.approx((0.070, 0.060))  # legs 3-6: still 112
+    status("motor2", _legs((3, (90.0, 55.0)), (4, ("fast", 50.0))))  # leg 4: not a number
+    assert ctl.law.v_max == pytest.approx((0.070, 0.055))
+    assert ctl.law.limiter.v_max == ctl.law.v_max
+    assert ctl.status()["speed_budget_mm_s"] == [70.0, 55.0]
+    status("motor2", _legs((3, (90.0, 0.0)), (4, (72.0, float("nan")))))  # unusable: ignored
+    assert ctl.law.v_max == pytest.approx((0.070, 0.060))
+    # a cap (the command line's --v-max) still caps it
+    capped = C.PlatformController(lambda *a: None, lambda: 0.0, {"v_max": 0.112, "v_cap": 0.065},
+                                  log=lambda s: None)
+    capped.on_message("stewart/node/motor1/status", json.dumps(
+        {"online": True, "state": "IDLE", "legs": _legs((1, (70.0, 58.0)), (2, (75.0, 60.0)))}))
+    assert capped.law.v_max == pytest.approx((0.065, 0.058))
+
+
+def test_drive_keeps_to_the_learned_speeds(platform):
+    """motor2's leg 3 learned 40 mm/s out and 30 mm/s in (slower than the sea needs): every
+    set point's feed-forward and step stay within them, per direction."""
+    p = platform()
+    b = p.motors[1]
+    report = b.node.status
+    b.node.status = lambda: dict(report(), legs=_legs((3, (40.0, 30.0)), (4, (72.1, 72.1))))
+    assert p.until_state("DRIVE")
+    p.run(4000)
+    assert p.ctl.law.v_max == pytest.approx((0.040, 0.030))
+    sps = p.on("stewart/setpoints", int(p.ctl.drive_t0 * 1000) + 100)
+    v_out, v_in = 40.0 / 1000 / K.PULSE_M, 30.0 / 1000 / K.PULSE_M  # pulses/s
+    dots = [v for m in sps for v in m["set_point_dot"]]
+    assert all(-v_in * (1 + 1e-6) - 1e-3 <= v <= v_out * (1 + 1e-6) + 1e-3 for v in dots)
+    assert max(dots) > 0.9 * v_out and min(dots) < -0.9 * v_in  # the budget is what limits
+    for a, c in zip(sps, sps[1:]):
+        dt = c["stamp"] - a["stamp"]
+        for x, y in zip(a["set_point"], c["set_point"]):
+            assert -v_in * dt - 0.01 <= y - x <= v_out * dt + 0.01
+
+
+# -- real boats turn: the yaw reference follows the heading (issue 9 item 6) -----------------
+def test_feed_forward_matches_finite_differences_while_the_reference_turns():
+    sea = S.SineSea(roll_deg=1.5, pitch_deg=1.5, omega=3.0, heave_acc=0.0, yaw_amp_deg=0.0,
+                    turn=S.Turn(0.0, 90.0, 6.0, ramp_s=0.5))
+    lw = law(predict=False, heading_tau_s=2.0, alpha_tau_s=0.0)
+    lw.q_ref = (1.0, 0.0, 0.0, 0.0)
+    settle(lw, sea.state(0.0))  # the heading is re-taken at the first sample: 0 at t = 0
+    dt = 0.001
+    out = run_sea(lw, sea, 3.0, dt=dt)[50:]
+    assert all(c.s == 1.0 and c.u == 1.0 for _, _, c in out)
+    worst = 0.0
+    for k in range(1, len(out) - 1):
+        for i in range(6):
+            fd = (out[k + 1][2].set_point[i] - out[k - 1][2].set_point[i]) / (2 * dt)
+            worst = max(worst, abs(fd - out[k][2].set_point_dot[i]))
+    peak = max(abs(v) for _, _, c in out for v in c.set_point_dot)
+    assert lw.heading_rate > 3 * D  # the reference turned with the boat
+    assert worst < 0.002 * peak
+
+
+def _turning_sea(turn=True, degrees=200.0, **kw):
+    """The thesis sea on a boat heading 170° that turns `degrees` at 6 °/s from t = 5 s
+    (through ±180°; 200°: also through ±180° from where it started)."""
+    return S.SineSea(yaw_deg=170.0, turn=S.Turn(5.0, degrees, 6.0) if turn else None, **kw)
+
+
+def test_a_turn_is_followed_and_the_yaw_oscillation_compensated():
+    sea = _turning_sea(yaw_amp_deg=2.0, yaw_omega=3.0)  # a wave yaw of ±2° at 3 rad/s too
+    lw = law(predict=False, heading_tau_s=C.DEFAULTS["heading_tau_s"], v_max=10.0)
+    lw.start()
+    limit = C.DEFAULTS["limits_deg"][2] * D
+    out = run_sea(lw, sea, 60.0)
+    yaw = [c.rpy[2] for _, _, c in out]
+    assert max(abs(y) for y in yaw) < 0.8 * limit  # never at the yaw limit
+    assert max(abs(b - a) for a, b in zip(yaw, yaw[1:])) < 0.2 * D  # no jump (±180° too)
+    # after the turn: the heading is the boat's, and the wave yaw is compensated
+    after = [(s, c) for t, s, c in out if t > 50.0]
+    wave = [2.0 * D * math.sin(3.0 * s.t) for s, _ in after]
+    err = [c.rpy[2] - w for (_, c), w in zip(after, wave)]
+    rms = lambda x: math.sqrt(sum(v * v for v in x) / len(x))  # noqa: E731
+    assert rms(err) < 0.3 * rms(wave)  # README: 24 % at 3 rad/s with τ = 2 s
+    # roll and pitch are compensated as on a boat that keeps its course
+    straight = law(predict=False, heading_tau_s=C.DEFAULTS["heading_tau_s"], v_max=10.0)
+    straight.start()
+    ref = run_sea(straight, _turning_sea(False, yaw_amp_deg=2.0, yaw_omega=3.0), 60.0)
+    assert max(abs(a[2].rpy[k] - b[2].rpy[k]) for a, b in zip(out, ref) for k in (0, 1)) \
+        < 1e-6
+
+
+def test_the_platform_follows_a_turn_with_the_compensation_unchanged():
+    """The whole platform in lockstep: the boat turns 180° at 6 °/s while the sea runs; the
+    roll/pitch compensation ratio is what it is on a straight course, and the yaw command is
+    never at its limit (with a fixed reference: at the limit from 10 s into the turn, a 20°
+    jump where the heading crosses ±180°, ratio 0.926 against 0.973)."""
+    import contextlib
+    import io
+
+    from host_emulator.platform import Platform
+
+    figures = []
+    for turn, seconds in ((False, 15), (True, 34)):  # the turn: 33 s
+        cmds = []
+        with contextlib.redirect_stdout(io.StringIO()):
+            made = []
+            p = Platform(_turning_sea(turn, 180.0, yaw_amp_deg=0.0),
+                         lambda pub, now: made.append(C.PlatformController(pub, now, {}))
+                         or made[0], v_max_mm_s=72.1, hop_ms=10, seed=3)
+            try:
+                p.ls.hooks.append(lambda now_us: cmds.append(made[0].last_cmd))
+                p.start()
+                p.measure(seconds)
+                figures.append((p.report(), [c.rpy[2] for c in cmds if c is not None]))
+            finally:
+                p.close()
+    (straight, _), (turning, yaw) = figures
+    assert turning["controller_state"] == "DRIVE"
+    assert turning["ratio"] > straight["ratio"] - 0.01 and turning["ratio"] > 0.9
+    limit = C.DEFAULTS["limits_deg"][2] * D
+    assert max(abs(y) for y in yaw) < 0.8 * limit
+    assert max(abs(b - a) for a, b in zip(yaw, yaw[1:])) < 1 * D  # no jump at ±180°

@@ -219,3 +219,27 @@ def test_sea_tracking_in_a_loop():
             _check(r, prev, dt)
             any_limited = any_limited or r.limited
         assert any_limited == expect_limited
+
+
+def test_a_speed_budget_per_direction():
+    """v_max = (extending, retracting): each leg's step and feed-forward speed stay within
+    its direction's budget, and extending may use more than the slower retraction."""
+    v_out, v_in = 0.06, 0.03
+    lim = L.PoseLimiter(v_max=(v_out, v_in))
+    dt = 0.01
+    most_out = most_in = 0.0
+    for k in range(400):
+        t = k * dt
+        off = (0.0, 0.0, 0.02 * math.sin(3 * t), 0.05 * math.sin(2 * t),
+               0.04 * math.cos(2.5 * t), 0.0)
+        rate = (0.0, 0.0, 0.06 * math.cos(3 * t), 0.1 * math.cos(2 * t),
+                -0.1 * math.sin(2.5 * t), 0.0)
+        prev = K.leg_lengths(L.from_offset(lim.prev))
+        r = lim.step(off, rate, dt)
+        for a, b in zip(r.lengths, prev):
+            assert -v_in * dt - TOL <= a - b <= v_out * dt + TOL
+            most_out, most_in = max(most_out, a - b), max(most_in, b - a)
+        assert all(-v_in - TOL <= v <= v_out + TOL for v in r.leg_speed)
+    assert most_in > 0.99 * v_in * dt  # retraction is what limits here
+    assert most_out > 1.3 * v_in * dt  # extension is not held to the slower direction
+    assert L.speed_budget(0.05) == (0.05, 0.05) and L.speed_budget((0.05, 0.04)) == (0.05, 0.04)

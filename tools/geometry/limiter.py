@@ -24,9 +24,11 @@ Limiter (limit_pose / PoseLimiter). Given the desired pose offset from HOME
 d = (x, y, z, phi, theta, psi) (m, rad; XYZ angles), its rate, the previous commanded offset
 and the tick dt, it commands
     1. q_s = HOME + s·d with the largest s in [0, 1] (bisection) such that every leg is
-       within [l_min, l_max] and its feed-forward speed |J·(s·rate)| <= v_max;
+       within [l_min, l_max] and its feed-forward speed J·(s·rate) within [-v_in, v_out];
     2. q = q_prev + u·(q_s - q_prev) with the largest u in [0, 1] such that no leg moves
-       more than v_max·dt this tick (and stays within range).
+       more than v_out·dt out or v_in·dt in this tick (and stays within range).
+The speed budget v_max is one speed for both directions, or a pair (v_out, v_in): extending
+and retracting (a loaded leg retracts faster than it extends), the slowest leg's each.
 One factor for all legs at each stage: the pose is scaled toward home (then rate-limited
 along a straight line in pose space), never clipped leg by leg. s = 1 and u = 1 whenever the
 desired motion is feasible. The bisection assumes the constraints are monotone along the
@@ -144,6 +146,13 @@ class Limited:
             self.s, self.u, ["%.2f" % v for v in self.set_point])
 
 
+def speed_budget(v_max):
+    """(v_out, v_in) (m/s) of a speed budget: one speed or a pair (extending, retracting)."""
+    if isinstance(v_max, (tuple, list)):
+        return float(v_max[0]), float(v_max[1])
+    return float(v_max), float(v_max)
+
+
 def _in_range(lengths, l_min, l_max):
     for l in lengths:
         if l < l_min or l > l_max:
@@ -175,7 +184,7 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
     offset, prev_offset: (x, y, z, phi, theta, psi) from HOME (m, rad); rate: its time
     derivative (m/s, rad/s; None = unknown, no feed-forward check); dt: the tick (s);
     l_min/l_max: leg length range (m; default the soft range less 2 pulses each end);
-    v_max: leg speed limit (m/s). prev_offset must itself be within range (a previous
+    v_max: leg speed limit (m/s), or (extending, retracting) (see speed_budget()). prev_offset must itself be within range (a previous
     output of this function, or HOME's offset (0,)*6 at start); prev_lengths: its leg
     lengths, if known (saves an inverse kinematics)."""
     ok_home = _HOME_OK.get((l_min, l_max))
@@ -183,6 +192,7 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
         ok_home = _HOME_OK[(l_min, l_max)] = _in_range(K.leg_lengths(K.HOME), l_min, l_max)
     if not ok_home:
         raise ValueError("home is outside the leg length range")
+    v_out, v_in = speed_budget(v_max)
 
     def stage1(s):
         q = from_offset(offset, s)
@@ -193,7 +203,7 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
             return ls, None
         sp = K.pose_rate_leg_speeds(q, [s * v for v in rate])
         for v in sp:
-            if abs(v) > v_max:
+            if v > v_out or -v > v_in:
                 return None
         return ls, sp
 
@@ -206,23 +216,28 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
 
     if prev_lengths is None:
         prev_lengths = K.leg_lengths(from_offset(prev_offset))
-    step = v_max * dt
+    out_step = v_out * dt
+    in_step = v_in * dt
+
+    def too_far(ls):
+        for i in range(6):
+            d = ls[i] - prev_lengths[i]
+            if d > out_step or -d > in_step:
+                return True
+        return False
 
     def stage2(u):
         o = tuple(prev_offset[k] + u * (target[k] - prev_offset[k]) for k in range(6))
         ls = K.leg_lengths(from_offset(o))
-        if not _in_range(ls, l_min, l_max):
+        if not _in_range(ls, l_min, l_max) or too_far(ls):
             return None
-        for i in range(6):
-            if abs(ls[i] - prev_lengths[i]) > step:
-                return None
         return o, ls
 
     u = 1.0
     # u = 1 is the target itself, whose lengths stage 1 has (in range): only the step
-    if any(abs(lengths[i] - prev_lengths[i]) > step for i in range(6)):
+    if too_far(lengths):
         u, (target, lengths) = _largest(stage2, iterations, (tuple(prev_offset), prev_lengths))
-        # feed-forward: the speed this step implies (<= v_max by construction)
+        # feed-forward: the speed this step implies (within the budget by construction)
         speeds = [(lengths[i] - prev_lengths[i]) / dt for i in range(6)] if dt > 0 else [0.0] * 6
     elif speeds is None:
         speeds = [0.0] * 6
@@ -230,7 +245,8 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
 
 
 class PoseLimiter:
-    """limit_pose with the previous commanded offset kept: step(offset, rate, dt)."""
+    """limit_pose with the previous commanded offset kept: step(offset, rate, dt). v_max (one
+    speed or (extending, retracting), m/s) may be changed between steps."""
 
     def __init__(self, l_min=L_MIN, l_max=L_MAX, v_max=V_MAX, start=None):
         self.l_min = l_min

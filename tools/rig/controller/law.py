@@ -13,6 +13,16 @@ At each IMU sample (ControlLaw.step; frames and signs):
       "drive": like "first", re-taken at the first sample of DRIVE.
     "level" is the default because the goal (SPEC §1) is a sensor head still in the world,
     and a tilt at reference time would otherwise be an error as large as the sea itself.
+  - Heading (`heading_tau_s`, 2 s; None: the reference keeps its heading): real boats turn,
+    and with a fixed heading the ±10° yaw clamp holds the platform at its limit after the
+    first turn (and flips it by 20° where the heading crosses ±180°). So the reference
+    follows the boat's heading, turned about the world's vertical by a type-2 loop
+    (_follow_heading, ζ 0.7, τ): a steady turn is followed without lag, the yaw left to
+    compensate is the boat's yaw high-passed at ~1/τ. τ is a trade: a turn at 6 °/s
+    (reached in 3 s) peaks at 5.0° of yaw against the reference with τ = 2 s (7.9° with 3 s,
+    3.5° with 1.5 s); a wave yaw at 6, 3, 2, 1 rad/s is left 12, 24, 36, 71 % uncompensated
+    (rms). The heading is re-taken at every start() (DRIVE, resume after an IMU gap). The
+    reference's own rate enters the feed-forward (ω_b less its rate about the vertical).
   - Prediction (`predict`, default on): q_p = q ⊗ exp(½·(ω_b·T + ½·α·T²)), T = `lead_s`,
     the time from the IMU's sample to the PWM update it causes; α the body angular
     acceleration (gyro differences, low-passed over `alpha_tau_s`; `predict_accel`, default
@@ -46,15 +56,17 @@ At each IMU sample (ControlLaw.step; frames and signs):
     is clamped); ṫ = ω_p × (t - c) - R_p·ẑ·ḣ; leg speeds = J(pose)·[ṫ; ω_p] (pulses/s) as
     `set_point_dot`. Off: no set_point_dot in the message (the board's feed-forward is 0).
   - Limits (tools.geometry.limiter.PoseLimiter): every command is scaled toward home by one factor s
-    (legs within the soft range less 2 pulses, feed-forward speeds ≤ v_max), then rate
-    limited by one factor u (no leg moves more than v_max·dt in a sample); never clipped leg
+    (legs within the soft range less 2 pulses, feed-forward speeds within the speed budget),
+    then rate limited by one factor u (no leg moves more than the budget·dt in a sample);
+    never clipped leg
     by leg. The status reports s, u and the smallest headroom (pulses) with its leg.
   - DRIVE starts with a ramp (`ramp_s`, 2 s, smoothstep) from the pose the legs are parked
     at (forward kinematics of the measured process values) to the compensating pose.
   - Heave (`heave`, default off): the world-vertical acceleration (R_q · linear_acceleration)
     through a damped double integrator (a 2nd-order high-pass of the displacement, corner
     `heave_corner` rad/s, ζ 0.7) estimates the displacement; the commanded heave follows it
-    with a rate r limited per leg so that |tilt speed_i + r·∂l_i/∂h| ≤ heave_budget·v_max
+    with a rate r limited per leg so that tilt speed_i + r·∂l_i/∂h stays within heave_budget
+    × the speed budget in each direction
     (never more than the tilt alone needs): heave only uses the speed budget tilt leaves.
 """
 
@@ -66,6 +78,17 @@ from tools.rig.controller.config import DEFAULTS
 
 DEG = math.pi / 180.0
 INITIAL_LEAD_S = 0.03  # "auto" lead before the first round trip was measured
+HEADING_ZETA = 0.7  # the heading follower's damping: yaw through a Butterworth high-pass
+
+
+def wrap(angle):
+    """angle (rad) in (-π, π]."""
+    return math.atan2(math.sin(angle), math.cos(angle))
+
+
+def yaw_quat(angle):
+    """Rz(angle) as a quaternion (w, x, y, z)."""
+    return (math.cos(0.5 * angle), 0.0, 0.0, math.sin(0.5 * angle))
 
 
 def quat_exp(v):
@@ -134,16 +157,25 @@ class ControlLaw:
         m = c["margin_pulses"]
         self.l_min = K.L_ZERO + (K.SOFT_MIN + m) * K.PULSE_M
         self.l_max = K.L_ZERO + (K.SOFT_MAX - m) * K.PULSE_M
-        self.v_max = c["v_max"]
+        self.v_max = c["v_max"]  # the speed budget: m/s, or (extending, retracting)
         # "auto": INITIAL_LEAD_S until a round trip has been measured
         self.lead = INITIAL_LEAD_S if c["lead_s"] == "auto" else float(c["lead_s"])
         self.q_ref = None
+        # the heading follower: the reference turned by `heading` (rad) about the world's
+        # vertical, moving at heading_rate (rad/s); `turn_rate` is the turn it has learned
+        self.heading = self.heading_rate = self.turn_rate = 0.0
+        self._heading_from_next = False  # start(): the next sample's heading is the reference
         self.limiter = L.PoseLimiter(self.l_min, self.l_max, self.v_max)
         self._ramp = None  # (start offset, t0, ramp_s) while ramping in
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
         self.heave_reset()
+
+    def set_speed_budget(self, v_max):
+        """The legs' speed budget from now on: m/s, or (extending, retracting) m/s."""
+        self.v_max = v_max
+        self.limiter.v_max = v_max
 
     # -- reference and start ------------------------------------------------------------
     def reference_from(self, q):
@@ -154,6 +186,32 @@ class ControlLaw:
     def rereference(self):
         """Take the next sample as the reference again."""
         self.q_ref = None
+
+    def reference(self, ahead=0.0):
+        """The reference in use: q_ref turned about the world's vertical by the followed
+        heading, `ahead` s on at its rate."""
+        d = self.heading + self.heading_rate * ahead
+        return self.q_ref if d == 0.0 else K.quat_mul(yaw_quat(d), self.q_ref)
+
+    def _follow_heading(self, q, dt):
+        """The heading follower (`heading_tau_s` τ, None: a fixed reference): a type-2 loop
+        (damping ζ) on the yaw error e (the boat's heading against the reference's):
+        turn_rate += dt·e/τ², heading_rate = turn_rate + 2ζ·e/τ, heading += dt·heading_rate.
+        A steady turn is followed with no lag (turn_rate -> the turn's rate); the yaw left
+        to compensate is the boat's yaw through s²/(s² + 2ζs/τ + 1/τ²): oscillations faster
+        than ~1/τ are compensated, a slower change of heading is followed."""
+        tau = self.cfg["heading_tau_s"]
+        if not tau:
+            return
+        e = L.relative_attitude(self.reference(), q)[2]
+        if self._heading_from_next:
+            self._heading_from_next = False
+            self.heading = wrap(self.heading + e)
+            self.heading_rate = self.turn_rate = 0.0
+            return
+        self.turn_rate += dt * e / (tau * tau)
+        self.heading_rate = self.turn_rate + 2.0 * HEADING_ZETA * e / tau
+        self.heading = wrap(self.heading + dt * self.heading_rate)
 
     def start(self, lengths=None, t=None, ramp_s=None):
         """Start commanding from the legs' lengths (m; None: home), ramping in over ramp_s
@@ -166,16 +224,25 @@ class ControlLaw:
         self.limiter.prev = start
         ramp_s = self.cfg["ramp_s"] if ramp_s is None else ramp_s
         self._ramp = (start, t, ramp_s) if ramp_s > 0 else None
+        self._heading_from_next = True
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
         self.heave_reset()
 
     # -- the pose the boat asks for ------------------------------------------------------
-    def target(self, q, omega_body, heave=0.0, heave_rate=0.0):
+    def target(self, q, omega_body, heave=0.0, heave_rate=0.0, ahead=0.0):
         """(offset from HOME, its rate, clamped rpy) for attitude q (absolute, unit) turning
-        at ω_b (body frame), heave (m) moving at heave_rate (m/s); no prediction, no limit."""
-        rpy = L.relative_attitude(self.q_ref, q)
+        at ω_b (body frame), heave (m) moving at heave_rate (m/s), against the reference
+        `ahead` s on; no prediction, no limit."""
+        rpy = L.relative_attitude(self.reference(ahead), q)
+        if self.heading_rate:
+            # the reference turns too: the boat's rate against it is ω_b less the reference's
+            # rate about the world's vertical, in the body frame (R_qᵀ·ẑ: R_q's third row)
+            r = K.quat_to_matrix(q)
+            d = self.heading_rate
+            omega_body = (omega_body[0] - d * r[6], omega_body[1] - d * r[7],
+                          omega_body[2] - d * r[8])
         rates = list(zyx_rates(rpy, omega_body))
         clamped = L.clamp_attitude(rpy, self.limits)
         for k in range(3):
@@ -216,13 +283,14 @@ class ControlLaw:
         rp = K.rot_xyz(pose[3], pose[4], pose[5])
         down = (-rp[2], -rp[5], -rp[8])
         lo, hi = -1e9, 1e9
-        budget = c["heave_budget"] * self.v_max
+        v_out, v_in = L.speed_budget(self.v_max)
+        out_budget, in_budget = c["heave_budget"] * v_out, c["heave_budget"] * v_in
         for i, row in enumerate(K.jacobian(pose)):
             b = row[0] * down[0] + row[1] * down[1] + row[2] * down[2]
             if abs(b) < 1e-9:
                 continue
-            w = max(budget, abs(tilt[i]))
-            x1, x2 = (-w - tilt[i]) / b, (w - tilt[i]) / b
+            w_out, w_in = max(out_budget, tilt[i]), max(in_budget, -tilt[i])
+            x1, x2 = (-w_in - tilt[i]) / b, (w_out - tilt[i]) / b
             lo, hi = max(lo, min(x1, x2)), min(hi, max(x1, x2))
         lim = c["heave_limit"]
         if dt > 0:
@@ -261,6 +329,7 @@ class ControlLaw:
                 dt = d
         if stamp is not None:
             self._last_stamp = stamp
+        self._follow_heading(q, dt)
         h = hd = 0.0
         if c["heave"]:
             h, hd = self._heave(q, acc_body, omega_body, dt)
@@ -272,7 +341,7 @@ class ControlLaw:
             wp = tuple(omega_body[k] + alpha[k] * lead for k in range(3))
             if hd:
                 h = max(-c["heave_limit"], min(c["heave_limit"], h + hd * lead))
-        off, rate, rpy = self.target(qp, wp, h, hd)
+        off, rate, rpy = self.target(qp, wp, h, hd, lead)
         ramp = 1.0
         if self._ramp is not None:
             start, t0, ramp_s = self._ramp

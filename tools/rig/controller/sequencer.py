@@ -124,6 +124,7 @@ class PlatformController:
         self._rtt_legs = {b.legs[0]: b.node for b in self.motors}
         self._sent = {leg: collections.deque(maxlen=64) for leg in self._rtt_legs}
         self._rtt = {leg: collections.deque(maxlen=50) for leg in self._rtt_legs}
+        self._update_speed_budget()
         self.log("controller: waiting for %s and %s" % (
             ", ".join("%s (legs %s)" % (b.node, ",".join(map(str, b.legs)))
                       for b in self.motors), self.imu.node))
@@ -214,9 +215,48 @@ class PlatformController:
 
     def _on_status(self, b, st):
         b.status = st
+        if b.kind == "motor":
+            self._update_speed_budget()
         if b.kind == "motor" and self.state == State.HOMING and st.get("state") == "START":
             b.seen_start = True
         self._check_boards()
+
+    def learned_speeds(self):
+        """{leg: (v_out, v_in) m/s} as the boards report them in their status (the legs a
+        board does not report, or reports with no usable number, are left out)."""
+        out = {}
+        for b in self.motors:
+            legs = (b.status or {}).get("legs")
+            if not isinstance(legs, dict):
+                continue
+            for leg in b.legs:
+                d = legs.get(str(leg))
+                if not isinstance(d, dict):
+                    continue
+                v = (d.get("v_out_mm_s"), d.get("v_in_mm_s"))
+                if all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                       and math.isfinite(x) and x > 0 for x in v):
+                    out[leg] = (v[0] / 1000.0, v[1] / 1000.0)
+        return out
+
+    def speed_budget(self):
+        """(v_out, v_in) m/s for the limiter: the slowest leg's each way (learned, or v_max
+        for a leg not reported), capped by v_cap; and how many legs reported."""
+        learned = self.learned_speeds()
+        fallback = self.cfg["v_max"]
+        v_out = min(learned.get(leg, (fallback, fallback))[0] for leg in range(1, 7))
+        v_in = min(learned.get(leg, (fallback, fallback))[1] for leg in range(1, 7))
+        cap = self.cfg["v_cap"]
+        if cap is not None:
+            v_out, v_in = min(v_out, cap), min(v_in, cap)
+        return (v_out, v_in), len(learned)
+
+    def _update_speed_budget(self):
+        budget, n = self.speed_budget()
+        if budget != self.law.v_max:
+            self.law.set_speed_budget(budget)
+            self.log("controller: leg speed budget %.1f mm/s out, %.1f mm/s in (%d of 6 legs "
+                     "learned)" % (budget[0] * 1000, budget[1] * 1000, n))
 
     def _round_trip(self, leg, sp, now):
         """The board echoes its target in P_Controller_State: the time since we sent that

@@ -4,6 +4,7 @@
 import collections
 
 from tools.geometry import kinematics as K
+from tools.geometry import limiter as L
 from tools.rig.controller.law import DEG
 from tools.rig.controller.states import State
 
@@ -49,7 +50,8 @@ def status_of(ctl, now):
          "hold_hz": round(rates.get("hold", 0.0), 1),
          "limited_hz": round(rates.get("limited", 0.0), 1),
          "imu_gaps": ctl.imu_gaps, "holding": ctl.holding_since is not None,
-         "worst_silence_ms": ctl.heartbeats.worst_ms()}
+         "worst_silence_ms": ctl.heartbeats.worst_ms(),
+         "speed_budget_mm_s": [round(v * 1000, 1) for v in L.speed_budget(ctl.law.v_max)]}
     q = ctl.last_q
     if q is not None:
         r, p, y = K.quat_to_rpy(q)
@@ -71,6 +73,8 @@ def status_of(ctl, now):
         d["u"] = round(cmd.u, 4)
         d["ramp"] = round(cmd.ramp, 3)
         d["heave_mm"] = round(cmd.heave * 1000, 2)
+        d["heading_ref_deg"] = round(K.quat_to_rpy(ctl.law.reference())[2] / DEG, 2)
+        d["turn_rate_deg_s"] = round(ctl.law.turn_rate / DEG, 2)
         d["set_point"] = [round(x, 2) for x in cmd.set_point]
     if ctl.errors:
         t, node, err = ctl.errors[-1]
