@@ -2,6 +2,7 @@
 
 import json
 import socket
+import sys
 import threading
 import time
 
@@ -24,7 +25,7 @@ class _Direct:
 
 
 def run_with_paho(make_controller, host, port, user=None, password=None, prefix="stewart",
-                  now=None, relay=None, on_poll=None, stats=None, out=None):
+                  now=None, relay=None, on_poll=None, stats=None, out=None, auth=None):
     """Run a PlatformController over paho-mqtt until it is done; returns its exit code (0
     stopped, 1 aborted or no broker, 130 Ctrl-C after sending stop).
 
@@ -34,8 +35,9 @@ def run_with_paho(make_controller, host, port, user=None, password=None, prefix=
     at once); relay.pump() is called at every poll and relay.flush() at the end (developer
     tooling injects an emulated WiFi hop here: tools/dev/hop.py). on_poll(ctl): called after
     each poll (under the lock), may call ctl.abort(). stats: a dict, kept up to date with "received"
-    and "sent" message counts. out(line): where the connection problems go (print)."""
-    out = out or (lambda line: print(line, flush=True))
+    and "sent" message counts. out(line): where the connection problems go (stderr). auth:
+    where the credentials came from, named when the broker refuses them."""
+    out = out or (lambda line: print(line, file=sys.stderr, flush=True))
     if now is None:
         t0 = time.monotonic()
         now = lambda: time.monotonic() - t0  # noqa: E731
@@ -64,6 +66,7 @@ def run_with_paho(make_controller, host, port, user=None, password=None, prefix=
 
     ctl = make_controller(publish, now)
     connected = threading.Event()
+    refused = []  # the broker's answer, when it refused us
 
     def on_socket_open(c, userdata, sock):
         try:
@@ -73,7 +76,13 @@ def run_with_paho(make_controller, host, port, user=None, password=None, prefix=
 
     def on_connect(c, userdata, flags, reason_code, properties):
         if reason_code.is_failure:
-            out("controller: broker refused the connection: %s" % reason_code)
+            if not refused:  # paho retries: say it once, then give up
+                refused.append(reason_code)
+                out("controller: the broker at %s:%d refused the connection: %s%s" % (
+                    host, port, reason_code, " (%s)" % auth if auth else
+                    " (no user given: --site or --user)"))
+                c.disconnect()
+                connected.set()
             return
         c.subscribe(prefix + "/#", qos=0)
         connected.set()
@@ -95,6 +104,8 @@ def run_with_paho(make_controller, host, port, user=None, password=None, prefix=
     try:
         if not connected.wait(10):
             out("controller: no connection to the broker at %s:%d" % (host, port))
+            return 1
+        if refused:
             return 1
         while True:
             with lock:
