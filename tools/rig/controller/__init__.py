@@ -4,12 +4,13 @@
 
 One concept per module:
     config.py     every configuration key with its default; the boards' legs
-    law.py        the control law: reference, prediction, clamp, compensating pose,
-                  feed-forward, heave, ramp, the limiter (ControlLaw)
+    law.py        the control law: reference and heading follower, prediction, clamp,
+                  compensating pose, feed-forward, heave, ramp, the limiter (ControlLaw)
     states.py     the sequence's states (State)
     sequencer.py  the core (PlatformController): the sequence, the watch on the boards, the
                   stream of set points; no threads, no I/O, deterministic (publish and now
                   are injected), so tests, the emulator and recordings drive it directly
+    watch.py      the heartbeats: when each board's stream was last heard
     status.py     the status dict and its one-line text
     link.py       the core over paho-mqtt (run_with_paho)
     cli.py        the command line (python -m tools.rig.controller)
