@@ -10,6 +10,7 @@ One concept per module:
     sequencer.py  the core (PlatformController): the sequence, the watch on the boards, the
                   stream of set points; no threads, no I/O, deterministic (publish and now
                   are injected), so tests, the emulator and recordings drive it directly
+    speeds.py     the legs' speed budget from what the boards learned
     watch.py      the heartbeats: when each board's stream was last heard
     status.py     the status dict and its one-line text
     link.py       the core over paho-mqtt (run_with_paho)

@@ -43,6 +43,7 @@ import math
 from tools.geometry import kinematics as K
 from tools.rig.controller.config import DEFAULTS, boards_from
 from tools.rig.controller.law import ControlLaw
+from tools.rig.controller.speeds import learned_speeds, speed_budget
 from tools.rig.controller.states import State
 from tools.rig.controller.status import Rates, status_of
 from tools.rig.controller.watch import Heartbeats
@@ -221,38 +222,10 @@ class PlatformController:
             b.seen_start = True
         self._check_boards()
 
-    def learned_speeds(self):
-        """{leg: (v_out, v_in) m/s} as the boards report them in their status (the legs a
-        board does not report, or reports with no usable number, are left out)."""
-        out = {}
-        for b in self.motors:
-            legs = (b.status or {}).get("legs")
-            if not isinstance(legs, dict):
-                continue
-            for leg in b.legs:
-                d = legs.get(str(leg))
-                if not isinstance(d, dict):
-                    continue
-                v = (d.get("v_out_mm_s"), d.get("v_in_mm_s"))
-                if all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                       and math.isfinite(x) and x > 0 for x in v):
-                    out[leg] = (v[0] / 1000.0, v[1] / 1000.0)
-        return out
-
-    def speed_budget(self):
-        """(v_out, v_in) m/s for the limiter: the slowest leg's each way (learned, or v_max
-        for a leg not reported), capped by v_cap; and how many legs reported."""
-        learned = self.learned_speeds()
-        fallback = self.cfg["v_max"]
-        v_out = min(learned.get(leg, (fallback, fallback))[0] for leg in range(1, 7))
-        v_in = min(learned.get(leg, (fallback, fallback))[1] for leg in range(1, 7))
-        cap = self.cfg["v_cap"]
-        if cap is not None:
-            v_out, v_in = min(v_out, cap), min(v_in, cap)
-        return (v_out, v_in), len(learned)
-
     def _update_speed_budget(self):
-        budget, n = self.speed_budget()
+        learned = learned_speeds((b.status, b.legs) for b in self.motors)
+        budget = speed_budget(learned, self.cfg["v_max"], self.cfg["v_cap"])
+        n = len(learned)
         if budget != self.law.v_max:
             self.law.set_speed_budget(budget)
             self.log("controller: leg speed budget %.1f mm/s out, %.1f mm/s in (%d of 6 legs "
