@@ -520,6 +520,8 @@ def test_the_speed_budget_is_the_slowest_learned_leg_per_direction():
         ctl.on_message("stewart/node/%s/status" % node,
                        json.dumps({"online": True, "state": "IDLE", "legs": legs}))
 
+    status("motor3", [5, 6])  # today's boards: "legs" lists the leg numbers, no speeds
+    assert ctl.law.v_max == (0.112, 0.112)
     status("motor1", _legs((1, (70.0, 80.0)), (2, (75.0, 60.0))))
     assert ctl.law.v_max == pytest.approx((0.070, 0.060))  # legs 3-6: still 112
     status("motor2", _legs((3, (90.0, 55.0)), (4, ("fast", 50.0))))  # leg 4: not a number
