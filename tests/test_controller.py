@@ -292,6 +292,7 @@ class Platform:
                        for n, legs in C.DEFAULT_BOARDS]
         self.imu = self.ls.add_imu_board(motion=motion or S.SineSea())
         self.statuses = []
+        self.backlog = None
         cfg = dict(config or {})
         self.ctl = C.PlatformController(self._publish, lambda: self.ls.now_ms / 1000.0, cfg,
                                         on_status=self.statuses.append, log=lambda s: None)
@@ -302,6 +303,9 @@ class Platform:
 
     def _on(self, topic, payload):
         self.messages.append((self.ls.now_ms, topic, payload))
+        if self.backlog is not None:  # the controller is held: what arrives waits
+            self.backlog.append((topic, payload))
+            return
         self.ctl.on_message(topic, payload)
 
     def run(self, ms, until=None):
@@ -462,7 +466,7 @@ def test_a_healthy_platform_stays_well_inside_the_bounds(platform):
     assert p.run(20000, lambda: p.ctl.done)
     assert p.ctl.state == "STOPPED", p.ctl.reason
     worst = p.statuses[-1]["worst_silence_ms"]
-    assert set(worst) == {"motor1", "motor2", "motor3", "imu"}
+    assert set(worst) == {"motor1", "motor2", "motor3", "imu", "controller"}
     assert max(worst.values()) < 0.5 * C.DEFAULTS["heartbeat_s"] * 1000, worst
     assert p.ctl.imu_gaps == 0
 
@@ -491,6 +495,25 @@ def test_a_bno055_reset_is_held_and_resumed(platform):
     assert len(late) > 90 and all(any(v != 0.0 for v in m["set_point_dot"]) for m in late)
     assert not [m for m in p.messages if m[1].endswith("/error") and m[0] >= t0
                 and "motor" in m[1]]
+
+
+def test_a_controller_held_itself_does_not_blame_the_boards(platform):
+    """A busy host holds the controller's loop for 300 ms: what the boards sent meanwhile is
+    let in first; no board is taken for silent (a board that is silent still is)."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(1500)
+    p.backlog = []
+    p.ls.run(300)  # the controller neither polls nor receives for 300 ms
+    backlog, p.backlog = p.backlog, None
+    p.ctl.poll()  # its loop may run before its network thread hands over the backlog
+    for topic, payload in backlog:
+        p.ctl.on_message(topic, payload)
+    p.run(500)
+    assert p.ctl.state == "DRIVE", p.ctl.reason
+    assert p.ctl.status()["worst_silence_ms"]["controller"] >= 300
+    p.ls.boards.remove(p.motors[0])
+    assert p.run(500, lambda: p.ctl.done) and "motor1" in p.ctl.reason
 
 
 def test_the_imu_silent_past_the_hold_aborts(platform):

@@ -22,8 +22,11 @@ last set point is re-sent every `hold_every_s` with set_point_dot 0 (the legs st
 boards stay in DRIVE: their 500 ms link_timeout is not reached). The IMU back within
 `imu_abort_s` (2 s; a BNO055 reset takes 1.1-1.35 s until it streams again) -> resume: the law
 ramps from the held set point to the compensating pose over `resume_ramp_s` (0.5 s). Silent
-for longer -> abort ("no IMU data"): a dead IMU is not driven blind. The status reports the
-longest silence of each stream in DRIVE (worst_silence_ms) and the gaps held (imu_gaps).
+for longer -> abort ("no IMU data"): a dead IMU is not driven blind. The controller's own poll
+loop is watched as well: after it was held itself for more than heartbeat_s / 4 (a busy host),
+it lets the messages that arrived meanwhile in before it judges a silence. The status reports
+the longest silence of each stream in DRIVE (worst_silence_ms, "controller": its own loop)
+and the gaps held (imu_gaps).
 
 Core use (no threads, no I/O; the CLI and the tests wrap it):
     ctl = PlatformController(publish, now, config)   # publish(topic, payload_str, retain)
@@ -47,6 +50,9 @@ from tools.rig.controller.speeds import learned_speeds, speed_budget
 from tools.rig.controller.states import State
 from tools.rig.controller.status import Rates, status_of
 from tools.rig.controller.watch import Heartbeats
+
+
+SELF = "controller"  # the controller's own poll loop, among the watched streams
 
 
 def _parse(payload):
@@ -423,6 +429,12 @@ class PlatformController:
             if late:
                 return self.abort("%s not in DRIVE %g s after the drive command"
                                   % (", ".join(late), c["drive_s"]))
+        # the controller's own poll loop is watched too: held itself (a busy host), it has
+        # not been listening, so it lets what arrived meanwhile in before judging silences
+        held = self.heartbeats.silent(SELF, now) > c["heartbeat_s"] / 4
+        self.heartbeats.heard(SELF, now)
+        if held:
+            return
         for b in self.motors:
             silent = self.heartbeats.silent(b.node, now)
             if silent > c["heartbeat_s"]:
