@@ -516,6 +516,20 @@ def test_a_controller_held_itself_does_not_blame_the_boards(platform):
     assert p.run(500, lambda: p.ctl.done) and "motor1" in p.ctl.reason
 
 
+def test_a_controller_always_slow_still_judges(platform):
+    """A host whose loop polls only every 60 ms still stops every board for a silent one."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(1500)
+    p.ls.boards.remove(p.motors[0])
+    t0 = p.ls.now_ms
+    while not p.ctl.done and p.ls.now_ms - t0 < 1000:
+        p.ls.run(60)
+        p.ctl.poll()
+    assert p.ctl.state == "ABORTED" and "motor1" in p.ctl.reason
+    assert p.ls.now_ms - t0 <= 200 + 2 * 60
+
+
 def test_the_imu_silent_past_the_hold_aborts(platform):
     p = platform()
     assert p.until_state("DRIVE")

@@ -122,6 +122,7 @@ class PlatformController:
         self.holding_since = None  # DRIVE: host time the IMU hold began, while it holds
         self.imu_gaps = 0  # IMU gaps bridged by a hold (DRIVE)
         self.heartbeats = Heartbeats()
+        self._let_in = False  # the last poll skipped its verdict after a stall of its own
         self.rates = Rates(now())
         self.last_q = None  # the last IMU attitude
         self._status_at = None
@@ -431,10 +432,13 @@ class PlatformController:
                                   % (", ".join(late), c["drive_s"]))
         # the controller's own poll loop is watched too: held itself (a busy host), it has
         # not been listening, so it lets what arrived meanwhile in before judging silences
+        # (one poll only: a loop that is always slow is still judged every other poll)
         held = self.heartbeats.silent(SELF, now) > c["heartbeat_s"] / 4
         self.heartbeats.heard(SELF, now)
-        if held:
+        if held and not self._let_in:
+            self._let_in = True
             return
+        self._let_in = False
         for b in self.motors:
             silent = self.heartbeats.silent(b.node, now)
             if silent > c["heartbeat_s"]:
