@@ -40,6 +40,7 @@ import time
 from host_emulator.run import make_sea
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
+from tools.dev.hop import Hop
 from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
 from tools.rig import controller as C
 from tools.rig.controller import DEFAULTS, parse_broker, parse_lead
@@ -173,7 +174,8 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
                     window["first"] = mark
                 window["last"] = mark
 
-        code = C.run_with_paho(make, broker_host, broker_port, now=now, hop_ms=hop_ms,
+        code = C.run_with_paho(make, broker_host, broker_port, now=now,
+                               relay=Hop(hop_ms / 1000.0, time.monotonic) if hop_ms else None,
                                on_poll=on_poll, stats=stats,
                                out=lambda line: echo("controller", line))
         ctl = held[0] if held else None
