@@ -186,9 +186,10 @@ def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_
     offset, prev_offset: (x, y, z, phi, theta, psi) from HOME (m, rad); rate: its time
     derivative (m/s, rad/s; None = unknown, no feed-forward check); dt: the tick (s);
     l_min/l_max: leg length range (m; default the soft range less 2 pulses each end);
-    v_max: leg speed limit (m/s), or (extending, retracting) (see speed_budget()). prev_offset must itself be within range (a previous
-    output of this function, or HOME's offset (0,)*6 at start); prev_lengths: its leg
-    lengths, if known (saves an inverse kinematics)."""
+    v_max: leg speed limit (m/s), or (extending, retracting) (see speed_budget()).
+    prev_offset must itself be within range (a previous output of this function, or HOME's
+    offset (0,)*6 at start); prev_lengths: its leg lengths, if known (saves an inverse
+    kinematics)."""
     ok_home = _HOME_OK.get((l_min, l_max))
     if ok_home is None:
         ok_home = _HOME_OK[(l_min, l_max)] = _in_range(K.leg_lengths(K.HOME), l_min, l_max)

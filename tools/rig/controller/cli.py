@@ -34,7 +34,7 @@ def parse_lead(text):
     try:
         x = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError("milliseconds or auto")
+        raise argparse.ArgumentTypeError("milliseconds or auto") from None
     if not 0 <= x <= 300:
         raise argparse.ArgumentTypeError("0 … 300 ms")
     return x / 1000.0
@@ -146,7 +146,7 @@ def config_from_args(args, environ=None):
         try:
             s = site_mod.load(args.site)
         except site_mod.SiteError as e:
-            raise ConfigError(str(e))
+            raise ConfigError(str(e)) from None
         if broker is None:
             broker = (s.broker["host"], s.broker["port"])
         cfg["prefix"] = s.broker.get("prefix", "stewart")
@@ -160,7 +160,7 @@ def config_from_args(args, environ=None):
                 password = s.mqtt_password(user)
             except site_mod.SiteError as e:
                 raise ConfigError("%s (the broker password of user %s; or set $%s)"
-                                  % (e, user, PASSWORD_ENV))
+                                  % (e, user, PASSWORD_ENV)) from None
             args.password_from = str(s.secrets_path)
     elif user and password is None:
         raise ConfigError("--user %s needs its password: set $%s, or use --site (its "
@@ -172,7 +172,7 @@ def config_from_args(args, environ=None):
         try:
             cfg["boards"] = boards_from(args.boards)
         except ValueError as e:
-            raise ConfigError("--boards: %s" % e)
+            raise ConfigError("--boards: %s" % e) from None
     if args.imu:
         cfg["imu"] = args.imu
     if broker is None:

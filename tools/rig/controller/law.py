@@ -39,7 +39,8 @@ At each IMU sample (ControlLaw.step; frames and signs):
     is 26.5 ms p50), and a lead 5 ms too long costs about 0.03 of compensation ratio.
   - Boat rotation since the reference q_rel = q_ref⁻¹ ⊗ q_p -> ZYX roll/pitch/yaw, clamped
     to ±5°, ±5°, ±10° (tools.geometry.limiter), heave h (below), then
-    tools.geometry.limiter.compensating_pose_rpy: platform R = Rb^T, XYZ angles (-roll, -pitch, -yaw),
+    tools.geometry.limiter.compensating_pose_rpy: platform R = Rb^T, XYZ angles
+    (-roll, -pitch, -yaw),
     t = c + Rb^T·((0, 0, 1.2 - h) - c), c = (0, 0, centre_z).
   - Rotation centre (`centre`): "platform" (default): c = the platform origin (HOME_Z): the
     platform only tilts against the boat and stays level; its origin stays at home in the
