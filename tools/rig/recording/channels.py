@@ -1,0 +1,350 @@
+"""The channels of a recording: a schema for every MQTT topic, and the channels derived from
+the messages as they arrive (the platform's pose, attitudes, Foxglove transforms and scene).
+
+A channel is a `Spec`: topic, schema (name, encoding, bytes) and message encoding, the three
+things an MCAP channel and a Foxglove WebSocket channel both need.
+
+MQTT topics (SPEC §9.2) keep their names (`stewart/imu`, ...) and carry their JSON payloads as
+they came, each with a JSON schema ("jsonschema" / "json"). A payload that is not a JSON object
+goes to `/invalid` ({"topic", "payload"}: the text), so every channel holds valid JSON.
+
+Derived channels (`Derived.on_message`), computed from what arrives:
+- `/platform/pose` (JSON, `pose_hz`, default 20 Hz on a fixed grid, once all six legs have
+  reported): forward kinematics (tools/geometry/kinematics.py, Newton from the last pose) of the
+  six legs' latest `process_value`s; with the pulses, set points and lengths it was made from.
+- `/attitude` (JSON, one per `stewart/imu`): the boat's roll, pitch, yaw and tilt from the IMU's
+  quaternion, the platform's in the world (the boat's rotation × the pose's), and the residual
+  tilt (the platform's: the angle of its z axis from the vertical).
+- `/tf` (foxglove.FrameTransforms): world → boat (the IMU's attitude) and boat → base (identity:
+  the IMU is mounted aligned with the base, as the controller assumes) with every IMU sample;
+  base → platform (the FK pose) and base → leg1…leg6 (at the base joint, z along the leg) with
+  every pose.
+- `/scene` (foxglove.SceneUpdate, with every pose): the base and the platform as hexagons of
+  their joints (in their frames) and the six legs as lines (base frame).
+"""
+
+import json
+import math
+
+from tools.geometry import kinematics as K
+
+JSON_SCHEMA = "jsonschema"
+
+
+class Spec:
+    """One channel: topic, schema name/encoding/data (bytes), message encoding."""
+
+    __slots__ = ("topic", "schema_name", "schema_encoding", "schema_data", "message_encoding")
+
+    def __init__(self, topic, schema_name, schema_encoding, schema_data, message_encoding):
+        self.topic = topic
+        self.schema_name = schema_name
+        self.schema_encoding = schema_encoding
+        self.schema_data = schema_data
+        self.message_encoding = message_encoding
+
+    def __repr__(self):
+        return "Spec(%r, %r)" % (self.topic, self.schema_name)
+
+
+def json_spec(topic, name, schema):
+    return Spec(topic, name, JSON_SCHEMA, json.dumps(schema, sort_keys=True).encode(), "json")
+
+
+def foxglove_spec(topic, cls):
+    """A channel of a Foxglove schema (foxglove.messages class: protobuf, as the SDK encodes)."""
+    s = cls.get_schema()
+    return Spec(topic, s.name, s.encoding, bytes(s.data), "protobuf")
+
+
+# -- JSON schemas of the MQTT payloads (SPEC §9.2; ROS field names) ---------------------------------
+def _obj(props, required=(), extra=True):
+    d = {"type": "object", "properties": props}
+    if required:
+        d["required"] = list(required)
+    if not extra:
+        d["additionalProperties"] = False
+    return d
+
+
+NUM = {"type": "number"}
+INT = {"type": "integer"}
+STR = {"type": "string"}
+BOOL = {"type": "boolean"}
+NULLABLE_STR = {"type": ["string", "null"]}
+XYZ = _obj({"x": NUM, "y": NUM, "z": NUM}, ("x", "y", "z"))
+HEADER = _obj({"seq": INT, "stamp": NUM, "frame_id": STR}, ("stamp",))
+SIX = {"type": "array", "items": NUM, "minItems": 6, "maxItems": 6}
+
+IMU = _obj({"header": HEADER,
+            "orientation": _obj({"x": NUM, "y": NUM, "z": NUM, "w": NUM}, "xyzw"),
+            "orientation_covariance": {"type": "array", "items": NUM},
+            "angular_velocity": XYZ, "angular_velocity_covariance": {"type": "array"},
+            "linear_acceleration": XYZ, "linear_acceleration_covariance": {"type": "array"}},
+           ("header", "orientation"))
+MAG = _obj({"header": HEADER, "magnetic_field": XYZ}, ("header", "magnetic_field"))
+CONTROLLER_STATE = _obj({  # the thesis' P/V_Controller_State (firmware/motor: one per leg and loop)
+    "header": HEADER, "set_point": NUM, "process_value": NUM, "process_value_dot": NUM,
+    "error": NUM, "time_step": NUM, "command": NUM, "p": NUM, "i": NUM, "d": NUM,
+    "i_clamp": NUM, "antiwindup": BOOL, "state": STR}, ("set_point", "process_value"))
+CONTROLLER_SETTING = _obj({"set_point": NUM, "p": NUM, "i": NUM, "d": NUM, "i_clamp": NUM,
+                           "antiwindup": BOOL})
+SETPOINTS = _obj({"stamp": NUM, "set_point": SIX, "set_point_dot": SIX}, ("stamp", "set_point"))
+COMMAND = _obj({"cmd": STR}, ("cmd",))
+NODE_STATUS = _obj({"online": BOOL, "node": STR, "kind": STR, "state": STR,
+                    "fault": NULLABLE_STR, "halted": NULLABLE_STR, "homed": BOOL,
+                    "uptime_ms": NUM, "version": STR})
+ERROR = _obj({"error": STR})
+CALIBRATION = _obj({"sys": INT, "gyro": INT, "accel": INT, "mag": INT})
+CONTROLLER_STATUS = _obj({"state": STR, "reason": NULLABLE_STR, "t": NUM, "boat_deg": XYZ,
+                          "lead_ms": NUM, "rtt_ms": {"type": ["number", "null"]},
+                          "set_point": SIX}, ("state",))
+ANY = {"type": "object"}
+INVALID = _obj({"topic": STR, "payload": STR}, ("topic", "payload"))
+
+# (the topic below the prefix: exact, or a "*" segment), schema name, schema
+MQTT_SCHEMAS = (
+    ("imu", "sensor_msgs/Imu", IMU),
+    ("mag", "sensor_msgs/MagneticField", MAG),
+    ("imu/calibration", "stewart/ImuCalibration", CALIBRATION),
+    ("imu/offsets", "stewart/ImuOffsets", ANY),
+    ("M*/P_Controller_State", "stewart/P_Controller_State", CONTROLLER_STATE),
+    ("M*/V_Controller_State", "stewart/V_Controller_State", CONTROLLER_STATE),
+    ("M*/P_Controller_Setting", "stewart/P_Controller_Setting", CONTROLLER_SETTING),
+    ("M*/V_Controller_Setting", "stewart/V_Controller_Setting", CONTROLLER_SETTING),
+    ("M*/tune", "stewart/Tune", ANY),
+    ("setpoints", "stewart/Setpoints", SETPOINTS),
+    ("cmd", "stewart/Command", COMMAND),
+    ("node/*/cmd", "stewart/Command", COMMAND),
+    ("node/*/status", "stewart/NodeStatus", NODE_STATUS),
+    ("node/*/error", "stewart/Error", ERROR),
+    ("controller/status", "stewart/ControllerStatus", CONTROLLER_STATUS),
+)
+
+# What the controller publishes (tools/rig/controller.py); a recording made inside the
+# controller process records these as it sends them, not as the broker echoes them back.
+CONTROLLER_OUTPUTS = ("setpoints", "cmd", "node/*/cmd", "controller/status",
+                      "M*/P_Controller_Setting", "M*/V_Controller_Setting")
+
+
+def _match(pattern, sub):
+    ps, ss = pattern.split("/"), sub.split("/")
+    if len(ps) != len(ss):
+        return False
+    for p, s in zip(ps, ss):
+        if p == "*" or (p.endswith("*") and s.startswith(p[:-1]) and s[len(p) - 1:].isdigit()):
+            continue
+        if p != s:
+            return False
+    return True
+
+
+def mqtt_schema(sub):
+    """(schema name, JSON schema) for a topic below the prefix."""
+    for pattern, name, schema in MQTT_SCHEMAS:
+        if _match(pattern, sub):
+            return name, schema
+    return "stewart/Message", ANY
+
+
+def is_controller_output(sub):
+    return any(_match(p, sub) for p in CONTROLLER_OUTPUTS)
+
+
+def stamp_ns(body):
+    """The payload's own stamp (header.stamp or stamp, s) in ns, or None."""
+    h = body.get("header")
+    s = h.get("stamp") if isinstance(h, dict) else body.get("stamp")
+    if isinstance(s, (int, float)) and not isinstance(s, bool) and math.isfinite(s) and s >= 0:
+        return int(round(s * 1e9))
+    return None
+
+
+# -- derived channels -------------------------------------------------------------------------------
+DEG = 180.0 / math.pi
+POSE = json_spec("/platform/pose", "stewart/PlatformPose", _obj({
+    "t": NUM, "process_value": SIX, "set_point": SIX, "lengths_m": SIX,
+    "x": NUM, "y": NUM, "z": NUM, "phi": NUM, "theta": NUM, "psi": NUM,
+    "roll_deg": NUM, "pitch_deg": NUM, "yaw_deg": NUM, "fk_ok": BOOL, "fk_iterations": INT,
+    "fk_residual_m": NUM}, ("process_value", "x", "y", "z", "phi", "theta", "psi")))
+ATTITUDE = json_spec("/attitude", "stewart/Attitude", _obj({
+    "stamp": NUM, "boat": _obj({"roll": NUM, "pitch": NUM, "yaw": NUM, "tilt": NUM}),
+    "platform": _obj({"roll": NUM, "pitch": NUM, "tilt": NUM}), "residual_tilt_deg": NUM}))
+TRUTH = json_spec("/truth", "stewart/GroundTruth", _obj({
+    "t": NUM, "boat_roll": NUM, "boat_pitch": NUM, "boat_tilt": NUM, "plat_roll": NUM,
+    "plat_pitch": NUM, "plat_tilt": NUM, "leg_speed": NUM, "fk_ok": BOOL}))
+POLL = json_spec("/controller/poll", "stewart/ControllerPoll", _obj({}))
+INVALID_SPEC = json_spec("/invalid", "stewart/InvalidPayload", INVALID)
+
+WORLD, BOAT, BASE, PLATFORM = "world", "boat", "base", "platform"
+
+
+def tilt_deg(r):
+    """Angle between the z axis of rotation r (row-major 9-tuple) and the vertical (°)."""
+    return math.degrees(math.acos(max(-1.0, min(1.0, r[8]))))
+
+
+def quat_from_matrix(r):
+    """Unit quaternion (w, x, y, z) of a rotation matrix (row-major 9-tuple; Shepperd)."""
+    tr = r[0] + r[4] + r[8]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * s, (r[7] - r[5]) / s, (r[2] - r[6]) / s, (r[3] - r[1]) / s)
+    elif r[0] > r[4] and r[0] > r[8]:
+        s = 2.0 * math.sqrt(1.0 + r[0] - r[4] - r[8])
+        q = ((r[7] - r[5]) / s, 0.25 * s, (r[1] + r[3]) / s, (r[2] + r[6]) / s)
+    elif r[4] > r[8]:
+        s = 2.0 * math.sqrt(1.0 + r[4] - r[0] - r[8])
+        q = ((r[2] - r[6]) / s, (r[1] + r[3]) / s, 0.25 * s, (r[5] + r[7]) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + r[8] - r[0] - r[4])
+        q = ((r[3] - r[1]) / s, (r[2] + r[6]) / s, (r[5] + r[7]) / s, 0.25 * s)
+    return K.quat_normalize(q)
+
+
+def quat_z_to(v):
+    """The shortest rotation (w, x, y, z) that turns +z onto the direction of v."""
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    x, y, z = v[0] / n, v[1] / n, v[2] / n
+    # axis ẑ × v = (-y, x, 0), angle acos(z): half-angle form without trigonometry
+    w = 1.0 + z
+    if w < 1e-12:
+        return (0.0, 1.0, 0.0, 0.0)
+    return K.quat_normalize((w, -y, x, 0.0))
+
+
+def rpy_deg(r):
+    roll, pitch, yaw = K.zyx_from_matrix(r)
+    return roll * DEG, pitch * DEG, yaw * DEG
+
+
+class Derived:
+    """Computes the derived channels from the messages as they arrive (see the module text).
+    on_message(sub, body, t_ns) -> [(Spec, bytes, publish_time_ns or None)]."""
+
+    def __init__(self, pose_hz=20.0, foxglove=True):
+        self.period_ns = int(round(1e9 / pose_hz))
+        self.foxglove = foxglove
+        self.pv = [None] * 6
+        self.sp = [None] * 6
+        self.pose = None  # the last FK pose (base frame)
+        self._guess = K.HOME
+        self._next_ns = None
+        self.boat = None  # the last boat rotation (row-major 9-tuple)
+        if foxglove:
+            from foxglove import messages as fm
+            self.fm = fm
+            self.TF = foxglove_spec("/tf", fm.FrameTransforms)
+            self.SCENE = foxglove_spec("/scene", fm.SceneUpdate)
+
+    def on_message(self, sub, body, t_ns):
+        if sub == "imu":
+            return self._imu(body, t_ns)
+        if sub.startswith("M") and sub.endswith("/P_Controller_State"):
+            try:
+                leg = int(sub[1:sub.index("/")])
+            except ValueError:
+                return ()
+            if 1 <= leg <= 6 and isinstance(body.get("process_value"), (int, float)):
+                self.pv[leg - 1] = float(body["process_value"])
+                sp = body.get("set_point")
+                self.sp[leg - 1] = float(sp) if isinstance(sp, (int, float)) else None
+                return self._pose(t_ns)
+        return ()
+
+    # -- the platform from its legs --------------------------------------------------------
+    def _pose(self, t_ns):
+        if None in self.pv:
+            return ()
+        if self._next_ns is None:
+            self._next_ns = t_ns - t_ns % self.period_ns
+        if t_ns < self._next_ns:
+            return ()
+        while self._next_ns <= t_ns:
+            self._next_ns += self.period_ns
+        lengths = K.lengths_from_pulses(self.pv)
+        pose, (it, res, ok) = K.forward(lengths, self._guess)
+        if ok:
+            self._guess = pose
+        self.pose = pose
+        r = K.rot_xyz(pose[3], pose[4], pose[5])
+        roll, pitch, yaw = rpy_deg(r)
+        body = {"t": t_ns / 1e9, "process_value": list(self.pv), "set_point": list(self.sp),
+                "lengths_m": lengths, "x": pose[0], "y": pose[1], "z": pose[2],
+                "phi": pose[3], "theta": pose[4], "psi": pose[5], "roll_deg": roll,
+                "pitch_deg": pitch, "yaw_deg": yaw, "fk_ok": bool(ok), "fk_iterations": it,
+                "fk_residual_m": res}
+        out = [(POSE, json.dumps(body).encode(), None)]
+        if self.foxglove:
+            out.append((self.TF, self._platform_tf(pose, r, t_ns), None))
+            out.append((self.SCENE, self._scene(pose, t_ns), None))
+        return out
+
+    # -- the boat from the IMU -------------------------------------------------------------
+    def _imu(self, body, t_ns):
+        try:
+            q = K.quat_normalize(K.quat_from_msg(body["orientation"]))
+        except (KeyError, TypeError, ValueError):
+            return ()
+        boat = K.quat_to_matrix(q)
+        self.boat = boat
+        br, bp, by = rpy_deg(boat)
+        d = {"stamp": (body.get("header") or {}).get("stamp"),
+             "boat": {"roll": br, "pitch": bp, "yaw": by, "tilt": tilt_deg(boat)}}
+        if self.pose is not None:
+            plat = K.mat_mul(boat, K.rot_xyz(self.pose[3], self.pose[4], self.pose[5]))
+            pr, pp, _ = rpy_deg(plat)
+            d["platform"] = {"roll": pr, "pitch": pp, "tilt": tilt_deg(plat)}
+            d["residual_tilt_deg"] = d["platform"]["tilt"]
+        out = [(ATTITUDE, json.dumps(d).encode(), None)]
+        if self.foxglove:
+            out.append((self.TF, self._boat_tf(q, t_ns), None))
+        return out
+
+    # -- Foxglove ----------------------------------------------------------------------------
+    def _stamp(self, t_ns):
+        return self.fm.Timestamp(sec=t_ns // 1000000000, nsec=t_ns % 1000000000)
+
+    def _tf(self, parent, child, xyz, q, t_ns):
+        fm = self.fm
+        return fm.FrameTransform(
+            timestamp=self._stamp(t_ns), parent_frame_id=parent, child_frame_id=child,
+            translation=fm.Vector3(x=xyz[0], y=xyz[1], z=xyz[2]),
+            rotation=fm.Quaternion(x=q[1], y=q[2], z=q[3], w=q[0]))
+
+    def _boat_tf(self, q, t_ns):
+        return self.fm.FrameTransforms(transforms=[
+            self._tf(WORLD, BOAT, (0.0, 0.0, 0.0), q, t_ns),
+            self._tf(BOAT, BASE, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), t_ns)]).encode()
+
+    def _platform_tf(self, pose, r, t_ns):
+        tfs = [self._tf(BASE, PLATFORM, pose[:3], quat_from_matrix(r), t_ns)]
+        for i, v in enumerate(K.leg_vectors(pose)):
+            tfs.append(self._tf(BASE, "leg%d" % (i + 1), K.B[i], quat_z_to(v), t_ns))
+        return self.fm.FrameTransforms(transforms=tfs).encode()
+
+    def _hexagon(self, frame, joints, colour, t_ns, thickness):
+        fm = self.fm
+        pts = [fm.Point3(x=j[0], y=j[1], z=j[2]) for j in joints]
+        line = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=thickness,
+                                points=pts, color=colour)
+        return fm.SceneEntity(timestamp=self._stamp(t_ns), frame_id=frame, id=frame,
+                              frame_locked=True, lines=[line])
+
+    def _scene(self, pose, t_ns):
+        fm = self.fm
+        r = K.rot_xyz(pose[3], pose[4], pose[5])
+        pts = []
+        for i in range(6):
+            b = K.B[i]
+            p = K.mat_vec(r, K.P[i])
+            pts.append(fm.Point3(x=b[0], y=b[1], z=b[2]))
+            pts.append(fm.Point3(x=pose[0] + p[0], y=pose[1] + p[1], z=pose[2] + p[2]))
+        legs = fm.SceneEntity(
+            timestamp=self._stamp(t_ns), frame_id=BASE, id="legs", frame_locked=True,
+            lines=[fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, thickness=0.03,
+                                    points=pts, color=fm.Color(r=0.9, g=0.6, b=0.1, a=1.0))])
+        return fm.SceneUpdate(entities=[
+            self._hexagon(BASE, K.B, fm.Color(r=0.4, g=0.4, b=0.45, a=1.0), t_ns, 0.04),
+            self._hexagon(PLATFORM, K.P, fm.Color(r=0.2, g=0.5, b=0.9, a=1.0), t_ns, 0.04),
+            legs]).encode()
