@@ -38,6 +38,7 @@ import threading
 import time
 
 from tools.rig.controller import parse_broker, parse_lead
+from tools.rig.recording.record import parse_hostport
 from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
 
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
@@ -76,7 +77,7 @@ def _board_echo(echo, node, verbose, errors):
 
 def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72.1, hop_ms=0,
                  controller_config=None, echo=None, *, settle_s=2.0, verbose=False,
-                 light_telemetry=False, keep_dir=None):
+                 light_telemetry=False, keep_dir=None, record=None, foxglove=None):
     """Run the emulated platform in real time on the broker at broker_host:broker_port:
     three motor boards and the IMU board (one process each, shared epoch), the platform
     controller over paho (tools.rig.controller.run_with_paho) for `seconds` of DRIVE, then the
@@ -91,6 +92,9 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
     console line (else only state changes, errors and the like). light_telemetry: the motor
     boards' state_hz 20 and the IMU's mag_every 10 (for a broker that cannot keep up).
     keep_dir: write the probe and trace files there (kept) instead of a temporary directory.
+    record: an MCAP file for the run (tools.rig.recording: every message, derived channels,
+    the ground truth as /truth); foxglove: (host, port) to serve it live; seconds None: until
+    Ctrl-C.
 
     Returns the figures (tools.dev.platform_figures.figures) plus messages_per_s,
     received_per_s, sent_per_s, board_errors (a list), start_mm, controller_state,
@@ -110,6 +114,10 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
     os.makedirs(workdir, exist_ok=True)
     boards = []
     console_errors = []
+    from tools.rig.recording.record import RunRecording
+    recording = RunRecording(record, foxglove, run={
+        "source": "demo (emulated)", "sea": sea, "seed": seed, "v_max_mm_s": v_max,
+        "hop_ms": hop_ms})
     try:
         epoch = time.monotonic_ns()
         rng = random.Random(seed)
@@ -173,7 +181,7 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
                     window["first"] = mark
                 window["last"] = mark
 
-        code = C.run_with_paho(make, broker_host, broker_port, now=now, hop_ms=hop_ms,
+        code = C.run_with_paho(recording.wrap(make), broker_host, broker_port, now=now, hop_ms=hop_ms,
                                on_poll=on_poll, stats=stats,
                                out=lambda line: echo("controller", line))
         ctl = held[0] if held else None
@@ -208,6 +216,7 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
             raise DemoFailed("no ground truth between %.2f and %.2f s: the traces are empty "
                              "(%s)" % (t0, t1, ", ".join("%s %d lines" % (n, len(traces[l]))
                                                         for n, l, _, _ in boards if l)))
+        recording.truth(rows)
         fig = F.figures(rows, F.latency_ms(events, t0, t1))
         span = window["last"][0] - window["first"][0]
         rec = window["last"][1] - window["first"][1]
@@ -224,6 +233,7 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
         })
         return fig
     finally:
+        recording.close()
         for _, _, _, b in boards:
             try:
                 b.interrupt()
@@ -283,6 +293,12 @@ def build_parser():
                     help="DRIVE time left out of the figures (the controller ramps in), s")
     ap.add_argument("--plot", default="demo-platform.png", metavar="PATH",
                     help="where to write the PNG (boat and platform tilt against time)")
+    ap.add_argument("--record", default="demo-platform.mcap", metavar="PATH",
+                    help="the run's MCAP recording (open it in Foxglove; '' for none)")
+    ap.add_argument("--foxglove", nargs="?", const=("127.0.0.1", 8765), metavar="HOST:PORT",
+                    type=parse_hostport,
+                    help="serve the run live to Foxglove (default 127.0.0.1:8765) and "
+                         "compensate until Ctrl-C")
     ap.add_argument("--light-telemetry", action="store_true",
                     help="motor boards' controller states at 20 Hz (not 50), stewart/mag "
                          "every 10th sample: for a broker that cannot keep up")
@@ -294,7 +310,11 @@ def build_parser():
 def main(argv=None):
     ap = build_parser()
     args = ap.parse_args(argv)
-    if args.seconds <= args.settle or args.settle < 0 or args.v_max <= 0 or args.hop_ms < 0:
+    if args.foxglove:
+        args.seconds = None  # until Ctrl-C
+        say("demo", "live in Foxglove: open ws://%s:%d; Ctrl-C ends the run" % args.foxglove)
+    if (args.seconds is not None and args.seconds <= args.settle) or args.settle < 0 \
+            or args.v_max <= 0 or args.hop_ms < 0:
         ap.error("--seconds must be > --settle >= 0, --v-max > 0 and --hop-ms >= 0")
     controller_config = {} if args.lead_ms is None else {"lead_s": args.lead_ms}
     broker = None
@@ -314,7 +334,8 @@ def main(argv=None):
         fig = run_realtime(host, port, args.seconds, sea=args.sea, seed=args.seed,
                            v_max=args.v_max, hop_ms=args.hop_ms,
                            controller_config=controller_config, echo=say, settle_s=args.settle,
-                           verbose=args.verbose, light_telemetry=args.light_telemetry)
+                           verbose=args.verbose, light_telemetry=args.light_telemetry,
+                           record=args.record, foxglove=args.foxglove)
         from tools.dev import platform_figures as F
         title = "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: " \
             "ratio %.2f" % (
@@ -330,6 +351,9 @@ def main(argv=None):
             len(fig["board_errors"]),
             "".join("; %s: %s" % e for e in fig["board_errors"][:5])))
         say("demo", "plot written to %s" % os.path.abspath(args.plot))
+        if args.record:
+            say("demo", "recording written to %s (open it in Foxglove)" % os.path.abspath(
+                args.record))
         code = 0
     except StepTimeout as e:
         say("demo", "ERROR: timed out: %s" % e)

@@ -28,6 +28,7 @@ import math
 from host_emulator import probes
 from host_emulator.platform import L_ZERO, figures, ground_truth
 from tools.geometry import kinematics as K
+from tools.rig.recording.plot import plot_tilt as plot  # the rig's plot (a recording's too)
 
 __all__ = ["read_jsonl", "truth_rows", "latency_ms", "figures", "plot", "format_figures"]
 # figures() is host_emulator.platform's: the same figures in lockstep and in real time
@@ -137,33 +138,3 @@ def format_figures(f):
                      "(%.0f/s received, %.0f/s sent)" % (
                          f["messages_per_s"], f["received_per_s"], f["sent_per_s"]))
     return lines
-
-
-def plot(rows, path, title=None):
-    """A PNG: boat tilt and platform tilt against time (top), roll and pitch (bottom)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    t = [r["t"] - rows[0]["t"] for r in rows] if rows else []
-    fig, (a, b) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
-    a.plot(t, [r["boat_tilt"] for r in rows], label="boat tilt", color="tab:blue")
-    a.plot(t, [r["plat_tilt"] for r in rows], label="platform tilt", color="tab:red")
-    a.set_ylabel("tilt from vertical (°)")
-    a.legend(loc="upper right")
-    a.grid(True, alpha=0.3)
-    if title:
-        a.set_title(title)
-    b.plot(t, [r["boat_roll"] for r in rows], label="boat roll", color="tab:blue", lw=0.8)
-    b.plot(t, [r["boat_pitch"] for r in rows], label="boat pitch", color="tab:cyan", lw=0.8)
-    b.plot(t, [r["plat_roll"] for r in rows], label="platform roll", color="tab:red", lw=0.8)
-    b.plot(t, [r["plat_pitch"] for r in rows], label="platform pitch", color="tab:orange",
-           lw=0.8)
-    b.set_xlabel("time in compensation (s)")
-    b.set_ylabel("attitude in the world (°)")
-    b.legend(loc="upper right", ncol=4, fontsize="small")
-    b.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path

@@ -959,6 +959,8 @@ def build_parser():
                     help="how long homing may take, s")
     ap.add_argument("--site", help="a site file (tools/rig/site.py): broker, boards, user")
     ap.add_argument("--quiet", action="store_true", help="no status line per second")
+    from tools.rig.recording.record import add_live_arguments
+    add_live_arguments(ap)  # --record FILE, --foxglove [HOST:PORT]
     return ap
 
 
@@ -1140,7 +1142,14 @@ def main(argv=None):
         return PlatformController(publish, now, cfg, on_status=on_status,
                                   log=lambda s: print(s, flush=True))
 
-    return run_with_paho(make, host, port, user, password, prefix=cfg.get("prefix", "stewart"))
+    from tools.rig.recording.record import RunRecording
+    recording = RunRecording(args.record, args.foxglove, cfg.get("prefix", "stewart"),
+                             run={"site": args.site or ""})
+    try:
+        return run_with_paho(recording.wrap(make), host, port, user, password,
+                             prefix=cfg.get("prefix", "stewart"))
+    finally:
+        recording.close()
 
 
 if __name__ == "__main__":

@@ -14,7 +14,9 @@ Derived channels (`Derived.on_message`), computed from what arrives:
   six legs' latest `process_value`s; with the pulses, set points and lengths it was made from.
 - `/attitude` (JSON, one per `stewart/imu`): the boat's roll, pitch, yaw and tilt from the IMU's
   quaternion, the platform's in the world (the boat's rotation × the pose's), and the residual
-  tilt (the platform's: the angle of its z axis from the vertical).
+  tilt (the platform's: the angle of its z axis from the vertical). The pose here is the FK of
+  the legs carried forward to the sample's arrival by their `process_value_dot` (a leg's state
+  is up to one state period old; at the sea's 12°/s that is worth ~0.5° if left out).
 - `/tf` (foxglove.FrameTransforms): world → boat (the IMU's attitude) and boat → base (identity:
   the IMU is mounted aligned with the base, as the controller assumes) with every IMU sample;
   base → platform (the FK pose) and base → leg1…leg6 (at the base joint, z along the leg) with
@@ -227,6 +229,9 @@ class Derived:
         self.foxglove = foxglove
         self.pv = [None] * 6
         self.sp = [None] * 6
+        self.dot = [0.0] * 6  # pulses/s
+        self.pv_ns = [0] * 6  # when each leg's state arrived
+        self._att_guess = K.HOME
         self.pose = None  # the last FK pose (base frame)
         self._guess = K.HOME
         self._next_ns = None
@@ -247,6 +252,9 @@ class Derived:
                 return ()
             if 1 <= leg <= 6 and isinstance(body.get("process_value"), (int, float)):
                 self.pv[leg - 1] = float(body["process_value"])
+                dot = body.get("process_value_dot")  # m/s (SPEC §9.2)
+                self.dot[leg - 1] = dot / K.PULSE_M if isinstance(dot, (int, float)) else 0.0
+                self.pv_ns[leg - 1] = t_ns
                 sp = body.get("set_point")
                 self.sp[leg - 1] = float(sp) if isinstance(sp, (int, float)) else None
                 return self._pose(t_ns)
@@ -291,8 +299,9 @@ class Derived:
         br, bp, by = rpy_deg(boat)
         d = {"stamp": (body.get("header") or {}).get("stamp"),
              "boat": {"roll": br, "pitch": bp, "yaw": by, "tilt": tilt_deg(boat)}}
-        if self.pose is not None:
-            plat = K.mat_mul(boat, K.rot_xyz(self.pose[3], self.pose[4], self.pose[5]))
+        pose = self._pose_at(t_ns)
+        if pose is not None:
+            plat = K.mat_mul(boat, K.rot_xyz(pose[3], pose[4], pose[5]))
             pr, pp, _ = rpy_deg(plat)
             d["platform"] = {"roll": pr, "pitch": pp, "tilt": tilt_deg(plat)}
             d["residual_tilt_deg"] = d["platform"]["tilt"]
@@ -300,6 +309,17 @@ class Derived:
         if self.foxglove:
             out.append((self.TF, self._boat_tf(q, t_ns), None))
         return out
+
+    def _pose_at(self, t_ns):
+        """FK of the legs carried forward to t_ns by their speeds (None before all six)."""
+        if None in self.pv:
+            return None
+        lengths = [K.L_ZERO + (self.pv[i] + self.dot[i] * (t_ns - self.pv_ns[i]) / 1e9)
+                   * K.PULSE_M for i in range(6)]
+        pose, (_, _, ok) = K.forward(lengths, self._att_guess)
+        if ok:
+            self._att_guess = pose
+        return pose
 
     # -- Foxglove ----------------------------------------------------------------------------
     def _stamp(self, t_ns):

@@ -292,12 +292,30 @@ def open_recorder(path=None, foxglove=None, prefix="stewart", threaded=True, max
     return ThreadedRecorder(rec) if threaded else rec
 
 
-def controller_tap(path=None, foxglove=None, prefix="stewart", run=None):
-    """(tap, recorder) for a controller process, or (None, None) when neither is asked."""
-    rec = open_recorder(path, foxglove, prefix)
-    if rec is None:
-        return None, None
-    return ControllerTap(rec, run=run), rec
+class RunRecording:
+    """The recording of one controller run, as the controller's and the demo's options ask
+    (an MCAP file, a live Foxglove server, both or neither): wrap(make_controller) is the call
+    site in the process that runs the core; truth(rows) adds an emulated run's ground truth
+    (host_emulator.platform rows, t = the controller's seconds) as /truth; close() at the end."""
+
+    def __init__(self, path=None, foxglove=None, prefix="stewart", run=None, threaded=True):
+        self.path = path or None
+        self.recorder = open_recorder(path, foxglove, prefix, threaded=threaded)
+        self.tap = None if self.recorder is None else ControllerTap(self.recorder, run=run)
+
+    def wrap(self, make_controller):
+        return make_controller if self.tap is None else self.tap.wrap(make_controller)
+
+    def truth(self, rows):
+        if self.recorder is None:
+            return
+        for row in rows:
+            self.recorder.write_json(C.TRUTH, row, self.tap.base_ns + int(round(row["t"] * 1e9)))
+
+    def close(self):
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
 
 
 # -- the command line ----------------------------------------------------------------------------------
