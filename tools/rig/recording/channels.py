@@ -98,7 +98,8 @@ NODE_STATUS = _obj({"online": BOOL, "node": STR, "kind": STR, "state": STR,
                     "uptime_ms": NUM, "version": STR})
 ERROR = _obj({"error": STR})
 CALIBRATION = _obj({"sys": INT, "gyro": INT, "accel": INT, "mag": INT})
-CONTROLLER_STATUS = _obj({"state": STR, "reason": NULLABLE_STR, "t": NUM, "boat_deg": XYZ,
+RPY = _obj({"roll": NUM, "pitch": NUM, "yaw": NUM})
+CONTROLLER_STATUS = _obj({"state": STR, "reason": NULLABLE_STR, "t": NUM, "boat_deg": RPY,
                           "lead_ms": NUM, "rtt_ms": {"type": ["number", "null"]},
                           "set_point": SIX}, ("state",))
 ANY = {"type": "object"}
