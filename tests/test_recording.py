@@ -214,20 +214,23 @@ def test_a_websocket_client_receives_the_channels_live(run):
     rec = R.Recorder([sink])
     stop = threading.Event()
 
-    def feed():  # the run's MQTT messages, again and again, until the client has them all
-        for _ in range(20):
-            for topic, data in order:
+    first = next(k for k, (topic, _) in enumerate(order) if topic == "stewart/setpoints")
+    drive = [(t, d) for t, d in order[first:first + 2000] if t.startswith("stewart/")]
+
+    def feed():  # 2000 messages of DRIVE, again and again, until the client has them all
+        for _ in range(50):
+            for topic, data in drive:
                 if stop.is_set():
                     return
-                if topic.startswith("stewart/"):
-                    rec.message(topic, data, time.time_ns())
+                rec.message(topic, data, time.time_ns())
             time.sleep(0.01)
 
     async def client():
         got = collections.Counter()
         subs = {}
         async with websockets.connect("ws://127.0.0.1:%d" % sink.port,
-                                      subprotocols=["foxglove.sdk.v1"]) as ws:
+                                      subprotocols=["foxglove.sdk.v1"],
+                                      close_timeout=1) as ws:
             assert json.loads(await ws.recv())["op"] == "serverInfo"
             threading.Thread(target=feed, daemon=True).start()
             while not want <= {t for t, n in got.items() if n}:
@@ -246,6 +249,7 @@ def test_a_websocket_client_receives_the_channels_live(run):
                     got[subs[sub_id]] += 1
                     if subs[sub_id] == "stewart/imu":
                         assert json.loads(m[13:])["header"]["frame_id"] == "imu_bno055"
+            stop.set()
         return got
 
     try:
