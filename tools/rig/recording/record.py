@@ -204,6 +204,67 @@ class ThreadedRecorder:
         self.recorder.close()
 
 
+class ProcessRecorder:
+    """The recorder (and the live server) in a process of its own: message() puts a tuple on
+    a multiprocessing queue (its feeder thread pickles it into a pipe) and returns; parsing,
+    FK, encoding and file I/O run in the child and share no GIL with the control path. The
+    child ignores SIGINT (Ctrl-C ends the controller; close() then ends the file properly)."""
+
+    def __init__(self, path=None, foxglove=None, prefix="stewart", max_bytes=None,
+                 max_seconds=None):
+        import multiprocessing
+        ctx = multiprocessing.get_context("spawn")
+        self.prefix = prefix.rstrip("/") + "/"
+        self._q = ctx.Queue()
+        self._proc = ctx.Process(target=_recorder_process, name="recorder", daemon=True,
+                                 args=(self._q, path, foxglove, prefix, max_bytes, max_seconds))
+        self._proc.start()
+
+    def message(self, topic, payload, log_time_ns):
+        self._q.put(("m", topic, payload, log_time_ns))
+
+    def write(self, spec, data, log_time_ns, publish_time_ns=None):
+        self._q.put(("w", spec.topic, data, log_time_ns, publish_time_ns))
+
+    def write_json(self, spec, body, log_time_ns):
+        self._q.put(("j", spec.topic, body, log_time_ns))
+
+    def set_metadata(self, name, fields):
+        self._q.put(("meta", name, fields))
+
+    def close(self, timeout=60):
+        self._q.put(None)
+        self._q.close()
+        self._q.join_thread()
+        self._proc.join(timeout)
+        if self._proc.exitcode != 0:
+            raise RuntimeError("the recorder process ended with code %s" % self._proc.exitcode)
+
+
+def _recorder_process(q, path, foxglove, prefix, max_bytes, max_seconds):
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    rec = open_recorder(path, foxglove, prefix, threaded=False, max_bytes=max_bytes,
+                        max_seconds=max_seconds)
+    specs = {s.topic: s for s in (C.POLL, C.TRUTH, C.INVALID_SPEC, C.POSE, C.ATTITUDE)}
+    try:
+        while True:
+            item = q.get()
+            if item is None:
+                break
+            kind = item[0]
+            if kind == "m":
+                rec.message(item[1], item[2], item[3])
+            elif kind == "w":
+                rec.write(specs[item[1]], item[2], item[3], item[4])
+            elif kind == "j":
+                rec.write_json(specs[item[1]], item[2], item[3])
+            else:
+                rec.set_metadata(item[1], item[2])
+    finally:
+        rec.close()
+
+
 # -- inside the controller process ---------------------------------------------------------------------
 class _Tapped:
     """A PlatformController whose inputs and polls go through the tap first."""
@@ -236,7 +297,8 @@ class ControllerTap:
     def __init__(self, recorder, base_ns=None, run=None):
         self.recorder = recorder
         self.base_ns = time.time_ns() if base_ns is None else int(base_ns)
-        self.prefix = getattr(getattr(recorder, "recorder", recorder), "prefix", "stewart/")
+        self.prefix = getattr(recorder, "prefix", None) or getattr(
+            getattr(recorder, "recorder", None), "prefix", "stewart/")
         self._now = None
         recorder.set_metadata("clock", {"log_time_zero_ns": str(self.base_ns),
                                         "source": "controller"})
@@ -298,9 +360,14 @@ class RunRecording:
     site in the process that runs the core; truth(rows) adds an emulated run's ground truth
     (host_emulator.platform rows, t = the controller's seconds) as /truth; close() at the end."""
 
-    def __init__(self, path=None, foxglove=None, prefix="stewart", run=None, threaded=True):
+    def __init__(self, path=None, foxglove=None, prefix="stewart", run=None, process=True):
         self.path = path or None
-        self.recorder = open_recorder(path, foxglove, prefix, threaded=threaded)
+        if not (path or foxglove):
+            self.recorder = None
+        elif process:
+            self.recorder = ProcessRecorder(path, foxglove, prefix)
+        else:
+            self.recorder = open_recorder(path, foxglove, prefix, threaded=False)
         self.tap = None if self.recorder is None else ControllerTap(self.recorder, run=run)
 
     def wrap(self, make_controller):
