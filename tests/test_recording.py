@@ -301,3 +301,43 @@ def test_a_recorder_under_a_1khz_load_drops_nothing(mosquitto, tmp_path):
     seqs = [json.loads(d)["header"]["seq"] for _, _, d in msgs["load/imu"]]
     assert seqs == list(range(n))  # count in = count out, in order
     assert len(msgs["/attitude"]) == n
+
+
+def test_rotated_files_replay_as_one_run(run, tmp_path):
+    """Files rotate by size; every part carries the run's metadata; the parts together replay
+    exactly as the one file."""
+    path = str(tmp_path / "part.mcap")
+    sink = R.McapSink(path, max_bytes=40_000, chunk_size=16_000)
+    for name, fields in RP.metadata([run[0]]).items():  # as the tap does: before the messages
+        sink.set_metadata(name, fields)
+    for topic, _, log_ns, data in RP.messages([run[0]]):
+        if topic.startswith("stewart/") or topic == C.POLL.topic:
+            spec = C.POLL if topic == C.POLL.topic else C.json_spec(
+                topic, *C.mqtt_schema(topic[len("stewart/"):]))
+            sink.write(spec, data, log_ns, log_ns, 0)
+    sink.close()
+    assert len(sink.paths) >= 3
+    assert all("controller" in RP.metadata([p]) for p in sink.paths)
+    f = RP.replay(sink.paths).compare()
+    assert f["bit_for_bit"] and f["recorded"] > 300
+
+
+def test_the_controller_process_recording_replays_too(tmp_path):
+    """RunRecording (what tools.rig.controller --record and ./demo use: the recorder in a
+    process of its own) around a lockstep run: the file is complete after close() and replays
+    bit for bit."""
+    path = str(tmp_path / "proc.mcap")
+    recording = R.RunRecording(path, run={"source": "lockstep"})
+    with contextlib.redirect_stdout(io.StringIO()):
+        p = Platform(sea.SineSea(), recording.wrap(
+            lambda pub, now: PlatformController(pub, now, {})), hop_ms=10, seed=4)
+        try:
+            p.start()
+            p.ls.run(1000)
+            recording.truth(p.truth.rows)
+        finally:
+            p.close()
+            recording.close()
+    f = RP.replay(path).compare()
+    assert f["bit_for_bit"] and f["recorded"] > 50
+    assert RP.metadata([path])["run"]["source"] == "lockstep"
