@@ -207,7 +207,13 @@ def main(argv=None):
     rows = {False: [], True: []}
     for _ in range(args.pairs):
         for rec in (False, True):
-            r = realtime(args.seconds, tmp if rec else None)
+            from tools.dev.demo import DemoFailed
+            try:
+                r = realtime(args.seconds, tmp if rec else None)
+            except DemoFailed as e:  # a loaded machine misses real-time steps: say so, go on
+                print("%-30s failed: %s" % ("recording + live server" if rec else
+                                            "no recording", e), flush=True)
+                continue
             rows[rec].append(r)
             print("%-30s p50 %5.1f ms  p99 %5.1f ms  ratio %.3f  (%d pairs, %.0f messages/s)"
                   % ("recording + live server" if rec else "no recording",
@@ -215,6 +221,8 @@ def main(argv=None):
                      r["latency_samples"], r["messages_per_s"]), flush=True)
     for rec in (False, True):
         rs = rows[rec]
+        if not rs:
+            continue
         print("%-30s p50 %5.1f ms  p99 %5.1f ms  (mean over %d runs)"
               % ("=> recording + live" if rec else "=> no recording",
                  statistics.mean(r["latency_p50_ms"] for r in rs),
