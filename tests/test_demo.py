@@ -58,3 +58,13 @@ def test_demo_runs_the_platform_and_prints_the_figures(tmp_path):
     assert png.exists() and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", out
     assert png.stat().st_size > 10000
     assert "plot written to %s" % png in r.stdout, out
+    # the recording, by default beside the plot's default name, in the working directory
+    mcap = tmp_path / "demo-platform.mcap"
+    assert "recording written to %s" % mcap in r.stdout, out
+    from mcap.reader import make_reader
+    with open(mcap, "rb") as f:
+        counts = make_reader(f).get_summary().statistics.channel_message_counts
+        f.seek(0)
+        topics = {c.topic: counts.get(c.id, 0) for c in make_reader(f).get_summary().channels.values()}
+    for topic in ("stewart/imu", "stewart/setpoints", "/platform/pose", "/tf", "/scene", "/truth"):
+        assert topics.get(topic, 0) > 0, (topic, topics)

@@ -180,6 +180,7 @@ POLL = json_spec("/controller/poll", "stewart/ControllerPoll", _obj({}))
 INVALID_SPEC = json_spec("/invalid", "stewart/InvalidPayload", INVALID)
 
 WORLD, BOAT, BASE, PLATFORM = "world", "boat", "base", "platform"
+LINEAR_FK_M = 0.005  # legs moved further than this since the last FK pose: a full FK
 
 
 def tilt_deg(r):
@@ -232,7 +233,7 @@ class Derived:
         self.sp = [None] * 6
         self.dot = [0.0] * 6  # pulses/s
         self.pv_ns = [0] * 6  # when each leg's state arrived
-        self._att_guess = K.HOME
+        self._linear = None  # (pose, its lengths, inverse Jacobian) for _pose_at
         self.pose = None  # the last FK pose (base frame)
         self._guess = K.HOME
         self._next_ns = None
@@ -276,6 +277,9 @@ class Derived:
         if ok:
             self._guess = pose
         self.pose = pose
+        import numpy as np
+        self._linear = (pose, np.array(K.leg_lengths(pose)),
+                        np.linalg.inv(np.array(K.jacobian_euler(pose))))
         r = K.rot_xyz(pose[3], pose[4], pose[5])
         roll, pitch, yaw = rpy_deg(r)
         body = {"t": t_ns / 1e9, "process_value": list(self.pv), "set_point": list(self.sp),
@@ -312,15 +316,24 @@ class Derived:
         return out
 
     def _pose_at(self, t_ns):
-        """FK of the legs carried forward to t_ns by their speeds (None before all six)."""
-        if None in self.pv:
+        """The pose of the legs carried forward to t_ns by their speeds (None before the first
+        /platform/pose): FK by the chord method from the last FK pose, with that pose's
+        Jacobian inverted once per pose (the legs move ≤ 4 mm in a pose period), so an IMU
+        sample costs two 6×6 products, not two 6×6 solves."""
+        if self._linear is None:
             return None
+        import numpy as np
+        pose0, l0, j_inv = self._linear
         lengths = [K.L_ZERO + (self.pv[i] + self.dot[i] * (t_ns - self.pv_ns[i]) / 1e9)
                    * K.PULSE_M for i in range(6)]
-        pose, (_, _, ok) = K.forward(lengths, self._att_guess)
-        if ok:
-            self._att_guess = pose
-        return pose
+        dl = np.array(lengths) - l0
+        if np.abs(dl).max() > LINEAR_FK_M:  # a jump (homing zeroes the counts): the full FK
+            return K.forward(lengths, pose0)[0]
+        pose = np.asarray(pose0) + j_inv @ dl
+        # a second step with the same Jacobian (the chord method) takes the error of the
+        # first (~0.01° after 4 mm) to below 0.001°
+        pose = pose + j_inv @ (np.array(lengths) - np.array(K.leg_lengths(pose.tolist())))
+        return tuple(pose.tolist())
 
     # -- Foxglove ----------------------------------------------------------------------------
     def _stamp(self, t_ns):
