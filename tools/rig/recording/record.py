@@ -292,7 +292,8 @@ class ControllerTap:
     The controller's clock is handed to it in whole nanoseconds (now() rounded to 1 ns) and
     recorded as log time = base_ns + those ns, so replay gives the core the very same floats.
     The broker's echoes of the controller's own messages are not recorded (they are recorded
-    as sent)."""
+    as sent); so neither is another client's message on those topics (a `cmd` sent by hand:
+    `record` beside the controller has those)."""
 
     def __init__(self, recorder, base_ns=None, run=None):
         self.recorder = recorder
