@@ -63,8 +63,8 @@ def test_demo_runs_the_platform_and_prints_the_figures(tmp_path):
     assert "recording written to %s" % mcap in r.stdout, out
     from mcap.reader import make_reader
     with open(mcap, "rb") as f:
-        counts = make_reader(f).get_summary().statistics.channel_message_counts
-        f.seek(0)
-        topics = {c.topic: counts.get(c.id, 0) for c in make_reader(f).get_summary().channels.values()}
+        summary = make_reader(f).get_summary()
+    counts = summary.statistics.channel_message_counts
+    topics = {c.topic: counts.get(c.id, 0) for c in summary.channels.values()}
     for topic in ("stewart/imu", "stewart/setpoints", "/platform/pose", "/tf", "/scene", "/truth"):
         assert topics.get(topic, 0) > 0, (topic, topics)

@@ -181,8 +181,8 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
                     window["first"] = mark
                 window["last"] = mark
 
-        code = C.run_with_paho(recording.wrap(make), broker_host, broker_port, now=now, hop_ms=hop_ms,
-                               on_poll=on_poll, stats=stats,
+        code = C.run_with_paho(recording.wrap(make), broker_host, broker_port, now=now,
+                               hop_ms=hop_ms, on_poll=on_poll, stats=stats,
                                out=lambda line: echo("controller", line))
         ctl = held[0] if held else None
         ctl_state = ctl.state if ctl else None
