@@ -1,15 +1,15 @@
 """Replay a recorded run into the controller core, offline: what would it have sent?
 
-    python -m tools.rig.recording.replay RUN.mcap [--out replayed.mcap] [--lead-ms MS]
+    python -m tools.rig.recording.replay RUN.mcap [--out RUN.replay.mcap] [--lead-ms MS]
         [--gains JSON] [--v-max MM_S] [--heave] [--no-predict] [--no-feed-forward]
         [--reference level|first|drive] [--centre platform|base] [--set KEY=JSON]
 
 The recorded IMU stream, board states and statuses go into a fresh PlatformController (the
 core of tools.rig.controller: no threads, no I/O) at their recorded times, with the recorded
 configuration (the MCAP metadata "controller") changed by the options given. It prints how
-the set points it sends compare with the recorded ones, and --out writes the replayed run as
-a recording of its own (the inputs, the replayed controller's outputs, the derived channels),
-to plot or open in Foxglove.
+the set points it sends compare with the recorded ones and writes the replayed run (--out,
+default RUN.replay.mcap) as a recording of its own (the inputs, the replayed controller's
+outputs, the derived channels), to plot or open in Foxglove.
 
 A recording made inside the controller process (tools.rig.controller --record, ./demo) has
 the controller's clock and its polls (/controller/poll): with the recorded options the replay
@@ -24,6 +24,7 @@ from the same sea, not how the platform would then have moved.
 
 import argparse
 import json
+import os
 import sys
 
 from tools.rig.recording import channels as C
@@ -181,7 +182,8 @@ def build_parser():
                     "configuration).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("run", nargs="+", help="the run's MCAP file(s), rotated parts in order")
-    ap.add_argument("--out", help="write the replayed run to this MCAP file")
+    ap.add_argument("--out", help="the replayed run's MCAP file (default RUN.replay.mcap; "
+                                  "'' for none)")
     ap.add_argument("--lead-ms", type=parse_lead, metavar="MS|auto")
     ap.add_argument("--gains", type=json.loads, metavar="JSON",
                     help="gains sent to every leg (the boards' answers stay the recorded)")
@@ -224,7 +226,9 @@ def overrides_from_args(args):
 def main(argv=None):
     args = build_parser().parse_args(argv)
     o = overrides_from_args(args)
-    res = replay(args.run, o, out=args.out)
+    if args.out is None:
+        args.out = os.path.splitext(args.run[0])[0] + ".replay.mcap"
+    res = replay(args.run, o, out=args.out or None)
     f = res.compare()
     print("replay: %s%s" % (", ".join(args.run), (" with %s" % json.dumps(o)) if o else ""))
     print("replay: timing %s" % ("exact (a controller recording)" if f["exact_timing"] else
