@@ -341,3 +341,49 @@ def test_the_controller_process_recording_replays_too(tmp_path):
     f = RP.replay(path).compare()
     assert f["bit_for_bit"] and f["recorded"] > 50
     assert RP.metadata([path])["run"]["source"] == "lockstep"
+
+
+def test_the_record_command_keeps_retained_statuses_and_the_run_notes(mosquitto, tmp_path):
+    import paho.mqtt.client as mqtt
+
+    pub = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="retainer")
+    pub.connect(mosquitto.host, mosquitto.port)
+    pub.loop_start()
+    status = {"online": True, "node": "motor9", "kind": "motor", "state": "IDLE",
+              "version": "9.9.9"}
+    pub.publish("cli/node/motor9/status", json.dumps(status), qos=1, retain=True).wait_for_publish(5)
+    path = str(tmp_path / "cli.mcap")
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert R.main(["--broker", "%s:%d" % (mosquitto.host, mosquitto.port), "--prefix", "cli",
+                       "--seconds", "1", "--out", path, "--note", "sea=harbour"]) == 0
+    pub.publish("cli/node/motor9/status", b"", qos=1, retain=True).wait_for_publish(5)
+    pub.loop_stop()
+    pub.disconnect()
+    _, meta, msgs, _, schemas = _read(path)
+    assert [json.loads(d) for _, _, d in msgs["cli/node/motor9/status"]] == [status]
+    assert schemas["cli/node/motor9/status"][0].name == "stewart/NodeStatus"
+    assert meta["run"]["sea"] == "harbour"
+    assert json.loads(meta["boards"]["motor9"])["version"] == "9.9.9"
+
+
+def test_a_payload_that_is_not_json_goes_to_invalid():
+    class Sink:
+        def __init__(self):
+            self.got = []
+
+        def write(self, spec, data, log_time_ns, publish_time_ns, sequence):
+            self.got.append((spec.topic, spec.schema_name, json.loads(data), sequence))
+
+        def close(self):
+            pass
+
+    sink = Sink()
+    rec = R.Recorder([sink], derive=False)
+    rec.message("stewart/imu", b"\xff not json", 5)
+    rec.message("stewart/node/imu/error", b'["a list"]', 6)
+    rec.message("stewart/node/imu/error", b'{"error": "bad"}', 7)
+    assert sink.got == [
+        ("/invalid", "stewart/InvalidPayload", {"topic": "stewart/imu", "payload": "\ufffd not json"}, 1),
+        ("/invalid", "stewart/InvalidPayload", {"topic": "stewart/node/imu/error",
+                                                "payload": '["a list"]'}, 2),
+        ("stewart/node/imu/error", "stewart/Error", {"error": "bad"}, 3)]

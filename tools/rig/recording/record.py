@@ -100,6 +100,8 @@ class McapSink:
         self._writer = None
 
     def close(self):
+        if self._writer is None and not self.paths:
+            self._open(0)  # a run with no message still leaves its file (and metadata)
         if self._writer is not None:
             self._finish()
 
