@@ -162,23 +162,30 @@ def main(argv=None):
                     help="DRIVE per lockstep and per real-time run, s")
     ap.add_argument("--pairs", type=int, default=2, help="real-time runs without/with recording")
     ap.add_argument("--burst", type=int, default=20000, help="messages in the Mosquitto burst")
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of section 2")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="interleaved rounds of sections 1 and 2")
     ap.add_argument("--no-realtime", action="store_true")
     args = ap.parse_args(argv)
     print("# .venv/bin/python bench/recording.py %s" % " ".join(argv or sys.argv[1:]))
+    print("# load average at the start %.1f %.1f %.1f on %d CPUs" % (os.getloadavg() + (
+        os.cpu_count(),)))
     tmp = tempfile.mkdtemp(prefix="bench-recording-")
     src = os.path.join(tmp, "run.mcap")
     lockstep_recording(src, args.seconds)
     msgs = [(t, ns, d) for t, _, ns, d in RP.messages([src]) if t.startswith("stewart/")]
     print("\n## 1. recorder throughput (%d MQTT messages of a lockstep run: %d s of the whole "
-          "platform incl. homing)" % (len(msgs), round((msgs[-1][1] - msgs[0][1]) / 1e9)))
-    rates = {
-        "MCAP only": throughput(msgs, [R.McapSink(os.path.join(tmp, "a.mcap"))], False),
-        "MCAP + derived": throughput(msgs, [R.McapSink(os.path.join(tmp, "b.mcap"))], True),
-    }
+          "platform incl. homing; best of %d)" % (len(msgs), round((msgs[-1][1] - msgs[0][1])
+                                                  / 1e9), args.rounds))
     from tools.rig.recording.live import FoxgloveSink
-    rates["MCAP + derived + live server"] = throughput(
-        msgs, [R.McapSink(os.path.join(tmp, "c.mcap")), FoxgloveSink("127.0.0.1", 0)], True)
+    kinds = {
+        "MCAP only": (lambda: [R.McapSink(os.path.join(tmp, "a.mcap"))], False),
+        "MCAP + derived": (lambda: [R.McapSink(os.path.join(tmp, "b.mcap"))], True),
+        "MCAP + derived + live server": (lambda: [R.McapSink(os.path.join(tmp, "c.mcap")),
+                                                  FoxgloveSink("127.0.0.1", 0)], True)}
+    rates = {k: 0.0 for k in kinds}
+    for _ in range(args.rounds):  # interleaved, the best of each: the machine's load drifts
+        for k, (sinks, derive) in kinds.items():
+            rates[k] = max(rates[k], throughput(msgs, sinks(), derive))
     span = (msgs[-1][1] - msgs[0][1]) / 1e9
     for k, v in rates.items():
         print("%-30s %8.0f messages/s  (the run made %.0f/s: %.0f× headroom)"
@@ -223,10 +230,11 @@ def main(argv=None):
         rs = rows[rec]
         if not rs:
             continue
-        print("%-30s p50 %5.1f ms  p99 %5.1f ms  (mean over %d runs)"
+        print("%-30s p50 %5.1f ms  p99 %5.1f ms  (median over %d runs)"
               % ("=> recording + live" if rec else "=> no recording",
-                 statistics.mean(r["latency_p50_ms"] for r in rs),
-                 statistics.mean(r["latency_p99_ms"] for r in rs), len(rs)))
+                 statistics.median(r["latency_p50_ms"] for r in rs),
+                 statistics.median(r["latency_p99_ms"] for r in rs), len(rs)))
+    print("# load average at the end %.1f %.1f %.1f" % os.getloadavg())
     return 0
 
 
