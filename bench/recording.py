@@ -165,11 +165,23 @@ def main(argv=None):
     ap.add_argument("--rounds", type=int, default=3,
                     help="interleaved rounds of sections 1 and 2")
     ap.add_argument("--no-realtime", action="store_true")
+    ap.add_argument("--only-realtime", action="store_true", help="section 3 only")
     args = ap.parse_args(argv)
     print("# .venv/bin/python bench/recording.py %s" % " ".join(argv or sys.argv[1:]))
     print("# load average at the start %.1f %.1f %.1f on %d CPUs" % (os.getloadavg() + (
         os.cpu_count(),)))
     tmp = tempfile.mkdtemp(prefix="bench-recording-")
+    if not args.only_realtime:
+        lockstep_sections(args, tmp)
+    elif args.no_realtime:
+        return 0
+    if not args.no_realtime:
+        realtime_section(args, tmp)
+    print("# load average at the end %.1f %.1f %.1f" % os.getloadavg())
+    return 0
+
+
+def lockstep_sections(args, tmp):
     src = os.path.join(tmp, "run.mcap")
     lockstep_recording(src, args.seconds)
     msgs = [(t, ns, d) for t, _, ns, d in RP.messages([src]) if t.startswith("stewart/")]
@@ -207,8 +219,9 @@ def main(argv=None):
         print("%-30s mean %6.1f µs  p99 %6.1f µs  (median of %d runs, %d samples each)"
               % (label, statistics.median(r[0] for r in rs),
                  statistics.median(r[1] for r in rs), len(rs), rs[0][2]), flush=True)
-    if args.no_realtime:
-        return 0
+
+
+def realtime_section(args, tmp):
     print("\n## 3. latency IMU sample -> PWM update, real time over Mosquitto, %g s DRIVE per "
           "run, sine sea" % args.seconds)
     rows = {False: [], True: []}
@@ -234,8 +247,6 @@ def main(argv=None):
               % ("=> recording + live" if rec else "=> no recording",
                  statistics.median(r["latency_p50_ms"] for r in rs),
                  statistics.median(r["latency_p99_ms"] for r in rs), len(rs)))
-    print("# load average at the end %.1f %.1f %.1f" % os.getloadavg())
-    return 0
 
 
 if __name__ == "__main__":

@@ -210,7 +210,9 @@ class ProcessRecorder:
     """The recorder (and the live server) in a process of its own: message() puts a tuple on
     a multiprocessing queue (its feeder thread pickles it into a pipe) and returns; parsing,
     FK, encoding and file I/O run in the child and share no GIL with the control path. The
-    child ignores SIGINT (Ctrl-C ends the controller; close() then ends the file properly)."""
+    child ignores SIGINT (Ctrl-C ends the controller; close() then ends the file properly) and
+    runs at a lower priority (nice +NICE): on a busy host the control path goes first and the
+    queue holds what the recorder has not written yet."""
 
     def __init__(self, path=None, foxglove=None, prefix="stewart", max_bytes=None,
                  max_seconds=None):
@@ -243,9 +245,16 @@ class ProcessRecorder:
             raise RuntimeError("the recorder process ended with code %s" % self._proc.exitcode)
 
 
+NICE = 10
+
+
 def _recorder_process(q, path, foxglove, prefix, max_bytes, max_seconds):
     import signal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        os.nice(NICE)
+    except (AttributeError, OSError):
+        pass
     rec = open_recorder(path, foxglove, prefix, threaded=False, max_bytes=max_bytes,
                         max_seconds=max_seconds)
     specs = {s.topic: s for s in (C.POLL, C.TRUTH, C.INVALID_SPEC, C.POSE, C.ATTITUDE)}
