@@ -23,6 +23,7 @@ own clock, and the times it was polled (/controller/poll): replay.py feeds exact
 """
 
 import argparse
+import contextlib
 import json
 import os
 import queue
@@ -278,19 +279,22 @@ def _recorder_process(q, path, foxglove, prefix, max_bytes, max_seconds):
 
 # -- inside the controller process ---------------------------------------------------------------------
 class _Tapped:
-    """A PlatformController whose inputs and polls go through the tap first."""
+    """A PlatformController whose inputs and polls go through the tap first, each on the
+    clock the tap holds still for the call."""
 
     def __init__(self, tap, inner):
         self._tap = tap
         self._inner = inner
 
     def on_message(self, topic, payload):
-        self._tap.incoming(topic, payload)
-        return self._inner.on_message(topic, payload)
+        with self._tap.held() as t_ns:
+            self._tap.incoming(topic, payload, t_ns)
+            return self._inner.on_message(topic, payload)
 
     def poll(self):
-        self._tap.polled()
-        return self._inner.poll()
+        with self._tap.held() as t_ns:
+            self._tap.polled(t_ns)
+            return self._inner.poll()
 
     def __getattr__(self, name):
         return getattr(self._inner, name)
@@ -300,8 +304,10 @@ class ControllerTap:
     """Records what a controller core takes in (on_message), sends (publish) and when it was
     polled, at the controller's own time: wrap(make_controller) is the one call site.
 
-    The controller's clock is handed to it in whole nanoseconds (now() rounded to 1 ns) and
-    recorded as log time = base_ns + those ns, so replay gives the core the very same floats.
+    The controller's clock is handed to it in whole nanoseconds and held still for the length
+    of each call (on_message, poll, its construction): every now() the core asks for within a
+    call is the time the call was recorded at (log time = base_ns + those ns), so a replay at
+    the recorded times gives the core the very same floats, in real time as in lockstep.
     The broker's echoes of the controller's own messages are not recorded (they are recorded
     as sent); so neither is another client's message on those topics (a `cmd` sent by hand:
     `record` beside the controller has those)."""
@@ -312,27 +318,43 @@ class ControllerTap:
         self.prefix = getattr(recorder, "prefix", None) or getattr(
             getattr(recorder, "recorder", None), "prefix", "stewart/")
         self._now = None
+        self._held_ns = None  # the time of the call in progress
+        self._depth = 0
         recorder.set_metadata("clock", {"log_time_zero_ns": str(self.base_ns),
                                         "source": "controller"})
         if run:
             recorder.set_metadata("run", run)
 
     def _t_ns(self):
+        if self._held_ns is not None:
+            return self._held_ns
         return int(round(self._now() * 1e9))
+
+    @contextlib.contextmanager
+    def held(self):
+        """The clock held still for one call (nested calls share the outer one's time)."""
+        if self._depth == 0:
+            self._held_ns = int(round(self._now() * 1e9))
+        self._depth += 1
+        try:
+            yield self._held_ns
+        finally:
+            self._depth -= 1
+            if self._depth == 0:
+                self._held_ns = None
 
     def wrap(self, make_controller):
         """make_controller(publish, now) -> controller: the same, recorded."""
 
         def make(publish, now):
             self._now = now
-            created = self._t_ns()
-            quantised = lambda: self._t_ns() / 1e9  # noqa: E731
 
             def publish_recorded(topic, payload, retain=False):
                 self.recorder.message(topic, payload, self.base_ns + self._t_ns())
                 return publish(topic, payload, retain)
 
-            ctl = make_controller(publish_recorded, quantised)
+            with self.held() as created:
+                ctl = make_controller(publish_recorded, lambda: self._t_ns() / 1e9)
             cfg = getattr(ctl, "cfg", None)
             if cfg is not None:
                 self.recorder.set_metadata("controller", {
@@ -341,13 +363,13 @@ class ControllerTap:
 
         return make
 
-    def incoming(self, topic, payload):
+    def incoming(self, topic, payload, t_ns):
         sub = topic[len(self.prefix):] if topic.startswith(self.prefix) else topic
         if not C.is_controller_output(sub):
-            self.recorder.message(topic, payload, self.base_ns + self._t_ns())
+            self.recorder.message(topic, payload, self.base_ns + t_ns)
 
-    def polled(self):
-        self.recorder.write(C.POLL, b"{}", self.base_ns + self._t_ns())
+    def polled(self, t_ns):
+        self.recorder.write(C.POLL, b"{}", self.base_ns + t_ns)
 
 
 def open_recorder(path=None, foxglove=None, prefix="stewart", threaded=True, max_bytes=None,
