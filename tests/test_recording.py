@@ -7,6 +7,7 @@ import collections
 import contextlib
 import io
 import json
+import random
 import struct
 import threading
 import time
@@ -387,3 +388,32 @@ def test_a_payload_that_is_not_json_goes_to_invalid():
         ("/invalid", "stewart/InvalidPayload", {"topic": "stewart/node/imu/error",
                                                 "payload": '["a list"]'}, 2),
         ("stewart/node/imu/error", "stewart/Error", {"error": "bad"}, 3)]
+
+
+def test_replay_is_exact_when_the_clock_moves_within_a_call(tmp_path):
+    """In real time the clock moves while the core works on a message (it reads it more than
+    once per call): the tap holds it still per call, so the recording still replays exactly.
+    (Failed before the hold: the demo's recording replayed 20 of 396 set points identically.)"""
+    path = str(tmp_path / "moving.mcap")
+    rec = R.Recorder([R.McapSink(path)])
+    tap = R.ControllerTap(rec, base_ns=BASE_NS)
+    make = tap.wrap(lambda pub, now: PlatformController(pub, now, {}))
+    rng = random.Random(1)
+    late = [0.0]
+
+    def moving(now):  # every read of the clock comes 0-200 µs after the last (a loaded host)
+        def f():
+            late[0] += rng.uniform(0.0, 2e-4)
+            return now() + late[0]
+        return f
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        p = Platform(sea.SineSea(), lambda pub, now: make(pub, moving(now)), hop_ms=10, seed=5)
+        try:
+            p.start()
+            p.ls.run(1000)
+        finally:
+            p.close()
+            rec.close()
+    f = RP.replay(path).compare()
+    assert f["recorded"] > 50 and f["bit_for_bit"], f
