@@ -5,9 +5,9 @@
 Four panels against time (from the first set point, the start of DRIVE): the boat's tilt (from
 the IMU) and the platform's (the boat's rotation × the forward kinematics of the legs' counts:
 what real hardware can know); the residual tilt; each leg's set point against its position
-(stewart/setpoints vs P_Controller_State process_value); the latency on the host (IMU sample
-in → set points out, from a controller recording) with the controller's measured round trip
-and lead (stewart/controller/status). An emulated run's recording also carries the ground truth
+(stewart/setpoints vs P_Controller_State process_value); the controller's measured round trip
+and lead (stewart/controller/status) and, from a `record` beside the controller, the time from
+an IMU sample's arrival to its set points' (host and broker). An emulated run's recording also carries the ground truth
 (/truth: the actuator models through forward kinematics, the boat from the sea): the plot shows
 it beside the FK of the counts.
 
@@ -75,7 +75,11 @@ def read_series(paths, prefix="stewart"):
     from tools.rig.recording.replay import messages, metadata
     if isinstance(paths, str):
         paths = [paths]
-    cfg = json.loads(metadata(paths).get("controller", {}).get("config", "{}"))
+    meta = metadata(paths)
+    cfg = json.loads(meta.get("controller", {}).get("config", "{}"))
+    # inside the controller a set point goes out at the time its IMU sample came in (the tap
+    # holds the clock per call): the host latency is only seen by a recorder beside it
+    beside = meta.get("clock", {}).get("source") != "controller"
     prefix = cfg.get("prefix", prefix) + "/"
     s = Series()
     imu_in = {}  # header stamp (rounded as the set points carry it) -> log time
@@ -103,7 +107,7 @@ def read_series(paths, prefix="stewart"):
                     s.t0 = t
                 s.setpoints.append((t, d["set_point"]))
                 t_in = imu_in.pop(d.get("stamp"), None)
-                if t_in is not None:
+                if t_in is not None and beside:
                     s.host_latency.append((t, 1000 * (t - t_in)))
             elif sub.endswith("/P_Controller_State") and sub.startswith("M"):
                 d = json.loads(data)
@@ -163,8 +167,9 @@ def plot_recording(paths, out, title=None):
                label="M%d position" % leg)
     c.set_ylabel("leg (pulses)")
     c.legend(loc="upper right", ncol=6, fontsize="x-small")
-    d.plot(tt(s.host_latency), [r[1] for r in s.host_latency], ".", ms=1.5, color="tab:gray",
-           label="host: IMU in → set points out")
+    if s.host_latency:
+        d.plot(tt(s.host_latency), [r[1] for r in s.host_latency], ".", ms=1.5,
+               color="tab:gray", label="IMU in → set points back, at the recorder")
     rtt = [r for r in s.status if r[1] is not None]
     d.plot(tt(rtt), [r[1] for r in rtt], color="tab:blue", label="round trip (controller)")
     d.plot(tt(s.status), [r[2] for r in s.status], color="tab:green", label="lead")
