@@ -237,13 +237,17 @@ class ProcessRecorder:
     def set_metadata(self, name, fields):
         self._q.put(("meta", name, fields))
 
-    def close(self, timeout=60):
+    def close(self):
+        """Wait until the child has written everything queued and closed its files (a
+        recording is worth the wait); a failed child is reported, not raised (the run's own
+        outcome must not be hidden by it)."""
         self._q.put(None)
         self._q.close()
         self._q.join_thread()
-        self._proc.join(timeout)
+        self._proc.join()
         if self._proc.exitcode != 0:
-            raise RuntimeError("the recorder process ended with code %s" % self._proc.exitcode)
+            print("recorder: the recorder process ended with code %s: the recording may be "
+                  "incomplete" % self._proc.exitcode, file=sys.stderr, flush=True)
 
 
 NICE = 10
