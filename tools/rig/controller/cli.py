@@ -19,6 +19,7 @@ from tools.rig.controller.link import run_with_paho
 from tools.rig.controller.sequencer import PlatformController
 from tools.rig.controller.states import State
 from tools.rig.controller.status import format_status
+from tools.rig.recording.record import RunRecording, add_live_arguments
 
 
 def parse_broker(text):
@@ -103,6 +104,7 @@ def build_parser():
     ap.add_argument("--home-timeout", type=float, default=DEFAULTS["home_s"], metavar="S",
                     help="how long homing may take, s (default %g)" % DEFAULTS["home_s"])
     ap.add_argument("--quiet", action="store_true", help="no status line per second")
+    add_live_arguments(ap)  # --record FILE, --foxglove [HOST:PORT]
     return ap
 
 
@@ -200,5 +202,10 @@ def main(argv=None):
     auth = None
     if user:
         auth = "user %s, its password from %s" % (user, args.password_from)
-    return run_with_paho(make, host, port, user, password, prefix=cfg.get("prefix", "stewart"),
-                         auth=auth)
+    prefix = cfg.get("prefix", "stewart")
+    recording = RunRecording(args.record, args.foxglove, prefix, run={"site": args.site or ""})
+    try:
+        return run_with_paho(recording.wrap(make), host, port, user, password, prefix=prefix,
+                             auth=auth)
+    finally:
+        recording.close()
