@@ -3,6 +3,7 @@
 import contextlib
 import errno
 import os
+import select
 import socket
 import sys
 import threading
@@ -14,6 +15,7 @@ import pytest
 import host_emulator
 from host_emulator import brokers
 from host_emulator import bus as B
+from host_emulator.umqtt import bus_stream
 from host_emulator.umqtt.simple import MQTTClient, MQTTException
 
 WILL = b'{"online": false}'
@@ -292,8 +294,12 @@ def test_bus_non_ascii_str_is_miscounted_like_umqtt(bus):
     c.connect()
     c.publish("t", "22.5°C".encode())  # bytes: sized right
     assert got == [("t", "22.5°C".encode())]
-    c.publish("t", "22.5°C")  # str: len() counts characters, the packet is malformed
-    assert len(got) == 1 and bus.clients().keys() == {"h"}
+    # str: len() counts 6 characters, 7 bytes go out: the broker takes the first 6 as the
+    # payload and the stray "C" as the start of the next packet (the stream is out of step)
+    c.publish("t", "22.5°C")
+    assert got[1:] == [("t", "22.5°".encode())]
+    c.publish("t", b"x" * 70)  # read as the body of the stray packet: malformed, dropped
+    assert len(got) == 2 and bus.clients().keys() == {"h"}
     with pytest.raises(OSError):
         c.check_msg()
 
@@ -329,7 +335,8 @@ def test_bus_keepalive_enforced_on_emulator_clock(bus, vclock):
         quiet.check_msg()
 
 
-def test_native_blocking_wraps_blocking_calls(bus, monkeypatch):
+def test_native_blocking_wraps_the_waits(bus, monkeypatch):
+    """A read that has to wait is a native blocking call (the board's soft IRQs wait)."""
     calls = []
 
     class FakeNative:
@@ -340,19 +347,18 @@ def test_native_blocking_wraps_blocking_calls(bus, monkeypatch):
             yield
             calls.append("exit")
 
-    monkeypatch.setitem(sys.modules, "host_emulator.native", FakeNative)
-    monkeypatch.setattr(host_emulator, "native", FakeNative, raising=False)
+    monkeypatch.setattr(bus_stream, "native", FakeNative)
     c = MQTTClient("m", "10.99.0.1")
-    c.connect()
-    assert calls == ["enter", "exit"]
+    c.connect()  # the bus answers at once: nothing to wait for
     c.set_callback(lambda t, m: None)
     c.subscribe("t")
-    bus.publish("t", b"x")
+    assert calls == []
+    bus.on_block = lambda session: bus.publish("t", b"x")
     c.wait_msg()
-    assert calls == ["enter", "exit"] * 3
+    assert calls == ["enter", "exit"]
     c.check_msg()  # non-blocking: not wrapped
     c.publish("t", b"q0")
-    assert len(calls) == 6
+    assert calls == ["enter", "exit"]
 
 
 # --- real brokers -----------------------------------------------------------------------------
@@ -423,14 +429,16 @@ def test_real_no_will_on_clean_disconnect(mosquitto):
         w.close()
 
 
-def test_real_tcp_nodelay_and_pingresp(mosquitto):
+def test_real_sets_no_socket_option_and_reads_pingresp(mosquitto):
+    """No umqtt.simple release sets TCP_NODELAY (FACTS G): neither does the stand-in."""
     c = MQTTClient(uid(), mosquitto.host, mosquitto.port, keepalive=60)
     c.connect(timeout=3)
-    sock = c.sock.client.socket()
-    assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) != 0
+    sock = c.sock.stream.sock
+    assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) == 0
     c.ping()
-    assert wait_until(lambda: len(c.sock._events) == 1)
-    assert c.check_msg() is None and len(c.sock._events) == 0  # the PINGRESP was consumed
+    assert wait_until(lambda: select.select([sock], [], [], 0)[0])
+    assert c.check_msg() is None  # the PINGRESP was consumed
+    assert not select.select([sock], [], [], 0.05)[0]
     c.disconnect()
 
 
@@ -473,7 +481,7 @@ class FakeBroker:
                 s.close()
 
 
-def test_real_keepalive_sent_but_never_pinged_by_paho():
+def test_real_keepalive_sent_but_never_pinged_by_itself():
     """umqtt never pings by itself: only ping() sends PINGREQ (the broker enforces keepalive)."""
     fb = FakeBroker()
     try:
@@ -482,10 +490,6 @@ def test_real_keepalive_sent_but_never_pinged_by_paho():
         pkt = fb.connect_packet
         assert pkt[2:8] == b"\x00\x04MQTT" and pkt[8] == 4  # MQTT 3.1.1
         assert (pkt[10] << 8 | pkt[11]) == 7  # keepalive passed through
-        paho_client = c.sock.client
-        paho_client._last_msg_out -= 100  # long silent: paho would send PINGREQ now
-        paho_client._last_bytes_received -= 100
-        paho_client.loop_misc()
         assert fb.recv(0.3) == b""  # nothing was sent
         c.ping()
         assert fb.recv(3) == b"\xc0\x00"  # PINGREQ, only on request

@@ -1,6 +1,7 @@
 # What every board's node shares (SPEC §9.2): its own topics, the link's wiring (last will,
 # subscriptions, callbacks), commands on stewart/cmd and stewart/node/<node>/cmd, error
-# reports that a flood cannot turn into a flood of its own, and the retained status.
+# reports that a flood cannot turn into a flood of its own (and whose last count is never
+# lost), link faults reported once the link is back, and the retained status.
 import json
 from time import ticks_add, ticks_diff, ticks_ms
 
@@ -31,21 +32,30 @@ class Node:
         now = ticks_ms()
         self._uptime = Uptime(now)
         self._last_error_ms = ticks_add(now, -10 * _ERROR_GAP_MS)
-        self.errors_suppressed = 0
+        self.errors_suppressed = 0  # refusals counted since the last report was sent
+        self._suppressed_about = None  # (what, reason) of the newest of them
+        self._link_faults = 0  # link.faults already reported
         self._handlers = {}
         self._commands = {}
         self._command_names = []  # in order (MicroPython's dicts are not)
         self._broadcast = (self.prefix + "/cmd").encode()
         link.subscriptions = []
         link.on_message = self.on_message
-        link.on_up = self.publish_status
+        link.on_oversize = self._on_oversize
+        link.on_up = self._on_link_up
+        link.after_poll = self._after_link_poll
         link.will = (self.topic_status, json.dumps({"online": False, "node": self.name}))
         self.handle(self.prefix + "/cmd", self._on_cmd)
         self.handle(own + "/cmd", self._on_cmd)
 
-    def handle(self, topic, handler):
-        """Subscribe to `topic`; handler(msg) raises ValueError for what it refuses."""
-        self._handlers[topic.encode()] = handler
+    def handle(self, topic, handler, newest_only=False):
+        """Subscribe to `topic`; handler(msg) raises ValueError for what it refuses.
+        newest_only: of the messages read in one poll only the newest is handled, the
+        backlog is dropped (set points: the last one is the one that counts)."""
+        t = topic.encode()
+        self._handlers[t] = handler
+        if newest_only:
+            self.link.latest.add(t)
         self.link.subscriptions.append(topic)
 
     def command(self, name, handler):
@@ -69,6 +79,11 @@ class Node:
         except Exception as e:  # a bug must not take the board down
             self.report(topic.decode(), "internal error: %r" % e, force=True)
 
+    def _on_oversize(self, topic, length):
+        what = topic.decode() if topic is not None else "mqtt"
+        self.report(what, "payload of %d bytes is over the %d-byte limit: dropped unread"
+                    % (length, self.link.max_packet))
+
     def _on_cmd(self, msg):
         d = wire.decode(msg)
         name = d.get("cmd")
@@ -83,17 +98,43 @@ class Node:
 
     # -- publishing -------------------------------------------------------------------------
     def report(self, what, reason, force=False):
-        """An error on the wire and in the log; bursts are counted, not each sent."""
+        """An error on the wire and in the log; bursts are counted, not each sent: the
+        count goes out with the next report, or on its own once the gap has passed."""
         now = ticks_ms()
         if not force and ticks_diff(now, self._last_error_ms) < _ERROR_GAP_MS:
             self.errors_suppressed += 1
+            self._suppressed_about = (what, reason)
             return
+        if self._send_error(now, what, reason, self.errors_suppressed):
+            self.errors_suppressed = 0
+            self._suppressed_about = None
+        else:  # not on the wire (link down): counted, so the next report carries it
+            self.errors_suppressed += 1
+            self._suppressed_about = (what, reason)
+
+    def _send_error(self, now, what, reason, suppressed):
         self._last_error_ms = now
         log("error", "%s: %s" % (what, reason))
-        self.link.publish(self.topic_error, json.dumps({
+        return self.link.publish(self.topic_error, json.dumps({
             "node": self.name, "about": what, "error": reason, "state": self.state_name(),
-            "suppressed": self.errors_suppressed}))
-        self.errors_suppressed = 0
+            "suppressed": suppressed}))
+
+    def _after_link_poll(self, now):
+        if (self.errors_suppressed and self.link.connected
+                and ticks_diff(now, self._last_error_ms) >= _ERROR_GAP_MS):
+            # the newest refusal counted goes out now, carrying the count of the others
+            what, reason = self._suppressed_about or ("error", "refused")
+            if self._send_error(now, what, reason, self.errors_suppressed - 1):
+                self.errors_suppressed = 0
+                self._suppressed_about = None
+
+    def _on_link_up(self):
+        self.publish_status()
+        link = self.link
+        if link.faults > self._link_faults and link.last_error is not None:
+            self._send_error(ticks_ms(), "link", "%s (%d link faults since boot)"
+                             % (link.last_error, link.faults), 0)
+        self._link_faults = link.faults
 
     def status(self):
         return {"online": True, "node": self.name, "kind": self.kind,

@@ -51,7 +51,8 @@ class MotorNode(Node):
         self._seq = 0
         self._responses = [tune.StepResponse() for _ in channels]
         self._tune_command = 0
-        self.handle(self.prefix + "/setpoints", self._on_setpoints)
+        # newest_only: under a backlog only the newest set point counts (SPEC §9.3)
+        self.handle(self.prefix + "/setpoints", self._on_setpoints, newest_only=True)
         self._topics = []  # per channel: P state, V state, tune
         for ch in channels:
             m = "%s/M%d/" % (self.prefix, ch.motor)
@@ -277,6 +278,9 @@ class MotorNode(Node):
 
     # -- messages --------------------------------------------------------------------------
     def _on_setpoints(self, msg):
+        # One pose (SPEC §9.3): all six legs' entries are checked, not only this board's, so
+        # every board refuses the same messages and the platform never takes half a pose.
+        # The soft range is the platform's (each board checks against its own copy of it).
         d = wire.decode(msg)
         wire.only(d, ("stamp", "set_point", "set_point_dot"), "setpoints")
         sp = wire.numbers(d.get("set_point"), "set_point", 6)
@@ -286,12 +290,13 @@ class MotorNode(Node):
         stamp_ms = None
         if "stamp" in d:
             stamp_ms = int(wire.number(d["stamp"], "stamp", -1e10, 1e10) * 1000 + 0.5)
-        targets = []
-        for ch in self.channels:
-            k = ch.motor - 1
-            targets.append(self._check_target(ch, sp[k], "set_point[%d]" % k))
+        ch0 = self.channels[0]
+        for k in range(6):
+            self._check_target(ch0, sp[k], "set_point[%d]" % k)
             if spd is not None:
                 wire.number(spd[k], "set_point_dot[%d]" % k, -1000, 1000)
+        targets = [self._check_target(ch, sp[ch.motor - 1], "set_point[%d]" % (ch.motor - 1))
+                   for ch in self.channels]  # each leg's own range too, before any is applied
         for k, ch in enumerate(self.channels):
             self._set_target(ch, targets[k], spd[ch.motor - 1] if spd is not None else 0,
                              stamp_ms)

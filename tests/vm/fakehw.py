@@ -65,11 +65,17 @@ class Link:
         self.polls = 0
         # set by MotorNode
         self.subscriptions = []
+        self.latest = set()
         self.will = None
         self.on_message = None
+        self.on_oversize = None
         self.on_up = None
         self.on_down = None
         self.before_block = None
+        self.after_poll = None
+        self.faults = 0
+        self.last_error = None
+        self.max_packet = 2048
 
     def publish(self, topic, payload, retain=False):
         self.count += 1
@@ -81,6 +87,8 @@ class Link:
 
     def poll(self, now_ms):
         self.polls += 1
+        if self.after_poll is not None:
+            self.after_poll(now_ms)
 
 
 class BNO055Bus:

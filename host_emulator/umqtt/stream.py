@@ -1,0 +1,79 @@
+"""MicroPython's stream semantics for a socket (py/stream.c mp_stream_rw, used by read,
+readinto and write; ports/esp32/modsocket.c for the timeouts), over two primitives a back
+end provides: `_recv(n, block)` and `_send(data, block)`.
+
+- blocking (timeout None): read(n)/readinto return n bytes, fewer only at EOF; write writes
+  all of it;
+- timeout t > 0: the same, but when a wait of t brings nothing, OSError(ETIMEDOUT) if the
+  call has nothing yet, else what it has;
+- non-blocking (timeout 0): one attempt; nothing there is None, EOF is b"" or 0.
+"""
+
+import errno
+
+
+def data_of(buf, n=None):
+    """The bytes a write(buf[, n]) sends: any buffer, or str (MicroPython takes its UTF-8)."""
+    if isinstance(buf, str):
+        buf = buf.encode("utf-8")
+    try:
+        mv = memoryview(buf).cast("B")
+    except TypeError:
+        raise TypeError("object with buffer protocol required") from None
+    return bytes(mv if n is None else mv[:n])
+
+
+class Stream:
+    """Base of the back ends. `_recv(n, block)` returns 1..n bytes, b"" at EOF, or None
+    (only when not block) if nothing is there; with block it raises OSError(ETIMEDOUT) after
+    `timeout` seconds (never, when None). `_send(data, block)` returns bytes taken (>= 1 when
+    block, else None if none)."""
+
+    timeout = None
+
+    def settimeout(self, t):
+        if t is not None and t < 0:
+            raise ValueError("timeout must be >= 0")
+        self.timeout = t
+
+    def setblocking(self, flag):
+        self.settimeout(None if flag else 0)
+
+    def read(self, n=-1):
+        if self.timeout == 0:
+            return self._recv(n if n >= 0 else 4096, False)
+        out = b""
+        while n < 0 or len(out) < n:
+            try:
+                d = self._recv(n - len(out) if n >= 0 else 4096, True)
+            except OSError as e:
+                if out and e.errno == errno.ETIMEDOUT:
+                    return out
+                raise
+            if not d:
+                break  # EOF
+            out += d
+        return out
+
+    def readinto(self, buf, n=None):
+        mv = memoryview(buf).cast("B")
+        want = len(mv) if n is None else min(n, len(mv))
+        d = self.read(want)
+        if d is None:
+            return None
+        mv[:len(d)] = d
+        return len(d)
+
+    def write(self, buf, n=None):
+        data = data_of(buf, n)
+        if self.timeout == 0:
+            return self._send(data, False)
+        done = 0
+        while done < len(data):
+            try:
+                done += self._send(data[done:], True)
+            except OSError as e:
+                if done and e.errno == errno.ETIMEDOUT:
+                    return done
+                raise
+        return done
