@@ -205,7 +205,6 @@ class Link:
         password = (m.get("password") or "") if user else None
         c = self._factory(self.client_id, m["host"], m.get("port", 1883), user=user,
                           password=password, keepalive=self.keepalive_s)
-        c.set_callback(_unused_callback)
         if self.will is not None:
             c.set_last_will(self.will[0], self.will[1], True)
         try:
@@ -216,6 +215,8 @@ class Link:
                     raise  # the call ran: the TypeError is its own
                 c.connect()  # an older release: no bound but TCP's own (README)
             sock = c.sock
+            if sock is None:
+                raise OSError(-1, "no socket after connect()")
             sock.setblocking(False)
             if self.nodelay:
                 _set_nodelay(sock)
@@ -272,10 +273,6 @@ class Link:
             log("link", reason)
             self._logged_ms = now
         self.last_error = reason
-
-
-def _unused_callback(topic, msg):
-    pass  # umqtt.simple's reader is never used (subscribe() asserts a callback is set)
 
 
 def _set_nodelay(sock):
