@@ -362,3 +362,58 @@ def idle():
 
 __all__ = ["Pin", "PWM", "WDT", "I2C", "SoftI2C", "reset", "soft_reset", "unique_id", "freq",
            "disable_irq", "enable_irq", "idle", "BoardReset", "errno"]
+
+
+def _world():
+    from host_emulator import runtime
+    return runtime.world
+
+
+class Timer:
+    """ESP32 `machine.Timer` (FACTS B1): hardware timers 0-3, `init(mode=, period= ms or
+    freq= Hz, callback=)`. The callback is always soft: queued on the board's scheduler like a
+    pin IRQ (dropped when the queue is full), so it runs between bytecodes and inside sleeps,
+    never while the VM is in a native blocking call. `hard=True` raises ValueError."""
+
+    ONE_SHOT = 0
+    PERIODIC = 1
+
+    def __init__(self, id, **kwargs):
+        if not isinstance(id, int) or not 0 <= id <= 3:
+            raise ValueError("invalid Timer number")
+        self._board = _board.current()
+        self._due_us = None
+        self._world = None
+        if kwargs:
+            self.init(**kwargs)
+
+    def init(self, *, mode=PERIODIC, period=-1, freq=-1, callback=None, hard=False):
+        if hard:
+            raise ValueError("hard Timer callbacks are not supported")
+        if period > 0:
+            self._period_us = int(period) * 1000
+        elif freq > 0:
+            self._period_us = max(1, int(1_000_000 / freq))
+        else:
+            raise ValueError("period or freq must be given")
+        self._mode = mode
+        self._callback = callback
+        self._due_us = _clock.now_us() + self._period_us
+        if self._world is None:
+            self._world = _world()
+            self._world.add_device(self)
+
+    def deinit(self):
+        self._due_us = None
+        if self._world is not None:
+            self._world.devices.remove(self)
+            self._world = None
+
+    def step(self, t0, t1):
+        """World device: queue the callback at each expiry up to t1; no pin events."""
+        while self._due_us is not None and self._due_us <= t1:
+            if self._callback is not None:
+                self._board.scheduler.push_irq(self._callback, self)
+            self._due_us = self._due_us + self._period_us if self._mode == Timer.PERIODIC \
+                else None
+        return []

@@ -66,6 +66,15 @@ class Node:
     def state_name(self):
         raise NotImplementedError
 
+    def standstill(self):
+        """The loop guard's call (a soft timer, while the loop is held): whatever moves,
+        commanded to stop now. Nothing moves on this kind of board."""
+
+    def on_loop_held(self, held_ms):
+        """The loop guard tripped: the loop had been held `held_ms` (drives at standstill)."""
+        self.report("loop", "the loop was held for %d ms: drives commanded to standstill"
+                    % held_ms, force=True)
+
     # -- messages ---------------------------------------------------------------------------
     def on_message(self, topic, msg):
         handler = self._handlers.get(topic)

@@ -335,6 +335,15 @@ class MotorNode(Node):
         if self.state == DRIVE and self.halted is None:
             self._halt("link_lost")
 
+    def standstill(self):
+        # the loop guard (common/guard.py), from a soft timer while the loop is held
+        self._before_block()
+
+    def on_loop_held(self, held_ms):
+        if self.state in (DRIVE, TUNE) and self.halted is None:
+            self._halt("loop_held")  # motion resumes only on a new drive command
+        Node.on_loop_held(self, held_ms)
+
     def _before_block(self):
         # The link is about to make a call that may block (connect): no leg may keep moving.
         if self.state != ERROR:
