@@ -1,7 +1,8 @@
 # The main loop every board runs (SPEC §9.1): read board.json, build the node, poll it and
 # sleep for what it asks, paced with time.sleep_ms; node.shutdown() whatever ends the loop.
-# A LoopGuard on machine.Timer 0 commands the node's standstill if a pass is held up
-# (common/guard.py); the node hears of it on the next pass (on_loop_held).
+# On a board that moves something (node.standstill), a LoopGuard on machine.Timer 0 commands
+# standstill if a pass is held up (common/guard.py); the node hears of it on the next pass
+# (on_loop_held).
 import time
 
 import micropython
@@ -42,13 +43,15 @@ def run(build, path="board.json"):
     micropython.alloc_emergency_exception_buf(100)
     try:
         node = build(config.load(path))
-        g = guard(node, Timer(GUARD_TIMER))
+        g = guard(node, Timer(GUARD_TIMER)) if node.standstill is not None else None
         try:
             while True:
-                tend(node, g, time.ticks_ms())
+                if g is not None:
+                    tend(node, g, time.ticks_ms())
                 time.sleep_ms(node.poll())
         finally:  # a bug, Ctrl-C from mpremote: outputs safe first
-            g.stop()
+            if g is not None:
+                g.stop()
             node.shutdown()
     except Exception as e:  # say why in the console
         log("fatal", repr(e))

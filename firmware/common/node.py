@@ -66,9 +66,10 @@ class Node:
     def state_name(self):
         raise NotImplementedError
 
-    def standstill(self):
-        """The loop guard's call (a soft timer, while the loop is held): whatever moves,
-        commanded to stop now. Nothing moves on this kind of board."""
+    # The loop guard's call (common/guard.py; a soft timer, while the loop is held): a node
+    # whose board moves something defines standstill() to command it to stop; None: the
+    # board has nothing to stop and runs no guard.
+    standstill = None
 
     def on_loop_held(self, held_ms):
         """The loop guard tripped: the loop had been held `held_ms` (drives at standstill)."""
