@@ -8,7 +8,9 @@ An IMU board (the firmware in the real-time emulator, on the register-level BNO0
 publishes to a Mosquitto on 127.0.0.1; a paho subscriber notes each stewart/imu arrival.
 The delay of a message is its arrival time minus its header stamp (the board's uptime),
 less the smallest such difference of the run: the time it spent beyond the fastest one.
-Printed: p50, p99 and max of that delay, per variant, all run side by side in one process.
+Printed per variant: p50, p99 and max of that delay, each the median over `--rounds`
+rounds in which the variants run one after the other (so a hiccup of a loaded host moves
+one round, not the figure).
 """
 
 import argparse
@@ -90,11 +92,12 @@ def run_board(broker, client_module, nodelay, seconds):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--seconds", type=float, default=5.0, help="per variant and round")
+    ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
     if str(FIRMWARE) not in sys.path:
         sys.path.insert(0, str(FIRMWARE))
-    broker = brokers.start_embedded() if os.environ.get("BENCH_AMQTT") else brokers.start_mosquitto()
+    broker = brokers.start_mosquitto()
     stand_in = None
     try:
         genuine = genuine_umqtt.load()
@@ -102,23 +105,28 @@ def main():
         print("genuine umqtt.simple not available: %s" % e)
         genuine = None
     try:
-        rows = []
         variants = [("stand-in (1.8.0 behaviour)", None, True),
                     ("stand-in (1.8.0 behaviour)", None, False)]
         if genuine is not None:
             variants += [("genuine umqtt.simple 1.3.4", genuine, True),
                          ("genuine umqtt.simple 1.3.4", genuine, False)]
-        for name, module, nodelay in variants:
-            runtime.install(clock.RealClock())
-            stand_in = stand_in or sys.modules["umqtt.simple"]
-            sys.modules["umqtt.simple"] = stand_in
-            d = run_board(broker, module, nodelay, args.seconds)
-            rows.append((name, "set" if nodelay else "not set", len(d), percentile(d, 0.5),
-                         percentile(d, 0.99), max(d)))
+        figures = {k: [] for k in range(len(variants))}
+        for _ in range(args.rounds):
+            for k, (name, module, nodelay) in enumerate(variants):
+                runtime.install(clock.RealClock())
+                stand_in = stand_in or sys.modules["umqtt.simple"]
+                sys.modules["umqtt.simple"] = stand_in
+                d = run_board(broker, module, nodelay, args.seconds)
+                figures[k].append((len(d), percentile(d, 0.5), percentile(d, 0.99), max(d)))
+        rows = []
+        for k, (name, module, nodelay) in enumerate(variants):
+            f = figures[k]
+            rows.append((name, "set" if nodelay else "not set", sum(x[0] for x in f))
+                        + tuple(percentile([x[i] for x in f], 0.5) for i in (1, 2, 3)))
     finally:
         broker.stop()
-    print("IMU stream (100 Hz, ~%d s each) to Mosquitto on 127.0.0.1: delay beyond the fastest "
-          "message of the run" % args.seconds)
+    print("IMU stream (100 Hz) to Mosquitto on 127.0.0.1, %d rounds of %g s: delay beyond the "
+          "fastest message of the run (medians over the rounds)" % (args.rounds, args.seconds))
     print("%-28s %-12s %6s %8s %8s %8s" % ("client", "TCP_NODELAY", "msgs", "p50 ms", "p99 ms",
                                            "max ms"))
     for r in rows:
