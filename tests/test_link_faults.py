@@ -320,3 +320,36 @@ def test_the_stand_in_connect_blocks_until_the_broker_answers_or_goes(realtime, 
     proxy.drop()
     t.join(RETURNS_S)
     assert len(out) == 1 and isinstance(out[0], IndexError)  # the 4-byte read gave b""
+
+
+# --- the packet I/O in the genuine MicroPython VM ------------------------------------------------
+
+VM_SCRIPT = r"""
+from common import mqtt
+class Sock:  # hands out 7 bytes per call, then nothing (non-blocking); takes half a write
+    def __init__(self, d): self.d, self.i = d, 0
+    def readinto(self, buf):
+        if self.i >= len(self.d): return None
+        n = min(len(buf), 7, len(self.d) - self.i)
+        buf[:n] = self.d[self.i:self.i + n]; self.i += n; return n
+    def write(self, b): return len(b) // 2
+s = Sock(mqtt.publish_packet("stewart/imu", "x" * 200, True) + b"\xd0\x00"
+         + mqtt.publish_packet("t", "hi"))
+r, out = mqtt.Reader(64), []
+while s.i < len(s.d) or r.kind:
+    k = r.read(s)
+    if k is not None:
+        out.append([k, r.oversize, r.topic() if k == 3 else None,
+                    r.payload() if k == 3 and not r.oversize else None])
+w = mqtt.Writer(1000)
+print(repr([out, w.send(s, b"abcdefgh"), w.pending(), w.flush(s), w.pending(),
+            mqtt.subscribe_packet(1, ["a/#", "b"])]))
+"""
+
+
+def test_the_packet_io_runs_in_the_micropython_vm():
+    from tools import mpvm
+    out = mpvm.run(VM_SCRIPT, paths={"/lib": str(FIRMWARE)})
+    assert out.strip() == repr([
+        [[3, 213, b"stewart/imu", None], [13, 0, None, None], [3, 0, b"t", b"hi"]],
+        True, 4, False, 2, b"\x82\x0c\x00\x01\x00\x03a/#\x00\x00\x01b\x00"])

@@ -63,7 +63,6 @@ class Link:
         self.last_error = None  # why the link is down, or the last fault while it was up
         self.faults = 0  # link faults since boot (connections lost, refused or unreachable)
         self.dropped = 0  # messages not sent (backlog full) or not read (over MAX_PACKET)
-        self.oversize = None  # (topic or None, length) of the last PUBLISH skipped unread
         self.keepalive_s = m.get("keepalive", 10)
         self.connect_timeout_s = m.get("connect_timeout", 0.4)
         self.max_packet = MAX_PACKET
@@ -131,7 +130,6 @@ class Link:
         topic = r.topic()
         if r.oversize:
             self.dropped += 1
-            self.oversize = (topic, r.oversize)
             if self.on_oversize is not None:
                 self.on_oversize(topic, r.oversize)
             return 1

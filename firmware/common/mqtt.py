@@ -31,7 +31,7 @@ def encode_length(n):
             out.append(b | 0x80)
         else:
             out.append(b)
-            return out
+            return bytes(out)
 
 
 def _string(s):
