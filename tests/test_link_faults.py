@@ -179,7 +179,13 @@ class ClosingBroker:
 
     def _serve(self):
         conn, _ = self.srv.accept()
-        conn.recv(100)
+        conn.settimeout(5)
+        got = b""
+        while len(got) < 2 or len(got) < 2 + got[1]:  # the whole CONNECT (short: < 128 B)
+            chunk = conn.recv(256)
+            if not chunk:
+                break
+            got += chunk
         conn.close()
 
     def close(self):

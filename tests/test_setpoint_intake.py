@@ -69,6 +69,15 @@ def test_under_a_backlog_only_the_newest_set_point_counts(rig):
     assert len(handled) <= polls  # one per poll at most: the backlog was dropped unparsed
 
 
+def test_garbage_after_a_valid_set_point_does_not_hide_it(rig):
+    driving(rig)
+    rig.setpoints({1: 150.0, 2: 170.0})
+    for k in range(5):  # a garbage flood: the newest messages of the poll are refused
+        rig.publish("stewart/setpoints", b"garbage %d" % k)
+    rig.run(1)
+    assert set_points(rig) == [150.0, 170.0]  # the newest valid one, at once
+
+
 def test_every_refusal_is_counted_on_the_wire_even_the_last_of_a_burst(rig):
     rig.home()  # IDLE: set points are still checked (and no link timeout is reported)
     rig.run(300)

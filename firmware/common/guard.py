@@ -9,7 +9,7 @@
 # watchdog (machine.WDT) remains the last layer.
 from time import ticks_diff, ticks_ms
 
-LIMIT_MS = 30  # a loop pass older than this is a held loop (a pass is <= 10 ms + its work)
+LIMIT_MS = 35  # a loop pass older than this is a held loop (a pass is <= 10 ms + its work)
 PERIOD_MS = 10  # the timer's period: standstill within LIMIT_MS + PERIOD_MS of the last pass
 
 

@@ -27,6 +27,7 @@ from umqtt.simple import MQTTClient, MQTTException
 MAX_PACKET = 2048  # bytes: a longer PUBLISH is skipped unread (SPEC payloads are < 600 B)
 READ_BUDGET = 8192  # bytes read per poll at most: a flood cannot hold the loop
 MAX_HANDLED = 8  # messages handed to on_message per poll (newest-only topics do not count)
+NEWEST_TRIES = 8  # newest-only topics: the newest messages of a poll tried, newest first
 SEND_BACKLOG = 8192  # bytes kept when the socket cannot take a publish at once
 SEND_STALL_MS = 1000  # a backlog the socket has not taken for this long: link fault
 _RELOG_MS = 30000  # an unchanged connection error is logged again this often
@@ -35,7 +36,9 @@ _CONNACK_REFUSED = {4: "bad user name or password", 5: "not authorised"}
 
 
 class Link:
-    """Set subscriptions, latest (topics of which only the newest message per poll counts),
+    """Set subscriptions, latest (topics of which only the newest message a poll read
+    counts: on_message() is tried on the newest, then the next older while it returns
+    False (refused), at most NEWEST_TRIES; the rest of the backlog is dropped unparsed),
     will, on_message(topic, msg), on_oversize(topic, length), on_up(), on_down(),
     before_block(), after_poll(now_ms) before the first poll(now_ms)."""
 
@@ -135,7 +138,12 @@ class Link:
             return 1
         msg = r.payload()
         if topic in self.latest:
-            self._newest[topic] = msg
+            kept = self._newest.get(topic)
+            if kept is None:
+                kept = self._newest[topic] = []
+            kept.append(msg)
+            if len(kept) > NEWEST_TRIES:
+                kept.pop(0)  # the backlog: dropped unparsed
             return 0
         if self.on_message is not None:
             self.on_message(topic, msg)
@@ -146,9 +154,10 @@ class Link:
         if not newest:
             return
         for topic in list(newest):
-            msg = newest.pop(topic)
-            if self.on_message is not None:
-                self.on_message(topic, msg)
+            kept = newest.pop(topic)
+            while kept and self.on_message is not None:
+                if self.on_message(topic, kept.pop()) is not False:
+                    break  # taken (or not a refusal): the older ones are the backlog
 
     def _suback(self):
         r = self._reader

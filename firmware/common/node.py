@@ -78,16 +78,21 @@ class Node:
 
     # -- messages ---------------------------------------------------------------------------
     def on_message(self, topic, msg):
+        """Hand msg to its handler; False if the handler refused it (the link then tries an
+        older message of a newest-only topic), else True."""
         handler = self._handlers.get(topic)
         if handler is None:
-            return
+            return True
         self._topic = topic
         try:
             handler(msg)
         except ValueError as e:
             self.report(topic.decode(), str(e))
+            return False
         except Exception as e:  # a bug must not take the board down
             self.report(topic.decode(), "internal error: %r" % e, force=True)
+            return False
+        return True
 
     def _on_oversize(self, topic, length):
         what = topic.decode() if topic is not None else "mqtt"
