@@ -27,7 +27,7 @@ from umqtt.simple import MQTTClient, MQTTException
 MAX_PACKET = 2048  # bytes: a longer PUBLISH is skipped unread (SPEC payloads are < 600 B)
 READ_BUDGET = 8192  # bytes read per poll at most: a flood cannot hold the loop
 MAX_HANDLED = 8  # messages handed to on_message per poll (newest-only topics do not count)
-NEWEST_TRIES = 8  # newest-only topics: the newest messages of a poll tried, newest first
+NEWEST_TRIES = 32  # newest-only topics: the newest messages of a poll tried, newest first
 SEND_BACKLOG = 8192  # bytes kept when the socket cannot take a publish at once
 SEND_STALL_MS = 1000  # a backlog the socket has not taken for this long: link fault
 _RELOG_MS = 30000  # an unchanged connection error is logged again this often
