@@ -96,15 +96,16 @@ def motor_board_hang(p):
 
 
 FAULTS = [
-    ("controller crash", "controller stops, no set points", "still <= 500 ms", controller_crash),
+    ("controller crash", "controller stops, no set points", "still <= 500 ms + lag (set-point "
+     "timeout)", controller_crash),
     ("partial message", "motor1's broker stream stops 3 bytes into a packet",
-     "motor1 still <= 500 ms, loop runs on", partial_message),
+     "motor1 still <= 500 ms (stall 200 ms: link fault), loop runs on", partial_message),
     ("flood", "2 garbage set points per ms for 2 s", "refused, counted, compensation goes on",
      flood),
     ("oversize payload", "one 200 kB stewart/setpoints", "dropped unread, reported, goes on",
      oversize),
     ("absurd gains", "p = 1e12, i = -5 on every leg", "refused, reported, goes on", absurd_gains),
-    ("broker restart", "broker gone for 0.5 s", "still <= 50 ms + lag (link lost)",
+    ("broker restart", "broker gone for 0.5 s", "still <= 200 ms (link lost: ESCON lag)",
      broker_restart),
     ("leg stall", "M1 jammed", "motor1 ERROR (stall 300 ms), drives off", leg_stall),
     ("IMU hang", "the IMU board's loop stops", "still <= 500 ms", imu_hang),

@@ -1,5 +1,5 @@
 """The IMU board over a real Mosquitto broker: the firmware in lockstep on the virtual clock
-(umqtt.simple's stand-in talks to the broker over TCP through paho), a paho subscriber as the
+(umqtt.simple's stand-in talks to the broker over a TCP socket), a paho subscriber as the
 host. The board's 100 Hz is its own virtual time, so the stamps are checked, not wall time."""
 
 import json

@@ -104,6 +104,8 @@ def connected(link, host):
 
 def test_a_publish_cut_after_3_bytes_does_not_hold_the_loop(realtime, mosquitto, proxy):
     link = make_link(proxy.host, proxy.port)
+    downs = []
+    link.on_down = lambda: downs.append(link.last_error)
     host = Host(mosquitto)
     try:
         connected(link, host)
@@ -113,11 +115,11 @@ def test_a_publish_cut_after_3_bytes_does_not_hold_the_loop(realtime, mosquitto,
         for _ in range(20):  # umqtt.simple's check_msg() would block in the first of these
             assert returns(link.poll, _ticks())
             assert proxy.down.hold is not None, "released while polling: cannot tell"
-        assert link.connected and (b"t/setpoint", b'{"set_point": [1, 2, 3, 4, 5, 6]}') \
-            not in link.got
+        # a packet that stalls mid-way is a link fault: what follows it is stuck behind it
+        assert poll_until(link, lambda: not link.connected)
+        assert "stalled" in downs[0]
         proxy.down.release()
-        assert poll_until(link, lambda: (b"t/setpoint", b'{"set_point": [1, 2, 3, 4, 5, 6]}')
-                          in link.got)
+        assert poll_until(link, lambda: link.connected, polls=3000)  # after the back-off
     finally:
         host.close()
 
@@ -248,20 +250,18 @@ def rig():
 
 def test_a_stalled_packet_stops_the_legs_but_not_the_loop(rig):
     driving(rig)
-    stream = rig.node.link.sock.stream
-    stream.hold = 3  # the broker's next packet stops after 3 bytes
+    rig.node.link.sock.stream.hold = 3  # the broker's next packet stops after 3 bytes
     t0 = rig.ls.now_ms
+    uptime = rig.node._uptime.ms
     rig.setpoints({1: 300, 2: 300})
-    rig.run(1000)
-    states = [m for m in rig.on("stewart/M1/P_Controller_State", t0)]
-    assert len(states) >= 45  # the loop ran on: 50 Hz telemetry through the stall
-    assert rig.node.halted == "link_timeout"  # the set point never arrived: standstill
+    rig.run(300)
+    assert rig.node._uptime.ms - uptime >= 290  # the loop ran its ticks through the stall
+    assert rig.node.halted == "link_lost"  # stalled mid-packet 200 ms: a link fault
     assert all(ch.command == 0 for ch in rig.node.channels)
-    assert rig.node.link.connected
-    stream.hold = None
-    rig.run(20)
-    assert [ch.set_point_mp // 1000 for ch in rig.node.channels] == [300, 300]  # now read,
-    assert rig.node.halted == "link_timeout"  # but motion resumes only on a new drive
+    assert any("stalled" in e["error"] for e in rig.errors(t0)) or not rig.node.link.connected
+    assert rig.run(2000, lambda: rig.node.link.connected)  # a new connection
+    rig.run(50)
+    assert any(e["about"] == "link" and "stalled" in e["error"] for e in rig.errors(t0))
 
 
 def test_a_link_fault_is_reported_once_the_link_is_back(rig):

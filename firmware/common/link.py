@@ -30,6 +30,8 @@ MAX_HANDLED = 8  # messages handed to on_message per poll (newest-only topics do
 NEWEST_TRIES = 32  # newest-only topics: the newest messages of a poll tried, newest first
 SEND_BACKLOG = 8192  # bytes kept when the socket cannot take a publish at once
 SEND_STALL_MS = 1000  # a backlog the socket has not taken for this long: link fault
+PACKET_STALL_MS = 200  # no byte for this long in the middle of a packet: link fault (what
+# follows it, the newer set points, is stuck behind it; at WiFi rates a packet takes < 10 ms)
 _RELOG_MS = 30000  # an unchanged connection error is logged again this often
 _BACKOFF_MS = (500, 8000)  # first and longest wait between connect attempts
 _CONNACK_REFUSED = {4: "bad user name or password", 5: "not authorised"}
@@ -77,6 +79,7 @@ class Link:
         self._ping_ms = 0  # when the next PINGREQ is due
         self._pong_ms = None  # when the PINGREQ in flight was sent, None: none in flight
         self._stalled_ms = None  # since when the send backlog has not moved
+        self._partial_ms = None  # since when a packet begun has had no byte
         self._wifi_started = False
         self._logged_ms = 0
 
@@ -110,6 +113,12 @@ class Link:
                     self._pong_ms = None
                 elif kind == mqtt.SUBACK:
                     self._suback()
+            if r.kind == 0 or r.received != start:
+                self._partial_ms = None if r.kind == 0 else now_ms
+            elif self._partial_ms is None:
+                self._partial_ms = now_ms
+            elif ticks_diff(now_ms, self._partial_ms) > PACKET_STALL_MS:
+                raise OSError(-1, "a packet stalled mid-way for %d ms" % PACKET_STALL_MS)
             if not self._writer.flush(sock):
                 if self._stalled_ms is None:
                     self._stalled_ms = now_ms
@@ -241,6 +250,7 @@ class Link:
         self._writer = mqtt.Writer(SEND_BACKLOG)
         self._newest = {}
         self._stalled_ms = None
+        self._partial_ms = None
         self._pong_ms = None
         self._ping_ms = ticks_add(now_ms, self.keepalive_s * 500)
         self.connected = True
