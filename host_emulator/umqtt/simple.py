@@ -126,15 +126,19 @@ class MQTTClient:
             self.sock.write(struct.pack("!H", pid))
         self.sock.write(msg)
         if qos == 1:
-            while self.wait_msg() != _PUBACK or self._ack_pid(1)[0] != pid:
-                pass
+            while True:
+                if self.wait_msg() == _PUBACK:
+                    assert self.sock.read(1) == b"\x02"
+                    got = self.sock.read(2)
+                    if got[0] << 8 | got[1] == pid:
+                        return
         elif qos == 2:
             assert 0
 
     def _ack_pid(self, extra):
         # after an ack's first byte: its length byte, the packet id, `extra` - 1 more bytes
+        # (simple.py checks the length byte of a PUBACK only)
         ack = self.sock.read(1 + 2 + (extra - 1))
-        assert ack[0] == 1 + extra
         return ack[1] << 8 | ack[2], ack[3:]
 
     def _sub_or_unsub(self, first, topic, ack_op, qos=None):
