@@ -410,10 +410,20 @@ class Timer:
             self._world = None
 
     def step(self, t0, t1):
-        """World device: queue the callback at each expiry up to t1; no pin events."""
+        """World device: queue the callback at each expiry up to t1; no pin events.
+
+        Real time: when the world is catching up on time the process did not get (the host
+        ran something else), the board's VM did not run either, so the expiries of that span
+        are one callback, queued once the world has caught up: late, as after a native call
+        on the board (pin edges are replayed as they came; a timer is not)."""
+        clock = _clock.get()
+        if clock.realtime and clock._real_us() - t1 > self._period_us:  # catching up
+            return []
+        fired = False
         while self._due_us is not None and self._due_us <= t1:
-            if self._callback is not None:
+            if self._callback is not None and not fired:
                 self._board.scheduler.push_irq(self._callback, self)
+                fired = True
             self._due_us = self._due_us + self._period_us if self._mode == Timer.PERIODIC \
                 else None
         return []

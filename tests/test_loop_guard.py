@@ -83,3 +83,16 @@ def test_the_link_pauses_it_before_its_one_blocking_call(guarded):
     t0 = rig.ls.clock.now_us()
     rig.ls.world.advance_to(t0 + 100 * MS)
     assert rig.standstill_calls == []
+
+
+def test_a_late_timer_callback_does_not_trip_it(guarded):
+    """The VM itself held (a native call, a collection, the host): when the callbacks come
+    late, that hold is over; the guard measures the loop from there."""
+    rig = guarded
+    moving_out(rig)
+    t0 = rig.ls.clock.now_us()
+    rig.ls.world.advance_to(t0 + 80 * MS, drain=False)  # nothing ran, not even the timer
+    rig.board.hw.scheduler.run()  # the VM is back: the queued callbacks run, late
+    assert rig.standstill_calls == [] and rig.guard.late >= 1
+    rig.run(100)
+    assert rig.standstill_calls == [] and rig.node.halted is None
