@@ -360,3 +360,68 @@ def idle():
 
 __all__ = ["Pin", "PWM", "WDT", "I2C", "SoftI2C", "reset", "soft_reset", "unique_id", "freq",
            "disable_irq", "enable_irq", "idle", "BoardReset", "errno"]
+
+
+def _world():
+    from host_emulator import runtime
+    return runtime.world
+
+
+class Timer:
+    """ESP32 `machine.Timer` (FACTS B1): hardware timers 0-3, `init(mode=, period= ms or
+    freq= Hz, callback=)`. The callback is always soft: queued on the board's scheduler like a
+    pin IRQ (dropped when the queue is full), so it runs between bytecodes and inside sleeps,
+    never while the VM is in a native blocking call. `hard=True` raises ValueError."""
+
+    ONE_SHOT = 0
+    PERIODIC = 1
+
+    def __init__(self, id, **kwargs):
+        if not isinstance(id, int) or not 0 <= id <= 3:
+            raise ValueError("invalid Timer number")
+        self._board = _board.current()
+        self._due_us = None
+        self._world = None
+        if kwargs:
+            self.init(**kwargs)
+
+    def init(self, *, mode=PERIODIC, period=-1, freq=-1, callback=None, hard=False):
+        if hard:
+            raise ValueError("hard Timer callbacks are not supported")
+        if period > 0:
+            self._period_us = int(period) * 1000
+        elif freq > 0:
+            self._period_us = max(1, int(1_000_000 / freq))
+        else:
+            raise ValueError("period or freq must be given")
+        self._mode = mode
+        self._callback = callback
+        self._due_us = _clock.now_us() + self._period_us
+        if self._world is None:
+            self._world = _world()
+            self._world.add_device(self)
+
+    def deinit(self):
+        self._due_us = None
+        if self._world is not None:
+            self._world.devices.remove(self)
+            self._world = None
+
+    def step(self, t0, t1):
+        """World device: queue the callback at each expiry up to t1; no pin events.
+
+        Real time: when the world is catching up on time the process did not get (the host
+        ran something else), the board's VM did not run either, so the expiries of that span
+        are one callback, queued once the world has caught up: late, as after a native call
+        on the board (pin edges are replayed as they came; a timer is not)."""
+        clock = _clock.get()
+        if clock.realtime and clock._real_us() - t1 > self._period_us:  # catching up
+            return []
+        fired = False
+        while self._due_us is not None and self._due_us <= t1:
+            if self._callback is not None and not fired:
+                self._board.scheduler.push_irq(self._callback, self)
+                fired = True
+            self._due_us = self._due_us + self._period_us if self._mode == Timer.PERIODIC \
+                else None
+        return []
