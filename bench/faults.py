@@ -22,9 +22,9 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from host_emulator.platform import Platform  # noqa: E402
-from host_emulator.sea import SineSea  # noqa: E402
-from tools.controller import PlatformController  # noqa: E402
+from host_emulator.platform import Platform
+from host_emulator.sea import SineSea
+from tools.controller import PlatformController
 
 SEED = 1
 STILL_MM_S = 1.0
@@ -141,7 +141,7 @@ def run_one(fault, after_s):
             inject(p)
             try:
                 p.ls.run(after_s * 1000)
-            except Exception as e:  # noqa: BLE001 (the table says so)
+            except Exception as e:
                 survived = "no: %r" % e
         still_ms = None
         for t, still, _ in trace:  # the first moment from which every leg stays still

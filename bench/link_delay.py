@@ -23,15 +23,16 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
 
-import paho.mqtt.client as paho  # noqa: E402
+import paho.mqtt.client as paho
 
-import genuine_umqtt  # noqa: E402
-from host_emulator import board as emulated  # noqa: E402
-from host_emulator import brokers, clock, runtime  # noqa: E402
-from host_emulator import run as emulator_run  # noqa: E402
-from host_emulator.bno055 import BNO055  # noqa: E402
-from host_emulator.lockstep import FIRMWARE  # noqa: E402
-from host_emulator.sea import SineSea  # noqa: E402
+import genuine_umqtt
+from tools.dev import brokers
+from host_emulator import board as emulated
+from host_emulator import clock, runtime
+from host_emulator import run as emulator_run
+from host_emulator.bno055 import BNO055
+from host_emulator.lockstep import FIRMWARE
+from host_emulator.sea import SineSea
 
 
 def percentile(xs, q):
@@ -61,7 +62,7 @@ class Arrivals:
 
 def run_board(broker, client_module, nodelay, seconds):
     """One IMU board for `seconds` of wall time; returns the delays (ms) of its messages."""
-    runtime.install(clock.RealClock())
+    world = runtime.install(clock.RealClock())
     if client_module is not None:
         sys.modules["umqtt.simple"] = client_module
     emulator_run.forget_firmware_modules()
@@ -70,7 +71,7 @@ def run_board(broker, client_module, nodelay, seconds):
            "imu": {"offsets_file": os.path.join(os.environ.get("TMPDIR", "/tmp"),
                                                 "imu-bench-offsets.json")}}
     pins = imu_board.settings(cfg)["pins"]
-    hw = runtime.world.add_board(emulated.EmulatedBoard(cfg["node"]))
+    hw = world.add_board(emulated.EmulatedBoard(cfg["node"]))
     hw.i2c_bus(pins["scl"], pins["sda"]).attach(pins["address"], BNO055(SineSea()))
     arrivals = Arrivals(broker)
     try:
@@ -112,14 +113,14 @@ def main():
                          ("genuine umqtt.simple 1.3.4", genuine, False)]
         figures = {k: [] for k in range(len(variants))}
         for _ in range(args.rounds):
-            for k, (name, module, nodelay) in enumerate(variants):
+            for k, (_name, module, nodelay) in enumerate(variants):
                 runtime.install(clock.RealClock())
                 stand_in = stand_in or sys.modules["umqtt.simple"]
                 sys.modules["umqtt.simple"] = stand_in
                 d = run_board(broker, module, nodelay, args.seconds)
                 figures[k].append((len(d), percentile(d, 0.5), percentile(d, 0.99), max(d)))
         rows = []
-        for k, (name, module, nodelay) in enumerate(variants):
+        for k, (name, _module, nodelay) in enumerate(variants):
             f = figures[k]
             rows.append((name, "set" if nodelay else "not set", sum(x[0] for x in f))
                         + tuple(percentile([x[i] for x in f], 0.5) for i in (1, 2, 3)))

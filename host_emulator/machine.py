@@ -362,11 +362,6 @@ __all__ = ["Pin", "PWM", "WDT", "I2C", "SoftI2C", "reset", "soft_reset", "unique
            "disable_irq", "enable_irq", "idle", "BoardReset", "errno"]
 
 
-def _world():
-    from host_emulator import runtime
-    return runtime.world
-
-
 class Timer:
     """ESP32 `machine.Timer` (FACTS B1): hardware timers 0-3, `init(mode=, period= ms or
     freq= Hz, callback=)`. The callback is always soft: queued on the board's scheduler like a
@@ -398,7 +393,7 @@ class Timer:
         self._callback = callback
         self._due_us = _clock.now_us() + self._period_us
         if self._world is None:
-            self._world = _world()
+            self._world = _world.current()
             self._world.add_device(self)
 
     def deinit(self):

@@ -4,7 +4,8 @@ over the real client instead of the emulator's stand-in.
 
 The registry holds it as an sdist without setup.py, which `pip download` refuses to prepare;
 the archive itself is fetched from the registry's simple index (PEP 503, what pip reads:
-$PIP_INDEX_URL or pypi.org), checked against its pinned sha256 and unpacked into a cache
+the index pip is configured with: $PIP_INDEX_URL, `pip config`, else pip's
+default), checked against its pinned sha256 and unpacked into a cache
 directory. `load()` returns the module, or raises Unavailable when the registry cannot be
 reached (tests skip then, saying so).
 
@@ -23,7 +24,10 @@ import struct
 import sys
 import tarfile
 import tempfile
+import subprocess
 import urllib.request
+
+from pip._internal.models.index import PyPI  # pip's default index, named by pip itself
 
 from host_emulator.umqtt import sockets
 
@@ -40,7 +44,12 @@ class Unavailable(Exception):
 
 
 def _index_url():
-    return os.environ.get("PIP_INDEX_URL", "https://pypi.org/simple").rstrip("/")
+    url = os.environ.get("PIP_INDEX_URL", "")
+    if not url:
+        r = subprocess.run([sys.executable, "-m", "pip", "config", "get", "global.index-url"],
+                           capture_output=True, text=True, timeout=60)
+        url = r.stdout.strip() if r.returncode == 0 else ""
+    return (url or PyPI.simple_url).rstrip("/")
 
 
 def _download():
@@ -53,7 +62,7 @@ def _download():
         url = urllib.request.urljoin(page, m.group(1))
         data = urllib.request.urlopen(url, timeout=30).read()
     except OSError as e:
-        raise Unavailable("the package registry cannot be reached (%s): %s" % (page, e))
+        raise Unavailable("the package registry cannot be reached (%s): %s" % (page, e)) from e
     digest = hashlib.sha256(data).hexdigest()
     if digest != SHA256:
         raise AssertionError("%s: sha256 %s, pinned %s" % (url, digest, SHA256))

@@ -5,14 +5,12 @@ import errno
 import os
 import select
 import socket
-import sys
 import threading
 import time
 
 import paho.mqtt.client as paho
 import pytest
 
-import host_emulator
 from tools.dev import brokers
 from host_emulator import bus as B
 from host_emulator.umqtt import bus_stream

@@ -21,7 +21,9 @@ from host_emulator import bus as _bus
 from host_emulator import native
 from host_emulator.umqtt.stream import Stream
 
-_CONNECT, _PUBLISH, _PUBACK, _SUBSCRIBE, _UNSUBSCRIBE, _PINGREQ, _DISCONNECT = 1, 3, 4, 8, 10, 12, 14
+# MQTT 3.1.1 packet types (§2.2.1)
+_CONNECT, _PUBLISH, _PUBACK, _SUBSCRIBE = 1, 3, 4, 8
+_UNSUBSCRIBE, _PINGREQ, _DISCONNECT = 10, 12, 14
 
 
 class Malformed(Exception):

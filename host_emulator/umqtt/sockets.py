@@ -45,7 +45,7 @@ def getaddrinfo(host, port, af=0, type=0, proto=0, flags=0):
     return [(AF_INET, SOCK_STREAM, IPPROTO_TCP, "", i[4]) for i in infos]
 
 
-class socket:  # noqa: N801 (the module's own name for it)
+class socket:
     """A socket before connect() holds its timeout and options; connect() hands them to
     the back end it picks."""
 
