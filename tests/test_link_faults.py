@@ -354,7 +354,7 @@ print(repr([out, w.send(s, b"abcdefgh"), w.pending(), w.flush(s), w.pending(),
 
 
 def test_the_packet_io_runs_in_the_micropython_vm():
-    from tools import mpvm
+    from tools.dev import mpvm
     out = mpvm.run(VM_SCRIPT, paths={"/lib": str(FIRMWARE)})
     assert out.strip() == repr([
         [[3, 213, b"stewart/imu", None], [13, 0, None, None], [3, 0, b"t", b"hi"]],
