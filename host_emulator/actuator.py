@@ -1,27 +1,58 @@
 """Moteck ID10 linear actuator behind a Maxon ESCON 50/5 in speed mode, with its hall sensor.
 
 - Set value (SPEC §2/§3): PWM duty 10 % = standstill … 90 % = full speed `v_max_mm_s`
-  (72.1 mm/s datasheet, 112 mm/s measured); a duty outside 10 … 90 %, a PWM frequency the
+  extending (72.1 mm/s datasheet, 57.5 at full load, 112 mm/s measured), `retract_ratio`
+  times that retracting (a loaded leg); a duty outside 10 … 90 %, a PWM frequency the
   ESCON cannot read (its PWM input takes 10 Hz … 5 kHz) or no PWM at all means standstill;
   DIR low = extend; enable low = disabled (the motor runs down).
 - The ESCON's speed loop and the motor answer like a first-order lag `lag_ms`, optionally
   after a dead time `dead_ms`; `gain` scales the speed (mismatch between actuators).
 - End stops at 0 and `stroke_mm` (457 mm).
-- Hall: the level is a function of the position (FACTS F): high on the first half of each
-  1.27 mm pitch, low on the second. Falling edges sit at k·p + p/2 going out and at k·p
-  coming back. `bounce` adds that many extra low/high chatters after each falling edge,
-  within `bounce_us`.
+- Hall: the level is a function of the position (FACTS F): high on the first `hall_duty`
+  of each 1.27 mm pitch, low on the rest; the pitches start at `hall_phase` · p from the
+  retracted end stop. Both edges sit at fixed positions. `bounce` adds that many extra
+  low/high chatters after each falling edge, within `bounce_us`.
+
+The firmware is told none of these numbers (SPEC: it reads board.json's nominal speed and
+learns the rest): `spread()` draws them per actuator from a seeded range.
 """
 
 import math
 import random
 
 ESCON_PWM_HZ = (10, 5000)
+DATASHEET_MM_S = 72.1  # no-load speed at 90 % duty (SPEC §2)
+# Identical actuators at the board's nominal speed: the comparison case (`--ideal`).
+IDEAL = {"retract_ratio": 1.0, "lag_ms": 30.0, "hall_duty": 0.5, "hall_phase": 0.0}
+# Ranges of spread(): a real ID10 behind its ESCON, loaded or not, tuned or not.
+WIDE = {"v_max_mm_s": (55.0, 150.0), "retract_ratio": (0.6, 1.0), "lag_ms": (20.0, 60.0),
+        "hall_duty": (0.4, 0.6), "hall_phase": (0.0, 1.0)}
+# A loaded platform of datasheet actuators: units 12 % apart, retracting at 0.75–0.95 of
+# their extending speed, the ESCONs' lags and the hall magnets as they come.
+REALISTIC = dict(WIDE, v_max_mm_s=(DATASHEET_MM_S * 0.94, DATASHEET_MM_S * 1.06),
+                 retract_ratio=(0.75, 0.95))
+
+
+def spread(seed, n, ranges=REALISTIC, **fixed):
+    """n actuators' parameters (dicts of Actuator keywords), drawn uniformly from `ranges`
+    with random.Random(seed); `fixed` overrides a key for all of them (e.g. v_max_mm_s)."""
+    rng = random.Random(seed)
+    out = []
+    for _ in range(n):
+        p = {k: rng.uniform(lo, hi) for k, (lo, hi) in sorted(ranges.items())}
+        p.update(fixed)
+        out.append(p)
+    return out
+
+
+def ideal(n, v_max_mm_s):
+    return [dict(IDEAL, v_max_mm_s=v_max_mm_s) for _ in range(n)]
 
 
 class Actuator:
     def __init__(self, board, pwm_pin, dir_pin, enable_pin, hall_pin, *, v_max_mm_s=112.0,
-                 lag_ms=30.0, dead_ms=0.0, gain=1.0, stroke_mm=457.0, pulse_mm=1.27,
+                 lag_ms=30.0, dead_ms=0.0, gain=1.0, retract_ratio=1.0, hall_duty=0.5,
+                 hall_phase=0.0, stroke_mm=457.0, pulse_mm=1.27,
                  position_mm=0.0, bounce=0, bounce_us=800, seed=0, name="leg"):
         self.board = board
         self.name = name
@@ -33,6 +64,11 @@ class Actuator:
         self.lag_s = lag_ms / 1000
         self.dead_us = int(dead_ms * 1000)
         self.gain = gain
+        self.retract_ratio = retract_ratio
+        self.hall_duty = hall_duty
+        self.hall_phase = hall_phase
+        self._phase_mm = hall_phase * pulse_mm
+        self._high_mm = hall_duty * pulse_mm  # the high part of each pitch
         self.stroke_mm = stroke_mm
         self.pulse_mm = pulse_mm
         self.x = float(position_mm)  # mm from the retracted end
@@ -48,8 +84,10 @@ class Actuator:
         self._cmd = 0.0
         self.jammed = False  # stuck: no motion whatever the set value (a stall, for tests)
         self.falling_edges = 0  # true falling edges emitted (without bounce)
+        self.edges = 0  # true edges emitted, both kinds (without bounce)
         self.trace = None  # set to a list to record (t_us, x_mm, v_mm_s, set value)
-        self._hall.ext_level = self._level(self.x)
+        self._m = self._half(self.x)
+        self._hall.ext_level = 1 if self._m % 2 == 0 else 0
 
     # -- the ESCON's reading of its inputs -----------------------------------------------------
     def set_value(self):
@@ -78,7 +116,7 @@ class Actuator:
         if not ESCON_PWM_HZ[0] <= freq <= ESCON_PWM_HZ[1] or not 0.1 <= duty <= 0.9:
             return 0.0
         v = (duty - 0.1) / 0.8 * self.v_max_mm_s * self.gain
-        return -v if self._dir.level() else v
+        return -v * self.retract_ratio if self._dir.level() else v
 
     def _command(self, t_us):
         sv = self.set_value()
@@ -94,8 +132,18 @@ class Actuator:
         return self._cmd
 
     # -- motion -----------------------------------------------------------------------------------
+    def _half(self, x):
+        """Index of the hall's half pitch at x (mm): level high where it is even."""
+        k = math.floor((x - self._phase_mm) / self.pulse_mm)
+        r = x - self._phase_mm - k * self.pulse_mm
+        return 2 * k + (1 if r >= self._high_mm else 0)
+
+    def _boundary(self, m):
+        """Where half pitch m starts (mm)."""
+        return self._phase_mm + (m >> 1) * self.pulse_mm + (self._high_mm if m & 1 else 0.0)
+
     def _level(self, x):
-        return 1 if math.floor(x / (self.pulse_mm / 2)) % 2 == 0 else 0
+        return 1 if self._half(x) % 2 == 0 else 0
 
     @property
     def position_pulses(self):
@@ -125,14 +173,16 @@ class Actuator:
         if self._later:
             events = [e for e in self._later if e[0] <= t1]
             self._later = [e for e in self._later if e[0] > t1]
-        h = self.pulse_mm / 2
-        i0, i1 = math.floor(x0 / h), math.floor(x1 / h)
+        i0 = self._m
+        i1 = self._half(x1)
         if i1 != i0:
+            self._m = i1
             up = i1 > i0
             for m in (range(i0 + 1, i1 + 1) if up else range(i0, i1, -1)):
-                tb = t0 + int((m * h - x0) / (x1 - x0) * (t1 - t0))
+                tb = t0 + int((self._boundary(m) - x0) / (x1 - x0) * (t1 - t0))
                 level = (1 if m % 2 == 0 else 0) if up else (1 if (m - 1) % 2 == 0 else 0)
                 events.append((tb, self._hall, level))
+                self.edges += 1
                 if level == 0:
                     self.falling_edges += 1
                     self._chatter(tb, t1, events)
@@ -145,7 +195,10 @@ class Actuator:
                 (events if t <= t1 else self._later).append((t, self._hall, level))
 
 
-def motor_board_actuators(board, pins, positions_mm=(0.0, 0.0), names=("A", "B"), **kw):
-    """The two actuators of a motor board wired as `pins` (motor.defaults.PINS layout)."""
+def motor_board_actuators(board, pins, positions_mm=(0.0, 0.0), names=("A", "B"), params=None,
+                          **kw):
+    """The two actuators of a motor board wired as `pins` (motor.defaults.PINS layout);
+    params: a keyword dict per actuator (spread()), over kw."""
     return [Actuator(board, pins["pwm"][k], pins["dir"][k], pins["enable"], pins["hall"][k],
-                     position_mm=positions_mm[k], name=names[k], **kw) for k in range(2)]
+                     position_mm=positions_mm[k], name=names[k],
+                     **dict(kw, **(params[k] if params else {}))) for k in range(2)]

@@ -85,15 +85,21 @@ class Lockstep:
         return str(pathlib.Path(self._flash.name) / name)
 
     def board_config(self, node="motor1", legs=(1, 2), **sections):
+        """A motor board's board.json; its learned speeds go to this run's scratch flash."""
         cfg = {"node": node, "kind": "motor", "legs": list(legs),
                "mqtt": {"host": BUS_HOST, "port": BUS_PORT}}
         cfg.update(copy.deepcopy(sections))
+        motion = cfg.setdefault("motion", {})
+        motion.setdefault("learned_file", self.flash_path(node + "-learned.json"))
         return cfg
 
     def add_motor_board(self, config=None, positions_mm=(0.0, 0.0), **actuator):
-        """Boot a motor board from `config` (a board.json dict) with its two actuators."""
+        """Boot a motor board from `config` (a board.json dict) with its two actuators
+        (`actuator`: Actuator keywords for both, or params=[dict, dict] one each)."""
         from motor import board as motor_board
         cfg = config if config is not None else self.board_config()
+        motion = cfg.setdefault("motion", {})
+        motion.setdefault("learned_file", self.flash_path(cfg["node"] + "-learned.json"))
         hw = self.world.add_board(emulated.EmulatedBoard(cfg["node"]))
         pins = motor_board.settings(cfg)["pins"]
         actuators = motor_board_actuators(hw, pins, positions_mm, **actuator)

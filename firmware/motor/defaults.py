@@ -4,7 +4,7 @@
 PINS = {
     "pwm": [15, 16],  # ESCON set value, channel A (M1) and B (M2) — thesis Param_conf.h
     "dir": [2, 33],  # low = extend
-    "hall": [21, 22],  # input, pull-up, falling edge
+    "hall": [21, 22],  # input, pull-up, both edges (README "Position")
     "enable": 19,  # ACTIVE_DRIVE, both ESCONs
     "pwm_hz": 5000,
 }
@@ -27,8 +27,14 @@ GAINS = {
 }
 
 MOTION = {
-    "v_max_mm_s": 112.0,  # speed at 90 % duty: measured on the prototype (datasheet: 72.1)
+    "v_max_mm_s": 112.0,  # speed at 90 % duty: measured on the prototype (datasheet: 72.1);
+    # only where learning starts: the board learns each actuator's speed per direction from
+    # the hall (motor/estimator.py) and keeps it in learned_file
     "lag_ms": 30,  # ESCON + motor speed lag; signs the hall edges after a reversal
+    "brake_ms": 240,  # soft range: the speed towards its edge is at most room / brake_ms
+    # (no overshoot while brake_ms >= 4 x the actuator's true lag: lags up to 60 ms)
+    "edge_fault_limit": 8,  # hall edges contradicting the model since homing: more is a fault
+    "learned_file": "learned.json",  # the learned speeds, beside board.json on the flash
     "soft_min": 0,  # pulses; SPEC §9.3 soft range 0.88 … 1.33 m
     "soft_max": 354,
     "park": 100,  # IDLE position, pulses
@@ -37,7 +43,7 @@ MOTION = {
     "stall_ms": 300,  # driven with no hall edge this long: end stop (START) or fault
     "stall_speed": 0.1,  # "driven" means commanded at least this fraction of full speed
     "link_timeout_ms": 500,  # DRIVE: no valid set point this long -> standstill
-    "debounce_ms": 5,
+    "debounce_ms": 2,  # the thesis' 5 ms would drop edges above 127 mm/s with both edges
     "tune_duty": 90,  # TUNE step height, % duty (10 … 90)
     "tune_ms": 1000,  # TUNE step length, at most
     "tune_margin": 20,  # pulses kept from soft_max during TUNE

@@ -33,3 +33,11 @@ class Drive:
     def off(self):
         """PWM off (duty 0): with the enable pin low, the ESCON is disabled."""
         self._pwm.duty_u16(0)
+
+
+def command_of_duty(percent):
+    """The command (0.01 % of full speed, 0 … FULL) whose duty_u16 is `percent` % duty:
+    the inverse of duty_u16 (10 % standstill … 90 % full speed)."""
+    u16 = int(percent * 65535 / 100 + 0.5)
+    c = (u16 - DUTY_STANDSTILL) * FULL // DUTY_SPAN
+    return 0 if c < 0 else (FULL if c > FULL else c)

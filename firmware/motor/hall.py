@@ -1,31 +1,38 @@
-# Hall pulse counter of one actuator: 1.27 mm of stroke per falling edge (SPEC §2).
+# Hall pulse counter of one actuator: both edges of the hall signal, half a 1.27 mm pitch
+# apart (SPEC §2 gives one falling edge per pitch; counting rising edges too halves the step,
+# see README "Position").
 #
 # On the ESP32, Pin.irq handlers are soft (FACTS B1): they run from the scheduler queue,
 # between bytecodes, and a full queue drops edges. The handler therefore does integer work
 # only and allocates nothing: it debounces, timestamps and counts. Direction, position and
-# speed are worked out by the control loop (Channel.sense), which reads the counter
-# without disabling interrupts: it keeps its own copy of `edges` and takes the difference.
+# speed are worked out by the control loop (motor.estimator), which reads the counter
+# without disabling interrupts: it keeps its own copy of `edges` and takes the difference,
+# and reads the settled level itself (level()): the handler runs late, so a level it read
+# could already belong to the next edge.
 from machine import Pin
 from time import ticks_diff, ticks_us
 from micropython import const
 
 EDGE_MASK = const(0xFFFFFF)  # `edges` wraps here, well inside the small-int range
 _LONG_AGO_US = const(0x1FFFFFFF)  # an interval beyond ticks_us' half period
+BOTH_EDGES = const(3)  # Pin.IRQ_RISING | Pin.IRQ_FALLING (1 | 2 on the ESP32 port)
 
 
 class HallCounter:
-    """Counts debounced falling edges of `pin`; `ticks_us` is injectable for tests."""
+    """Counts debounced edges of `pin`; `ticks_us` is injectable for tests."""
 
-    def __init__(self, pin, debounce_us=5000, ticks_us=ticks_us):
+    def __init__(self, pin, debounce_us=2000, ticks_us=ticks_us):
         self.debounce_us = debounce_us
         self._ticks_us = ticks_us
+        self._pin = pin
         self.edges = 0  # accepted edges, modulo EDGE_MASK + 1
         self.last_us = ticks_us()  # time of the last accepted edge
         self.interval_us = 0  # time between the last two accepted edges (0: none yet)
+        self.pitch_us = 0  # time across the last three (a whole pitch; 0: not yet)
         self.rejected = 0  # edges ignored as contact bounce
         self._handler = self.on_edge  # bind once: creating a bound method allocates
         if pin is not None:
-            pin.irq(handler=self._handler, trigger=Pin.IRQ_FALLING)
+            pin.irq(handler=self._handler, trigger=Pin.IRQ_RISING | Pin.IRQ_FALLING)
 
     def on_edge(self, _pin):
         now = self._ticks_us()
@@ -33,6 +40,14 @@ class HallCounter:
         if 0 <= d < self.debounce_us:  # d < 0: the last edge is older than ticks' half period
             self.rejected = (self.rejected + 1) & EDGE_MASK
             return
-        self.interval_us = d if d >= 0 else _LONG_AGO_US  # after > 9 min: "very slow"
+        d = d if d >= 0 else _LONG_AGO_US  # after > 9 min: "very slow"
+        w = self.interval_us
+        self.pitch_us = d + w if 0 < w < _LONG_AGO_US and d < _LONG_AGO_US else 0
+        self.interval_us = d
         self.last_us = now
         self.edges = (self.edges + 1) & EDGE_MASK
+
+    def level(self):
+        """The hall level now (1 high, 0 low), or None without a pin (tests)."""
+        p = self._pin
+        return None if p is None else p.value()

@@ -13,7 +13,10 @@ from common.clock import Every
 from common.log import log
 from common.node import Node
 from motor import tune
-from motor.units import FULL, MILLI, speed_from_pulses_s, speed_to_m_s
+from motor.estimator import STALL_TRAVEL_MP
+from motor.drive import command_of_duty
+from motor.learned_file import LearnedFile
+from motor.units import FULL, MILLI, speed_from_mm_s, speed_from_pulses_s, speed_to_m_s
 
 START = const(0)
 IDLE = const(1)
@@ -23,6 +26,8 @@ TUNE = const(4)
 STATE_NAMES = ("START", "IDLE", "DRIVE", "ERROR", "TUNE")
 
 _GAIN_KEYS = ("p", "i", "d", "i_clamp", "antiwindup")
+_NOTICE_PER_MILLE = const(20)  # a learned speed that moved by 2 % is news (status, flash)
+_NOTICE_MS = const(1000)  # ... published at most this often
 
 
 class MotorNode(Node):
@@ -33,7 +38,6 @@ class MotorNode(Node):
         self.motion = config["motion"]
         self.channels = channels
         self._enable_pin = enable_pin
-        self.link = link
         self.wdt = wdt
         self.state = START
         self.homed = False
@@ -47,10 +51,18 @@ class MotorNode(Node):
         self._position_every = channels[0].position_every
         self._telemetry = Every(1000 // self.motion["state_hz"], now)
         self._status_every = Every(self.motion["status_ms"], now)
+        self._notice_every = Every(_NOTICE_MS, now)
+        self.drift_mp = [None for _ in channels]  # count at the end stop at the last re-home
+        self._learned = LearnedFile(self.motion["learned_file"])
+        self._load_learned()
+        self._published_speeds = self._speeds()  # as the last status said
+        self._saved_speeds = self._published_speeds  # as on the flash
         self._since_ms = now  # start of homing / tune; time of the last valid set point
         self._seq = 0
         self._responses = [tune.StepResponse() for _ in channels]
         self._tune_command = 0
+        self._tune_duty = 0
+        self._rehoming = False  # homed before: the next homing measures the drift
         self.handle(self.prefix + "/setpoints", self._on_setpoints)
         self._topics = []  # per channel: P state, V state, tune
         for ch in channels:
@@ -81,6 +93,8 @@ class MotorNode(Node):
                 self.publish_state()
             if self._status_every.due(now):
                 self.publish_status()
+            elif self._notice_every.due(now) and self._changed(self._published_speeds):
+                self.publish_status()
         if self.wdt is not None:
             self.wdt.feed()
         return self._tick.wait_ms(ticks_ms())
@@ -101,14 +115,21 @@ class MotorNode(Node):
         st = self.state
         if st == ERROR:
             return
+        limit = self.motion["edge_fault_limit"]
+        for ch in chs:
+            if ch.est.faults_since_home > limit:
+                self._fail("hall", "M%d: %d hall edges contradicted the model since homing"
+                           % (ch.motor, ch.est.faults_since_home))
+                return
         if st == START:
             if self.homing:
                 self._homing_step(now_ms)
             return
         for ch in chs:
             if ch.stalled:
-                self._fail("stall", "M%d driven with no hall edge for %d ms"
-                           % (ch.motor, ch.stall_ms))
+                self._fail("stall", "M%d driven with no hall edge for %d ms" % (
+                    ch.motor, ch.stall_ms if ch.est.travel_mp < STALL_TRAVEL_MP else
+                    ch._driven_ms))
                 return
         if self.halted is not None:
             return  # channels stand still (stop() when halted)
@@ -147,6 +168,9 @@ class MotorNode(Node):
             if ch.homing:
                 if ch.stalled:  # no edge while retracting: the mechanical end (SPEC §3)
                     ch.homing = False
+                    k = self.channels.index(ch)
+                    if self._rehoming:  # the count there is the drift since the last homing
+                        self.drift_mp[k] = ch.position_mp
                     ch.zero()
                     ch.stop()
                 else:
@@ -155,7 +179,9 @@ class MotorNode(Node):
         if done:
             self.homing = False
             self.homed = True
+            log("motor", "homed; %s" % self._speeds_text())
             self._park()
+            self._save_learned()
         elif ticks_diff(now_ms, self._since_ms) > self.motion["home_timeout_ms"]:
             self._fail("homing_timeout", "hall edges did not stop within %d ms of retracting"
                        % self.motion["home_timeout_ms"])
@@ -201,13 +227,17 @@ class MotorNode(Node):
             rec = self._responses[k]
             try:
                 r = tune.analyse(rec.t_us, rec.count, rec.n, step)
-                r["duty"] = self.motion["tune_duty"]
+                r["duty"] = self._tune_duty
                 r["samples"] = rec.n
+                # the step ran outwards: its final speed over the command is the speed at
+                # full command extending
+                ch.est.set_full_speed(speed_from_mm_s(r["Ks"] * 1000), None)
                 log("tune", "M%d %s" % (ch.motor, r))
             except ValueError as e:
                 r = {"error": str(e), "samples": rec.n}
                 self.report("tune", "M%d: %s" % (ch.motor, e))
             self.link.publish(self._topics[k][2], json.dumps(r))
+        self._save_learned(force=True)
 
     # -- commands (SPEC §9.2); each returns None when done, or why it was refused ---------
     def _cmd_home(self, d):
@@ -218,6 +248,7 @@ class MotorNode(Node):
         self._drives(True)
         for ch in self.channels:
             ch.homing = True
+        self._rehoming = self.homed or self._rehoming
         self.homing = True
         self.homed = False
         self.halted = None
@@ -237,6 +268,7 @@ class MotorNode(Node):
             return "drive needs IDLE (homed and parked), state is " + STATE_NAMES[self.state]
         for ch in self.channels:  # hold still until the first set point
             ch.hold_mp(ch.position_mp)
+        self._save_learned()
         self.halted = None
         self._since_ms = ticks_ms()
         self._enter(DRIVE)
@@ -259,7 +291,8 @@ class MotorNode(Node):
         if self.state != IDLE or self.halted is not None:
             return "tune needs IDLE and parked, state is " + STATE_NAMES[self.state]
         duty = wire.number(d.get("duty", self.motion["tune_duty"]), "duty", 10, 90)
-        self._tune_command = int((duty - 10) * FULL / 80)
+        self._tune_command = command_of_duty(duty)
+        self._tune_duty = duty
         if self._tune_command <= 0:
             return "duty 10 % is standstill: no step"
         self._since_ms = ticks_ms()
@@ -345,8 +378,58 @@ class MotorNode(Node):
         d = Node.status(self)
         d["halted"] = self.halted
         d["homed"] = self.homed
-        d["legs"] = [ch.motor for ch in self.channels]
+        legs = {}
+        for k, ch in enumerate(self.channels):
+            drift = self.drift_mp[k]
+            legs[str(ch.motor)] = {
+                "v_out_mm_s": ch.est.v_out / 10, "v_in_mm_s": ch.est.v_in / 10,
+                "drift_pulses": None if drift is None else drift / MILLI,
+                "edge_faults": ch.est.edge_faults}
+        d["legs"] = legs
+        self._published_speeds = self._speeds()
         return d
+
+    # -- what the board learned (motor/estimator.py), on its flash ---------------------------
+    def _speeds(self):
+        return [(ch.est.v_out, ch.est.v_in) for ch in self.channels]
+
+    def _speeds_text(self):
+        return ", ".join("M%d out %.1f in %.1f mm/s" % (ch.motor, ch.est.v_out / 10,
+                                                        ch.est.v_in / 10)
+                         for ch in self.channels)
+
+    def _changed(self, before):
+        """Whether a learned speed moved by more than _NOTICE_PER_MILLE since `before`."""
+        now = self._speeds()
+        for k in range(len(now)):
+            for j in (0, 1):
+                a = before[k][j]
+                b = now[k][j]
+                if abs(b - a) * 1000 > _NOTICE_PER_MILLE * a:
+                    return True
+        return False
+
+    def _load_learned(self):
+        stored = self._learned.load([ch.motor for ch in self.channels])
+        for ch in self.channels:
+            v = stored.get(ch.motor)
+            if v is not None:
+                ch.est.set_full_speed(speed_from_mm_s(v[0]), speed_from_mm_s(v[1]))
+        if stored:
+            log("motor", "learned speeds from %s: %s" % (self._learned.path,
+                                                        self._speeds_text()))
+
+    def _save_learned(self, force=False):
+        if not force and not self._changed(self._saved_speeds):
+            return
+        speeds = {}
+        for ch in self.channels:
+            speeds[ch.motor] = (ch.est.v_out / 10, ch.est.v_in / 10)
+        try:
+            self._learned.save(speeds)
+            self._saved_speeds = self._speeds()
+        except OSError as e:
+            self.report("learned", "cannot write %s: %s" % (self._learned.path, e))
 
     def publish_state(self):
         if not self.link.connected:

@@ -1,0 +1,378 @@
+# Where one leg is and how fast its actuator really runs, from the hall edges (FACTS F):
+# the hall level is a function of the position, high on one part of each 1.27 mm pitch and low
+# on the other, so both edges sit at fixed positions, half a pitch apart (the hall's duty
+# moves the falling edge inside the pitch a little: 40–60 %).
+#
+#   half       the index of the half pitch the leg is in: level high <=> half even. Every
+#              accepted edge moves it by one, signed by the direction of motion; the settled
+#              level checks its parity (an odd number of edges lost or invented shows).
+#   position   dead-reckoned inside that half from a model of the actuator's speed, and set
+#              to the boundary at each edge: never outside the half the edges say (the model
+#              never overrules the hall). Milli-pulses from the retracted end stop.
+#   model      the ESCON's speed: a first-order lag (lag_ms) of the command times the learned
+#              speed at full command for that direction (v_out, v_in).
+#   learning   over every two whole pitches moved in one direction with the command's sign
+#              settled for 3 lags: speed at full command = distance / ∫ lagged command dt
+#              (the duty of the hall cancels over whole pitches). Starts from board.json's
+#              v_max_mm_s; the first sample replaces it, later ones are averaged in (1/8).
+#
+# Edges carry no direction. The DIR pin gives the wrong sign while the actuator still coasts
+# after a reversal (FACTS F), so edges are signed by the modelled speed; where it is close to
+# zero (turning), by the dead-reckoned position: the edge is the nearer of the two boundaries
+# of the half. Ints only, no allocation per tick; every product stays below 2**30 (small ints
+# on the ESP32: a larger one would allocate).
+import math
+from time import ticks_add, ticks_diff
+from micropython import const
+
+from motor.hall import EDGE_MASK
+from motor.units import FULL, MILLI, PULSE_SPEED_US, SPEED_US_PER_MP, speed_from_mm_s
+
+HALF_MP = const(500)  # one edge: half a pitch
+_QUARTER_MP = const(250)
+_SPEED_TIMEOUT_US = const(500000)  # no edge for 500 ms: speed is 0 (thesis Counter_conf.h)
+_MAX_DT_MS = const(200)  # a tick later than this is integrated as this long
+_SPEED_NUM = const(63500000)  # speed at full command = edges · this / (∫ command dt, ms)
+_LEARN_EDGES = const(4)  # a speed sample spans two whole pitches at least ...
+_LEARN_MAX_EDGES = const(16)  # ... and at most eight (_SPEED_NUM · 16 < 2**30)
+_LEARN_MIN = const(1000)  # learn at 10 % of full command or more (the standstill band)
+_LEARN_SETTLE = const(3)  # the command's sign held for 3 lags: the lag's start is over
+_LEARN_WEIGHT = const(8)  # later samples are averaged in with this weight
+_SPEED_MIN = const(50)  # learned speed at full command stays within 5 … 500 mm/s
+_SPEED_MAX = const(5000)
+_CONTRADICTION_MP = const(1500)  # an edge this far from where the model has the leg
+STALL_TRAVEL_MP = const(3000)  # modelled travel of three pitches with no edge: stalled
+
+
+class Estimator:
+    """Position and speed of one leg (motor.units) from its HallCounter `hall`.
+
+    motion  the board's motion settings (v_max_mm_s, lag_ms: motor.defaults.MOTION)
+    """
+
+    def __init__(self, hall, motion):
+        self.hall = hall
+        v = speed_from_mm_s(motion["v_max_mm_s"])
+        self.v_out = v  # learned speed at full command, extending (speed units)
+        self.v_in = v  # ... retracting
+        self.samples_out = 0  # speed samples taken in each direction since boot
+        self.samples_in = 0
+        self.lag_ms = motion["lag_ms"]
+        self.debounce_us = hall.debounce_us
+        # first-order lag over 0 … _MAX_DT_MS ms, as fractions of 2**16 (a tick may come late)
+        self._alphas = [int(65536 * (1 - math.exp(-k / self.lag_ms)) + 0.5)
+                        for k in range(_MAX_DT_MS + 1)]
+        self.position_mp = 0  # position estimate, milli-pulses (0 = retracted end)
+        self.count = 0  # the same, to the nearest pulse
+        self.half = 0
+        self._grid_mp = -_QUARTER_MP  # where boundary 0 of the half pitches is
+        self.model = 0  # modelled actuator speed, speed units
+        self.speed = 0  # measured speed (hall), speed units, signed
+        self.edge_faults = 0  # edges that contradicted the model, cumulative
+        self.faults_since_home = 0
+        self.travel_mp = 0  # modelled travel since the last edge (unsigned)
+        self._moved_mp = 0  # ... signed, from _edge_mp
+        self._edge_mp = 0  # the position of the last edge (or of the zero, a correction)
+        self._turning_ms = 0  # the modelled speed crossed zero: edges unsure this long
+        self._pair_n = 0  # edges (and modelled travel) since the last model correction
+        self._pair_mp = 0
+        self._pair_sign = 0
+        self._seen = hall.edges
+        self._seen_rejected = hall.rejected
+        self._sign = 1  # the modelled direction at the last tick
+        self._cross_us = 0  # when the modelled speed last crossed zero
+        self._speed_valid = False
+        self._mismatch = False  # the settled level contradicted the count at the last tick
+        self._u = 0  # lagged command (the learning's integrand), command units
+        self._cmd_sign = 0
+        self._steady_ms = 0  # how long the command's sign has been held (learning)
+        self._anchored = False  # a learning span runs: from an edge, in direction _anchor_sign
+        self._anchor_sign = 0
+        self._span_edges = 0
+        self._span_ums = 0  # ∫ lagged command dt over the span, command units · ms
+        self.zero(False, 1)  # until homed, the power-up position counts as 0
+
+    # -- the actuator's speed ----------------------------------------------------------------
+    def full_speed(self, direction):
+        """Learned speed at full command (speed units) for direction > 0 (out) or < 0 (in)."""
+        return self.v_out if direction > 0 else self.v_in
+
+    def set_full_speed(self, out, inward):
+        """Speeds at full command (speed units), e.g. stored on the flash or from tune."""
+        if out is not None:
+            self.v_out = _SPEED_MIN if out < _SPEED_MIN else (
+                _SPEED_MAX if out > _SPEED_MAX else out)
+        if inward is not None:
+            self.v_in = _SPEED_MIN if inward < _SPEED_MIN else (
+                _SPEED_MAX if inward > _SPEED_MAX else inward)
+
+    def _learn(self, direction, sample):
+        v = self.v_out if direction > 0 else self.v_in
+        n = self.samples_out if direction > 0 else self.samples_in
+        if sample > 2 * v:  # one sample moves the speed by a factor of 2 at most
+            sample = 2 * v
+        elif sample < v // 2:
+            sample = v // 2
+        w = n + 1 if n + 1 < _LEARN_WEIGHT else _LEARN_WEIGHT
+        d = sample - v
+        v += d // w if d >= 0 else -((-d) // w)
+        if direction > 0:
+            self.samples_out = n + 1
+        else:
+            self.samples_in = n + 1
+        self.set_full_speed(v if direction > 0 else None, v if direction < 0 else None)
+
+    # -- each control tick -------------------------------------------------------------------
+    def update(self, command, now_us, dt_ms):
+        """Move the estimate on by a tick of dt_ms ending now_us, in which the ESCON was
+        commanded `command` (0.01 % of full speed; 0 when disabled). Returns the number of
+        new edges."""
+        dt_ms = 1 if dt_ms < 1 else (_MAX_DT_MS if dt_ms > _MAX_DT_MS else dt_ms)
+        alpha = self._alphas[dt_ms]
+        # the learning's integrand and whether the command's sign has settled
+        u0 = self._u
+        u1 = u0 + (((command - u0) * alpha) >> 16)
+        self._u = u1
+        s = 1 if command >= _LEARN_MIN else (-1 if command <= -_LEARN_MIN else 0)
+        if s == 0 or s != self._cmd_sign:
+            self._steady_ms = 0
+            self._anchored = False
+        elif self._steady_ms < 100000:
+            self._steady_ms += dt_ms
+        self._cmd_sign = s
+        # the modelled speed and the dead-reckoned position
+        v0 = self.model
+        crossed = self._model_speed(command, now_us, dt_ms)
+        v1 = self.model
+        if crossed:
+            self._turning_ms = 2 * self.lag_ms
+        elif self._turning_ms > 0:
+            self._turning_ms -= dt_ms
+        step = (v0 + v1) * dt_ms * 500 // SPEED_US_PER_MP  # mean speed · dt
+        x = self.position_mp + step
+        self._moved_mp += step
+        self.travel_mp += step if step >= 0 else -step
+        hall = self.hall
+        edges = hall.edges
+        n = (edges - self._seen) & EDGE_MASK
+        um = (u0 + u1) // 2
+        if n:
+            self._seen = edges
+            since_us = ticks_diff(now_us, hall.last_us)
+            if since_us < 0:
+                since_us = 0
+            elif since_us > dt_ms * 1000:
+                since_us = dt_ms * 1000
+            at_edge = x - v1 * since_us // SPEED_US_PER_MP
+            i = self.half
+            sure = self._sure(command, v0, v1, crossed)
+            if sure:
+                sign = 1 if v1 > 0 else -1
+                k = sign * n
+                j = i + k if sign > 0 else i + k + 1  # the boundary of the last edge
+            else:
+                # turning, or nearly standing: the boundary nearest to the dead-reckoned
+                # position, among those n edges can reach. Both edges of a reversal are at
+                # one boundary, close in time: they cancel, whatever the model's sign.
+                j = (at_edge - self._grid_mp + _QUARTER_MP) // HALF_MP
+                if (j - i - n) & 1:
+                    k = j - i - 1  # in: the last edge entered half j - 1 from above
+                    sign = -1
+                else:
+                    k = j - i  # out: it entered half j from below
+                    sign = 1
+                if i + k < self._floor_half:
+                    k += 2  # nothing is below the end stop: the edge went out
+                    sign = 1
+                if k > n:
+                    k = n
+                    sign = 1
+                elif k < -n:
+                    k = -n
+                    sign = -1
+                j = i + k if sign > 0 else i + k + 1
+            edge = self._grid_mp + j * HALF_MP
+            moved = self._moved_mp - (x - at_edge)  # modelled, from the last edge to this
+            off = moved - (edge - self._edge_mp)
+            if off > _CONTRADICTION_MP or off < -_CONTRADICTION_MP:
+                self._fault()  # more or fewer edges than the model can explain
+            if sure:
+                self._correct_model(sign, n, moved)
+            else:
+                self._pair_n = 0
+            self.half = i + k
+            x = edge + (x - at_edge)
+            self._edge_mp = edge
+            self._moved_mp = x - edge
+            self.travel_mp = self._moved_mp if self._moved_mp >= 0 else -self._moved_mp
+            self._speed_valid = True
+            # learning: a span from an edge to an edge, in one direction, command settled
+            rest = um * (since_us // 100) // 10  # the tick after the last edge
+            if self._anchored and sure and sign == self._anchor_sign:
+                self._span_edges += n
+                self._span_ums += um * dt_ms - rest
+                e = self._span_edges
+                if e > _LEARN_MAX_EDGES:
+                    self._anchored = False
+                elif e >= _LEARN_EDGES and not e & 1:
+                    ums = self._span_ums if sign > 0 else -self._span_ums
+                    if ums > 0:
+                        self._learn(sign, e * _SPEED_NUM // ums)
+                    self._anchored = False
+                else:
+                    self._span_ums += rest
+            else:
+                self._anchored = False
+            if not self._anchored and sure and s == sign \
+                    and self._steady_ms >= _LEARN_SETTLE * self.lag_ms:
+                self._anchored = True
+                self._anchor_sign = sign
+                self._span_edges = 0
+                self._span_ums = rest
+        elif self._anchored:
+            self._span_ums += um * dt_ms
+            if self._span_ums > 100000000 or self._span_ums < -100000000:
+                self._anchored = False
+        lo = self._grid_mp + self.half * HALF_MP
+        if x < lo:
+            x = lo
+        elif x >= lo + HALF_MP:
+            x = lo + HALF_MP - 1
+        self.position_mp = x
+        self._check_level(n, now_us)
+        self.count = (self.position_mp + 500) // MILLI
+        self._sense_speed(now_us)
+        return n
+
+    def _correct_model(self, sign, n, moved):
+        """The measurement corrects the model: over the last whole pitch moved one way (the
+        hall's duty cancels), the modelled travel against the true one scales the modelled
+        speed (an ESCON slower or faster to follow than lag_ms says turns later or sooner
+        than modelled, and edges near a turn are signed by the model)."""
+        m = moved if sign > 0 else -moved
+        pn = self._pair_n if sign == self._pair_sign else 0
+        self._pair_sign = sign
+        if n & 1 and pn:  # odd: with the batch before, a whole number of pitches
+            t_n = n + pn
+            t_mp = m + self._pair_mp
+        else:
+            t_n = n
+            t_mp = m
+        self._pair_n = n
+        self._pair_mp = m
+        if t_n & 1 or t_n > _LEARN_MAX_EDGES or t_mp <= 0:
+            return
+        f = t_n * HALF_MP * 1024 // t_mp
+        f = 512 if f < 512 else (2048 if f > 2048 else f)
+        self.model = self.model * f >> 10
+
+    def _sure(self, command, v0, v1, crossed):
+        """Whether the modelled direction is certain for this tick's edges: the modelled
+        speed is not near zero and did not cross it within two lags (a slower actuator than
+        modelled turns later)."""
+        if crossed or self._turning_ms > 0:
+            return False
+        slow = (self.v_out if self.v_out < self.v_in else self.v_in) // 10
+        return not (-slow < v0 < slow or -slow < v1 < slow)
+
+    def _check_level(self, n, now_us):
+        """The settled hall level must match the parity of the half: if it does not for two
+        ticks in a row with no edge between (an edge whose handler is still queued would
+        have run by then), an edge was lost or one too many counted: step to the
+        neighbouring half on the side the estimate is on, and count it."""
+        hall = self.hall
+        rej = hall.rejected
+        quiet = rej == self._seen_rejected and not n
+        self._seen_rejected = rej
+        if not quiet or ticks_diff(now_us, hall.last_us) < self.debounce_us:
+            self._mismatch = False
+            return
+        level = hall.level()
+        if level is None or (self.half & 1) == (0 if level else 1):
+            self._mismatch = False
+            return
+        if not self._mismatch:
+            self._mismatch = True
+            return
+        self._mismatch = False
+        lo = self._grid_mp + self.half * HALF_MP
+        if self.position_mp - lo >= _QUARTER_MP:
+            self.half += 1
+            self.position_mp = lo + HALF_MP
+        else:
+            self.half -= 1
+            self.position_mp = lo - 1
+        self._edge_mp = self.position_mp
+        self._moved_mp = 0
+        self.travel_mp = 0
+        self._anchored = False
+        self._fault()
+
+    def _fault(self):
+        self.edge_faults += 1
+        self.faults_since_home += 1
+
+    def _sense_speed(self, now_us):
+        v = 0
+        if self._speed_valid:
+            since = ticks_diff(now_us, self.hall.last_us)
+            if since < 0 or since >= _SPEED_TIMEOUT_US:
+                self._speed_valid = False  # stays invalid until the next edge (no ticks wrap)
+            else:
+                w = self.hall.pitch_us  # a whole pitch: the hall's duty cancels
+                if w <= 0:
+                    w = 2 * self.hall.interval_us
+                if w < since:
+                    w = since  # no edge yet for longer than the last pitch: slower now
+                if w > 0:
+                    v = PULSE_SPEED_US // w
+                    if self._sign < 0:
+                        v = -v
+        self.speed = v
+
+    def _model_speed(self, command, now_us, dt_ms):
+        # A first-order lag (exact discretisation) of the command held since the last tick,
+        # times the learned speed of its direction. If the modelled speed crosses zero within
+        # this tick, the time of the crossing is found in 1 ms steps. Returns whether it
+        # crossed; ints only (while loop: `range` would allocate).
+        target = command * (self.v_out if command > 0 else self.v_in) // FULL
+        v0 = self.model
+        v1 = v0 + (((target - v0) * self._alphas[dt_ms]) >> 16)
+        self.model = v1
+        crossed = (v0 > 0 and v1 <= 0) or (v0 < 0 and v1 >= 0)
+        if crossed:
+            v = v0
+            k = 0
+            while k < dt_ms:
+                k += 1
+                v += ((target - v) * self._alphas[1]) >> 16
+                if (v0 > 0 and v <= 0) or (v0 < 0 and v >= 0):
+                    break
+            self._cross_us = ticks_add(now_us, (k - dt_ms) * 1000)
+        if v1 > 0:
+            self._sign = 1
+        elif v1 < 0:
+            self._sign = -1
+        return crossed
+
+    # -- homing ------------------------------------------------------------------------------
+    def zero(self, at_stop=True, level=None):
+        """Against the retracted end stop: position 0, in a half whose parity the hall level
+        there gives (high: even; None: unknown, taken as high). Where in that half the stop
+        is, the hall cannot say: the estimate puts it in the middle (within a quarter pitch
+        plus the duty's 10 %). at_stop: not the power-up guess: no edge can lead below it."""
+        if level is None:
+            level = self.hall.level()
+        self.half = 0 if level is None or level else 1
+        self._floor_half = self.half if at_stop else -(1 << 28)
+        self._grid_mp = -_QUARTER_MP - self.half * HALF_MP
+        self.position_mp = 0
+        self.count = 0
+        self.model = 0
+        self._u = 0
+        self._edge_mp = 0
+        self._moved_mp = 0
+        self.travel_mp = 0
+        self._mismatch = False
+        self._anchored = False
+        self.faults_since_home = 0
