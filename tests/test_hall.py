@@ -1,4 +1,4 @@
-"""Hall counting: falling edges, 5 ms debounce, direction, speed; emulated soft-IRQ limits."""
+"""Hall counting: both edges, debounce, direction, speed; emulated soft-IRQ limits."""
 
 import math
 
@@ -34,7 +34,7 @@ def test_debounce_and_interval():
 
 def test_ticks_wraparound():
     ticks = FakeTicks(2 ** 30 - 3000)
-    h = HallCounter(None, ticks_us=ticks)
+    h = HallCounter(None, debounce_us=5000, ticks_us=ticks)
     ticks.t = 2 ** 30 - 3000 + 6000  # wraps past 2**30
     h.on_edge(None)
     ticks.t += 2000  # bounce across the wrap

@@ -146,7 +146,8 @@ def test_state_reports_the_set_point_as_commanded_while_the_target_moves_on(rig)
     rig.run(45)
     ch = rig.node.channels[0]
     assert ch.target_mp > 150_000  # moved on: 20 pulses/s for up to 50 ms
-    states = [m for m in rig.on("stewart/M1/P_Controller_State", t) if m["state"] == "DRIVE"]
+    # from the next ms: a state published in the same ms may precede the set point
+    states = [m for m in rig.on("stewart/M1/P_Controller_State", t + 1) if m["state"] == "DRIVE"]
     assert states and all(m["set_point"] == 150.0 for m in states)
     assert states[-1]["error"] == pytest.approx(150.0 - states[-1]["process_value"], abs=2e-3)
 

@@ -156,7 +156,7 @@ def test_hall_expectations(runs):
     assert rows[9][1:3] == [4, 6]  # the same tick twice: rejected
     assert rows[10][1] == 5  # more than half a ticks period later: counted
     assert rows[11][1:4] == [6, 6, 5000]
-    assert r["registered"] == [True, 2, 1]  # irq(handler=bound once, trigger=IRQ_FALLING)
+    assert r["registered"] == [True, 3, 1]  # irq(handler=bound once, both edges)
     assert r["masked"] == [0, 0]  # edges and rejected wrap at EDGE_MASK
     assert r["locked_alloc"] is False  # the handler (and the fake time) under heap_lock
     assert r["locked"][:2] == [3, 3]
@@ -230,10 +230,11 @@ def test_node_expectations(runs):
                         ("sp 200 90", [200, 90])):
         s = snaps[label]
         assert s["counts"] == want, label
-        assert all(abs(a - b) < 500 for a, b in zip(s["position_mp"], s["plant_mp"])), label
+        # within the half pitch, plus where the end stop is in its half (a quarter pitch)
+        assert all(abs(a - b) < 750 for a, b in zip(s["position_mp"], s["plant_mp"])), label
         assert all(abs(p - 1000 * w) < 500 for p, w in zip(s["plant_mp"], want)), label
-    for s in r["snaps"]:  # every falling edge bounced once: all bounces rejected, none lost
-        assert s["edges"] == s["falling"] == s["rejected"], s["label"]
+    for s in r["snaps"]:  # every edge bounced once: all bounces rejected, none lost
+        assert s["edges"] == s["true_edges"] == s["rejected"], s["label"]
 
     errors = [e[:3] for e in r["errors"]]
     # the out-of-range set point is refused and changes nothing
@@ -247,7 +248,8 @@ def test_node_expectations(runs):
     stalled = snaps["stalled"]
     assert stalled["state"] == "ERROR" and stalled["fault"] == "stall"
     assert stalled["enable"] == 0 and stalled["duty"] == [0, 0]
-    assert ["fault", "stall: M1 driven with no hall edge for 300 ms", "ERROR"] in errors
+    # jammed at speed: three pitches of the learned speed's travel without an edge
+    assert ["fault", "stall: M1 driven with no hall edge for 50 ms", "ERROR"] in errors
     # ERROR is left only by reset: home, drive, idle refused; set points ignored
     assert ["cmd", "home refused: in ERROR: send reset first", "ERROR"] in errors
     assert ["cmd", "drive refused: drive needs IDLE (homed and parked), state is ERROR",

@@ -211,7 +211,11 @@ class MotorNode(Node):
         done = ticks_diff(now_ms, self._since_ms) >= self.motion["tune_ms"]
         for k, ch in enumerate(self.channels):
             rec = self._responses[k]
-            rec.record(ch.hall.last_us, ch.hall.edges)  # moving out: one edge per pitch
+            # moving out: two edges per pitch; sampled at whole pitches only (the hall's
+            # duty cancels), i.e. when the last edge was an even one
+            e = ch.hall.edges
+            if not e & 1:
+                rec.record(ch.hall.last_us, e >> 1)
             if ch.count >= ch.soft_max - self.motion["tune_margin"] or rec.full():
                 done = True
             ch.apply(self._tune_command)

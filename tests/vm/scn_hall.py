@@ -45,7 +45,7 @@ for off in SCRIPT:
     h.on_edge(None)
     rows.append([now[0], h.edges, h.rejected, h.interval_us, h.last_us])
 
-# registration on a pin: the bound handler made once, falling edges
+# registration on a pin: the bound handler made once, both edges
 pin = fakehw.Pin(21, fakehw.Pin.IN, fakehw.Pin.PULL_UP)
 h2 = HallCounter(pin, debounce_us=5000, ticks_us=fake_ticks)
 registered = [pin.handler is h2._handler, pin.trigger]

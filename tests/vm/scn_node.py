@@ -9,6 +9,7 @@
 import vclock
 
 import json
+import os
 
 import fakehw
 from motor import defaults
@@ -22,11 +23,12 @@ P = 12700000  # plant position unit: 1e-7 mm; one hall pitch (1.27 mm)
 H = P // 2  # the hall level is high on the first half of each pitch, low on the second
 V_FULL = 1120  # speed at 90 % duty, 0.1 mm/s (the firmware's v_max_mm_s = 112)
 LAG_MS = 30  # first-order speed lag, ms
-BOUNCE_US = 300  # every falling edge bounces once this long after it
+BOUNCE_US = 300  # every edge bounces once this long after it
 
 
 class Plant:
-    """Falling hall edges at k·p + p/2 going out and at k·p coming back (FACTS F), end stops
+    """Hall edges at every half pitch, both kinds (the level is high on the first half of
+    each pitch: falling at k·p + p/2 going out and at k·p coming back, FACTS F), end stops
     at 0 and 360 pitches, speed (0.1 mm/s = plant units per µs) from duty, DIR and ENABLE
     through an integer first-order lag."""
 
@@ -39,6 +41,7 @@ class Plant:
         self.v = 0
         self.jammed = False
         self.falling = 0
+        self.edges = 0
 
     def target(self):
         duty = self.pwm.duty
@@ -62,15 +65,13 @@ class Plant:
         i1 = new // H
         if i0 == i1:
             return None  # at most one half-pitch boundary per ms: |v| · 1 ms < H
-        if i1 > i0:  # out, into a low half (odd index): falling
-            if i1 % 2 == 0:
-                return None
+        if i1 > i0:  # out, across the boundary i1 · H
             t = (i1 * H - old + v - 1) // v
-        else:  # in, out of a high half (even index) into a low one: falling
-            if i0 % 2 == 1:
-                return None
+        else:  # in, across i0 · H
             t = (old - i0 * H) // -v + 1
-        self.falling += 1
+        if (i1 > i0 and i1 % 2 == 1) or (i1 < i0 and i0 % 2 == 0):
+            self.falling += 1  # into a low half (odd index)
+        self.edges += 1
         return 1 if t < 1 else (1000 if t > 1000 else t)
 
     def position_mp(self):
@@ -78,7 +79,14 @@ class Plant:
 
 
 # -- the board -----------------------------------------------------------------------------------
-CONFIG = {"node": "motor1", "motion": defaults.MOTION, "mqtt": {"prefix": "stewart"}}
+LEARNED = "scn_node_learned.json"  # the board's flash: starts empty, written after homing
+try:
+    os.remove(LEARNED)
+except OSError:
+    pass
+MOTION = dict(defaults.MOTION)
+MOTION["learned_file"] = LEARNED
+CONFIG = {"node": "motor1", "motion": MOTION, "mqtt": {"prefix": "stewart"}}
 LEGS = (1, 2)
 START_PULSES = (40, 25)
 
@@ -90,7 +98,7 @@ for k in range(2):
     pwm = fakehw.PWM(fakehw.Pin(15 + k), freq=5000, duty_u16=0)
     dir_pin = fakehw.Pin(2 + k, fakehw.Pin.OUT, value=0)
     hall = HallCounter(None, debounce_us=defaults.MOTION["debounce_ms"] * 1000)
-    channels.append(Channel(LEGS[k], hall, Drive(pwm, dir_pin), defaults.MOTION,
+    channels.append(Channel(LEGS[k], hall, Drive(pwm, dir_pin), MOTION,
                             defaults.GAINS))
     plants.append(Plant(pwm, dir_pin, enable, START_PULSES[k]))
 node = MotorNode(CONFIG, channels, enable, link)
@@ -170,6 +178,7 @@ def snap(label):
             "enable": enable.level, "duty": [p.pwm.duty for p in plants],
             "edges": [ch.hall.edges for ch in channels],
             "falling": [p.falling for p in plants],
+            "true_edges": [p.edges for p in plants],
             "rejected": [ch.hall.rejected for ch in channels]}
 
 
@@ -227,6 +236,10 @@ for topic, payload, retain in link.published:
     if topic.endswith("_State"):
         last_state[topic] = payload
 
+try:
+    os.remove(LEARNED)
+except OSError:
+    pass
 vclock.emit({
     "impl": vclock.IMPL,
     "homed_in_time": homed, "stalled_in_time": stalled,
