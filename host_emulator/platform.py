@@ -29,6 +29,7 @@ import math
 import random
 
 from host_emulator import probes
+from host_emulator.actuator import ideal, spread
 from host_emulator.lockstep import Lockstep
 from tools import kinematics as K
 
@@ -165,14 +166,27 @@ def figures(rows, latencies=()):
 
 class Platform:
     def __init__(self, sea, controller_factory, v_max_mm_s=72.1, lag_ms=30.0, hop_ms=0.0,
-                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20, mag_every=10):
+                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20,
+                 mag_every=10, actuators="realistic"):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
-        with on_message(topic, payload) and poll(), and a `state` attribute."""
+        with on_message(topic, payload) and poll(), and a `state` attribute.
+
+        v_max_mm_s: the boards' board.json speed (motion.v_max_mm_s). actuators: the six
+        emulated actuators' own parameters (host_emulator.actuator.spread), independent of
+        it: "realistic" (a seeded spread around the datasheet's 72.1 mm/s, `seed`), "ideal"
+        (all at v_max_mm_s with lag_ms, today's equality), or a list of six keyword dicts."""
         self.sea = sea
         # the actuators move in 1 ms steps (edges at their exact times); boards sleep as main.py
         self.ls = ls = Lockstep(step_us=1000, sleep=True)
         self.link = LinkModel(ls.bus, hop_ms, jitter_ms, loss, seed=seed)
         rng = random.Random(seed)
+        if actuators == "realistic":
+            params = spread(seed, 6)
+        elif actuators == "ideal":
+            params = [dict(p, lag_ms=lag_ms) for p in ideal(6, v_max_mm_s)]
+        else:
+            params = list(actuators)
+        self.actuator_params = params
         self.motor_boards = []
         actuators = []
         for node, legs in MOTOR_BOARDS:
@@ -183,7 +197,8 @@ class Platform:
                 sections["gains"] = motor_gains
             cfg = ls.board_config(node=node, legs=legs, **sections)
             pos = start_mm or (rng.uniform(10, 60), rng.uniform(10, 60))
-            b = ls.add_motor_board(cfg, positions_mm=pos, v_max_mm_s=v_max_mm_s, lag_ms=lag_ms)
+            b = ls.add_motor_board(cfg, positions_mm=pos,
+                                   params=params[legs[0] - 1:legs[1]])
             self.motor_boards.append(b)
             actuators.extend(b.actuators)
             ls.run(rng.randint(0, 9) * STAGGER)  # boards power up at different moments: their 10 ms
@@ -232,6 +247,16 @@ class Platform:
         self.truth.recording = self.latency.recording = True
         self.ls.run(seconds * 1000)
         self.truth.recording = self.latency.recording = False
+
+    def learned(self):
+        """Per leg: (emulated out, emulated in, learned out, learned in) mm/s, and the count
+        error (count - truth, pulses)."""
+        out = []
+        for b in self.motor_boards:
+            for a, ch in zip(b.actuators, b.node.channels):
+                out.append((a.v_max_mm_s, a.v_max_mm_s * a.retract_ratio, ch.est.v_out / 10,
+                            ch.est.v_in / 10, ch.count - a.position_pulses))
+        return out
 
     def report(self):
         r = figures(self.truth.rows, self.latency.ms)

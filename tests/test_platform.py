@@ -1,5 +1,6 @@
 """The whole platform in lockstep (host_emulator/platform.py): three motor boards, the IMU
-board and the controller, closed loop against ground truth. Loose floors only: they guard
+board and the controller, closed loop against ground truth, on the realistic actuator spread
+(host_emulator.actuator.spread) unless said otherwise. Loose floors only: they guard
 against regressions; the figures themselves are bench/compensation.py's."""
 
 import contextlib
@@ -38,7 +39,10 @@ def test_closed_loop_compensates_the_sine_sea(platforms):
     assert r["fk_failures"] == 0
     assert r["boat_tilt_rms_deg"] == pytest.approx(2.0, abs=0.1)  # the sea: ±2°
     assert r["ratio"] > 0.85  # bench: ~0.98
-    assert r["peak_leg_speed_mm_s"] <= 72.1 + 0.5
+    assert r["peak_leg_speed_mm_s"] <= max(a["v_max_mm_s"] for a in p.actuator_params) + 0.5
+    for out, inward, l_out, l_in, err in p.learned():  # what the boards learned
+        assert abs(err) <= 3.0  # open (issue 9): up to 2.6 pulses on one leg in this run
+        assert l_out == pytest.approx(out, rel=0.05) and l_in == pytest.approx(inward, rel=0.05)
     # two 10 ms hops, then the next 10 ms control tick of the board
     assert 20 <= r["latency_p50_ms"] <= 32 and r["latency_samples"] > 1000
 
@@ -46,7 +50,8 @@ def test_closed_loop_compensates_the_sine_sea(platforms):
 def test_without_feed_forward_and_prediction_it_does_worse(platforms):
     ratios = []
     for cfg in ({}, {"predict": False, "feed_forward": False}):
-        p = _platform(sea.SineSea(), cfg, v_max_mm_s=72.1, hop_ms=10, seed=3)
+        # ideal actuators: this compares the controller's options, not the legs
+        p = _platform(sea.SineSea(), cfg, v_max_mm_s=72.1, hop_ms=10, seed=3, actuators="ideal")
         platforms.append(p)
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
@@ -63,7 +68,7 @@ def test_platform_level_when_the_boat_is_still(platforms):
         p.measure(3, settle_s=3)
     r = p.report()
     assert r["boat_tilt_rms_deg"] == pytest.approx(3.6, abs=0.05)
-    assert r["platform_tilt_rms_deg"] < 0.15  # a pulse on one leg is ~0.135°
+    assert r["platform_tilt_rms_deg"] < 0.2  # a pulse on one leg is ~0.135°
 
 
 def test_tilt_deg():

@@ -4,7 +4,7 @@
 from micropython import const
 
 from common.pid import PID
-from motor.estimator import HALF_MP, STALL_TRAVEL_MP, Estimator
+from motor.estimator import STALL_TRAVEL_MP, Estimator
 from motor.units import FULL, MILLI, SPEED_US_PER_MP, speed_from_mm_s
 
 # From the gains' units (motor.defaults.GAINS) to the loops' integer units (motor.units):
@@ -14,8 +14,9 @@ _GAIN_SCALE = {"position": (0.0127, 12.7), "velocity": (0.01, 100.0)}
 
 _HOLD_BAND_MP = const(200)  # |target - position| below this: on target, hold still
 _FOLLOW_MS = const(50)  # a set point's target moves on with its speed for this long at most
-_BRAKE_MARGIN_MP = HALF_MP  # braking aims this far inside the soft range (the estimate's
-# error at rest is below half a pulse)
+_BRAKE_MARGIN_MP = MILLI  # braking aims this far inside the soft range: the estimate's
+# error (where the end stop sits in its half pitch, the hall's duty, dead reckoning) stays
+# within a pulse
 
 
 class Channel:

@@ -165,9 +165,9 @@ class Estimator:
                 since_us = dt_ms * 1000
             at_edge = x - v1 * since_us // SPEED_US_PER_MP
             i = self.half
-            sure = self._sure(command, v0, v1, crossed)
+            sign = self._sure(command, v0, v1, crossed)
+            sure = sign != 0
             if sure:
-                sign = 1 if v1 > 0 else -1
                 k = sign * n
                 j = i + k if sign > 0 else i + k + 1  # the boundary of the last edge
             else:
@@ -267,13 +267,20 @@ class Estimator:
         self.model = self.model * f >> 10
 
     def _sure(self, command, v0, v1, crossed):
-        """Whether the modelled direction is certain for this tick's edges: the modelled
-        speed is not near zero and did not cross it within two lags (a slower actuator than
-        modelled turns later)."""
+        """The direction of this tick's edges where the model is certain of it (1 out, -1
+        in), else 0: certain when the modelled speed is not near zero and did not cross it
+        within two lags (a slower actuator than modelled turns later), or when it speeds up
+        from standstill the way it is commanded (a leg at rest starts the way it is driven)."""
         if crossed or self._turning_ms > 0:
-            return False
+            return 0
         slow = (self.v_out if self.v_out < self.v_in else self.v_in) // 10
-        return not (-slow < v0 < slow or -slow < v1 < slow)
+        if not (-slow < v0 < slow or -slow < v1 < slow):
+            return 1 if v1 > 0 else -1
+        if command > 0 and v1 > 0 and v1 >= v0:
+            return 1
+        if command < 0 and v1 < 0 and v1 <= v0:
+            return -1
+        return 0
 
     def _check_level(self, n, now_us):
         """The settled hall level must match the parity of the half: if it does not for two

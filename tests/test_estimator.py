@@ -1,0 +1,139 @@
+"""Legs that know where they are on real actuators (motor/estimator.py): a seeded sweep of the
+emulated actuators' spread (host_emulator.actuator.WIDE: 55–150 mm/s, retracting at 0.6–1.0 of
+that, lag 20–60 ms, hall duty 40–60 %, any hall phase), the board told board.json's 72.1 mm/s.
+Lockstep, deterministic."""
+
+import json
+import math
+
+import pytest
+
+from host_emulator.actuator import WIDE, spread
+from support import Rig
+
+
+def _rig(seed, **kw):
+    cfg = {"node": "motor1", "kind": "motor", "legs": [1, 2],
+           "mqtt": {"host": "lockstep.bus", "port": 1883}, "motion": {"v_max_mm_s": 72.1}}
+    cfg.update(kw.pop("config", {}))
+    return Rig(cfg, positions_mm=(60.0 + 7 * seed, 20.0 + 3 * seed),
+               params=spread(seed, 2, WIDE), **kw)
+
+
+@pytest.mark.parametrize("seed", range(1, 9))
+def test_counts_and_learned_speeds_across_the_spread(seed):
+    rig = _rig(seed)
+    try:
+        rig.home()
+        assert rig.park()
+        for c, x in zip(rig.counts(), rig.true_pulses()):
+            assert abs(c - x) <= 1.0  # after parking
+        legs = rig.status()["legs"]
+        for a, ch, leg in zip(rig.board.actuators, rig.node.channels, ("1", "2")):
+            assert ch.est.v_out / 10 == pytest.approx(a.v_max_mm_s, rel=0.05)
+            assert ch.est.v_in / 10 == pytest.approx(a.v_max_mm_s * a.retract_ratio, rel=0.05)
+            assert set(legs[leg]) == {"v_out_mm_s", "v_in_mm_s", "drift_pulses", "edge_faults"}
+            assert legs[leg]["drift_pulses"] is None and legs[leg]["edge_faults"] == 0
+        rig.send("drive")
+        worst = 0.0
+        for k in range(600):  # 0.5 Hz, ±10 pulses around 150, with its speed
+            t = k * 0.01
+            sp = 150 + 10 * math.sin(math.pi * t)
+            v = 10 * math.pi * math.cos(math.pi * t)
+            rig.setpoints({1: sp, 2: sp}, dot={1: v, 2: v})
+            rig.run(10)
+            if k > 100:
+                for c, x in zip(rig.node.channels, rig.true_pulses()):
+                    worst = max(worst, abs(c.position_mp / 1000 - x))
+        assert worst <= 1.5
+        assert rig.state == "DRIVE"
+    finally:
+        rig.close()
+
+
+@pytest.mark.xfail(reason="open: after a load step the count can be 1.5 pulses off (issue 9)",
+                   strict=False)
+def test_a_load_step_mid_run_stays_counted():
+    rig = _rig(3)
+    try:
+        rig.home()
+        assert rig.park()
+        rig.send("drive")
+        a = rig.board.actuators[0]
+        for target in (250, 120, 250, 120):
+            if target == 250 and a.retract_ratio != 0.6:
+                a.v_max_mm_s *= 0.8  # the leg is loaded: 20 % slower out, more in
+                a.retract_ratio = 0.6
+                a._sv_key = None
+            for _ in range(300):
+                rig.setpoints({1: target, 2: target})
+                rig.run(10)
+            for c, x in zip(rig.counts(), rig.true_pulses()):
+                assert abs(c - x) <= 1.0
+        assert rig.node.channels[0].est.v_in / 10 == pytest.approx(
+            a.v_max_mm_s * a.retract_ratio, rel=0.05)
+    finally:
+        rig.close()
+
+
+def test_rehome_reports_the_drift_and_the_flash_keeps_the_speeds(tmp_path):
+    rig = _rig(2)
+    try:
+        rig.home()
+        assert rig.park()
+        rig.home()
+        drift = rig.status()["legs"]["1"]["drift_pulses"]
+        assert drift is not None and abs(drift) <= 1.0
+        path = rig.node.motion["learned_file"]
+        stored = json.load(open(path))["legs"]
+        ch = rig.node.channels[0]
+        assert stored["1"]["v_out_mm_s"] == pytest.approx(ch.est.v_out / 10, rel=0.03)
+    finally:
+        rig.close()
+    # a reboot starts from it; a corrupt file is ignored with a message
+    path = str(tmp_path / "learned.json")
+    with open(path, "w") as f:
+        json.dump({"legs": stored}, f)
+    cfg = {"motion": {"v_max_mm_s": 72.1, "learned_file": path}}
+    rig = _rig(2, config=cfg)
+    try:
+        assert rig.node.channels[0].est.v_out / 10 == pytest.approx(stored["1"]["v_out_mm_s"],
+                                                                   abs=0.1)
+    finally:
+        rig.close()
+    with open(path, "w") as f:
+        f.write('{"legs": {"1": {"v_out_mm_s": -3, "v_in_mm_s": 70}}}')
+    rig = _rig(2, config=cfg)
+    try:
+        assert rig.node.channels[0].est.v_out == 721  # board.json's
+    finally:
+        rig.close()
+
+
+def test_a_leg_commanded_to_the_edge_at_full_speed_stays_inside():
+    rig = _rig(5)
+    try:
+        rig.home()
+        assert rig.park()
+        rig.send("drive")
+        worst = 0.0
+        for _ in range(400):
+            rig.setpoints({1: 354, 2: 354}, dot={1: 100.0, 2: 100.0})
+            rig.run(10)
+            worst = max(worst, *rig.true_pulses())
+        assert worst <= 354.0
+    finally:
+        rig.close()
+
+
+def test_tune_reports_the_duty_it_stepped_at():
+    rig = Rig()
+    try:
+        rig.home()
+        assert rig.park()
+        rig.send("tune", duty=75)
+        assert rig.run(3000, lambda: rig.state == "IDLE")
+        r = rig.on("stewart/M1/tune")[-1]
+        assert r["duty"] == 75
+    finally:
+        rig.close()
