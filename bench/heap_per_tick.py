@@ -57,10 +57,12 @@ node = MotorNode({"node": "motor1", "motion": defaults.MOTION, "mqtt": {"prefix"
                  [A, B], fakehw.Pin(19), link)
 node.on_message(b"stewart/cmd", b'{"cmd": "home"}')
 NOW_MS = time.ticks_ms()
-for _ in range(40):  # the ticks' own clock moves with them: a stall needs 300 ms of them
-    T[0] += 10000
+for _ in range(40):  # the ticks' own clock moves with them: a stall needs 300 ms of them,
+    T[0] += 10000  # or three pitches of modelled travel
     NOW_MS = time.ticks_add(NOW_MS, 10)
     node.control_tick(T[0], NOW_MS)
+    if node.state != 0:
+        break
 assert STATE_NAMES[node.state] == "IDLE", STATE_NAMES[node.state]
 for _ in range(20):  # parking: moving out
     T[0] += 10000
@@ -123,6 +125,7 @@ ch.speed_step()
     ("Channel.apply+sense, reversing each tick (model crosses 0)", SETUP + """\
 ch = make_channel(1)
 ch.enable(True)
+ch.homing = True  # no soft range: the command reverses freely
 S = [10000]
 X = [0]  # ticks in which the modelled speed crossed zero
 """, """\
@@ -130,11 +133,11 @@ S[0] = -S[0]
 ch.apply(S[0])
 T[0] += 10000
 ch.hall.on_edge(None)
-c = ch._cross_us
+c = ch.est._cross_us
 ch.sense(T[0], 10)
-if ch._cross_us != c:
+if ch.est._cross_us != c:
     X[0] += 1
-""", 'print("CHECK crossings", X[0], "model", ch._model, "sign", ch._sign)\n'),
+""", 'print("CHECK crossings", X[0], "model", ch.est.model, "sign", ch.est._sign)\n'),
     ("MotorNode.control_tick, DRIVE, both legs moving", NODE, """\
 T[0] += 10000
 A.hall.on_edge(None)

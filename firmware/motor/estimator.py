@@ -35,11 +35,11 @@ _MAX_DT_MS = const(200)  # a tick later than this is integrated as this long
 _SPEED_NUM = const(63500000)  # speed at full command = edges · this / (∫ command dt, ms)
 _LEARN_EDGES = const(4)  # a speed sample spans two whole pitches at least ...
 _LEARN_MAX_EDGES = const(16)  # ... and at most eight (_SPEED_NUM · 16 < 2**30)
-_LEARN_MIN = const(1000)  # learn at 10 % of full command or more (the standstill band)
+_LEARN_MIN = const(2000)  # learn at 20 % of full command or more (off the standstill band)
 _LEARN_SETTLE = const(3)  # the command's sign held for 3 lags: the lag's start is over
 _LEARN_WEIGHT = const(8)  # later samples are averaged in with this weight
-_SPEED_MIN = const(50)  # learned speed at full command stays within 5 … 500 mm/s
-_SPEED_MAX = const(5000)
+_SPEED_MIN = const(50)  # learned speed at full command stays within 5 … 300 mm/s
+_SPEED_MAX = const(3000)
 _CONTRADICTION_MP = const(1500)  # an edge this far from where the model has the leg
 STALL_TRAVEL_MP = const(3000)  # modelled travel of three pitches with no edge: stalled
 
@@ -109,10 +109,10 @@ class Estimator:
     def _learn(self, direction, sample):
         v = self.v_out if direction > 0 else self.v_in
         n = self.samples_out if direction > 0 else self.samples_in
-        if sample > 2 * v:  # one sample moves the speed by a factor of 2 at most
-            sample = 2 * v
-        elif sample < v // 2:
-            sample = v // 2
+        # the first sample may move board.json's speed by a factor of 2, later ones by 25 %
+        hi = 2 * v if n == 0 else v + (v >> 2)
+        lo = v // 2 if n == 0 else v - (v >> 2)
+        sample = hi if sample > hi else (lo if sample < lo else sample)
         w = n + 1 if n + 1 < _LEARN_WEIGHT else _LEARN_WEIGHT
         d = sample - v
         v += d // w if d >= 0 else -((-d) // w)
@@ -264,7 +264,9 @@ class Estimator:
             return
         f = t_n * HALF_MP * 1024 // t_mp
         f = 512 if f < 512 else (2048 if f > 2048 else f)
-        self.model = self.model * f >> 10
+        v = self.model * f >> 10
+        lim = (self.v_out if sign > 0 else self.v_in) * 9 >> 3  # no faster than full speed
+        self.model = lim if v > lim else (-lim if v < -lim else v)
 
     def _sure(self, command, v0, v1, crossed):
         """The direction of this tick's edges where the model is certain of it (1 out, -1

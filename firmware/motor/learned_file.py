@@ -9,7 +9,7 @@ import os
 
 from common.log import log
 
-_RANGE_MM_S = (5.0, 500.0)  # a stored speed outside this is not a speed this board learned
+_RANGE_MM_S = (5.0, 300.0)  # a stored speed outside this is not a speed this board learned
 KEYS = ("v_out_mm_s", "v_in_mm_s")
 
 
