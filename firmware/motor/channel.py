@@ -32,7 +32,6 @@ class Channel:
         self.hall = hall
         self.drive = drive
         v_max = speed_from_mm_s(motion["v_max_mm_s"])  # board.json's; the estimator learns
-        self.lag_ms = motion["lag_ms"]
         self.soft_min = motion["soft_min"]
         self.soft_max = motion["soft_max"]
         self.stall_ms = motion["stall_ms"]
@@ -112,7 +111,7 @@ class Channel:
         if stamp_ms is not None and last is not None:
             d = stamp_ms - last
             if 0 < d <= 100:
-                lead = (speed - self.feed_forward) * self.lag_ms // d
+                lead = (speed - self.feed_forward) * self.est.lag_ms // d  # learned lag
         lim = self.est.v_out if lead > 0 else self.est.v_in
         self.lead = lim if lead > lim else (-lim if lead < -lim else lead)
         self._ff_stamp = stamp_ms

@@ -21,7 +21,6 @@
 # zero (turning), by the dead-reckoned position: the edge is the nearer of the two boundaries
 # of the half. Ints only, no allocation per tick; every product stays below 2**30 (small ints
 # on the ESP32: a larger one would allocate).
-import math
 from time import ticks_add, ticks_diff
 from micropython import const
 
@@ -40,6 +39,8 @@ _LEARN_SETTLE = const(3)  # the command's sign held for 3 lags: the lag's start 
 _LEARN_WEIGHT = const(8)  # later samples are averaged in with this weight
 _SPEED_MIN = const(50)  # learned speed at full command stays within 5 … 300 mm/s
 _SPEED_MAX = const(3000)
+_LAG16_MIN = const(160)  # lag within 10 … 150 ms (1/16 ms)
+_LAG16_MAX = const(2400)
 _CONTRADICTION_MP = const(1500)  # an edge this far from where the model has the leg
 STALL_TRAVEL_MP = const(3000)  # modelled travel of three pitches with no edge: stalled
 
@@ -57,11 +58,8 @@ class Estimator:
         self.v_in = v  # ... retracting
         self.samples_out = 0  # speed samples taken in each direction since boot
         self.samples_in = 0
-        self.lag_ms = motion["lag_ms"]
         self.debounce_us = hall.debounce_us
-        # first-order lag over 0 … _MAX_DT_MS ms, as fractions of 2**16 (a tick may come late)
-        self._alphas = [int(65536 * (1 - math.exp(-k / self.lag_ms)) + 0.5)
-                        for k in range(_MAX_DT_MS + 1)]
+        self.set_lag(int(motion["lag_ms"] * 16 + 0.5))
         self.position_mp = 0  # position estimate, milli-pulses (0 = retracted end)
         self.count = 0  # the same, to the nearest pulse
         self.half = 0
@@ -77,6 +75,7 @@ class Estimator:
         self._pair_n = 0  # edges (and modelled travel) since the last model correction
         self._pair_mp = 0
         self._pair_sign = 0
+        self._target = 0  # the modelled speed's target (command · learned speed)
         self._seen = hall.edges
         self._seen_rejected = hall.rejected
         self._sign = 1  # the modelled direction at the last tick
@@ -93,6 +92,27 @@ class Estimator:
         self.zero(False, 1)  # until homed, the power-up position counts as 0
 
     # -- the actuator's speed ----------------------------------------------------------------
+    def set_lag(self, lag16):
+        """The ESCON's lag in 1/16 ms (board.json's lag_ms, or Tg measured by tune)."""
+        lag16 = _LAG16_MIN if lag16 < _LAG16_MIN else (_LAG16_MAX if lag16 > _LAG16_MAX else lag16)
+        self.lag16 = lag16
+        self.lag_ms = (lag16 + 8) >> 4
+        # 1 - exp(-1 ms / lag) in 2**-15, by its Padé approximant 2 / (2 lag + 1): within
+        # 1e-5 of it for lags of 10 ms and more
+        self._a1 = 1048576 // (2 * lag16 + 16)
+
+    def _alpha(self, dt_ms):
+        """1 - exp(-dt / lag) in 2**-15: (1 - a1)**dt by squaring, 15-bit ints (< 2**30)."""
+        b = 32768 - self._a1
+        r = 32768
+        k = dt_ms
+        while k:
+            if k & 1:
+                r = r * b >> 15
+            b = b * b >> 15
+            k >>= 1
+        return 32768 - r
+
     def full_speed(self, direction):
         """Learned speed at full command (speed units) for direction > 0 (out) or < 0 (in)."""
         return self.v_out if direction > 0 else self.v_in
@@ -128,10 +148,10 @@ class Estimator:
         commanded `command` (0.01 % of full speed; 0 when disabled). Returns the number of
         new edges."""
         dt_ms = 1 if dt_ms < 1 else (_MAX_DT_MS if dt_ms > _MAX_DT_MS else dt_ms)
-        alpha = self._alphas[dt_ms]
+        alpha = self._alpha(dt_ms)
         # the learning's integrand and whether the command's sign has settled
         u0 = self._u
-        u1 = u0 + (((command - u0) * alpha) >> 16)
+        u1 = u0 + (((command - u0) * alpha) >> 15)
         self._u = u1
         s = 1 if command >= _LEARN_MIN else (-1 if command <= -_LEARN_MIN else 0)
         if s == 0 or s != self._cmd_sign:
@@ -142,10 +162,10 @@ class Estimator:
         self._cmd_sign = s
         # the modelled speed and the dead-reckoned position
         v0 = self.model
-        crossed = self._model_speed(command, now_us, dt_ms)
+        crossed = self._model_speed(command, now_us, dt_ms, alpha)
         v1 = self.model
         if crossed:
-            self._turning_ms = 2 * self.lag_ms
+            self._turning_ms = self.lag16 >> 3  # two lags
         elif self._turning_ms > 0:
             self._turning_ms -= dt_ms
         step = (v0 + v1) * dt_ms * 500 // SPEED_US_PER_MP  # mean speed · dt
@@ -339,14 +359,15 @@ class Estimator:
                         v = -v
         self.speed = v
 
-    def _model_speed(self, command, now_us, dt_ms):
+    def _model_speed(self, command, now_us, dt_ms, alpha):
         # A first-order lag (exact discretisation) of the command held since the last tick,
         # times the learned speed of its direction. If the modelled speed crosses zero within
         # this tick, the time of the crossing is found in 1 ms steps. Returns whether it
         # crossed; ints only (while loop: `range` would allocate).
         target = command * (self.v_out if command > 0 else self.v_in) // FULL
+        self._target = target
         v0 = self.model
-        v1 = v0 + (((target - v0) * self._alphas[dt_ms]) >> 16)
+        v1 = v0 + (((target - v0) * alpha) >> 15)
         self.model = v1
         crossed = (v0 > 0 and v1 <= 0) or (v0 < 0 and v1 >= 0)
         if crossed:
@@ -354,7 +375,7 @@ class Estimator:
             k = 0
             while k < dt_ms:
                 k += 1
-                v += ((target - v) * self._alphas[1]) >> 16
+                v += ((target - v) * self._a1) >> 15
                 if (v0 > 0 and v <= 0) or (v0 < 0 and v >= 0):
                     break
             self._cross_us = ticks_add(now_us, (k - dt_ms) * 1000)

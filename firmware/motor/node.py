@@ -236,6 +236,7 @@ class MotorNode(Node):
                 # the step ran outwards: its final speed over the command is the speed at
                 # full command extending
                 ch.est.set_full_speed(speed_from_mm_s(r["Ks"] * 1000), None)
+                ch.est.set_lag(int(r["Tg"] * 16000 + 0.5))  # and its lag
                 log("tune", "M%d %s" % (ch.motor, r))
             except ValueError as e:
                 r = {"error": str(e), "samples": rec.n}
