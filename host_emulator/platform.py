@@ -29,7 +29,7 @@ import math
 import random
 
 from host_emulator import probes
-from host_emulator.actuator import ideal, spread
+from host_emulator.actuator import DATASHEET_MM_S, REALISTIC, ideal, spread
 from host_emulator.lockstep import Lockstep
 from tools import kinematics as K
 
@@ -167,23 +167,27 @@ def figures(rows, latencies=()):
 class Platform:
     def __init__(self, sea, controller_factory, v_max_mm_s=72.1, lag_ms=30.0, hop_ms=0.0,
                  jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20,
-                 mag_every=10, actuators="realistic"):
+                 mag_every=10, actuators="realistic", nominal_mm_s=DATASHEET_MM_S):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute.
 
-        v_max_mm_s: the boards' board.json speed (motion.v_max_mm_s). actuators: the six
-        emulated actuators' own parameters (host_emulator.actuator.spread), independent of
-        it: "realistic" (a seeded spread around the datasheet's 72.1 mm/s, `seed`), "ideal"
-        (all at v_max_mm_s with lag_ms, today's equality), or a list of six keyword dicts."""
+        v_max_mm_s: the boards' board.json speed (motion.v_max_mm_s; None: the firmware's
+        default). actuators: the six emulated actuators' own parameters
+        (host_emulator.actuator.spread), independent of it: "realistic" (a seeded spread
+        around nominal_mm_s, the datasheet's 72.1 by default, `seed`), "ideal" (all at
+        nominal_mm_s with lag_ms: today's equality), or a
+        list of six keyword dicts."""
         self.sea = sea
         # the actuators move in 1 ms steps (edges at their exact times); boards sleep as main.py
         self.ls = ls = Lockstep(step_us=1000, sleep=True)
         self.link = LinkModel(ls.bus, hop_ms, jitter_ms, loss, seed=seed)
         rng = random.Random(seed)
         if actuators == "realistic":
-            params = spread(seed, 6)
+            k = nominal_mm_s / DATASHEET_MM_S
+            params = spread(seed, 6, dict(REALISTIC, v_max_mm_s=tuple(
+                k * v for v in REALISTIC["v_max_mm_s"])))
         elif actuators == "ideal":
-            params = [dict(p, lag_ms=lag_ms) for p in ideal(6, v_max_mm_s)]
+            params = [dict(p, lag_ms=lag_ms) for p in ideal(6, nominal_mm_s)]
         else:
             params = list(actuators)
         self.actuator_params = params
@@ -192,7 +196,9 @@ class Platform:
         for node, legs in MOTOR_BOARDS:
             # state_hz: P/V_Controller_State at SPEC §9.2's 20 Hz (the boards' default is
             # 50): the controller needs them to park and for the round trip only
-            sections = {"motion": {"v_max_mm_s": v_max_mm_s, "state_hz": state_hz}}
+            sections = {"motion": {"state_hz": state_hz}}
+            if v_max_mm_s is not None:
+                sections["motion"]["v_max_mm_s"] = v_max_mm_s
             if motor_gains:
                 sections["gains"] = motor_gains
             cfg = ls.board_config(node=node, legs=legs, **sections)

@@ -58,13 +58,15 @@ def board_pins(flash, kind, board_json):
 
 
 def attach_models(world, hw, kind, flash, board_json, v_max=112.0, lag_ms=30.0,
-                  start_mm=(0.0, 0.0), bounce=0, sea="sine", seed=1):
+                  start_mm=(0.0, 0.0), bounce=0, sea="sine", seed=1, actuators=None):
     """The hardware a board of `kind` is wired to, on the pins its firmware will use: a motor
-    board's two actuators, or an IMU board's BNO055 moved by the sea. Returns the models."""
+    board's two actuators (v_max, lag_ms for both, or `actuators`: a keyword dict each,
+    host_emulator.actuator.spread), or an IMU board's BNO055 moved by the sea. Returns the
+    models."""
     pins = board_pins(flash, kind, board_json)
     if kind == "motor":
         models = motor_board_actuators(hw, pins, start_mm, v_max_mm_s=v_max, lag_ms=lag_ms,
-                                       bounce=bounce)
+                                       bounce=bounce, params=actuators)
         for a in models:
             world.add_device(a)
         return models
@@ -137,6 +139,10 @@ def main(argv=None):
     ap.add_argument("--lag-ms", type=float, default=30.0, help="actuator speed lag")
     ap.add_argument("--start-mm", default="0,0", help="actuator positions at power-up, mm")
     ap.add_argument("--bounce", type=int, default=0, help="hall contact bounces per edge")
+    ap.add_argument("--actuators", type=json.loads, metavar="JSON",
+                    help="motor board: each actuator's own parameters, a list of two objects "
+                         "of host_emulator.actuator.Actuator keywords (v_max_mm_s, "
+                         "retract_ratio, lag_ms, hall_duty, hall_phase); over --v-max/--lag-ms")
     ap.add_argument("--sea", default="sine", choices=["sine", "irregular", "still"],
                     help="IMU board: the boat's motion")
     ap.add_argument("--seed", type=int, default=1, help="IMU board: the irregular sea's seed")
@@ -158,7 +164,8 @@ def main(argv=None):
     models = attach_models(world, hw, args.kind, flash, board_json, v_max=args.v_max,
                            lag_ms=args.lag_ms,
                            start_mm=[float(x) for x in args.start_mm.split(",")],
-                           bounce=args.bounce, sea=args.sea, seed=args.seed)
+                           bounce=args.bounce, sea=args.sea, seed=args.seed,
+                           actuators=args.actuators)
     on_node = None
     if args.probe:
         from host_emulator import probes

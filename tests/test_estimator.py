@@ -51,8 +51,6 @@ def test_counts_and_learned_speeds_across_the_spread(seed):
         rig.close()
 
 
-@pytest.mark.xfail(reason="open: after a load step the count can be 1.5 pulses off (issue 9)",
-                   strict=False)
 def test_a_load_step_mid_run_stays_counted():
     rig = _rig(3)
     try:

@@ -27,6 +27,7 @@ broker of your choice (e.g. host_emulator.brokers.start_mosquitto()) and returns
 """
 
 import argparse
+import json
 import os
 import random
 import re
@@ -76,7 +77,7 @@ def _board_echo(echo, node, verbose, errors):
 
 def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72.1, hop_ms=0,
                  controller_config=None, echo=None, *, settle_s=2.0, verbose=False,
-                 light_telemetry=False, keep_dir=None):
+                 light_telemetry=False, keep_dir=None, ideal=False):
     """Run the emulated platform in real time on the broker at broker_host:broker_port:
     three motor boards and the IMU board (one process each, shared epoch), the platform
     controller over paho (tools.controller.run_with_paho) for `seconds` of DRIVE, then the
@@ -84,8 +85,10 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
     `settle_s` (the controller's ramp-in).
 
     sea / seed: the IMU board's sea (and the ground truth's); seed also draws the actuators'
-    start positions. v_max: the actuators' speed at 90 % duty (mm/s), also the boards'
-    motion.v_max_mm_s and the controller's limit. hop_ms: held at the controller per message
+    start positions and their own parameters (host_emulator.actuator.spread: a realistic
+    spread around the datasheet's 72.1 mm/s, independent of board.json). v_max: the boards'
+    motion.v_max_mm_s and the controller's limit; ideal: the actuators all at v_max instead
+    (today's equality, for comparison). hop_ms: held at the controller per message
     each way (an emulated WiFi hop). controller_config: overrides tools.controller.DEFAULTS.
     echo(prefix, line): progress, status and console lines (None: silent). verbose: every
     console line (else only state changes, errors and the like). light_telemetry: the motor
@@ -119,19 +122,25 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
             motion["state_hz"] = 20
             imu_section["mag_every"] = 10
         files = {}
+        from host_emulator.actuator import ideal as ideal_actuators, spread
+        params = ideal_actuators(6, v_max) if ideal else spread(seed, 6)
         for node, legs in MOTOR_BOARDS:
             start = (round(rng.uniform(10, 60), 1), round(rng.uniform(10, 60), 1))
+            own = params[legs[0] - 1:legs[1]]
             files[node] = (os.path.join(workdir, node + ".probe.jsonl"),
                            os.path.join(workdir, node + ".trace.jsonl"))
-            echo("demo", "starting %s (legs %d, %d; actuators at %g, %g mm, %g mm/s)"
-                 % (node, legs[0], legs[1], start[0], start[1], v_max))
+            echo("demo", "starting %s (legs %d, %d; actuators at %g, %g mm, %s mm/s out, "
+                 "%s in)" % (node, legs[0], legs[1], start[0], start[1],
+                             "/".join("%.1f" % a["v_max_mm_s"] for a in own),
+                             "/".join("%.1f" % (a["v_max_mm_s"] * a["retract_ratio"])
+                                      for a in own)))
             cfg = board_config(broker_host, broker_port, node=node, legs=legs,
                                motion=dict(motion))
             boards.append((node, legs, start, BoardProcess(
                 cfg, start_mm=start, v_max=v_max,
                 echo=_board_echo(echo, node, verbose, console_errors),
                 extra_args=("--epoch-ns", str(epoch), "--probe", files[node][0],
-                            "--trace", files[node][1]))))
+                            "--trace", files[node][1], "--actuators", json.dumps(own)))))
         files[IMU_NODE] = (os.path.join(workdir, "imu.probe.jsonl"), None)
         echo("demo", "starting %s (BNO055 model on the %s sea%s)"
              % (IMU_NODE, sea, ", seed %d" % seed if sea == "irregular" else ""))
@@ -220,7 +229,7 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
             "start_mm": {node: start for node, legs, start, _ in boards if legs},
             "controller_state": ctl_state, "controller_reason": ctl_reason,
             "light_telemetry": light_telemetry, "sea": sea, "seed": seed, "v_max": v_max,
-            "hop_ms": hop_ms, "rows": rows,
+            "hop_ms": hop_ms, "rows": rows, "actuators": params,
         })
         return fig
     finally:
@@ -272,7 +281,11 @@ def build_parser():
     ap.add_argument("--seed", type=int, default=1,
                     help="the irregular sea's seed and the actuators' start positions'")
     ap.add_argument("--v-max", type=float, default=72.1, metavar="MM_S",
-                    help="actuator speed at 90 %% duty (and the controller's limit), mm/s")
+                    help="the boards' board.json speed at 90 %% duty (and the controller's "
+                         "limit), mm/s; the actuators differ from it and from each other "
+                         "(a seeded spread) unless --ideal")
+    ap.add_argument("--ideal", action="store_true",
+                    help="identical actuators, all at --v-max (the comparison case)")
     ap.add_argument("--lead-ms", type=parse_lead, default=None, metavar="MS|auto",
                     help="the controller's prediction lead, ms, or auto (the measured round "
                          "trip); default: the controller's (%s)" % _lead_text(None))
@@ -314,7 +327,8 @@ def main(argv=None):
         fig = run_realtime(host, port, args.seconds, sea=args.sea, seed=args.seed,
                            v_max=args.v_max, hop_ms=args.hop_ms,
                            controller_config=controller_config, echo=say, settle_s=args.settle,
-                           verbose=args.verbose, light_telemetry=args.light_telemetry)
+                           verbose=args.verbose, light_telemetry=args.light_telemetry,
+                           ideal=args.ideal)
         from tools import platform_figures as F
         title = "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: " \
             "ratio %.2f" % (

@@ -14,9 +14,9 @@ _GAIN_SCALE = {"position": (0.0127, 12.7), "velocity": (0.01, 100.0)}
 
 _HOLD_BAND_MP = const(200)  # |target - position| below this: on target, hold still
 _FOLLOW_MS = const(50)  # a set point's target moves on with its speed for this long at most
-_BRAKE_MARGIN_MP = MILLI  # braking aims this far inside the soft range: the estimate's
-# error (where the end stop sits in its half pitch, the hall's duty, dead reckoning) stays
-# within a pulse
+_BRAKE_MARGIN_MP = const(1500)  # braking aims this far inside the soft range: the
+# estimate's error (where the end stop sits in its half pitch, the hall's duty, dead
+# reckoning) stays within a pulse and a half
 
 
 class Channel:
