@@ -86,7 +86,7 @@ class Actuator:
         self.falling_edges = 0  # true falling edges emitted (without bounce)
         self.edges = 0  # true edges emitted, both kinds (without bounce)
         self.trace = None  # set to a list to record (t_us, x_mm, v_mm_s, set value)
-        self._m = self._half(self.x)
+        self._set_half(self._half(self.x))
         self._hall.ext_level = 1 if self._m % 2 == 0 else 0
 
     # -- the ESCON's reading of its inputs -----------------------------------------------------
@@ -96,10 +96,13 @@ class Actuator:
         en, dr = self._enable, self._dir
         g = self.board.gpios.get(self._pwm_pin)
         pwm = g.pwm if g is not None else None
-        key = (en.mode, en.out_level, en.ext_level, en.pull, en.pwm, dr.mode, dr.out_level,
-               dr.ext_level, dr.pull, dr.pwm, pwm, pwm.active if pwm else None,
-               pwm._u16 if pwm else None, pwm.freq_hz if pwm else None,
-               pwm.invert if pwm else None)
+        if pwm is None:
+            key = (en.mode, en.out_level, en.ext_level, en.pull, en.pwm, dr.mode,
+                   dr.out_level, dr.ext_level, dr.pull, dr.pwm)
+        else:
+            key = (en.mode, en.out_level, en.ext_level, en.pull, en.pwm, dr.mode,
+                   dr.out_level, dr.ext_level, dr.pull, dr.pwm, pwm, pwm.active, pwm._u16,
+                   pwm.freq_hz, pwm.invert)
         if key == self._sv_key:
             return self._sv
         self._sv_key = key
@@ -150,18 +153,23 @@ class Actuator:
         return self.x / self.pulse_mm
 
     def step(self, t0, t1):
-        dt = (t1 - t0) / 1e6
-        vc = self._command(t0)
+        vc = self._command(t0) if self.dead_us else self.set_value()
         if self.jammed:
             self.v = vc = 0.0
+        if vc == 0.0 and self.v == 0.0 and not self._later:  # standing still
+            if self.trace is not None:
+                self.trace.append((t1, self.x, 0.0, 0.0))
+            return ()
+        dt = (t1 - t0) / 1e6
         a = self._decay.get(t1 - t0)
         if a is None:  # the lag's decay over this step length (a handful of lengths recur)
             a = math.exp(-dt / self.lag_s) if self.lag_s > 0 else 0.0
             if len(self._decay) < 64:
                 self._decay[t1 - t0] = a
         x0 = self.x
-        v1 = vc + (self.v - vc) * a
-        x1 = x0 + vc * dt + (self.v - vc) * self.lag_s * (1 - a)
+        v0 = self.v
+        v1 = vc + (v0 - vc) * a
+        x1 = x0 + vc * dt + (v0 - vc) * self.lag_s * (1 - a)
         if x1 <= 0.0:
             x1, v1 = 0.0, max(v1, 0.0) if vc > 0 else 0.0
         elif x1 >= self.stroke_mm:
@@ -173,20 +181,67 @@ class Actuator:
         if self._later:
             events = [e for e in self._later if e[0] <= t1]
             self._later = [e for e in self._later if e[0] > t1]
-        i0 = self._m
-        i1 = self._half(x1)
-        if i1 != i0:
-            self._m = i1
-            up = i1 > i0
-            for m in (range(i0 + 1, i1 + 1) if up else range(i0, i1, -1)):
-                tb = t0 + int((self._boundary(m) - x0) / (x1 - x0) * (t1 - t0))
-                level = (1 if m % 2 == 0 else 0) if up else (1 if (m - 1) % 2 == 0 else 0)
-                events.append((tb, self._hall, level))
-                self.edges += 1
-                if level == 0:
-                    self.falling_edges += 1
-                    self._chatter(tb, t1, events)
+        i1 = self._m if self._lo <= x1 < self._hi else self._half(x1)
+        turn = self._turn_s(v0, vc, dt)
+        if turn is None:
+            if i1 != self._m:
+                self._crossings(t0, t1, 0.0, dt, x0, v0, vc, i1, events)
+        else:  # the motion turns inside the step: edges on the way there and back
+            xt = self._at(turn, x0, v0, vc)
+            self._crossings(t0, t1, 0.0, turn, x0, v0, vc, self._half(xt), events)
+            self._crossings(t0, t1, turn, dt, x0, v0, vc, i1, events)
+        if self._m != i1 or not self._lo <= x1 < self._hi:
+            self._set_half(i1)
         return events
+
+    def _set_half(self, m):
+        self._m = m
+        self._lo = self._boundary(m)  # the half's extent: no floor() while inside it
+        self._hi = self._boundary(m + 1)
+
+    def _at(self, s, x0, v0, vc):
+        """Position s seconds into the step (the lag's exact solution, inside the stroke)."""
+        if self.lag_s <= 0:
+            x = x0 + vc * s
+        else:
+            x = x0 + vc * s + (v0 - vc) * self.lag_s * (1 - math.exp(-s / self.lag_s))
+        return min(max(x, 0.0), self.stroke_mm)
+
+    def _turn_s(self, v0, vc, dt):
+        """When (s into the step) the speed crosses zero, if it does inside the step."""
+        if self.lag_s <= 0 or v0 == 0.0 or vc == 0.0 or (v0 > 0) == (vc > 0):
+            return None
+        s = self.lag_s * math.log((v0 - vc) / -vc)
+        return s if 0.0 < s < dt else None
+
+    def _crossings(self, t0, t1, sa, sb, x0, v0, vc, i_end, events):
+        """The hall edges between sa and sb (s into the step, the motion monotonic there)
+        from half self._m to i_end, each at its time (Newton on the lag's solution)."""
+        i0 = self._m
+        if i_end == i0:
+            return
+        self._m = i_end
+        up = i_end > i0
+        xa = self._at(sa, x0, v0, vc)
+        xb = self._at(sb, x0, v0, vc)
+        lag = self.lag_s
+        for m in (range(i0 + 1, i_end + 1) if up else range(i0, i_end, -1)):
+            b = self._boundary(m)
+            s = sa + (b - xa) / (xb - xa) * (sb - sa) if xb != xa else sa
+            for _ in range(3):  # Newton on x(s) = b
+                e = math.exp(-s / lag) if lag > 0 else 0.0
+                v = vc + (v0 - vc) * e
+                if v == 0.0:
+                    break
+                s -= (self._at(s, x0, v0, vc) - b) / v
+                s = min(max(s, sa), sb)
+            tb = t0 + int(s * 1e6)
+            level = (1 if m % 2 == 0 else 0) if up else (1 if (m - 1) % 2 == 0 else 0)
+            events.append((tb, self._hall, level))
+            self.edges += 1
+            if level == 0:
+                self.falling_edges += 1
+                self._chatter(tb, t1, events)
 
     def _chatter(self, t, t1, events):
         for _ in range(self.bounce):

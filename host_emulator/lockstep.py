@@ -140,15 +140,32 @@ class Lockstep:
         return self.clock.now_us() // 1000
 
     def run(self, ms, until=None):
-        """Run `ms` milliseconds, or until `until()` is true (checked every ms). A board's
-        poll may take virtual time of its own (an I2C transfer): the end is a time, not a
-        number of steps."""
+        """Run `ms` milliseconds, or until `until()` is true (checked after every step). A
+        board's poll may take virtual time of its own (an I2C transfer): the end is a time,
+        not a number of steps.
+
+        Each step is a millisecond; with sleep=True, a step goes on to the next moment
+        something is due (a board's main loop wakes, a hook's `next_us()`), in whole
+        milliseconds: the world still moves in its own step_us, edges and IRQs at their
+        times. A hook without `next_us` is run every millisecond."""
         end = self.clock.now_us() + int(ms) * 1000
+        hooks = self.hooks
+        jump = self.sleep and all(hasattr(h, "next_us") for h in hooks)
         while self.clock.now_us() < end:
-            self.world.advance_to(min(self.clock.now_us() + 1000, end))
-            for hook in self.hooks:
-                hook(self.clock.now_us())
             now = self.clock.now_us()
+            t = now + 1000
+            if jump:
+                due = min((b.wake_us for b in self.boards), default=end)
+                for h in hooks:
+                    n = h.next_us()
+                    if n is not None and n < due:
+                        due = n
+                if due > t:  # whole milliseconds, as the boards' sleep_ms
+                    t = now + (due - now + 999) // 1000 * 1000
+            self.world.advance_to(min(t, end))
+            now = self.clock.now_us()
+            for hook in hooks:
+                hook(now)
             for b in self.boards:
                 if self.sleep and now < b.wake_us:
                     continue

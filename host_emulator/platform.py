@@ -34,6 +34,7 @@ from host_emulator.lockstep import Lockstep
 from tools import kinematics as K
 
 STAGGER = 1
+STEP_US = 5000  # the world's step (host_emulator.runtime.World)
 CONTROLLER_POLL_US = 5000  # how often the controller's poll() runs (sequencing, timeouts)
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 L_ZERO = 0.88  # m: leg length at 0 pulses (the retracted end stop, SPEC §5)
@@ -47,6 +48,17 @@ def tilt_deg(r):
 
 def _mat9(m):
     return m if len(m) == 9 else tuple(x for row in m for x in row)
+
+
+class _Hook:
+    """A lockstep hook that says when it is due next (Lockstep.run jumps to it)."""
+
+    def __init__(self, step, next_us):
+        self._step = step
+        self.next_us = next_us
+
+    def __call__(self, now_us):
+        self._step(now_us)
 
 
 class LinkModel:
@@ -178,8 +190,9 @@ class Platform:
         nominal_mm_s with lag_ms: today's equality), or a
         list of six keyword dicts."""
         self.sea = sea
-        # the actuators move in 1 ms steps (edges at their exact times); boards sleep as main.py
-        self.ls = ls = Lockstep(step_us=1000, sleep=True)
+        # the actuators move in 5 ms steps (the lag's exact solution; edges at their exact
+        # times, turns inside a step included); boards sleep as main.py
+        self.ls = ls = Lockstep(step_us=STEP_US, sleep=True)
         self.link = LinkModel(ls.bus, hop_ms, jitter_ms, loss, seed=seed)
         rng = random.Random(seed)
         if actuators == "realistic":
@@ -218,7 +231,7 @@ class Platform:
             lambda: ls.clock.now_us() / 1e6)
         ls.host.subscribe("stewart/#", self.controller.on_message)
         self._poll_us = 0
-        ls.hooks.append(self._step)
+        ls.hooks.append(_Hook(self._step, self._next_us))
         self._instrument()
 
     def close(self):
@@ -230,6 +243,16 @@ class Platform:
             self._poll_us = now_us + CONTROLLER_POLL_US
             self.controller.poll()
         self.truth.sample(now_us)
+
+    def _next_us(self):
+        """When _step must run next: the controller's poll, a held message, a truth sample."""
+        t = self._poll_us
+        held = self.link._held
+        if held and held[0][0] < t:
+            t = held[0][0]
+        if self.truth.recording and self.truth._next_us < t:
+            t = self.truth._next_us
+        return t
 
     # -- latency: IMU sample -> PWM update --------------------------------------------------------
     def _instrument(self):

@@ -3,12 +3,15 @@ emulated actuators' spread (host_emulator.actuator.WIDE: 55–150 mm/s, retracti
 that, lag 20–60 ms, hall duty 40–60 %, any hall phase), the board told board.json's 72.1 mm/s.
 Lockstep, deterministic."""
 
+import contextlib
+import io
 import json
 import math
 
 import pytest
 
 from host_emulator.actuator import WIDE, spread
+from host_emulator.lockstep import Lockstep
 from support import Rig
 
 
@@ -133,5 +136,93 @@ def test_tune_reports_the_duty_it_stepped_at():
         assert rig.run(3000, lambda: rig.state == "IDLE")
         r = rig.on("stewart/M1/tune")[-1]
         assert r["duty"] == 75
+    finally:
+        rig.close()
+
+
+def test_ten_minutes_of_sea_motion_without_drift():
+    # one board's legs following a two-component sea for ten simulated minutes (set points at
+    # 50 Hz, the board sleeping between ticks as main.py): the count stays with the truth and
+    # no edge contradicts the model
+    ls = Lockstep(step_us=5000, sleep=True)
+    try:
+        cfg = ls.board_config(motion={"v_max_mm_s": 72.1})
+        with contextlib.redirect_stdout(io.StringIO()):
+            b = ls.add_motor_board(cfg, positions_mm=(40.0, 25.0), params=spread(4, 2, WIDE))
+
+            def cmd(name):
+                ls.host.publish("stewart/cmd", json.dumps({"cmd": name}))
+                ls.run(20)
+            ls.run(1000)
+            cmd("home")
+            assert ls.run(60000, lambda: b.state == "IDLE")
+            ls.run(5000)
+            cmd("drive")
+            worst = 0.0
+            for k in range(30000):
+                t = k * 0.02
+                sp = 150 + 25 * math.sin(0.9 * t) + 8 * math.sin(2.7 * t + 1)
+                v = 22.5 * math.cos(0.9 * t) + 21.6 * math.cos(2.7 * t + 1)
+                ls.host.publish("stewart/setpoints", json.dumps(
+                    {"stamp": t, "set_point": [sp, 300 - sp, 100, 100, 100, 100],
+                     "set_point_dot": [v, -v, 0, 0, 0, 0]}))
+                ls.run(20)
+                if k % 50 == 0:
+                    for ch, a in zip(b.node.channels, b.actuators):
+                        worst = max(worst, abs(ch.position_mp / 1000 - a.position_pulses))
+        assert worst <= 1.5
+        assert [ch.est.edge_faults for ch in b.node.channels] == [0, 0]
+        assert b.state == "DRIVE"
+    finally:
+        ls.close()
+
+
+def test_a_dead_hall_signal_stops_the_leg_long_before_the_end_stop():
+    # the hall stops giving edges while the leg runs out at full speed: the learned speed's
+    # travel without an edge faults the board (drives off) within a few mm, far from 457 mm
+    rig = _rig(2)
+    try:
+        rig.home()
+        assert rig.park()
+        rig.send("drive")
+        a = rig.board.actuators[0]
+        a._hall = rig.board.hw.gpio(23)  # the sensor's wire is cut: no more edges on pin 21
+        x0 = a.x
+        for _ in range(200):
+            rig.setpoints({1: 340, 2: 100}, dot={1: 0.0, 2: 0.0})
+            rig.run(10)
+        assert rig.state == "ERROR" and rig.status()["fault"] == "stall"
+        assert a.x - x0 < 15.0 and a.x < 440.0
+        assert abs(a.v) < 0.5
+    finally:
+        rig.close()
+
+
+def test_status_follows_a_learned_speed_change_at_most_once_a_second():
+    rig = _rig(6)
+    try:
+        rig.home()
+        assert rig.park()
+        topic = "stewart/node/motor1/status"
+        t = rig.ls.now_ms
+        rig.node.channels[0].est.v_out = rig.node.channels[0].est.v_out * 105 // 100
+        rig.run(1100)
+        after = rig.on(topic, t)
+        assert after, "no status after a 5 % change of a learned speed"
+        assert after[-1]["legs"]["1"]["v_out_mm_s"] == rig.node.channels[0].est.v_out / 10
+        t = rig.ls.now_ms
+        rig.run(3000)  # nothing changed: at most the periodic one (status_ms, 5 s)
+        assert len(rig.on(topic, t)) <= 1
+    finally:
+        rig.close()
+
+
+def test_a_corrupt_learned_file_is_ignored_with_a_message(tmp_path, capsys):
+    path = tmp_path / "learned.json"
+    path.write_text("{not json")
+    rig = _rig(1, config={"motion": {"v_max_mm_s": 72.1, "learned_file": str(path)}})
+    try:
+        assert [ch.est.v_out for ch in rig.node.channels] == [721, 721]
+        assert "is not JSON: ignored" in capsys.readouterr().out
     finally:
         rig.close()
