@@ -4,13 +4,18 @@
 
 For this firmware's defaults and for a thesis-like configuration (10 Hz position loop,
 P only), side by side, with the emulated actuators at 72.1 mm/s (datasheet) and 112 mm/s
-(measured on the prototype); the board is configured with the speed of its actuators. The
-host streams the new set point at 50 Hz, as a controller would. Reported: time from the step
-until the position stays within 1 pulse of the target, overshoot past the target (pulses,
-from the hall count and from the true actuator position), and the wall-clock speed of the
-lockstep emulator (simulated seconds per wall second).
+(measured on the prototype); the board is configured with the speed of its actuators. Then
+mismatched actuators: board.json says one speed, the actuators run at another, retract
+slower, lag differently, and their hall has its own duty and phase (host_emulator.actuator);
+the board learns them. The host streams the new set point at 50 Hz, as a controller would.
+Reported: time from the step until the position stays within 1 pulse of the target,
+overshoot past the target (pulses, from the hall count and from the true actuator position),
+the count error |count - true position| at the end (pulses), what the board learned, and the
+wall-clock speed of the lockstep emulator (simulated seconds per wall second).
 """
 
+import contextlib
+import io
 import pathlib
 import sys
 import time
@@ -27,15 +32,34 @@ CONFIGS = {
 }
 
 
-def step_response(v_max, overrides, p=None):
+MISMATCHED = (  # board.json's v_max_mm_s (None: the firmware's 112), the actuator's own
+    (72.1, {"v_max_mm_s": 57.5, "retract_ratio": 0.8, "lag_ms": 50.0, "hall_duty": 0.42,
+            "hall_phase": 0.3}),
+    (72.1, {"v_max_mm_s": 150.0, "retract_ratio": 0.7, "lag_ms": 25.0, "hall_duty": 0.58,
+            "hall_phase": 0.8}),
+    (None, {"v_max_mm_s": 72.1, "retract_ratio": 1.0, "lag_ms": 30.0, "hall_duty": 0.5,
+            "hall_phase": 0.0}),
+    (112.0, {"v_max_mm_s": 72.1, "retract_ratio": 0.85, "lag_ms": 60.0, "hall_duty": 0.45,
+             "hall_phase": 0.55}),
+)
+
+
+def step_response(v_max, overrides, p=None, actuator=None):
+    with contextlib.redirect_stdout(io.StringIO()):  # the board's console
+        return _step_response(v_max, overrides, p, actuator)
+
+
+def _step_response(v_max, overrides, p=None, actuator=None):
     cfg = {"node": "motor1", "kind": "motor", "legs": [1, 2],
-           "mqtt": {"host": "lockstep.bus", "port": 1883},
-           "motion": {"v_max_mm_s": v_max}}
+           "mqtt": {"host": "lockstep.bus", "port": 1883}, "motion": {}}
+    if v_max is not None:
+        cfg["motion"]["v_max_mm_s"] = v_max
     for k, v in overrides.items():
         cfg[k] = v
     if p is not None:
         cfg.setdefault("gains", {}).setdefault("position", {})["p"] = p
-    rig = Rig(cfg, positions_mm=(20.0, 20.0), v_max_mm_s=v_max)
+    params = [actuator, actuator] if actuator else [dict(v_max_mm_s=v_max)] * 2
+    rig = Rig(cfg, positions_mm=(20.0, 20.0), params=params)
     try:
         rig.home()
         assert rig.park()
@@ -59,12 +83,19 @@ def step_response(v_max, overrides, p=None):
                 settled = None
         over = max(c for _, c, _ in trace) - target
         over_true = max(x for _, _, x in trace) - target
-        return settled, over, over_true
+        err = abs(trace[-1][1] - trace[-1][2])
+        est = rig.node.channels[0].est
+        return settled, over, over_true, err, (est.v_out / 10, est.v_in / 10, est.lag_ms)
     finally:
         rig.close()
 
 
 def emulator_speed(seconds=20.0):
+    with contextlib.redirect_stdout(io.StringIO()):
+        return _emulator_speed(seconds)
+
+
+def _emulator_speed(seconds):
     rig = Rig(positions_mm=(40.0, 60.0))
     try:
         t = time.perf_counter()
@@ -83,15 +114,31 @@ def emulator_speed(seconds=20.0):
 
 
 def main():
+    print("# .venv/bin/python bench/motor_step.py")
     print("50-pulse step, set point streamed at 50 Hz (lockstep emulator)")
-    print("%-24s %10s %14s %14s %16s" % ("configuration", "v_max mm/s", "within 1 p, s",
-                                          "overshoot, p", "true overshoot, p"))
+    print("%-24s %10s %14s %14s %16s %8s" % ("configuration", "v_max mm/s", "within 1 p, s",
+                                               "overshoot, p", "true overshoot, p",
+                                               "cnt err"))
     for v_max in (72.1, 112.0):
         for name, overrides in CONFIGS.items():
-            settled, over, over_true = step_response(v_max, overrides)
-            print("%-24s %10.1f %14s %14d %16.2f" % (
+            settled, over, over_true, err, _ = step_response(v_max, overrides)
+            print("%-24s %10.1f %14s %14d %16.2f %8.2f" % (
                 name, v_max, "%.3f" % (settled / 1000) if settled is not None else "never",
-                over, over_true))
+                over, over_true, err))
+    print()
+    print("mismatched actuators, firmware defaults (board.json: v_max_mm_s only, or nothing)")
+    print("%-10s %-34s %14s %14s %16s %8s  %s" % (
+        "board.json", "actuator: out, in mm/s, lag, duty", "within 1 p, s", "overshoot, p",
+        "true overshoot, p", "cnt err", "learned: out, in mm/s, lag ms"))
+    for board, a in MISMATCHED:
+        settled, over, over_true, err, learned = step_response(board, {}, actuator=a)
+        print("%-10s %-34s %14s %14d %16.2f %8.2f  %.1f, %.1f, %d" % ((
+            "%.1f" % board if board else "default",
+            "%.1f, %.1f, %.0f ms, %.0f %%" % (a["v_max_mm_s"],
+                                               a["v_max_mm_s"] * a["retract_ratio"],
+                                               a["lag_ms"], 100 * a["hall_duty"]),
+            "%.3f" % (settled / 1000) if settled is not None else "never", over, over_true,
+            err) + learned))
     print("lockstep emulator, one motor board: %.0f simulated s per wall s"
           % emulator_speed())
 
