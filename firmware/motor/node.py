@@ -28,7 +28,6 @@ STATE_NAMES = ("START", "IDLE", "DRIVE", "ERROR", "TUNE")
 _GAIN_KEYS = ("p", "i", "d", "i_clamp", "antiwindup")
 _NOTICE_PER_MILLE = const(20)  # a learned speed that moved by 2 % is news (status, flash)
 _NOTICE_MS = const(1000)  # ... published at most this often
-_PROBE_COMMAND = const(9000)  # the park move's step response: recorded while at 90 %+
 
 
 class MotorNode(Node):
@@ -64,9 +63,6 @@ class MotorNode(Node):
         self._tune_command = 0
         self._tune_duty = 0
         self._rehoming = False  # homed before: the next homing measures the drift
-        self._lag_probe = 0  # channels still recording the park move (the lag)
-        self._probing = [False for _ in channels]
-        self._probed = [False for _ in channels]  # ... and seen at full command
         self.handle(self.prefix + "/setpoints", self._on_setpoints)
         self._topics = []  # per channel: P state, V state, tune
         for ch in channels:
@@ -137,8 +133,6 @@ class MotorNode(Node):
                 return
         if self.halted is not None:
             return  # channels stand still (stop() when halted)
-        if self._lag_probe:
-            self._lag_step()
         if st == TUNE:
             self._tune_step(now_us, now_ms)
             return
@@ -187,13 +181,7 @@ class MotorNode(Node):
             self.homed = True
             log("motor", "homed; %s" % self._speeds_text())
             self._park()
-            # the park move out of the end stop starts at full command from standstill: a
-            # step response, from which the lag is read as tune does (Tg)
-            for k, ch in enumerate(self.channels):
-                self._responses[k].start(ticks_us(), ch.hall.edges >> 1)
-            self._lag_probe = len(self.channels)
-            self._probing = [True for _ in self.channels]
-            self._probed = [False for _ in self.channels]
+            self._save_learned()
         elif ticks_diff(now_ms, self._since_ms) > self.motion["home_timeout_ms"]:
             self._fail("homing_timeout", "hall edges did not stop within %d ms of retracting"
                        % self.motion["home_timeout_ms"])
@@ -218,36 +206,6 @@ class MotorNode(Node):
         log("motor", "ERROR %s: %s" % (fault, detail))
         self._enter(ERROR)
         self.report("fault", fault + ": " + detail, force=True)
-
-    def _lag_step(self):
-        """Record the park move's step response while the command is at full speed; when it
-        ends, read the lag off it (motor/tune.py) and keep it."""
-        for k, ch in enumerate(self.channels):
-            if not self._probing[k]:
-                continue
-            rec = self._responses[k]
-            e = ch.hall.edges
-            if ch.command >= _PROBE_COMMAND and not rec.full():
-                self._probed[k] = True
-                if not e & 1:  # whole pitches only (the hall's duty cancels)
-                    rec.record(ch.hall.last_us, e >> 1)
-                continue
-            if not self._probed[k] and ch.command >= 0 and self.state == IDLE:
-                continue  # the position loop has not stepped yet
-            self._probing[k] = False
-            self._lag_probe -= 1
-            try:
-                r = tune.analyse(rec.t_us, rec.count, rec.n, 1.0)
-                lag = self.motion["lag_ms"]
-                if not lag / 2 <= r["Tg"] * 1000 <= 2 * lag:
-                    raise ValueError("Tg %.3f s is not within half to twice lag_ms" % r["Tg"])
-                ch.est.set_lag(int(r["Tg"] * 16000 + 0.5))
-                log("motor", "M%d lag %d ms (park move: Tg %.3f s, Tu %.3f s, %d samples)"
-                    % (ch.motor, ch.est.lag_ms, r["Tg"], r["Tu"], rec.n))
-            except ValueError as err:
-                log("motor", "M%d lag kept at %d ms: %s" % (ch.motor, ch.est.lag_ms, err))
-        if not self._lag_probe:
-            self._save_learned()
 
     def _tune_step(self, now_us, now_ms):
         done = ticks_diff(now_ms, self._since_ms) >= self.motion["tune_ms"]
