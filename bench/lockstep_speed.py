@@ -3,7 +3,7 @@
 
     .venv/bin/python bench/lockstep_speed.py [--base DIR] [--seconds 5]
 
-Each tree runs the same scenario in its own process, alternating, `--rounds` times: boot, home,
+Each tree runs the same scenario in its own process, both at the same time, `--rounds` times: boot, home,
 park, drive, `--seconds` of compensation on the sine sea (host_emulator.platform.Platform,
 board.json 72.1 mm/s, 10 ms hops, seed 3; each tree's own default actuators). Prints virtual
 seconds per CPU second of the process (the machine is shared: wall time would measure the
@@ -32,10 +32,23 @@ print(p.ls.clock.now_us() / 1e6 / (time.process_time() - t))
 """
 
 
-def speed(tree, seconds):
-    out = subprocess.run([sys.executable, "-c", CODE % seconds], cwd=tree, check=True,
-                         capture_output=True, text=True).stdout
+def start(tree, seconds):
+    return subprocess.Popen([sys.executable, "-c", CODE % seconds], cwd=tree, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def result(proc):
+    out, err = proc.communicate()
+    if proc.returncode:
+        raise RuntimeError(err)
     return float(out.split()[-1])
+
+
+def speeds(base, seconds):
+    """Both trees at once (the same neighbours on the machine for both)."""
+    a = start(base, seconds)
+    b = start(ROOT, seconds)
+    return result(a), result(b)
 
 
 def main(argv=None):
@@ -46,7 +59,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     rows = []
     for _ in range(args.rounds):
-        rows.append((speed(args.base, args.seconds), speed(ROOT, args.seconds)))
+        rows.append(speeds(args.base, args.seconds))
     base = max(r[0] for r in rows)
     new = max(r[1] for r in rows)
     print("# .venv/bin/python bench/lockstep_speed.py --base %s --seconds %g --rounds %d"
