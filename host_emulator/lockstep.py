@@ -85,15 +85,21 @@ class Lockstep:
         return str(pathlib.Path(self._flash.name) / name)
 
     def board_config(self, node="motor1", legs=(1, 2), **sections):
+        """A motor board's board.json; its learned speeds go to this run's scratch flash."""
         cfg = {"node": node, "kind": "motor", "legs": list(legs),
                "mqtt": {"host": BUS_HOST, "port": BUS_PORT}}
         cfg.update(copy.deepcopy(sections))
+        motion = cfg.setdefault("motion", {})
+        motion.setdefault("learned_file", self.flash_path(node + "-learned.json"))
         return cfg
 
     def add_motor_board(self, config=None, positions_mm=(0.0, 0.0), **actuator):
-        """Boot a motor board from `config` (a board.json dict) with its two actuators."""
+        """Boot a motor board from `config` (a board.json dict) with its two actuators
+        (`actuator`: Actuator keywords for both, or params=[dict, dict] one each)."""
         from motor import board as motor_board
         cfg = config if config is not None else self.board_config()
+        motion = cfg.setdefault("motion", {})
+        motion.setdefault("learned_file", self.flash_path(cfg["node"] + "-learned.json"))
         hw = self.world.add_board(emulated.EmulatedBoard(cfg["node"]))
         pins = motor_board.settings(cfg)["pins"]
         actuators = motor_board_actuators(hw, pins, positions_mm, **actuator)
@@ -134,15 +140,32 @@ class Lockstep:
         return self.clock.now_us() // 1000
 
     def run(self, ms, until=None):
-        """Run `ms` milliseconds, or until `until()` is true (checked every ms). A board's
-        poll may take virtual time of its own (an I2C transfer): the end is a time, not a
-        number of steps."""
+        """Run `ms` milliseconds, or until `until()` is true (checked after every step). A
+        board's poll may take virtual time of its own (an I2C transfer): the end is a time,
+        not a number of steps.
+
+        Each step is a millisecond; with sleep=True, a step goes on to the next moment
+        something is due (a board's main loop wakes, a hook's `next_us()`), in whole
+        milliseconds: the world still moves in its own step_us, edges and IRQs at their
+        times. A hook without `next_us` is run every millisecond."""
         end = self.clock.now_us() + int(ms) * 1000
+        hooks = self.hooks
+        jump = self.sleep and all(hasattr(h, "next_us") for h in hooks)
         while self.clock.now_us() < end:
-            self.world.advance_to(min(self.clock.now_us() + 1000, end))
-            for hook in self.hooks:
-                hook(self.clock.now_us())
             now = self.clock.now_us()
+            t = now + 1000
+            if jump:
+                due = min((b.wake_us for b in self.boards), default=end)
+                for h in hooks:
+                    n = h.next_us()
+                    if n is not None and n < due:
+                        due = n
+                if due > t:  # whole milliseconds, as the boards' sleep_ms
+                    t = now + (due - now + 999) // 1000 * 1000
+            self.world.advance_to(min(t, end))
+            now = self.clock.now_us()
+            for hook in hooks:
+                hook(now)
             for b in self.boards:
                 if self.sleep and now < b.wake_us:
                     continue

@@ -29,10 +29,12 @@ import math
 import random
 
 from host_emulator import probes
+from host_emulator.actuator import DATASHEET_MM_S, REALISTIC, ideal, spread
 from host_emulator.lockstep import Lockstep
 from tools.geometry import kinematics as K
 
 STAGGER = 1
+STEP_US = 5000  # the world's step (host_emulator.runtime.World)
 CONTROLLER_POLL_US = 5000  # how often the controller's poll() runs (sequencing, timeouts)
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 L_ZERO = 0.88  # m: leg length at 0 pulses (the retracted end stop, SPEC §5)
@@ -46,6 +48,17 @@ def tilt_deg(r):
 
 def _mat9(m):
     return m if len(m) == 9 else tuple(x for row in m for x in row)
+
+
+class _Hook:
+    """A lockstep hook that says when it is due next (Lockstep.run jumps to it)."""
+
+    def __init__(self, step, next_us):
+        self._step = step
+        self.next_us = next_us
+
+    def __call__(self, now_us):
+        self._step(now_us)
 
 
 class LinkModel:
@@ -165,25 +178,46 @@ def figures(rows, latencies=()):
 
 class Platform:
     def __init__(self, sea, controller_factory, v_max_mm_s=72.1, lag_ms=30.0, hop_ms=0.0,
-                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20, mag_every=10):
+                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20,
+                 mag_every=10, actuators="realistic", nominal_mm_s=DATASHEET_MM_S):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
-        with on_message(topic, payload) and poll(), and a `state` attribute."""
+        with on_message(topic, payload) and poll(), and a `state` attribute.
+
+        v_max_mm_s: the boards' board.json speed (motion.v_max_mm_s; None: the firmware's
+        default). actuators: the six emulated actuators' own parameters
+        (host_emulator.actuator.spread), independent of it: "realistic" (a seeded spread
+        around nominal_mm_s, the datasheet's 72.1 by default, `seed`), "ideal" (all at
+        nominal_mm_s with lag_ms: today's equality), or a
+        list of six keyword dicts."""
         self.sea = sea
-        # the actuators move in 1 ms steps (edges at their exact times); boards sleep as main.py
-        self.ls = ls = Lockstep(step_us=1000, sleep=True)
+        # the actuators move in 5 ms steps (the lag's exact solution; edges at their exact
+        # times, turns inside a step included); boards sleep as main.py
+        self.ls = ls = Lockstep(step_us=STEP_US, sleep=True)
         self.link = LinkModel(ls.bus, hop_ms, jitter_ms, loss, seed=seed)
         rng = random.Random(seed)
+        if actuators == "realistic":
+            k = nominal_mm_s / DATASHEET_MM_S
+            params = spread(seed, 6, dict(REALISTIC, v_max_mm_s=tuple(
+                k * v for v in REALISTIC["v_max_mm_s"])))
+        elif actuators == "ideal":
+            params = [dict(p, lag_ms=lag_ms) for p in ideal(6, nominal_mm_s)]
+        else:
+            params = list(actuators)
+        self.actuator_params = params
         self.motor_boards = []
         actuators = []
         for node, legs in MOTOR_BOARDS:
             # state_hz: P/V_Controller_State at SPEC §9.2's 20 Hz (the boards' default is
             # 50): the controller needs them to park and for the round trip only
-            sections = {"motion": {"v_max_mm_s": v_max_mm_s, "state_hz": state_hz}}
+            sections = {"motion": {"state_hz": state_hz}}
+            if v_max_mm_s is not None:
+                sections["motion"]["v_max_mm_s"] = v_max_mm_s
             if motor_gains:
                 sections["gains"] = motor_gains
             cfg = ls.board_config(node=node, legs=legs, **sections)
             pos = start_mm or (rng.uniform(10, 60), rng.uniform(10, 60))
-            b = ls.add_motor_board(cfg, positions_mm=pos, v_max_mm_s=v_max_mm_s, lag_ms=lag_ms)
+            b = ls.add_motor_board(cfg, positions_mm=pos,
+                                   params=params[legs[0] - 1:legs[1]])
             self.motor_boards.append(b)
             actuators.extend(b.actuators)
             ls.run(rng.randint(0, 9) * STAGGER)  # boards power up at different moments: their 10 ms
@@ -197,7 +231,7 @@ class Platform:
             lambda: ls.clock.now_us() / 1e6)
         ls.host.subscribe("stewart/#", self.controller.on_message)
         self._poll_us = 0
-        ls.hooks.append(self._step)
+        ls.hooks.append(_Hook(self._step, self._next_us))
         self._instrument()
 
     def close(self):
@@ -209,6 +243,16 @@ class Platform:
             self._poll_us = now_us + CONTROLLER_POLL_US
             self.controller.poll()
         self.truth.sample(now_us)
+
+    def _next_us(self):
+        """When _step must run next: the controller's poll, a held message, a truth sample."""
+        t = self._poll_us
+        held = self.link._held
+        if held and held[0][0] < t:
+            t = held[0][0]
+        if self.truth.recording and self.truth._next_us < t:
+            t = self.truth._next_us
+        return t
 
     # -- latency: IMU sample -> PWM update --------------------------------------------------------
     def _instrument(self):
@@ -232,6 +276,16 @@ class Platform:
         self.truth.recording = self.latency.recording = True
         self.ls.run(seconds * 1000)
         self.truth.recording = self.latency.recording = False
+
+    def learned(self):
+        """Per leg: (emulated out, emulated in, learned out, learned in) mm/s, and the count
+        error (count - truth, pulses)."""
+        out = []
+        for b in self.motor_boards:
+            for a, ch in zip(b.actuators, b.node.channels):
+                out.append((a.v_max_mm_s, a.v_max_mm_s * a.retract_ratio, ch.est.v_out / 10,
+                            ch.est.v_in / 10, ch.count - a.position_pulses))
+        return out
 
     def report(self):
         r = figures(self.truth.rows, self.latency.ms)
