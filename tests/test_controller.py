@@ -662,7 +662,8 @@ def test_the_platform_follows_a_turn_with_the_compensation_unchanged():
             made = []
             p = Platform(_turning_sea(turn, 180.0, yaw_amp_deg=0.0),
                          lambda pub, now: made.append(C.PlatformController(pub, now, {}))
-                         or made[0], v_max_mm_s=72.1, hop_ms=10, seed=3)
+                         or made[0], v_max_mm_s=72.1, hop_ms=10, seed=3,
+                         actuators="ideal")  # the heading, not the actuators' spread
             try:
                 p.ls.hooks.append(lambda now_us: cmds.append(made[0].last_cmd))
                 p.start()
