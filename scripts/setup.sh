@@ -1,14 +1,19 @@
 #!/usr/bin/env bash
-# Idempotent set-up for ./demo, ./test and .ci/run; silent when there is nothing to do.
-#   .venv (Python 3.11+) + requirements.txt, node_modules (npm ci), typings/ (MicroPython stubs),
-#   and with --mosquitto the mosquitto binary (installed with apt-get as root; never started here).
+# Idempotent set-up; silent when there is nothing to do.
+#   scripts/setup.sh        the rig host's set: .venv (Python 3.11+) with requirements.txt and
+#                           this package (`pip install -e .`: .venv/bin/stewart). No Node.
+#   --dev                   the developer set too (./demo, ./test, .ci/run): requirements-dev.txt,
+#                           node_modules (npm ci: pyright, the MicroPython VM), typings/ (stubs)
+#   --mosquitto             the mosquitto binary (apt-get as root; never started here)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 need_mosquitto=0
+dev=0
 for arg in "$@"; do
   case "$arg" in
     --mosquitto) need_mosquitto=1 ;;
+    --dev) dev=1 ;;
     *) echo "setup: unknown option $arg" >&2; exit 2 ;;
   esac
 done
@@ -48,16 +53,27 @@ if ! .venv/bin/python -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/d
     apt_install python3-venv && rm -rf .venv && quiet "$py" -m venv .venv
   fi
 fi
-req=$(sha requirements.txt)
-if [ "$(cat .venv/.requirements.sha256 2>/dev/null)" != "$req" ]; then
-  say "pip install -r requirements.txt"
-  quiet .venv/bin/python -m pip install --disable-pip-version-check -r requirements.txt
-  echo "$req" >.venv/.requirements.sha256
+# The Python packages: the host's set, and with --dev the developer's (a stamp per set).
+reqs=requirements.txt
+[ "$dev" = 1 ] && reqs=requirements-dev.txt
+req=$(cat requirements.txt "$reqs" | sha256sum | cut -d' ' -f1)
+if [ "$(cat ".venv/.$reqs.sha256" 2>/dev/null)" != "$req" ]; then
+  say "pip install -r $reqs"
+  quiet .venv/bin/python -m pip install --disable-pip-version-check -r "$reqs"
+  echo "$req" >".venv/.$reqs.sha256"
 fi
+# This checkout as the package `stewart-platform` (editable: the command runs this tree).
+pkg=$(cat pyproject.toml setup.py | sha256sum | cut -d' ' -f1)
+if [ "$(cat .venv/.stewart.install 2>/dev/null)" != "$PWD $pkg" ]; then
+  say "pip install -e . (the stewart command)"
+  quiet .venv/bin/python -m pip install --disable-pip-version-check --no-deps -e .
+  echo "$PWD $pkg" >.venv/.stewart.install
+fi
+[ "$dev" = 1 ] || exit 0
 
-# Node.js: the MicroPython WebAssembly VM and pyright
+# Node.js: the MicroPython WebAssembly VM and pyright (developer set only)
 if ! command -v node >/dev/null || ! command -v npm >/dev/null; then
-  root_apt || die "node and npm are needed (Debian: apt-get install nodejs npm)"
+  root_apt || die "node and npm are needed for the developer set (Debian: apt-get install nodejs npm); the rig host needs only scripts/setup.sh without --dev"
   say "apt-get install nodejs npm"
   apt_install nodejs npm
 fi

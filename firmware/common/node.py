@@ -7,8 +7,7 @@ from time import ticks_add, ticks_diff, ticks_ms
 from common.clock import Uptime
 from common.log import log
 from common import wire
-
-VERSION = "0.2.0"
+from common.version import VERSION
 
 _ERROR_GAP_MS = 200  # errors closer than this are counted, not each published
 

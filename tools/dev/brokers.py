@@ -14,6 +14,7 @@ Both return a `Broker` (`host`, `port`, `stop()`, context manager):
 """
 
 import asyncio
+import logging
 import os
 import pwd
 import shutil
@@ -23,7 +24,7 @@ import tempfile
 import threading
 import time
 
-from tools.rig import site as sitemod
+from tools.rig import mosquitto as mosquitto_files
 
 HOST = "127.0.0.1"
 MOSQUITTO_PATHS = ("/usr/sbin/mosquitto", "/usr/local/sbin/mosquitto")
@@ -187,6 +188,27 @@ class _SnapshotDict(dict):
         return list(dict.values(self))
 
 
+class _ProbeFilter(logging.Filter):
+    """amqtt 0.12.1 logs a TCP connection that closes before its first byte (a port probe:
+    `socket.create_connection(...).close()`, as the demo's reachability check does) as an
+    error and a warning: "No data from (client @=...) : No data to decode MQTT packet fixed
+    header" and "Failed to initialize client session: No data to decode ...". Nothing went
+    wrong there (MQTT starts with the client's CONNECT; no byte, no session), so exactly
+    those two records are dropped; every other record, a malformed first packet included,
+    still shows."""
+
+    NO_DATA = "No data to decode MQTT packet fixed header"
+
+    def filter(self, record):
+        text = record.getMessage()
+        return not (self.NO_DATA in text and (text.startswith("No data from ") or
+                                              text.startswith("Failed to initialize client "
+                                                              "session: ")))
+
+
+_probe_filter = _ProbeFilter()
+
+
 class EmbeddedBroker(Broker):
     kind = "amqtt"
 
@@ -230,6 +252,7 @@ class EmbeddedBroker(Broker):
                         {"allow_anonymous": True}},
         }
         self._broker = AmqttBroker(config)
+        logging.getLogger("amqtt.broker").addFilter(_probe_filter)  # once: filters are a set
         self._broker._subscriptions = _SnapshotDict()  # see _SnapshotDict
         self._done = asyncio.Event()
         await self._broker.start()
@@ -268,8 +291,8 @@ def start_embedded(port=None, timeout=5.0):
 
 def start_site_broker(site, workdir):
     """Mosquitto on 127.0.0.1 at a free port with a site's password file, ACL and
-    mosquitto/stewart.conf (tools.rig.site.write_mosquitto); for tests and trials."""
-    conf = sitemod.write_mosquitto(site, workdir)
+    mosquitto/stewart.conf (tools.rig.mosquitto.write); for tests and trials."""
+    conf = mosquitto_files.write(site, workdir)
     lines = [ln for ln in conf.read_text().splitlines()
              if ln.strip() and not ln.startswith("#") and not ln.startswith("listener")]
     return start_mosquitto(lines)

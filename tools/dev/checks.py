@@ -102,8 +102,22 @@ def pyright_firmware():
     return r.returncode, (r.stdout + r.stderr).strip()
 
 
+CHECKS = ("mpy", "pyright", "stubs")
+
+
 def main(argv=None):
-    what = (argv if argv is not None else sys.argv[1:]) or ["mpy", "pyright"]
+    import argparse
+
+    ap = argparse.ArgumentParser(
+        prog="python -m tools.dev.checks", description=__doc__.split("\n\n", 1)[0],
+        epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("checks", nargs="*", metavar="CHECK",
+                    help="%s (default: mpy pyright)" % ", ".join(CHECKS))
+    args = ap.parse_args(argv)
+    unknown = [w for w in args.checks if w not in CHECKS]
+    if unknown:
+        ap.error("unknown check %r (want: %s)" % (unknown[0], ", ".join(CHECKS)))
+    what = args.checks or ["mpy", "pyright"]
     ok = True
     for w in what:
         if w == "stubs":

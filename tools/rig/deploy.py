@@ -1,7 +1,7 @@
 """Put the firmware and its configuration on the rig's boards, with the real `mpremote`.
 
-    .venv/bin/python -m tools.rig.deploy --site site/thesis-rig.json [BOARD ...|all] [--dry-run]
-                                     [--mpy] [--port URL] [--no-reset] [--boot-timeout S]
+    stewart deploy --site site/thesis-rig.json [BOARD ...|all] [--dry-run] [--stage DIR]
+                   [--mpy] [--port URL] [--no-reset] [--boot-timeout S]
 
 For each board named (all of the site's by default):
 1. build its image (tools/rig/image.py): main.py, common/, <kind>/ and the board.json made from
@@ -21,8 +21,11 @@ For each board named (all of the site's by default):
 5. reset (`mpremote connect PORT reset`) and watch the console (pyserial) until the board
    says it joined the broker, or why not (wrong MQTT password, broker unreachable, ...).
 
---dry-run prints the plan and the mpremote commands, and touches no board. Exit status 0 when
-every board was deployed (and, unless --no-reset, joined the broker).
+--dry-run prints the plan and the mpremote commands, and touches no board; the images are built
+in a temporary directory that is gone when it ends, so the commands name it IMAGE, unless
+--stage DIR keeps the images in DIR/<node> (then the printed commands can be run as they are).
+Exit status 0 when every board was deployed (and, unless --no-reset, joined the broker); 2 for
+a wrong site file or command line.
 """
 
 import argparse
@@ -35,7 +38,7 @@ import sys
 import tempfile
 import time
 
-from tools.rig import image, site as sitemod
+from tools.rig import image, serial_ports, site as sitemod
 
 MIN_MICROPYTHON = (1, 22)
 WDT_GUARD_MS = 3600 * 1000
@@ -114,8 +117,8 @@ class BoardDeploy:
         self.echo("%s: %s" % (self.board.node, text))
 
     # -- the image ---------------------------------------------------------------------------
-    def build(self, workdir):
-        board_json = self.site.board_json(self.board.node)
+    def build(self, workdir, masked=False):
+        board_json = self.site.board_json(self.board.node, masked=masked)
         self.stage = pathlib.Path(workdir) / self.board.node
         image.build(self.board.kind, board_json, self.stage, mpy=self.mpy, march=self.march)
         self.files = image.listing(self.stage)
@@ -181,12 +184,13 @@ class BoardDeploy:
         last = [ln for ln in err.strip().splitlines() if ln.strip()]
         last = last[-1].strip() if last else "exit %d" % r.returncode
         again = ("then run deploy again for this board (files already on it are skipped by "
-                 "their SHA-256): .venv/bin/python -m tools.rig.deploy --site %s %s"
+                 "their SHA-256): stewart deploy --site %s %s"
                  % (_short(self.site.path), self.board.node))
         if "failed to access" in err or "no device found" in err:
-            return ("%s: cannot open %s (%s): is the board plugged in, is this its port, and "
-                    "is no other program (monitor, a serial terminal) using it? %s"
-                    % (step, self.port, last, again))
+            why = serial_ports.diagnose(self.port) or (
+                "is the board plugged in, is this its port, and is no other program (monitor, "
+                "a serial terminal) using it?")
+            return "%s: cannot open %s (%s): %s; %s" % (step, self.port, last, why, again)
         # A board that vanished mid-step also fails to enter the raw REPL on the way out:
         # the disconnect is the cause, so it is looked for first.
         if re.search(r"socket disconnected|write failed|read failed|device disconnected|"
@@ -301,7 +305,7 @@ class BoardDeploy:
             ser.close()
         tail = "; last lines: " + " | ".join(lines[-5:]) if lines else " (it printed nothing)"
         raise DeployError("boot: the board did not report joining the broker within %.0f s%s%s."
-                          " Watch it with: .venv/bin/python -m tools.rig.monitor --site %s %s"
+                          " Watch it with: stewart monitor --site %s %s"
                           % (self.boot_timeout, ": " + slow if slow else "", tail,
                              _short(self.site.path), self.board.node))
 
@@ -333,7 +337,18 @@ class BoardDeploy:
         self.summary = ", ".join(parts)
         return self.summary
 
-    def plan(self):
+    def plan(self, stage_name=None):
+        """The plan: files, hashes and the mpremote commands; `stage_name` is how the image's
+        directory is named in them (default: its path)."""
+        if stage_name is None:
+            return self._plan()
+        real, self.stage = self.stage, pathlib.PurePosixPath(stage_name)
+        try:
+            return self._plan()
+        finally:
+            self.stage = real
+
+    def _plan(self):
         lines = ["%s (%s%s) on %s: %d files, %d bytes%s" % (
             self.board.node, self.board.kind,
             ", legs %s" % " ".join(map(str, self.board.legs)) if self.board.legs else "",
@@ -353,17 +368,23 @@ class BoardDeploy:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("boards", nargs="*", help="node names (default: all of the site's boards)")
-    ap.add_argument("--site", required=True, help="site file, e.g. site/thesis-rig.json")
+    ap.add_argument("--site", default=os.environ.get("STEWART_SITE"),
+                    help="site file, e.g. site/thesis-rig.json (default: $STEWART_SITE)")
     ap.add_argument("--secrets", help="secrets file (default: <site>.secrets.json)")
     ap.add_argument("--port", help="serial port or pyserial URL instead of the site's (one board)")
     ap.add_argument("--mpy", action="store_true", help="precompile the modules with mpy-cross")
     ap.add_argument("--march", default="xtensawin",
-                    help="mpy-cross -march (xtensawin: ESP32, S2, S3; rv32imc: C3, C6)")
+                    help="mpy-cross -march: xtensawin (ESP32, S2, S3, the default) or rv32imc "
+                    "(C3, C6)")
     ap.add_argument("--dry-run", action="store_true", help="print the plan, touch no board")
+    ap.add_argument("--stage", metavar="DIR",
+                    help="build the images into DIR/<node> and keep them")
     ap.add_argument("--no-reset", action="store_true", help="leave the board in the REPL")
     ap.add_argument("--boot-timeout", type=float, default=30.0,
-                    help="seconds to wait for a reset board to join the broker")
+                    help="seconds to wait for a reset board to join the broker (default 30)")
     args = ap.parse_args(argv)
+    if not args.site:
+        ap.error("name the site file: --site site/<rig>.json (or set STEWART_SITE)")
 
     try:
         site = sitemod.load(args.site, args.secrets)
@@ -373,22 +394,34 @@ def main(argv=None):
     except sitemod.SiteError as e:
         print("deploy: %s" % e, file=sys.stderr)
         return 2
+    masked = False
+    if args.dry_run:
+        try:
+            site.check_secrets()
+        except sitemod.SiteError as e:
+            masked = True
+            print("deploy: %s\n(dry run: board.json planned with *** for the passwords; its "
+                  "size and hash will differ)" % e, file=sys.stderr)
     results = []
-    with tempfile.TemporaryDirectory(prefix="deploy-") as work:
+    with tempfile.TemporaryDirectory(prefix="deploy-") as tmp:
+        work = args.stage or tmp
         for b in boards:
             d = BoardDeploy(site, b, port=args.port, mpy=args.mpy, march=args.march,
                             echo=lambda s: print("deploy: " + s, flush=True),
                             boot_timeout=args.boot_timeout)
             try:
                 if args.dry_run:
-                    d.build(work)
-                    print(d.plan(), flush=True)
+                    d.build(work, masked=masked)
+                    print(d.plan(None if args.stage else "IMAGE"), flush=True)
                     results.append((b.node, True, "dry run"))
                     continue
                 results.append((b.node, True, d.run(work, reset=not args.no_reset)))
             except (DeployError, sitemod.SiteError, image.ImageError) as e:
                 results.append((b.node, False, str(e)))
                 print("deploy: %s: FAILED: %s" % (b.node, e), file=sys.stderr, flush=True)
+    if args.dry_run and not args.stage:
+        print("(IMAGE: each board's image, built in a temporary directory that is now "
+              "deleted; --stage DIR keeps them)")
     print("deploy report (%s):" % _short(site.path))
     for node, ok, text in results:
         print("  %-8s %-6s %s" % (node, "OK" if ok else "FAILED", text))
@@ -396,4 +429,6 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from tools.rig.cli import exit_cleanly
+
+    exit_cleanly(main)

@@ -4,6 +4,9 @@
     board.json       the board's configuration
     common/          firmware/common
     <kind>/          firmware/<kind>
+    common/version.py  VERSION: the release and git commit of the tools that built the image
+                     (tools/rig/version.py; firmware/common/version.py's "dev" where no image
+                     was built: the lockstep emulator); every board reports it in its status
 
 The emulator boots from such an image exactly as a board boots from its flash; the deploy
 tool copies the same image to a real board. Emulator modules never go into it.
@@ -15,8 +18,17 @@ import pathlib
 import shutil
 import subprocess
 
-FIRMWARE = pathlib.Path(__file__).resolve().parents[2] / "firmware"
-EMULATOR = pathlib.Path(__file__).resolve().parents[2] / "host_emulator"
+from tools.rig import version
+
+PACKAGE = pathlib.Path(__file__).resolve().parent
+REPO = PACKAGE.parents[1]  # a checkout's root (site-packages when installed)
+# firmware/ and mosquitto/: the checkout's, or the copy an installed package carries
+# (setup.py puts them into tools/rig/bundle/ of the wheel).
+BUNDLE = PACKAGE / "bundle"
+DATA = REPO if (REPO / "firmware" / "common").is_dir() else BUNDLE
+FIRMWARE = DATA / "firmware"
+EMULATOR = REPO / "host_emulator"
+VERSION_FILE = "common/version.py"
 KINDS = ("motor", "imu")
 
 # Top-level names that must never be files on a board: from v1.21 a machine.py/time.py/...
@@ -87,13 +99,24 @@ def firmware_files(kind):
     return files
 
 
-def build(kind, board_json, dest, mpy=False, march="xtensawin"):
+def version_module(text):
+    """The source of common/version.py for the image (firmware/common/version.py's shape)."""
+    return ("# Written by tools/rig/image.py: the tools' release and commit that built this image.\n"
+            "VERSION = %r\n" % text)
+
+
+def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=None):
     """Write the image for a board of `kind` with configuration `board_json` (a dict).
     With `mpy`, every module but main.py is precompiled to .mpy (mpy-cross, bytecode for
-    MicroPython v1.22+; `march` only matters for @native/@viper code)."""
+    MicroPython v1.22+; `march` only matters for @native/@viper code). common/version.py
+    holds `version_text` (default: version.describe(), the release and git commit)."""
     dest = pathlib.Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
-    for src, rel in check_files(firmware_files(kind)):
+    stamped = dest / ".version.py"
+    stamped.write_text(version_module(version_text or version.describe()))
+    files = [(stamped if rel == VERSION_FILE else src, rel)
+             for src, rel in check_files(firmware_files(kind))]
+    for src, rel in files:
         if mpy and rel != "main.py":
             rel = rel[:-3] + ".mpy"
             target = dest / rel
@@ -103,6 +126,7 @@ def build(kind, board_json, dest, mpy=False, march="xtensawin"):
         target = dest / rel
         target.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(src, target)
+    stamped.unlink()
     (dest / "board.json").write_text(json.dumps(board_json, indent=2) + "\n")
     return dest
 

@@ -1,8 +1,8 @@
 """Watch what the boards print on their serial consoles, several at once.
 
-    .venv/bin/python -m tools.rig.monitor --site site/thesis-rig.json [BOARD ...]   # all by default
-    .venv/bin/python -m tools.rig.monitor --port /dev/ttyUSB0 [--port motor2=/dev/ttyUSB1 ...]
-        [--log FILE] [--soft-reboot] [--until REGEX] [--seconds S]
+    stewart monitor --site site/thesis-rig.json [BOARD ...]   # all by default
+    stewart monitor --port /dev/ttyUSB0 [--port motor2=/dev/ttyUSB1 ...]
+        [--log FILE] [--soft-reboot] [--until REGEX] [--seconds S] [--wait S]
 
 Every line is printed as `HH:MM:SS.mmm node | text` (a partial line, such as a `>>> ` prompt,
 after 0.3 s of quiet). A board that is unplugged is reported and reconnected when it comes
@@ -13,11 +13,15 @@ and RTS released, so the ESP32's auto-reset wiring does not reset the board.
 --soft-reboot sends Ctrl-C, Ctrl-D to each board once connected: main.py stops and runs
 again from the start (MicroPython's soft reset), to see the boot messages. --until ends the
 monitor (exit 0) when a line matches; --seconds ends it after that long (exit 0, or 1 with
---until when nothing matched). Ctrl-C ends it.
+--until when nothing matched, or when a board never connected). A port that cannot be opened
+is reported with the reason (missing: the ports that exist; no permission: the dialout group;
+busy: the program holding it); when no board has connected within --wait seconds (default
+30) the monitor ends with exit 1 instead of waiting forever. Ctrl-C ends it.
 """
 
 import argparse
 import datetime
+import os
 import re
 import sys
 import threading
@@ -39,6 +43,8 @@ class Monitor:
         self.until = re.compile(until) if until else None
         self.baudrate = baudrate
         self.matched = threading.Event()
+        self.connected = set()  # nodes whose port opened at least once
+        self.problems = {}  # node -> why its port does not open (latest)
         self.stop = threading.Event()
         self._lock = threading.Lock()
         self._threads = []
@@ -88,16 +94,20 @@ class Monitor:
             try:
                 s = self._open(port)
             except (serial.SerialException, OSError, ValueError) as e:
+                why = _diagnose(port, e) or _reason(e)
+                self.problems[node] = why
                 if not reported_down:
-                    self.emit(node, "-- %s: cannot open (%s); waiting for it"
-                              % (port, _reason(e)) if not was_connected else
+                    self.emit(node, "-- %s: cannot open: %s; waiting for it"
+                              % (port, why) if not was_connected else
                               "-- %s: unplugged (%s); waiting for it to come back"
-                              % (port, _reason(e)))
+                              % (port, why))
                     reported_down = True
                 self.stop.wait(RETRY_S)
                 continue
             self.emit(node, "-- %s: %s" % (port, "back" if was_connected else "connected"))
             was_connected, reported_down = True, False
+            self.connected.add(node)
+            self.problems.pop(node, None)
             if self.soft_reboot:
                 try:
                     s.write(b"\x03\x03\x04")
@@ -142,6 +152,15 @@ class Monitor:
             self.emit(node, text.rstrip())
 
 
+def _diagnose(port, e):
+    from tools.rig import serial_ports
+
+    try:
+        return serial_ports.diagnose(port, e)
+    except OSError:
+        return None
+
+
 def _reason(e):
     text = str(e) or type(e).__name__
     return text.splitlines()[0]
@@ -166,7 +185,8 @@ def ports_from_args(args):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("boards", nargs="*", help="node names of the site (default: all)")
-    ap.add_argument("--site", help="site file: the boards' names and ports")
+    ap.add_argument("--site", default=os.environ.get("STEWART_SITE"),
+                    help="site file: the boards' names and ports (default: $STEWART_SITE)")
     ap.add_argument("--secrets", help="(not needed; accepted for symmetry with deploy)")
     ap.add_argument("--port", action="append", help="[NAME=]PORT, repeatable")
     ap.add_argument("--log", help="append every line to this file too")
@@ -174,10 +194,13 @@ def main(argv=None):
                     help="Ctrl-C, Ctrl-D once connected: main.py starts again")
     ap.add_argument("--until", help="end (exit 0) when a line matches this regular expression")
     ap.add_argument("--seconds", type=float, help="end after this many seconds")
-    ap.add_argument("--baud", type=int, default=115200)
+    ap.add_argument("--wait", type=float, default=30.0,
+                    help="end (exit 1) if no board has connected after this many seconds "
+                    "(default 30; 0: wait for ever)")
+    ap.add_argument("--baud", type=int, default=115200, help="(default 115200)")
     args = ap.parse_args(argv)
     if not args.site and not args.port:
-        ap.error("name the boards with --site or --port")
+        ap.error("name the boards with --site (or $STEWART_SITE) or --port")
     try:
         ports = ports_from_args(args)
     except ValueError as e:
@@ -189,20 +212,35 @@ def main(argv=None):
     m = Monitor(ports, log=args.log, soft_reboot=args.soft_reboot, until=args.until,
                 baudrate=args.baud)
     m.start()
-    deadline = time.monotonic() + args.seconds if args.seconds else None
+    start = time.monotonic()
+    deadline = start + args.seconds if args.seconds else None
+    gave_up = False
     try:
         while not m.matched.is_set():
-            if deadline is not None and time.monotonic() >= deadline:
+            now = time.monotonic()
+            if deadline is not None and now >= deadline:
+                break
+            if args.wait and not m.connected and now - start >= args.wait:
+                gave_up = True
                 break
             m.matched.wait(0.1)
     except KeyboardInterrupt:
         pass
     finally:
         m.close()
+    never = [(n, p) for n, p in ports if n not in m.connected]
+    for node, port in never:
+        print("monitor: %s never connected on %s: %s" % (
+            node, port, m.problems.get(node, "nothing answered")), file=sys.stderr)
+    if gave_up:
+        print("monitor: no board connected within %g s (--wait)" % args.wait, file=sys.stderr)
+        return 1
     if m.until is not None:
         return 0 if m.matched.is_set() else 1
-    return 0
+    return 1 if never else 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from tools.rig.cli import exit_cleanly
+
+    exit_cleanly(main)
