@@ -169,7 +169,7 @@ def test_unplugged_during_deploy_then_a_rerun_finishes(tmp_path, broker, board):
     assert r.returncode == 1
     err = r.stderr + r.stdout
     assert "motor1: FAILED: copy: lost the board on %s" % b.url in err, err
-    assert "run deploy again" in err and "tools.rig.deploy --site" in err
+    assert "run deploy again" in err and "stewart deploy --site" in err
     assert b.wait_exit(TIMEOUT) == 3  # it was unplugged
     flash = tmp_path / "flash"
     assert not (flash / "main.py").exists()  # half a deploy never boots

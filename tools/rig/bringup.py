@@ -33,10 +33,11 @@ class RigLink:
     def __init__(self, site, secrets_hint=True, client_id=None):
         self.site = site
         self.prefix = site.prefix
-        self.latest = {}  # topic -> (time, decoded payload)
+        self.latest = {}  # topic -> (time, decoded payload, live: not a retained copy)
         self.errors = []  # (time, node, payload)
         self.cond = threading.Condition()
         self._connack = None
+        self._subscribed = False
         self.client = None
         self.client_id = client_id or "stewart-cli-" + uuid.uuid4().hex[:8]
 
@@ -50,6 +51,7 @@ class RigLink:
                         protocol=mqtt.MQTTv311)
         c.username_pw_set(user, password)
         c.on_connect = self._on_connect
+        c.on_subscribe = self._on_subscribe
         c.on_message = self._on_message
         try:
             c.connect(host, port, keepalive=10)
@@ -59,8 +61,9 @@ class RigLink:
         c.loop_start()
         self.client = c
         with self.cond:
-            self.cond.wait_for(lambda: self._connack is not None, timeout)
-        if self._connack is None:
+            self.cond.wait_for(lambda: self._connack is not None and (
+                self._connack.is_failure or self._subscribed), timeout)
+        if self._connack is None or not (self._connack.is_failure or self._subscribed):
             self.close()
             raise BringupError("no answer from the broker at %s:%d within %.0f s"
                                % (host, port, timeout))
@@ -71,16 +74,21 @@ class RigLink:
                                % (host, port, user, self._connack, self.site.secrets_path))
         return self
 
+    def _on_subscribe(self, client, userdata, mid, reason_codes, properties):
+        with self.cond:
+            self._subscribed = True  # from here on a board's new message reaches us live
+            self.cond.notify_all()
+
     def _on_connect(self, client, userdata, flags, reason_code, properties):
-        if not reason_code.is_failure:
-            client.subscribe([(self.prefix + "/node/+/status", 1),
-                              (self.prefix + "/node/+/error", 1),
-                              (self.prefix + "/M+/P_Controller_State", 0),
-                              (self.prefix + "/imu/calibration", 0),
-                              (self.prefix + "/imu/offsets", 1)])
         with self.cond:
             self._connack = reason_code
             self.cond.notify_all()
+        if not reason_code.is_failure:
+            client.subscribe([(self.prefix + "/node/+/status", 1),
+                              (self.prefix + "/node/+/error", 1),
+                              (self.prefix + "/+/P_Controller_State", 0),
+                              (self.prefix + "/imu/calibration", 0),
+                              (self.prefix + "/imu/offsets", 1)])
 
     def _on_message(self, client, userdata, msg):
         try:
@@ -89,7 +97,7 @@ class RigLink:
             body = msg.payload.decode("utf-8", "replace")
         now = time.monotonic()
         with self.cond:
-            self.latest[msg.topic] = (now, body)
+            self.latest[msg.topic] = (now, body, not msg.retain)
             if msg.topic.endswith("/error"):
                 self.errors.append((now, msg.topic.split("/")[-2], body))
             self.cond.notify_all()
@@ -117,10 +125,11 @@ class RigLink:
         return s if isinstance(s, dict) else {}
 
     def since(self, topic, t):
-        """The message on `topic` received after monotonic time `t`, or None."""
+        """The message on `topic` published live after monotonic time `t` (not the broker's
+        retained copy of an older one), or None."""
         with self.cond:
             got = self.latest.get(topic)
-        return got[1] if got and got[0] > t else None
+        return got[1] if got and got[0] > t and got[2] else None
 
     def error_since(self, node, t):
         with self.cond:
@@ -188,11 +197,13 @@ def stop(link, out=print, timeout=2.0):
     motors = [b.node for b in link.site.motor_boards()]
 
     def still(node):
+        # halted "stop" (IDLE, DRIVE, TUNE stopped, now or by an earlier stop), ERROR (drives
+        # disabled), or START answering this stop (homing ended: no "halted" there).
         s = link.status(node)
         fresh = link.since("%s/node/%s/status" % (link.prefix, node), t0) is not None
         return s.get("online") is not False and (
-            s.get("state") in ("ERROR",) or s.get("halted") == "stop"
-            or (fresh and s.get("state") in ("START", "IDLE")))
+            s.get("state") == "ERROR" or s.get("halted") == "stop"
+            or (fresh and s.get("state") == "START"))
 
     link.wait(lambda: all(still(n) for n in motors), timeout)
     missing = [n for n in motors if not still(n)]
@@ -223,6 +234,8 @@ def command(link, node, name, extra, out=print, timeout=3.0):
         if link.error_since(n, t0) is not None:
             return True
         fresh = link.since("%s/node/%s/status" % (link.prefix, n), t0)
+        if name == "calibrate" and link.since("%s/imu/offsets" % link.prefix, t0):
+            return True  # the answer to calibrate is its offsets (the status may not change)
         return fresh is not None and fresh != before[n]
     targets = [n for n in nodes
                if name in (MOTOR_COMMANDS if kinds[n] == "motor" else IMU_COMMANDS)]

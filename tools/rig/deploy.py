@@ -65,7 +65,7 @@ OK_LINE = re.compile(r"mqtt: connected to")
 BAD_LINES = [
     (re.compile(r"mqtt: (bad user name or password|not authorised)"),
      "the broker refused the board's MQTT login ({line}): check the password for user {node!r} "
-     "in {secrets} and the broker's password file (tools.rig.site mosquitto), then deploy again"),
+     "in {secrets} and the broker's password file (stewart site mosquitto), then deploy again"),
     (re.compile(r"wifi: wrong password"),
      "the board cannot join the WiFi ({line}): check the WiFi password in {secrets}"),
     (re.compile(r"\bfatal\b|^Traceback"), "the firmware stopped at boot: {line}"),

@@ -91,6 +91,9 @@ RANGES = {  # "kind.section.key[.key]": schema keywords added to the default's t
 NAME = {"type": "string", "pattern": "^[A-Za-z0-9_-]{1,32}$"}  # an MQTT topic level and user
 COMMENT = {"type": "string"}
 TOPIC_PREFIX = {"type": "string", "pattern": "^[^+#/](?:[^+#]*[^+#/])?$"}
+PATTERNS = {NAME["pattern"]: "a name of 1-32 letters, digits, - and _ (it is an MQTT user and "
+                             "a topic level)",
+            TOPIC_PREFIX["pattern"]: "a topic prefix: no + or #, no / at either end"}
 
 
 def firmware_defaults(kind):
@@ -228,6 +231,9 @@ def _message(error):
         return "unknown key%s %s (known: %s)" % ("s" if len(unknown) > 1 else "",
                                                   ", ".join(repr(k) for k in unknown),
                                                   ", ".join(known) or "none")
+    if v == "pattern":
+        what = PATTERNS.get(error.validator_value, "a value matching %s" % error.validator_value)
+        return "%r must be %s" % (error.instance, what)
     if v == "required":
         return error.message.replace("is a required property", "is missing")
     if v == "enum":
