@@ -4,6 +4,7 @@ Mosquitto template (mosquitto/stewart.conf), both into tools/rig/bundle/ (tools/
 looks there when it does not run from a checkout), and the git commit the package was built
 from (tools/rig/_commit.txt, read by tools/rig/version.py)."""
 
+import os
 import pathlib
 import shutil
 import subprocess
@@ -31,6 +32,8 @@ class BuildWithBundle(build_py):
 
 
 def _commit():
+    if os.environ.get("STEWART_COMMIT"):  # a tree exported without .git (tests/test_install.py)
+        return os.environ["STEWART_COMMIT"]
     try:
         head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short=7", "HEAD"],
                               capture_output=True, text=True, timeout=10)
