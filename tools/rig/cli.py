@@ -38,6 +38,8 @@ DELEGATED = {
     "demo": (("tools.dev.demo",), "the whole platform in the emulator (developer set)"),
 }
 EXIT_USAGE = 2
+# Top-level modules of the developer set (requirements-dev.txt) that a command may need.
+DEVELOPER_MODULES = ("amqtt", "numpy", "matplotlib", "pytest", "hypothesis")
 
 
 def version_text():
@@ -62,9 +64,7 @@ def _delegate(name, argv):
                 break
     if mod is None or not hasattr(mod, "main"):
         if missing:
-            _say("%s needs the Python package %r, which is not installed%s" % (
-                name, missing, " (it is in the developer set: pip install -r "
-                "requirements-dev.txt)" if name == "demo" else ""))
+            _say(_missing(name, missing))
         else:
             _say("%s is not part of this installation (no module %s)" % (name, modules[0]))
         return 1
@@ -72,9 +72,21 @@ def _delegate(name, argv):
     sys.argv[0] = "stewart " + name  # argparse's prog: the help names `stewart NAME`
     try:
         rc = mod.main(argv)
+    except ModuleNotFoundError as e:
+        if (e.name or "").split(".")[0] not in DEVELOPER_MODULES:
+            raise
+        _say(_missing(name, e.name))
+        return 1
     finally:
         sys.argv[0] = saved
     return rc or 0
+
+
+def _missing(command, module):
+    top = (module or "").split(".")[0]
+    return "%s needs the Python package %r, which is not installed%s" % (
+        command, top, " (it is in the developer set: pip install -r requirements-dev.txt, or "
+        "scripts/setup.sh --dev in a checkout)" if top in DEVELOPER_MODULES else "")
 
 
 # --- the commands this module parses --------------------------------------------------------
