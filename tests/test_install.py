@@ -109,4 +109,5 @@ def test_stewart_runs_from_another_directory(installed):
         assert "set_tcp_nodelay true" in (here / "mq" / "stewart.conf").read_text()
     # The developer set's commands say what is missing instead of a traceback.
     r = run(bin_dir, here, "demo")
-    assert r.returncode == 1 and "developer set" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 1 and "developer set" in r.stdout + r.stderr, r.stdout + r.stderr
+    assert "Traceback" not in r.stdout + r.stderr

@@ -239,6 +239,10 @@ class EmbeddedBroker(Broker):
         self._thread.start()
         if not ready.wait(timeout):
             raise RuntimeError("amqtt broker did not start on %s:%d" % (self.host, self.port))
+        if error and isinstance(error[0], ModuleNotFoundError) and error[0].name == "amqtt":
+            raise RuntimeError("the embedded broker needs amqtt, which is in the developer set "
+                               "(pip install -r requirements-dev.txt); or name a running broker "
+                               "with --broker HOST:PORT") from error[0]
         if error:
             raise RuntimeError("amqtt broker failed to start: %r" % (error[0],)) from error[0]
 

@@ -314,11 +314,14 @@ def jog(link, leg, pulses, hold=None, out=print, timeout=30.0):
             time.sleep(JOG_PERIOD_S)
         if rc == 0:
             _hold(link, setting, target, hold, out)
-    finally:
-        link.cmd("idle", node)  # both legs back to park, IDLE
-        link.wait(lambda: link.status(node).get("state") == "IDLE", 3.0)
-        out("%s back to IDLE (park %d pulses): %s" % (node, motion["park"],
-                                                      _state_line(node, link.status(node))))
+    except BaseException:  # Ctrl-C or a refusal: standstill where it is, not back to park
+        link.cmd("stop", node)
+        out("%s stopped where it stands (back to park: stewart cmd %s idle)" % (node, node))
+        raise
+    link.cmd("idle", node)  # both legs back to park, IDLE
+    link.wait(lambda: link.status(node).get("state") == "IDLE", 3.0)
+    out("%s back to IDLE (park %d pulses): %s" % (node, motion["park"],
+                                                  _state_line(node, link.status(node))))
     return rc
 
 
