@@ -94,9 +94,9 @@ class Monitor:
             try:
                 s = self._open(port)
             except (serial.SerialException, OSError, ValueError) as e:
-                why = _diagnose(port, e) or _reason(e)
-                self.problems[node] = why
-                if not reported_down:
+                if not reported_down:  # diagnosed once per outage (it reads /proc)
+                    why = _diagnose(port, e) or _reason(e)
+                    self.problems[node] = why
                     self.emit(node, "-- %s: cannot open: %s; waiting for it"
                               % (port, why) if not was_connected else
                               "-- %s: unplugged (%s); waiting for it to come back"
