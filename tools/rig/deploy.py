@@ -366,7 +366,7 @@ class BoardDeploy:
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="stewart deploy", description=__doc__.splitlines()[0])
     ap.add_argument("boards", nargs="*", help="node names (default: all of the site's boards)")
     ap.add_argument("--site", default=os.environ.get("STEWART_SITE"),
                     help="site file, e.g. site/thesis-rig.json (default: $STEWART_SITE)")

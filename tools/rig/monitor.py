@@ -183,7 +183,7 @@ def ports_from_args(args):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="stewart monitor", description=__doc__.splitlines()[0])
     ap.add_argument("boards", nargs="*", help="node names of the site (default: all)")
     ap.add_argument("--site", default=os.environ.get("STEWART_SITE"),
                     help="site file: the boards' names and ports (default: $STEWART_SITE)")
