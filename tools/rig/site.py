@@ -276,3 +276,11 @@ def load(path, secrets=None):
                                                      "\n  ".join(errors)),
                         ["%s: %s" % (path, e) for e in errors])
     return Site(path, raw, secrets)
+
+
+if __name__ == "__main__":  # `python -m tools.rig.site check ...`: the same as `stewart site`
+    import sys
+
+    from tools.rig import cli
+
+    cli.exit_cleanly(lambda: cli.main(["site"] + sys.argv[1:]))
