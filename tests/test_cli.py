@@ -307,3 +307,16 @@ def test_mosquitto_as_root_reads_the_generated_files(secrets):
             proc.wait(timeout=10)
     finally:
         shutil.rmtree(base, ignore_errors=True)
+
+
+def test_an_existing_directory_keeps_its_mode(tmp_path, secrets):
+    from tools.rig import mosquitto
+
+    out = tmp_path / "etc"
+    out.mkdir(mode=0o755)
+    os.chmod(out, 0o755)
+    mosquitto.write(site.load(THESIS, secrets), out)
+    assert out.stat().st_mode & 0o777 == 0o755
+    want = 0o640 if mosquitto.broker_group() is not None else 0o600
+    assert (out / "passwd").stat().st_mode & 0o777 == want
+    assert (out / "acl").stat().st_mode & 0o777 == want

@@ -9,7 +9,8 @@ reads the password file and the ACL, so they must be readable by that user and b
 else. Written as root where the group `mosquitto` exists, DIR is root:mosquitto 0750 and the
 files in it root:mosquitto 0640, as the README's `install -g mosquitto -m 640` puts them into
 /etc/mosquitto/stewart; written as another user, passwd and acl stay 0600 (that user's alone)
-until `sudo install` copies them with the right owner.
+until `sudo install` copies them with the right owner. A DIR that exists already keeps its
+owner and mode (it may be /etc/mosquitto itself): only the files are set.
 """
 
 import grp
@@ -135,8 +136,9 @@ def write(site, out, listener=None, conf_dir=None, gid=False):
     broker_group()). Returns the config's path."""
     gid = broker_group() if gid is False else gid
     out = pathlib.Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    _own(out, DIR_MODE if gid is not None else 0o700, gid)
+    if not out.is_dir():  # a directory that was there keeps its owner and mode
+        out.mkdir(parents=True)
+        _own(out, DIR_MODE if gid is not None else 0o700, gid)
     write_passwd(site, out / "passwd", gid)
     acl = out / "acl"
     acl.write_text(acl_text(site))
