@@ -96,8 +96,10 @@ def retained_status(broker, node):
 
 def flash_matches_image(flash, site_path):
     s = site.load(site_path)
+    # The same version text as the deploy stamped (a commit made meanwhile changes it).
+    stamped = re.search(r"VERSION = '([^']+)'", (flash / image.VERSION_FILE).read_text())
     want = image.listing(image.build("motor", s.board_json("motor1"),
-                                     flash.parent / "expected"))
+                                     flash.parent / "expected", version_text=stamped.group(1)))
     have = image.listing(flash)
     return all(have.get(p) == v for p, v in want.items())
 
