@@ -13,7 +13,7 @@ import sys
 
 import pytest
 
-from tools.rig import cli, flash, image, serial_ports, site, version
+from tools.rig import flash, image, serial_ports, site, version
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 THESIS = REPO / "site" / "thesis-rig.json"

@@ -25,10 +25,13 @@ GOOD = [
     {"legs": [3, 4], "mqtt": {"connect_timeout": 1}},
 ]
 BAD = [
-    ({"motion": {"v_max_mm_s": "fast"}}, "board.json.motion.v_max_mm_s must be a number, not a string"),
+    ({"motion": {"v_max_mm_s": "fast"}},
+     "board.json.motion.v_max_mm_s must be a number, not a string"),
     ({"motion": {"lag_ms": 30.5}}, "board.json.motion.lag_ms must be an integer, not a number"),
-    ({"motion": {"lag_ms": True}}, "board.json.motion.lag_ms must be an integer, not true or false"),
-    ({"motion": {"antiwindup": 1}}, "board.json.motion.antiwindup must be true or false, not an integer"),
+    ({"motion": {"lag_ms": True}},
+     "board.json.motion.lag_ms must be an integer, not true or false"),
+    ({"motion": {"antiwindup": 1}},
+     "board.json.motion.antiwindup must be true or false, not an integer"),
     ({"legs": "1,2"}, "board.json.legs must be a list, not a string"),
     ({"mqtt": {"port": None}}, "board.json.mqtt.port must be an integer, not null"),
     ({"motion": 5}, "board.json.motion must be an object"),

@@ -47,7 +47,7 @@ def installed(tmp_path_factory):
     venv = tmp / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     r = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install",
-                        "--disable-pip-version-check", "-q", str(src)],
+                        "--disable-pip-version-check", "--no-compile", "-q", str(src)],
                        capture_output=True, text=True, timeout=900,
                        env=dict(os.environ, STEWART_COMMIT=version.commit()))
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -99,7 +99,8 @@ def test_stewart_runs_from_another_directory(installed):
                 if rel in ("common/version.py", "%s/main.py" % kind):  # stamped; at the top
                     continue
                 assert (stage / rel).read_bytes() == src.read_bytes(), rel
-        assert (stage / "main.py").read_bytes() == (REPO / "firmware" / kind / "main.py").read_bytes()
+        entry = REPO / "firmware" / kind / "main.py"
+        assert (stage / "main.py").read_bytes() == entry.read_bytes()
         assert re.search(r"VERSION = '%s'" % re.escape(version.describe()),
                          (stage / "common" / "version.py").read_text())
     # The broker's files, from the template the package carries.

@@ -83,9 +83,11 @@ def test_overrides_merge_site_then_board(tmp_path):
 
 
 @pytest.mark.parametrize("change, message", [
-    (lambda r: r["boards"][0].update(kind="stepper"), "boards[0].kind: 'stepper' is not one of 'motor', 'imu'"),
+    (lambda r: r["boards"][0].update(kind="stepper"),
+     "boards[0].kind: 'stepper' is not one of 'motor', 'imu'"),
     (lambda r: r["boards"][1].update(legs=[2, 3]), "leg 2 is also driven by board motor1"),
-    (lambda r: r["boards"][1].update(legs=[3, 7]), "boards[1].legs[1]: 7 is greater than the maximum of 6"),
+    (lambda r: r["boards"][1].update(legs=[3, 7]),
+     "boards[1].legs[1]: 7 is greater than the maximum of 6"),
     (lambda r: r["boards"][1].update(node="motor1"), "used twice"),
     (lambda r: r["boards"][1].update(port="/dev/ttyUSB0"), "is also board motor1's"),
     (lambda r: r["boards"][3].update(legs=[1, 2]), "drives no legs"),
@@ -99,7 +101,8 @@ def test_overrides_merge_site_then_board(tmp_path):
      "motor.motion.v_max_mm_s: \"fast\" is a string, must be a number"),
     (lambda r: r["boards"][0].update(pins={"pwm": [99, 100]}),
      "boards[0].pins.pwm[0]: 99 is greater than the maximum of 33"),
-    (lambda r: r["motor"]["motion"].update(lag_ms=30.5), "lag_ms: 30.5 is a number, must be an integer"),
+    (lambda r: r["motor"]["motion"].update(lag_ms=30.5),
+     "lag_ms: 30.5 is a number, must be an integer"),
     (lambda r: r["boards"][3].update(imu={"placement": "P9"}), "'P9' is not one of 'P0'"),
     (lambda r: r["broker"].update(port=70000), "70000 is greater than the maximum of 65535"),
     (lambda r: r["motor"]["gains"].update(velocity_hz=300), "300 is not one of 1, 2, 4"),

@@ -101,8 +101,8 @@ def firmware_files(kind):
 
 def version_module(text):
     """The source of common/version.py for the image (firmware/common/version.py's shape)."""
-    return ("# Written by tools/rig/image.py: the tools' release and commit that built this image.\n"
-            "VERSION = %r\n" % text)
+    return ("# Written by tools/rig/image.py: the release and commit of the tools that built\n"
+            "# this image.\nVERSION = %r\n" % text)
 
 
 def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=None):

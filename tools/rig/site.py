@@ -50,7 +50,8 @@ class SiteError(ValueError):
 
 
 def firmware_sections(kind):
-    """{section: defaults dict} a board.json of `kind` may override (firmware/<kind>/defaults.py)."""
+    """{section: defaults dict} a board.json of `kind` may override
+    (firmware/<kind>/defaults.py)."""
     return site_schema.firmware_defaults(kind)
 
 
