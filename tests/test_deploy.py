@@ -96,8 +96,10 @@ def retained_status(broker, node):
 
 def flash_matches_image(flash, site_path):
     s = site.load(site_path)
+    # The same version text as the deploy stamped (a commit made meanwhile changes it).
+    stamped = re.search(r"VERSION = '([^']+)'", (flash / image.VERSION_FILE).read_text())
     want = image.listing(image.build("motor", s.board_json("motor1"),
-                                     flash.parent / "expected"))
+                                     flash.parent / "expected", version_text=stamped.group(1)))
     have = image.listing(flash)
     return all(have.get(p) == v for p, v in want.items())
 
@@ -169,7 +171,7 @@ def test_unplugged_during_deploy_then_a_rerun_finishes(tmp_path, broker, board):
     assert r.returncode == 1
     err = r.stderr + r.stdout
     assert "motor1: FAILED: copy: lost the board on %s" % b.url in err, err
-    assert "run deploy again" in err and "tools.rig.deploy --site" in err
+    assert "run deploy again" in err and "stewart deploy --site" in err
     assert b.wait_exit(TIMEOUT) == 3  # it was unplugged
     flash = tmp_path / "flash"
     assert not (flash / "main.py").exists()  # half a deploy never boots
