@@ -31,16 +31,22 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
+import paho.mqtt.client as mqtt  # noqa: E402
+
 from host_emulator import sea  # noqa: E402
 from host_emulator.platform import Platform  # noqa: E402
+from tools.dev import brokers  # noqa: E402
+from tools.dev.demo import DemoFailed, run_realtime  # noqa: E402
 from tools.rig.controller import PlatformController  # noqa: E402
 from tools.rig.recording import record as R  # noqa: E402
 from tools.rig.recording import replay as RP  # noqa: E402
+from tools.rig.recording.sinks import FoxgloveSink, McapSink  # noqa: E402
+from tools.rig.recording.tap import ControllerTap, ProcessRecorder  # noqa: E402
 
 
 def lockstep_recording(path, seconds):
-    rec = R.Recorder([R.McapSink(path)])
-    tap = R.ControllerTap(rec, base_ns=0)
+    rec = R.Recorder([McapSink(path)])
+    tap = ControllerTap(rec, base_ns=0)
     with contextlib.redirect_stdout(io.StringIO()):
         p = Platform(sea.SineSea(), tap.wrap(lambda pub, now: PlatformController(pub, now, {})),
                      hop_ms=10, seed=1)
@@ -62,8 +68,6 @@ def throughput(messages, sinks, derive):
 
 
 def broker_throughput(n, tmp):
-    import paho.mqtt.client as mqtt
-    from tools.dev import brokers
 
     if brokers.find_mosquitto() is None:
         return None
@@ -126,9 +130,9 @@ def core_cost(seconds, how, tmp):
     if how == "thread":
         rec = R.open_recorder(os.path.join(tmp, "core.mcap"))
     elif how == "process":
-        rec = R.ProcessRecorder(os.path.join(tmp, "core.mcap"))
+        rec = ProcessRecorder(os.path.join(tmp, "core.mcap"))
     if rec is not None:
-        make = R.ControllerTap(rec, base_ns=0).wrap(make)
+        make = ControllerTap(rec, base_ns=0).wrap(make)
     with contextlib.redirect_stdout(io.StringIO()):
         p = Platform(sea.SineSea(), make, hop_ms=10, seed=1)
         try:
@@ -143,8 +147,6 @@ def core_cost(seconds, how, tmp):
 
 
 def realtime(seconds, record_dir):
-    from tools.dev import brokers
-    from tools.dev.demo import run_realtime
     broker = brokers.start_mosquitto()
     try:
         kw = {}
@@ -188,11 +190,10 @@ def lockstep_sections(args, tmp):
     print("\n## 1. recorder throughput (%d MQTT messages of a lockstep run: %d s of the whole "
           "platform incl. homing; best of %d)" % (len(msgs), round((msgs[-1][1] - msgs[0][1])
                                                   / 1e9), args.rounds))
-    from tools.rig.recording.live import FoxgloveSink
     kinds = {
-        "MCAP only": (lambda: [R.McapSink(os.path.join(tmp, "a.mcap"))], False),
-        "MCAP + derived": (lambda: [R.McapSink(os.path.join(tmp, "b.mcap"))], True),
-        "MCAP + derived + live server": (lambda: [R.McapSink(os.path.join(tmp, "c.mcap")),
+        "MCAP only": (lambda: [McapSink(os.path.join(tmp, "a.mcap"))], False),
+        "MCAP + derived": (lambda: [McapSink(os.path.join(tmp, "b.mcap"))], True),
+        "MCAP + derived + live server": (lambda: [McapSink(os.path.join(tmp, "c.mcap")),
                                                   FoxgloveSink("127.0.0.1", 0)], True)}
     rates = {k: 0.0 for k in kinds}
     for _ in range(args.rounds):  # interleaved, the best of each: the machine's load drifts
@@ -227,7 +228,6 @@ def realtime_section(args, tmp):
     rows = {False: [], True: []}
     for _ in range(args.pairs):
         for rec in (False, True):
-            from tools.dev.demo import DemoFailed
             try:
                 r = realtime(args.seconds, tmp if rec else None)
             except DemoFailed as e:  # a loaded machine misses real-time steps: say so, go on

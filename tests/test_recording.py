@@ -13,7 +13,9 @@ import threading
 import time
 
 import jsonschema
+import paho.mqtt.client as mqtt
 import pytest
+import websockets
 from mcap.reader import make_reader
 
 from host_emulator import sea
@@ -21,8 +23,11 @@ from host_emulator.platform import Platform
 from tools.geometry import kinematics as K
 from tools.rig.controller import PlatformController
 from tools.rig.recording import channels as C
+from tools.rig.recording import layout, plot
 from tools.rig.recording import record as R
 from tools.rig.recording import replay as RP
+from tools.rig.recording.sinks import FoxgloveSink, McapSink
+from tools.rig.recording.tap import ControllerTap, RunRecording
 
 BASE_NS = 1_700_000_000 * 10**9  # the recording's log-time zero (any fixed value)
 STATE_HZ = 20  # host_emulator.platform's P/V_Controller_State rate
@@ -50,8 +55,8 @@ def run(tmp_path_factory):
     """A lockstep run (boot, home, park, 4 s of DRIVE on the sine sea) recorded through the
     controller tap, with the ground truth; returns the file's path and the platform's report."""
     path = str(tmp_path_factory.mktemp("rec") / "run.mcap")
-    rec = R.Recorder([R.McapSink(path)])
-    tap = R.ControllerTap(rec, base_ns=BASE_NS, run={"sea": "sine", "source": "lockstep"})
+    rec = R.Recorder([McapSink(path)])
+    tap = ControllerTap(rec, base_ns=BASE_NS, run={"sea": "sine", "source": "lockstep"})
     with contextlib.redirect_stdout(io.StringIO()):
         p = Platform(sea.SineSea(), tap.wrap(lambda pub, now: PlatformController(pub, now, {})),
                      hop_ms=10, seed=3, state_hz=STATE_HZ, mag_every=MAG_EVERY)
@@ -182,7 +187,6 @@ def test_replay_with_another_option_commands_otherwise(run):
 
 
 def test_plot_from_a_recording(run, tmp_path):
-    from tools.rig.recording import plot
     s = plot.read_series(run[0])
     assert len(s.truth) > 100 and len(s.setpoints) > 300 and len(s.attitude) > 300
     assert all(len(s.position[leg]) > 50 for leg in range(1, 7))
@@ -192,7 +196,6 @@ def test_plot_from_a_recording(run, tmp_path):
 
 
 def test_the_shipped_layout_is_the_built_one():
-    from tools.rig.recording import layout
     with open(layout.LAYOUT_JSON) as f:
         shipped = json.load(f)
     assert shipped == json.loads(layout.layout_json())
@@ -201,13 +204,10 @@ def test_the_shipped_layout_is_the_built_one():
         assert topic in text
 
 
-# -- live -------------------------------------------------------------------------------------------
+# -- live ------------------------------------------------------------------------------------------
 def test_a_websocket_client_receives_the_channels_live(run):
     """foxglove-sdk's server fed with the recorded run's messages; a client speaking Foxglove's
     WebSocket protocol (the `websockets` package) subscribes to what it advertises."""
-    import websockets
-    from tools.rig.recording.live import FoxgloveSink
-
     _, _, msgs, order, _ = _read(run[0])
     want = {"stewart/imu", "stewart/setpoints", "stewart/M1/P_Controller_State", "/attitude",
             "/platform/pose", "/tf", "/scene"}
@@ -261,9 +261,8 @@ def test_a_websocket_client_receives_the_channels_live(run):
     assert want <= set(got)
 
 
-# -- the recorder on a real broker ---------------------------------------------------------------------
+# -- the recorder on a real broker -----------------------------------------------------------------
 def test_a_recorder_under_a_1khz_load_drops_nothing(mosquitto, tmp_path):
-    import paho.mqtt.client as mqtt
 
     path = str(tmp_path / "load.mcap")
     rec = R.open_recorder(path, prefix="load")
@@ -308,7 +307,7 @@ def test_rotated_files_replay_as_one_run(run, tmp_path):
     """Files rotate by size; every part carries the run's metadata; the parts together replay
     exactly as the one file."""
     path = str(tmp_path / "part.mcap")
-    sink = R.McapSink(path, max_bytes=40_000, chunk_size=16_000)
+    sink = McapSink(path, max_bytes=40_000, chunk_size=16_000)
     for name, fields in RP.metadata([run[0]]).items():  # as the tap does: before the messages
         sink.set_metadata(name, fields)
     for topic, _, log_ns, data in RP.messages([run[0]]):
@@ -328,7 +327,7 @@ def test_the_controller_process_recording_replays_too(tmp_path):
     process of its own) around a lockstep run: the file is complete after close() and replays
     bit for bit."""
     path = str(tmp_path / "proc.mcap")
-    recording = R.RunRecording(path, run={"source": "lockstep"})
+    recording = RunRecording(path, run={"source": "lockstep"})
     with contextlib.redirect_stdout(io.StringIO()):
         p = Platform(sea.SineSea(), recording.wrap(
             lambda pub, now: PlatformController(pub, now, {})), hop_ms=10, seed=4)
@@ -345,14 +344,14 @@ def test_the_controller_process_recording_replays_too(tmp_path):
 
 
 def test_the_record_command_keeps_retained_statuses_and_the_run_notes(mosquitto, tmp_path):
-    import paho.mqtt.client as mqtt
 
     pub = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="retainer")
     pub.connect(mosquitto.host, mosquitto.port)
     pub.loop_start()
     status = {"online": True, "node": "motor9", "kind": "motor", "state": "IDLE",
               "version": "9.9.9"}
-    pub.publish("cli/node/motor9/status", json.dumps(status), qos=1, retain=True).wait_for_publish(5)
+    pub.publish("cli/node/motor9/status", json.dumps(status), qos=1,
+                retain=True).wait_for_publish(5)
     path = str(tmp_path / "cli.mcap")
     with contextlib.redirect_stdout(io.StringIO()):
         assert R.main(["--broker", "%s:%d" % (mosquitto.host, mosquitto.port), "--prefix", "cli",
@@ -384,7 +383,8 @@ def test_a_payload_that_is_not_json_goes_to_invalid():
     rec.message("stewart/node/imu/error", b'["a list"]', 6)
     rec.message("stewart/node/imu/error", b'{"error": "bad"}', 7)
     assert sink.got == [
-        ("/invalid", "stewart/InvalidPayload", {"topic": "stewart/imu", "payload": "\ufffd not json"}, 1),
+        ("/invalid", "stewart/InvalidPayload",
+         {"topic": "stewart/imu", "payload": "\ufffd not json"}, 1),
         ("/invalid", "stewart/InvalidPayload", {"topic": "stewart/node/imu/error",
                                                 "payload": '["a list"]'}, 2),
         ("stewart/node/imu/error", "stewart/Error", {"error": "bad"}, 3)]
@@ -395,8 +395,8 @@ def test_replay_is_exact_when_the_clock_moves_within_a_call(tmp_path):
     once per call): the tap holds it still per call, so the recording still replays exactly.
     (Failed before the hold: the demo's recording replayed 20 of 396 set points identically.)"""
     path = str(tmp_path / "moving.mcap")
-    rec = R.Recorder([R.McapSink(path)])
-    tap = R.ControllerTap(rec, base_ns=BASE_NS)
+    rec = R.Recorder([McapSink(path)])
+    tap = ControllerTap(rec, base_ns=BASE_NS)
     make = tap.wrap(lambda pub, now: PlatformController(pub, now, {}))
     rng = random.Random(1)
     late = [0.0]

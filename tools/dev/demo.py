@@ -44,7 +44,7 @@ from tools.dev.hop import Hop
 from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
 from tools.rig import controller as C
 from tools.rig.controller import DEFAULTS, parse_broker, parse_lead
-from tools.rig.recording.record import RunRecording, parse_hostport
+from tools.rig.recording.tap import RunRecording, parse_hostport
 
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 IMU_NODE = "imu"

@@ -19,7 +19,7 @@ from tools.rig.controller.link import run_with_paho
 from tools.rig.controller.sequencer import PlatformController
 from tools.rig.controller.states import State
 from tools.rig.controller.status import format_status
-from tools.rig.recording.record import RunRecording, add_live_arguments
+from tools.rig.recording.tap import RunRecording, add_live_arguments
 
 
 def parse_broker(text):

@@ -10,16 +10,17 @@ In Foxglove: Layout → Import from file → this JSON.
 """
 
 import argparse
+import json
 import os
 import sys
+
+import foxglove.layouts as fl
 
 LAYOUT_JSON = os.path.join(os.path.dirname(os.path.abspath(__file__)), "stewart-layout.json")
 COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
 
 
 def build(prefix="stewart"):
-    import foxglove.layouts as fl
-
     def series(value, label, colour=None, style=None):
         return fl.PlotSeries(value=value, label=label, color=colour, line_style=style,
                              timestamp_method="receiveTime")
@@ -60,7 +61,6 @@ def build(prefix="stewart"):
 
 
 def layout_json(prefix="stewart"):
-    import json
     return json.dumps(json.loads(build(prefix).to_json()), indent=1) + "\n"
 
 

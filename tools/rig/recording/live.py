@@ -15,49 +15,20 @@ import argparse
 import sys
 import threading
 
-
-class FoxgloveSink:
-    """A foxglove-sdk WebSocket server (its own Context) with one channel per Spec, created on
-    the first message. Messages are logged with their log time."""
-
-    def __init__(self, host="127.0.0.1", port=8765, name="stewart"):
-        import foxglove
-        self._fg = foxglove
-        self.context = foxglove.Context()
-        self.server = foxglove.start_server(name=name, host=host, port=port,
-                                            context=self.context)
-        self.host = host
-        self.port = self.server.port
-        self._channels = {}
-
-    def write(self, spec, data, log_time_ns, publish_time_ns, sequence):
-        ch = self._channels.get(spec.topic)
-        if ch is None:
-            fg = self._fg
-            schema = fg.Schema(name=spec.schema_name, encoding=spec.schema_encoding,
-                               data=spec.schema_data)
-            ch = self._channels[spec.topic] = fg.Channel(
-                spec.topic, schema=schema, message_encoding=spec.message_encoding,
-                context=self.context)
-        ch.log(data, log_time=log_time_ns)
-
-    def close(self):
-        for ch in self._channels.values():
-            ch.close()
-        self.server.stop()
+from tools.rig.recording import record as R
+from tools.rig.recording.tap import parse_hostport
 
 
 def main(argv=None):
-    from tools.rig.recording import record as R
     ap = argparse.ArgumentParser(prog="python -m tools.rig.recording.live",
                                  description="Serve a running rig live to Foxglove.",
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--broker", type=lambda s: R.parse_hostport(s, 1883), required=True,
+    ap.add_argument("--broker", type=lambda s: parse_hostport(s, 1883), required=True,
                     metavar="HOST:PORT")
     ap.add_argument("--user")
     ap.add_argument("--password")
     ap.add_argument("--prefix", default="stewart")
-    ap.add_argument("--foxglove", type=R.parse_hostport, default=("127.0.0.1", 8765),
+    ap.add_argument("--foxglove", type=parse_hostport, default=("127.0.0.1", 8765),
                     metavar="HOST:PORT")
     ap.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
     args = ap.parse_args(argv)

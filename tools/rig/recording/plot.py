@@ -6,10 +6,10 @@ Four panels against time (from the first set point, the start of DRIVE): the boa
 the IMU) and the platform's (the boat's rotation × the forward kinematics of the legs' counts:
 what real hardware can know); the residual tilt; each leg's set point against its position
 (stewart/setpoints vs P_Controller_State process_value); the controller's measured round trip
-and lead (stewart/controller/status) and, from a `record` beside the controller, the time from
-an IMU sample's arrival to its set points' (host and broker). An emulated run's recording also carries the ground truth
-(/truth: the actuator models through forward kinematics, the boat from the sea): the plot shows
-it beside the FK of the counts.
+and lead (stewart/controller/status) and, from a `record` beside the controller, the time
+from an IMU sample's arrival to its set points' (host and broker). An emulated run's
+recording also carries the ground truth (/truth: the actuator models through forward
+kinematics, the boat from the sea): the plot shows it beside the FK of the counts.
 
 `plot_tilt(rows, path, title)` is the figure of ground-truth rows that ./demo writes
 (tools/dev/platform_figures.py uses it).
@@ -20,22 +20,18 @@ import json
 import os
 import sys
 
+from matplotlib.figure import Figure
+
 from tools.rig.recording import channels as C
-
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
+from tools.rig.recording.replay import messages, metadata
 
 
 def plot_tilt(rows, path, title=None):
     """A PNG from ground-truth rows (host_emulator.platform): boat tilt and platform tilt
     against time (top), roll and pitch (bottom)."""
-    plt = _pyplot()
     t = [r["t"] - rows[0]["t"] for r in rows] if rows else []
-    fig, (a, b) = plt.subplots(2, 1, figsize=(10, 6.5), sharex=True)
+    fig = Figure(figsize=(10, 6.5))
+    a, b = fig.subplots(2, 1, sharex=True)
     a.plot(t, [r["boat_tilt"] for r in rows], label="boat tilt", color="tab:blue")
     a.plot(t, [r["plat_tilt"] for r in rows], label="platform tilt", color="tab:red")
     a.set_ylabel("tilt from vertical (°)")
@@ -54,7 +50,6 @@ def plot_tilt(rows, path, title=None):
     b.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
-    plt.close(fig)
     return path
 
 
@@ -72,7 +67,6 @@ class Series:
 
 
 def read_series(paths, prefix="stewart"):
-    from tools.rig.recording.replay import messages, metadata
     if isinstance(paths, str):
         paths = [paths]
     meta = metadata(paths)
@@ -126,9 +120,9 @@ def read_series(paths, prefix="stewart"):
 def plot_recording(paths, out, title=None):
     """The four panels (module text) of a recording into the PNG `out`; returns out."""
     s = read_series(paths)
-    plt = _pyplot()
     t0 = s.t0
-    fig, (a, b, c, d) = plt.subplots(4, 1, figsize=(10, 11), sharex=True)
+    fig = Figure(figsize=(10, 11))
+    a, b, c, d = fig.subplots(4, 1, sharex=True)
 
     def tt(rows):
         return [r[0] - t0 for r in rows]
@@ -141,7 +135,8 @@ def plot_recording(paths, out, title=None):
     s.position = {leg: drive(x) for leg, x in s.position.items()}
 
     att = [r for r in s.attitude if r[2] is not None]
-    a.plot(tt(s.attitude), [r[1] for r in s.attitude], label="boat tilt (IMU)", color="tab:blue")
+    a.plot(tt(s.attitude), [r[1] for r in s.attitude], label="boat tilt (IMU)",
+           color="tab:blue")
     a.plot(tt(att), [r[2] for r in att], label="platform tilt (IMU × FK of the counts)",
            color="tab:red")
     if s.truth:
@@ -180,7 +175,6 @@ def plot_recording(paths, out, title=None):
         ax.grid(True, alpha=0.3)
     fig.tight_layout()
     fig.savefig(out, dpi=100)
-    plt.close(fig)
     return out
 
 

@@ -13,108 +13,38 @@ sea, ...), "controller" (its configuration: gains, lead, ...), "boards" (each bo
 firmware version and commit from its status), "clock" (the log-time base of a recording made
 inside the controller).
 
-Inside the controller process (`--record FILE` of tools.rig.controller, and ./demo), a
+Inside the controller process (`--record FILE` of tools.rig.controller, and ./demo), tap.py's
 `ControllerTap` records what the controller core takes in and sends out on the controller's
-own clock, and the times it was polled (/controller/poll): replay.py feeds exactly that back.
+own clock, into a recorder in a process of its own (child.py, which builds one of these).
 
-    rec = Recorder([McapSink("run.mcap")])       # and/or live.FoxgloveSink(...)
+    rec = Recorder([McapSink("run.mcap")])       # and/or sinks.FoxgloveSink(...)
     rec.message("stewart/imu", payload, t_ns)      # for every message
     rec.close()
 """
 
 import argparse
-import contextlib
 import json
-import os
 import queue
 import sys
 import threading
 import time
 
+import paho.mqtt.client as mqtt
+
+from tools.rig import site as site_mod
 from tools.rig.recording import channels as C
-
-LIBRARY = "stewart-recorder"
-
-
-class McapSink:
-    """An MCAP file (the `mcap` package's writer, zstd chunks), rotated after `max_bytes` or
-    `max_seconds` of log time: path, then stem.1.mcap, stem.2.mcap, ..."""
-
-    def __init__(self, path, max_bytes=None, max_seconds=None, chunk_size=1 << 20):
-        self.path = path
-        self.max_bytes = max_bytes
-        self.max_ns = None if max_seconds is None else int(max_seconds * 1e9)
-        self.chunk_size = chunk_size
-        self.paths = []
-        self.metadata = {}  # name -> dict, written into every file
-        self._writer = None
-        self.messages = 0
-
-    def _open(self, t_ns):
-        from mcap.writer import CompressionType, Writer
-        stem, ext = os.path.splitext(self.path)
-        path = self.path if not self.paths else "%s.%d%s" % (stem, len(self.paths), ext or ".mcap")
-        d = os.path.dirname(os.path.abspath(path))
-        os.makedirs(d, exist_ok=True)
-        self._file = open(path, "wb")
-        w = Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
-        w.start(profile="", library=LIBRARY)
-        self._writer = w
-        self._schemas = {}  # (name, encoding, data) -> id
-        self._channels = {}  # topic -> id
-        self._opened_ns = t_ns
-        self.paths.append(path)
-
-    def _rotate_due(self, t_ns):
-        if self.max_bytes is not None and self._file.tell() >= self.max_bytes:
-            return True
-        return self.max_ns is not None and t_ns - self._opened_ns >= self.max_ns
-
-    def write(self, spec, data, log_time_ns, publish_time_ns, sequence):
-        if self._writer is None:
-            self._open(log_time_ns)
-        elif self._rotate_due(log_time_ns):
-            self._finish()
-            self._open(log_time_ns)
-        w = self._writer
-        cid = self._channels.get(spec.topic)
-        if cid is None:
-            key = (spec.schema_name, spec.schema_encoding, spec.schema_data)
-            sid = self._schemas.get(key)
-            if sid is None:
-                sid = self._schemas[key] = w.register_schema(
-                    spec.schema_name, spec.schema_encoding, spec.schema_data)
-            cid = self._channels[spec.topic] = w.register_channel(
-                spec.topic, spec.message_encoding, sid)
-        w.add_message(cid, log_time_ns, data, publish_time_ns, sequence=sequence & 0xFFFFFFFF)
-        self.messages += 1
-
-    def set_metadata(self, name, fields):
-        self.metadata[name] = fields
-
-    def _finish(self):
-        for name, fields in self.metadata.items():
-            self._writer.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v)
-                                             for k, v in fields.items()})
-        self._writer.finish()
-        self._file.close()
-        self._writer = None
-
-    def close(self):
-        if self._writer is None and not self.paths:
-            self._open(0)  # a run with no message still leaves its file (and metadata)
-        if self._writer is not None:
-            self._finish()
-
+from tools.rig.recording.derived import Derived
+from tools.rig.recording.sinks import FoxgloveSink, McapSink
+from tools.rig.recording.tap import parse_hostport
 
 class Recorder:
-    """Fans each message out to its sinks (McapSink, live.FoxgloveSink), with the derived
+    """Fans each message out to its sinks (sinks.McapSink, sinks.FoxgloveSink), with the derived
     channels. message() for MQTT messages (topic, payload bytes/str, receive time ns)."""
 
     def __init__(self, sinks, prefix="stewart", derive=True, pose_hz=20.0):
         self.sinks = list(sinks)
         self.prefix = prefix.rstrip("/") + "/"
-        self.derived = C.Derived(pose_hz=pose_hz) if derive else None
+        self.derived = Derived(pose_hz=pose_hz) if derive else None
         self._specs = {}
         self.sequence = 0
         self.received = 0
@@ -207,174 +137,6 @@ class ThreadedRecorder:
         self.recorder.close()
 
 
-class ProcessRecorder:
-    """The recorder (and the live server) in a process of its own: message() puts a tuple on
-    a multiprocessing queue (its feeder thread pickles it into a pipe) and returns; parsing,
-    FK, encoding and file I/O run in the child and share no GIL with the control path. The
-    child ignores SIGINT (Ctrl-C ends the controller; close() then ends the file properly) and
-    runs at a lower priority (nice +NICE): on a busy host the control path goes first and the
-    queue holds what the recorder has not written yet."""
-
-    def __init__(self, path=None, foxglove=None, prefix="stewart", max_bytes=None,
-                 max_seconds=None):
-        import multiprocessing
-        ctx = multiprocessing.get_context("spawn")
-        self.prefix = prefix.rstrip("/") + "/"
-        self._q = ctx.Queue()
-        self._proc = ctx.Process(target=_recorder_process, name="recorder", daemon=True,
-                                 args=(self._q, path, foxglove, prefix, max_bytes, max_seconds))
-        self._proc.start()
-
-    def message(self, topic, payload, log_time_ns):
-        self._q.put(("m", topic, payload, log_time_ns))
-
-    def write(self, spec, data, log_time_ns, publish_time_ns=None):
-        self._q.put(("w", spec.topic, data, log_time_ns, publish_time_ns))
-
-    def write_json(self, spec, body, log_time_ns):
-        self._q.put(("j", spec.topic, body, log_time_ns))
-
-    def set_metadata(self, name, fields):
-        self._q.put(("meta", name, fields))
-
-    def close(self):
-        """Wait until the child has written everything queued and closed its files (a
-        recording is worth the wait); a failed child is reported, not raised (the run's own
-        outcome must not be hidden by it)."""
-        self._q.put(None)
-        self._q.close()
-        self._q.join_thread()
-        self._proc.join()
-        if self._proc.exitcode != 0:
-            print("recorder: the recorder process ended with code %s: the recording may be "
-                  "incomplete" % self._proc.exitcode, file=sys.stderr, flush=True)
-
-
-NICE = 10
-
-
-def _recorder_process(q, path, foxglove, prefix, max_bytes, max_seconds):
-    import signal
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        os.nice(NICE)
-    except (AttributeError, OSError):
-        pass
-    rec = open_recorder(path, foxglove, prefix, threaded=False, max_bytes=max_bytes,
-                        max_seconds=max_seconds)
-    specs = {s.topic: s for s in (C.POLL, C.TRUTH, C.INVALID_SPEC, C.POSE, C.ATTITUDE)}
-    try:
-        while True:
-            item = q.get()
-            if item is None:
-                break
-            kind = item[0]
-            if kind == "m":
-                rec.message(item[1], item[2], item[3])
-            elif kind == "w":
-                rec.write(specs[item[1]], item[2], item[3], item[4])
-            elif kind == "j":
-                rec.write_json(specs[item[1]], item[2], item[3])
-            else:
-                rec.set_metadata(item[1], item[2])
-    finally:
-        rec.close()
-
-
-# -- inside the controller process ---------------------------------------------------------------------
-class _Tapped:
-    """A PlatformController whose inputs and polls go through the tap first, each on the
-    clock the tap holds still for the call."""
-
-    def __init__(self, tap, inner):
-        self._tap = tap
-        self._inner = inner
-
-    def on_message(self, topic, payload):
-        with self._tap.held() as t_ns:
-            self._tap.incoming(topic, payload, t_ns)
-            return self._inner.on_message(topic, payload)
-
-    def poll(self):
-        with self._tap.held() as t_ns:
-            self._tap.polled(t_ns)
-            return self._inner.poll()
-
-    def __getattr__(self, name):
-        return getattr(self._inner, name)
-
-
-class ControllerTap:
-    """Records what a controller core takes in (on_message), sends (publish) and when it was
-    polled, at the controller's own time: wrap(make_controller) is the one call site.
-
-    The controller's clock is handed to it in whole nanoseconds and held still for the length
-    of each call (on_message, poll, its construction): every now() the core asks for within a
-    call is the time the call was recorded at (log time = base_ns + those ns), so a replay at
-    the recorded times gives the core the very same floats, in real time as in lockstep.
-    The broker's echoes of the controller's own messages are not recorded (they are recorded
-    as sent); so neither is another client's message on those topics (a `cmd` sent by hand:
-    `record` beside the controller has those)."""
-
-    def __init__(self, recorder, base_ns=None, run=None):
-        self.recorder = recorder
-        self.base_ns = time.time_ns() if base_ns is None else int(base_ns)
-        self.prefix = getattr(recorder, "prefix", None) or getattr(
-            getattr(recorder, "recorder", None), "prefix", "stewart/")
-        self._now = None
-        self._held_ns = None  # the time of the call in progress
-        self._depth = 0
-        recorder.set_metadata("clock", {"log_time_zero_ns": str(self.base_ns),
-                                        "source": "controller"})
-        if run:
-            recorder.set_metadata("run", run)
-
-    def _t_ns(self):
-        if self._held_ns is not None:
-            return self._held_ns
-        return int(round(self._now() * 1e9))
-
-    @contextlib.contextmanager
-    def held(self):
-        """The clock held still for one call (nested calls share the outer one's time)."""
-        if self._depth == 0:
-            self._held_ns = int(round(self._now() * 1e9))
-        self._depth += 1
-        try:
-            yield self._held_ns
-        finally:
-            self._depth -= 1
-            if self._depth == 0:
-                self._held_ns = None
-
-    def wrap(self, make_controller):
-        """make_controller(publish, now) -> controller: the same, recorded."""
-
-        def make(publish, now):
-            self._now = now
-
-            def publish_recorded(topic, payload, retain=False):
-                self.recorder.message(topic, payload, self.base_ns + self._t_ns())
-                return publish(topic, payload, retain)
-
-            with self.held() as created:
-                ctl = make_controller(publish_recorded, lambda: self._t_ns() / 1e9)
-            cfg = getattr(ctl, "cfg", None)
-            if cfg is not None:
-                self.recorder.set_metadata("controller", {
-                    "config": json.dumps(cfg), "created_ns": str(created)})
-            return _Tapped(self, ctl)
-
-        return make
-
-    def incoming(self, topic, payload, t_ns):
-        sub = topic[len(self.prefix):] if topic.startswith(self.prefix) else topic
-        if not C.is_controller_output(sub):
-            self.recorder.message(topic, payload, self.base_ns + t_ns)
-
-    def polled(self, t_ns):
-        self.recorder.write(C.POLL, b"{}", self.base_ns + t_ns)
-
 
 def open_recorder(path=None, foxglove=None, prefix="stewart", threaded=True, max_bytes=None,
                   max_seconds=None):
@@ -384,61 +146,11 @@ def open_recorder(path=None, foxglove=None, prefix="stewart", threaded=True, max
     if path:
         sinks.append(McapSink(path, max_bytes=max_bytes, max_seconds=max_seconds))
     if foxglove:
-        from tools.rig.recording.live import FoxgloveSink
         sinks.append(FoxgloveSink(*foxglove))
     if not sinks:
         return None
     rec = Recorder(sinks, prefix=prefix)
     return ThreadedRecorder(rec) if threaded else rec
-
-
-class RunRecording:
-    """The recording of one controller run, as the controller's and the demo's options ask
-    (an MCAP file, a live Foxglove server, both or neither): wrap(make_controller) is the call
-    site in the process that runs the core; truth(rows) adds an emulated run's ground truth
-    (host_emulator.platform rows, t = the controller's seconds) as /truth; close() at the end."""
-
-    def __init__(self, path=None, foxglove=None, prefix="stewart", run=None, process=True):
-        self.path = path or None
-        if not (path or foxglove):
-            self.recorder = None
-        elif process:
-            self.recorder = ProcessRecorder(path, foxglove, prefix)
-        else:
-            self.recorder = open_recorder(path, foxglove, prefix, threaded=False)
-        self.tap = None if self.recorder is None else ControllerTap(self.recorder, run=run)
-
-    def wrap(self, make_controller):
-        return make_controller if self.tap is None else self.tap.wrap(make_controller)
-
-    def truth(self, rows):
-        if self.recorder is None:
-            return
-        for row in rows:
-            self.recorder.write_json(C.TRUTH, row, self.tap.base_ns + int(round(row["t"] * 1e9)))
-
-    def close(self):
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
-
-
-# -- the command line ----------------------------------------------------------------------------------
-def parse_hostport(text, default_port=8765):
-    host, sep, port = text.rpartition(":")
-    if not sep:
-        host, port = text, str(default_port)
-    if not host or not port.isdigit():
-        raise argparse.ArgumentTypeError("expected HOST:PORT, e.g. 127.0.0.1:%d" % default_port)
-    return host, int(port)
-
-
-def add_live_arguments(ap):
-    """--record FILE and --foxglove [HOST:PORT] (the controller's and the demo's options)."""
-    ap.add_argument("--record", metavar="FILE", help="record the run into this MCAP file")
-    ap.add_argument("--foxglove", nargs="?", const=("127.0.0.1", 8765), type=parse_hostport,
-                    metavar="HOST:PORT",
-                    help="serve the run live to Foxglove (default 127.0.0.1:8765)")
 
 
 def build_parser():
@@ -468,8 +180,6 @@ def record(host, port, recorder, prefix="stewart", user=None, password=None, sec
     """Subscribe to prefix/# at host:port and hand every message to recorder.message (receive
     time, ns since the epoch) until `seconds` have passed, stop (a threading.Event) is set or
     Ctrl-C. ready: an Event set once subscribed. Returns the number of messages received."""
-    import paho.mqtt.client as mqtt
-
     count = [0]
     subscribed = ready or threading.Event()
     client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2,
@@ -512,7 +222,6 @@ def main(argv=None):
     broker, prefix, user, password = args.broker, args.prefix, args.user, args.password
     run = {"started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())}
     if args.site:
-        from tools.rig import site as site_mod
         s = site_mod.load(args.site)
         broker = broker or (s.broker["host"], s.broker["port"])
         prefix = prefix or s.broker.get("prefix", "stewart")

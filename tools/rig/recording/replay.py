@@ -27,14 +27,19 @@ import json
 import os
 import sys
 
+from mcap.reader import make_reader
+
+from tools.rig.controller import PlatformController, parse_lead
 from tools.rig.recording import channels as C
+from tools.rig.recording import record as R
+from tools.rig.recording.sinks import McapSink
+from tools.rig.recording.tap import ControllerTap
 
 POLL_NS = 5000000  # the controller's poll period when a recording has none (run_with_paho)
 
 
 def open_readers(paths):
     """[(file, mcap reader)] for the files of a run (rotated parts in the order given)."""
-    from mcap.reader import make_reader
     out = []
     for p in paths:
         f = open(p, "rb")
@@ -99,9 +104,7 @@ class Result:
 def replay(paths, overrides=None, out=None, controller_class=None):
     """Run the recorded inputs through a fresh controller core; returns a Result. out: an
     MCAP path for the replayed run (or None)."""
-    from tools.rig.recording import record as R
-    if controller_class is None:
-        from tools.rig.controller import PlatformController as controller_class
+    controller_class = controller_class or PlatformController
     if isinstance(paths, str):
         paths = [paths]
     meta = metadata(paths)
@@ -121,8 +124,8 @@ def replay(paths, overrides=None, out=None, controller_class=None):
 
     recorder = None
     if out:
-        recorder = R.Recorder([R.McapSink(out)], prefix=cfg.get("prefix", "stewart"))
-        tap = R.ControllerTap(recorder, base_ns=base or 0,
+        recorder = R.Recorder([McapSink(out)], prefix=cfg.get("prefix", "stewart"))
+        tap = ControllerTap(recorder, base_ns=base or 0,
                               run={"replay_of": json.dumps(list(paths)),
                                    "overrides": json.dumps(overrides or {})})
         make = tap.wrap(make)
@@ -135,7 +138,7 @@ def replay(paths, overrides=None, out=None, controller_class=None):
     ctl = None
     next_poll = None
     try:
-        for topic, schema, log_ns, data in messages(paths):
+        for topic, _, log_ns, data in messages(paths):
             if base is None:
                 base = log_ns - POLL_NS
             t[0] = log_ns - base
@@ -172,9 +175,8 @@ def replay(paths, overrides=None, out=None, controller_class=None):
     return res
 
 
-# -- the command line ----------------------------------------------------------------------------------
+# -- the command line ------------------------------------------------------------------------------
 def build_parser():
-    from tools.rig.controller import parse_lead
     ap = argparse.ArgumentParser(
         prog="python -m tools.rig.recording.replay",
         description="Feed a recorded run into the controller core offline and compare the set "
