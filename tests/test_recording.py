@@ -18,7 +18,7 @@ import pytest
 import websockets
 from mcap.reader import make_reader
 
-from host_emulator import sea
+from host_emulator import runtime, sea
 from host_emulator.platform import Platform
 from tools.geometry import kinematics as K
 from tools.rig.controller import PlatformController
@@ -53,7 +53,10 @@ for _node in ("motor1", "motor2", "motor3"):
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     """A lockstep run (boot, home, park, 4 s of DRIVE on the sine sea) recorded through the
-    controller tap, with the ground truth; returns the file's path and the platform's report."""
+    controller tap, with the ground truth; returns the file's path and the platform's report.
+    Module-scoped, so set up before conftest's isolated_runtime takes its snapshot: it
+    restores the runtime itself (the next module's tests must not see the lockstep's)."""
+    before = runtime.snapshot()
     path = str(tmp_path_factory.mktemp("rec") / "run.mcap")
     rec = R.Recorder([McapSink(path)])
     tap = ControllerTap(rec, base_ns=BASE_NS, run={"sea": "sine", "source": "lockstep"})
@@ -69,6 +72,7 @@ def run(tmp_path_factory):
         finally:
             p.close()
             rec.close()
+            runtime.restore(before)
     return path, report
 
 
