@@ -24,7 +24,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from host_emulator.platform import Platform
 from host_emulator.sea import SineSea
-from tools.controller import PlatformController
+from tools.rig.controller import PlatformController
 
 SEED = 1
 STILL_MM_S = 1.0
