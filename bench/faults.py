@@ -91,68 +91,160 @@ def imu_hang(p):
     p.ls.boards.remove(p.imu_board)  # its loop stops: no more samples, no will
 
 
+def imu_chip_reset(p):
+    p.imu_board.chip.reset()  # the BNO055 resets: 1.1-1.35 s until it streams again
+
+
 def motor_board_hang(p):
     p.ls.boards.remove(p.motor_boards[1])  # its loop stops with the last duty on its drives
 
 
+def _board_gone(p, board):
+    """The board stops at once with its drives off (a reset, a brown-out: the enable pin
+    falls), connected but silent: no will until the broker notices."""
+    p.ls.boards.remove(board)
+    with board.hw.active():
+        board.node.shutdown()
+
+
+def power_loss(p):
+    _board_gone(p, p.motor_boards[2])  # the broker keeps the session for 1.5 x keepalive
+
+
+def motor_board_reboot(p):
+    board = p.motor_boards[2]
+    _board_gone(p, board)
+
+    def will(now_us):  # the rebooted board connects again: the broker drops the old session
+        if now_us >= p.fault_us + 1_000_000 and board.node.name in p.ls.bus.clients():
+            p.ls.bus.clients()[board.node.name].drop()
+    p.ls.hooks.append(will)
+
+
+def wifi_partition(p):
+    name = p.motor_boards[2].node.name
+    session = p.ls.bus.clients()[name]
+    session._offer = lambda msg: None  # nothing reaches it ...
+    p.ls.bus.on_publish = lambda msg: msg.sender == name  # ... nothing it sends gets out
+
+    def heal(now_us):
+        if now_us >= p.fault_us + 2_000_000 and p.ls.bus.on_publish is not None:
+            p.ls.bus.on_publish = None
+            del session._offer
+    p.ls.hooks.append(heal)
+
+
+class Fault:
+    """judge: the legs whose stillness counts (a hung board's own legs are stopped by
+    nothing but its watchdog: they are left out, and the row says so)."""
+
+    def __init__(self, name, how, expected, inject, judge=range(6), ends=True):
+        self.name, self.how, self.expected, self.inject = name, how, expected, inject
+        self.judge = list(judge)
+        self.ends = ends  # the fault ends compensation (False: it goes on, or is held)
+
+
 FAULTS = [
-    ("controller crash", "controller stops, no set points", "still <= 500 ms + lag (set-point "
-     "timeout)", controller_crash),
-    ("partial message", "motor1's broker stream stops 3 bytes into a packet",
-     "motor1 still <= 500 ms (stall 200 ms: link fault), loop runs on", partial_message),
-    ("flood", "2 garbage set points per ms for 2 s", "refused, counted, compensation goes on",
-     flood),
-    ("oversize payload", "one 200 kB stewart/setpoints", "dropped unread, reported, goes on",
-     oversize),
-    ("absurd gains", "p = 1e12, i = -5 on every leg", "refused, reported, goes on", absurd_gains),
-    ("broker restart", "broker gone for 0.5 s", "still <= 200 ms (link lost: ESCON lag)",
-     broker_restart),
-    ("leg stall", "M1 jammed", "motor1 ERROR (stall 300 ms), drives off", leg_stall),
-    ("IMU hang", "the IMU board's loop stops", "still <= 500 ms", imu_hang),
-    ("motor board hang", "motor2's loop stops (a native call that never returns)",
-     "other legs still <= 500 ms; motor2 only by its watchdog", motor_board_hang),
+    Fault("controller crash", "controller stops, no set points",
+          "still <= 500 ms + lag: the boards notice only by link_timeout_ms (500)",
+          controller_crash),
+    Fault("motor board reboot", "motor3 resets (drives off), its will 1 s later",
+          "others stopped <= 200 ms + lag (heartbeat_s)", motor_board_reboot),
+    Fault("power loss", "motor3 gone (drives off), no will", "others stopped <= 200 ms + lag "
+          "(heartbeat_s)", power_loss),
+    Fault("WiFi partition 2 s", "motor3 cut off both ways for 2 s",
+          "others <= 200 ms + lag; motor3 <= 500 ms + lag (its link_timeout_ms)",
+          wifi_partition),
+    Fault("broker restart", "broker gone for 0.5 s", "still <= 200 ms (link lost: ESCON lag)",
+          broker_restart),
+    Fault("IMU hang", "the IMU board's loop stops", "hold after 200 ms (imu_hold_s), "
+          "abort after 2 s (imu_abort_s)", imu_hang),
+    Fault("IMU chip reset", "BNO055 reset (1.1-1.35 s silent)", "held still after 200 ms, "
+          "resumes; no abort", imu_chip_reset, ends=False),
+    Fault("leg stall", "M1 jammed", "motor1 ERROR (stall 300 ms), drives off", leg_stall),
+    Fault("motor board hang", "motor2's loop stops (a native call that never returns)",
+          "M1, M2, M5, M6 stopped <= 200 ms + lag; M3, M4 (motor2's) only by its watchdog "
+          "(wdt_ms 5 s): not judged", motor_board_hang, judge=(0, 1, 4, 5)),
+    Fault("partial message", "motor1's broker stream stops 3 bytes into a packet",
+          "motor1 still <= 500 ms (stall 200 ms: link fault), loop runs on", partial_message),
+    Fault("flood", "2 garbage set points per ms for 2 s", "refused, counted, compensation "
+          "goes on", flood, ends=False),
+    Fault("oversize payload", "one 200 kB stewart/setpoints", "dropped unread, reported, "
+          "goes on", oversize, ends=False),
+    Fault("absurd gains", "p = 1e12, i = -5 on every leg", "refused, reported, goes on",
+          absurd_gains, ends=False),
 ]
 
 
+def _reporters(errors, ctl, gaps0):
+    """Who reported the fault: the boards' error topics (node x count) and the controller
+    (its abort reason, or the IMU gaps it held)."""
+    by = {}
+    for node in errors:
+        by[node] = by.get(node, 0) + 1
+    out = ["%s x%d" % kv for kv in sorted(by.items())]
+    if ctl.state == "ABORTED":
+        out.append("ctl: %s" % ctl.reason.split(":")[0].split(" (")[0])
+    elif ctl.imu_gaps > gaps0:
+        out.append("ctl: %d IMU gap held" % (ctl.imu_gaps - gaps0))
+    return ", ".join(out) or "none"
+
+
 def run_one(fault, after_s):
-    name, how, expected, inject = fault
     with contextlib.redirect_stdout(io.StringIO()):
         p = Platform(SineSea(), lambda pub, now: PlatformController(pub, now), seed=SEED)
     try:
         errors = []
-        p.on_error = lambda t, m: errors.append(json.loads(m))
+        p.on_error = lambda t, m: errors.append(t.split("/")[2])
         p.ls.host.subscribe("stewart/node/+/error", p.on_error)
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
             p.ls.run(2000)
         actuators = [a for b in p.motor_boards for a in b.actuators]
+        judged = [actuators[k] for k in fault.judge]
         p.fault_us = t0 = p.ls.clock.now_us()
         n_errors = len(errors)
-        trace = []  # (t_us, all still, any out of range)
+        gaps0 = p.controller.imu_gaps
+        trace = []  # (t_us, judged legs still, out of range, controller holding)
 
         def watch(now_us):
-            still = all(abs(a.v) < STILL_MM_S for a in actuators)
+            still = all(abs(a.v) < STILL_MM_S for a in judged)
             out = [k for k, a in enumerate(actuators)
                    if not SOFT[0] - 0.5 <= a.position_pulses <= SOFT[1] + 0.5]
-            trace.append((now_us, still, out))
+            trace.append((now_us, still, out, p.controller.holding_since is not None))
         p.ls.hooks.append(watch)
         survived = True
         with contextlib.redirect_stdout(io.StringIO()):
-            inject(p)
+            fault.inject(p)
             try:
                 p.ls.run(after_s * 1000)
             except Exception as e:
                 survived = "no: %r" % e
-        still_ms = None
-        for t, still, _ in trace:  # the first moment from which every leg stays still
-            if not still:
+        out = sorted({k for _, _, o, _ in trace for k in o})
+        if fault.ends:
+            still_ms = None
+            for t, still, _, _ in trace:  # the first moment from which the legs stay still
+                if not still:
+                    still_ms = None
+                elif still_ms is None:
+                    still_ms = (t - t0) / 1000
+            observed = "-" if still_ms is None else "%.0f" % still_ms
+        else:  # still while the controller holds, if it held
+            held = [(t, s) for t, s, _, h in trace if h]
+            observed = "-"
+            if held:
                 still_ms = None
-            elif still_ms is None:
-                still_ms = (t - t0) / 1000
-        out = sorted({k for _, _, o in trace for k in o})
+                for t, still in held:
+                    if not still:
+                        still_ms = None
+                    elif still_ms is None:
+                        still_ms = (t - t0) / 1000
+                observed = "held %s-%.0f" % ("-" if still_ms is None else "%.0f" % still_ms,
+                                             (held[-1][0] - t0) / 1000)
         states = " ".join("%s:%s" % (b.node.name, b.state) for b in p.motor_boards)
-        return (name, how, expected, "-" if still_ms is None else "%.0f" % still_ms,
-                len(out), len(errors) - n_errors, states + " ctl:" + p.controller.state,
+        return (fault.name, fault.how, fault.expected, observed, len(out),
+                _reporters(errors[n_errors:], p.controller, gaps0),
+                states + " ctl:" + p.controller.state,
                 "yes" if survived is True else survived)
     finally:
         p.close()
@@ -167,14 +259,14 @@ def main():
                                                    if sys.argv[1:] else ""))
     print("# lockstep, sine sea, seed %d; fault injected after 2 s of compensation, observed "
           "%g s" % (SEED, args.after))
-    head = "| fault | how | expected | still ms | legs out | errors | states after | survived |"
+    head = "| fault | how | expected | still ms | legs out | reported by | states after | survived |"
     print(head)
     print("|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()
     for f in FAULTS:
-        if args.only and args.only not in f[0]:
+        if args.only and args.only not in f.name:
             continue
-        print("| %s | %s | %s | %s | %d | %d | %s | %s |" % run_one(f, args.after))
+        print("| %s | %s | %s | %s | %d | %s | %s | %s |" % run_one(f, args.after))
         sys.stdout.flush()
     print("# %.0f s" % (time.perf_counter() - t0))
 
