@@ -402,14 +402,33 @@ def test_the_imu_going_silent_holds_then_aborts(platform):
     p.run(2500)  # past the ramp
     p.ls.boards.remove(p.imu)  # the IMU board stops (connected, silent)
     t0 = p.ls.now_ms
-    last = p.on("stewart/setpoints")[-1]["set_point"]
     p.run(600)
     held = p.on("stewart/setpoints", t0 + 250)
-    assert held and all(m["set_point"] == last and m["set_point_dot"] == [0.0] * 6
-                        for m in held)
+    assert held and all(m["set_point"] == held[0]["set_point"] and
+                        m["set_point_dot"] == [0.0] * 6 for m in held)
     assert p.ctl.state == "DRIVE" and all(b.node.halted is None for b in p.motors)
     assert p.run(1000, lambda: p.ctl.done)
     assert p.ctl.state == "ABORTED" and "no IMU data" in p.ctl.reason
+
+
+def test_an_imu_gap_holds_the_legs_where_they_stand(platform):
+    """Without set points each board's target ran on with the last set point's speed and the
+    legs stood past it: the hold takes each leg's last reported position, not the last set
+    point (which drove every leg back by up to 2 pulses, 300 ms until still)."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)
+    p.ls.boards.remove(p.imu)
+    t0 = p.ls.now_ms
+    last = p.on("stewart/setpoints")[-1]["set_point"]
+    assert p.run(1000, lambda: p.ctl.holding_since is not None)
+    stood = [p.on("stewart/M%d/P_Controller_State" % leg)[-1]["process_value"]
+             for leg in range(1, 7)]
+    p.run(100)
+    held = p.on("stewart/setpoints", t0 + 1)
+    assert held and all(m["set_point_dot"] == [0.0] * 6 for m in held)
+    assert held[0]["set_point"] == pytest.approx(stood, abs=1e-3)
+    assert max(abs(a - b) for a, b in zip(held[0]["set_point"], last)) > 0.5
 
 
 def test_homing_timeout(platform):
@@ -473,7 +492,7 @@ def test_a_healthy_platform_stays_well_inside_the_bounds(platform):
 
 def test_a_bno055_reset_is_held_and_resumed(platform):
     """The chip resets in DRIVE (1.1-1.35 s until it streams again, past the old 1.0 s limit):
-    the legs are held still at the last set point, then the run resumes with a short ramp."""
+    the legs are held still where they stand, then the run resumes with a short ramp."""
     p = platform()
     assert p.until_state("DRIVE")
     p.run(2500)  # past the ramp
@@ -484,7 +503,7 @@ def test_a_bno055_reset_is_held_and_resumed(platform):
     assert p.run(3000, lambda: p.ctl.holding_since is None)
     back = p.ls.now_ms
     assert 1000 <= back - t0 <= 1500 and p.ctl.state == "DRIVE" and p.ctl.imu_gaps == 1
-    # while held: the last set point, no feed-forward; the boards stayed in DRIVE
+    # while held: one set point, no feed-forward; the boards stayed in DRIVE
     held = [m for m in p.on("stewart/setpoints", held_at) if m["set_point_dot"] == [0.0] * 6]
     assert len(held) > 10 and all(m["set_point"] == held[0]["set_point"] for m in held)
     assert all(b.node.halted is None for b in p.motors)

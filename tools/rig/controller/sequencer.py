@@ -17,8 +17,8 @@ Sequencing (one state machine for the whole platform):
 The watch in DRIVE (SPEC §9.3; watch.py). Each motor board's P_Controller_State stream is its
 heartbeat (50 Hz by default, ≥ 20 Hz): silent for more than `heartbeat_s` (0.2 s) -> abort, so
 a board that loses power or its WiFi (no last will for 15 s, or 1.5 s late) stops every board
-within 0.2 s. The IMU stream (100 Hz): silent for more than `imu_hold_s` (0.2 s) -> hold: the
-last set point is re-sent every `hold_every_s` with set_point_dot 0 (the legs stand still, the
+within 0.2 s. The IMU stream (100 Hz): silent for more than `imu_hold_s` (0.2 s) -> hold: each
+leg's last reported position is sent as its set point every `hold_every_s` with set_point_dot 0 (the legs stand still, the
 boards stay in DRIVE: their 500 ms link_timeout is not reached). The IMU back within
 `imu_abort_s` (2 s; a BNO055 reset takes 1.1-1.35 s until it streams again) -> resume: the law
 ramps from the held set point to the compensating pose over `resume_ramp_s` (0.5 s). Silent
@@ -120,6 +120,7 @@ class PlatformController:
         self.last_sent = None  # (set_point, host time) of the last set point message
         self._last_hold = None
         self.holding_since = None  # DRIVE: host time the IMU hold began, while it holds
+        self._held = None  # the set point held while the IMU is silent
         self.imu_gaps = 0  # IMU gaps bridged by a hold (DRIVE)
         self.heartbeats = Heartbeats()
         self._let_in = False  # the last poll skipped its verdict after a stall of its own
@@ -451,11 +452,28 @@ class PlatformController:
             if self.holding_since is None:
                 self.holding_since = now - silent
                 self.imu_gaps += 1
+                self._held = self._where_the_legs_stand()
                 self.log("controller: no IMU data for %.2f s: holding the legs still" % silent)
             if self._last_hold is None or now - self._last_hold >= c["hold_every_s"]:
                 self._last_hold = now
-                self._send_setpoints(self.last_sent[0], [0.0] * 6, now, now)
+                self._send_setpoints(self._held, [0.0] * 6, now, now)
                 self.rates.count("hold")
+
+    def _where_the_legs_stand(self):
+        """The set point to hold: each leg's last reported position (its P_Controller_State
+        process_value), within the soft range; the last set point where none came. Not the
+        last set point itself: without new set points each board's target ran on with the
+        set point's speed (_FOLLOW_MS, channel.py) and the leg stood past it, so holding the
+        last set point drove every leg back by up to 2 pulses (40 mm/s, 300 ms to still)."""
+        held = []
+        for leg in range(1, 7):
+            sp = self.last_sent[0][leg - 1]
+            st = self.p_state.get(leg)
+            pv = st[1].get("process_value") if st is not None else None
+            if isinstance(pv, (int, float)) and math.isfinite(pv):
+                sp = min(max(float(pv), K.SOFT_MIN), K.SOFT_MAX)
+            held.append(sp)
+        return held
 
     def _resume(self, now):
         """The IMU is back after a hold: ramp from the held set point to the compensating
