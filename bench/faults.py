@@ -5,11 +5,15 @@ compensates, and what followed.
     .venv/bin/python bench/faults.py [--after 3]
 
 Columns: the fault, how it is injected, what is expected, then observed over `--after`
-seconds: ms until every leg is still (all six under 1 mm/s and staying so; "-" if they keep
-moving: compensation goes on), legs past the soft range (0 ... 354 pulses, true positions),
-error reports on stewart/node/+/error after the fault, the boards' states at the end, and
-whether the run survived (no exception escaped a board). Faults that need the controller to
-watch its boards (power loss, WiFi partition, IMU chip reset) are not in it yet.
+seconds: ms until every judged leg is still (under 1 mm/s and staying so; a hung board's own
+legs are not judged: nothing but its watchdog stops them; "-" if they keep moving:
+compensation goes on; "held A-B": still from A ms while the controller holds, until it
+resumes at B), legs past the soft range (0 ... 354 pulses, true positions), who reported the
+fault (each board's error reports on stewart/node/+/error, with the ms of the first; the
+controller's abort reason or the IMU gaps it held, with the ms it acted at), the boards'
+states at the end (/stop: halted by the controller's stop), and whether the run survived
+(no exception escaped a board). "Still" means under 1 mm/s: a stopped ESCON's speed decays
+with its lag (the emulated actuators' spread, 30-50 ms), 150-200 ms from full speed.
 """
 
 import argparse
@@ -146,25 +150,28 @@ class Fault:
 
 FAULTS = [
     Fault("controller crash", "controller stops, no set points",
-          "still <= 500 ms + lag: the boards notice only by link_timeout_ms (500)",
+          "the boards notice only at link_timeout_ms (500): still at 500 ms + lag, over "
+          "500 ms within the contract",
           controller_crash),
     Fault("motor board reboot", "motor3 resets (drives off), its will 1 s later",
-          "others stopped <= 200 ms + lag (heartbeat_s)", motor_board_reboot),
-    Fault("power loss", "motor3 gone (drives off), no will", "others stopped <= 200 ms + lag "
-          "(heartbeat_s)", power_loss),
+          "stop to the others <= 200 ms (heartbeat_s), still <= 500 ms", motor_board_reboot),
+    Fault("power loss", "motor3 gone (drives off), no will", "stop to the others <= 200 ms "
+          "(heartbeat_s), still <= 500 ms", power_loss),
     Fault("WiFi partition 2 s", "motor3 cut off both ways for 2 s",
-          "others <= 200 ms + lag; motor3 <= 500 ms + lag (its link_timeout_ms)",
+          "stop to the others <= 200 ms; motor3 stops itself at link_timeout_ms (500) + "
+          "lag: over 500 ms within the contract",
           wifi_partition),
-    Fault("broker restart", "broker gone for 0.5 s", "still <= 200 ms (link lost: ESCON lag)",
+    Fault("broker restart", "broker gone for 0.5 s", "the boards see the link lost at once:
+          "standstill, still <= 500 ms (ESCON lag)",
           broker_restart),
-    Fault("IMU hang", "the IMU board's loop stops", "hold after 200 ms (imu_hold_s), "
-          "abort after 2 s (imu_abort_s)", imu_hang),
+    Fault("IMU hang", "the IMU board's loop stops", "held still from 200 ms (imu_hold_s), "
+          "still <= 500 ms; abort at 2 s (imu_abort_s)", imu_hang),
     Fault("IMU chip reset", "BNO055 reset (1.1-1.35 s silent)", "held still after 200 ms, "
           "resumes; no abort", imu_chip_reset, ends=False),
     Fault("leg stall", "M1 jammed", "motor1 ERROR (stall 300 ms), drives off", leg_stall),
     Fault("motor board hang", "motor2's loop stops (a native call that never returns)",
-          "M1, M2, M5, M6 stopped <= 200 ms + lag; M3, M4 (motor2's) only by its watchdog "
-          "(wdt_ms 5 s): not judged", motor_board_hang, judge=(0, 1, 4, 5)),
+          "stop to the others <= 200 ms, M1 M2 M5 M6 still <= 500 ms; M3 M4 (motor2's) "
+          "only by its watchdog (wdt_ms 5 s): not judged", motor_board_hang, judge=(0, 1, 4, 5)),
     Fault("partial message", "motor1's broker stream stops 3 bytes into a packet",
           "motor1 still <= 500 ms (stall 200 ms: link fault), loop runs on", partial_message),
     Fault("flood", "2 garbage set points per ms for 2 s", "refused, counted, compensation "
@@ -176,17 +183,20 @@ FAULTS = [
 ]
 
 
-def _reporters(errors, ctl, gaps0):
-    """Who reported the fault: the boards' error topics (node x count) and the controller
-    (its abort reason, or the IMU gaps it held)."""
+def _reporters(errors, ctl, gaps0, acted_ms):
+    """Who reported the fault: the boards' error topics (node x count, the first one's ms
+    after the fault) and the controller (its abort reason, or the IMU gaps it held, with
+    the ms it acted at)."""
     by = {}
-    for node in errors:
-        by[node] = by.get(node, 0) + 1
-    out = ["%s x%d" % kv for kv in sorted(by.items())]
+    for node, t in errors:
+        n, first = by.get(node, (0, t))
+        by[node] = (n + 1, first)
+    out = ["%s x%d @%.0f" % (node, n, t) for node, (n, t) in sorted(by.items())]
+    at = "" if acted_ms is None else " @%.0f" % acted_ms
     if ctl.state == "ABORTED":
-        out.append("ctl: %s" % ctl.reason.split(":")[0].split(" (")[0])
+        out.append("ctl%s: %s" % (at, ctl.reason.split(":")[0].split(" (")[0]))
     elif ctl.imu_gaps > gaps0:
-        out.append("ctl: %d IMU gap held" % (ctl.imu_gaps - gaps0))
+        out.append("ctl%s: %d IMU gap held" % (at, ctl.imu_gaps - gaps0))
     return ", ".join(out) or "none"
 
 
@@ -195,7 +205,9 @@ def run_one(fault, after_s):
         p = Platform(SineSea(), lambda pub, now: PlatformController(pub, now), seed=SEED)
     try:
         errors = []
-        p.on_error = lambda t, m: errors.append(t.split("/")[2])
+        p.fault_us = 0
+        p.on_error = lambda t, m: errors.append(
+            (t.split("/")[2], (p.ls.clock.now_us() - p.fault_us) / 1000))
         p.ls.host.subscribe("stewart/node/+/error", p.on_error)
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
@@ -203,6 +215,7 @@ def run_one(fault, after_s):
         actuators = [a for b in p.motor_boards for a in b.actuators]
         judged = [actuators[k] for k in fault.judge]
         p.fault_us = t0 = p.ls.clock.now_us()
+        acted = []  # ms after the fault at which the controller aborted or began to hold
         n_errors = len(errors)
         gaps0 = p.controller.imu_gaps
         trace = []  # (t_us, judged legs still, out of range, controller holding)
@@ -211,7 +224,10 @@ def run_one(fault, after_s):
             still = all(abs(a.v) < STILL_MM_S for a in judged)
             out = [k for k, a in enumerate(actuators)
                    if not SOFT[0] - 0.5 <= a.position_pulses <= SOFT[1] + 0.5]
-            trace.append((now_us, still, out, p.controller.holding_since is not None))
+            holding = p.controller.holding_since is not None
+            if not acted and (holding or p.controller.state == "ABORTED"):
+                acted.append((now_us - t0) / 1000)
+            trace.append((now_us, still, out, holding))
         p.ls.hooks.append(watch)
         survived = True
         with contextlib.redirect_stdout(io.StringIO()):
@@ -241,9 +257,10 @@ def run_one(fault, after_s):
                         still_ms = (t - t0) / 1000
                 observed = "held %s-%.0f" % ("-" if still_ms is None else "%.0f" % still_ms,
                                              (held[-1][0] - t0) / 1000)
-        states = " ".join("%s:%s" % (b.node.name, b.state) for b in p.motor_boards)
+        states = " ".join("%s:%s%s" % (b.node.name, b.state, "/" + b.node.halted
+                                        if b.node.halted else "") for b in p.motor_boards)
         return (fault.name, fault.how, fault.expected, observed, len(out),
-                _reporters(errors[n_errors:], p.controller, gaps0),
+                _reporters(errors[n_errors:], p.controller, gaps0, acted[0] if acted else None),
                 states + " ctl:" + p.controller.state,
                 "yes" if survived is True else survived)
     finally:
