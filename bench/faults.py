@@ -161,7 +161,7 @@ FAULTS = [
           "stop to the others <= 200 ms; motor3 stops itself at link_timeout_ms (500) + "
           "lag: over 500 ms within the contract",
           wifi_partition),
-    Fault("broker restart", "broker gone for 0.5 s", "the boards see the link lost at once:
+    Fault("broker restart", "broker gone for 0.5 s", "the boards see the link lost at once: "
           "standstill, still <= 500 ms (ESCON lag)",
           broker_restart),
     Fault("IMU hang", "the IMU board's loop stops", "held still from 200 ms (imu_hold_s), "
@@ -276,7 +276,8 @@ def main():
                                                    if sys.argv[1:] else ""))
     print("# lockstep, sine sea, seed %d; fault injected after 2 s of compensation, observed "
           "%g s" % (SEED, args.after))
-    head = "| fault | how | expected | still ms | legs out | reported by | states after | survived |"
+    head = ("| fault | how | expected | still ms | legs out | reported by | states after "
+            "| survived |")
     print(head)
     print("|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()
