@@ -21,7 +21,10 @@ import contextlib, io, sys, time
 sys.path.insert(0, ".")
 from host_emulator import sea
 from host_emulator.platform import Platform
-from tools.controller import PlatformController
+try:
+    from tools.rig.controller import PlatformController
+except ImportError:  # a tree from before tools/rig/
+    from tools.controller import PlatformController
 t = time.process_time()
 with contextlib.redirect_stdout(io.StringIO()):
     p = Platform(sea.SineSea(), lambda pub, now: PlatformController(pub, now, {}),
