@@ -6,7 +6,6 @@ the firmware, unmodified, just calls `machine.Pin(21)`.
 """
 
 import collections
-import contextlib
 
 from host_emulator import world as _world
 from host_emulator.i2c import I2CBus
@@ -152,15 +151,30 @@ class EmulatedBoard:
         self.reset_cause = None
         self.resets += 1
 
-    @contextlib.contextmanager
     def active(self):
+        """`with board.active():` makes this board the one `machine` objects attach to."""
+        return _Active(self)
+
+
+class _Active:
+    """The context of EmulatedBoard.active() (a class, not contextlib.contextmanager: the
+    lockstep enters one per board poll, and a generator per poll is a measurable cost)."""
+
+    __slots__ = ("board", "prev")
+
+    def __init__(self, board):
+        self.board = board
+
+    def __enter__(self):
         global _current
-        prev = _current
-        _current = self
-        try:
-            yield self
-        finally:
-            _current = prev
+        self.prev = _current
+        _current = self.board
+        return self.board
+
+    def __exit__(self, *exc):
+        global _current
+        _current = self.prev
+        return False
 
 
 _current = None

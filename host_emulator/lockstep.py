@@ -155,7 +155,10 @@ class Lockstep:
             now = self.clock.now_us()
             t = now + 1000
             if jump:
-                due = min((b.wake_us for b in self.boards), default=end)
+                due = end
+                for b in self.boards:
+                    if b.wake_us < due:
+                        due = b.wake_us
                 for h in hooks:
                     n = h.next_us()
                     if n is not None and n < due:

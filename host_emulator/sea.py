@@ -112,7 +112,7 @@ class MotionState:
     """The boat at one instant (see the module docstring for frames and units)."""
 
     __slots__ = ("t", "roll", "pitch", "yaw", "droll", "dpitch", "dyaw", "q", "omega_body",
-                 "acc_world", "heave", "heave_rate")
+                 "acc_world", "heave", "heave_rate", "_matrix")
 
     def __init__(self, t, roll, pitch, yaw, droll=0.0, dpitch=0.0, dyaw=0.0,
                  acc_world=(0.0, 0.0, 0.0), heave=0.0, heave_rate=0.0):
@@ -124,10 +124,14 @@ class MotionState:
         self.acc_world = tuple(acc_world)
         self.heave = heave
         self.heave_rate = heave_rate
+        self._matrix = None
 
     def matrix(self):
-        """R, body → world."""
-        return matrix_from_euler(self.roll, self.pitch, self.yaw)
+        """R, body → world (computed once: a state is an instant, never changed after)."""
+        m = self._matrix
+        if m is None:
+            m = self._matrix = matrix_from_euler(self.roll, self.pitch, self.yaw)
+        return m
 
     def tilt(self):
         """Angle between body z and world z, rad."""

@@ -9,7 +9,11 @@ One world is current at a time (`current()`); host_emulator.runtime.install() pu
 in place.
 """
 
+import operator
+
 from host_emulator import clock as _clock
+
+_event_time = operator.itemgetter(0)  # events are (t_us, gpio, level)
 
 
 class World:
@@ -29,15 +33,21 @@ class World:
 
     def advance_to(self, t_us, drain=True):
         clock = _clock.get()
+        devices = self.devices
         try:
             while self.t_us < t_us:
                 t0 = self.t_us
                 t1 = min(t0 + self.step_us, t_us)
-                events = []
-                for d in self.devices:
-                    events.extend(d.step(t0, t1))
+                events = None  # most steps have no edge: no list for them
+                for d in devices:
+                    ev = d.step(t0, t1)
+                    if ev:
+                        if events is None:
+                            events = list(ev)
+                        else:
+                            events.extend(ev)
                 if events:
-                    events.sort(key=lambda e: e[0])
+                    events.sort(key=_event_time)  # stable: same-time edges keep device order
                     for te, gpio, level in events:
                         clock.hold(te)
                         gpio.drive(level)

@@ -82,7 +82,10 @@ class Access:
         else:
             self.p1[PAGE_ID] = 1
             src = self.p1
-        out = bytes(src[a] if a < 128 else 0 for a in range(reg, reg + n))
+        if reg + n <= len(src):  # the usual burst: one slice
+            out = bytes(src[reg:reg + n])
+        else:  # past the register map: zeros
+            out = bytes(src[a] if a < 128 else 0 for a in range(reg, reg + n))
         self._ptr = (reg + n) & 0xFF
         return out
 

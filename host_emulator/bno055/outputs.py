@@ -72,13 +72,24 @@ class Outputs:
             self._remap_cache = (key, m)
         return self._remap_cache[1]
 
+    _frames_cache = None  # (remap matrix, chip_from_body, A·C, (A'·C)ᵀ): see _frames
+
+    def _frames(self):
+        """(A·C, (A'·C)ᵀ): the body → output frame of the sensors (A the axis remap, C chip
+        from body) and the transpose of the fusion's (A' = A with z flipped for a left-handed
+        map). They change only with the configuration: computed once per remap."""
+        a = self._remap()
+        cb = self._chip_from_body
+        f = self._frames_cache
+        if f is None or f[0] is not a or f[1] is not cb:
+            af = (a[0], a[1], tuple(-x for x in a[2])) if _det(a) < 0 else a
+            f = self._frames_cache = (a, cb, sea.mat_mul(a, cb),
+                                      sea.transpose(sea.mat_mul(af, cb)))
+        return f[2], f[3]
+
     def _fusion_matrix(self, s, ref):
         """W: the output frame's orientation, its yaw measured from `ref` (world yaw)."""
-        a = self._remap()
-        if _det(a) < 0:
-            a = (a[0], a[1], tuple(-x for x in a[2]))
-        c = sea.mat_mul(a, self._chip_from_body)
-        w = sea.mat_mul(s.matrix(), sea.transpose(c))
+        w = sea.mat_mul(s.matrix(), self._frames()[1])
         return sea.mat_mul(_rot_z(-ref), w)
 
     def _fill_data(self, t):
@@ -99,11 +110,12 @@ class Outputs:
         s = self.motion.state(ts / 1e6)
         rng = random.Random(self.seed * 1_000_003 + ts)
         nz = self.noise
+        gauss = rng.gauss
 
         def noisy(v, sigma):
             if not nz or not sigma:
                 return v
-            return tuple(x + rng.gauss(0.0, sigma * nz) for x in v)
+            return tuple([x + gauss(0.0, sigma * nz) for x in v])
 
         sens = MODE_SENSORS[self.mode]
         fusion = self.mode in FUSION
@@ -155,7 +167,7 @@ class Outputs:
             pitch = -phi if unit & 0x80 else phi
             ek = EUL_LSB_PER_RAD if unit & 4 else EUL_LSB_PER_DEG * 180 / math.pi
             put(EUL_DATA, [heading * ek, theta * ek, pitch * ek])
-            c_out = sea.mat_mul(a_reg, cb)
+            c_out = self._frames()[0]  # A·C
             lia = noisy(sea.mat_vec(c_out, sea.mat_vec(rt, s.acc_world)), self.sigma["acc"])
             grv = sea.mat_vec(c_out, sea.mat_vec(rt, (0.0, 0.0, sea.G)))
             put(LIA_DATA, [x * acc_k for x in lia])

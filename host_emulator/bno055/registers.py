@@ -2,6 +2,7 @@
 the remap matrices of AXIS_MAP_CONFIG/SIGN, and the int16 packing of its data registers."""
 
 import collections
+import struct
 
 ADDRESS = 0x28  # COM3 low (Adafruit default); 0x29 with COM3 high (FACTS A6)
 
@@ -96,11 +97,8 @@ def clamp_i16(x):
 
 
 def pack_i16(vals):
-    out = bytearray()
-    for v in vals:
-        v = clamp_i16(v) & 0xFFFF
-        out += bytes((v & 0xFF, v >> 8))
-    return out
+    """Little-endian int16s (the chip's LSB-first data registers), each clamped."""
+    return bytearray(struct.pack("<%dh" % len(vals), *[clamp_i16(v) for v in vals]))
 
 
 def unpack_i16(b, off):
