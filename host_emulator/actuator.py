@@ -57,6 +57,7 @@ class Actuator:
         self.board = board
         self.name = name
         self._pwm_pin = pwm_pin
+        self._pwm_gpio = board.gpio(pwm_pin)  # a board keeps its Gpio objects (resets too)
         self._dir = board.gpio(dir_pin)
         self._enable = board.gpio(enable_pin)
         self._hall = board.gpio(hall_pin)
@@ -94,8 +95,7 @@ class Actuator:
         """Speed the ESCON is asked for, mm/s (signed), from the pins right now (recomputed
         only when one of its inputs changed: it is read every step)."""
         en, dr = self._enable, self._dir
-        g = self.board.gpios.get(self._pwm_pin)
-        pwm = g.pwm if g is not None else None
+        pwm = self._pwm_gpio.pwm
         if pwm is None:
             key = (en.mode, en.out_level, en.ext_level, en.pull, en.pwm, dr.mode,
                    dr.out_level, dr.ext_level, dr.pull, dr.pwm)
@@ -182,7 +182,8 @@ class Actuator:
             events = [e for e in self._later if e[0] <= t1]
             self._later = [e for e in self._later if e[0] > t1]
         i1 = self._m if self._lo <= x1 < self._hi else self._half(x1)
-        turn = self._turn_s(v0, vc, dt)
+        # a turn needs the speed and the command of opposite signs (most steps: no call)
+        turn = self._turn_s(v0, vc, dt) if (v0 < 0.0) != (vc < 0.0) else None
         if turn is None:
             if i1 != self._m:
                 self._crossings(t0, t1, 0.0, dt, x0, v0, vc, i1, events)

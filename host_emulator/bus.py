@@ -219,6 +219,7 @@ class HostClient(BusSession):
         self._active()
         f = check_topic_filter(topic_filter)
         self._filters[f] = callback
+        self._match_cache.clear()
         self.bus._send_retained(self, f)
         self.bus._run_callbacks()
         return 0
@@ -230,12 +231,14 @@ class HostClient(BusSession):
         BusSession.publish(self, topic, payload, retain)
 
     def _offer(self, msg):
-        hit = False
-        for f, cb in self._filters.items():
-            if topic_matches(f, msg.topic):
-                self.bus._callbacks.append((cb, msg.topic, msg.payload))
-                hit = True
-        if hit:
+        # _match_cache here: topic -> the callbacks of the filters it matches, in order
+        cbs = self._match_cache.get(msg.topic)
+        if cbs is None:
+            cbs = self._match_cache[msg.topic] = tuple(
+                cb for f, cb in self._filters.items() if topic_matches(f, msg.topic))
+        for cb in cbs:
+            self.bus._callbacks.append((cb, msg.topic, msg.payload))
+        if cbs:
             self.bus.delivered += 1
 
     def _offer_retained(self, topic_filter, topic, payload):

@@ -55,9 +55,10 @@ class World:
                             gpio.board.scheduler.run()
                 clock.hold(t1)
                 self.t_us = t1
-                for b in self.boards:
-                    b.check_watchdog(t1)
-                    if drain:
+                for b in self.boards:  # (the checks inline: 4 boards × every step)
+                    if b.wdt_timeout_ms is not None:
+                        b.check_watchdog(t1)
+                    if drain and b.scheduler.queue:
                         b.scheduler.run()
         finally:
             clock.release()
