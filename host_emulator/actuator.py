@@ -79,7 +79,7 @@ class Actuator:
         self._rng = random.Random(seed)
         self._later = []  # (t_us, level) of bounce edges past the current step
         self._decay = {}  # step length (µs) -> exp(-dt / lag)
-        self._sv_key = None  # set_value's inputs when it was last computed, and its result
+        self._sv_key = None  # the board's pin_changes when set_value was computed, its result
         self._sv = 0.0
         self._delayed = []  # (t_us, set value) waiting out the dead time
         self._cmd = 0.0
@@ -93,19 +93,12 @@ class Actuator:
     # -- the ESCON's reading of its inputs -----------------------------------------------------
     def set_value(self):
         """Speed the ESCON is asked for, mm/s (signed), from the pins right now (recomputed
-        only when one of its inputs changed: it is read every step)."""
-        en, dr = self._enable, self._dir
-        pwm = self._pwm_gpio.pwm
-        if pwm is None:
-            key = (en.mode, en.out_level, en.ext_level, en.pull, en.pwm, dr.mode,
-                   dr.out_level, dr.ext_level, dr.pull, dr.pwm)
-        else:
-            key = (en.mode, en.out_level, en.ext_level, en.pull, en.pwm, dr.mode,
-                   dr.out_level, dr.ext_level, dr.pull, dr.pwm, pwm, pwm.active, pwm._u16,
-                   pwm.freq_hz, pwm.invert)
-        if key == self._sv_key:
+        only when a pin of the board changed, board.Gpio's pin_changes: it is read every
+        step)."""
+        changes = self.board.pin_changes
+        if changes == self._sv_key:
             return self._sv
-        self._sv_key = key
+        self._sv_key = changes
         self._sv = v = self._set_value()
         return v
 

@@ -24,11 +24,16 @@ class BoardReset(BaseException):
     `except Exception` cannot swallow it, as no code survives a real reset."""
 
 
+ELECTRICAL = frozenset(("mode", "pull", "out_level", "ext_level", "pwm"))
+
+
 class Gpio:
-    """The electrical state of one GPIO."""
+    """The electrical state of one GPIO. Every change of it (and of its PWM's) counts in its
+    board's `pin_changes`, so a device that reads pins every step (an ESCON) recomputes only
+    when something changed."""
 
     def __init__(self, board, num):
-        self.board = board
+        object.__setattr__(self, "board", board)
         self.num = num
         self.mode = None  # None (reset state: input, floating), "in", "out", "od"
         self.pull = None
@@ -38,6 +43,11 @@ class Gpio:
         self.irq_trigger = 0
         self.irq_pin = None  # the machine.Pin the handler is called with
         self.pwm = None  # the PWM attached to this pin, if any
+
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+        if name in ELECTRICAL:
+            self.board.pin_changes += 1
 
     def level(self):
         if self.mode in ("out", "od") and self.pwm is None:
@@ -100,6 +110,7 @@ class EmulatedBoard:
         self.name = name
         self.spend_us = spend_us
         self.gpios = {}
+        self.pin_changes = 0  # counts every change of a pin's electrical state (Gpio)
         self.scheduler = Scheduler()
         self.i2c_buses = {}  # (scl, sda) -> I2CBus
         self.wdt_timeout_ms = None

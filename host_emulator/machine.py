@@ -103,6 +103,8 @@ class _IRQ:
 class PWM:
     """LEDC PWM: 1 Hz … 40 MHz; duty_u16 0…65535, duty_ns 0…period, legacy duty 0…1023."""
 
+    _OUTPUT = frozenset(("active", "freq_hz", "_u16", "invert"))  # what the pin carries
+
     def __init__(self, dest, *, freq=None, duty=None, duty_u16=None, duty_ns=None,
                  invert=False):
         pin = dest if isinstance(dest, Pin) else Pin(dest)
@@ -136,6 +138,11 @@ class PWM:
         self.active = False
         if self._g.pwm is self:
             self._g.pwm = None
+
+    def __setattr__(self, name, value):
+        object.__setattr__(self, name, value)
+        if name in PWM._OUTPUT:  # the pin's signal changed (board.Gpio: pin_changes)
+            self._g.board.pin_changes += 1
 
     def _check(self):
         if not self.active:

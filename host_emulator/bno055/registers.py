@@ -98,7 +98,10 @@ def clamp_i16(x):
 
 def pack_i16(vals):
     """Little-endian int16s (the chip's LSB-first data registers), each clamped."""
-    return bytearray(struct.pack("<%dh" % len(vals), *[clamp_i16(v) for v in vals]))
+    # clamp_i16 written out (a sample packs eight vectors)
+    return bytearray(struct.pack("<%dh" % len(vals),
+                                 *[-32768 if v < -32768 else 32767 if v > 32767 else v
+                                   for v in map(round, vals)]))
 
 
 def unpack_i16(b, off):
