@@ -135,21 +135,31 @@ class Outputs:
         else:
             acc_range = ACC_RANGE_G[self.p1[ACC_CONFIG] & 3] * sea.G
             gyr_range = GYR_RANGE_DPS[min(self.p1[GYR_CONFIG0] & 7, 4)]
+        def measured(v, bias, name, r):
+            """What a sensor reads of v (chip frame): + bias − offset, noise, clamped to
+            ±r (a number or one per axis)."""
+            sigma = self.sigma[name]
+            noisy = nz and sigma
+            rs = (r, r, r) if isinstance(r, (int, float)) else r
+            out = []
+            for x, b, o, ri in zip(v, bias, self.offsets(name), rs):
+                x = x + b - o
+                if noisy:
+                    x = x + gauss(0.0, sigma * nz)
+                out.append(max(-ri, min(ri, x)))
+            return out
+
         if "a" in sens:
-            f = sea.mat_vec(cb, s.specific_force_body())
-            f = tuple(x + b - o for x, b, o in zip(f, self.acc_bias, self.offsets("acc")))
-            f = tuple(max(-acc_range, min(acc_range, x)) for x in noisy(f, self.sigma["acc"]))
+            f = measured(sea.mat_vec(cb, s.specific_force_body()), self.acc_bias, "acc",
+                         acc_range)
             put(ACC_DATA, [x * acc_k for x in sea.mat_vec(a_reg, f)])
         if "m" in sens:
-            b = sea.mat_vec(cb, sea.mat_vec(rt, self.b_world))
-            b = tuple(x + h - o for x, h, o in zip(b, self.hard_iron, self.offsets("mag")))
-            b = tuple(max(-r, min(r, x)) for x, r in zip(noisy(b, self.sigma["mag"]),
-                                                         MAG_RANGE_UT))
+            b = measured(sea.mat_vec(cb, sea.mat_vec(rt, self.b_world)), self.hard_iron, "mag",
+                         MAG_RANGE_UT)
             put(MAG_DATA, [x * MAG_LSB_PER_UT for x in sea.mat_vec(a_reg, b)])
         if "g" in sens:
-            w = sea.mat_vec(cb, tuple(math.degrees(x) for x in s.omega_body))
-            w = tuple(x + b - o for x, b, o in zip(w, self.gyro_bias, self.offsets("gyr")))
-            w = tuple(max(-gyr_range, min(gyr_range, x)) for x in noisy(w, self.sigma["gyr"]))
+            w = measured(sea.mat_vec(cb, tuple(math.degrees(x) for x in s.omega_body)),
+                         self.gyro_bias, "gyr", gyr_range)
             gk = GYR_LSB_PER_RPS * math.pi / 180 if unit & 2 else GYR_LSB_PER_DPS
             put(GYR_DATA, [x * gk for x in sea.mat_vec(a_reg, w)])
         if fusion:
