@@ -146,7 +146,12 @@ class Actuator:
         return self.x / self.pulse_mm
 
     def step(self, t0, t1):
-        vc = self._command(t0) if self.dead_us else self.set_value()
+        if self.dead_us:
+            vc = self._command(t0)
+        elif self.board.pin_changes == self._sv_key:  # set_value()'s cached case, inline
+            vc = self._sv
+        else:
+            vc = self.set_value()
         if self.jammed:
             self.v = vc = 0.0
         if vc == 0.0 and self.v == 0.0 and not self._later:  # standing still
