@@ -82,12 +82,21 @@ def _text(s, what):
     return s
 
 
+_checked_names = {}  # topic name (str or bytes) -> the valid str: every PUBLISH is checked
+
+
 def check_topic_name(topic):
     """Return `topic` as str, or raise ValueError if it is not a valid Topic Name."""
-    topic = _text(topic, "topic name")
-    if "+" in topic or "#" in topic:
-        raise ValueError("wildcards are not allowed in a topic name [MQTT-3.3.2-2]: %r" % topic)
-    return topic
+    try:
+        return _checked_names[topic]  # validity is a function of the name alone
+    except (KeyError, TypeError):  # new, or unhashable (bytearray, memoryview)
+        pass
+    name = _text(topic, "topic name")
+    if "+" in name or "#" in name:
+        raise ValueError("wildcards are not allowed in a topic name [MQTT-3.3.2-2]: %r" % name)
+    if isinstance(topic, (str, bytes)) and len(_checked_names) < 4096:
+        _checked_names[topic] = name
+    return name
 
 
 def check_topic_filter(topic_filter):
