@@ -72,13 +72,24 @@ class Outputs:
             self._remap_cache = (key, m)
         return self._remap_cache[1]
 
+    _frames_cache = None  # (remap matrix, chip_from_body, A·C, (A'·C)ᵀ): see _frames
+
+    def _frames(self):
+        """(A·C, (A'·C)ᵀ): the body → output frame of the sensors (A the axis remap, C chip
+        from body) and the transpose of the fusion's (A' = A with z flipped for a left-handed
+        map). They change only with the configuration: computed once per remap."""
+        a = self._remap()
+        cb = self._chip_from_body
+        f = self._frames_cache
+        if f is None or f[0] is not a or f[1] is not cb:
+            af = (a[0], a[1], tuple(-x for x in a[2])) if _det(a) < 0 else a
+            f = self._frames_cache = (a, cb, sea.mat_mul(a, cb),
+                                      sea.transpose(sea.mat_mul(af, cb)))
+        return f[2], f[3]
+
     def _fusion_matrix(self, s, ref):
         """W: the output frame's orientation, its yaw measured from `ref` (world yaw)."""
-        a = self._remap()
-        if _det(a) < 0:
-            a = (a[0], a[1], tuple(-x for x in a[2]))
-        c = sea.mat_mul(a, self._chip_from_body)
-        w = sea.mat_mul(s.matrix(), sea.transpose(c))
+        w = sea.mat_mul(s.matrix(), self._frames()[1])
         return sea.mat_mul(_rot_z(-ref), w)
 
     def _fill_data(self, t):
@@ -99,11 +110,12 @@ class Outputs:
         s = self.motion.state(ts / 1e6)
         rng = random.Random(self.seed * 1_000_003 + ts)
         nz = self.noise
+        gauss = rng.gauss
 
         def noisy(v, sigma):
             if not nz or not sigma:
                 return v
-            return tuple(x + rng.gauss(0.0, sigma * nz) for x in v)
+            return tuple([x + gauss(0.0, sigma * nz) for x in v])
 
         sens = MODE_SENSORS[self.mode]
         fusion = self.mode in FUSION
@@ -123,21 +135,31 @@ class Outputs:
         else:
             acc_range = ACC_RANGE_G[self.p1[ACC_CONFIG] & 3] * sea.G
             gyr_range = GYR_RANGE_DPS[min(self.p1[GYR_CONFIG0] & 7, 4)]
+        def measured(v, bias, name, r):
+            """What a sensor reads of v (chip frame): + bias − offset, noise, clamped to
+            ±r (a number or one per axis)."""
+            sigma = self.sigma[name]
+            noisy = nz and sigma
+            rs = (r, r, r) if isinstance(r, (int, float)) else r
+            out = []
+            for x, b, o, ri in zip(v, bias, self.offsets(name), rs):
+                x = x + b - o
+                if noisy:
+                    x = x + gauss(0.0, sigma * nz)
+                out.append(max(-ri, min(ri, x)))
+            return out
+
         if "a" in sens:
-            f = sea.mat_vec(cb, s.specific_force_body())
-            f = tuple(x + b - o for x, b, o in zip(f, self.acc_bias, self.offsets("acc")))
-            f = tuple(max(-acc_range, min(acc_range, x)) for x in noisy(f, self.sigma["acc"]))
+            f = measured(sea.mat_vec(cb, s.specific_force_body()), self.acc_bias, "acc",
+                         acc_range)
             put(ACC_DATA, [x * acc_k for x in sea.mat_vec(a_reg, f)])
         if "m" in sens:
-            b = sea.mat_vec(cb, sea.mat_vec(rt, self.b_world))
-            b = tuple(x + h - o for x, h, o in zip(b, self.hard_iron, self.offsets("mag")))
-            b = tuple(max(-r, min(r, x)) for x, r in zip(noisy(b, self.sigma["mag"]),
-                                                         MAG_RANGE_UT))
+            b = measured(sea.mat_vec(cb, sea.mat_vec(rt, self.b_world)), self.hard_iron, "mag",
+                         MAG_RANGE_UT)
             put(MAG_DATA, [x * MAG_LSB_PER_UT for x in sea.mat_vec(a_reg, b)])
         if "g" in sens:
-            w = sea.mat_vec(cb, tuple(math.degrees(x) for x in s.omega_body))
-            w = tuple(x + b - o for x, b, o in zip(w, self.gyro_bias, self.offsets("gyr")))
-            w = tuple(max(-gyr_range, min(gyr_range, x)) for x in noisy(w, self.sigma["gyr"]))
+            w = measured(sea.mat_vec(cb, tuple(math.degrees(x) for x in s.omega_body)),
+                         self.gyro_bias, "gyr", gyr_range)
             gk = GYR_LSB_PER_RPS * math.pi / 180 if unit & 2 else GYR_LSB_PER_DPS
             put(GYR_DATA, [x * gk for x in sea.mat_vec(a_reg, w)])
         if fusion:
@@ -155,7 +177,7 @@ class Outputs:
             pitch = -phi if unit & 0x80 else phi
             ek = EUL_LSB_PER_RAD if unit & 4 else EUL_LSB_PER_DEG * 180 / math.pi
             put(EUL_DATA, [heading * ek, theta * ek, pitch * ek])
-            c_out = sea.mat_mul(a_reg, cb)
+            c_out = self._frames()[0]  # A·C
             lia = noisy(sea.mat_vec(c_out, sea.mat_vec(rt, s.acc_world)), self.sigma["acc"])
             grv = sea.mat_vec(c_out, sea.mat_vec(rt, (0.0, 0.0, sea.G)))
             put(LIA_DATA, [x * acc_k for x in lia])
