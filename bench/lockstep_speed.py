@@ -3,11 +3,11 @@
 
     .venv/bin/python bench/lockstep_speed.py [--base DIR] [--seconds 5]
 
-Each tree runs the same scenario in its own process, both at the same time, `--rounds` times: boot, home,
-park, drive, `--seconds` of compensation on the sine sea (host_emulator.platform.Platform,
-board.json 72.1 mm/s, 10 ms hops, seed 3; each tree's own default actuators). Prints virtual
-seconds per CPU second of the process (the machine is shared: wall time would measure the
-neighbours) for each, the best of the rounds, and the ratio.
+Each tree runs the same scenario in its own process, both at the same time, `--rounds` times:
+boot, home, park, drive, `--seconds` of compensation on the sine sea
+(host_emulator.platform.Platform, board.json 72.1 mm/s, 10 ms hops, seed 3; each tree's own
+default actuators). Prints virtual seconds per CPU second of the process (the machine is
+shared: wall time would measure the neighbours) for each, the best of the rounds, and the ratio.
 """
 
 import argparse

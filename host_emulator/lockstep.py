@@ -15,6 +15,8 @@ from host_emulator import board as emulated
 from host_emulator import bus as message_bus
 from host_emulator import clock, runtime
 from host_emulator.actuator import motor_board_actuators
+from host_emulator.bno055 import BNO055
+from host_emulator.sea import SineSea
 
 FIRMWARE = pathlib.Path(__file__).resolve().parent.parent / "firmware"
 BUS_HOST = "lockstep.bus"
@@ -121,8 +123,6 @@ class Lockstep:
     def add_imu_board(self, config=None, motion=None, **chip):
         """Boot an IMU board from `config` (a board.json dict) on a BNO055 model moved by
         `motion` (a host_emulator.sea source; default the sine sea); `chip`: BNO055 options."""
-        from host_emulator.bno055 import BNO055
-        from host_emulator.sea import SineSea
         from imu import board as imu_board
         cfg = config if config is not None else self.imu_config()
         pins = imu_board.settings(cfg)["pins"]

@@ -3,7 +3,6 @@
 import ast
 import functools
 import pathlib
-import warnings
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 FIRMWARE_PACKAGES = {"common", "motor", "imu"}
@@ -25,26 +24,10 @@ EMULATOR_LAYERS = [
     {"serial_board"},
 ]
 # Imports inside functions that stay: MicroPython's import semantics emulated (the firmware
-# imported into an installed runtime) ...
+# imported into an installed runtime).
 INNER_IMPORTS_EMULATING_MICROPYTHON = {
     ("host_emulator/lockstep.py", "motor"),  # motor.board, once runtime.install() has run
     ("host_emulator/lockstep.py", "imu"),
-}
-# ... and those in files other branches own while this one is open (remove each entry when
-# its file no longer has it: the test warns).
-INNER_IMPORTS_PENDING = {  # (file, top-level package imported)
-    ("host_emulator/lockstep.py", "host_emulator"),  # bno055, sea: act's branch
-    ("host_emulator/umqtt/simple.py", "host_emulator"),  # native: link's branch
-    ("host_emulator/umqtt/simple.py", "paho"),
-    ("tools/rig/controller.py", "paho"),  # ctl's branch
-    ("tools/rig/controller.py", "socket"),
-    ("tools/rig/controller.py", "threading"),
-    ("tools/rig/controller.py", "time"),
-    ("tools/rig/controller.py", "tools"),
-    ("tools/rig/deploy.py", "serial"),  # cli's branch
-    ("tools/rig/image.py", "mpy_cross"),
-    ("tools/rig/monitor.py", "serial"),
-    ("tools/rig/monitor.py", "tools"),
 }
 
 
@@ -170,8 +153,5 @@ def _inner_imports():
 
 def test_no_import_inside_a_function():
     found = _inner_imports()
-    new = found - INNER_IMPORTS_EMULATING_MICROPYTHON - INNER_IMPORTS_PENDING
+    new = found - INNER_IMPORTS_EMULATING_MICROPYTHON
     assert sorted(new) == [], "import at the top of the module (docs/ARCHITECTURE.md)"
-    for entry in sorted(INNER_IMPORTS_PENDING - found):
-        warnings.warn("%s no longer imports %s in a function: drop it from the list" % entry,
-                      stacklevel=1)

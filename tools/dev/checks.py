@@ -9,6 +9,7 @@ pyright uses firmware/pyrightconfig.json: the ESP32 stubs in typings/ as its typ
 an empty stand-in venv (typings/.novenv) so that nothing from the host's CPython resolves.
 """
 
+import argparse
 import os
 import shutil
 import subprocess
@@ -106,8 +107,6 @@ CHECKS = ("mpy", "pyright", "stubs")
 
 
 def main(argv=None):
-    import argparse
-
     ap = argparse.ArgumentParser(
         prog="python -m tools.dev.checks", description=__doc__.split("\n\n", 1)[0],
         epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)

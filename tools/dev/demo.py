@@ -38,6 +38,7 @@ import tempfile
 import threading
 import time
 
+from host_emulator.actuator import ideal as ideal_actuators, spread
 from host_emulator.run import make_sea
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
@@ -131,7 +132,6 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
             motion["state_hz"] = 20
             imu_section["mag_every"] = 10
         files = {}
-        from host_emulator.actuator import ideal as ideal_actuators, spread
         params = ideal_actuators(6, v_max) if ideal else spread(seed, 6)
         for node, legs in MOTOR_BOARDS:
             start = (round(rng.uniform(10, 60), 1), round(rng.uniform(10, 60), 1))

@@ -16,6 +16,8 @@ import threading
 import time
 import uuid
 
+import paho.mqtt.client as mqtt
+
 MOTOR_COMMANDS = ("home", "idle", "drive", "stop", "tune", "reset")
 IMU_COMMANDS = ("calibrate", "reset")
 JOG_PERIOD_S = 0.1  # set points while jogging: well inside the boards' link_timeout (500 ms)
@@ -42,8 +44,6 @@ class RigLink:
         self.client_id = client_id or "stewart-cli-" + uuid.uuid4().hex[:8]
 
     def connect(self, timeout=5.0):
-        import paho.mqtt.client as mqtt
-
         host, port = self.site.broker["host"], self.site.broker["port"]
         user = self.site.controller_user
         password = self.site.mqtt_password(user)
@@ -56,8 +56,9 @@ class RigLink:
         try:
             c.connect(host, port, keepalive=10)
         except OSError as e:
-            raise BringupError("cannot reach the broker at %s:%d (%s): is Mosquitto running "
-                               "there (broker.host in %s)?" % (host, port, e, self.site.path))
+            why = "cannot reach the broker at %s:%d (%s): is Mosquitto running there " \
+                  "(broker.host in %s)?" % (host, port, e, self.site.path)
+            raise BringupError(why) from e
         c.loop_start()
         self.client = c
         with self.cond:

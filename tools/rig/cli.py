@@ -37,6 +37,23 @@ DELEGATED = {
     "plot": (("tools.rig.recording.plot",), "plot a recording"),
     "demo": (("tools.dev.demo",), "the whole platform in the emulator (developer set)"),
 }
+# The tools.rig modules each command this module parses needs. They are loaded when the command
+# runs (_rig_module, the one place that imports lazily), not at start-up: `stewart --help` and
+# `stewart stop` must not wait for what other commands use (paho, jsonschema, pyserial,
+# mpy_cross), and a command whose module or dependency is missing from an installation fails
+# alone. DELEGATED's modules are loaded the same way (_delegate).
+COMMAND_MODULES = {
+    "stop": ("site", "bringup"),
+    "cmd": ("site", "bringup"),
+    "jog": ("site", "bringup"),
+    "calibrate": ("site", "bringup"),
+    "ports": ("serial_ports",),
+    "flash": ("site", "flash", "serial_ports"),
+    "site": ("site", "mosquitto"),
+}
+# The errors that end a command with its message instead of a traceback: (module, class).
+COMMAND_ERRORS = (("tools.rig.site", "SiteError"), ("tools.rig.image", "ImageError"),
+                  ("tools.rig.bringup", "BringupError"), ("tools.rig.flash", "FlashError"))
 EXIT_USAGE = 2
 # Top-level modules of the developer set (requirements-dev.txt) that a command may need.
 DEVELOPER_MODULES = ("amqtt", "numpy", "matplotlib", "pytest", "hypothesis")
@@ -45,6 +62,10 @@ DEVELOPER_MODULES = ("amqtt", "numpy", "matplotlib", "pytest", "hypothesis")
 def version_text():
     return "stewart %s (commit %s; firmware images carry the same version, boards report it " \
            "in their status)" % (version.describe(), version.commit())
+
+
+def _rig_module(name):
+    return importlib.import_module("tools.rig." + name)
 
 
 def _say(text):
@@ -92,8 +113,7 @@ def _missing(command, module):
 # --- the commands this module parses --------------------------------------------------------
 
 def _load_site(args):
-    from tools.rig import site as sitemod
-
+    sitemod = _rig_module("site")
     path = args.site or os.environ.get(SITE_ENV)
     if not path:
         raise sitemod.SiteError("no site file: give --site site/<rig>.json or set %s"
@@ -102,14 +122,11 @@ def _load_site(args):
 
 
 def _link(args):
-    from tools.rig import bringup
-
-    return bringup.RigLink(_load_site(args)).connect(timeout=args.connect_timeout)
+    return _rig_module("bringup").RigLink(_load_site(args)).connect(timeout=args.connect_timeout)
 
 
 def cmd_stop(args):
-    from tools.rig import bringup
-
+    bringup = _rig_module("bringup")
     with _link(args) as link:
         missing = bringup.stop(link, timeout=args.timeout)
     if missing:
@@ -120,8 +137,7 @@ def cmd_stop(args):
 
 
 def cmd_cmd(args):
-    from tools.rig import bringup
-
+    bringup = _rig_module("bringup")
     extra = {}
     if args.duty is not None:
         extra["duty"] = args.duty
@@ -134,8 +150,7 @@ def cmd_cmd(args):
 
 
 def cmd_jog(args):
-    from tools.rig import bringup
-
+    bringup = _rig_module("bringup")
     hold = args.hold
     if hold is None and not sys.stdin.isatty():
         hold = 0.0
@@ -144,23 +159,20 @@ def cmd_jog(args):
 
 
 def cmd_calibrate(args):
-    from tools.rig import bringup
-
+    bringup = _rig_module("bringup")
     with _link(args) as link:
         return bringup.calibrate_imu(link, node=args.node, force=args.force,
                                      timeout=args.timeout)
 
 
 def cmd_ports(args):
-    from tools.rig import serial_ports
-
+    serial_ports = _rig_module("serial_ports")
     print(serial_ports.describe_ports())
     return 0
 
 
 def cmd_flash(args):
-    from tools.rig import flash, serial_ports
-
+    flash, serial_ports = _rig_module("flash"), _rig_module("serial_ports")
     port = args.target
     if not port.startswith("/") and "://" not in port:
         port = _load_site(args).board(args.target).port
@@ -182,8 +194,7 @@ def cmd_flash(args):
 
 
 def cmd_site(args):
-    from tools.rig import mosquitto, site as sitemod
-
+    mosquitto, sitemod = _rig_module("mosquitto"), _rig_module("site")
     s = sitemod.load(args.site, args.secrets)
     if args.what == "check":
         for b in s.boards:
@@ -289,7 +300,7 @@ def build_parser():
     p.set_defaults(func=cmd_ports)
 
     p = sub.add_parser("flash", help="flash MicroPython (esptool; v1.22 or later checked)",
-                       description=__import__("tools.rig.flash", fromlist=["x"]).__doc__,
+                       description=_rig_module("flash").__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("target", help="a serial port, or a board of the site")
     p.add_argument("image", help="the MicroPython image, e.g. ESP32_GENERIC-20241129-v1.24.1.bin")
@@ -330,13 +341,15 @@ def main(argv=None):
     if argv and argv[0] in DELEGATED:
         return _delegate(argv[0], argv[1:])
     args = build_parser().parse_args(argv)
-    from tools.rig import bringup, flash, image, site as sitemod
-
+    for name in COMMAND_MODULES[args.command]:
+        _rig_module(name)
+    # The errors of every module now loaded (site loads image, for one).
+    errors = {cls: getattr(sys.modules[m], cls) for m, cls in COMMAND_ERRORS if m in sys.modules}
     try:
         return args.func(args)
-    except (sitemod.SiteError, image.ImageError, bringup.BringupError, flash.FlashError) as e:
+    except tuple(errors.values()) as e:
         _say(str(e))
-        return EXIT_USAGE if isinstance(e, sitemod.SiteError) else 1
+        return EXIT_USAGE if isinstance(e, errors.get("SiteError", ())) else 1
 
 
 def run():

@@ -38,6 +38,8 @@ import sys
 import tempfile
 import time
 
+import serial  # pyserial, pinned in requirements.txt
+
 from tools.rig import image, serial_ports, site as sitemod
 
 MIN_MICROPYTHON = (1, 22)
@@ -174,7 +176,7 @@ class BoardDeploy:
                                stdin=subprocess.DEVNULL)
         except subprocess.TimeoutExpired:
             raise DeployError("%s: no end after %d s (mpremote %s); unplug and replug the "
-                              "board, then run deploy again" % (step, self.timeout, step))
+                              "board, then run deploy again" % (step, self.timeout, step)) from None
         if r.returncode != 0:
             raise DeployError(self._explain(step, r))
         return r.stdout
@@ -263,7 +265,6 @@ class BoardDeploy:
 
     def watch_boot(self):
         """Read the console after the reset until the board joins the broker or says why not."""
-        import serial
         deadline = time.monotonic() + self.boot_timeout
         ser = None
         lines, buf = [], b""

@@ -33,7 +33,7 @@ def image_version(path):
     try:
         data = path.read_bytes()
     except OSError as e:
-        raise FlashError("cannot read %s: %s" % (path, e.strerror or e))
+        raise FlashError("cannot read %s: %s" % (path, e.strerror or e)) from e
     m = BANNER.search(data)
     if m is None:
         raise FlashError("%s is not a MicroPython image (no \"MicroPython vX.Y\" banner in it); "

@@ -18,6 +18,8 @@ import pathlib
 import shutil
 import subprocess
 
+import mpy_cross  # PyPI mpy-cross, pinned in requirements.txt: the package holds the binary
+
 from tools.rig import version
 
 PACKAGE = pathlib.Path(__file__).resolve().parent
@@ -71,7 +73,6 @@ def sha256(path):
 
 def mpy_cross_command():
     """The mpy-cross of this venv (PyPI mpy-cross, pinned in requirements.txt)."""
-    import mpy_cross  # the package holds the native binary
     mpy_cross.fix_perms()
     return [mpy_cross.mpy_cross]
 

@@ -27,6 +27,10 @@ import sys
 import threading
 import time
 
+import serial  # pyserial, pinned in requirements.txt
+
+from tools.rig import serial_ports, site as sitemod
+
 QUIET_S = 0.3
 RETRY_S = 0.5
 
@@ -79,7 +83,6 @@ class Monitor:
             self.log = None
 
     def _open(self, port):
-        import serial
         s = serial.serial_for_url(port, do_not_open=True, baudrate=self.baudrate, timeout=0.1)
         s.dtr = False  # EN and IO0 both released on the ESP32's auto-reset transistors
         s.rts = False
@@ -87,7 +90,6 @@ class Monitor:
         return s
 
     def _watch(self, node, port):
-        import serial
         was_connected = False
         reported_down = False
         while not self.stop.is_set():
@@ -124,7 +126,6 @@ class Monitor:
                 reported_down = True
 
     def _read(self, node, s):
-        import serial
         buf = b""
         last = time.monotonic()
         while not self.stop.is_set():
@@ -153,8 +154,6 @@ class Monitor:
 
 
 def _diagnose(port, e):
-    from tools.rig import serial_ports
-
     try:
         return serial_ports.diagnose(port, e)
     except OSError:
@@ -169,7 +168,6 @@ def _reason(e):
 def ports_from_args(args):
     ports = []
     if args.site:
-        from tools.rig import site as sitemod
         s = sitemod.load(args.site, args.secrets)
         for b in s.select(args.boards):
             ports.append((b.node, b.port))

@@ -11,6 +11,8 @@ import os
 import pathlib
 import stat
 
+from serial.tools import list_ports as lp  # pyserial, pinned in requirements.txt
+
 BY_ID = pathlib.Path("/dev/serial/by-id")
 URL_SCHEMES = ("socket://", "rfc2217://", "loop://", "spy://", "alt://", "hwgrep://")
 
@@ -45,8 +47,6 @@ def by_id_names(root=BY_ID):
 
 def list_ports(by_id_root=BY_ID):
     """[Port] of the host (pyserial list_ports.comports), USB ones first."""
-    from serial.tools import list_ports as lp  # pyserial, pinned in requirements.txt
-
     names = by_id_names(by_id_root)
     ports = [Port(p.device, names.get(os.path.realpath(p.device)), p.description or "",
                   p.hwid or "") for p in lp.comports()]

@@ -9,6 +9,9 @@ the ESP32 does not have).
 """
 
 import importlib.util
+import json
+
+import jsonschema  # pinned in requirements.txt
 
 from tools.rig import image
 
@@ -206,8 +209,6 @@ def site_schema():
 
 
 def _validator_class():
-    import jsonschema  # pinned in requirements.txt
-
     base = jsonschema.Draft202012Validator
     # JSON's 30.0 is a float to the firmware's json.loads: it is no integer there (config.merge).
     checker = base.TYPE_CHECKER.redefine(
@@ -251,7 +252,6 @@ def _message(error):
 
 
 def _json(x):
-    import json
     text = json.dumps(x)
     return text if len(text) <= 40 else text[:37] + "..."
 
