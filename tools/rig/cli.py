@@ -251,7 +251,7 @@ def build_parser():
         epilog="`stewart COMMAND --help` for a command's options. " + __doc__.split("\n\n")[-1],
         formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--version", action="version", version=version_text())
-    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    sub = ap.add_subparsers(dest="subcommand", metavar="COMMAND", required=True)
 
     p = sub.add_parser("stop", help="every board to standstill, confirmed (stewart/cmd)",
                        description="Send {\"cmd\": \"stop\"} to every board at once and wait "
@@ -341,7 +341,7 @@ def main(argv=None):
     if argv and argv[0] in DELEGATED:
         return _delegate(argv[0], argv[1:])
     args = build_parser().parse_args(argv)
-    for name in COMMAND_MODULES[args.command]:
+    for name in COMMAND_MODULES[args.subcommand]:
         _rig_module(name)
     # The errors of every module now loaded (site loads image, for one).
     errors = {cls: getattr(sys.modules[m], cls) for m, cls in COMMAND_ERRORS if m in sys.modules}
