@@ -271,10 +271,10 @@ def load(path, secrets=None):
         raise SiteError("%s: must be a JSON object" % path)
     secrets = pathlib.Path(secrets) if secrets else default_secrets_path(path)
     errors = validate(raw, secrets.name)
+    if len(errors) == 1:  # one problem, one line
+        raise SiteError("%s: %s" % (path, errors[0]), ["%s: %s" % (path, errors[0])])
     if errors:
-        raise SiteError("%s: %d problem%s:\n  %s" % (path, len(errors),
-                                                     "s" if len(errors) > 1 else "",
-                                                     "\n  ".join(errors)),
+        raise SiteError("%s: %d problems:\n  %s" % (path, len(errors), "\n  ".join(errors)),
                         ["%s: %s" % (path, e) for e in errors])
     return Site(path, raw, secrets)
 
