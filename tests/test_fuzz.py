@@ -14,7 +14,9 @@ import random
 
 import pytest
 
+from host_emulator import runtime
 from support import Rig
+from test_motor_states import driving as drive
 
 FUZZ_N = 10000
 SEED = 20261217
@@ -95,11 +97,16 @@ def pose_valid(body):
 
 @pytest.fixture(scope="module")
 def driving():
-    from test_motor_states import driving as drive
+    """A motor board in DRIVE. Module-scoped, so set up before conftest's isolated_runtime
+    takes its snapshot: it restores the runtime itself."""
+    before = runtime.snapshot()
     r = Rig()
-    drive(r)
-    yield r
-    r.close()
+    try:
+        drive(r)
+        yield r
+    finally:
+        r.close()
+        runtime.restore(before)
 
 
 def internal_errors(rig):
