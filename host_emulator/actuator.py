@@ -57,6 +57,7 @@ class Actuator:
         self.board = board
         self.name = name
         self._pwm_pin = pwm_pin
+        self._pwm_gpio = board.gpio(pwm_pin)  # a board keeps its Gpio objects (resets too)
         self._dir = board.gpio(dir_pin)
         self._enable = board.gpio(enable_pin)
         self._hall = board.gpio(hall_pin)
@@ -78,7 +79,7 @@ class Actuator:
         self._rng = random.Random(seed)
         self._later = []  # (t_us, level) of bounce edges past the current step
         self._decay = {}  # step length (µs) -> exp(-dt / lag)
-        self._sv_key = None  # set_value's inputs when it was last computed, and its result
+        self._sv_key = None  # the board's pin_changes when set_value was computed, its result
         self._sv = 0.0
         self._delayed = []  # (t_us, set value) waiting out the dead time
         self._cmd = 0.0
@@ -92,20 +93,12 @@ class Actuator:
     # -- the ESCON's reading of its inputs -----------------------------------------------------
     def set_value(self):
         """Speed the ESCON is asked for, mm/s (signed), from the pins right now (recomputed
-        only when one of its inputs changed: it is read every step)."""
-        en, dr = self._enable, self._dir
-        g = self.board.gpios.get(self._pwm_pin)
-        pwm = g.pwm if g is not None else None
-        if pwm is None:
-            key = (en.mode, en.out_level, en.ext_level, en.pull, en.pwm, dr.mode,
-                   dr.out_level, dr.ext_level, dr.pull, dr.pwm)
-        else:
-            key = (en.mode, en.out_level, en.ext_level, en.pull, en.pwm, dr.mode,
-                   dr.out_level, dr.ext_level, dr.pull, dr.pwm, pwm, pwm.active, pwm._u16,
-                   pwm.freq_hz, pwm.invert)
-        if key == self._sv_key:
+        only when a pin of the board changed, board.Gpio's pin_changes: it is read every
+        step)."""
+        changes = self.board.pin_changes
+        if changes == self._sv_key:
             return self._sv
-        self._sv_key = key
+        self._sv_key = changes
         self._sv = v = self._set_value()
         return v
 
@@ -153,7 +146,12 @@ class Actuator:
         return self.x / self.pulse_mm
 
     def step(self, t0, t1):
-        vc = self._command(t0) if self.dead_us else self.set_value()
+        if self.dead_us:
+            vc = self._command(t0)
+        elif self.board.pin_changes == self._sv_key:  # set_value()'s cached case, inline
+            vc = self._sv
+        else:
+            vc = self.set_value()
         if self.jammed:
             self.v = vc = 0.0
         if vc == 0.0 and self.v == 0.0 and not self._later:  # standing still
@@ -182,7 +180,8 @@ class Actuator:
             events = [e for e in self._later if e[0] <= t1]
             self._later = [e for e in self._later if e[0] > t1]
         i1 = self._m if self._lo <= x1 < self._hi else self._half(x1)
-        turn = self._turn_s(v0, vc, dt)
+        # a turn needs the speed and the command of opposite signs (most steps: no call)
+        turn = self._turn_s(v0, vc, dt) if (v0 < 0.0) != (vc < 0.0) else None
         if turn is None:
             if i1 != self._m:
                 self._crossings(t0, t1, 0.0, dt, x0, v0, vc, i1, events)

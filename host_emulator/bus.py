@@ -82,12 +82,21 @@ def _text(s, what):
     return s
 
 
+_checked_names = {}  # topic name (str or bytes) -> the valid str: every PUBLISH is checked
+
+
 def check_topic_name(topic):
     """Return `topic` as str, or raise ValueError if it is not a valid Topic Name."""
-    topic = _text(topic, "topic name")
-    if "+" in topic or "#" in topic:
-        raise ValueError("wildcards are not allowed in a topic name [MQTT-3.3.2-2]: %r" % topic)
-    return topic
+    try:
+        return _checked_names[topic]  # validity is a function of the name alone
+    except (KeyError, TypeError):  # new, or unhashable (bytearray, memoryview)
+        pass
+    name = _text(topic, "topic name")
+    if "+" in name or "#" in name:
+        raise ValueError("wildcards are not allowed in a topic name [MQTT-3.3.2-2]: %r" % name)
+    if isinstance(topic, (str, bytes)) and len(_checked_names) < 4096:
+        _checked_names[topic] = name
+    return name
 
 
 def check_topic_filter(topic_filter):
@@ -219,6 +228,7 @@ class HostClient(BusSession):
         self._active()
         f = check_topic_filter(topic_filter)
         self._filters[f] = callback
+        self._match_cache.clear()
         self.bus._send_retained(self, f)
         self.bus._run_callbacks()
         return 0
@@ -230,12 +240,14 @@ class HostClient(BusSession):
         BusSession.publish(self, topic, payload, retain)
 
     def _offer(self, msg):
-        hit = False
-        for f, cb in self._filters.items():
-            if topic_matches(f, msg.topic):
-                self.bus._callbacks.append((cb, msg.topic, msg.payload))
-                hit = True
-        if hit:
+        # _match_cache here: topic -> the callbacks of the filters it matches, in order
+        cbs = self._match_cache.get(msg.topic)
+        if cbs is None:
+            cbs = self._match_cache[msg.topic] = tuple(
+                cb for f, cb in self._filters.items() if topic_matches(f, msg.topic))
+        for cb in cbs:
+            self.bus._callbacks.append((cb, msg.topic, msg.payload))
+        if cbs:
             self.bus.delivered += 1
 
     def _offer_retained(self, topic_filter, topic, payload):

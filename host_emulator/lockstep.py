@@ -15,6 +15,8 @@ from host_emulator import board as emulated
 from host_emulator import bus as message_bus
 from host_emulator import clock, runtime
 from host_emulator.actuator import motor_board_actuators
+from host_emulator.bno055 import BNO055
+from host_emulator.sea import SineSea
 
 FIRMWARE = pathlib.Path(__file__).resolve().parent.parent / "firmware"
 BUS_HOST = "lockstep.bus"
@@ -121,8 +123,6 @@ class Lockstep:
     def add_imu_board(self, config=None, motion=None, **chip):
         """Boot an IMU board from `config` (a board.json dict) on a BNO055 model moved by
         `motion` (a host_emulator.sea source; default the sine sea); `chip`: BNO055 options."""
-        from host_emulator.bno055 import BNO055
-        from host_emulator.sea import SineSea
         from imu import board as imu_board
         cfg = config if config is not None else self.imu_config()
         pins = imu_board.settings(cfg)["pins"]
@@ -155,7 +155,10 @@ class Lockstep:
             now = self.clock.now_us()
             t = now + 1000
             if jump:
-                due = min((b.wake_us for b in self.boards), default=end)
+                due = end
+                for b in self.boards:
+                    if b.wake_us < due:
+                        due = b.wake_us
                 for h in hooks:
                     n = h.next_us()
                     if n is not None and n < due:

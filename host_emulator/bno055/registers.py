@@ -2,6 +2,7 @@
 the remap matrices of AXIS_MAP_CONFIG/SIGN, and the int16 packing of its data registers."""
 
 import collections
+import struct
 
 ADDRESS = 0x28  # COM3 low (Adafruit default); 0x29 with COM3 high (FACTS A6)
 
@@ -96,11 +97,11 @@ def clamp_i16(x):
 
 
 def pack_i16(vals):
-    out = bytearray()
-    for v in vals:
-        v = clamp_i16(v) & 0xFFFF
-        out += bytes((v & 0xFF, v >> 8))
-    return out
+    """Little-endian int16s (the chip's LSB-first data registers), each clamped."""
+    # clamp_i16 written out (a sample packs eight vectors)
+    return bytearray(struct.pack("<%dh" % len(vals),
+                                 *[-32768 if v < -32768 else 32767 if v > 32767 else v
+                                   for v in map(round, vals)]))
 
 
 def unpack_i16(b, off):
