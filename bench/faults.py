@@ -37,7 +37,7 @@ SOFT = (0, 354)
 
 def controller_crash(p):
     p.controller.poll = lambda: None  # the controller process dies: no more set points
-    p.ls.host._filters["stewart/#"] = lambda topic, payload: None
+    p.ls.host.subscribe("stewart/#", lambda topic, payload: None)  # replaces its callback
 
 
 def partial_message(p):
