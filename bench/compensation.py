@@ -43,8 +43,10 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 CONFIGS = {
-    "thesis-like": {"controller": {"predict": False, "feed_forward": False, "gains": None},
-                    "motor_gains": {"position_hz": 10, "position": {"p": 5.0}}},
+    "thesis-like": {
+        "controller": {"predict": False, "feed_forward": False, "gains": None},
+        "motor_gains": {"position_hz": 10, "position": {"p": 5.0}},
+    },
     "this project": {"controller": {}, "motor_gains": None},
 }
 SEAS = ("sine", "irregular")
@@ -66,9 +68,16 @@ def one_run(args):
     cfg = dict(c["controller"], v_max=(v_max or nominal) / 1000.0)
     with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
         t0 = time.perf_counter()
-        p = Platform(make_sea(sea_name, SEED), lambda pub, now: PlatformController(pub, now, cfg),
-                     v_max_mm_s=v_max, hop_ms=latency_ms / 2, seed=SEED,
-                     motor_gains=c["motor_gains"], actuators=actuators, nominal_mm_s=nominal)
+        p = Platform(
+            make_sea(sea_name, SEED),
+            lambda pub, now: PlatformController(pub, now, cfg),
+            v_max_mm_s=v_max,
+            hop_ms=latency_ms / 2,
+            seed=SEED,
+            motor_gains=c["motor_gains"],
+            actuators=actuators,
+            nominal_mm_s=nominal,
+        )
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
@@ -85,8 +94,14 @@ def one_run(args):
         p.close()
     r.update(actuators="%s %.1f" % (actuators, nominal), board_v_max=v_max)
     r["count_error"] = max(abs(x[4]) for x in r["learned"])
-    r.update(config=config, sea=sea_name, v_max=nominal, latency_ms=latency_ms,
-             speed=virtual / wall, drive_speed=drive_virtual / (t2 - t1))
+    r.update(
+        config=config,
+        sea=sea_name,
+        v_max=nominal,
+        latency_ms=latency_ms,
+        speed=virtual / wall,
+        drive_speed=drive_virtual / (t2 - t1),
+    )
     return r
 
 
@@ -112,72 +127,140 @@ def main(argv=None):
     args = ap.parse_args(argv)
     v_maxes = (72.1,) if args.quick else V_MAX
     latencies = (20,) if args.quick else LATENCY_MS
-    runs = [(c, s, v, lat, args.seconds) for v in v_maxes for lat in latencies for s in SEAS
-            for c in CONFIGS]
-    runs += [("this project", s, board, 20, args.seconds, act, nominal)
-             for board, act, nominal in ((72.1, "realistic", 72.1), (72.1, "realistic", 57.5),
-                                         (None, "ideal", 72.1))
-             for s in SEAS]
-    print("# .venv/bin/python bench/compensation.py%s" % (" " + " ".join(argv or sys.argv[1:])
-                                                         if (argv or sys.argv[1:]) else ""))
-    print("# lockstep emulator, %g s measured per run after 2 s of settling, seed %d"
-          % (args.seconds, SEED))
+    runs = [
+        (c, s, v, lat, args.seconds)
+        for v in v_maxes
+        for lat in latencies
+        for s in SEAS
+        for c in CONFIGS
+    ]
+    runs += [
+        ("this project", s, board, 20, args.seconds, act, nominal)
+        for board, act, nominal in (
+            (72.1, "realistic", 72.1),
+            (72.1, "realistic", 57.5),
+            (None, "ideal", 72.1),
+        )
+        for s in SEAS
+    ]
+    print(
+        "# .venv/bin/python bench/compensation.py%s"
+        % (" " + " ".join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else "")
+    )
+    print(
+        "# lockstep emulator, %g s measured per run after 2 s of settling, seed %d"
+        % (args.seconds, SEED)
+    )
     print()
-    head = ("%-12s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %6s"
-            % ("config", "sea", "actuators", "board", "lat ms", "boat rms", "boat pk",
-               "plat rms", "plat pk", "ratio", "leg v", "lat p50", "lat p99", "cnt err",
-               "speed"))
+    head = "%-12s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %6s" % (
+        "config",
+        "sea",
+        "actuators",
+        "board",
+        "lat ms",
+        "boat rms",
+        "boat pk",
+        "plat rms",
+        "plat pk",
+        "ratio",
+        "leg v",
+        "lat p50",
+        "lat p99",
+        "cnt err",
+        "speed",
+    )
     print(head)
     print("-" * len(head))
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         rows = list(pool.map(one_run, runs))
     for r in rows:
-        print("%-12s %-9s %-15s %6s %7d | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | "
-              "%7.1f %7.1f | %7.2f | %5.1f×"
-              % (r["config"], r["sea"], r["actuators"],
-                 "%.1f" % r["board_v_max"] if r["board_v_max"] else "dflt",
-                 r["latency_ms"], r["boat_tilt_rms_deg"],
-                 r["boat_tilt_peak_deg"], r["platform_tilt_rms_deg"],
-                 r["platform_tilt_peak_deg"], r["ratio"], r["peak_leg_speed_mm_s"],
-                 r["latency_p50_ms"], r["latency_p99_ms"], r["count_error"], r["speed"]))
+        print(
+            "%-12s %-9s %-15s %6s %7d | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | "
+            "%7.1f %7.1f | %7.2f | %5.1f×"
+            % (
+                r["config"],
+                r["sea"],
+                r["actuators"],
+                "%.1f" % r["board_v_max"] if r["board_v_max"] else "dflt",
+                r["latency_ms"],
+                r["boat_tilt_rms_deg"],
+                r["boat_tilt_peak_deg"],
+                r["platform_tilt_rms_deg"],
+                r["platform_tilt_peak_deg"],
+                r["ratio"],
+                r["peak_leg_speed_mm_s"],
+                r["latency_p50_ms"],
+                r["latency_p99_ms"],
+                r["count_error"],
+                r["speed"],
+            )
+        )
         if r["controller_state"] != "DRIVE" or r["fk_failures"]:
             print("   ! controller %s, FK failures %d" % (r["controller_state"], r["fk_failures"]))
     print()
-    print("ratio: 1 - rms(platform tilt)/rms(boat tilt); leg v: peak leg speed used, mm/s; "
-          "lat: IMU sample read -> PWM update, ms;")
-    print("speed: virtual s per wall s of the whole run (boot, homing, parking, compensation), "
-          "%d runs on %d processes" % (len(rows), args.jobs))
+    print(
+        "ratio: 1 - rms(platform tilt)/rms(boat tilt); leg v: peak leg speed used, mm/s; "
+        "lat: IMU sample read -> PWM update, ms;"
+    )
+    print(
+        "speed: virtual s per wall s of the whole run (boot, homing, parking, compensation), "
+        "%d runs on %d processes" % (len(rows), args.jobs)
+    )
     print()
-    print("learned speeds at the end of each spread run (mm/s), leg: emulated out/in -> "
-          "learned out/in")
+    print(
+        "learned speeds at the end of each spread run (mm/s), leg: emulated out/in -> "
+        "learned out/in"
+    )
     for r in rows:
         if r["actuators"].startswith("realistic") or not r["board_v_max"]:
-            print("  %s, %s, board %s: %s" % (r["actuators"], r["sea"],
-                                              r["board_v_max"] or "default", "; ".join(
-                "%d: %.1f/%.1f -> %.1f/%.1f" % (k + 1, a, b, c, d)
-                for k, (a, b, c, d, _) in enumerate(r["learned"]))))
+            print(
+                "  %s, %s, board %s: %s"
+                % (
+                    r["actuators"],
+                    r["sea"],
+                    r["board_v_max"] or "default",
+                    "; ".join(
+                        "%d: %.1f/%.1f -> %.1f/%.1f" % (k + 1, a, b, c, d)
+                        for k, (a, b, c, d, _) in enumerate(r["learned"])
+                    ),
+                )
+            )
     speeds = [r["speed"] for r in rows]
-    print("lockstep emulator, whole platform, %d runs side by side: %.1f× real time (mean; "
-          "min %.1f×)" % (args.jobs, sum(speeds) / len(speeds), min(speeds)))
+    print(
+        "lockstep emulator, whole platform, %d runs side by side: %.1f× real time (mean; "
+        "min %.1f×)" % (args.jobs, sum(speeds) / len(speeds), min(speeds))
+    )
     solo = one_run(("this project", "sine", 72.1, 20, args.seconds))
-    print("lockstep emulator, whole platform, one run alone (this project, sine, 72.1 mm/s, "
-          "20 ms): %.1f× real time while compensating, %.1f× over the whole run"
-          % (solo["drive_speed"], solo["speed"]))
+    print(
+        "lockstep emulator, whole platform, one run alone (this project, sine, 72.1 mm/s, "
+        "20 ms): %.1f× real time while compensating, %.1f× over the whole run"
+        % (solo["drive_speed"], solo["speed"])
+    )
     if args.no_realtime:
         return 0
     print()
-    print("# real time over Mosquitto: four board processes, the controller over paho, "
-          "this project's defaults, sine sea, 72.1 mm/s, no added latency, %g s" % args.seconds)
+    print(
+        "# real time over Mosquitto: four board processes, the controller over paho, "
+        "this project's defaults, sine sea, 72.1 mm/s, no added latency, %g s" % args.seconds
+    )
     r = realtime_row(args.seconds)
     if r is None:
         print("mosquitto is not installed: skipped")
         return 0
-    print("ratio %.3f  platform tilt rms %.3f° peak %.3f°  boat rms %.3f°  latency p50 %.1f ms "
-          "p99 %.1f ms (%d pairs)  messages %.0f/s"
-          % (r["ratio"], r["platform_tilt_rms_deg"], r["platform_tilt_peak_deg"],
-             r["boat_tilt_rms_deg"], r["latency_p50_ms"], r["latency_p99_ms"],
-             r.get("latency_pairs", r.get("latency_samples", 0)),
-             r.get("messages_per_s", math.nan)))
+    print(
+        "ratio %.3f  platform tilt rms %.3f° peak %.3f°  boat rms %.3f°  latency p50 %.1f ms "
+        "p99 %.1f ms (%d pairs)  messages %.0f/s"
+        % (
+            r["ratio"],
+            r["platform_tilt_rms_deg"],
+            r["platform_tilt_peak_deg"],
+            r["boat_tilt_rms_deg"],
+            r["latency_p50_ms"],
+            r["latency_p99_ms"],
+            r.get("latency_pairs", r.get("latency_samples", 0)),
+            r.get("messages_per_s", math.nan),
+        )
+    )
     return 0
 
 

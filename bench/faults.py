@@ -49,12 +49,14 @@ def flood(p):
         if (now_us // 1000) % 1 == 0 and now_us < p.fault_us + 2_000_000:
             for k in range(2):
                 p.ls.host.publish("stewart/setpoints", b'{"set_point": [1e9, "x"]}%d' % k)
+
     p.ls.hooks.append(garbage)
 
 
 def oversize(p):
-    p.ls.host.publish("stewart/setpoints", json.dumps({"set_point": [100] * 6,
-                                                       "pad": "x" * 200000}))
+    p.ls.host.publish(
+        "stewart/setpoints", json.dumps({"set_point": [100] * 6, "pad": "x" * 200000})
+    )
 
 
 def absurd_gains(p):
@@ -84,6 +86,7 @@ def broker_restart(p):
             ls.host = ls.bus.host_client("host")  # the controller reconnects and resubscribes
             ls.host.subscribe("stewart/#", p.controller.on_message)
             ls.host.subscribe("stewart/node/+/error", p.on_error)
+
     ls.hooks.append(back)
 
 
@@ -122,6 +125,7 @@ def motor_board_reboot(p):
     def will(now_us):  # the rebooted board connects again: the broker drops the old session
         if now_us >= p.fault_us + 1_000_000 and board.node.name in p.ls.bus.clients():
             p.ls.bus.clients()[board.node.name].drop()
+
     p.ls.hooks.append(will)
 
 
@@ -135,6 +139,7 @@ def wifi_partition(p):
         if now_us >= p.fault_us + 2_000_000 and p.ls.bus.on_publish is not None:
             p.ls.bus.on_publish = None
             del session._offer
+
     p.ls.hooks.append(heal)
 
 
@@ -149,37 +154,87 @@ class Fault:
 
 
 FAULTS = [
-    Fault("controller crash", "controller stops, no set points",
-          "the boards notice only at link_timeout_ms (500): still at 500 ms + lag, over "
-          "500 ms within the contract",
-          controller_crash),
-    Fault("motor board reboot", "motor3 resets (drives off), its will 1 s later",
-          "stop to the others <= 200 ms (heartbeat_s), still <= 500 ms", motor_board_reboot),
-    Fault("power loss", "motor3 gone (drives off), no will", "stop to the others <= 200 ms "
-          "(heartbeat_s), still <= 500 ms", power_loss),
-    Fault("WiFi partition 2 s", "motor3 cut off both ways for 2 s",
-          "stop to the others <= 200 ms; motor3 stops itself at link_timeout_ms (500) + "
-          "lag: over 500 ms within the contract",
-          wifi_partition),
-    Fault("broker restart", "broker gone for 0.5 s", "the boards see the link lost at once: "
-          "standstill, still <= 500 ms (ESCON lag)",
-          broker_restart),
-    Fault("IMU hang", "the IMU board's loop stops", "held still from 200 ms (imu_hold_s), "
-          "still <= 500 ms; abort at 2 s (imu_abort_s)", imu_hang),
-    Fault("IMU chip reset", "BNO055 reset (1.1-1.35 s silent)", "held still after 200 ms, "
-          "resumes; no abort", imu_chip_reset, ends=False),
+    Fault(
+        "controller crash",
+        "controller stops, no set points",
+        "the boards notice only at link_timeout_ms (500): still at 500 ms + lag, over "
+        "500 ms within the contract",
+        controller_crash,
+    ),
+    Fault(
+        "motor board reboot",
+        "motor3 resets (drives off), its will 1 s later",
+        "stop to the others <= 200 ms (heartbeat_s), still <= 500 ms",
+        motor_board_reboot,
+    ),
+    Fault(
+        "power loss",
+        "motor3 gone (drives off), no will",
+        "stop to the others <= 200 ms (heartbeat_s), still <= 500 ms",
+        power_loss,
+    ),
+    Fault(
+        "WiFi partition 2 s",
+        "motor3 cut off both ways for 2 s",
+        "stop to the others <= 200 ms; motor3 stops itself at link_timeout_ms (500) + "
+        "lag: over 500 ms within the contract",
+        wifi_partition,
+    ),
+    Fault(
+        "broker restart",
+        "broker gone for 0.5 s",
+        "the boards see the link lost at once: standstill, still <= 500 ms (ESCON lag)",
+        broker_restart,
+    ),
+    Fault(
+        "IMU hang",
+        "the IMU board's loop stops",
+        "held still from 200 ms (imu_hold_s), still <= 500 ms; abort at 2 s (imu_abort_s)",
+        imu_hang,
+    ),
+    Fault(
+        "IMU chip reset",
+        "BNO055 reset (1.1-1.35 s silent)",
+        "held still after 200 ms, resumes; no abort",
+        imu_chip_reset,
+        ends=False,
+    ),
     Fault("leg stall", "M1 jammed", "motor1 ERROR (stall 300 ms), drives off", leg_stall),
-    Fault("motor board hang", "motor2's loop stops (a native call that never returns)",
-          "stop to the others <= 200 ms, M1 M2 M5 M6 still <= 500 ms; M3 M4 (motor2's) "
-          "only by its watchdog (wdt_ms 5 s): not judged", motor_board_hang, judge=(0, 1, 4, 5)),
-    Fault("partial message", "motor1's broker stream stops 3 bytes into a packet",
-          "motor1 still <= 500 ms (stall 200 ms: link fault), loop runs on", partial_message),
-    Fault("flood", "2 garbage set points per ms for 2 s", "refused, counted, compensation "
-          "goes on", flood, ends=False),
-    Fault("oversize payload", "one 200 kB stewart/setpoints", "dropped unread, reported, "
-          "goes on", oversize, ends=False),
-    Fault("absurd gains", "p = 1e12, i = -5 on every leg", "refused, reported, goes on",
-          absurd_gains, ends=False),
+    Fault(
+        "motor board hang",
+        "motor2's loop stops (a native call that never returns)",
+        "stop to the others <= 200 ms, M1 M2 M5 M6 still <= 500 ms; M3 M4 (motor2's) "
+        "only by its watchdog (wdt_ms 5 s): not judged",
+        motor_board_hang,
+        judge=(0, 1, 4, 5),
+    ),
+    Fault(
+        "partial message",
+        "motor1's broker stream stops 3 bytes into a packet",
+        "motor1 still <= 500 ms (stall 200 ms: link fault), loop runs on",
+        partial_message,
+    ),
+    Fault(
+        "flood",
+        "2 garbage set points per ms for 2 s",
+        "refused, counted, compensation goes on",
+        flood,
+        ends=False,
+    ),
+    Fault(
+        "oversize payload",
+        "one 200 kB stewart/setpoints",
+        "dropped unread, reported, goes on",
+        oversize,
+        ends=False,
+    ),
+    Fault(
+        "absurd gains",
+        "p = 1e12, i = -5 on every leg",
+        "refused, reported, goes on",
+        absurd_gains,
+        ends=False,
+    ),
 ]
 
 
@@ -207,7 +262,8 @@ def run_one(fault, after_s):
         errors = []
         p.fault_us = 0
         p.on_error = lambda t, m: errors.append(
-            (t.split("/")[2], (p.ls.clock.now_us() - p.fault_us) / 1000))
+            (t.split("/")[2], (p.ls.clock.now_us() - p.fault_us) / 1000)
+        )
         p.ls.host.subscribe("stewart/node/+/error", p.on_error)
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
@@ -222,12 +278,16 @@ def run_one(fault, after_s):
 
         def watch(now_us):
             still = all(abs(a.v) < STILL_MM_S for a in judged)
-            out = [k for k, a in enumerate(actuators)
-                   if not SOFT[0] - 0.5 <= a.position_pulses <= SOFT[1] + 0.5]
+            out = [
+                k
+                for k, a in enumerate(actuators)
+                if not SOFT[0] - 0.5 <= a.position_pulses <= SOFT[1] + 0.5
+            ]
             holding = p.controller.holding_since is not None
             if not acted and (holding or p.controller.state == "ABORTED"):
                 acted.append((now_us - t0) / 1000)
             trace.append((now_us, still, out, holding))
+
         p.ls.hooks.append(watch)
         survived = True
         with contextlib.redirect_stdout(io.StringIO()):
@@ -255,14 +315,24 @@ def run_one(fault, after_s):
                         still_ms = None
                     elif still_ms is None:
                         still_ms = (t - t0) / 1000
-                observed = "held %s-%.0f" % ("-" if still_ms is None else "%.0f" % still_ms,
-                                             (held[-1][0] - t0) / 1000)
-        states = " ".join("%s:%s%s" % (b.node.name, b.state, "/" + b.node.halted
-                                        if b.node.halted else "") for b in p.motor_boards)
-        return (fault.name, fault.how, fault.expected, observed, len(out),
-                _reporters(errors[n_errors:], p.controller, gaps0, acted[0] if acted else None),
-                states + " ctl:" + p.controller.state,
-                "yes" if survived is True else survived)
+                observed = "held %s-%.0f" % (
+                    "-" if still_ms is None else "%.0f" % still_ms,
+                    (held[-1][0] - t0) / 1000,
+                )
+        states = " ".join(
+            "%s:%s%s" % (b.node.name, b.state, "/" + b.node.halted if b.node.halted else "")
+            for b in p.motor_boards
+        )
+        return (
+            fault.name,
+            fault.how,
+            fault.expected,
+            observed,
+            len(out),
+            _reporters(errors[n_errors:], p.controller, gaps0, acted[0] if acted else None),
+            states + " ctl:" + p.controller.state,
+            "yes" if survived is True else survived,
+        )
     finally:
         p.close()
 
@@ -272,12 +342,17 @@ def main():
     ap.add_argument("--after", type=float, default=3.0, help="seconds observed after a fault")
     ap.add_argument("--only", help="run only the faults whose name contains this")
     args = ap.parse_args()
-    print("# .venv/bin/python bench/faults.py%s" % (" " + " ".join(sys.argv[1:])
-                                                   if sys.argv[1:] else ""))
-    print("# lockstep, sine sea, seed %d; fault injected after 2 s of compensation, observed "
-          "%g s" % (SEED, args.after))
-    head = ("| fault | how | expected | still ms | legs out | reported by | states after "
-            "| survived |")
+    print(
+        "# .venv/bin/python bench/faults.py%s"
+        % (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else "")
+    )
+    print(
+        "# lockstep, sine sea, seed %d; fault injected after 2 s of compensation, observed "
+        "%g s" % (SEED, args.after)
+    )
+    head = (
+        "| fault | how | expected | still ms | legs out | reported by | states after | survived |"
+    )
     print(head)
     print("|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()

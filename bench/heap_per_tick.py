@@ -49,7 +49,9 @@ def make_channel(leg):
 # A board in DRIVE, both legs heading for 300 from 100: homed by stalling (no edges while
 # retracting), parked, then `drive` and one set point. now_ms then stays the time of that set
 # point (no link timeout; each measured control tick counts as 1 ms); the hall ticks are virtual.
-NODE = SETUP + """\
+NODE = (
+    SETUP
+    + """\
 A = make_channel(1)
 B = make_channel(2)
 link = fakehw.Link(record=False)
@@ -77,6 +79,7 @@ node.on_message(SP_TOPIC, SP_MSG)
 NOW_MS = node._since_ms
 assert STATE_NAMES[node.state] == "DRIVE" and node.halted is None
 """
+)
 
 CHECK_NODE = """\
 print("CHECK", STATE_NAMES[node.state], node.halted, A.count, B.count, A.command, B.command)
@@ -84,18 +87,33 @@ print("CHECK", STATE_NAMES[node.state], node.halted, A.count, B.count, A.command
 
 ROWS = [
     # (what, set-up, call, check after)
-    ("HallCounter.on_edge, edge accepted", SETUP + """\
+    (
+        "HallCounter.on_edge, edge accepted",
+        SETUP
+        + """\
 h = HallCounter(None, debounce_us=5000, ticks_us=fake_ticks)
-""", """\
+""",
+        """\
 T[0] += 6000
 h.on_edge(None)
-""", 'print("CHECK edges", h.edges, "rejected", h.rejected)\n'),
-    ("HallCounter.on_edge, bounce rejected", SETUP + """\
+""",
+        'print("CHECK edges", h.edges, "rejected", h.rejected)\n',
+    ),
+    (
+        "HallCounter.on_edge, bounce rejected",
+        SETUP
+        + """\
 h = HallCounter(None, debounce_us=5000, ticks_us=fake_ticks)
-""", """\
+""",
+        """\
 h.on_edge(None)
-""", 'print("CHECK edges", h.edges, "rejected", h.rejected)\n'),
-    ("Channel.sense+position_step+speed_step, moving (1 edge/tick)", SETUP + """\
+""",
+        'print("CHECK edges", h.edges, "rejected", h.rejected)\n',
+    ),
+    (
+        "Channel.sense+position_step+speed_step, moving (1 edge/tick)",
+        SETUP
+        + """\
 ch = make_channel(1)
 ch.enable(True)
 ch.hold(300)
@@ -105,30 +123,43 @@ for _ in range(20):
     ch.sense(T[0], 10)
     ch.position_step()
     ch.speed_step()
-""", """\
+""",
+        """\
 T[0] += 7000
 ch.hall.on_edge(None)
 ch.sense(T[0], 10)
 ch.position_step()
 ch.speed_step()
-""", 'print("CHECK count", ch.count, "speed", ch.speed, "command", ch.command)\n'),
-    ("Channel.sense+position_step+speed_step, holding on target", SETUP + """\
+""",
+        'print("CHECK count", ch.count, "speed", ch.speed, "command", ch.command)\n',
+    ),
+    (
+        "Channel.sense+position_step+speed_step, holding on target",
+        SETUP
+        + """\
 ch = make_channel(1)
 ch.enable(True)
 ch.hold(0)
-""", """\
+""",
+        """\
 T[0] += 10000
 ch.sense(T[0], 10)
 ch.position_step()
 ch.speed_step()
-""", 'print("CHECK count", ch.count, "speed", ch.speed, "command", ch.command)\n'),
-    ("Channel.apply+sense, reversing each tick (model crosses 0)", SETUP + """\
+""",
+        'print("CHECK count", ch.count, "speed", ch.speed, "command", ch.command)\n',
+    ),
+    (
+        "Channel.apply+sense, reversing each tick (model crosses 0)",
+        SETUP
+        + """\
 ch = make_channel(1)
 ch.enable(True)
 ch.homing = True  # no soft range: the command reverses freely
 S = [10000]
 X = [0]  # ticks in which the modelled speed crossed zero
-""", """\
+""",
+        """\
 S[0] = -S[0]
 ch.apply(S[0])
 T[0] += 10000
@@ -137,20 +168,38 @@ c = ch.est._cross_us
 ch.sense(T[0], 10)
 if ch.est._cross_us != c:
     X[0] += 1
-""", 'print("CHECK crossings", X[0], "model", ch.est.model, "sign", ch.est._sign)\n'),
-    ("MotorNode.control_tick, DRIVE, both legs moving", NODE, """\
+""",
+        'print("CHECK crossings", X[0], "model", ch.est.model, "sign", ch.est._sign)\n',
+    ),
+    (
+        "MotorNode.control_tick, DRIVE, both legs moving",
+        NODE,
+        """\
 T[0] += 10000
 A.hall.on_edge(None)
 B.hall.on_edge(None)
 node.control_tick(T[0], NOW_MS)
-""", CHECK_NODE),
-    ("MotorNode.publish_state (4 messages)", NODE, """\
+""",
+        CHECK_NODE,
+    ),
+    (
+        "MotorNode.publish_state (4 messages)",
+        NODE,
+        """\
 node.publish_state()
-""", CHECK_NODE),
-    ("MotorNode.on_message, one set point", NODE, """\
+""",
+        CHECK_NODE,
+    ),
+    (
+        "MotorNode.on_message, one set point",
+        NODE,
+        """\
 node.on_message(SP_TOPIC, SP_MSG)
-""", CHECK_NODE),
+""",
+        CHECK_NODE,
+    ),
 ]
+
 
 def measure(setup, call, check, n=N):
     bytes_per_call, out = mpvm.heap_and_output(setup, call, check, n=n, paths=PATHS)
@@ -161,8 +210,10 @@ def measure(setup, call, check, n=N):
 def print_table(rows, after="state after", n=N):
     """One line per (what, set-up, call, check) row: heap bytes per call in the VM."""
     version = mpvm.run("import sys\nprint(sys.implementation._machine, sys.version)").strip()
-    print("# heap bytes per call, MicroPython VM (%s), mean of %d calls after a warm-up" %
-          (version, n))
+    print(
+        "# heap bytes per call, MicroPython VM (%s), mean of %d calls after a warm-up"
+        % (version, n)
+    )
     print()
     w = max(len(r[0]) for r in rows)
     print("%-*s  %10s  %s" % (w, "call", "bytes/call", after))

@@ -40,14 +40,23 @@ CHECK = 'print("CHECK", STATE_NAMES[node.state], node.samples, node.skipped, lin
 
 ROWS = [
     ("BNO055.read (48-byte burst, decode)", SETUP, "chip.read()\n", CHECK),
-    ("BNO055.read + operating/sys_status/quaternion_ok", SETUP, """\
+    (
+        "BNO055.read + operating/sys_status/quaternion_ok",
+        SETUP,
+        """\
 chip.read()
 chip.operating()
 chip.sys_status()
 chip.quaternion_ok()
-""", CHECK),
-    ("ImuNode.sample, link down (read and checks only)", SETUP + "link.connected = False\n",
-     "node.sample(NOW)\n", CHECK),
+""",
+        CHECK,
+    ),
+    (
+        "ImuNode.sample, link down (read and checks only)",
+        SETUP + "link.connected = False\n",
+        "node.sample(NOW)\n",
+        CHECK,
+    ),
     ("ImuNode.sample, publishing Imu + MagneticField", SETUP, "node.sample(NOW)\n", CHECK),
 ]
 

@@ -67,9 +67,15 @@ def run_board(broker, client_module, nodelay, seconds):
         sys.modules["umqtt.simple"] = client_module
     emulator_run.forget_firmware_modules()
     from imu import board as imu_board
-    cfg = {"node": "imu-bench", "kind": "imu", "mqtt": {"host": broker.host, "port": broker.port},
-           "imu": {"offsets_file": os.path.join(os.environ.get("TMPDIR", "/tmp"),
-                                                "imu-bench-offsets.json")}}
+
+    cfg = {
+        "node": "imu-bench",
+        "kind": "imu",
+        "mqtt": {"host": broker.host, "port": broker.port},
+        "imu": {
+            "offsets_file": os.path.join(os.environ.get("TMPDIR", "/tmp"), "imu-bench-offsets.json")
+        },
+    }
     pins = imu_board.settings(cfg)["pins"]
     hw = world.add_board(emulated.EmulatedBoard(cfg["node"]))
     hw.i2c_bus(pins["scl"], pins["sda"]).attach(pins["address"], BNO055(SineSea()))
@@ -106,11 +112,15 @@ def main():
         print("genuine umqtt.simple not available: %s" % e)
         genuine = None
     try:
-        variants = [("stand-in (1.8.0 behaviour)", None, True),
-                    ("stand-in (1.8.0 behaviour)", None, False)]
+        variants = [
+            ("stand-in (1.8.0 behaviour)", None, True),
+            ("stand-in (1.8.0 behaviour)", None, False),
+        ]
         if genuine is not None:
-            variants += [("genuine umqtt.simple 1.3.4", genuine, True),
-                         ("genuine umqtt.simple 1.3.4", genuine, False)]
+            variants += [
+                ("genuine umqtt.simple 1.3.4", genuine, True),
+                ("genuine umqtt.simple 1.3.4", genuine, False),
+            ]
         figures = {k: [] for k in range(len(variants))}
         for _ in range(args.rounds):
             for k, (_name, module, nodelay) in enumerate(variants):
@@ -122,14 +132,20 @@ def main():
         rows = []
         for k, (name, _module, nodelay) in enumerate(variants):
             f = figures[k]
-            rows.append((name, "set" if nodelay else "not set", sum(x[0] for x in f))
-                        + tuple(percentile([x[i] for x in f], 0.5) for i in (1, 2, 3)))
+            rows.append(
+                (name, "set" if nodelay else "not set", sum(x[0] for x in f))
+                + tuple(percentile([x[i] for x in f], 0.5) for i in (1, 2, 3))
+            )
     finally:
         broker.stop()
-    print("IMU stream (100 Hz) to Mosquitto on 127.0.0.1, %d rounds of %g s: delay beyond the "
-          "fastest message of the run (medians over the rounds)" % (args.rounds, args.seconds))
-    print("%-28s %-12s %6s %8s %8s %8s" % ("client", "TCP_NODELAY", "msgs", "p50 ms", "p99 ms",
-                                           "max ms"))
+    print(
+        "IMU stream (100 Hz) to Mosquitto on 127.0.0.1, %d rounds of %g s: delay beyond the "
+        "fastest message of the run (medians over the rounds)" % (args.rounds, args.seconds)
+    )
+    print(
+        "%-28s %-12s %6s %8s %8s %8s"
+        % ("client", "TCP_NODELAY", "msgs", "p50 ms", "p99 ms", "max ms")
+    )
     for r in rows:
         print("%-28s %-12s %6d %8.1f %8.1f %8.1f" % r)
 

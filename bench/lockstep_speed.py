@@ -37,8 +37,13 @@ print(p.ls.clock.now_us() / 1e6 / (time.process_time() - t))
 
 
 def start(tree, seconds):
-    return subprocess.Popen([sys.executable, "-c", CODE % seconds], cwd=tree, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    return subprocess.Popen(
+        [sys.executable, "-c", CODE % seconds],
+        cwd=tree,
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def result(proc):
@@ -66,13 +71,16 @@ def main(argv=None):
         rows.append(speeds(args.base, args.seconds))
     base = max(r[0] for r in rows)
     new = max(r[1] for r in rows)
-    print("# .venv/bin/python bench/lockstep_speed.py --base %s --seconds %g --rounds %d"
-          % (args.base, args.seconds, args.rounds))
+    print(
+        "# .venv/bin/python bench/lockstep_speed.py --base %s --seconds %g --rounds %d"
+        % (args.base, args.seconds, args.rounds)
+    )
     for k, (b, n) in enumerate(rows):
         print("round %d: base %.1f×, this tree %.1f× (virtual s per CPU s)" % (k + 1, b, n))
-    print("lockstep platform, whole run with %g s of compensation: base %.1f×, this tree "
-          "%.1f× (best of %d each): ratio %.2f" % (args.seconds, base, new, args.rounds,
-                                                   new / base))
+    print(
+        "lockstep platform, whole run with %g s of compensation: base %.1f×, this tree "
+        "%.1f× (best of %d each): ratio %.2f" % (args.seconds, base, new, args.rounds, new / base)
+    )
     return 0
 
 

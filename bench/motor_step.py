@@ -33,14 +33,46 @@ CONFIGS = {
 
 
 MISMATCHED = (  # board.json's v_max_mm_s (None: the firmware's 112), the actuator's own
-    (72.1, {"v_max_mm_s": 57.5, "retract_ratio": 0.8, "lag_ms": 50.0, "hall_duty": 0.42,
-            "hall_phase": 0.3}),
-    (72.1, {"v_max_mm_s": 150.0, "retract_ratio": 0.7, "lag_ms": 25.0, "hall_duty": 0.58,
-            "hall_phase": 0.8}),
-    (None, {"v_max_mm_s": 72.1, "retract_ratio": 1.0, "lag_ms": 30.0, "hall_duty": 0.5,
-            "hall_phase": 0.0}),
-    (112.0, {"v_max_mm_s": 72.1, "retract_ratio": 0.85, "lag_ms": 60.0, "hall_duty": 0.45,
-             "hall_phase": 0.55}),
+    (
+        72.1,
+        {
+            "v_max_mm_s": 57.5,
+            "retract_ratio": 0.8,
+            "lag_ms": 50.0,
+            "hall_duty": 0.42,
+            "hall_phase": 0.3,
+        },
+    ),
+    (
+        72.1,
+        {
+            "v_max_mm_s": 150.0,
+            "retract_ratio": 0.7,
+            "lag_ms": 25.0,
+            "hall_duty": 0.58,
+            "hall_phase": 0.8,
+        },
+    ),
+    (
+        None,
+        {
+            "v_max_mm_s": 72.1,
+            "retract_ratio": 1.0,
+            "lag_ms": 30.0,
+            "hall_duty": 0.5,
+            "hall_phase": 0.0,
+        },
+    ),
+    (
+        112.0,
+        {
+            "v_max_mm_s": 72.1,
+            "retract_ratio": 0.85,
+            "lag_ms": 60.0,
+            "hall_duty": 0.45,
+            "hall_phase": 0.55,
+        },
+    ),
 )
 
 
@@ -50,8 +82,13 @@ def step_response(v_max, overrides, p=None, actuator=None):
 
 
 def _step_response(v_max, overrides, p=None, actuator=None):
-    cfg = {"node": "motor1", "kind": "motor", "legs": [1, 2],
-           "mqtt": {"host": "lockstep.bus", "port": 1883}, "motion": {}}
+    cfg = {
+        "node": "motor1",
+        "kind": "motor",
+        "legs": [1, 2],
+        "mqtt": {"host": "lockstep.bus", "port": 1883},
+        "motion": {},
+    }
     if v_max is not None:
         cfg["motion"]["v_max_mm_s"] = v_max
     for k, v in overrides.items():
@@ -72,8 +109,9 @@ def _step_response(v_max, overrides, p=None, actuator=None):
             rig.setpoints({1: target, 2: target})
             for _ in range(20):
                 rig.run(1)
-                trace.append((rig.ls.now_ms - t0, rig.counts()[0],
-                              rig.board.actuators[0].position_pulses))
+                trace.append(
+                    (rig.ls.now_ms - t0, rig.counts()[0], rig.board.actuators[0].position_pulses)
+                )
         settled = None
         for t, c, _ in trace:
             if abs(c - target) <= 1:
@@ -116,31 +154,68 @@ def _emulator_speed(seconds):
 def main():
     print("# .venv/bin/python bench/motor_step.py")
     print("50-pulse step, set point streamed at 50 Hz (lockstep emulator)")
-    print("%-24s %10s %14s %14s %16s %8s" % ("configuration", "v_max mm/s", "within 1 p, s",
-                                               "overshoot, p", "true overshoot, p",
-                                               "cnt err"))
+    print(
+        "%-24s %10s %14s %14s %16s %8s"
+        % (
+            "configuration",
+            "v_max mm/s",
+            "within 1 p, s",
+            "overshoot, p",
+            "true overshoot, p",
+            "cnt err",
+        )
+    )
     for v_max in (72.1, 112.0):
         for name, overrides in CONFIGS.items():
             settled, over, over_true, err, _ = step_response(v_max, overrides)
-            print("%-24s %10.1f %14s %14d %16.2f %8.2f" % (
-                name, v_max, "%.3f" % (settled / 1000) if settled is not None else "never",
-                over, over_true, err))
+            print(
+                "%-24s %10.1f %14s %14d %16.2f %8.2f"
+                % (
+                    name,
+                    v_max,
+                    "%.3f" % (settled / 1000) if settled is not None else "never",
+                    over,
+                    over_true,
+                    err,
+                )
+            )
     print()
     print("mismatched actuators, firmware defaults (board.json: v_max_mm_s only, or nothing)")
-    print("%-10s %-34s %14s %14s %16s %8s  %s" % (
-        "board.json", "actuator: out, in mm/s, lag, duty", "within 1 p, s", "overshoot, p",
-        "true overshoot, p", "cnt err", "learned: out, in mm/s, lag ms"))
+    print(
+        "%-10s %-34s %14s %14s %16s %8s  %s"
+        % (
+            "board.json",
+            "actuator: out, in mm/s, lag, duty",
+            "within 1 p, s",
+            "overshoot, p",
+            "true overshoot, p",
+            "cnt err",
+            "learned: out, in mm/s, lag ms",
+        )
+    )
     for board, a in MISMATCHED:
         settled, over, over_true, err, learned = step_response(board, {}, actuator=a)
-        print("%-10s %-34s %14s %14d %16.2f %8.2f  %.1f, %.1f, %d" % ((
-            "%.1f" % board if board else "default",
-            "%.1f, %.1f, %.0f ms, %.0f %%" % (a["v_max_mm_s"],
-                                               a["v_max_mm_s"] * a["retract_ratio"],
-                                               a["lag_ms"], 100 * a["hall_duty"]),
-            "%.3f" % (settled / 1000) if settled is not None else "never", over, over_true,
-            err) + learned))
-    print("lockstep emulator, one motor board: %.0f simulated s per wall s"
-          % emulator_speed())
+        print(
+            "%-10s %-34s %14s %14d %16.2f %8.2f  %.1f, %.1f, %d"
+            % (
+                (
+                    "%.1f" % board if board else "default",
+                    "%.1f, %.1f, %.0f ms, %.0f %%"
+                    % (
+                        a["v_max_mm_s"],
+                        a["v_max_mm_s"] * a["retract_ratio"],
+                        a["lag_ms"],
+                        100 * a["hall_duty"],
+                    ),
+                    "%.3f" % (settled / 1000) if settled is not None else "never",
+                    over,
+                    over_true,
+                    err,
+                )
+                + learned
+            )
+        )
+    print("lockstep emulator, one motor board: %.0f simulated s per wall s" % emulator_speed())
 
 
 if __name__ == "__main__":

@@ -48,8 +48,12 @@ def lockstep_recording(path, seconds):
     rec = R.Recorder([McapSink(path)])
     tap = ControllerTap(rec, base_ns=0)
     with contextlib.redirect_stdout(io.StringIO()):
-        p = Platform(sea.SineSea(), tap.wrap(lambda pub, now: PlatformController(pub, now, {})),
-                     hop_ms=10, seed=1)
+        p = Platform(
+            sea.SineSea(),
+            tap.wrap(lambda pub, now: PlatformController(pub, now, {})),
+            hop_ms=10,
+            seed=1,
+        )
         try:
             p.start()
             p.ls.run(seconds * 1000)
@@ -85,17 +89,24 @@ def broker_throughput(n, tmp):
             times.append(time.perf_counter())
 
         inner.message = timed
-        th = threading.Thread(target=R.record, args=(broker.host, broker.port, rec, "burst"),
-                              kwargs={"ready": ready, "stop": stop})
+        th = threading.Thread(
+            target=R.record,
+            args=(broker.host, broker.port, rec, "burst"),
+            kwargs={"ready": ready, "stop": stop},
+        )
         th.start()
         ready.wait(10)
         pub = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="burst")
         pub.connect(broker.host, broker.port)
         pub.loop_start()
-        body = json.dumps({"header": {"seq": 0, "stamp": 1.0, "frame_id": "imu_bno055"},
-                           "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
-                           "angular_velocity": {"x": 0.0, "y": 0.0, "z": 0.0},
-                           "linear_acceleration": {"x": 0.0, "y": 0.0, "z": 0.0}})
+        body = json.dumps(
+            {
+                "header": {"seq": 0, "stamp": 1.0, "frame_id": "imu_bno055"},
+                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+                "angular_velocity": {"x": 0.0, "y": 0.0, "z": 0.0},
+                "linear_acceleration": {"x": 0.0, "y": 0.0, "z": 0.0},
+            }
+        )
         infos = [pub.publish("burst/imu", body, qos=1) for _ in range(n)]
         for i in infos:
             i.wait_for_publish(30)
@@ -151,8 +162,10 @@ def realtime(seconds, record_dir):
     try:
         kw = {}
         if record_dir:
-            kw = {"record": os.path.join(record_dir, "rt-%d.mcap" % time.time_ns()),
-                  "foxglove": ("127.0.0.1", 0)}
+            kw = {
+                "record": os.path.join(record_dir, "rt-%d.mcap" % time.time_ns()),
+                "foxglove": ("127.0.0.1", 0),
+            }
         return run_realtime(broker.host, broker.port, seconds, sea="sine", seed=1, **kw)
     finally:
         broker.stop()
@@ -160,18 +173,20 @@ def realtime(seconds, record_dir):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=10.0,
-                    help="DRIVE per lockstep and per real-time run, s")
+    ap.add_argument(
+        "--seconds", type=float, default=10.0, help="DRIVE per lockstep and per real-time run, s"
+    )
     ap.add_argument("--pairs", type=int, default=2, help="real-time runs without/with recording")
     ap.add_argument("--burst", type=int, default=20000, help="messages in the Mosquitto burst")
-    ap.add_argument("--rounds", type=int, default=3,
-                    help="interleaved rounds of sections 1 and 2")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds of sections 1 and 2")
     ap.add_argument("--no-realtime", action="store_true")
     ap.add_argument("--only-realtime", action="store_true", help="section 3 only")
     args = ap.parse_args(argv)
     print("# .venv/bin/python bench/recording.py %s" % " ".join(argv or sys.argv[1:]))
-    print("# load average at the start %.1f %.1f %.1f on %d CPUs" % (os.getloadavg() + (
-        os.cpu_count(),)))
+    print(
+        "# load average at the start %.1f %.1f %.1f on %d CPUs"
+        % (os.getloadavg() + (os.cpu_count(),))
+    )
     tmp = tempfile.mkdtemp(prefix="bench-recording-")
     if not args.only_realtime:
         lockstep_sections(args, tmp)
@@ -187,66 +202,103 @@ def lockstep_sections(args, tmp):
     src = os.path.join(tmp, "run.mcap")
     lockstep_recording(src, args.seconds)
     msgs = [(t, ns, d) for t, _, ns, d in RP.messages([src]) if t.startswith("stewart/")]
-    print("\n## 1. recorder throughput (%d MQTT messages of a lockstep run: %d s of the whole "
-          "platform incl. homing; best of %d)" % (len(msgs), round((msgs[-1][1] - msgs[0][1])
-                                                  / 1e9), args.rounds))
+    print(
+        "\n## 1. recorder throughput (%d MQTT messages of a lockstep run: %d s of the whole "
+        "platform incl. homing; best of %d)"
+        % (len(msgs), round((msgs[-1][1] - msgs[0][1]) / 1e9), args.rounds)
+    )
     kinds = {
         "MCAP only": (lambda: [McapSink(os.path.join(tmp, "a.mcap"))], False),
         "MCAP + derived": (lambda: [McapSink(os.path.join(tmp, "b.mcap"))], True),
-        "MCAP + derived + live server": (lambda: [McapSink(os.path.join(tmp, "c.mcap")),
-                                                  FoxgloveSink("127.0.0.1", 0)], True)}
+        "MCAP + derived + live server": (
+            lambda: [McapSink(os.path.join(tmp, "c.mcap")), FoxgloveSink("127.0.0.1", 0)],
+            True,
+        ),
+    }
     rates = {k: 0.0 for k in kinds}
     for _ in range(args.rounds):  # interleaved, the best of each: the machine's load drifts
         for k, (sinks, derive) in kinds.items():
             rates[k] = max(rates[k], throughput(msgs, sinks(), derive))
     span = (msgs[-1][1] - msgs[0][1]) / 1e9
     for k, v in rates.items():
-        print("%-30s %8.0f messages/s  (the run made %.0f/s: %.0f× headroom)"
-              % (k, v, len(msgs) / span, v / (len(msgs) / span)))
+        print(
+            "%-30s %8.0f messages/s  (the run made %.0f/s: %.0f× headroom)"
+            % (k, v, len(msgs) / span, v / (len(msgs) / span))
+        )
     b = broker_throughput(args.burst, tmp)
     if b is not None:
-        print("%-30s %8.0f messages/s  through Mosquitto, %d of %d written"
-              % ("record (paho -> MCAP+derived)", b[1], b[0], args.burst))
+        print(
+            "%-30s %8.0f messages/s  through Mosquitto, %d of %d written"
+            % ("record (paho -> MCAP+derived)", b[1], b[0], args.burst)
+        )
 
     print("\n## 2. the controller core per IMU message in DRIVE (lockstep, wall µs)")
-    labels = {"bare": "bare", "thread": "tap, recorder in a thread",
-              "process": "tap, recorder process"}
+    labels = {
+        "bare": "bare",
+        "thread": "tap, recorder in a thread",
+        "process": "tap, recorder process",
+    }
     got = {k: [] for k in labels}
     for _ in range(args.rounds):  # interleaved: the machine's load drifts
         for how in labels:
             got[how].append(core_cost(args.seconds, how, tmp))
     for how, label in labels.items():
         rs = got[how]
-        print("%-30s mean %6.1f µs  p99 %6.1f µs  (median of %d runs, %d samples each)"
-              % (label, statistics.median(r[0] for r in rs),
-                 statistics.median(r[1] for r in rs), len(rs), rs[0][2]), flush=True)
+        print(
+            "%-30s mean %6.1f µs  p99 %6.1f µs  (median of %d runs, %d samples each)"
+            % (
+                label,
+                statistics.median(r[0] for r in rs),
+                statistics.median(r[1] for r in rs),
+                len(rs),
+                rs[0][2],
+            ),
+            flush=True,
+        )
 
 
 def realtime_section(args, tmp):
-    print("\n## 3. latency IMU sample -> PWM update, real time over Mosquitto, %g s DRIVE per "
-          "run, sine sea" % args.seconds)
+    print(
+        "\n## 3. latency IMU sample -> PWM update, real time over Mosquitto, %g s DRIVE per "
+        "run, sine sea" % args.seconds
+    )
     rows = {False: [], True: []}
     for _ in range(args.pairs):
         for rec in (False, True):
             try:
                 r = realtime(args.seconds, tmp if rec else None)
             except DemoFailed as e:  # a loaded machine misses real-time steps: say so, go on
-                print("%-30s failed: %s" % ("recording + live server" if rec else
-                                            "no recording", e), flush=True)
+                print(
+                    "%-30s failed: %s" % ("recording + live server" if rec else "no recording", e),
+                    flush=True,
+                )
                 continue
             rows[rec].append(r)
-            print("%-30s p50 %5.1f ms  p99 %5.1f ms  ratio %.3f  (%d pairs, %.0f messages/s)"
-                  % ("recording + live server" if rec else "no recording",
-                     r["latency_p50_ms"], r["latency_p99_ms"], r["ratio"],
-                     r["latency_samples"], r["messages_per_s"]), flush=True)
+            print(
+                "%-30s p50 %5.1f ms  p99 %5.1f ms  ratio %.3f  (%d pairs, %.0f messages/s)"
+                % (
+                    "recording + live server" if rec else "no recording",
+                    r["latency_p50_ms"],
+                    r["latency_p99_ms"],
+                    r["ratio"],
+                    r["latency_samples"],
+                    r["messages_per_s"],
+                ),
+                flush=True,
+            )
     for rec in (False, True):
         rs = rows[rec]
         if not rs:
             continue
-        print("%-30s p50 %5.1f ms  p99 %5.1f ms  (median over %d runs)"
-              % ("=> recording + live" if rec else "=> no recording",
-                 statistics.median(r["latency_p50_ms"] for r in rs),
-                 statistics.median(r["latency_p99_ms"] for r in rs), len(rs)))
+        print(
+            "%-30s p50 %5.1f ms  p99 %5.1f ms  (median over %d runs)"
+            % (
+                "=> recording + live" if rec else "=> no recording",
+                statistics.median(r["latency_p50_ms"] for r in rs),
+                statistics.median(r["latency_p99_ms"] for r in rs),
+                len(rs),
+            )
+        )
 
 
 if __name__ == "__main__":

@@ -25,12 +25,18 @@ DATASHEET_MM_S = 72.1  # no-load speed at 90 % duty (SPEC §2)
 # Identical actuators at the board's nominal speed: the comparison case (`--ideal`).
 IDEAL = {"retract_ratio": 1.0, "lag_ms": 30.0, "hall_duty": 0.5, "hall_phase": 0.0}
 # Ranges of spread(): a real ID10 behind its ESCON, loaded or not, tuned or not.
-WIDE = {"v_max_mm_s": (55.0, 150.0), "retract_ratio": (0.6, 1.0), "lag_ms": (20.0, 60.0),
-        "hall_duty": (0.4, 0.6), "hall_phase": (0.0, 1.0)}
+WIDE = {
+    "v_max_mm_s": (55.0, 150.0),
+    "retract_ratio": (0.6, 1.0),
+    "lag_ms": (20.0, 60.0),
+    "hall_duty": (0.4, 0.6),
+    "hall_phase": (0.0, 1.0),
+}
 # A loaded platform of datasheet actuators: units 12 % apart, retracting at 0.75–0.95 of
 # their extending speed, the ESCONs' lags and the hall magnets as they come.
-REALISTIC = dict(WIDE, v_max_mm_s=(DATASHEET_MM_S * 0.94, DATASHEET_MM_S * 1.06),
-                 retract_ratio=(0.75, 0.95))
+REALISTIC = dict(
+    WIDE, v_max_mm_s=(DATASHEET_MM_S * 0.94, DATASHEET_MM_S * 1.06), retract_ratio=(0.75, 0.95)
+)
 
 
 def spread(seed, n, ranges=REALISTIC, **fixed):
@@ -50,10 +56,29 @@ def ideal(n, v_max_mm_s):
 
 
 class Actuator:
-    def __init__(self, board, pwm_pin, dir_pin, enable_pin, hall_pin, *, v_max_mm_s=112.0,
-                 lag_ms=30.0, dead_ms=0.0, gain=1.0, retract_ratio=1.0, hall_duty=0.5,
-                 hall_phase=0.0, stroke_mm=457.0, pulse_mm=1.27,
-                 position_mm=0.0, bounce=0, bounce_us=800, seed=0, name="leg"):
+    def __init__(
+        self,
+        board,
+        pwm_pin,
+        dir_pin,
+        enable_pin,
+        hall_pin,
+        *,
+        v_max_mm_s=112.0,
+        lag_ms=30.0,
+        dead_ms=0.0,
+        gain=1.0,
+        retract_ratio=1.0,
+        hall_duty=0.5,
+        hall_phase=0.0,
+        stroke_mm=457.0,
+        pulse_mm=1.27,
+        position_mm=0.0,
+        bounce=0,
+        bounce_us=800,
+        seed=0,
+        name="leg",
+    ):
         self.board = board
         self.name = name
         self._pwm_pin = pwm_pin
@@ -224,7 +249,7 @@ class Actuator:
         xa = self._at(sa, x0, v0, vc)
         xb = self._at(sb, x0, v0, vc)
         lag = self.lag_s
-        for m in (range(i0 + 1, i_end + 1) if up else range(i0, i_end, -1)):
+        for m in range(i0 + 1, i_end + 1) if up else range(i0, i_end, -1):
             b = self._boundary(m)
             s = sa + (b - xa) / (xb - xa) * (sb - sa) if xb != xa else sa
             for _ in range(3):  # Newton on x(s) = b
@@ -249,10 +274,21 @@ class Actuator:
                 (events if t <= t1 else self._later).append((t, self._hall, level))
 
 
-def motor_board_actuators(board, pins, positions_mm=(0.0, 0.0), names=("A", "B"), params=None,
-                          **kw):
+def motor_board_actuators(
+    board, pins, positions_mm=(0.0, 0.0), names=("A", "B"), params=None, **kw
+):
     """The two actuators of a motor board wired as `pins` (motor.defaults.PINS layout);
     params: a keyword dict per actuator (spread()), over kw."""
-    return [Actuator(board, pins["pwm"][k], pins["dir"][k], pins["enable"], pins["hall"][k],
-                     position_mm=positions_mm[k], name=names[k],
-                     **dict(kw, **(params[k] if params else {}))) for k in range(2)]
+    return [
+        Actuator(
+            board,
+            pins["pwm"][k],
+            pins["dir"][k],
+            pins["enable"],
+            pins["hall"][k],
+            position_mm=positions_mm[k],
+            name=names[k],
+            **dict(kw, **(params[k] if params else {})),
+        )
+        for k in range(2)
+    ]

@@ -11,8 +11,38 @@ from host_emulator import world as _world
 from host_emulator.i2c import I2CBus
 
 # ESP32 (WROOM/WROVER) GPIOs usable by MicroPython; 34–39 are input only (ESP32 TRM §4.10).
-VALID_GPIOS = frozenset([0, 1, 2, 3, 4, 5, 12, 13, 14, 15, 16, 17, 18, 19, 21, 22, 23, 25, 26,
-                         27, 32, 33, 34, 35, 36, 37, 38, 39])
+VALID_GPIOS = frozenset(
+    [
+        0,
+        1,
+        2,
+        3,
+        4,
+        5,
+        12,
+        13,
+        14,
+        15,
+        16,
+        17,
+        18,
+        19,
+        21,
+        22,
+        23,
+        25,
+        26,
+        27,
+        32,
+        33,
+        34,
+        35,
+        36,
+        37,
+        38,
+        39,
+    ]
+)
 INPUT_ONLY = frozenset(range(34, 40))
 SCHED_DEPTH = 8  # MICROPY_SCHEDULER_DEPTH on the ESP32 port (FACTS B1)
 IRQ_RISING = 1  # machine.Pin.IRQ_RISING, IRQ_FALLING on the ESP32 port (ports/esp32/machine_pin.c)

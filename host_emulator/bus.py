@@ -53,7 +53,11 @@ class Message:
 
     def __repr__(self):
         return "Message(%r, %r, retain=%r, sender=%r)" % (
-            self.topic, self.payload, self.retain, self.sender)
+            self.topic,
+            self.payload,
+            self.retain,
+            self.sender,
+        )
 
 
 class Delivery(tuple):
@@ -67,6 +71,7 @@ class Delivery(tuple):
 
 
 # --- topic names and filters (§4.7) -----------------------------------------------------------
+
 
 def _text(s, what):
     if isinstance(s, (bytes, bytearray, memoryview)):
@@ -138,6 +143,7 @@ def _payload(payload):
 
 # --- sessions ---------------------------------------------------------------------------------
 
+
 class BusSession:
     """A client's connection to the bus (what a broker keeps per network connection)."""
 
@@ -155,8 +161,11 @@ class BusSession:
         self.last_seen_us = clock.now_us()
 
     def __repr__(self):
-        return "<%s %r%s>" % (type(self).__name__, self.client_id,
-                              "" if self.connected else " closed")
+        return "<%s %r%s>" % (
+            type(self).__name__,
+            self.client_id,
+            "" if self.connected else " closed",
+        )
 
     @property
     def subscriptions(self):
@@ -244,7 +253,8 @@ class HostClient(BusSession):
         cbs = self._match_cache.get(msg.topic)
         if cbs is None:
             cbs = self._match_cache[msg.topic] = tuple(
-                cb for f, cb in self._filters.items() if topic_matches(f, msg.topic))
+                cb for f, cb in self._filters.items() if topic_matches(f, msg.topic)
+            )
         for cb in cbs:
             self.bus._callbacks.append((cb, msg.topic, msg.payload))
         if cbs:
@@ -256,6 +266,7 @@ class HostClient(BusSession):
 
 
 # --- the bus ----------------------------------------------------------------------------------
+
 
 class Bus:
     """An in-process broker. Attributes tests may use:
@@ -285,12 +296,23 @@ class Bus:
         self._expired_at = None
 
     def __repr__(self):
-        return "<Bus %r: %d clients, %d retained>" % (self.name, len(self._clients),
-                                                       len(self._retained))
+        return "<Bus %r: %d clients, %d retained>" % (
+            self.name,
+            len(self._clients),
+            len(self._retained),
+        )
 
     # connections
-    def connect(self, client_id, will=None, clean_session=True, user=None, password=None,
-                keepalive=0, _cls=BusSession):
+    def connect(
+        self,
+        client_id,
+        will=None,
+        clean_session=True,
+        user=None,
+        password=None,
+        keepalive=0,
+        _cls=BusSession,
+    ):
         """CONNECT (§3.1); returns a BusSession. `will` is (topic, payload[, retain]).
         Raises Refused(code) for a refused CONNACK, ConnectionRefusedError if the bus is stopped."""
         if not self.running:
@@ -303,8 +325,11 @@ class Bus:
                 raise Refused(CONNACK_IDENTIFIER_REJECTED)  # [MQTT-3.1.3-8]
             self._auto_id += 1
             client_id = "auto-%d" % self._auto_id  # the server assigns one [MQTT-3.1.3-6]
-        if (self.users is not None and not issubclass(_cls, HostClient)
-                and (user is None or self.users.get(user) != password)):
+        if (
+            self.users is not None
+            and not issubclass(_cls, HostClient)
+            and (user is None or self.users.get(user) != password)
+        ):
             raise Refused(CONNACK_NOT_AUTHORIZED)  # what Mosquitto 2.0 answers (tested)
         if will is not None:
             topic, payload = will[0], will[1]

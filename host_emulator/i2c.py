@@ -86,8 +86,7 @@ class I2CBus:
         except OSError:
             return False
 
-    def transfer(self, addr, freq, timeout_us, memaddr=None, memaddr_len=0, nread=None,
-                 data=b""):
+    def transfer(self, addr, freq, timeout_us, memaddr=None, memaddr_len=0, nread=None, data=b""):
         """One transaction: a read of `nread` bytes (after writing `memaddr_len` bytes of
         `memaddr`, with a repeated START) or a write of `data` (after the memaddr bytes).
         Returns the bytes read (reads) or None."""

@@ -88,8 +88,12 @@ class Lockstep:
 
     def board_config(self, node="motor1", legs=(1, 2), **sections):
         """A motor board's board.json; its learned speeds go to this run's scratch flash."""
-        cfg = {"node": node, "kind": "motor", "legs": list(legs),
-               "mqtt": {"host": BUS_HOST, "port": BUS_PORT}}
+        cfg = {
+            "node": node,
+            "kind": "motor",
+            "legs": list(legs),
+            "mqtt": {"host": BUS_HOST, "port": BUS_PORT},
+        }
         cfg.update(copy.deepcopy(sections))
         motion = cfg.setdefault("motion", {})
         motion.setdefault("learned_file", self.flash_path(node + "-learned.json"))
@@ -99,6 +103,7 @@ class Lockstep:
         """Boot a motor board from `config` (a board.json dict) with its two actuators
         (`actuator`: Actuator keywords for both, or params=[dict, dict] one each)."""
         from motor import board as motor_board
+
         cfg = config if config is not None else self.board_config()
         motion = cfg.setdefault("motion", {})
         motion.setdefault("learned_file", self.flash_path(cfg["node"] + "-learned.json"))
@@ -124,6 +129,7 @@ class Lockstep:
         """Boot an IMU board from `config` (a board.json dict) on a BNO055 model moved by
         `motion` (a host_emulator.sea source; default the sine sea); `chip`: BNO055 options."""
         from imu import board as imu_board
+
         cfg = config if config is not None else self.imu_config()
         pins = imu_board.settings(cfg)["pins"]
         hw = self.world.add_board(emulated.EmulatedBoard(cfg["node"]))

@@ -14,7 +14,6 @@ from host_emulator import world as _world
 from host_emulator.board import BoardReset, INPUT_ONLY
 
 
-
 class Pin:
     # ESP32 port values (ports/esp32/machine_pin.c, ESP-IDF gpio_types.h)
     IN = 1
@@ -105,8 +104,7 @@ class PWM:
 
     _OUTPUT = frozenset(("active", "freq_hz", "_u16", "invert"))  # what the pin carries
 
-    def __init__(self, dest, *, freq=None, duty=None, duty_u16=None, duty_ns=None,
-                 invert=False):
+    def __init__(self, dest, *, freq=None, duty=None, duty_u16=None, duty_ns=None, invert=False):
         pin = dest if isinstance(dest, Pin) else Pin(dest)
         self._pin = pin
         self._g = pin._g
@@ -264,8 +262,9 @@ class I2C:
         if id not in (0, 1):
             raise ValueError("I2C(%s) doesn't exist" % id)
         d_scl, d_sda = self._DEFAULT_PINS[id]
-        self._setup(scl if scl is not None else d_scl, sda if sda is not None else d_sda,
-                    freq, timeout)
+        self._setup(
+            scl if scl is not None else d_scl, sda if sda is not None else d_sda, freq, timeout
+        )
 
     def _setup(self, scl, sda, freq, timeout):
         scl = scl if isinstance(scl, Pin) else Pin(scl)
@@ -286,8 +285,9 @@ class I2C:
         return self._bus.transfer(_int_arg(addr), self.freq, self.effective_timeout_us, **kw)
 
     def scan(self):
-        return [a for a in range(0x08, 0x78)
-                if self._bus.probe(a, self.freq, self.effective_timeout_us)]
+        return [
+            a for a in range(0x08, 0x78) if self._bus.probe(a, self.freq, self.effective_timeout_us)
+        ]
 
     def readfrom_mem(self, addr, memaddr, nbytes, *, addrsize=8):
         mem, n = _memaddr(memaddr, addrsize)
@@ -365,8 +365,22 @@ def idle():
     _mptime.sleep_us(100)
 
 
-__all__ = ["Pin", "PWM", "WDT", "I2C", "SoftI2C", "reset", "soft_reset", "unique_id", "freq",
-           "disable_irq", "enable_irq", "idle", "BoardReset", "errno"]
+__all__ = [
+    "Pin",
+    "PWM",
+    "WDT",
+    "I2C",
+    "SoftI2C",
+    "reset",
+    "soft_reset",
+    "unique_id",
+    "freq",
+    "disable_irq",
+    "enable_irq",
+    "idle",
+    "BoardReset",
+    "errno",
+]
 
 
 class Timer:
@@ -424,6 +438,5 @@ class Timer:
             if self._callback is not None and not fired:
                 self._board.scheduler.push_irq(self._callback, self)
                 fired = True
-            self._due_us = self._due_us + self._period_us if self._mode == Timer.PERIODIC \
-                else None
+            self._due_us = self._due_us + self._period_us if self._mode == Timer.PERIODIC else None
         return []

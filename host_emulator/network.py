@@ -277,16 +277,20 @@ class WLAN:
             # Same order as network_wlan_status()
             if _sta.connected:
                 return STAT_GOT_IP
-            if r in (STAT_NO_AP_FOUND, STAT_NO_AP_FOUND_IN_RSSI_THRESHOLD,
-                     STAT_NO_AP_FOUND_IN_AUTHMODE_THRESHOLD,
-                     STAT_NO_AP_FOUND_W_COMPATIBLE_SECURITY):
+            if r in (
+                STAT_NO_AP_FOUND,
+                STAT_NO_AP_FOUND_IN_RSSI_THRESHOLD,
+                STAT_NO_AP_FOUND_IN_AUTHMODE_THRESHOLD,
+                STAT_NO_AP_FOUND_W_COMPATIBLE_SECURITY,
+            ):
                 return r
             if r in (STAT_WRONG_PASSWORD, _REASON_CONNECTION_FAIL):
                 return STAT_WRONG_PASSWORD
             if r == _REASON_ASSOC_LEAVE:
                 return STAT_IDLE
-            if _sta.requested and (_sta.conf_reconnects == 0
-                                   or _sta.failures < _sta.conf_reconnects):
+            if _sta.requested and (
+                _sta.conf_reconnects == 0 or _sta.failures < _sta.conf_reconnects
+            ):
                 return STAT_CONNECTING
             if r == 0:
                 return STAT_IDLE
@@ -308,8 +312,9 @@ class WLAN:
         if not environment.up:
             return []
         ssid = (environment.ssid or "emulated-ap").encode()
-        return [(ssid, b"\x02\x00\x00\x00\x00\x01", environment.channel, environment.rssi, 3,
-                 False)]
+        return [
+            (ssid, b"\x02\x00\x00\x00\x00\x01", environment.channel, environment.rssi, 3, False)
+        ]
 
     def _addresses(self):
         _sta.update()
@@ -390,8 +395,16 @@ class WLAN:
                     environment.channel = int(value)
                 elif key in ("txpower", "pm", "protocol", "bandwidth"):
                     setattr(_sta, "cfg_" + key, value)
-                elif key in ("ssid", "essid", "hidden", "security", "authmode", "key",
-                             "password", "max_clients"):
+                elif key in (
+                    "ssid",
+                    "essid",
+                    "hidden",
+                    "security",
+                    "authmode",
+                    "key",
+                    "password",
+                    "max_clients",
+                ):
                     raise OSError("AP required")
                 else:
                     raise ValueError("unknown config param")

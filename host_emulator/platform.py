@@ -99,8 +99,10 @@ class LinkModel:
 
 def _rpy_deg(r):
     """ZYX roll and pitch (degrees) of a row-major rotation matrix (9-tuple)."""
-    return (math.degrees(math.atan2(r[7], r[8])),
-            math.degrees(math.asin(max(-1.0, min(1.0, -r[6])))))
+    return (
+        math.degrees(math.atan2(r[7], r[8])),
+        math.degrees(math.asin(max(-1.0, min(1.0, -r[6])))),
+    )
 
 
 def ground_truth(sea, t_s, lengths, guess):
@@ -115,9 +117,19 @@ def ground_truth(sea, t_s, lengths, guess):
     plat = K.mat_mul(boat, K.rot_xyz(pose[3], pose[4], pose[5]))
     br, bp = _rpy_deg(boat)
     pr, pp = _rpy_deg(plat)
-    return ({"t": t_s, "boat_roll": br, "boat_pitch": bp, "boat_tilt": tilt_deg(boat),
-             "plat_roll": pr, "plat_pitch": pp, "plat_tilt": tilt_deg(plat),
-             "fk_ok": bool(ok)}, pose)
+    return (
+        {
+            "t": t_s,
+            "boat_roll": br,
+            "boat_pitch": bp,
+            "boat_tilt": tilt_deg(boat),
+            "plat_roll": pr,
+            "plat_pitch": pp,
+            "plat_tilt": tilt_deg(plat),
+            "fk_ok": bool(ok),
+        },
+        pose,
+    )
 
 
 class Truth:
@@ -164,7 +176,8 @@ def figures(rows, latencies=()):
     lat = list(latencies)
     return {
         "seconds": rows[-1]["t"] - rows[0]["t"] if rows else 0.0,
-        "boat_tilt_rms_deg": rb, "boat_tilt_peak_deg": max(boat, default=float("nan")),
+        "boat_tilt_rms_deg": rb,
+        "boat_tilt_peak_deg": max(boat, default=float("nan")),
         "platform_tilt_rms_deg": rp,
         "platform_tilt_peak_deg": max(plat, default=float("nan")),
         "ratio": 1 - rp / rb if rb else float("nan"),
@@ -177,9 +190,23 @@ def figures(rows, latencies=()):
 
 
 class Platform:
-    def __init__(self, sea, controller_factory, v_max_mm_s=72.1, lag_ms=30.0, hop_ms=0.0,
-                 jitter_ms=0.0, loss=0.0, seed=0, motor_gains=None, start_mm=None, state_hz=20,
-                 mag_every=10, actuators="realistic", nominal_mm_s=DATASHEET_MM_S):
+    def __init__(
+        self,
+        sea,
+        controller_factory,
+        v_max_mm_s=72.1,
+        lag_ms=30.0,
+        hop_ms=0.0,
+        jitter_ms=0.0,
+        loss=0.0,
+        seed=0,
+        motor_gains=None,
+        start_mm=None,
+        state_hz=20,
+        mag_every=10,
+        actuators="realistic",
+        nominal_mm_s=DATASHEET_MM_S,
+    ):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute.
 
@@ -197,8 +224,9 @@ class Platform:
         rng = random.Random(seed)
         if actuators == "realistic":
             k = nominal_mm_s / DATASHEET_MM_S
-            params = spread(seed, 6, dict(REALISTIC, v_max_mm_s=tuple(
-                k * v for v in REALISTIC["v_max_mm_s"])))
+            params = spread(
+                seed, 6, dict(REALISTIC, v_max_mm_s=tuple(k * v for v in REALISTIC["v_max_mm_s"]))
+            )
         elif actuators == "ideal":
             params = [dict(p, lag_ms=lag_ms) for p in ideal(6, nominal_mm_s)]
         else:
@@ -216,19 +244,20 @@ class Platform:
                 sections["gains"] = motor_gains
             cfg = ls.board_config(node=node, legs=legs, **sections)
             pos = start_mm or (rng.uniform(10, 60), rng.uniform(10, 60))
-            b = ls.add_motor_board(cfg, positions_mm=pos,
-                                   params=params[legs[0] - 1:legs[1]])
+            b = ls.add_motor_board(cfg, positions_mm=pos, params=params[legs[0] - 1 : legs[1]])
             self.motor_boards.append(b)
             actuators.extend(b.actuators)
             ls.run(rng.randint(0, 9) * STAGGER)  # boards power up at different moments: their 10 ms
             # control ticks do not line up with each other or with the IMU's samples
         # stewart/mag with every 10th sample: nothing here uses it (the boards' default: all)
-        self.imu_board = ls.add_imu_board(ls.imu_config(imu={"mag_every": mag_every}),
-                                          motion=sea, seed=seed)
+        self.imu_board = ls.add_imu_board(
+            ls.imu_config(imu={"mag_every": mag_every}), motion=sea, seed=seed
+        )
         self.truth = Truth(sea, actuators)
         self.controller = controller_factory(
             lambda topic, payload, retain=False: ls.host.publish(topic, payload, retain),
-            lambda: ls.clock.now_us() / 1e6)
+            lambda: ls.clock.now_us() / 1e6,
+        )
         ls.host.subscribe("stewart/#", self.controller.on_message)
         self._poll_us = 0
         ls.hooks.append(_Hook(self._step, self._next_us))
@@ -267,8 +296,10 @@ class Platform:
         """Run until the controller drives (it boots, homes and parks the boards first)."""
         ok = self.ls.run(timeout_s * 1000, lambda: self.controller.state == "DRIVE")
         if not ok:
-            raise RuntimeError("the controller did not reach DRIVE within %d s (state %s)"
-                               % (timeout_s, self.controller.state))
+            raise RuntimeError(
+                "the controller did not reach DRIVE within %d s (state %s)"
+                % (timeout_s, self.controller.state)
+            )
 
     def measure(self, seconds, settle_s=2.0):
         """Let the compensation settle, then record `seconds` of ground truth."""
@@ -283,12 +314,22 @@ class Platform:
         out = []
         for b in self.motor_boards:
             for a, ch in zip(b.actuators, b.node.channels):
-                out.append((a.v_max_mm_s, a.v_max_mm_s * a.retract_ratio, ch.est.v_out / 10,
-                            ch.est.v_in / 10, ch.count - a.position_pulses))
+                out.append(
+                    (
+                        a.v_max_mm_s,
+                        a.v_max_mm_s * a.retract_ratio,
+                        ch.est.v_out / 10,
+                        ch.est.v_in / 10,
+                        ch.count - a.position_pulses,
+                    )
+                )
         return out
 
     def report(self):
         r = figures(self.truth.rows, self.latency.ms)
-        r.update(lost=self.link.lost, controller_state=self.controller.state,
-                 motor_states=[b.state for b in self.motor_boards])
+        r.update(
+            lost=self.link.lost,
+            controller_state=self.controller.state,
+            motor_states=[b.state for b in self.motor_boards],
+        )
         return r

@@ -55,16 +55,29 @@ def board_pins(flash, kind, board_json):
     return pins
 
 
-def attach_models(world, hw, kind, flash, board_json, v_max=112.0, lag_ms=30.0,
-                  start_mm=(0.0, 0.0), bounce=0, sea="sine", seed=1, actuators=None):
+def attach_models(
+    world,
+    hw,
+    kind,
+    flash,
+    board_json,
+    v_max=112.0,
+    lag_ms=30.0,
+    start_mm=(0.0, 0.0),
+    bounce=0,
+    sea="sine",
+    seed=1,
+    actuators=None,
+):
     """The hardware a board of `kind` is wired to, on the pins its firmware will use: a motor
     board's two actuators (v_max, lag_ms for both, or `actuators`: a keyword dict each,
     host_emulator.actuator.spread), or an IMU board's BNO055 moved by the sea. Returns the
     models."""
     pins = board_pins(flash, kind, board_json)
     if kind == "motor":
-        models = motor_board_actuators(hw, pins, start_mm, v_max_mm_s=v_max, lag_ms=lag_ms,
-                                       bounce=bounce, params=actuators)
+        models = motor_board_actuators(
+            hw, pins, start_mm, v_max_mm_s=v_max, lag_ms=lag_ms, bounce=bounce, params=actuators
+        )
         for a in models:
             world.add_device(a)
         return models
@@ -132,23 +145,37 @@ class EventLog:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--kind", default="motor", choices=["motor", "imu"])
-    ap.add_argument("--flash", required=True,
-                    help="the board's flash: its image (main.py, board.json, common/, <kind>/) "
-                         "as deploy lays it out (tools.rig.image.build)")
+    ap.add_argument(
+        "--flash",
+        required=True,
+        help="the board's flash: its image (main.py, board.json, common/, <kind>/) "
+        "as deploy lays it out (tools.rig.image.build)",
+    )
     ap.add_argument("--v-max", type=float, default=112.0, help="actuator speed at 90 %% duty, mm/s")
     ap.add_argument("--lag-ms", type=float, default=30.0, help="actuator speed lag")
     ap.add_argument("--start-mm", default="0,0", help="actuator positions at power-up, mm")
     ap.add_argument("--bounce", type=int, default=0, help="hall contact bounces per edge")
-    ap.add_argument("--actuators", type=json.loads, metavar="JSON",
-                    help="motor board: each actuator's own parameters, a list of two objects "
-                         "of host_emulator.actuator.Actuator keywords (v_max_mm_s, "
-                         "retract_ratio, lag_ms, hall_duty, hall_phase); over --v-max/--lag-ms")
-    ap.add_argument("--sea", default="sine", choices=["sine", "irregular", "still"],
-                    help="IMU board: the boat's motion")
+    ap.add_argument(
+        "--actuators",
+        type=json.loads,
+        metavar="JSON",
+        help="motor board: each actuator's own parameters, a list of two objects "
+        "of host_emulator.actuator.Actuator keywords (v_max_mm_s, "
+        "retract_ratio, lag_ms, hall_duty, hall_phase); over --v-max/--lag-ms",
+    )
+    ap.add_argument(
+        "--sea",
+        default="sine",
+        choices=["sine", "irregular", "still"],
+        help="IMU board: the boat's motion",
+    )
     ap.add_argument("--seed", type=int, default=1, help="IMU board: the irregular sea's seed")
-    ap.add_argument("--epoch-ns", type=int,
-                    help="emulator time 0 as a time.monotonic_ns() reading, shared by the "
-                         "processes of one platform (and the sea's time)")
+    ap.add_argument(
+        "--epoch-ns",
+        type=int,
+        help="emulator time 0 as a time.monotonic_ns() reading, shared by the "
+        "processes of one platform (and the sea's time)",
+    )
     ap.add_argument("--probe", help="write IMU-sample / PWM-update events here (JSON lines)")
     ap.add_argument("--trace", help="motor board: write the actuator positions here every 10 ms")
     args = ap.parse_args(argv)
@@ -159,11 +186,20 @@ def main(argv=None):
     real = clock.RealClock(args.epoch_ns)
     world = runtime.install(real)
     hw = world.add_board(emulated.EmulatedBoard(board_json["node"]))
-    models = attach_models(world, hw, args.kind, flash, board_json, v_max=args.v_max,
-                           lag_ms=args.lag_ms,
-                           start_mm=[float(x) for x in args.start_mm.split(",")],
-                           bounce=args.bounce, sea=args.sea, seed=args.seed,
-                           actuators=args.actuators)
+    models = attach_models(
+        world,
+        hw,
+        args.kind,
+        flash,
+        board_json,
+        v_max=args.v_max,
+        lag_ms=args.lag_ms,
+        start_mm=[float(x) for x in args.start_mm.split(",")],
+        bounce=args.bounce,
+        sea=args.sea,
+        seed=args.seed,
+        actuators=args.actuators,
+    )
     on_node = None
     if args.probe:
         probe = probes.probe_imu if args.kind == "imu" else probes.probe_motor
@@ -171,6 +207,7 @@ def main(argv=None):
 
         def on_node(node):
             probe(node, real, log)
+
     if args.trace and args.kind == "motor":
         trace = EventLog(args.trace)
         world.add_device(probes.ActuatorTrace(models, 10, lambda t, xs: trace(t, xs)))

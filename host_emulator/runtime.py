@@ -21,17 +21,26 @@ from host_emulator import machine, micropython, mptime, network, umqtt
 from host_emulator import world as _world
 from host_emulator.umqtt import simple
 
-MODULES = {"machine": machine, "micropython": micropython, "network": network, "umqtt": umqtt,
-           "umqtt.simple": simple}
+MODULES = {
+    "machine": machine,
+    "micropython": micropython,
+    "network": network,
+    "umqtt": umqtt,
+    "umqtt.simple": simple,
+}
 _MISSING = object()
 _before = None  # the state before the first install()
 
 
 def snapshot():
     """What install() changes, as it is now (restore() puts it back)."""
-    return ({name: sys.modules.get(name, _MISSING) for name in MODULES},
-            {name: getattr(_host_time, name, _MISSING) for name in mptime.NAMES},
-            _clock.get(), _world.current(), mptime.ticks_offset_ms())
+    return (
+        {name: sys.modules.get(name, _MISSING) for name in MODULES},
+        {name: getattr(_host_time, name, _MISSING) for name in mptime.NAMES},
+        _clock.get(),
+        _world.current(),
+        mptime.ticks_offset_ms(),
+    )
 
 
 def restore(state):

@@ -43,18 +43,22 @@ euler_from_quat = K.quat_to_rpy  # (roll, pitch, yaw), ZYX: thesis eq. 5.7 (SPEC
 def matrix_from_quat(q):
     """3×3 rotation matrix (tuple of rows) of a unit quaternion (w, x, y, z)."""
     w, x, y, z = q
-    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )
 
 
 def matrix_from_euler(roll, pitch, yaw):
     cr, sr = math.cos(roll), math.sin(roll)
     cp, sp = math.cos(pitch), math.sin(pitch)
     cy, sy = math.cos(yaw), math.sin(yaw)
-    return ((cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
-            (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
-            (-sp, cp * sr, cp * cr))
+    return (
+        (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr),
+        (sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr),
+        (-sp, cp * sr, cp * cr),
+    )
 
 
 def quat_from_matrix(m):
@@ -81,16 +85,23 @@ def quat_from_matrix(m):
 def mat_mul(a, b):
     # written out: the BNO055 model and the platform's physics call these per sample
     (a0, a1, a2), (b0, b1, b2) = a, b
-    return tuple((r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
-                  r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
-                  r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2]) for r in (a0, a1, a2))
+    return tuple(
+        (
+            r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
+            r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
+            r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2],
+        )
+        for r in (a0, a1, a2)
+    )
 
 
 def mat_vec(m, v):
     x, y, z = v
-    return (m[0][0] * x + m[0][1] * y + m[0][2] * z,
-            m[1][0] * x + m[1][1] * y + m[1][2] * z,
-            m[2][0] * x + m[2][1] * y + m[2][2] * z)
+    return (
+        m[0][0] * x + m[0][1] * y + m[0][2] * z,
+        m[1][0] * x + m[1][1] * y + m[1][2] * z,
+        m[2][0] * x + m[2][1] * y + m[2][2] * z,
+    )
 
 
 def transpose(m):
@@ -102,20 +113,42 @@ def omega_from_euler_rates(roll, pitch, droll, dpitch, dyaw):
     """Body-frame angular velocity of R = Rz(ψ)·Ry(θ)·Rx(φ) from the Euler rates (exact)."""
     sr, cr = math.sin(roll), math.cos(roll)
     sp, cp = math.sin(pitch), math.cos(pitch)
-    return (droll - dyaw * sp,
-            dpitch * cr + dyaw * sr * cp,
-            -dpitch * sr + dyaw * cr * cp)
+    return (droll - dyaw * sp, dpitch * cr + dyaw * sr * cp, -dpitch * sr + dyaw * cr * cp)
 
 
 # -- the state ---------------------------------------------------------------------------------
 class MotionState:
     """The boat at one instant (see the module docstring for frames and units)."""
 
-    __slots__ = ("t", "roll", "pitch", "yaw", "droll", "dpitch", "dyaw", "q", "omega_body",
-                 "acc_world", "heave", "heave_rate", "_matrix")
+    __slots__ = (
+        "t",
+        "roll",
+        "pitch",
+        "yaw",
+        "droll",
+        "dpitch",
+        "dyaw",
+        "q",
+        "omega_body",
+        "acc_world",
+        "heave",
+        "heave_rate",
+        "_matrix",
+    )
 
-    def __init__(self, t, roll, pitch, yaw, droll=0.0, dpitch=0.0, dyaw=0.0,
-                 acc_world=(0.0, 0.0, 0.0), heave=0.0, heave_rate=0.0):
+    def __init__(
+        self,
+        t,
+        roll,
+        pitch,
+        yaw,
+        droll=0.0,
+        dpitch=0.0,
+        dyaw=0.0,
+        acc_world=(0.0, 0.0, 0.0),
+        heave=0.0,
+        heave_rate=0.0,
+    ):
         self.t = t
         self.roll, self.pitch, self.yaw = roll, pitch, yaw
         self.droll, self.dpitch, self.dyaw = droll, dpitch, dyaw
@@ -143,8 +176,13 @@ class MotionState:
         return mat_vec(transpose(self.matrix()), (a[0], a[1], a[2] + g))
 
     def __repr__(self):
-        return ("MotionState(t=%.3f, roll=%.3f°, pitch=%.3f°, yaw=%.3f°, heave=%.4f m)"
-                % (self.t, self.roll / DEG, self.pitch / DEG, self.yaw / DEG, self.heave))
+        return "MotionState(t=%.3f, roll=%.3f°, pitch=%.3f°, yaw=%.3f°, heave=%.4f m)" % (
+            self.t,
+            self.roll / DEG,
+            self.pitch / DEG,
+            self.yaw / DEG,
+            self.heave,
+        )
 
 
 class MotionSource:
@@ -202,9 +240,21 @@ class SineSea(MotionSource):
     + turn (a Turn: the boat changes course; None: it keeps it).
     """
 
-    def __init__(self, roll_deg=2.0, pitch_deg=2.0, omega=6.0, pitch_phase=1.1, heave_acc=0.4,
-                 heave_omega=None, heave_phase=0.4, yaw_deg=0.0, yaw_amp_deg=5.0,
-                 yaw_omega=0.1, yaw_rate_deg_s=0.0, turn=None):
+    def __init__(
+        self,
+        roll_deg=2.0,
+        pitch_deg=2.0,
+        omega=6.0,
+        pitch_phase=1.1,
+        heave_acc=0.4,
+        heave_omega=None,
+        heave_phase=0.4,
+        yaw_deg=0.0,
+        yaw_amp_deg=5.0,
+        yaw_omega=0.1,
+        yaw_rate_deg_s=0.0,
+        turn=None,
+    ):
         self.roll = _Sines([(roll_deg * DEG, omega, 0.0)])
         self.pitch = _Sines([(pitch_deg * DEG, omega, pitch_phase)])
         wh = omega if heave_omega is None else heave_omega
@@ -215,8 +265,9 @@ class SineSea(MotionSource):
         self.turn = turn
 
     def state(self, t_s):
-        return _state(t_s, self.roll, self.pitch, self.yaw, self.yaw0, self.yaw_rate,
-                      self.heave, self.turn)
+        return _state(
+            t_s, self.roll, self.pitch, self.yaw, self.yaw0, self.yaw_rate, self.heave, self.turn
+        )
 
 
 class Turn:
@@ -257,13 +308,14 @@ def _state(t, roll, pitch, yaw, yaw0, yaw_rate, heave, turn=None):
     z = dz = ddz = 0.0
     if heave is not None:
         z, dz, ddz = heave.all(t)
-    return MotionState(t, r, p, yaw0 + y + yaw_rate * t, dr, dp, dy + yaw_rate,
-                       (0.0, 0.0, ddz), z, dz)
+    return MotionState(
+        t, r, p, yaw0 + y + yaw_rate * t, dr, dp, dy + yaw_rate, (0.0, 0.0, ddz), z, dz
+    )
 
 
 def pm_spectrum(w, wp, gamma=1.0):
     """Pierson-Moskowitz shape with peak ωp, JONSWAP peak enhancement γ (γ = 1: PM)."""
-    s = w ** -5 * math.exp(-1.25 * (wp / w) ** 4)
+    s = w**-5 * math.exp(-1.25 * (wp / w) ** 4)
     if gamma != 1.0:
         sigma = 0.07 if w <= wp else 0.09
         s *= gamma ** math.exp(-((w - wp) ** 2) / (2 * sigma * sigma * wp * wp))
@@ -286,9 +338,22 @@ class IrregularSea(MotionSource):
 
     SCALE_DT = 0.01
 
-    def __init__(self, seed=0, n=20, omega_p=5.0, gamma=3.3, peak_angle_deg=2.0,
-                 peak_rate_deg_s=12.0, heave_acc=0.4, yaw_deg=0.0, yaw_amp_deg=5.0,
-                 yaw_rate_deg_s=0.0, horizon_s=120.0, w_range=(0.6, 2.5), turn=None):
+    def __init__(
+        self,
+        seed=0,
+        n=20,
+        omega_p=5.0,
+        gamma=3.3,
+        peak_angle_deg=2.0,
+        peak_rate_deg_s=12.0,
+        heave_acc=0.4,
+        yaw_deg=0.0,
+        yaw_amp_deg=5.0,
+        yaw_rate_deg_s=0.0,
+        horizon_s=120.0,
+        w_range=(0.6, 2.5),
+        turn=None,
+    ):
         rng = random.Random(seed)
         self.seed = seed
         w_lo, w_hi = w_range[0] * omega_p, w_range[1] * omega_p
@@ -326,8 +391,7 @@ class IrregularSea(MotionSource):
             pk = max(abs(c.all(t)[2]) for t in ts)
             self.heave = c.scaled(heave_acc / pk)
             self.peaks["heave_acc"] = heave_acc
-        yaw_terms = [(1.0, rng.uniform(0.05, 0.2), rng.uniform(0, 2 * math.pi))
-                     for _ in range(3)]
+        yaw_terms = [(1.0, rng.uniform(0.05, 0.2), rng.uniform(0, 2 * math.pi)) for _ in range(3)]
         ya = sum(a for a, _, _ in yaw_terms)
         self.yaw = _Sines((yaw_amp_deg * DEG * a / ya, w, p) for a, w, p in yaw_terms)
         self.yaw0 = yaw_deg * DEG
@@ -335,8 +399,9 @@ class IrregularSea(MotionSource):
         self.turn = turn
 
     def state(self, t_s):
-        return _state(t_s, self.roll, self.pitch, self.yaw, self.yaw0, self.yaw_rate,
-                      self.heave, self.turn)
+        return _state(
+            t_s, self.roll, self.pitch, self.yaw, self.yaw0, self.yaw_rate, self.heave, self.turn
+        )
 
 
 def _smoothstep(u):

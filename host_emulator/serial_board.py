@@ -56,8 +56,9 @@ def _power_off(signum, frame):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--flash", required=True,
-                    help="the board's flash (a directory; made if missing)")
+    ap.add_argument(
+        "--flash", required=True, help="the board's flash (a directory; made if missing)"
+    )
     ap.add_argument("--port-file", help="write the pyserial URL here once listening")
     ap.add_argument("--tcp-port", type=int, default=0, help="TCP port on 127.0.0.1 (0: a free one)")
     ap.add_argument("--name", default="esp32", help="the board's name in emulator messages")
@@ -66,12 +67,20 @@ def main(argv=None):
     ap.add_argument("--start-mm", default="0,0", help="actuator positions at power-up, mm")
     ap.add_argument("--v-max", type=float, default=112.0, help="actuator speed at 90 %% duty")
     ap.add_argument("--lag-ms", type=float, default=30.0, help="actuator speed lag")
-    ap.add_argument("--sea", default="sine", choices=["sine", "irregular", "still"],
-                    help="IMU board: the boat's motion")
+    ap.add_argument(
+        "--sea",
+        default="sine",
+        choices=["sine", "irregular", "still"],
+        help="IMU board: the boat's motion",
+    )
     ap.add_argument("--wifi-ssid", help="the emulated access point's SSID (default: any)")
     ap.add_argument("--wifi-password", help="its key (default: any)")
-    ap.add_argument("--unplug-after-writes", type=int, default=0,
-                    help="tests: pull the plug when the N-th file is opened for writing")
+    ap.add_argument(
+        "--unplug-after-writes",
+        type=int,
+        default=0,
+        help="tests: pull the plug when the N-th file is opened for writing",
+    )
     args = ap.parse_args(argv)
 
     flash = pathlib.Path(args.flash)

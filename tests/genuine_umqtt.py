@@ -46,8 +46,12 @@ class Unavailable(Exception):
 def _index_url():
     url = os.environ.get("PIP_INDEX_URL", "")
     if not url:
-        r = subprocess.run([sys.executable, "-m", "pip", "config", "get", "global.index-url"],
-                           capture_output=True, text=True, timeout=60)
+        r = subprocess.run(
+            [sys.executable, "-m", "pip", "config", "get", "global.index-url"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         url = r.stdout.strip() if r.returncode == 0 else ""
     return (url or PyPI.simple_url).rstrip("/")
 

@@ -24,12 +24,14 @@ def closing(make):
 
 def recorder(messages, now_ms):
     """A bus callback that appends (now_ms(), topic, JSON body or raw bytes) to `messages`."""
+
     def record(topic, payload):
         try:
             body = json.loads(payload)
         except ValueError:
             body = payload
         messages.append((now_ms(), topic, body))
+
     return record
 
 
@@ -58,8 +60,9 @@ class Rig:
         self.run(20)
 
     def publish(self, topic, payload):
-        self.ls.host.publish(topic, payload if isinstance(payload, (str, bytes))
-                             else json.dumps(payload))
+        self.ls.host.publish(
+            topic, payload if isinstance(payload, (str, bytes)) else json.dumps(payload)
+        )
 
     def setpoints(self, legs, dot=None, stamp=0.0):
         sp = [100.0] * 6
@@ -85,8 +88,11 @@ class Rig:
         return None
 
     def errors(self, since=0):
-        return [b for t, topic, b in self.messages
-                if topic == "stewart/node/%s/error" % self.name and t >= since]
+        return [
+            b
+            for t, topic, b in self.messages
+            if topic == "stewart/node/%s/error" % self.name and t >= since
+        ]
 
     def on(self, topic, since=0):
         return [b for t, tp, b in self.messages if tp == topic and t >= since]
@@ -103,5 +109,10 @@ class Rig:
 
     def park(self, timeout_ms=10000):
         park = self.node.motion["park"]
-        return self.run(timeout_ms, lambda: all(abs(c - park) <= 0 for c in self.counts())
-                        and all(abs(ch.speed) == 0 for ch in self.node.channels))
+        return self.run(
+            timeout_ms,
+            lambda: (
+                all(abs(c - park) <= 0 for c in self.counts())
+                and all(abs(ch.speed) == 0 for ch in self.node.channels)
+            ),
+        )

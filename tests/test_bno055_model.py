@@ -13,8 +13,14 @@ from host_emulator import bno055 as B
 SCL, SDA = 22, 21
 ADDR = B.ADDRESS
 DEG = math.pi / 180
-THESIS_OFFSETS = struct.pack("<11h", *B.THESIS_ACC_OFFSETS, *B.THESIS_MAG_OFFSETS,
-                             *B.THESIS_GYR_OFFSETS, B.THESIS_ACC_RADIUS, B.THESIS_MAG_RADIUS)
+THESIS_OFFSETS = struct.pack(
+    "<11h",
+    *B.THESIS_ACC_OFFSETS,
+    *B.THESIS_MAG_OFFSETS,
+    *B.THESIS_GYR_OFFSETS,
+    B.THESIS_ACC_RADIUS,
+    B.THESIS_MAG_RADIUS,
+)
 
 
 class Rig:
@@ -234,8 +240,9 @@ def _close(a, b, tol):
 
 @pytest.mark.parametrize("placement", sorted(B.PLACEMENTS))
 def test_placement_with_its_remap_gives_the_body_frame(rig, placement):
-    src = sea.SineSea(roll_deg=15, pitch_deg=-25, omega=1.5, yaw_deg=30, heave_acc=2.0,
-                      heave_omega=1.0)
+    src = sea.SineSea(
+        roll_deg=15, pitch_deg=-25, omega=1.5, yaw_deg=30, heave_acc=2.0, heave_omega=1.0
+    )
     r = rig(src, booted=True, noise=0, placement=placement)
     cfg, sign = B.PLACEMENTS[placement]
     r.wr(B.AXIS_MAP_CONFIG, cfg)
@@ -245,10 +252,17 @@ def test_placement_with_its_remap_gives_the_body_frame(rig, placement):
     for _ in range(5):
         r.wait_ms(137)
         raw = r.rd(B.ACC_DATA, B.GRV_DATA - B.ACC_DATA)  # one burst: one sample
-        acc, mag, gyr, eul, qua, lia = (struct.unpack_from("<%dh" % n, raw, o - B.ACC_DATA)
-                                        for o, n in ((B.ACC_DATA, 3), (B.MAG_DATA, 3),
-                                                     (B.GYR_DATA, 3), (B.EUL_DATA, 3),
-                                                     (B.QUA_DATA, 4), (B.LIA_DATA, 3)))
+        acc, mag, gyr, eul, qua, lia = (
+            struct.unpack_from("<%dh" % n, raw, o - B.ACC_DATA)
+            for o, n in (
+                (B.ACC_DATA, 3),
+                (B.MAG_DATA, 3),
+                (B.GYR_DATA, 3),
+                (B.EUL_DATA, 3),
+                (B.QUA_DATA, 4),
+                (B.LIA_DATA, 3),
+            )
+        )
         s = src.state(r.chip.sample_us / 1e6)
         rt = sea.transpose(s.matrix())
         assert _close([v / 100 for v in acc], s.specific_force_body(), 0.006)
@@ -416,6 +430,7 @@ def test_noise_is_seeded_and_a_sample_reads_the_same_twice(rig):
                 assert a == b  # the same 10 ms sample reads the same
             out.append(a)
         return out
+
     assert run(1) == run(1)
     assert run(1) != run(2)
 
@@ -489,7 +504,10 @@ def test_write_log_records_the_sequence(rig):
     r.i2c.writeto_mem(ADDR, B.ACC_OFFSET, THESIS_OFFSETS)
     r.mode(B.NDOF)
     assert [(w.reg, w.data) for w in r.chip.writes] == [
-        (B.PAGE_ID, b"\x00"), (B.ACC_OFFSET, THESIS_OFFSETS), (B.OPR_MODE, b"\x0c")]
+        (B.PAGE_ID, b"\x00"),
+        (B.ACC_OFFSET, THESIS_OFFSETS),
+        (B.OPR_MODE, b"\x0c"),
+    ]
     assert all(w.page == 0 for w in r.chip.writes)
     ts = [w.t_us for w in r.chip.writes]
     assert ts == sorted(ts)

@@ -68,8 +68,9 @@ class Streamer:
 
 
 def test_motor_board_realtime_over_mosquitto(broker):
-    board = BoardProcess(board_config(broker.host, broker.port, node=NODE, legs=LEGS),
-                         start_mm=(30.0, 50.0))
+    board = BoardProcess(
+        board_config(broker.host, broker.port, node=NODE, legs=LEGS), start_mm=(30.0, 50.0)
+    )
     host = None
     streamer = None
 
@@ -78,25 +79,42 @@ def test_motor_board_realtime_over_mosquitto(broker):
             return (client or host).wait(predicate, timeout, what)
         except StepTimeout as timeout_error:
             e = timeout_error
-        pytest.fail("%s\nboard process: %s\nlast status: %s\nlast P states: %s\n"
-                    "--- board console ---\n%s\n--- mosquitto log ---\n%s"
-                    % (e, "running" if board.alive() else "exited %s" % board.proc.returncode,
-                       host.status(NODE), [host.p_state(leg) for leg in LEGS],
-                       board.console(), broker.log()[-3000:]), pytrace=False)
+        pytest.fail(
+            "%s\nboard process: %s\nlast status: %s\nlast P states: %s\n"
+            "--- board console ---\n%s\n--- mosquitto log ---\n%s"
+            % (
+                e,
+                "running" if board.alive() else "exited %s" % board.proc.returncode,
+                host.status(NODE),
+                [host.p_state(leg) for leg in LEGS],
+                board.console(),
+                broker.log()[-3000:],
+            ),
+            pytrace=False,
+        )
 
     try:
         host = Host(broker.host, broker.port, client_id="test-host")
 
         # 1. Boot: the retained status says online, START (not homed).
-        expect(lambda: host.status(NODE).get("online") is True
-               and host.status(NODE).get("state") == "START",
-               15, "retained status {online: true, state: START} on " + STATUS)
+        expect(
+            lambda: (
+                host.status(NODE).get("online") is True
+                and host.status(NODE).get("state") == "START"
+            ),
+            15,
+            "retained status {online: true, state: START} on " + STATUS,
+        )
         st = host.status(NODE)
         assert st["node"] == NODE and st["kind"] == "motor" and st["homed"] is False, st
         late = Host(broker.host, broker.port, client_id="test-late")  # joins after the boot
         try:
-            expect(lambda: late.status(NODE).get("online") is True, 3,
-                   "a retained status for a client that subscribes later", client=late)
+            expect(
+                lambda: late.status(NODE).get("online") is True,
+                3,
+                "a retained status for a client that subscribes later",
+                client=late,
+            )
             assert late.retained[STATUS], "the status was not delivered as retained"
         finally:
             late.close()
@@ -105,8 +123,11 @@ def test_motor_board_realtime_over_mosquitto(broker):
         host.cmd("home")
         expect(lambda: host.status(NODE).get("state") == "IDLE", 20, "state IDLE after home")
         assert host.status(NODE)["homed"] is True, host.status(NODE)
-        expect(lambda: host.parked(LEGS, PARK, TOL), 10,
-               "both legs' process_value at park %g ± %g" % (PARK, TOL))
+        expect(
+            lambda: host.parked(LEGS, PARK, TOL),
+            10,
+            "both legs' process_value at park %g ± %g" % (PARK, TOL),
+        )
 
         # 3. P/V_Controller_State of both legs, >= 20 Hz each (messages counted over 1 s).
         t0 = time.monotonic()
@@ -118,8 +139,21 @@ def test_motor_board_realtime_over_mosquitto(broker):
                 n = sum(1 for m in window if m[1] == topic)
                 assert n >= 20, "%s: %d messages in 1 s (>= 20 wanted)" % (topic, n)
         s = host.p_state(1)
-        for key in ("header", "set_point", "process_value", "process_value_dot", "error",
-                    "time_step", "command", "p", "i", "d", "i_clamp", "antiwindup", "state"):
+        for key in (
+            "header",
+            "set_point",
+            "process_value",
+            "process_value_dot",
+            "error",
+            "time_step",
+            "command",
+            "p",
+            "i",
+            "d",
+            "i_clamp",
+            "antiwindup",
+            "state",
+        ):
             assert key in s, "P_Controller_State lacks %r: %s" % (key, s)
 
         # 4. drive, and follow a 50 Hz set point stream to leg 1 = 130, leg 2 = 80.
@@ -127,8 +161,11 @@ def test_motor_board_realtime_over_mosquitto(broker):
         expect(lambda: host.status(NODE).get("state") == "DRIVE", 5, "state DRIVE after drive")
         targets = {1: 130.0, 2: 80.0}
         streamer = Streamer(host, {1: PARK, 2: PARK}, targets)
-        expect(lambda: host.at(targets, TOL), 8,
-               "process_value at leg 1 = 130 and leg 2 = 80 (± %g) while streaming" % TOL)
+        expect(
+            lambda: host.at(targets, TOL),
+            8,
+            "process_value at leg 1 = 130 and leg 2 = 80 (± %g) while streaming" % TOL,
+        )
         time.sleep(0.3)  # keep streaming a little at the target
         expect(lambda: host.at(targets, TOL), 2, "legs still at their targets")
         assert host.status(NODE).get("state") == "DRIVE", host.status(NODE)
@@ -137,8 +174,11 @@ def test_motor_board_realtime_over_mosquitto(broker):
         # 5. One invalid set point (outside the soft range): refused, reported, target kept.
         t_bad = time.monotonic()
         host.setpoints(legs_vector({1: 999.0, 2: 80.0}), legs_vector({}, 0.0), stamp=-1.0)
-        err = expect(lambda: [b for _, _, b in host.since(t_bad, ERROR)], 3,
-                     "an error on %s for set point 999" % ERROR)[0]
+        err = expect(
+            lambda: [b for _, _, b in host.since(t_bad, ERROR)],
+            3,
+            "an error on %s for set point 999" % ERROR,
+        )[0]
         assert err.get("node") == NODE, err
         assert "setpoints" in err.get("about", ""), err
         assert "set_point" in err.get("error", ""), err
@@ -149,18 +189,30 @@ def test_motor_board_realtime_over_mosquitto(broker):
         # 6. Stop streaming: link_timeout halts both legs, shown in the status.
         streamer.stop()
         t_stop = time.monotonic()
-        expect(lambda: host.status(NODE).get("halted") == "link_timeout", 3,
-               "status halted 'link_timeout' after the set point stream stopped")
+        expect(
+            lambda: host.status(NODE).get("halted") == "link_timeout",
+            3,
+            "status halted 'link_timeout' after the set point stream stopped",
+        )
         assert host.status(NODE).get("state") == "DRIVE", host.status(NODE)
-        expect(lambda: [b for _, _, b in host.since(t_stop, ERROR)
-                        if "no valid set point" in str(b.get("error"))], 3,
-               "the link_timeout report on " + ERROR)
+        expect(
+            lambda: [
+                b
+                for _, _, b in host.since(t_stop, ERROR)
+                if "no valid set point" in str(b.get("error"))
+            ],
+            3,
+            "the link_timeout report on " + ERROR,
+        )
         assert board.alive(), board.console()
 
         # 7. SIGKILL the board: the broker publishes its last will.
         board.kill()
-        expect(lambda: host.status(NODE).get("online") is False, 5,
-               "last will {online: false} on %s after SIGKILL" % STATUS)
+        expect(
+            lambda: host.status(NODE).get("online") is False,
+            5,
+            "last will {online: false} on %s after SIGKILL" % STATUS,
+        )
     finally:
         if streamer is not None:
             streamer.stop()

@@ -10,8 +10,7 @@ import pytest
 from tools.dev.realtime import BoardProcess, Host, StepTimeout, board_config, imu_config
 from tools.rig import cli, version
 
-SECRETS = {"wifi": {"password": "emulated"},
-           "mqtt": {"motor1": "m1", "imu": "i", "host": "h"}}
+SECRETS = {"wifi": {"password": "emulated"}, "mqtt": {"motor1": "m1", "imu": "i", "host": "h"}}
 PARK, TOL = 100.0, 3.0
 
 
@@ -19,11 +18,15 @@ PARK, TOL = 100.0, 3.0
 def rig(mosquitto, tmp_path_factory):
     """motor1 (legs 1, 2) and the IMU board running, and a site file naming them."""
     tmp = tmp_path_factory.mktemp("bringup")
-    raw = {"rig": "bench", "broker": {"host": mosquitto.host, "port": mosquitto.port},
-           "wifi": {"ssid": "emulated-ap"},
-           "boards": [{"node": "motor1", "kind": "motor", "legs": [1, 2],
-                       "port": "socket://127.0.0.1:1"},
-                      {"node": "imu", "kind": "imu", "port": "socket://127.0.0.1:2"}]}
+    raw = {
+        "rig": "bench",
+        "broker": {"host": mosquitto.host, "port": mosquitto.port},
+        "wifi": {"ssid": "emulated-ap"},
+        "boards": [
+            {"node": "motor1", "kind": "motor", "legs": [1, 2], "port": "socket://127.0.0.1:1"},
+            {"node": "imu", "kind": "imu", "port": "socket://127.0.0.1:2"},
+        ],
+    }
     path = tmp / "bench.json"
     path.write_text(json.dumps(raw))
     (tmp / "bench.secrets.json").write_text(json.dumps(SECRETS))
@@ -31,12 +34,17 @@ def rig(mosquitto, tmp_path_factory):
     imu = BoardProcess(imu_config(mosquitto.host, mosquitto.port), extra_args=("--sea", "still"))
     host = Host(mosquitto.host, mosquitto.port, client_id="test-bringup")
     try:
-        host.wait(lambda: host.status("motor1").get("state") == "START"
-                  and host.status("imu").get("state") == "RUN", 30, "both boards up")
+        host.wait(
+            lambda: (
+                host.status("motor1").get("state") == "START"
+                and host.status("imu").get("state") == "RUN"
+            ),
+            30,
+            "both boards up",
+        )
         yield str(path), host
     except StepTimeout as e:
-        pytest.fail("%s\n--- motor1 ---\n%s\n--- imu ---\n%s" % (e, motor.console(),
-                                                                 imu.console()))
+        pytest.fail("%s\n--- motor1 ---\n%s\n--- imu ---\n%s" % (e, motor.console(), imu.console()))
     finally:
         host.close()
         motor.close()
@@ -70,8 +78,11 @@ def test_bring_up_sequence(rig, capsys):
 
     rc, out, err = stewart(capsys, "cmd", "motor1", "home", "--site", site)
     assert rc == 0, out + err
-    host.wait(lambda: host.status("motor1").get("state") == "IDLE"
-              and host.parked([1, 2], PARK, TOL), 30, "homed and parked")
+    host.wait(
+        lambda: host.status("motor1").get("state") == "IDLE" and host.parked([1, 2], PARK, TOL),
+        30,
+        "homed and parked",
+    )
 
     # A jog beyond the soft range is refused; one inside moves only that leg.
     rc, out, err = stewart(capsys, "jog", "2", "400", "--site", site, "--hold", "0")
@@ -107,9 +118,14 @@ def test_calibrate_imu(rig, capsys):
 
 def test_stop_without_a_broker_says_where_it_looked(tmp_path, capsys):
     path = tmp_path / "r.json"
-    path.write_text(json.dumps({"broker": {"host": "127.0.0.1", "port": 1},
-                                "boards": [{"node": "m", "kind": "motor", "legs": [1, 2],
-                                            "port": "/dev/null"}]}))
+    path.write_text(
+        json.dumps(
+            {
+                "broker": {"host": "127.0.0.1", "port": 1},
+                "boards": [{"node": "m", "kind": "motor", "legs": [1, 2], "port": "/dev/null"}],
+            }
+        )
+    )
     (tmp_path / "r.secrets.json").write_text(json.dumps({"mqtt": {"host": "h"}}))
     rc, out, err = stewart(capsys, "stop", "--site", str(path))
     assert rc == 1 and "cannot reach the broker at 127.0.0.1:1" in err
@@ -117,9 +133,14 @@ def test_stop_without_a_broker_says_where_it_looked(tmp_path, capsys):
 
 def test_stop_with_the_template_secrets_names_the_file(tmp_path, capsys):
     path = tmp_path / "r.json"
-    path.write_text(json.dumps({"broker": {"host": "127.0.0.1", "port": 1},
-                                "boards": [{"node": "m", "kind": "motor", "legs": [1, 2],
-                                            "port": "/dev/null"}]}))
+    path.write_text(
+        json.dumps(
+            {
+                "broker": {"host": "127.0.0.1", "port": 1},
+                "boards": [{"node": "m", "kind": "motor", "legs": [1, 2], "port": "/dev/null"}],
+            }
+        )
+    )
     (tmp_path / "r.secrets.json").write_text(json.dumps({"mqtt": {"host": "CHANGE-ME"}}))
     rc, out, err = stewart(capsys, "stop", "--site", str(path))
     assert rc == 2 and "r.secrets.json" in err and "CHANGE-ME" in err

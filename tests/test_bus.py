@@ -20,30 +20,34 @@ def drain(session):
 
 # --- topic filters (§4.7) ---------------------------------------------------------------------
 
-@pytest.mark.parametrize("filt, topic, expected", [
-    ("sport/tennis/player1/#", "sport/tennis/player1", True),  # '#' matches the parent
-    ("sport/tennis/player1/#", "sport/tennis/player1/ranking", True),
-    ("sport/tennis/player1/#", "sport/tennis/player1/score/wimbledon", True),
-    ("sport/#", "sport", True),
-    ("#", "sport/tennis", True),
-    ("sport/tennis/#", "sport/tennisplayer1", False),
-    ("sport/tennis/+", "sport/tennis/player1", True),
-    ("sport/tennis/+", "sport/tennis/player1/ranking", False),
-    ("sport/+", "sport", False),
-    ("sport/+", "sport/", True),  # '+' matches an empty level
-    ("+/+", "/finance", True),
-    ("/+", "/finance", True),
-    ("+", "/finance", False),
-    ("+/tennis/#", "sport/tennis/player1", True),
-    ("a/b", "a/b", True),
-    ("a/b", "a/b/c", False),
-    ("a/b/c", "a/b", False),
-    ("#", "$SYS/broker/uptime", False),  # [MQTT-4.7.2-1]
-    ("+/monitor/Clients", "$SYS/monitor/Clients", False),
-    ("$SYS/#", "$SYS/monitor/Clients", True),
-    ("$SYS/monitor/+", "$SYS/monitor/Clients", True),
-    ("stewart/node/+/status", "stewart/node/motor1/status", True),
-])
+
+@pytest.mark.parametrize(
+    "filt, topic, expected",
+    [
+        ("sport/tennis/player1/#", "sport/tennis/player1", True),  # '#' matches the parent
+        ("sport/tennis/player1/#", "sport/tennis/player1/ranking", True),
+        ("sport/tennis/player1/#", "sport/tennis/player1/score/wimbledon", True),
+        ("sport/#", "sport", True),
+        ("#", "sport/tennis", True),
+        ("sport/tennis/#", "sport/tennisplayer1", False),
+        ("sport/tennis/+", "sport/tennis/player1", True),
+        ("sport/tennis/+", "sport/tennis/player1/ranking", False),
+        ("sport/+", "sport", False),
+        ("sport/+", "sport/", True),  # '+' matches an empty level
+        ("+/+", "/finance", True),
+        ("/+", "/finance", True),
+        ("+", "/finance", False),
+        ("+/tennis/#", "sport/tennis/player1", True),
+        ("a/b", "a/b", True),
+        ("a/b", "a/b/c", False),
+        ("a/b/c", "a/b", False),
+        ("#", "$SYS/broker/uptime", False),  # [MQTT-4.7.2-1]
+        ("+/monitor/Clients", "$SYS/monitor/Clients", False),
+        ("$SYS/#", "$SYS/monitor/Clients", True),
+        ("$SYS/monitor/+", "$SYS/monitor/Clients", True),
+        ("stewart/node/+/status", "stewart/node/motor1/status", True),
+    ],
+)
 def test_topic_matches(filt, topic, expected):
     assert B.topic_matches(filt, topic) is expected
 
@@ -68,6 +72,7 @@ def test_invalid_topic_names_rejected(bad, bus):
 
 
 # --- delivery ---------------------------------------------------------------------------------
+
 
 def test_inbox_in_publish_order_one_copy_per_client(bus):
     a = bus.connect("a")
@@ -210,8 +215,10 @@ def test_host_client_sync_callbacks_in_publish_order(bus):
     s.publish("a", b"1")
     s.publish("c", b"3")
     assert seen == [
-        ("relay", "a", b"1"), ("any", "a", b"1"),
-        ("b", "b", b'{"from":"a"}'), ("any", "b", b'{"from":"a"}'),
+        ("relay", "a", b"1"),
+        ("any", "a", b"1"),
+        ("b", "b", b'{"from":"a"}'),
+        ("any", "b", b'{"from":"a"}'),
         ("any", "c", b"3"),
     ]
     assert json.loads(seen[2][2]) == {"from": "a"}

@@ -17,14 +17,23 @@ from tools.rig import flash, image, serial_ports, site, version
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 THESIS = REPO / "site" / "thesis-rig.json"
-SECRETS = {"wifi": {"password": "w"},
-           "mqtt": {u: "pw-" + u for u in ("motor1", "motor2", "motor3", "imu", "host")}}
+SECRETS = {
+    "wifi": {"password": "w"},
+    "mqtt": {u: "pw-" + u for u in ("motor1", "motor2", "motor3", "imu", "host")},
+}
 
 
 def stewart(*args, cwd=REPO, stdin=subprocess.DEVNULL, timeout=120, env=None, **kw):
-    return subprocess.run([sys.executable, "-m", "tools.rig.cli"] + list(args), cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout, stdin=stdin,
-                          env=dict(os.environ, PYTHONPATH=str(REPO), **(env or {})), **kw)
+    return subprocess.run(
+        [sys.executable, "-m", "tools.rig.cli"] + list(args),
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        stdin=stdin,
+        env=dict(os.environ, PYTHONPATH=str(REPO), **(env or {})),
+        **kw,
+    )
 
 
 @pytest.fixture
@@ -35,6 +44,7 @@ def secrets(tmp_path):
 
 
 # --- serial ports ---------------------------------------------------------------------------
+
 
 @pytest.fixture
 def tty():
@@ -57,9 +67,22 @@ def test_a_port_without_permission_names_the_group(tty):
     os.chown(tty, 0, 0)
     os.chmod(tty, 0o660)
     code = "from tools.rig import serial_ports; print(serial_ports.diagnose(%r))" % tty
-    r = subprocess.run(["setpriv", "--reuid=nobody", "--regid=nogroup", "--clear-groups",
-                        sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
-                       env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=30)
+    r = subprocess.run(
+        [
+            "setpriv",
+            "--reuid=nobody",
+            "--regid=nogroup",
+            "--clear-groups",
+            sys.executable,
+            "-c",
+            code,
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        env=dict(os.environ, PYTHONPATH=str(REPO)),
+        timeout=30,
+    )
     if r.returncode != 0 and "setpriv" in r.stderr:
         pytest.skip("cannot drop privileges here: %s" % r.stderr.strip())
     assert "no permission to open %s (it belongs to group root)" % tty in r.stdout, r.stderr
@@ -70,8 +93,10 @@ def test_a_busy_port_names_the_program(tty):
     holder = subprocess.Popen(["sleep", "60"], stdin=open(tty, "rb"))
     try:
         why = serial_ports.diagnose(tty)
-        assert why == ("%s is in use by sleep (pid %d): stop it (a monitor, a serial terminal, "
-                       "another deploy) and try again" % (tty, holder.pid))
+        assert why == (
+            "%s is in use by sleep (pid %d): stop it (a monitor, a serial terminal, "
+            "another deploy) and try again" % (tty, holder.pid)
+        )
     finally:
         holder.kill()
         holder.wait()
@@ -82,25 +107,44 @@ def test_ports_lists_by_id_names(tmp_path, tty):
     by_id = tmp_path / "by-id"
     by_id.mkdir()
     (by_id / "usb-Silicon_Labs_CP2102_0001-if00-port0").symlink_to(tty)
-    assert serial_ports.by_id_names(by_id) == {os.path.realpath(tty): str(
-        by_id / "usb-Silicon_Labs_CP2102_0001-if00-port0")}
+    assert serial_ports.by_id_names(by_id) == {
+        os.path.realpath(tty): str(by_id / "usb-Silicon_Labs_CP2102_0001-if00-port0")
+    }
     r = stewart("ports")
     assert r.returncode == 0 and r.stdout.strip(), r.stderr
 
 
 def test_monitor_on_a_port_that_never_appears_ends_with_1():
-    r = subprocess.run([sys.executable, "-m", "tools.rig.monitor", "--port",
-                        "motor1=/dev/ttyUSB97", "--seconds", "1"], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.rig.monitor",
+            "--port",
+            "motor1=/dev/ttyUSB97",
+            "--seconds",
+            "1",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 1
     assert "motor1 | -- /dev/ttyUSB97: cannot open: /dev/ttyUSB97 does not exist" in r.stdout
     assert "monitor: motor1 never connected on /dev/ttyUSB97" in r.stderr
-    r = subprocess.run([sys.executable, "-m", "tools.rig.monitor", "--port", "/dev/ttyUSB97",
-                        "--wait", "1"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "tools.rig.monitor", "--port", "/dev/ttyUSB97", "--wait", "1"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 1 and "no board connected within 1 s" in r.stderr
 
 
 # --- deploy ---------------------------------------------------------------------------------
+
 
 def test_deploy_dry_run_names_no_deleted_directory(tmp_path, secrets):
     r = stewart("deploy", "--site", str(THESIS), "--secrets", str(secrets), "--dry-run", "motor1")
@@ -108,8 +152,17 @@ def test_deploy_dry_run_names_no_deleted_directory(tmp_path, secrets):
     assert "fs cp IMAGE/common/link.py :common/link.py" in r.stdout
     assert "/tmp/deploy-" not in r.stdout and "IMAGE: each board's image" in r.stdout
     stage = tmp_path / "stage"
-    r = stewart("deploy", "--site", str(THESIS), "--secrets", str(secrets), "--dry-run",
-                "motor1", "--stage", str(stage))
+    r = stewart(
+        "deploy",
+        "--site",
+        str(THESIS),
+        "--secrets",
+        str(secrets),
+        "--dry-run",
+        "motor1",
+        "--stage",
+        str(stage),
+    )
     assert r.returncode == 0, r.stderr
     assert "fs cp %s/motor1/common/link.py :common/link.py" % stage in r.stdout
     assert (stage / "motor1" / "common" / "link.py").is_file()  # the commands can be run
@@ -124,19 +177,38 @@ def test_deploy_dry_run_without_secrets_plans_with_masked_passwords(tmp_path):
 
 
 def test_a_closed_pipe_ends_quietly(secrets):
-    for args in (["deploy", "--site", str(THESIS), "--secrets", str(secrets), "--dry-run"],
-                 ["--help"]):
-        p = subprocess.Popen([sys.executable, "-m", "tools.rig.cli"] + args, cwd=REPO,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                             env=dict(os.environ, PYTHONPATH=str(REPO)))
+    for args in (
+        ["deploy", "--site", str(THESIS), "--secrets", str(secrets), "--dry-run"],
+        ["--help"],
+    ):
+        p = subprocess.Popen(
+            [sys.executable, "-m", "tools.rig.cli"] + args,
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            env=dict(os.environ, PYTHONPATH=str(REPO)),
+        )
         p.stdout.readline()  # `| head -1`
         p.stdout.close()
         err = p.stderr.read().decode()
         p.wait(timeout=60)
         assert "Traceback" not in err and "BrokenPipeError" not in err, err
-    r = subprocess.run([sys.executable, "-m", "tools.rig.deploy", "--site", str(THESIS),
-                        "--secrets", str(secrets), "--dry-run"], cwd=REPO,
-                       stdout=subprocess.PIPE, stderr=subprocess.PIPE, timeout=60)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "tools.rig.deploy",
+            "--site",
+            str(THESIS),
+            "--secrets",
+            str(secrets),
+            "--dry-run",
+        ],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        timeout=60,
+    )
     assert r.returncode == 0
 
 
@@ -145,14 +217,18 @@ def test_a_bad_site_is_one_clean_line_per_problem(tmp_path):
     raw["motor"]["motion"]["v_maxmm_s"] = 80
     path = tmp_path / "bad.json"
     path.write_text(json.dumps(raw))
-    for args in (["site", "check", str(path)], ["deploy", "--site", str(path), "--dry-run"],
-                 ["stop", "--site", str(path)]):
+    for args in (
+        ["site", "check", str(path)],
+        ["deploy", "--site", str(path), "--dry-run"],
+        ["stop", "--site", str(path)],
+    ):
         r = stewart(*args)
         assert r.returncode == 2, (args, r.stdout, r.stderr)
         assert "motor.motion: unknown key 'v_maxmm_s'" in r.stderr and "Traceback" not in r.stderr
 
 
 # --- flash ----------------------------------------------------------------------------------
+
 
 def fake_image(tmp_path, banner):
     path = tmp_path / "fw.bin"
@@ -182,37 +258,70 @@ def test_flash_refuses_a_missing_port_before_esptool(tmp_path):
 
 
 def test_esptool_is_the_pinned_one():
-    r = subprocess.run([sys.executable, "-m", "esptool", "version"], capture_output=True,
-                       text=True, timeout=60)
-    pinned = [ln for ln in (REPO / "requirements.txt").read_text().splitlines()
-              if ln.startswith("esptool==")][0].split("==")[1]
+    r = subprocess.run(
+        [sys.executable, "-m", "esptool", "version"], capture_output=True, text=True, timeout=60
+    )
+    pinned = [
+        ln
+        for ln in (REPO / "requirements.txt").read_text().splitlines()
+        if ln.startswith("esptool==")
+    ][0].split("==")[1]
     assert r.returncode == 0 and pinned in r.stdout, r.stdout + r.stderr
 
 
 # --- help, version --------------------------------------------------------------------------
 
+
 def test_help_texts():
     r = stewart("--help")
     assert r.returncode == 0
-    for name in ("stop", "cmd", "jog", "calibrate", "ports", "flash", "site", "run", "deploy",
-                 "monitor", "record", "replay", "plot", "demo"):
+    for name in (
+        "stop",
+        "cmd",
+        "jog",
+        "calibrate",
+        "ports",
+        "flash",
+        "site",
+        "run",
+        "deploy",
+        "monitor",
+        "record",
+        "replay",
+        "plot",
+        "demo",
+    ):
         assert "\n    %s " % name in r.stdout or "\n    %s\n" % name in r.stdout, name
-    for args in (["stop"], ["cmd"], ["jog"], ["calibrate"], ["flash"], ["site", "mosquitto"],
-                 ["deploy"], ["monitor"]):
+    for args in (
+        ["stop"],
+        ["cmd"],
+        ["jog"],
+        ["calibrate"],
+        ["flash"],
+        ["site", "mosquitto"],
+        ["deploy"],
+        ["monitor"],
+    ):
         r = stewart(*args, "--help")
         assert r.returncode == 0, (args, r.stderr)
         assert "usage: stewart %s" % args[0] in r.stdout, r.stdout
         assert "(default: None)" not in r.stdout and ".py" not in r.stdout.split("\n")[0]
-    r = subprocess.run([sys.executable, "-m", "tools.dev.checks", "--help"], cwd=REPO,
-                       capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "tools.dev.checks", "--help"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0 and "unknown check" not in r.stderr and "mpy" in r.stdout
 
 
 def test_version_names_the_commit():
     r = stewart("--version")
     assert r.returncode == 0
-    commit = subprocess.run(["git", "rev-parse", "--short=7", "HEAD"], cwd=REPO,
-                            capture_output=True, text=True).stdout.strip()
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short=7", "HEAD"], cwd=REPO, capture_output=True, text=True
+    ).stdout.strip()
     assert r.stdout.startswith("stewart 0.2.0+g%s" % commit), r.stdout
     assert version.RELEASE in (REPO / "pyproject.toml").read_text()
 
@@ -222,12 +331,13 @@ def test_the_image_carries_the_version(tmp_path):
     text = (dest / "common" / "version.py").read_text()
     assert "VERSION = %r" % version.describe() in text
     assert not (dest / ".version.py").exists()
-    assert "VERSION = \"dev\"" in (image.FIRMWARE / "common" / "version.py").read_text()
+    assert 'VERSION = "dev"' in (image.FIRMWARE / "common" / "version.py").read_text()
     mpy = image.build("imu", {"node": "imu"}, tmp_path / "mpy", mpy=True, version_text="9.9")
     assert (mpy / "common" / "version.mpy").is_file()
 
 
 # --- the embedded broker's first screen -----------------------------------------------------
+
 
 def test_a_port_probe_is_no_error_on_the_embedded_broker(caplog):
     import logging
@@ -250,6 +360,7 @@ def test_a_port_probe_is_no_error_on_the_embedded_broker(caplog):
 
 
 # --- Mosquitto, started as root with the generated files ------------------------------------
+
 
 def test_mosquitto_as_root_reads_the_generated_files(secrets):
     import grp
@@ -283,12 +394,14 @@ def test_mosquitto_as_root_reads_the_generated_files(secrets):
         main = base / "mosquitto.conf"
         main.write_text("user mosquitto\npersistence false\nlog_dest stderr\n" + text)
         os.chmod(main, 0o644)
-        proc = subprocess.Popen([exe, "-c", str(main)], stdout=subprocess.PIPE,
-                                stderr=subprocess.STDOUT, text=True)
+        proc = subprocess.Popen(
+            [exe, "-c", str(main)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+        )
         try:
             up = brokers.wait_port("127.0.0.1", port, 5, alive=lambda: proc.poll() is None)
             assert up, proc.communicate(timeout=5)[0]
             import paho.mqtt.client as mqtt
+
             rc = {}
             c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=uuid.uuid4().hex)
             c.username_pw_set("host", SECRETS["mqtt"]["host"])

@@ -14,9 +14,13 @@ from common import config  # noqa: E402
 
 sys.path.remove(str(REPO / "firmware"))
 
-DEFAULTS = {"node": "m", "legs": [1, 2], "mqtt": {"port": 1883, "connect_timeout": 0.4},
-            "motion": {"v_max_mm_s": 112.0, "lag_ms": 30, "antiwindup": True},
-            "imu": {"placement": "P1"}}
+DEFAULTS = {
+    "node": "m",
+    "legs": [1, 2],
+    "mqtt": {"port": 1883, "connect_timeout": 0.4},
+    "motion": {"v_max_mm_s": 112.0, "lag_ms": 30, "antiwindup": True},
+    "imu": {"placement": "P1"},
+}
 
 GOOD = [
     {"motion": {"v_max_mm_s": 72}},  # JSON 72 for a float default
@@ -25,13 +29,19 @@ GOOD = [
     {"legs": [3, 4], "mqtt": {"connect_timeout": 1}},
 ]
 BAD = [
-    ({"motion": {"v_max_mm_s": "fast"}},
-     "board.json.motion.v_max_mm_s must be a number, not a string"),
+    (
+        {"motion": {"v_max_mm_s": "fast"}},
+        "board.json.motion.v_max_mm_s must be a number, not a string",
+    ),
     ({"motion": {"lag_ms": 30.5}}, "board.json.motion.lag_ms must be an integer, not a number"),
-    ({"motion": {"lag_ms": True}},
-     "board.json.motion.lag_ms must be an integer, not true or false"),
-    ({"motion": {"antiwindup": 1}},
-     "board.json.motion.antiwindup must be true or false, not an integer"),
+    (
+        {"motion": {"lag_ms": True}},
+        "board.json.motion.lag_ms must be an integer, not true or false",
+    ),
+    (
+        {"motion": {"antiwindup": 1}},
+        "board.json.motion.antiwindup must be true or false, not an integer",
+    ),
     ({"legs": "1,2"}, "board.json.legs must be a list, not a string"),
     ({"mqtt": {"port": None}}, "board.json.mqtt.port must be an integer, not null"),
     ({"motion": 5}, "board.json.motion must be an object"),
@@ -61,18 +71,20 @@ def test_the_same_in_the_micropython_vm():
 
     if mpvm.shutil.which("node") is None:
         pytest.skip("node is not installed (developer set)")
-    code = "\n".join([
-        "import json",
-        "from common import config",
-        "D = json.loads(%r)" % json.dumps(DEFAULTS),
-        "for o in json.loads(%r):" % json.dumps(GOOD),
-        "    config.merge(D, o)",
-        "for o, m in json.loads(%r):" % json.dumps(BAD),
-        "    try:",
-        "        config.merge(D, o)",
-        "        print('ACCEPTED', o)",
-        "    except ValueError as e:",
-        "        print('OK' if str(e) == m else 'WRONG ' + str(e))",
-    ])
+    code = "\n".join(
+        [
+            "import json",
+            "from common import config",
+            "D = json.loads(%r)" % json.dumps(DEFAULTS),
+            "for o in json.loads(%r):" % json.dumps(GOOD),
+            "    config.merge(D, o)",
+            "for o, m in json.loads(%r):" % json.dumps(BAD),
+            "    try:",
+            "        config.merge(D, o)",
+            "        print('ACCEPTED', o)",
+            "    except ValueError as e:",
+            "        print('OK' if str(e) == m else 'WRONG ' + str(e))",
+        ]
+    )
     out = mpvm.run(code, paths={"/lib": "firmware"})
     assert out.split() == ["OK"] * len(BAD), out

@@ -78,8 +78,15 @@ def test_platform_is_level_in_the_world():
     assert K.mat_vec(rb, pose[:3]) == pytest.approx((0, 0, K.HOME_Z), abs=1e-9)
 
 
-@pytest.mark.parametrize("rpy,want", [((8, 0, 0), (5, 0, 0)), ((0, -7, 0), (0, -5, 0)),
-                                      ((0, 0, 25), (0, 0, 10)), ((-9, 6, -12), (-5, 5, -10))])
+@pytest.mark.parametrize(
+    "rpy,want",
+    [
+        ((8, 0, 0), (5, 0, 0)),
+        ((0, -7, 0), (0, -5, 0)),
+        ((0, 0, 25), (0, 0, 10)),
+        ((-9, 6, -12), (-5, 5, -10)),
+    ],
+)
 def test_clamp(rpy, want):
     lw = law(predict=False, v_max=10.0)
     lw.q_ref = (1.0, 0.0, 0.0, 0.0)
@@ -93,8 +100,11 @@ def test_clamp(rpy, want):
 
 
 @settings(deadline=None)  # 2000 quaternion products: slow on a loaded machine
-@given(st.tuples(*[st.floats(-0.5, 0.5)] * 3), st.tuples(*[st.floats(-3 * D, 3 * D)] * 3),
-       st.floats(0.0, 0.1))
+@given(
+    st.tuples(*[st.floats(-0.5, 0.5)] * 3),
+    st.tuples(*[st.floats(-3 * D, 3 * D)] * 3),
+    st.floats(0.0, 0.1),
+)
 def test_prediction_is_exact_for_a_constant_rate(w, rpy0, lead):
     q0 = K.quat_from_rpy(*rpy0)
     q_at = lambda t: C.predict(q0, w, t)  # noqa: E731 — the motion at a constant body rate
@@ -138,13 +148,13 @@ def test_platform_rate_is_minus_the_boat_rate():
     w = (0.2, -0.1, 0.05)
     off, rate, _ = lw.target(q, w)
     pose = L.from_offset(off)
-    assert K.euler_rates_to_omega(pose, rate[3:]) == pytest.approx((-0.2, 0.1, -0.05),
-                                                                   abs=1e-12)
+    assert K.euler_rates_to_omega(pose, rate[3:]) == pytest.approx((-0.2, 0.1, -0.05), abs=1e-12)
     assert rate[:3] == pytest.approx((0, 0, 0), abs=1e-12)  # about the platform origin
 
 
-@pytest.mark.parametrize("centre,predict", [("platform", False), ("platform", True),
-                                            ("base", False), ("base", True)])
+@pytest.mark.parametrize(
+    "centre,predict", [("platform", False), ("platform", True), ("base", False), ("base", True)]
+)
 def test_feed_forward_matches_finite_differences(centre, predict):
     """set_point_dot = J·[ṫ; ω_p] against central differences of the set points along a
     smooth sea (noise-free, unclamped, unlimited)."""
@@ -170,14 +180,19 @@ def test_feed_forward_matches_finite_differences(centre, predict):
     assert worst < (0.02 if predict else 0.002) * peak
 
 
-attitudes = st.tuples(st.floats(-15 * D, 15 * D), st.floats(-15 * D, 15 * D),
-                      st.floats(-30 * D, 30 * D))
+attitudes = st.tuples(
+    st.floats(-15 * D, 15 * D), st.floats(-15 * D, 15 * D), st.floats(-30 * D, 30 * D)
+)
 rates = st.tuples(*[st.floats(-2.0, 2.0)] * 3)
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(attitudes, rates), min_size=2, max_size=8),
-       st.sampled_from(["platform", "base"]), st.booleans(), st.booleans())
+@given(
+    st.lists(st.tuples(attitudes, rates), min_size=2, max_size=8),
+    st.sampled_from(["platform", "base"]),
+    st.booleans(),
+    st.booleans(),
+)
 def test_set_points_stay_in_range_and_speed(seq, centre, predict, heave):
     lw = law(centre=centre, predict=predict, heave=heave, reference="first")
     lw.start(K.lengths_from_pulses([100.0] * 6))
@@ -220,8 +235,14 @@ def test_heave_off_by_default():
 def test_heave_follows_when_the_budget_allows():
     """A still boat heaving ±1.2 cm at 5 rad/s (6 cm/s: the legs can): the commanded heave
     follows the true one."""
-    sea = S.SineSea(roll_deg=0, pitch_deg=0, yaw_amp_deg=0, heave_acc=0.3, heave_omega=5.0,
-                    heave_phase=math.pi / 2)  # at rest at t = 0
+    sea = S.SineSea(
+        roll_deg=0,
+        pitch_deg=0,
+        yaw_amp_deg=0,
+        heave_acc=0.3,
+        heave_omega=5.0,
+        heave_phase=math.pi / 2,
+    )  # at rest at t = 0
     lw = law(predict=False, heave=True)
     lw.q_ref = (1.0, 0.0, 0.0, 0.0)
     err, amp = [], []
@@ -269,9 +290,23 @@ def test_boards_from():
 
 
 def test_cli_arguments():
-    args = C.build_parser().parse_args(["--broker", "h:1884", "--no-predict", "--heave",
-                                        "--lead-ms", "70", "--centre", "base", "--seconds",
-                                        "5", "--boards", "a:1,2,3", "b:4,5,6"])
+    args = C.build_parser().parse_args(
+        [
+            "--broker",
+            "h:1884",
+            "--no-predict",
+            "--heave",
+            "--lead-ms",
+            "70",
+            "--centre",
+            "base",
+            "--seconds",
+            "5",
+            "--boards",
+            "a:1,2,3",
+            "b:4,5,6",
+        ]
+    )
     cfg, broker, user, pw = C.config_from_args(args)
     assert broker == ("h", 1884) and user is None
     assert cfg["predict"] is False and cfg["heave"] is True and cfg["lead_s"] == 0.07
@@ -287,15 +322,23 @@ class Platform:
     def __init__(self, config=None, motion=None, positions_mm=(3.0, 5.0), **actuator):
         self.ls = Lockstep()
         self.messages = []
-        self.motors = [self.ls.add_motor_board(self.ls.board_config(node=n, legs=legs),
-                                               positions_mm=positions_mm, **actuator)
-                       for n, legs in C.DEFAULT_BOARDS]
+        self.motors = [
+            self.ls.add_motor_board(
+                self.ls.board_config(node=n, legs=legs), positions_mm=positions_mm, **actuator
+            )
+            for n, legs in C.DEFAULT_BOARDS
+        ]
         self.imu = self.ls.add_imu_board(motion=motion or S.SineSea())
         self.statuses = []
         self.backlog = None
         cfg = dict(config or {})
-        self.ctl = C.PlatformController(self._publish, lambda: self.ls.now_ms / 1000.0, cfg,
-                                        on_status=self.statuses.append, log=lambda s: None)
+        self.ctl = C.PlatformController(
+            self._publish,
+            lambda: self.ls.now_ms / 1000.0,
+            cfg,
+            on_status=self.statuses.append,
+            log=lambda s: None,
+        )
         self.ls.host.subscribe("stewart/#", self._on)
 
     def _publish(self, topic, payload, retain=False):
@@ -365,8 +408,11 @@ def test_gains_are_sent_and_confirmed(platform):
     assert p.until_state("HOMING")
     for leg in range(1, 7):
         assert p.on("stewart/M%d/P_Controller_Setting" % leg) == [{"p": 20.0}]
-    assert all(ch.gains["position"]["p"] == 20.0 and ch.gains["velocity"]["i"] == 50.0
-               for b in p.motors for ch in b.node.channels)
+    assert all(
+        ch.gains["position"]["p"] == 20.0 and ch.gains["velocity"]["i"] == 50.0
+        for b in p.motors
+        for ch in b.node.channels
+    )
 
 
 def test_a_board_in_error_aborts_and_stops_all(platform):
@@ -404,8 +450,9 @@ def test_the_imu_going_silent_holds_then_aborts(platform):
     t0 = p.ls.now_ms
     p.run(600)
     held = p.on("stewart/setpoints", t0 + 250)
-    assert held and all(m["set_point"] == held[0]["set_point"] and
-                        m["set_point_dot"] == [0.0] * 6 for m in held)
+    assert held and all(
+        m["set_point"] == held[0]["set_point"] and m["set_point_dot"] == [0.0] * 6 for m in held
+    )
     assert p.ctl.state == "DRIVE" and all(b.node.halted is None for b in p.motors)
     assert p.run(1000, lambda: p.ctl.done)
     assert p.ctl.state == "ABORTED" and "no IMU data" in p.ctl.reason
@@ -422,8 +469,9 @@ def test_an_imu_gap_holds_the_legs_where_they_stand(platform):
     t0 = p.ls.now_ms
     last = p.on("stewart/setpoints")[-1]["set_point"]
     assert p.run(1000, lambda: p.ctl.holding_since is not None)
-    stood = [p.on("stewart/M%d/P_Controller_State" % leg)[-1]["process_value"]
-             for leg in range(1, 7)]
+    stood = [
+        p.on("stewart/M%d/P_Controller_State" % leg)[-1]["process_value"] for leg in range(1, 7)
+    ]
     p.run(100)
     held = p.on("stewart/setpoints", t0 + 1)
     assert held and all(m["set_point_dot"] == [0.0] * 6 for m in held)
@@ -450,8 +498,11 @@ def test_board_in_error_before_start_is_refused(platform):
 
 # -- the watch on the boards (SPEC §9.3: heartbeats in DRIVE) ----------------------------------
 def _leg_states_from(p, legs):
-    return [t for t, tp, _ in p.messages
-            if tp in ["stewart/M%d/P_Controller_State" % leg for leg in legs]]
+    return [
+        t
+        for t, tp, _ in p.messages
+        if tp in ["stewart/M%d/P_Controller_State" % leg for leg in legs]
+    ]
 
 
 @pytest.mark.parametrize("fault", ["power loss", "wifi partition"])
@@ -472,9 +523,17 @@ def test_a_board_that_goes_silent_stops_every_board_within_the_bound(platform, f
     bound_ms = C.DEFAULTS["heartbeat_s"] * 1000
     assert bound_ms <= 200
     stopped = {}  # the other boards: when their legs were stopped (halted "stop")
-    p.run(int(bound_ms) + 50, lambda: [stopped.setdefault(b.node.name, p.ls.now_ms)
-                                       for b in p.motors[:2] if b.node.halted == "stop"]
-          and len(stopped) == 2)
+    p.run(
+        int(bound_ms) + 50,
+        lambda: (
+            [
+                stopped.setdefault(b.node.name, p.ls.now_ms)
+                for b in p.motors[:2]
+                if b.node.halted == "stop"
+            ]
+            and len(stopped) == 2
+        ),
+    )
     assert len(stopped) == 2, stopped
     assert max(stopped.values()) - last <= bound_ms + 5  # + a poll and a tick
 
@@ -508,12 +567,12 @@ def test_a_bno055_reset_is_held_and_resumed(platform):
     assert len(held) > 10 and all(m["set_point"] == held[0]["set_point"] for m in held)
     assert all(b.node.halted is None for b in p.motors)
     p.run(2000)
-    assert p.ctl.state == "DRIVE" and all(b.node.halted is None and b.state == "DRIVE"
-                                          for b in p.motors)
+    assert p.ctl.state == "DRIVE" and all(
+        b.node.halted is None and b.state == "DRIVE" for b in p.motors
+    )
     late = p.on("stewart/setpoints", p.ls.now_ms - 1000)
     assert len(late) > 90 and all(any(v != 0.0 for v in m["set_point_dot"]) for m in late)
-    assert not [m for m in p.messages if m[1].endswith("/error") and m[0] >= t0
-                and "motor" in m[1]]
+    assert not [m for m in p.messages if m[1].endswith("/error") and m[0] >= t0 and "motor" in m[1]]
 
 
 def test_a_controller_held_itself_does_not_blame_the_boards(platform):
@@ -563,18 +622,21 @@ def test_the_imu_silent_past_the_hold_aborts(platform):
 # -- the legs' speed budget from what the boards learned (issue 9 item 5) ------------------------
 def _legs(*speeds):
     """A status "legs" field: {leg: (v_out, v_in) mm/s} -> the boards' report."""
-    return {str(leg): {"v_out_mm_s": v[0], "v_in_mm_s": v[1], "drift_pulses": None,
-                       "edge_faults": 0} for leg, v in speeds}
+    return {
+        str(leg): {"v_out_mm_s": v[0], "v_in_mm_s": v[1], "drift_pulses": None, "edge_faults": 0}
+        for leg, v in speeds
+    }
 
 
 def test_the_speed_budget_is_the_slowest_learned_leg_per_direction():
-    ctl = C.PlatformController(lambda *a: None, lambda: 0.0, {"v_max": 0.112},
-                               log=lambda s: None)
+    ctl = C.PlatformController(lambda *a: None, lambda: 0.0, {"v_max": 0.112}, log=lambda s: None)
     assert ctl.law.v_max == (0.112, 0.112)  # nothing learned yet: the configured speed
 
     def status(node, legs):
-        ctl.on_message("stewart/node/%s/status" % node,
-                       json.dumps({"online": True, "state": "IDLE", "legs": legs}))
+        ctl.on_message(
+            "stewart/node/%s/status" % node,
+            json.dumps({"online": True, "state": "IDLE", "legs": legs}),
+        )
 
     status("motor3", [5, 6])  # today's boards: "legs" lists the leg numbers, no speeds
     assert ctl.law.v_max == (0.112, 0.112)
@@ -587,10 +649,15 @@ def test_the_speed_budget_is_the_slowest_learned_leg_per_direction():
     status("motor2", _legs((3, (90.0, 0.0)), (4, (72.0, float("nan")))))  # unusable: ignored
     assert ctl.law.v_max == pytest.approx((0.070, 0.060))
     # a cap (the command line's --v-max) still caps it
-    capped = C.PlatformController(lambda *a: None, lambda: 0.0, {"v_max": 0.112, "v_cap": 0.065},
-                                  log=lambda s: None)
-    capped.on_message("stewart/node/motor1/status", json.dumps(
-        {"online": True, "state": "IDLE", "legs": _legs((1, (70.0, 58.0)), (2, (75.0, 60.0)))}))
+    capped = C.PlatformController(
+        lambda *a: None, lambda: 0.0, {"v_max": 0.112, "v_cap": 0.065}, log=lambda s: None
+    )
+    capped.on_message(
+        "stewart/node/motor1/status",
+        json.dumps(
+            {"online": True, "state": "IDLE", "legs": _legs((1, (70.0, 58.0)), (2, (75.0, 60.0)))}
+        ),
+    )
     assert capped.law.v_max == pytest.approx((0.065, 0.058))
 
 
@@ -617,8 +684,14 @@ def test_drive_keeps_to_the_learned_speeds(platform):
 
 # -- real boats turn: the yaw reference follows the heading (issue 9 item 6) -----------------
 def test_feed_forward_matches_finite_differences_while_the_reference_turns():
-    sea = S.SineSea(roll_deg=1.5, pitch_deg=1.5, omega=3.0, heave_acc=0.0, yaw_amp_deg=0.0,
-                    turn=S.Turn(0.0, 90.0, 6.0, ramp_s=0.5))
+    sea = S.SineSea(
+        roll_deg=1.5,
+        pitch_deg=1.5,
+        omega=3.0,
+        heave_acc=0.0,
+        yaw_amp_deg=0.0,
+        turn=S.Turn(0.0, 90.0, 6.0, ramp_s=0.5),
+    )
     lw = law(predict=False, heading_tau_s=2.0, alpha_tau_s=0.0)
     lw.q_ref = (1.0, 0.0, 0.0, 0.0)
     settle(lw, sea.state(0.0))  # the heading is re-taken at the first sample: 0 at t = 0
@@ -660,8 +733,7 @@ def test_a_turn_is_followed_and_the_yaw_oscillation_compensated():
     straight = law(predict=False, heading_tau_s=C.DEFAULTS["heading_tau_s"], v_max=10.0)
     straight.start()
     ref = run_sea(straight, _turning_sea(False, yaw_amp_deg=2.0, yaw_omega=3.0), 60.0)
-    assert max(abs(a[2].rpy[k] - b[2].rpy[k]) for a, b in zip(out, ref) for k in (0, 1)) \
-        < 1e-6
+    assert max(abs(a[2].rpy[k] - b[2].rpy[k]) for a, b in zip(out, ref) for k in (0, 1)) < 1e-6
 
 
 def test_the_platform_follows_a_turn_with_the_compensation_unchanged():
@@ -679,10 +751,14 @@ def test_the_platform_follows_a_turn_with_the_compensation_unchanged():
         cmds = []
         with contextlib.redirect_stdout(io.StringIO()):
             made = []
-            p = Platform(_turning_sea(turn, 180.0, yaw_amp_deg=0.0),
-                         lambda pub, now: made.append(C.PlatformController(pub, now, {}))
-                         or made[0], v_max_mm_s=72.1, hop_ms=10, seed=3,
-                         actuators="ideal")  # the heading, not the actuators' spread
+            p = Platform(
+                _turning_sea(turn, 180.0, yaw_amp_deg=0.0),
+                lambda pub, now: made.append(C.PlatformController(pub, now, {})) or made[0],
+                v_max_mm_s=72.1,
+                hop_ms=10,
+                seed=3,
+                actuators="ideal",
+            )  # the heading, not the actuators' spread
             try:
                 p.ls.hooks.append(lambda now_us: cmds.append(made[0].last_cmd))
                 p.start()

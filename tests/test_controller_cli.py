@@ -16,8 +16,10 @@ from tools.rig import controller as C
 from tools.rig.controller import cli
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-SECRETS = {"wifi": {"password": "w"},
-           "mqtt": {"motor1": "p1", "motor2": "p2", "motor3": "p3", "imu": "pi", "host": "ph"}}
+SECRETS = {
+    "wifi": {"password": "w"},
+    "mqtt": {"motor1": "p1", "motor2": "p2", "motor3": "p3", "imu": "pi", "host": "ph"},
+}
 
 
 @pytest.fixture
@@ -60,8 +62,13 @@ def test_a_bad_site_file_gives_one_clean_line(rig, capsys, monkeypatch):
     assert code == 2 and out == "" and "Traceback" not in err
     assert "v_maxmm_s" in err and len(err.strip().splitlines()) == 1
     # and from a shell: exit code 2, one line on stderr
-    r = subprocess.run([sys.executable, "-m", "tools.rig.controller", "--site", str(rig)],
-                       cwd=str(REPO), capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "tools.rig.controller", "--site", str(rig)],
+        cwd=str(REPO),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 2 and r.stdout == "" and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1 and "v_maxmm_s" in r.stderr
 
@@ -109,8 +116,9 @@ def test_controller_errors_go_to_stderr(capsys, monkeypatch):
     assert code == 2 and "--broker" in err and out == ""
 
 
-def test_a_refused_login_is_said_once_and_names_the_secrets_file(rig, tmp_path, capsys,
-                                                                 monkeypatch):
+def test_a_refused_login_is_said_once_and_names_the_secrets_file(
+    rig, tmp_path, capsys, monkeypatch
+):
     if brokers.find_mosquitto() is None:
         pytest.skip("mosquitto is not installed")
     passwd = tmp_path / "passwd"
@@ -119,8 +127,11 @@ def test_a_refused_login_is_said_once_and_names_the_secrets_file(rig, tmp_path, 
     try:
         secrets = rig.with_name("rig.secrets.json")
         secrets.write_text(json.dumps(SECRETS))  # "host": "ph", not what the broker has
-        code, out, err = run_main(capsys, monkeypatch, [
-            "--site", str(rig), "--broker", "%s:%d" % (broker.host, broker.port)])
+        code, out, err = run_main(
+            capsys,
+            monkeypatch,
+            ["--site", str(rig), "--broker", "%s:%d" % (broker.host, broker.port)],
+        )
     finally:
         broker.stop()
     assert code == 1
@@ -132,6 +143,6 @@ def test_help_says_each_default_once():
     text = C.build_parser().format_help()
     assert "(default: None)" not in text and "default: default" not in text
     assert "--password" not in text
-    options = text[text.index("options:"):text.index("Examples:")]
+    options = text[text.index("options:") : text.index("Examples:")]
     for entry in re.split(r"\n  (?=-)", options):  # one option with its help
         assert entry.count("default") <= 1, entry

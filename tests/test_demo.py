@@ -19,13 +19,19 @@ def test_demo_runs_the_platform_and_prints_the_figures(tmp_path):
     env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     png = tmp_path / "run.png"
     try:
-        r = subprocess.run([sys.executable, "-m", "tools.dev.demo", "--seconds", "5",
-                            "--plot", str(png)], cwd=str(tmp_path), env=env,
-                           stdin=subprocess.DEVNULL, capture_output=True, text=True,
-                           timeout=150)
+        r = subprocess.run(
+            [sys.executable, "-m", "tools.dev.demo", "--seconds", "5", "--plot", str(png)],
+            cwd=str(tmp_path),
+            env=env,
+            stdin=subprocess.DEVNULL,
+            capture_output=True,
+            text=True,
+            timeout=150,
+        )
     except subprocess.TimeoutExpired as e:
-        raise AssertionError("demo did not end within 150 s; output so far:\n%s\n%s"
-                             % (e.stdout, e.stderr)) from None
+        raise AssertionError(
+            "demo did not end within 150 s; output so far:\n%s\n%s" % (e.stdout, e.stderr)
+        ) from None
     out = r.stdout + r.stderr
     assert r.returncode == 0, "demo exited %d:\n%s" % (r.returncode, out)
     # the sequence, as the controller and the boards report it
@@ -47,8 +53,10 @@ def test_demo_runs_the_platform_and_prints_the_figures(tmp_path):
     assert 0 < ratio <= 1, summary  # a loose guard: the platform moved against the boat
     m = re.search(r"peak leg speed used %s mm/s" % NUM, summary)
     assert m and 0 < float(m.group(1)) < 200, summary
-    m = re.search(r"latency IMU sample -> PWM update p50 %s ms +p99 %s ms +\((\d+) pairs\)"
-                  % (NUM, NUM), summary)
+    m = re.search(
+        r"latency IMU sample -> PWM update p50 %s ms +p99 %s ms +\((\d+) pairs\)" % (NUM, NUM),
+        summary,
+    )
     assert m and 0 < float(m.group(1)) <= float(m.group(2)) and int(m.group(3)) > 100, summary
     m = re.search(r"messages (\d+)/s", summary)
     assert m and int(m.group(1)) > 100, summary
@@ -62,6 +70,7 @@ def test_demo_runs_the_platform_and_prints_the_figures(tmp_path):
     mcap = tmp_path / "demo-platform.mcap"
     assert "recording written to %s" % mcap in r.stdout, out
     from mcap.reader import make_reader
+
     with open(mcap, "rb") as f:
         summary = make_reader(f).get_summary()
     counts = summary.statistics.channel_message_counts

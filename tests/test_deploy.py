@@ -18,20 +18,27 @@ from host_emulator.serial_board import SerialBoardProcess
 from tools.rig import deploy, image, site
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-SECRETS = {"wifi": {"password": "emulated"},
-           "mqtt": {"motor1": "motor1-pw", "host": "host-pw"}}
+SECRETS = {"wifi": {"password": "emulated"}, "mqtt": {"motor1": "motor1-pw", "host": "host-pw"}}
 TIMEOUT = 15.0  # guards only
 
 
 def run(module, *args, timeout=180):
-    return subprocess.run([sys.executable, "-m", module] + list(args), cwd=REPO,
-                          capture_output=True, text=True, timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", module] + list(args),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
 
 
 def make_site(tmp, url, broker_port, secrets=SECRETS, name="bench"):
-    raw = {"rig": name, "broker": {"host": "127.0.0.1", "port": broker_port},
-           "wifi": {"ssid": "emulated-ap"},
-           "boards": [{"node": "motor1", "kind": "motor", "legs": [1, 2], "port": url}]}
+    raw = {
+        "rig": name,
+        "broker": {"host": "127.0.0.1", "port": broker_port},
+        "wifi": {"ssid": "emulated-ap"},
+        "boards": [{"node": "motor1", "kind": "motor", "legs": [1, 2], "port": url}],
+    }
     path = tmp / ("%s.json" % name)
     path.write_text(json.dumps(raw))
     (tmp / ("%s.secrets.json" % name)).write_text(json.dumps(secrets))
@@ -59,6 +66,7 @@ def board(tmp_path):
         b.plug()
         boards.append(b)
         return b
+
     yield make
     for b in boards:
         b.stop()
@@ -67,6 +75,7 @@ def board(tmp_path):
 def retained_status(broker, node):
     """The broker's retained status of `node` (None if none), seen by the controller user."""
     import paho.mqtt.client as mqtt
+
     got, done = {}, threading.Event()
     marker = "stewart/test/" + uuid.uuid4().hex
 
@@ -81,6 +90,7 @@ def retained_status(broker, node):
             done.set()
         else:
             got["status"] = json.loads(msg.payload)
+
     c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="t-" + uuid.uuid4().hex)
     c.username_pw_set("host", SECRETS["mqtt"]["host"])
     c.on_connect, c.on_subscribe, c.on_message = on_connect, on_subscribe, on_message
@@ -98,19 +108,39 @@ def flash_matches_image(flash, site_path):
     s = site.load(site_path)
     # The same version text as the deploy stamped (a commit made meanwhile changes it).
     stamped = re.search(r"VERSION = '([^']+)'", (flash / image.VERSION_FILE).read_text())
-    want = image.listing(image.build("motor", s.board_json("motor1"),
-                                     flash.parent / "expected", version_text=stamped.group(1)))
+    want = image.listing(
+        image.build(
+            "motor",
+            s.board_json("motor1"),
+            flash.parent / "expected",
+            version_text=stamped.group(1),
+        )
+    )
     have = image.listing(flash)
     return all(have.get(p) == v for p, v in want.items())
 
 
 def test_dry_run_prints_the_plan_and_touches_nothing(tmp_path):
     secrets = tmp_path / "s.json"
-    secrets.write_text(json.dumps({"wifi": {"password": "w"},
-                                   "mqtt": {u: "x" for u in ("motor1", "motor2", "motor3",
-                                                             "imu", "host")}}))
-    r = run("tools.rig.deploy", "--site", "site/thesis-rig.json", "--secrets", str(secrets),
-            "--dry-run", "motor2", "imu", "--mpy")
+    secrets.write_text(
+        json.dumps(
+            {
+                "wifi": {"password": "w"},
+                "mqtt": {u: "x" for u in ("motor1", "motor2", "motor3", "imu", "host")},
+            }
+        )
+    )
+    r = run(
+        "tools.rig.deploy",
+        "--site",
+        "site/thesis-rig.json",
+        "--secrets",
+        str(secrets),
+        "--dry-run",
+        "motor2",
+        "imu",
+        "--mpy",
+    )
     assert r.returncode == 0, r.stderr
     out = r.stdout
     assert "motor2 (motor, legs 3 4) on /dev/ttyUSB1" in out and "imu (imu) on /dev/ttyUSB3" in out
@@ -150,8 +180,16 @@ def test_deploy_boots_the_board_and_it_joins_the_broker(tmp_path, broker, board)
     assert status and status["online"] is True and status["node"] == "motor1", status
 
     # monitor shows its console: a soft reboot runs the deployed main.py again
-    r = run("tools.rig.monitor", "--site", str(site_path), "--soft-reboot",
-            "--until", "mqtt: connected", "--seconds", str(TIMEOUT))
+    r = run(
+        "tools.rig.monitor",
+        "--site",
+        str(site_path),
+        "--soft-reboot",
+        "--until",
+        "mqtt: connected",
+        "--seconds",
+        str(TIMEOUT),
+    )
     assert r.returncode == 0, r.stdout + b.log()
     lines = r.stdout.splitlines()
     assert any(ln.endswith("motor1 | MPY: soft reboot") for ln in lines), r.stdout
@@ -193,8 +231,16 @@ def test_wrong_mqtt_password_is_reported(tmp_path, broker, board):
     assert "refused the board's MQTT login" in r.stderr and "motor1" in r.stderr, r.stderr
     assert "not authorised (CONNACK 5)" in r.stderr or "bad user name" in r.stderr
     # in the monitor: the board says so on its console after every boot
-    r = run("tools.rig.monitor", "--port", "motor1=" + b.url, "--soft-reboot", "--until",
-            "mqtt: (bad user name or password|not authorised)", "--seconds", str(TIMEOUT))
+    r = run(
+        "tools.rig.monitor",
+        "--port",
+        "motor1=" + b.url,
+        "--soft-reboot",
+        "--until",
+        "mqtt: (bad user name or password|not authorised)",
+        "--seconds",
+        str(TIMEOUT),
+    )
     assert r.returncode == 0, r.stdout + b.log()
     # and in the node's status: it never comes online (a board without a connection cannot
     # publish; the broker holds no online status for it)
@@ -216,10 +262,16 @@ def test_deploy_plan_steps():
     s = site.load(REPO / "site" / "thesis-rig.json")
     d = deploy.BoardDeploy(s, s.board("motor1"))
     d.stage = pathlib.Path("/stage")
-    d.files = {"main.py": (1, "a"), "board.json": (1, "b"), "common/link.py": (1, "c"),
-               "motor/node.py": (1, "d")}
-    args = d.copy_args({"main.py": 1, "common/old.py": 1, "motor/node.py": 1, "boot.py": 1,
-                        "network.py": 1}, {"common", "motor"})
+    d.files = {
+        "main.py": (1, "a"),
+        "board.json": (1, "b"),
+        "common/link.py": (1, "c"),
+        "motor/node.py": (1, "d"),
+    }
+    args = d.copy_args(
+        {"main.py": 1, "common/old.py": 1, "motor/node.py": 1, "boot.py": 1, "network.py": 1},
+        {"common", "motor"},
+    )
     cmds = " ".join(args).split(" + ")
     assert cmds[0] == "fs rm :main.py" and cmds[-1] == "fs cp /stage/main.py :main.py"
     assert "fs rm :common/old.py" in cmds and "fs rm :network.py" in cmds
@@ -231,15 +283,20 @@ def test_a_board_unplugged_mid_copy_is_not_blamed_on_its_firmware():
     cause, and deploy says so rather than asking whether MicroPython is flashed."""
     s = site.load(REPO / "site" / "thesis-rig.json")
     d = deploy.BoardDeploy(s, s.board("motor1"))
-    err = ("mpremote: socket disconnected\n"
-           "mpremote.transport.TransportError: could not enter raw repl\n")
+    err = (
+        "mpremote: socket disconnected\n"
+        "mpremote.transport.TransportError: could not enter raw repl\n"
+    )
     r = subprocess.CompletedProcess(["mpremote"], 1, stdout="", stderr=err)
     text = d._explain("copy", r)
     assert "lost the board on /dev/ttyUSB0 in the middle of it" in text, text
     assert "is MicroPython flashed" not in text
-    r = subprocess.CompletedProcess(["mpremote"], 1, stdout="",
-                                    stderr="mpremote.transport.TransportError: "
-                                           "could not enter raw repl\n")
+    r = subprocess.CompletedProcess(
+        ["mpremote"],
+        1,
+        stdout="",
+        stderr="mpremote.transport.TransportError: could not enter raw repl\n",
+    )
     assert "is MicroPython flashed on it" in d._explain("survey", r)
 
 
@@ -248,7 +305,15 @@ def test_the_serial_board_answers_session_after_session(tmp_path, board):
     leaving while the board still writes (its prompt after the result), all answered."""
     b = board()
     for i in range(30):
-        r = subprocess.run([sys.executable, "-m", "mpremote", "connect", b.url, "eval",
-                            "%d*3" % i], capture_output=True, text=True, timeout=60)
-        assert r.returncode == 0 and r.stdout.strip() == str(i * 3), \
-            "session %d: %s%s%s" % (i, r.stdout, r.stderr, b.log())
+        r = subprocess.run(
+            [sys.executable, "-m", "mpremote", "connect", b.url, "eval", "%d*3" % i],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert r.returncode == 0 and r.stdout.strip() == str(i * 3), "session %d: %s%s%s" % (
+            i,
+            r.stdout,
+            r.stderr,
+            b.log(),
+        )

@@ -12,18 +12,28 @@ import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs"
-SKIP_DIRS = {".git", ".venv", "node_modules", "typings", "__pycache__", ".pytest_cache",
-             ".hypothesis"}
+SKIP_DIRS = {
+    ".git",
+    ".venv",
+    "node_modules",
+    "typings",
+    "__pycache__",
+    ".pytest_cache",
+    ".hypothesis",
+}
 
 # Places outside the repository that files once pointed to (the session's shared folder with
 # its copy of the specification, the facts and the thesis), and the machine's own paths.
 # Spelled in pieces so that this file does not match itself.
-OUTSIDE = [re.compile(p) for p in (
-    r"\.\./" + "shared",
-    r"\b" + "shared" + r"/(SPEC|FACTS|STYLE)",
-    r"(^|[\s`'\"(])" + "seed" + r"/",
-    r"/" + "work" + r"/(shared|main|wt)\b",
-)]
+OUTSIDE = [
+    re.compile(p)
+    for p in (
+        r"\.\./" + "shared",
+        r"\b" + "shared" + r"/(SPEC|FACTS|STYLE)",
+        r"(^|[\s`'\"(])" + "seed" + r"/",
+        r"/" + "work" + r"/(shared|main|wt)\b",
+    )
+]
 
 # Documents another branch writes, linked from here already: checked once they exist.
 PENDING = {"docs/ARCHITECTURE.md"}
@@ -35,8 +45,10 @@ FACTS_KEY = re.compile(r"\b([A-Z]\d?)\b")
 SPEC_HEADING = re.compile(r"^#{2,4}\s+(\d+(?:\.\d+)*)\.?\s", re.M)
 FACTS_HEADING = re.compile(r"^#{2,4}\s+([A-G]\d?)\.\s", re.M)
 MD_LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
-REPO_PATH = re.compile(r"`((?:firmware|host_emulator|tools|tests|bench|site|mosquitto|scripts"
-                       r"|docs)/[A-Za-z0-9_./-]*)`")
+REPO_PATH = re.compile(
+    r"`((?:firmware|host_emulator|tools|tests|bench|site|mosquitto|scripts"
+    r"|docs)/[A-Za-z0-9_./-]*)`"
+)
 # A path after one of FACTS.md's source keys on its line is the upstream project's
 # ("MP `docs/library/time.rst`"), not this repository's.
 UPSTREAM = re.compile(r"\b(MP|MPL|BOSCH|ARD|CP|HINCH)\b|\bJosverl/")
@@ -45,8 +57,9 @@ UPSTREAM = re.compile(r"\b(MP|MPL|BOSCH|ARD|CP|HINCH)\b|\bJosverl/")
 def tracked_files():
     """The repository's tracked files (git), or every file outside the environments."""
     try:
-        out = subprocess.run(["git", "ls-files", "-z"], cwd=REPO, capture_output=True,
-                             check=True, timeout=30).stdout
+        out = subprocess.run(
+            ["git", "ls-files", "-z"], cwd=REPO, capture_output=True, check=True, timeout=30
+        ).stdout
         names = [n for n in out.decode().split("\0") if n]
     except (OSError, subprocess.CalledProcessError):
         names = []
@@ -85,7 +98,7 @@ def test_reference_parsers_find_what_the_code_writes():
     assert spec_refs("Contracts (SPEC §9): `board.json` as in SPEC §9.1") == ["9", "9.1"]
     assert spec_refs("(SPEC §2/§3): PWM, and SPEC §5, §7; SPEC: 5/5/10") == ["2", "3", "5", "7"]
     assert facts_refs("(FACTS A6: SoftI2C ...) see FACTS.md F, FACTS B1)") == ["A6", "F", "B1"]
-    assert facts_refs("FACTS A1, A3 and FACTS G). FACTS: or FACTS \"x\"") == ["A1", "A3", "G"]
+    assert facts_refs('FACTS A1, A3 and FACTS G). FACTS: or FACTS "x"') == ["A1", "A3", "G"]
     assert facts_refs("the FACTS A), and FACTS Bosch") == ["A"]
 
 
@@ -102,8 +115,10 @@ def test_every_spec_and_facts_reference_names_a_section():
         for k in facts_refs(text):
             if k not in facts:
                 missing.append("%s: FACTS %s" % (name, k))
-    assert not missing, ("references to sections docs/SPEC.md or docs/FACTS.md does not "
-                         "have:\n  " + "\n  ".join(missing))
+    assert not missing, (
+        "references to sections docs/SPEC.md or docs/FACTS.md does not "
+        "have:\n  " + "\n  ".join(missing)
+    )
 
 
 def test_no_tracked_file_points_outside_the_repository():
@@ -119,8 +134,9 @@ def test_no_tracked_file_points_outside_the_repository():
 
 
 def documents():
-    return ["README.md"] + sorted(n for n in tracked_files()
-                                  if n.startswith("docs/") and n.endswith(".md"))
+    return ["README.md"] + sorted(
+        n for n in tracked_files() if n.startswith("docs/") and n.endswith(".md")
+    )
 
 
 @pytest.mark.parametrize("doc", documents())
@@ -140,7 +156,7 @@ def test_links_and_paths_of_a_document_exist(doc):
     for line in text.splitlines():
         for m in REPO_PATH.finditer(line):
             p = m.group(1)
-            if UPSTREAM.search(line[:m.start()]):
+            if UPSTREAM.search(line[: m.start()]):
                 continue
             if not (REPO / p.rstrip("/")).exists():
                 bad.append("path `%s`: no such file or directory" % p)
@@ -159,11 +175,17 @@ def _defaults(kind):
 def test_every_board_json_key_is_in_the_contract(kind):
     """board.json is a contract (SPEC §9.1): a key the firmware accepts is documented there."""
     text = (DOCS / "SPEC.md").read_text()
-    contract = text[text.index("### 9.1"):text.index("### 9.2")]
+    contract = text[text.index("### 9.1") : text.index("### 9.2")]
     sections = _defaults(kind)
     sections.pop("thesis_offsets", None)  # the value of imu.offsets, not a section
     assert sections, kind
-    missing = ["%s.%s" % (name, key) for name, keys in sections.items() for key in keys
-               if "`%s`" % key not in contract]
-    assert not missing, ("board.json keys of a %s board that docs/SPEC.md §9.1 does not "
-                         "describe: %s" % (kind, ", ".join(missing)))
+    missing = [
+        "%s.%s" % (name, key)
+        for name, keys in sections.items()
+        for key in keys
+        if "`%s`" % key not in contract
+    ]
+    assert not missing, (
+        "board.json keys of a %s board that docs/SPEC.md §9.1 does not "
+        "describe: %s" % (kind, ", ".join(missing))
+    )

@@ -16,11 +16,17 @@ from support import Rig
 
 
 def _rig(seed, **kw):
-    cfg = {"node": "motor1", "kind": "motor", "legs": [1, 2],
-           "mqtt": {"host": "lockstep.bus", "port": 1883}, "motion": {"v_max_mm_s": 72.1}}
+    cfg = {
+        "node": "motor1",
+        "kind": "motor",
+        "legs": [1, 2],
+        "mqtt": {"host": "lockstep.bus", "port": 1883},
+        "motion": {"v_max_mm_s": 72.1},
+    }
     cfg.update(kw.pop("config", {}))
-    return Rig(cfg, positions_mm=(60.0 + 7 * seed, 20.0 + 3 * seed),
-               params=spread(seed, 2, WIDE), **kw)
+    return Rig(
+        cfg, positions_mm=(60.0 + 7 * seed, 20.0 + 3 * seed), params=spread(seed, 2, WIDE), **kw
+    )
 
 
 @pytest.mark.parametrize("seed", range(1, 9))
@@ -54,9 +60,12 @@ def test_counts_and_learned_speeds_across_the_spread(seed):
         rig.close()
 
 
-@pytest.mark.xfail(reason="open (issue 9): leg 2 of this seed lags 53 ms against the 30 ms the "
-                          "board assumes; at the overshoot of a full-speed move its count "
-                          "slips by a pulse (1.47)", strict=False)
+@pytest.mark.xfail(
+    reason="open (issue 9): leg 2 of this seed lags 53 ms against the 30 ms the "
+    "board assumes; at the overshoot of a full-speed move its count "
+    "slips by a pulse (1.47)",
+    strict=False,
+)
 def test_a_load_step_mid_run_stays_counted():
     rig = _rig(3)
     try:
@@ -75,7 +84,8 @@ def test_a_load_step_mid_run_stays_counted():
             for c, x in zip(rig.counts(), rig.true_pulses()):
                 assert abs(c - x) <= 1.0
         assert rig.node.channels[0].est.v_in / 10 == pytest.approx(
-            a.v_max_mm_s * a.retract_ratio, rel=0.05)
+            a.v_max_mm_s * a.retract_ratio, rel=0.05
+        )
     finally:
         rig.close()
 
@@ -101,8 +111,9 @@ def test_rehome_reports_the_drift_and_the_flash_keeps_the_speeds(tmp_path):
     cfg = {"motion": {"v_max_mm_s": 72.1, "learned_file": path}}
     rig = _rig(2, config=cfg)
     try:
-        assert rig.node.channels[0].est.v_out / 10 == pytest.approx(stored["1"]["v_out_mm_s"],
-                                                                   abs=0.1)
+        assert rig.node.channels[0].est.v_out / 10 == pytest.approx(
+            stored["1"]["v_out_mm_s"], abs=0.1
+        )
     finally:
         rig.close()
     with open(path, "w") as f:
@@ -156,6 +167,7 @@ def test_ten_minutes_of_sea_motion_without_drift():
             def cmd(name):
                 ls.host.publish("stewart/cmd", json.dumps({"cmd": name}))
                 ls.run(20)
+
             ls.run(1000)
             cmd("home")
             assert ls.run(60000, lambda: b.state == "IDLE")
@@ -166,9 +178,16 @@ def test_ten_minutes_of_sea_motion_without_drift():
                 t = k * 0.02
                 sp = 150 + 25 * math.sin(0.9 * t) + 8 * math.sin(2.7 * t + 1)
                 v = 22.5 * math.cos(0.9 * t) + 21.6 * math.cos(2.7 * t + 1)
-                ls.host.publish("stewart/setpoints", json.dumps(
-                    {"stamp": t, "set_point": [sp, 300 - sp, 100, 100, 100, 100],
-                     "set_point_dot": [v, -v, 0, 0, 0, 0]}))
+                ls.host.publish(
+                    "stewart/setpoints",
+                    json.dumps(
+                        {
+                            "stamp": t,
+                            "set_point": [sp, 300 - sp, 100, 100, 100, 100],
+                            "set_point_dot": [v, -v, 0, 0, 0, 0],
+                        }
+                    ),
+                )
                 ls.run(20)
                 if k % 50 == 0:
                     for ch, a in zip(b.node.channels, b.actuators):

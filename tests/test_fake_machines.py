@@ -56,7 +56,11 @@ def test_the_fakes_offer_only_what_the_strict_machine_offers(name, fake, real):
             if any(p.kind == p.VAR_POSITIONAL for p in real_params.values()):
                 continue  # value(*args): any positional arguments (it counts them itself)
             assert set(fake_args) <= set(real_params), "%s.%s%s: the board has %s" % (
-                name, attr, tuple(fake_args), tuple(real_params))
+                name,
+                attr,
+                tuple(fake_args),
+                tuple(real_params),
+            )
 
 
 @pytest.mark.parametrize("name, fake, real", FAKES, ids=[f[0] for f in FAKES])
@@ -64,14 +68,18 @@ def test_the_fakes_are_made_as_the_boards_are(name, fake, real):
     fake_args = list(inspect.signature(fake).parameters)[1:]  # the first: the id / the pin
     real_args = list(inspect.signature(real).parameters)[1:]
     assert set(fake_args) <= set(real_args), "%s%s: the board has %s" % (
-        name, tuple(fake_args), tuple(real_args))
+        name,
+        tuple(fake_args),
+        tuple(real_args),
+    )
 
 
 def test_the_vm_machine_builds_on_fakehw():
     vm = vm_machine
     assert vm.Pin is fakehw.Pin and vm.PWM is fakehw.PWM
     assert set(inspect.signature(vm.WDT).parameters) <= set(
-        inspect.signature(strict.WDT).parameters)
+        inspect.signature(strict.WDT).parameters
+    )
     assert {n for n in _public(vm.WDT)} <= {n for n in _public(strict.WDT)}
 
 

@@ -22,9 +22,33 @@ FUZZ_N = 10000
 SEED = 20261217
 SOFT = (0, 354)  # SPEC §9.3 default soft range, pulses
 
-_WEIRD = [None, True, False, "", "1", "nan", [], {}, [1], {"a": 1}, 0, -0.0, 1e308, -1e308,
-          float("inf"), float("-inf"), float("nan"), 2 ** 64, -(2 ** 64), 354.0001, -0.0001,
-          354, 0, 1e-320, "x" * 300]
+_WEIRD = [
+    None,
+    True,
+    False,
+    "",
+    "1",
+    "nan",
+    [],
+    {},
+    [1],
+    {"a": 1},
+    0,
+    -0.0,
+    1e308,
+    -1e308,
+    float("inf"),
+    float("-inf"),
+    float("nan"),
+    2**64,
+    -(2**64),
+    354.0001,
+    -0.0001,
+    354,
+    0,
+    1e-320,
+    "x" * 300,
+]
 
 
 def weird(rnd):
@@ -48,7 +72,7 @@ def mutate(rnd, body):
             v = d[k]
             if isinstance(v, list) and v and rnd.random() < 0.8:
                 if rnd.random() < 0.2:
-                    v = v[:rnd.randint(0, len(v))] if rnd.random() < 0.5 else v + [weird(rnd)]
+                    v = v[: rnd.randint(0, len(v))] if rnd.random() < 0.5 else v + [weird(rnd)]
                 else:
                     v[rnd.randrange(len(v))] = weird(rnd)
                 d[k] = v
@@ -63,7 +87,7 @@ def encode(rnd, body):
     raw = json.dumps(body).encode()
     r = rnd.random()
     if r < 0.05:
-        return raw[:rnd.randint(0, len(raw))]
+        return raw[: rnd.randint(0, len(raw))]
     if r < 0.08:
         return bytes(rnd.randrange(256) for _ in range(rnd.randint(0, 40)))
     if r < 0.10:
@@ -74,8 +98,7 @@ def encode(rnd, body):
 
 
 def finite_number(x):
-    return (isinstance(x, (int, float)) and not isinstance(x, bool)
-            and math.isfinite(x))
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def pose_valid(body):
@@ -83,14 +106,20 @@ def pose_valid(body):
     if not isinstance(body, dict) or set(body) - {"stamp", "set_point", "set_point_dot"}:
         return False
     sp = body.get("set_point")
-    if not (isinstance(sp, list) and len(sp) == 6
-            and all(finite_number(x) and SOFT[0] <= x <= SOFT[1] for x in sp)):
+    if not (
+        isinstance(sp, list)
+        and len(sp) == 6
+        and all(finite_number(x) and SOFT[0] <= x <= SOFT[1] for x in sp)
+    ):
         return False
     if "stamp" in body and not (finite_number(body["stamp"]) and abs(body["stamp"]) <= 1e10):
         return False
     spd = body.get("set_point_dot")
-    if spd is not None and not (isinstance(spd, list) and len(spd) == 6 and
-                                all(finite_number(x) and -1000 <= x <= 1000 for x in spd)):
+    if spd is not None and not (
+        isinstance(spd, list)
+        and len(spd) == 6
+        and all(finite_number(x) and -1000 <= x <= 1000 for x in spd)
+    ):
         return False
     return True
 
@@ -147,32 +176,54 @@ def test_setpoints_fuzz_one_pose_taken_exactly_when_valid(driving):
     assert node.state_name() == "DRIVE"
 
 
-@pytest.mark.parametrize("topic, base", [
-    ("stewart/M1/P_Controller_Setting", {"p": 12.0, "i": 0.0, "d": 0.0, "i_clamp": 0.0,
-                                         "antiwindup": True, "set_point": 120.0}),
-    ("stewart/M2/V_Controller_Setting", {"p": 225.0, "i": 100.0, "d": 0.0, "i_clamp": 15.0,
-                                         "antiwindup": True}),
-    ("stewart/cmd", {"cmd": "stop"}),
-    ("stewart/node/motor1/cmd", {"cmd": "tune", "duty": 50}),
-])
+@pytest.mark.parametrize(
+    "topic, base",
+    [
+        (
+            "stewart/M1/P_Controller_Setting",
+            {"p": 12.0, "i": 0.0, "d": 0.0, "i_clamp": 0.0, "antiwindup": True, "set_point": 120.0},
+        ),
+        (
+            "stewart/M2/V_Controller_Setting",
+            {"p": 225.0, "i": 100.0, "d": 0.0, "i_clamp": 15.0, "antiwindup": True},
+        ),
+        ("stewart/cmd", {"cmd": "stop"}),
+        ("stewart/node/motor1/cmd", {"cmd": "tune", "duty": 50}),
+    ],
+)
 def test_motor_topics_fuzz_never_crash_nor_leave_the_soft_range(topic, base):
     rig, rnd = Rig(), random.Random(SEED + hash(topic) % 1000)
     try:
         from test_motor_states import driving as drive
+
         drive(rig)
         node = rig.node
         for _ in range(FUZZ_N):
             body = mutate(rnd, base) if rnd.random() < 0.95 else base
             if topic.endswith("/cmd") and rnd.random() < 0.5:
-                body["cmd"] = rnd.choice(["stop", "idle", "drive", "tune", "reset", "calibrate",
-                                          "home", "", "STOP", None, 1])
+                body["cmd"] = rnd.choice(
+                    [
+                        "stop",
+                        "idle",
+                        "drive",
+                        "tune",
+                        "reset",
+                        "calibrate",
+                        "home",
+                        "",
+                        "STOP",
+                        None,
+                        1,
+                    ]
+                )
             deliver(rig, topic, encode(rnd, body))
             for ch in node.channels:
                 assert SOFT[0] * 1000 <= ch.target_mp <= SOFT[1] * 1000
                 for loop in ("position", "velocity"):
                     g = ch.gains[loop]
-                    assert all(finite_number(g[k]) and 0 <= g[k] <= 1e6
-                               for k in ("p", "i", "d", "i_clamp"))
+                    assert all(
+                        finite_number(g[k]) and 0 <= g[k] <= 1e6 for k in ("p", "i", "d", "i_clamp")
+                    )
             if node.state_name() == "START" and node.homing:
                 node._cmd_stop({})  # a fuzzed "home" would retract for a minute: not the point
         assert not internal_errors(rig)
@@ -182,6 +233,7 @@ def test_motor_topics_fuzz_never_crash_nor_leave_the_soft_range(topic, base):
 
 def test_imu_topics_fuzz_never_crash():
     from host_emulator.lockstep import Lockstep
+
     ls = Lockstep()
     rnd = random.Random(SEED + 7)
     try:
@@ -209,7 +261,7 @@ class Stream:
         if self.i >= len(self.data):
             return 0 if self.rnd.random() < 0.5 else None
         n = min(len(buf), self.rnd.randint(1, 64), len(self.data) - self.i)
-        buf[:n] = self.data[self.i:self.i + n]
+        buf[:n] = self.data[self.i : self.i + n]
         self.i += n
         return n
 
@@ -217,9 +269,11 @@ class Stream:
 def test_packet_reader_fuzz_only_packets_or_a_protocol_fault():
     import sys
     from host_emulator.lockstep import FIRMWARE
+
     if str(FIRMWARE) not in sys.path:
         sys.path.insert(0, str(FIRMWARE))
     from common import mqtt
+
     rnd = random.Random(SEED + 11)
     packets = faults = 0
     for _ in range(FUZZ_N):

@@ -73,21 +73,25 @@ def wait(pred, timeout=10.0):
     return pred()
 
 
-def test_the_boards_boot_stream_and_take_commands_over_the_genuine_client(lockstep, mosquitto,
-                                                                          genuine):
+def test_the_boards_boot_stream_and_take_commands_over_the_genuine_client(
+    lockstep, mosquitto, genuine
+):
     host = Host(mosquitto, ["stewart/imu", "stewart/node/+/status", "stewart/node/+/error"])
     try:
         mqtt = {"host": mosquitto.host, "port": mosquitto.port}
         imu = lockstep.add_imu_board(lockstep.imu_config(node="imu-genuine", mqtt=mqtt))
         motor = lockstep.add_motor_board(lockstep.board_config(node="motor-genuine", mqtt=mqtt))
-        assert lockstep.run(5000, lambda: imu.state == "RUN" and imu.node.link.connected
-                            and motor.node.link.connected)
+        assert lockstep.run(
+            5000,
+            lambda: imu.state == "RUN" and imu.node.link.connected and motor.node.link.connected,
+        )
         assert isinstance(motor.node.link.client, genuine.MQTTClient)
         lockstep.run(1000)
         assert wait(lambda: len(host.on("stewart/imu")) >= imu.node.samples > 50)
         host.publish("stewart/node/motor-genuine/cmd", {"cmd": "drive"})  # refused: not homed
-        assert lockstep.run(5000, lambda: wait(lambda: host.on(
-            "stewart/node/motor-genuine/error"), 0.01))
+        assert lockstep.run(
+            5000, lambda: wait(lambda: host.on("stewart/node/motor-genuine/error"), 0.01)
+        )
         err = host.on("stewart/node/motor-genuine/error")[-1]
         assert "drive refused" in err["error"]
         status = host.on("stewart/node/motor-genuine/status")
@@ -97,12 +101,14 @@ def test_the_boards_boot_stream_and_take_commands_over_the_genuine_client(lockst
 
 
 def test_a_publish_held_mid_packet_does_not_hold_the_loop_over_the_genuine_client(
-        lockstep, mosquitto):
+    lockstep, mosquitto
+):
     proxy = FaultProxy(mosquitto.host, mosquitto.port)
     host = Host(mosquitto, ["stewart/node/+/status"])
     try:
-        cfg = lockstep.board_config(node="motor-held",
-                                    mqtt={"host": proxy.host, "port": proxy.port})
+        cfg = lockstep.board_config(
+            node="motor-held", mqtt={"host": proxy.host, "port": proxy.port}
+        )
         motor = lockstep.add_motor_board(cfg)
         assert lockstep.run(5000, lambda: motor.node.link.connected)
         assert wait(lambda: host.on("stewart/node/motor-held/status"))

@@ -17,7 +17,7 @@ class FakeTicks:
         self.t = t
 
     def __call__(self):
-        return self.t & (2 ** 30 - 1)
+        return self.t & (2**30 - 1)
 
 
 def test_debounce_and_interval():
@@ -32,9 +32,9 @@ def test_debounce_and_interval():
 
 
 def test_ticks_wraparound():
-    ticks = FakeTicks(2 ** 30 - 3000)
+    ticks = FakeTicks(2**30 - 3000)
     h = HallCounter(None, debounce_us=5000, ticks_us=ticks)
-    ticks.t = 2 ** 30 - 3000 + 6000  # wraps past 2**30
+    ticks.t = 2**30 - 3000 + 6000  # wraps past 2**30
     h.on_edge(None)
     ticks.t += 2000  # bounce across the wrap
     h.on_edge(None)
@@ -54,8 +54,13 @@ def _track(rig, targets, dot, ms):
 
 @pytest.mark.parametrize("v_max,bounce", [(72.1, 0), (112.0, 3)])
 def test_count_follows_true_position_with_bounce_and_reversals(v_max, bounce):
-    cfg = {"node": "motor1", "kind": "motor", "legs": [1, 2],
-           "mqtt": {"host": "lockstep.bus", "port": 1883}, "motion": {"v_max_mm_s": v_max}}
+    cfg = {
+        "node": "motor1",
+        "kind": "motor",
+        "legs": [1, 2],
+        "mqtt": {"host": "lockstep.bus", "port": 1883},
+        "motion": {"v_max_mm_s": v_max},
+    }
     rig = Rig(cfg, v_max_mm_s=v_max, bounce=bounce)
     try:
         rig.home()
@@ -111,8 +116,13 @@ def test_a_late_control_tick_moves_the_position_on_by_all_of_its_time():
     # The loop held up now and then (GC, a slow WiFi call): every few ticks one comes 25–45 ms
     # late while the legs move. The position model must integrate the whole gap, or the next
     # edge is snapped to the wrong boundary and the count drifts for good.
-    cfg = {"node": "motor1", "kind": "motor", "legs": [1, 2],
-           "mqtt": {"host": "lockstep.bus", "port": 1883}, "motion": {"v_max_mm_s": 72.1}}
+    cfg = {
+        "node": "motor1",
+        "kind": "motor",
+        "legs": [1, 2],
+        "mqtt": {"host": "lockstep.bus", "port": 1883},
+        "motion": {"v_max_mm_s": 72.1},
+    }
     rig = Rig(cfg, v_max_mm_s=72.1)
     try:
         rig.home()

@@ -64,8 +64,9 @@ def test_start_up_register_sequence(rig):
     offsets = w[7].data
     assert len(offsets) == 22
     want = [-22, -13, -29, -1820, 230, 70, -2, -2, 1, 1000, 816]  # SPEC §4: acc, mag, gyr, radii
-    assert [int.from_bytes(offsets[i:i + 2], "little", signed=True)
-            for i in range(0, 22, 2)] == want
+    assert [
+        int.from_bytes(offsets[i : i + 2], "little", signed=True) for i in range(0, 22, 2)
+    ] == want
     # the datasheet's waits were kept: nothing written or read during a mode switch, and no
     # configuration write was ignored for being outside CONFIG
     assert r.chip.too_fast == 0 and r.chip.ignored_writes == 0 and r.chip.ro_writes == 0
@@ -102,6 +103,7 @@ def test_offsets_read_back_mismatch_is_detected(rig):
     try:
         from imu import board as imu_board
         from host_emulator import board as emulated
+
         cfg = ls.imu_config()
         hw = ls.world.add_board(emulated.EmulatedBoard("imu"))
         chip = Corrupting(sea.Still())
@@ -111,6 +113,7 @@ def test_offsets_read_back_mismatch_is_detected(rig):
         with hw.active():
             node = imu_board.build(cfg)
         from host_emulator.lockstep import ImuBoard
+
         ls.boards.append(ImuBoard(hw, node, chip, cfg))
         ls.run(1500)
         assert errors and "calibration offsets read back as" in errors[0]["error"]
@@ -181,8 +184,9 @@ def _euler_spec(q):
     return roll / DEG, pitch / DEG, yaw / DEG
 
 
-@pytest.mark.parametrize("angles", [(0, 0, 0), (10, 0, 0), (0, -5, 0), (0, 0, 30),
-                                    (4, -3, 120), (-2, 2, -45)])
+@pytest.mark.parametrize(
+    "angles", [(0, 0, 0), (10, 0, 0), (0, -5, 0), (0, 0, 30), (4, -3, 120), (-2, 2, -45)]
+)
 def test_quaternion_to_euler_known_angles(rig, angles):
     r = rig(sea.Still(*angles), noise=0.0).start()
     r.run(200)
@@ -279,15 +283,19 @@ def test_system_error_is_a_fault(rig):
 def test_calibrate_stores_offsets_used_at_next_boot(rig, tmp_path):
     # a chip with its own biases (not the thesis'): moved through the six faces, then rolling
     motion = sea.Stations(dwell_s=2.5, move_s=1.0)  # the first face outlasts the start-up
-    biases = dict(gyro_bias_dps=(0.5, -0.25, 0.125), acc_bias_ms2=(0.1, -0.2, 0.05),
-                  mag_hard_iron_ut=(-40.0, 12.0, 3.0))
+    biases = dict(
+        gyro_bias_dps=(0.5, -0.25, 0.125),
+        acc_bias_ms2=(0.1, -0.2, 0.05),
+        mag_hard_iron_ut=(-40.0, 12.0, 3.0),
+    )
     offsets_file = str(tmp_path / "calibration.json")
     r = rig(motion, imu={"offsets_file": offsets_file}, **biases).start()
     r.send(cmd="calibrate")
     r.run(50)
     assert r.errors()[-1].startswith("calibrate refused: not calibrated yet")
-    assert r.run(30000, lambda: r.node.chip.calibration() == (3, 3, 3, 3)), \
+    assert r.run(30000, lambda: r.node.chip.calibration() == (3, 3, 3, 3)), (
         r.node.chip.calibration()
+    )
     r.send(cmd="calibrate")
     assert r.run(500, lambda: r.on("stewart/imu/offsets"))
     msg = r.on("stewart/imu/offsets")[-1]
@@ -299,6 +307,7 @@ def test_calibrate_stores_offsets_used_at_next_boot(rig, tmp_path):
     # the next boot writes the stored offsets, not the thesis' averages
     r2 = rig(sea.Still(), imu={"offsets_file": offsets_file}, **biases).start()
     from imu.bno055 import unpack_offsets
+
     written = [w.data for w in r2.chip.writes if w.reg == 0x55]
     assert unpack_offsets(written[0]) == stored
     assert r2.node.status()["offsets"] == "stored"
@@ -306,6 +315,7 @@ def test_calibrate_stores_offsets_used_at_next_boot(rig, tmp_path):
     r2.send(cmd="calibrate", defaults=True)
     r2.run(50)
     import os
+
     assert not os.path.exists(offsets_file)
     assert r2.node.status()["offsets"] == "config"
 
@@ -322,13 +332,16 @@ def test_motor_commands(rig):
 
 def test_board_json_errors():
     from imu import board as imu_board
+
     base = {"node": "imu", "kind": "imu"}
-    for bad, msg in (({"imu": {"mode": "FAST"}}, "imu.mode 'FAST' is not a fusion mode"),
-                     ({"imu": {"placement": 9}}, "placement must be"),
-                     ({"imu": {"rate_hz": 33}}, "rate_hz must divide 1000"),
-                     ({"imu": {"offsets": {"accel": [1, 2]}}}, "offsets.accel must be 3"),
-                     ({"imu": {"rates": 1}}, "unknown key 'rates'"),
-                     ({"kind": "motor"}, "is not an IMU board")):
+    for bad, msg in (
+        ({"imu": {"mode": "FAST"}}, "imu.mode 'FAST' is not a fusion mode"),
+        ({"imu": {"placement": 9}}, "placement must be"),
+        ({"imu": {"rate_hz": 33}}, "rate_hz must divide 1000"),
+        ({"imu": {"offsets": {"accel": [1, 2]}}}, "offsets.accel must be 3"),
+        ({"imu": {"rates": 1}}, "unknown key 'rates'"),
+        ({"kind": "motor"}, "is not an IMU board"),
+    ):
         with pytest.raises(ValueError, match=msg):
             imu_board.settings(dict(base, **bad))
 

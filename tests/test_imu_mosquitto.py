@@ -19,8 +19,14 @@ def test_100_hz_over_mosquitto_no_gap_over_30_ms(mosquitto):
     host.on_message = lambda c, u, m: got.append((m.topic, json.loads(m.payload)))
     host.on_subscribe = lambda *a: done.set()
     host.connect(mosquitto.host, mosquitto.port)
-    host.subscribe([("stewart/imu", 0), ("stewart/mag", 0), ("stewart/imu/calibration", 0),
-                    ("stewart/node/imu-mq/status", 0)])
+    host.subscribe(
+        [
+            ("stewart/imu", 0),
+            ("stewart/mag", 0),
+            ("stewart/imu/calibration", 0),
+            ("stewart/node/imu-mq/status", 0),
+        ]
+    )
     host.loop_start()
     ls = Lockstep()
     try:

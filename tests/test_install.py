@@ -17,8 +17,7 @@ import pytest
 from tools.rig import version
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-DEVELOPER_ONLY = ("amqtt", "numpy", "matplotlib", "pytest", "hypothesis",
-                  "micropython-esp32-stubs")
+DEVELOPER_ONLY = ("amqtt", "numpy", "matplotlib", "pytest", "hypothesis", "micropython-esp32-stubs")
 pytestmark = pytest.mark.timeout(900)
 
 
@@ -37,8 +36,16 @@ def installed(tmp_path_factory):
     """(venv bin directory, a directory outside the repository with a site and its secrets)."""
     tmp = tmp_path_factory.mktemp("install")
     src = tmp / "src"  # the working tree as it is (tracked and new files), without .git
-    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard", "-z"], cwd=REPO,
-                           capture_output=True, check=True).stdout.decode().split("\0")
+    files = (
+        subprocess.run(
+            ["git", "ls-files", "-co", "--exclude-standard", "-z"],
+            cwd=REPO,
+            capture_output=True,
+            check=True,
+        )
+        .stdout.decode()
+        .split("\0")
+    )
     for rel in files:
         p = REPO / rel
         if rel and p.is_file() and not p.is_symlink():
@@ -46,32 +53,59 @@ def installed(tmp_path_factory):
             shutil.copy2(p, src / rel)
     venv = tmp / "venv"
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
-    r = subprocess.run([str(venv / "bin" / "python"), "-m", "pip", "install",
-                        "--disable-pip-version-check", "--no-compile", "-q", str(src)],
-                       capture_output=True, text=True, timeout=900,
-                       env=dict(os.environ, STEWART_COMMIT=version.commit()))
+    r = subprocess.run(
+        [
+            str(venv / "bin" / "python"),
+            "-m",
+            "pip",
+            "install",
+            "--disable-pip-version-check",
+            "--no-compile",
+            "-q",
+            str(src),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=900,
+        env=dict(os.environ, STEWART_COMMIT=version.commit()),
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     elsewhere = tmp / "elsewhere"
     (elsewhere / "site").mkdir(parents=True)
     shutil.copyfile(REPO / "site" / "thesis-rig.json", elsewhere / "site" / "thesis-rig.json")
-    secrets = {"wifi": {"password": "w"},
-               "mqtt": {u: "pw" for u in ("motor1", "motor2", "motor3", "imu", "host")}}
+    secrets = {
+        "wifi": {"password": "w"},
+        "mqtt": {u: "pw" for u in ("motor1", "motor2", "motor3", "imu", "host")},
+    }
     (elsewhere / "site" / "thesis-rig.secrets.json").write_text(json.dumps(secrets))
     return venv / "bin", elsewhere
 
 
 def run(bin_dir, cwd, *args):
     env = {"PATH": "%s:/usr/bin:/bin" % bin_dir, "HOME": str(cwd), "LANG": "C.UTF-8"}
-    return subprocess.run([str(bin_dir / "stewart")] + list(args), cwd=cwd, env=env,
-                          capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [str(bin_dir / "stewart")] + list(args),
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
 
 
 def test_only_the_host_set_is_installed(installed):
     bin_dir, _ = installed
-    r = subprocess.run([str(bin_dir / "python"), "-m", "pip", "freeze"], capture_output=True,
-                       text=True, timeout=120)
-    have = {ln.split("==")[0].lower().replace("_", "-"): ln.split("==")[1]
-            for ln in r.stdout.splitlines() if "==" in ln}
+    r = subprocess.run(
+        [str(bin_dir / "python"), "-m", "pip", "freeze"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    have = {
+        ln.split("==")[0].lower().replace("_", "-"): ln.split("==")[1]
+        for ln in r.stdout.splitlines()
+        if "==" in ln
+    }
     for name, ver in pinned("requirements.txt").items():
         assert have.get(name) == ver, (name, have.get(name))
     assert not [n for n in DEVELOPER_ONLY if n in have], have
@@ -86,8 +120,9 @@ def test_stewart_runs_from_another_directory(installed):
     r = run(bin_dir, here, "site", "check", "site/thesis-rig.json")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "secrets site/thesis-rig.secrets.json: complete" in r.stdout
-    r = run(bin_dir, here, "deploy", "--site", "site/thesis-rig.json", "--dry-run",
-            "--stage", "stage")
+    r = run(
+        bin_dir, here, "deploy", "--site", "site/thesis-rig.json", "--dry-run", "--stage", "stage"
+    )
     assert r.returncode == 0, r.stdout + r.stderr
     assert "motor1 (motor, legs 1 2) on /dev/ttyUSB0" in r.stdout
     # The images hold the repository's firmware, byte for byte, and the version.
@@ -101,8 +136,10 @@ def test_stewart_runs_from_another_directory(installed):
                 assert (stage / rel).read_bytes() == src.read_bytes(), rel
         entry = REPO / "firmware" / kind / "main.py"
         assert (stage / "main.py").read_bytes() == entry.read_bytes()
-        assert re.search(r"VERSION = '%s'" % re.escape(version.describe()),
-                         (stage / "common" / "version.py").read_text())
+        assert re.search(
+            r"VERSION = '%s'" % re.escape(version.describe()),
+            (stage / "common" / "version.py").read_text(),
+        )
     # The broker's files, from the template the package carries.
     r = run(bin_dir, here, "site", "mosquitto", "site/thesis-rig.json", "--out", "mq")
     if shutil.which("mosquitto_passwd") or os.path.exists("/usr/bin/mosquitto_passwd"):

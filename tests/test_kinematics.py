@@ -25,8 +25,8 @@ DZ_HOME = 1.2 - 0.106 - 0.105  # vertical joint separation at home
 def _home_length_by_hand():
     # every leg's joints are 35° apart in azimuth (42-7, -42+7, 282-247, 198-233, ...):
     # law of cosines in the horizontal plane plus the vertical separation
-    h2 = RB ** 2 + RP ** 2 - 2 * RB * RP * math.cos(35 * D)
-    return math.sqrt(h2 + DZ_HOME ** 2), h2
+    h2 = RB**2 + RP**2 - 2 * RB * RP * math.cos(35 * D)
+    return math.sqrt(h2 + DZ_HOME**2), h2
 
 
 def test_joint_angles_are_35_degrees_apart():
@@ -95,8 +95,14 @@ def _axis_rot(k, h):
     return (_rx, _ry, _rz)[k](h)
 
 
-poses = st.tuples(st.floats(-0.12, 0.12), st.floats(-0.12, 0.12), st.floats(1.08, 1.40),
-                  st.floats(-0.15, 0.15), st.floats(-0.15, 0.15), st.floats(-0.35, 0.35))
+poses = st.tuples(
+    st.floats(-0.12, 0.12),
+    st.floats(-0.12, 0.12),
+    st.floats(1.08, 1.40),
+    st.floats(-0.15, 0.15),
+    st.floats(-0.15, 0.15),
+    st.floats(-0.35, 0.35),
+)
 
 
 @given(poses)
@@ -109,11 +115,15 @@ def test_jacobian_matches_numerical_derivative(q):
     for k in range(3):  # translation
         dt = np.zeros(3)
         dt[k] = h
-        num[:, k] = (_lengths_from_matrix(np.array(q[:3]) + dt, r)
-                     - _lengths_from_matrix(np.array(q[:3]) - dt, r)) / (2 * h)
+        num[:, k] = (
+            _lengths_from_matrix(np.array(q[:3]) + dt, r)
+            - _lengths_from_matrix(np.array(q[:3]) - dt, r)
+        ) / (2 * h)
     for k in range(3):  # a small rotation about base axis k: R' = Rot_k(h)·R
-        num[:, 3 + k] = (_lengths_from_matrix(q[:3], _axis_rot(k, h) @ r)
-                         - _lengths_from_matrix(q[:3], _axis_rot(k, -h) @ r)) / (2 * h)
+        num[:, 3 + k] = (
+            _lengths_from_matrix(q[:3], _axis_rot(k, h) @ r)
+            - _lengths_from_matrix(q[:3], _axis_rot(k, -h) @ r)
+        ) / (2 * h)
     assert np.allclose(j, num, atol=1e-8)
     # the Euler-angle Jacobian (Newton's) against differences of leg_lengths itself
     je = np.array(K.jacobian_euler(q))
@@ -261,8 +271,14 @@ def _close(a, b, path="", tol=1e-9):
 def vm_and_cpython():
     vm = mpvm.run(SCENARIO.read_text(), paths={"/lib": "tools/geometry"}, timeout=60)
     env = dict(os.environ, PYTHONPATH=str(REPO / "tools" / "geometry"))
-    p = subprocess.run([sys.executable, str(SCENARIO)], cwd=str(REPO / "tests"),
-                       capture_output=True, text=True, env=env, timeout=60)
+    p = subprocess.run(
+        [sys.executable, str(SCENARIO)],
+        cwd=str(REPO / "tests"),
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=60,
+    )
     assert p.returncode == 0, p.stderr
     return _json_line(vm, "VM"), _json_line(p.stdout, "CPython")
 
@@ -280,10 +296,16 @@ def test_vm_results_are_right(vm_and_cpython):
     vm = vm_and_cpython[0]
     want, _ = _home_length_by_hand()
     assert vm["lengths"][0] == pytest.approx([want] * 6, abs=1e-12)
-    for (pose, _it, _res, ok), q in zip(vm["fk"], [
-            (0.0, 0.0, 1.30, 0.0, 0.0, 0.0), (0.03, -0.02, 1.25, 3 * D, -2 * D, 7 * D),
-            (-0.05, 0.04, 1.12, -4 * D, 4.5 * D, -9 * D), (0.1, 0.1, 1.35, 8 * D, 6 * D, 20 * D),
-            (0.03, -0.02, 1.25, 3 * D, -2 * D, 7 * D)]):
+    for (pose, _it, _res, ok), q in zip(
+        vm["fk"],
+        [
+            (0.0, 0.0, 1.30, 0.0, 0.0, 0.0),
+            (0.03, -0.02, 1.25, 3 * D, -2 * D, 7 * D),
+            (-0.05, 0.04, 1.12, -4 * D, 4.5 * D, -9 * D),
+            (0.1, 0.1, 1.35, 8 * D, 6 * D, 20 * D),
+            (0.03, -0.02, 1.25, 3 * D, -2 * D, 7 * D),
+        ],
+    ):
         assert ok and pose == pytest.approx(q, abs=1e-8)
     assert vm["fk"][-1][1] <= 2  # from 1e-4 away
     assert vm["solve"] == pytest.approx([2.0, 3.0, -1.0])

@@ -7,9 +7,29 @@ import pathlib
 REPO = pathlib.Path(__file__).resolve().parent.parent
 FIRMWARE_PACKAGES = {"common", "motor", "imu"}
 # What an ESP32 build of MicroPython has (built in or frozen) that the firmware may import.
-MICROPYTHON_MODULES = {"array", "binascii", "collections", "errno", "gc", "hashlib", "io", "json",
-                       "machine", "math", "micropython", "network", "os", "random", "re",
-                       "select", "socket", "struct", "sys", "time", "umqtt"}
+MICROPYTHON_MODULES = {
+    "array",
+    "binascii",
+    "collections",
+    "errno",
+    "gc",
+    "hashlib",
+    "io",
+    "json",
+    "machine",
+    "math",
+    "micropython",
+    "network",
+    "os",
+    "random",
+    "re",
+    "select",
+    "socket",
+    "struct",
+    "sys",
+    "time",
+    "umqtt",
+}
 # host_emulator's own layers, bottom up (docs/ARCHITECTURE.md): imports only go down.
 EMULATOR_LAYERS = [
     {"clock", "probes"},
@@ -86,12 +106,14 @@ def test_firmware_imports_only_firmware_and_micropython():
         if top not in FIRMWARE_PACKAGES and top not in MICROPYTHON_MODULES:
             return "not a module of MicroPython on the ESP32"
         return None
+
     assert _violations("firmware", set(), micropython_only) == []
 
 
 def test_geometry_imports_nothing_of_the_project():
     def stdlib_math_only(rel, module):
         return None if module in ("math", "kinematics") else "not the standard library's math"
+
     assert _violations("tools/geometry", set(), stdlib_math_only) == []
 
 
@@ -104,8 +126,11 @@ def test_the_emulator_never_imports_the_rig_or_the_tooling():
         if _room(module) == "firmware" and rel != "host_emulator/lockstep.py":
             return "the firmware is booted from lockstep (or from a flash image)"
         return None
-    assert _violations("host_emulator", {"tools/geometry", "firmware"},
-                       firmware_only_in_lockstep) == []
+
+    assert (
+        _violations("host_emulator", {"tools/geometry", "firmware"}, firmware_only_in_lockstep)
+        == []
+    )
 
 
 def test_the_tooling_imports_no_tests():
@@ -135,8 +160,10 @@ def test_the_emulator_modules_import_only_downwards():
             if module.split(".")[1] == own.split(".")[1]:
                 continue  # inside one package (bno055/, serial/, umqtt/)
             if _emulator_layer(module) >= mine:
-                bad.append("%s:%d imports %s (layer %d, its own %d)"
-                           % (rel, line, module, _emulator_layer(module), mine))
+                bad.append(
+                    "%s:%d imports %s (layer %d, its own %d)"
+                    % (rel, line, module, _emulator_layer(module), mine)
+                )
     assert bad == []
 
 
@@ -146,8 +173,9 @@ def _inner_imports():
     for room in ("host_emulator", "tools"):
         for path in _files(room):
             rel = path.relative_to(REPO).as_posix()
-            found.update((rel, module.split(".")[0]) for module, _, inner in _imports(path)
-                         if inner)
+            found.update(
+                (rel, module.split(".")[0]) for module, _, inner in _imports(path) if inner
+            )
     return found
 
 

@@ -65,8 +65,9 @@ def test_clamps_and_signs():
     # the base rolls +3° about x: the platform rolls -3° relative to it; rotating about the
     # base origin its origin moves to +y (R_x(-3°)·(0, 0, 1.2) = (0, 1.2 sin 3°, 1.2 cos 3°))
     pose, _ = L.compensating_pose(q_ref, quat(3 * D, 0, 0))
-    assert pose == pytest.approx((0, 1.2 * math.sin(3 * D), 1.2 * math.cos(3 * D), -3 * D, 0, 0),
-                                 abs=1e-12)
+    assert pose == pytest.approx(
+        (0, 1.2 * math.sin(3 * D), 1.2 * math.cos(3 * D), -3 * D, 0, 0), abs=1e-12
+    )
     # boat heaves +5 cm: the platform sits 5 cm lower on the base
     pose, _ = L.compensating_pose(q_ref, q_ref, heave=0.05)
     assert pose == pytest.approx((0, 0, 1.15, 0, 0, 0), abs=1e-12)
@@ -90,8 +91,14 @@ def _check(r, prev_offset, dt, v_max=L.V_MAX):
     assert r.lengths == pytest.approx(K.leg_lengths(r.pose), abs=1e-12)
 
 
-rates = st.tuples(st.floats(-0.3, 0.3), st.floats(-0.3, 0.3), st.floats(-0.6, 0.6),
-                  st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-0.5, 0.5))
+rates = st.tuples(
+    st.floats(-0.3, 0.3),
+    st.floats(-0.3, 0.3),
+    st.floats(-0.6, 0.6),
+    st.floats(-0.5, 0.5),
+    st.floats(-0.5, 0.5),
+    st.floats(-0.5, 0.5),
+)
 dts = st.sampled_from([0.01, 0.02, 0.1])
 
 
@@ -101,24 +108,40 @@ def test_never_out_of_range_never_too_fast(ref, rpy, h, cz, rate, prev_rpy, prev
     q_ref = quat(*ref)
     pose, _ = L.compensating_pose(q_ref, K.quat_mul(q_ref, quat(*rpy)), h, centre_z=cz)
     # a previous command: whatever the limiter made of another attitude
-    prev_pose, _ = L.compensating_pose(q_ref, K.quat_mul(q_ref, quat(*prev_rpy)), prev_h,
-                                       centre_z=cz)
+    prev_pose, _ = L.compensating_pose(
+        q_ref, K.quat_mul(q_ref, quat(*prev_rpy)), prev_h, centre_z=cz
+    )
     prev = L.limit_pose(L.to_offset(prev_pose), None, (0.0,) * 6, 10.0).offset
     r = L.limit_pose(L.to_offset(pose), rate, prev, dt)
     _check(r, prev, dt)
 
 
-@given(st.tuples(st.floats(-0.6, 0.6), st.floats(-0.6, 0.6), st.floats(-0.5, 0.6),
-                 st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(-1.0, 1.0)),
-       st.one_of(st.none(), rates), dts)
+@given(
+    st.tuples(
+        st.floats(-0.6, 0.6),
+        st.floats(-0.6, 0.6),
+        st.floats(-0.5, 0.6),
+        st.floats(-0.5, 0.5),
+        st.floats(-0.5, 0.5),
+        st.floats(-1.0, 1.0),
+    ),
+    st.one_of(st.none(), rates),
+    dts,
+)
 @settings(max_examples=100, deadline=None)
 def test_wild_desired_poses_stay_safe(offset, rate, dt):
     r = L.limit_pose(offset, rate, (0.0,) * 6, dt)
     _check(r, (0.0,) * 6, dt)
 
 
-box = st.tuples(st.just(0.0), st.just(0.0), st.floats(-0.1, 0.1), st.floats(-5 * D, 5 * D),
-                st.floats(-5 * D, 5 * D), st.floats(-10 * D, 10 * D))
+box = st.tuples(
+    st.just(0.0),
+    st.just(0.0),
+    st.floats(-0.1, 0.1),
+    st.floats(-5 * D, 5 * D),
+    st.floats(-5 * D, 5 * D),
+    st.floats(-10 * D, 10 * D),
+)
 
 
 @given(box)
@@ -180,16 +203,25 @@ def test_step_limit_moves_along_a_line_and_arrives():
         n += 1
     assert r.offset == pytest.approx(target) and r.u == 1.0
     # ~ the largest leg change over v_max per tick
-    dl = max(abs(a - b) for a, b in zip(K.leg_lengths(L.from_offset(target)),
-                                        K.leg_lengths(K.HOME)))
+    dl = max(
+        abs(a - b) for a, b in zip(K.leg_lengths(L.from_offset(target)), K.leg_lengths(K.HOME))
+    )
     assert n == pytest.approx(dl / (L.V_MAX * 0.02), abs=3)
 
 
 def test_rate_budget_scales_the_motion():
     # 0.3 m/s of heave needs ~0.29 m/s of leg speed: s scales offset and rate together
     r = L.limit_pose((0.0, 0.0, 0.05, 0, 0, 0), (0.0, 0.0, 0.3, 0, 0, 0), (0.0,) * 6, 10.0)
-    assert r.s == pytest.approx(L.V_MAX / (0.3 * K.pose_rate_leg_speeds(
-        L.from_offset((0, 0, 0.05 * r.s, 0, 0, 0)), (0, 0, 1, 0, 0, 0))[0]), rel=1e-4)
+    assert r.s == pytest.approx(
+        L.V_MAX
+        / (
+            0.3
+            * K.pose_rate_leg_speeds(
+                L.from_offset((0, 0, 0.05 * r.s, 0, 0, 0)), (0, 0, 1, 0, 0, 0)
+            )[0]
+        ),
+        rel=1e-4,
+    )
     assert max(abs(v) for v in r.leg_speed) == pytest.approx(L.V_MAX, rel=1e-4)
 
 
@@ -204,16 +236,16 @@ def test_sea_tracking_in_a_loop():
     about the base origin (105 mm/s of leg speed) the limiter holds the legs to 72.1 mm/s."""
     q_ref = quat(0, 0, 0.7)
     for cz, expect_limited in ((K.HOME_Z, False), (0.0, True)):
-        start, _ = L.compensating_pose(q_ref, K.quat_mul(q_ref, quat(0, 2 * D * math.sin(1.1), 0)),
-                                       centre_z=cz)
+        start, _ = L.compensating_pose(
+            q_ref, K.quat_mul(q_ref, quat(0, 2 * D * math.sin(1.1), 0)), centre_z=cz
+        )
         lim = L.PoseLimiter(start=L.to_offset(start))
         dt = 0.02
         any_limited = False
         for k in range(150):
             t = k * dt
             r_, p_ = 2 * D * math.sin(6 * t), 2 * D * math.sin(6 * t + 1.1)
-            pose, _ = L.compensating_pose(q_ref, K.quat_mul(q_ref, quat(r_, p_, 0)),
-                                          centre_z=cz)
+            pose, _ = L.compensating_pose(q_ref, K.quat_mul(q_ref, quat(r_, p_, 0)), centre_z=cz)
             prev = lim.prev
             r = lim.step(L.to_offset(pose), None, dt)
             _check(r, prev, dt)
@@ -230,10 +262,22 @@ def test_a_speed_budget_per_direction():
     most_out = most_in = 0.0
     for k in range(400):
         t = k * dt
-        off = (0.0, 0.0, 0.02 * math.sin(3 * t), 0.05 * math.sin(2 * t),
-               0.04 * math.cos(2.5 * t), 0.0)
-        rate = (0.0, 0.0, 0.06 * math.cos(3 * t), 0.1 * math.cos(2 * t),
-                -0.1 * math.sin(2.5 * t), 0.0)
+        off = (
+            0.0,
+            0.0,
+            0.02 * math.sin(3 * t),
+            0.05 * math.sin(2 * t),
+            0.04 * math.cos(2.5 * t),
+            0.0,
+        )
+        rate = (
+            0.0,
+            0.0,
+            0.06 * math.cos(3 * t),
+            0.1 * math.cos(2 * t),
+            -0.1 * math.sin(2.5 * t),
+            0.0,
+        )
         prev = K.leg_lengths(L.from_offset(lim.prev))
         r = lim.step(off, rate, dt)
         for a, b in zip(r.lengths, prev):

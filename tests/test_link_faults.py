@@ -69,6 +69,7 @@ def returns(fn, *args):
 
 def make_link(host, port, topics=("t/#",), **mqtt):
     from common.link import Link
+
     cfg = {"host": host, "port": port, "keepalive": 10}
     cfg.update(mqtt)
     link = Link(cfg, client_id="link-under-test")
@@ -151,8 +152,7 @@ def test_a_half_open_connection_is_a_link_fault(realtime, mosquitto, proxy):
         host.close()
 
 
-def test_a_connection_closed_mid_message_is_a_link_fault_and_reconnects(realtime, mosquitto,
-                                                                         proxy):
+def test_a_connection_closed_mid_message_is_a_link_fault_and_reconnects(realtime, mosquitto, proxy):
     link = make_link(proxy.host, proxy.port)
     downs = []
     link.on_down = lambda: downs.append(link.last_error)
@@ -241,6 +241,7 @@ def test_any_exception_of_the_client_is_a_link_fault(realtime):
 
 # --- lockstep: a whole motor board -------------------------------------------------------------
 
+
 @pytest.fixture
 def rig():
     r = Rig()
@@ -270,12 +271,14 @@ def test_a_link_fault_is_reported_once_the_link_is_back(rig):
     assert rig.run(3000, lambda: not rig.node.link.connected)
     assert rig.run(3000, lambda: rig.node.link.connected)
     rig.run(50)
-    assert any(e["about"] == "link" and "link faults since boot" in e["error"]
-               for e in rig.errors())
+    assert any(
+        e["about"] == "link" and "link faults since boot" in e["error"] for e in rig.errors()
+    )
     assert json.loads(json.dumps(rig.status()))["online"]
 
 
 # --- the stand-in blocks where umqtt.simple blocks ----------------------------------------------
+
 
 def blocked(fn, *args):
     """Start fn(*args) in a thread; (thread, outcome list) with the thread still running
@@ -287,6 +290,7 @@ def blocked(fn, *args):
             out.append(fn(*args))
         except Exception as e:  # what the client raised, for the test to look at
             out.append(e)
+
     t = threading.Thread(target=run, daemon=True)
     t.start()
     t.join(0.5)
@@ -295,6 +299,7 @@ def blocked(fn, *args):
 
 def test_the_stand_in_check_msg_blocks_after_the_first_byte(realtime, mosquitto, proxy):
     from umqtt.simple import MQTTClient
+
     c = MQTTClient("standin", proxy.host, proxy.port)
     c.connect()
     got = []
@@ -319,6 +324,7 @@ def test_the_stand_in_check_msg_blocks_after_the_first_byte(realtime, mosquitto,
 
 def test_the_stand_in_connect_blocks_until_the_broker_answers_or_goes(realtime, proxy):
     from umqtt.simple import MQTTClient
+
     proxy.silent = True
     c = MQTTClient("standin", proxy.host, proxy.port)
     t, out = blocked(c.connect)  # no timeout: as simple.py, it waits for CONNACK
@@ -355,7 +361,15 @@ print(repr([out, w.send(s, b"abcdefgh"), w.pending(), w.flush(s), w.pending(),
 
 def test_the_packet_io_runs_in_the_micropython_vm():
     from tools.dev import mpvm
+
     out = mpvm.run(VM_SCRIPT, paths={"/lib": str(FIRMWARE)})
-    assert out.strip() == repr([
-        [[3, 213, b"stewart/imu", None], [13, 0, None, None], [3, 0, b"t", b"hi"]],
-        True, 4, False, 2, b"\x82\x0c\x00\x01\x00\x03a/#\x00\x00\x01b\x00"])
+    assert out.strip() == repr(
+        [
+            [[3, 213, b"stewart/imu", None], [13, 0, None, None], [3, 0, b"t", b"hi"]],
+            True,
+            4,
+            False,
+            2,
+            b"\x82\x0c\x00\x01\x00\x03a/#\x00\x00\x01b\x00",
+        ]
+    )

@@ -21,6 +21,7 @@ def guarded():
     with rig.board.hw.active():
         from machine import Timer
         from common.loop import guard, tend
+
         calls = []
         node = rig.node
         standstill = node.standstill
@@ -28,6 +29,7 @@ def guarded():
         def timed_standstill():
             calls.append(rig.ls.clock.now_us())
             standstill()
+
         node.standstill = timed_standstill
         g = guard(node, Timer(0))
     rig.ls.hooks.append(lambda now_us: tend(node, g, time.ticks_ms()))  # each loop pass

@@ -29,6 +29,7 @@ def test_pyright_no_errors():
 
 # --- the VM harness ---
 
+
 def test_vm_is_micropython():
     out = mpvm.run("import sys\nprint(sys.implementation.name)")
     assert out == "micropython\n"
@@ -40,8 +41,10 @@ def test_vm_imports_from_paths(tmp_path):
     (tmp_path / "pkg" / "mod.py").write_text("VALUE = 6 * 7\n")
     (tmp_path / "pkg" / "__pycache__").mkdir()
     (tmp_path / "pkg" / "__pycache__" / "junk.py").write_text("this is not python(\n")
-    out = mpvm.run("import os, pkg.mod\nprint(pkg.mod.VALUE, sorted(os.listdir('/app/pkg')))",
-                   paths={"/app": str(tmp_path)})
+    out = mpvm.run(
+        "import os, pkg.mod\nprint(pkg.mod.VALUE, sorted(os.listdir('/app/pkg')))",
+        paths={"/app": str(tmp_path)},
+    )
     assert out == "42 ['__init__.py', 'mod.py']\n"
 
 

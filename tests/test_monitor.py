@@ -72,8 +72,9 @@ def parsed(lines):
 
 
 def connected(url, n=1):
-    return lambda ls: sum(ln.endswith("| -- %s: %s" % (url, "connected" if n == 1 else "back"))
-                          for ln in ls) >= 1
+    return lambda ls: (
+        sum(ln.endswith("| -- %s: %s" % (url, "connected" if n == 1 else "back")) for ln in ls) >= 1
+    )
 
 
 def test_lines_are_stamped_prefixed_logged_and_a_board_that_comes_back_is_followed(tmp_path):

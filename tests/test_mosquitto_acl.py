@@ -13,8 +13,10 @@ from tools.dev import brokers
 from tools.rig import site
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-SECRETS = {"wifi": {"password": "w"},
-           "mqtt": {"motor1": "p1", "motor2": "p2", "motor3": "p3", "imu": "pi", "host": "ph"}}
+SECRETS = {
+    "wifi": {"password": "w"},
+    "mqtt": {"motor1": "p1", "motor2": "p2", "motor3": "p3", "imu": "pi", "host": "ph"},
+}
 TIMEOUT = 10.0  # a guard, not a measurement
 
 
@@ -36,12 +38,16 @@ class Client:
 
     def __init__(self, broker, user, password):
         import paho.mqtt.client as mqtt
+
         self.got = []
         self.cond = threading.Condition()
         self.connack = None
         self.suback = {}
-        self.c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="t-" + uuid.uuid4().hex,
-                             protocol=mqtt.MQTTv311)
+        self.c = mqtt.Client(
+            mqtt.CallbackAPIVersion.VERSION2,
+            client_id="t-" + uuid.uuid4().hex,
+            protocol=mqtt.MQTTv311,
+        )
         if user is not None:
             self.c.username_pw_set(user, password)
         self.c.on_connect = self._on_connect
@@ -96,6 +102,7 @@ def clients(rig_broker):
         c = Client(rig_broker, user, SECRETS["mqtt"].get(user) if password is None else password)
         made.append(c)
         return c
+
     yield make
     for c in made:
         c.close()
@@ -125,16 +132,34 @@ def test_motor_board_publishes_only_its_own_topics(clients):
     host = clients("host")
     assert host.subscribe("stewart/#") == 0
     m1 = clients("motor1")
-    got = delivered(m1, host,
-                    denied=["stewart/M3/P_Controller_State", "stewart/node/motor2/status",
-                            "stewart/setpoints", "stewart/cmd", "stewart/imu",
-                            "stewart/M1/P_Controller_Setting"],
-                    allowed=["stewart/M1/P_Controller_State", "stewart/M2/V_Controller_State",
-                             "stewart/M2/tune", "stewart/node/motor1/error",
-                             "stewart/node/motor1/status"])
+    got = delivered(
+        m1,
+        host,
+        denied=[
+            "stewart/M3/P_Controller_State",
+            "stewart/node/motor2/status",
+            "stewart/setpoints",
+            "stewart/cmd",
+            "stewart/imu",
+            "stewart/M1/P_Controller_Setting",
+        ],
+        allowed=[
+            "stewart/M1/P_Controller_State",
+            "stewart/M2/V_Controller_State",
+            "stewart/M2/tune",
+            "stewart/node/motor1/error",
+            "stewart/node/motor1/status",
+        ],
+    )
     assert "stewart/M1/P_Controller_State" in got and "stewart/node/motor1/error" in got
-    for t in ("stewart/M3/P_Controller_State", "stewart/node/motor2/status", "stewart/setpoints",
-              "stewart/cmd", "stewart/imu", "stewart/M1/P_Controller_Setting"):
+    for t in (
+        "stewart/M3/P_Controller_State",
+        "stewart/node/motor2/status",
+        "stewart/setpoints",
+        "stewart/cmd",
+        "stewart/imu",
+        "stewart/M1/P_Controller_Setting",
+    ):
         assert t not in got
 
 
@@ -155,11 +180,24 @@ def reads(board, host, denied, allowed):
 def test_motor_board_reads_only_what_it_needs(clients):
     m1 = clients("motor1")
     host = clients("host")
-    allowed = ["stewart/cmd", "stewart/setpoints", "stewart/node/motor1/cmd",
-               "stewart/M1/P_Controller_Setting", "stewart/M2/V_Controller_Setting"]
-    got = reads(m1, host, denied=["stewart/M3/P_Controller_Setting", "stewart/node/motor2/cmd",
-                                  "stewart/imu", "stewart/M2/P_Controller_State"],
-                allowed=allowed)
+    allowed = [
+        "stewart/cmd",
+        "stewart/setpoints",
+        "stewart/node/motor1/cmd",
+        "stewart/M1/P_Controller_Setting",
+        "stewart/M2/V_Controller_Setting",
+    ]
+    got = reads(
+        m1,
+        host,
+        denied=[
+            "stewart/M3/P_Controller_Setting",
+            "stewart/node/motor2/cmd",
+            "stewart/imu",
+            "stewart/M2/P_Controller_State",
+        ],
+        allowed=allowed,
+    )
     assert got == allowed
     m1b = clients("motor1")
     m1b.subscribe("stewart/#")  # a wildcard reaches only the topics it may read
@@ -174,17 +212,30 @@ def test_imu_board(clients):
     host = clients("host")
     host.subscribe("stewart/#")
     imu = clients("imu")
-    got = delivered(imu, host, denied=["stewart/M1/P_Controller_State", "stewart/setpoints",
-                                       "stewart/node/motor1/status"],
-                    allowed=["stewart/imu/calibration", "stewart/mag", "stewart/imu/offsets",
-                             "stewart/node/imu/status", "stewart/imu"])
+    got = delivered(
+        imu,
+        host,
+        denied=["stewart/M1/P_Controller_State", "stewart/setpoints", "stewart/node/motor1/status"],
+        allowed=[
+            "stewart/imu/calibration",
+            "stewart/mag",
+            "stewart/imu/offsets",
+            "stewart/node/imu/status",
+            "stewart/imu",
+        ],
+    )
     assert {"stewart/imu", "stewart/mag", "stewart/imu/calibration"} <= set(got)
-    assert not {"stewart/M1/P_Controller_State", "stewart/setpoints",
-                "stewart/node/motor1/status"} & set(got)
-    assert reads(imu, host, denied=["stewart/setpoints", "stewart/M1/P_Controller_Setting",
-                                    "stewart/node/motor1/cmd"],
-                 allowed=["stewart/node/imu/cmd", "stewart/cmd"]) == ["stewart/node/imu/cmd",
-                                                                      "stewart/cmd"]
+    assert not {
+        "stewart/M1/P_Controller_State",
+        "stewart/setpoints",
+        "stewart/node/motor1/status",
+    } & set(got)
+    assert reads(
+        imu,
+        host,
+        denied=["stewart/setpoints", "stewart/M1/P_Controller_Setting", "stewart/node/motor1/cmd"],
+        allowed=["stewart/node/imu/cmd", "stewart/cmd"],
+    ) == ["stewart/node/imu/cmd", "stewart/cmd"]
 
 
 def test_controller_reads_and_writes_everything(clients):

@@ -125,8 +125,8 @@ def test_out_of_range_or_non_finite_set_point_is_refused_and_last_target_kept(ri
     driving(rig)
     t = rig.ls.now_ms
     body = '{"stamp": 1.0, "set_point": [%s, 130, 100, 100, 100, 100]}' % (
-        "null" if bad is None else "true" if bad is True else
-        '"120"' if bad == "120" else bad)
+        "null" if bad is None else "true" if bad is True else '"120"' if bad == "120" else bad
+    )
     for _ in range(50):  # keep the link alive with bad set points only
         rig.publish("stewart/setpoints", body)
         rig.run(10)
@@ -252,5 +252,3 @@ def test_tune_recovers_the_actuator_lag():
             assert rig.park()
         finally:
             rig.close()
-
-

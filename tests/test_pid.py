@@ -67,8 +67,12 @@ def test_reset_forgets_integral_and_last_error():
 
 
 @settings(max_examples=200, deadline=None)
-@given(p=st.floats(0, 50), i=st.floats(0, 200), d=st.floats(0, 1) | st.just(0.0),
-       errors=st.lists(st.integers(-400000, 400000), min_size=1, max_size=30))
+@given(
+    p=st.floats(0, 50),
+    i=st.floats(0, 200),
+    d=st.floats(0, 1) | st.just(0.0),
+    errors=st.lists(st.integers(-400000, 400000), min_size=1, max_size=30),
+)
 def test_stays_small_int_and_close_to_the_float_equation(p, i, d, errors):
     y_max = 1120
     pid = PID(y_max=y_max, ta_ms=10, p=p, i=i, d=d, i_clamp=y_max)
@@ -78,12 +82,12 @@ def test_stays_small_int_and_close_to_the_float_equation(p, i, d, errors):
         y = pid.update(e)
         assert isinstance(y, int) and -y_max <= y <= y_max
         # no intermediate ever leaves the 31-bit small-int range of a 32-bit port
-        assert abs(pid._acc) < 2 ** 30
+        assert abs(pid._acc) < 2**30
         i_term = max(-y_max, min(y_max, i_term + i * 0.01 * e))
         exact = max(-y_max, min(y_max, p * e + i_term + d / 0.01 * (e - prev)))
         abs_sum += abs(e)
         # each gain is quantised to 2**-q of the output unit (q = 27 - bits(y_max) = 16 here)
-        tol = 1 + (abs(e) + abs_sum + abs(e - prev)) / 2 ** 16
+        tol = 1 + (abs(e) + abs_sum + abs(e - prev)) / 2**16
         # P and D inputs are clamped where their terms pass 2**28 / 2**q = 4096 output units
         clamped = abs(p * e) > 4096 or abs(d / 0.01 * (e - prev)) > 4096
         prev = e

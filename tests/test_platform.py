@@ -16,8 +16,7 @@ from tools.rig.controller import PlatformController
 
 def _platform(motion, config=None, **kw):
     with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
-        return Platform(motion, lambda pub, now: PlatformController(pub, now, config or {}),
-                        **kw)
+        return Platform(motion, lambda pub, now: PlatformController(pub, now, config or {}), **kw)
 
 
 @pytest.fixture

@@ -34,13 +34,19 @@ STATE_HZ = 20  # host_emulator.platform's P/V_Controller_State rate
 MAG_EVERY = 10
 
 # every channel a run has, with its schema (name, encoding)
-EXPECTED = {"stewart/imu": "sensor_msgs/Imu", "stewart/mag": "sensor_msgs/MagneticField",
-            "stewart/imu/calibration": "stewart/ImuCalibration",
-            "stewart/setpoints": "stewart/Setpoints",
-            "stewart/controller/status": "stewart/ControllerStatus",
-            "/attitude": "stewart/Attitude", "/platform/pose": "stewart/PlatformPose",
-            "/tf": "foxglove.FrameTransforms", "/scene": "foxglove.SceneUpdate",
-            "/truth": "stewart/GroundTruth", "/controller/poll": "stewart/ControllerPoll"}
+EXPECTED = {
+    "stewart/imu": "sensor_msgs/Imu",
+    "stewart/mag": "sensor_msgs/MagneticField",
+    "stewart/imu/calibration": "stewart/ImuCalibration",
+    "stewart/setpoints": "stewart/Setpoints",
+    "stewart/controller/status": "stewart/ControllerStatus",
+    "/attitude": "stewart/Attitude",
+    "/platform/pose": "stewart/PlatformPose",
+    "/tf": "foxglove.FrameTransforms",
+    "/scene": "foxglove.SceneUpdate",
+    "/truth": "stewart/GroundTruth",
+    "/controller/poll": "stewart/ControllerPoll",
+}
 for _leg in range(1, 7):
     for _k in ("P_Controller_State", "V_Controller_State", "P_Controller_Setting"):
         EXPECTED["stewart/M%d/%s" % (_leg, _k)] = "stewart/" + _k
@@ -61,8 +67,14 @@ def run(tmp_path_factory):
     rec = R.Recorder([McapSink(path)])
     tap = ControllerTap(rec, base_ns=BASE_NS, run={"sea": "sine", "source": "lockstep"})
     with contextlib.redirect_stdout(io.StringIO()):
-        p = Platform(sea.SineSea(), tap.wrap(lambda pub, now: PlatformController(pub, now, {})),
-                     hop_ms=10, seed=3, state_hz=STATE_HZ, mag_every=MAG_EVERY)
+        p = Platform(
+            sea.SineSea(),
+            tap.wrap(lambda pub, now: PlatformController(pub, now, {})),
+            hop_ms=10,
+            seed=3,
+            state_hz=STATE_HZ,
+            mag_every=MAG_EVERY,
+        )
         try:
             p.start()
             p.measure(3, settle_s=1.0)
@@ -125,8 +137,13 @@ def _rate(entries):
 def test_counts_follow_the_published_rates(run):
     _, _, msgs, _, _ = _read(run[0])
     imu = _rate(msgs["stewart/imu"])
-    expected = {"stewart/imu": 100.0, "stewart/mag": 100.0 / MAG_EVERY,
-                "/platform/pose": 20.0, "/scene": 20.0, "/truth": 50.0}
+    expected = {
+        "stewart/imu": 100.0,
+        "stewart/mag": 100.0 / MAG_EVERY,
+        "/platform/pose": 20.0,
+        "/scene": 20.0,
+        "/truth": 50.0,
+    }
     for leg in range(1, 7):
         expected["stewart/M%d/P_Controller_State" % leg] = STATE_HZ
         expected["stewart/M%d/V_Controller_State" % leg] = STATE_HZ
@@ -213,14 +230,21 @@ def test_a_websocket_client_receives_the_channels_live(run):
     """foxglove-sdk's server fed with the recorded run's messages; a client speaking Foxglove's
     WebSocket protocol (the `websockets` package) subscribes to what it advertises."""
     _, _, msgs, order, _ = _read(run[0])
-    want = {"stewart/imu", "stewart/setpoints", "stewart/M1/P_Controller_State", "/attitude",
-            "/platform/pose", "/tf", "/scene"}
+    want = {
+        "stewart/imu",
+        "stewart/setpoints",
+        "stewart/M1/P_Controller_State",
+        "/attitude",
+        "/platform/pose",
+        "/tf",
+        "/scene",
+    }
     sink = FoxgloveSink("127.0.0.1", 0)
     rec = R.Recorder([sink])
     stop = threading.Event()
 
     first = next(k for k, (topic, _) in enumerate(order) if topic == "stewart/setpoints")
-    drive = [(t, d) for t, d in order[first:first + 2000] if t.startswith("stewart/")]
+    drive = [(t, d) for t, d in order[first : first + 2000] if t.startswith("stewart/")]
 
     def feed():  # 2000 messages of DRIVE, again and again, until the client has them all
         for _ in range(50):
@@ -233,9 +257,9 @@ def test_a_websocket_client_receives_the_channels_live(run):
     async def client():
         got = collections.Counter()
         subs = {}
-        async with websockets.connect("ws://127.0.0.1:%d" % sink.port,
-                                      subprotocols=["foxglove.sdk.v1"],
-                                      close_timeout=1) as ws:
+        async with websockets.connect(
+            "ws://127.0.0.1:%d" % sink.port, subprotocols=["foxglove.sdk.v1"], close_timeout=1
+        ) as ws:
             assert json.loads(await ws.recv())["op"] == "serverInfo"
             threading.Thread(target=feed, daemon=True).start()
             while not want <= {t for t, n in got.items() if n}:
@@ -247,8 +271,16 @@ def test_a_websocket_client_receives_the_channels_live(run):
                         for c in new:
                             assert c["schemaName"] and c["encoding"] in ("json", "protobuf")
                             subs[c["id"]] = c["topic"]
-                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                            {"id": c["id"], "channelId": c["id"]} for c in new]}))
+                        await ws.send(
+                            json.dumps(
+                                {
+                                    "op": "subscribe",
+                                    "subscriptions": [
+                                        {"id": c["id"], "channelId": c["id"]} for c in new
+                                    ],
+                                }
+                            )
+                        )
                 elif m[0] == 1:  # message data: opcode, subscription id, log time, payload
                     sub_id, _log = struct.unpack_from("<IQ", m, 1)
                     got[subs[sub_id]] += 1
@@ -273,8 +305,11 @@ def test_a_recorder_under_a_1khz_load_drops_nothing(mosquitto, tmp_path):
     ready = threading.Event()
     stop = threading.Event()
     result = {}
-    t = threading.Thread(target=lambda: result.setdefault("n", R.record(
-        mosquitto.host, mosquitto.port, rec, "load", ready=ready, stop=stop)))
+    t = threading.Thread(
+        target=lambda: result.setdefault(
+            "n", R.record(mosquitto.host, mosquitto.port, rec, "load", ready=ready, stop=stop)
+        )
+    )
     t.start()
     assert ready.wait(10)
     pub = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="load-publisher")
@@ -284,8 +319,10 @@ def test_a_recorder_under_a_1khz_load_drops_nothing(mosquitto, tmp_path):
     t0 = time.monotonic()
     infos = []
     for k in range(n):
-        body = {"header": {"seq": k, "stamp": k / 1000.0, "frame_id": "imu_bno055"},
-                "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}
+        body = {
+            "header": {"seq": k, "stamp": k / 1000.0, "frame_id": "imu_bno055"},
+            "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0},
+        }
         infos.append(pub.publish("load/imu", json.dumps(body), qos=1))
         delay = t0 + (k + 1) / 1000.0 - time.monotonic()
         if delay > 0:
@@ -316,8 +353,11 @@ def test_rotated_files_replay_as_one_run(run, tmp_path):
         sink.set_metadata(name, fields)
     for topic, _, log_ns, data in RP.messages([run[0]]):
         if topic.startswith("stewart/") or topic == C.POLL.topic:
-            spec = C.POLL if topic == C.POLL.topic else C.json_spec(
-                topic, *C.mqtt_schema(topic[len("stewart/"):]))
+            spec = (
+                C.POLL
+                if topic == C.POLL.topic
+                else C.json_spec(topic, *C.mqtt_schema(topic[len("stewart/") :]))
+            )
             sink.write(spec, data, log_ns, log_ns, 0)
     sink.close()
     assert len(sink.paths) >= 3
@@ -333,8 +373,12 @@ def test_the_controller_process_recording_replays_too(tmp_path):
     path = str(tmp_path / "proc.mcap")
     recording = RunRecording(path, run={"source": "lockstep"})
     with contextlib.redirect_stdout(io.StringIO()):
-        p = Platform(sea.SineSea(), recording.wrap(
-            lambda pub, now: PlatformController(pub, now, {})), hop_ms=10, seed=4)
+        p = Platform(
+            sea.SineSea(),
+            recording.wrap(lambda pub, now: PlatformController(pub, now, {})),
+            hop_ms=10,
+            seed=4,
+        )
         try:
             p.start()
             p.ls.run(1000)
@@ -352,14 +396,35 @@ def test_the_record_command_keeps_retained_statuses_and_the_run_notes(mosquitto,
     pub = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="retainer")
     pub.connect(mosquitto.host, mosquitto.port)
     pub.loop_start()
-    status = {"online": True, "node": "motor9", "kind": "motor", "state": "IDLE",
-              "version": "9.9.9"}
-    pub.publish("cli/node/motor9/status", json.dumps(status), qos=1,
-                retain=True).wait_for_publish(5)
+    status = {
+        "online": True,
+        "node": "motor9",
+        "kind": "motor",
+        "state": "IDLE",
+        "version": "9.9.9",
+    }
+    pub.publish("cli/node/motor9/status", json.dumps(status), qos=1, retain=True).wait_for_publish(
+        5
+    )
     path = str(tmp_path / "cli.mcap")
     with contextlib.redirect_stdout(io.StringIO()):
-        assert R.main(["--broker", "%s:%d" % (mosquitto.host, mosquitto.port), "--prefix", "cli",
-                       "--seconds", "1", "--out", path, "--note", "sea=harbour"]) == 0
+        assert (
+            R.main(
+                [
+                    "--broker",
+                    "%s:%d" % (mosquitto.host, mosquitto.port),
+                    "--prefix",
+                    "cli",
+                    "--seconds",
+                    "1",
+                    "--out",
+                    path,
+                    "--note",
+                    "sea=harbour",
+                ]
+            )
+            == 0
+        )
     pub.publish("cli/node/motor9/status", b"", qos=1, retain=True).wait_for_publish(5)
     pub.loop_stop()
     pub.disconnect()
@@ -387,11 +452,20 @@ def test_a_payload_that_is_not_json_goes_to_invalid():
     rec.message("stewart/node/imu/error", b'["a list"]', 6)
     rec.message("stewart/node/imu/error", b'{"error": "bad"}', 7)
     assert sink.got == [
-        ("/invalid", "stewart/InvalidPayload",
-         {"topic": "stewart/imu", "payload": "\ufffd not json"}, 1),
-        ("/invalid", "stewart/InvalidPayload", {"topic": "stewart/node/imu/error",
-                                                "payload": '["a list"]'}, 2),
-        ("stewart/node/imu/error", "stewart/Error", {"error": "bad"}, 3)]
+        (
+            "/invalid",
+            "stewart/InvalidPayload",
+            {"topic": "stewart/imu", "payload": "\ufffd not json"},
+            1,
+        ),
+        (
+            "/invalid",
+            "stewart/InvalidPayload",
+            {"topic": "stewart/node/imu/error", "payload": '["a list"]'},
+            2,
+        ),
+        ("stewart/node/imu/error", "stewart/Error", {"error": "bad"}, 3),
+    ]
 
 
 def test_replay_is_exact_when_the_clock_moves_within_a_call(tmp_path):
@@ -409,6 +483,7 @@ def test_replay_is_exact_when_the_clock_moves_within_a_call(tmp_path):
         def f():
             late[0] += rng.uniform(0.0, 2e-4)
             return now() + late[0]
+
         return f
 
     with contextlib.redirect_stdout(io.StringIO()):

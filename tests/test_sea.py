@@ -40,7 +40,7 @@ def test_irregular_sea_peaks_within_the_profile(seed):
     h = 1e-3
     for s in ss[:200:17]:
         z0, z1, z2 = (src.state(s.t + d).heave for d in (-h, 0.0, h))
-        assert (z0 - 2 * z1 + z2) / h ** 2 == pytest.approx(s.acc_world[2], abs=1e-5)
+        assert (z0 - 2 * z1 + z2) / h**2 == pytest.approx(s.acc_world[2], abs=1e-5)
 
 
 def test_irregular_sea_is_deterministic_per_seed():
@@ -60,9 +60,12 @@ def _omega_numeric(src, t, h=1e-6):
     return (w[2][1], w[0][2], w[1][0])
 
 
-SOURCES = [sea.SineSea(yaw_rate_deg_s=3.0), sea.IrregularSea(5, yaw_amp_deg=40.0),
-           sea.SineSea(roll_deg=40, pitch_deg=60, omega=1.0, yaw_amp_deg=90, yaw_omega=0.7),
-           sea.Stations()]
+SOURCES = [
+    sea.SineSea(yaw_rate_deg_s=3.0),
+    sea.IrregularSea(5, yaw_amp_deg=40.0),
+    sea.SineSea(roll_deg=40, pitch_deg=60, omega=1.0, yaw_amp_deg=90, yaw_omega=0.7),
+    sea.Stations(),
+]
 
 
 @settings(max_examples=60, deadline=None)
@@ -95,8 +98,9 @@ def test_quaternion_euler_matrix_agree(r, p, y):
 
 def test_tilt_and_specific_force():
     s = sea.Still(roll_deg=3, pitch_deg=4, yaw_deg=50).state(0.0)
-    assert s.tilt() / DEG == pytest.approx(math.degrees(math.acos(math.cos(3 * DEG)
-                                                                  * math.cos(4 * DEG))))
+    assert s.tilt() / DEG == pytest.approx(
+        math.degrees(math.acos(math.cos(3 * DEG) * math.cos(4 * DEG)))
+    )
     assert sea.Still(roll_deg=3).tilt_deg(1.0) == pytest.approx(3.0)
     f = s.specific_force_body()
     assert math.sqrt(sum(x * x for x in f)) == pytest.approx(sea.G)
@@ -110,8 +114,10 @@ def test_stations_hold_each_face_at_rest():
         s = src.state(k * 1.5 + 0.5)  # mid-dwell
         assert (s.roll, s.pitch, s.yaw) == att
         assert s.omega_body == (0.0, 0.0, 0.0)
-    g_dirs = [sea.mat_vec(sea.transpose(src.state(k * 1.5 + 0.5).matrix()), (0, 0, 1))
-              for k in range(6)]
+    g_dirs = [
+        sea.mat_vec(sea.transpose(src.state(k * 1.5 + 0.5).matrix()), (0, 0, 1)) for k in range(6)
+    ]
     # six faces: each axis up and down
     assert sorted(tuple(round(c) for c in g) for g in g_dirs) == sorted(
-        [(0, 0, 1), (0, 0, -1), (0, 1, 0), (0, -1, 0), (-1, 0, 0), (1, 0, 0)])
+        [(0, 0, 1), (0, 0, -1), (0, 1, 0), (0, -1, 0), (-1, 0, 0), (1, 0, 0)]
+    )

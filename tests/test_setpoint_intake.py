@@ -35,14 +35,17 @@ def reported(rig, since):
     return sum(1 + e.get("suppressed", 0) for e in rig.errors(since))
 
 
-@pytest.mark.parametrize("body", [
-    {"set_point": pose(l1=150, l2=150, l5=999)},  # another board's leg out of range
-    {"set_point": pose(l1=150, l2=150, l6=-1)},
-    {"set_point": pose(l1=150, l2=150, l4="x")},
-    {"set_point": pose(l1=150, l2=150), "set_point_dot": [0, 0, 0, 0, 0, 1e9]},
-    {"set_point": pose(l1=150, l2=150), "set_point_dot": [0, 0, None, 0, 0, 0]},
-    {"set_point": pose(l1=150, l2=150)[:5]},
-])
+@pytest.mark.parametrize(
+    "body",
+    [
+        {"set_point": pose(l1=150, l2=150, l5=999)},  # another board's leg out of range
+        {"set_point": pose(l1=150, l2=150, l6=-1)},
+        {"set_point": pose(l1=150, l2=150, l4="x")},
+        {"set_point": pose(l1=150, l2=150), "set_point_dot": [0, 0, 0, 0, 0, 1e9]},
+        {"set_point": pose(l1=150, l2=150), "set_point_dot": [0, 0, None, 0, 0, 0]},
+        {"set_point": pose(l1=150, l2=150)[:5]},
+    ],
+)
 def test_a_pose_with_any_invalid_entry_is_refused_whole(rig, body):
     driving(rig)
     before = set_points(rig)

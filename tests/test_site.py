@@ -12,8 +12,10 @@ from tools.rig import cli, mosquitto, site, site_schema
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 THESIS = REPO / "site" / "thesis-rig.json"
-SECRETS = {"wifi": {"password": "wifi-secret"},
-           "mqtt": {"motor1": "p1", "motor2": "p2", "motor3": "p3", "imu": "pi", "host": "ph"}}
+SECRETS = {
+    "wifi": {"password": "wifi-secret"},
+    "mqtt": {"motor1": "p1", "motor2": "p2", "motor3": "p3", "imu": "pi", "host": "ph"},
+}
 
 
 def write_site(tmp_path, raw, secrets=SECRETS, name="rig"):
@@ -37,8 +39,11 @@ def thesis(tmp_path):
 
 def test_thesis_rig_boards(thesis):
     assert [(b.node, b.kind, b.legs) for b in thesis.boards] == [
-        ("motor1", "motor", [1, 2]), ("motor2", "motor", [3, 4]), ("motor3", "motor", [5, 6]),
-        ("imu", "imu", None)]
+        ("motor1", "motor", [1, 2]),
+        ("motor2", "motor", [3, 4]),
+        ("motor3", "motor", [5, 6]),
+        ("imu", "imu", None),
+    ]
     assert len({b.port for b in thesis.boards}) == 4
     assert thesis.controller_user == "host"
     assert [b.node for b in thesis.select(["imu", "motor1"])] == ["motor1", "imu"]
@@ -49,24 +54,47 @@ def test_board_json_has_the_spec_shape(thesis):
     m = thesis.board_json("motor2")
     assert m["node"] == "motor2" and m["kind"] == "motor" and m["legs"] == [3, 4]
     assert m["wifi"] == {"ssid": "stewart-rig", "password": "wifi-secret"}
-    assert m["mqtt"] == {"host": "192.168.1.10", "port": 1883, "prefix": "stewart",
-                         "user": "motor2", "password": "p2"}
+    assert m["mqtt"] == {
+        "host": "192.168.1.10",
+        "port": 1883,
+        "prefix": "stewart",
+        "user": "motor2",
+        "password": "p2",
+    }
     assert {"pins", "gains"} <= set(m)
     i = thesis.board_json("imu")
     assert "legs" not in i and i["kind"] == "imu" and i["mqtt"]["user"] == "imu"
     # The firmware accepts what the site makes (its own merge rules).
     import importlib
     import sys
+
     sys.path.insert(0, str(REPO / "firmware"))
     try:
         from common import config
+
         defaults = importlib.import_module("motor.defaults")
-        mqtt = {"host": "", "port": 0, "user": "", "password": "", "prefix": "",
-                "keepalive": 10, "connect_timeout": 0.4}
-        config.merge({"node": "", "kind": "", "legs": [], "wifi": {"ssid": "", "password": ""},
-                      "mqtt": mqtt,
-                      "pins": defaults.PINS, "gains": defaults.GAINS,
-                      "motion": defaults.MOTION}, m)
+        mqtt = {
+            "host": "",
+            "port": 0,
+            "user": "",
+            "password": "",
+            "prefix": "",
+            "keepalive": 10,
+            "connect_timeout": 0.4,
+        }
+        config.merge(
+            {
+                "node": "",
+                "kind": "",
+                "legs": [],
+                "wifi": {"ssid": "", "password": ""},
+                "mqtt": mqtt,
+                "pins": defaults.PINS,
+                "gains": defaults.GAINS,
+                "motion": defaults.MOTION,
+            },
+            m,
+        )
     finally:
         sys.path.remove(str(REPO / "firmware"))
 
@@ -82,36 +110,50 @@ def test_overrides_merge_site_then_board(tmp_path):
     assert s.board_json("motor2")["pins"] == {"enable": 23}
 
 
-@pytest.mark.parametrize("change, message", [
-    (lambda r: r["boards"][0].update(kind="stepper"),
-     "boards[0].kind: 'stepper' is not one of 'motor', 'imu'"),
-    (lambda r: r["boards"][1].update(legs=[2, 3]), "leg 2 is also driven by board motor1"),
-    (lambda r: r["boards"][1].update(legs=[3, 7]),
-     "boards[1].legs[1]: 7 is greater than the maximum of 6"),
-    (lambda r: r["boards"][1].update(node="motor1"), "used twice"),
-    (lambda r: r["boards"][1].update(port="/dev/ttyUSB0"), "is also board motor1's"),
-    (lambda r: r["boards"][3].update(legs=[1, 2]), "drives no legs"),
-    (lambda r: r["boards"][0].update(gains={"velocty": {}}), "unknown key 'velocty'"),
-    (lambda r: r["motor"].update(motion={"v_max": 1}), "unknown key 'v_max'"),
-    (lambda r: r["boards"][0].update(node="motor/1"), "'motor/1' must be a name of 1-32"),
-    (lambda r: r["broker"].pop("host"), "broker: 'host' is missing"),
-    (lambda r: r["wifi"].update(password="x"), "the password is a secret"),
-    (lambda r: r["boards"][0].pop("port"), "'port' is missing"),
-    (lambda r: r["motor"]["motion"].update(v_max_mm_s="fast"),
-     "motor.motion.v_max_mm_s: \"fast\" is a string, must be a number"),
-    (lambda r: r["boards"][0].update(pins={"pwm": [99, 100]}),
-     "boards[0].pins.pwm[0]: 99 is greater than the maximum of 33"),
-    (lambda r: r["motor"]["motion"].update(lag_ms=30.5),
-     "lag_ms: 30.5 is a number, must be an integer"),
-    (lambda r: r["boards"][3].update(imu={"placement": "P9"}), "'P9' is not one of 'P0'"),
-    (lambda r: r["broker"].update(port=70000), "70000 is greater than the maximum of 65535"),
-    (lambda r: r["motor"]["gains"].update(velocity_hz=300), "300 is not one of 1, 2, 4"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (
+            lambda r: r["boards"][0].update(kind="stepper"),
+            "boards[0].kind: 'stepper' is not one of 'motor', 'imu'",
+        ),
+        (lambda r: r["boards"][1].update(legs=[2, 3]), "leg 2 is also driven by board motor1"),
+        (
+            lambda r: r["boards"][1].update(legs=[3, 7]),
+            "boards[1].legs[1]: 7 is greater than the maximum of 6",
+        ),
+        (lambda r: r["boards"][1].update(node="motor1"), "used twice"),
+        (lambda r: r["boards"][1].update(port="/dev/ttyUSB0"), "is also board motor1's"),
+        (lambda r: r["boards"][3].update(legs=[1, 2]), "drives no legs"),
+        (lambda r: r["boards"][0].update(gains={"velocty": {}}), "unknown key 'velocty'"),
+        (lambda r: r["motor"].update(motion={"v_max": 1}), "unknown key 'v_max'"),
+        (lambda r: r["boards"][0].update(node="motor/1"), "'motor/1' must be a name of 1-32"),
+        (lambda r: r["broker"].pop("host"), "broker: 'host' is missing"),
+        (lambda r: r["wifi"].update(password="x"), "the password is a secret"),
+        (lambda r: r["boards"][0].pop("port"), "'port' is missing"),
+        (
+            lambda r: r["motor"]["motion"].update(v_max_mm_s="fast"),
+            'motor.motion.v_max_mm_s: "fast" is a string, must be a number',
+        ),
+        (
+            lambda r: r["boards"][0].update(pins={"pwm": [99, 100]}),
+            "boards[0].pins.pwm[0]: 99 is greater than the maximum of 33",
+        ),
+        (
+            lambda r: r["motor"]["motion"].update(lag_ms=30.5),
+            "lag_ms: 30.5 is a number, must be an integer",
+        ),
+        (lambda r: r["boards"][3].update(imu={"placement": "P9"}), "'P9' is not one of 'P0'"),
+        (lambda r: r["broker"].update(port=70000), "70000 is greater than the maximum of 65535"),
+        (lambda r: r["motor"]["gains"].update(velocity_hz=300), "300 is not one of 1, 2, 4"),
+    ],
+)
 def test_validation_names_the_problem(tmp_path, change, message):
     raw = thesis_raw()
     change(raw)
-    with pytest.raises(site.SiteError, match=message.replace("(", r"\(").replace(".", r"\.")
-                       .replace("[", r"\[")):
+    with pytest.raises(
+        site.SiteError, match=message.replace("(", r"\(").replace(".", r"\.").replace("[", r"\[")
+    ):
         s = site.load(write_site(tmp_path, raw))
         for b in s.boards:
             s.board_json(b.node)
@@ -127,8 +169,14 @@ def test_every_problem_is_reported_at_once(tmp_path):
         site.load(write_site(tmp_path, raw))
     text = "\n".join(e.value.errors)
     assert len(e.value.errors) == 6, text
-    for part in ("v_max_mm_s", "pwm[0]: 99", "pwm[1]: 100", "'velocty'",
-                 "leg 1 is also driven by board motor1", "leg 2 is also driven"):
+    for part in (
+        "v_max_mm_s",
+        "pwm[0]: 99",
+        "pwm[1]: 100",
+        "'velocty'",
+        "leg 1 is also driven by board motor1",
+        "leg 2 is also driven",
+    ):
         assert part in text
     assert str(e.value).startswith("%s: 6 problems:" % (tmp_path / "rig.json"))
 
@@ -156,6 +204,7 @@ def test_site_sections_are_the_boards_merged_sections():
     import sys
 
     from host_emulator import runtime
+
     runtime.install()
     sys.path.insert(0, str(REPO / "firmware"))
     try:
@@ -176,6 +225,7 @@ def test_site_file_does_not_depend_on_board_py_text(tmp_path, monkeypatch):
     absent) changes nothing."""
     import shutil
     from tools.rig import image
+
     fw = tmp_path / "firmware"
     shutil.copytree(image.FIRMWARE, fw)
     (fw / "motor" / "board.py").write_text("# reworded\nBOARD = dict(pins=defaults.PINS)\n")

@@ -21,6 +21,7 @@ WILL = b'{"online": false}'
 
 # --- helpers ----------------------------------------------------------------------------------
 
+
 def wait_until(pred, timeout=3.0, step=0.005):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -47,9 +48,11 @@ class Watcher:
     def __init__(self, broker, filt="#", client_id=None):
         self.got = []
         self._subscribed = threading.Event()
-        self.c = paho.Client(paho.CallbackAPIVersion.VERSION2,
-                             client_id=client_id or "watcher-%d" % id(self),
-                             protocol=paho.MQTTv311)
+        self.c = paho.Client(
+            paho.CallbackAPIVersion.VERSION2,
+            client_id=client_id or "watcher-%d" % id(self),
+            protocol=paho.MQTTv311,
+        )
         self.c.on_message = lambda c, u, m: self.got.append((m.topic, bytes(m.payload), m.retain))
         self.c.on_subscribe = lambda *a: self._subscribed.set()
         self.c.connect(broker.host, broker.port)
@@ -98,6 +101,7 @@ def uid(prefix="c"):
 
 # --- API strictness (no broker needed) --------------------------------------------------------
 
+
 def test_port_default_and_attributes():
     c = MQTTClient("id", "h")
     assert (c.port, c.sock, c.cb, c.pid, c.keepalive) == (1883, None, None, 0, 0)
@@ -105,14 +109,17 @@ def test_port_default_and_attributes():
     assert MQTTClient("id", "h", 1999).port == 1999
 
 
-@pytest.mark.parametrize("call", [
-    lambda c: c.publish("t", "m"),
-    lambda c: c.check_msg(),
-    lambda c: c.wait_msg(),
-    lambda c: c.ping(),
-    lambda c: c.disconnect(),
-    lambda c: c.unsubscribe("t"),
-])
+@pytest.mark.parametrize(
+    "call",
+    [
+        lambda c: c.publish("t", "m"),
+        lambda c: c.check_msg(),
+        lambda c: c.wait_msg(),
+        lambda c: c.ping(),
+        lambda c: c.disconnect(),
+        lambda c: c.unsubscribe("t"),
+    ],
+)
 def test_use_before_connect_fails_like_umqtt(call):
     c = MQTTClient("id", "10.99.0.1")
     with pytest.raises(AttributeError, match="'NoneType' object has no attribute"):
@@ -138,6 +145,7 @@ def test_asserts_like_umqtt(bus):
 
 # --- bus backend ------------------------------------------------------------------------------
 
+
 def test_bus_round_trip_and_idle(bus):
     host = bus.host_client("host")
     seen = []
@@ -156,8 +164,12 @@ def test_bus_round_trip_and_idle(bus):
     assert got[1] == (b"stewart/cmd", b"two")
     c.publish("stewart/M1/P_Controller_State", '{"seq": 1}')
     c.publish(b"stewart/x", b"q1", qos=1)
-    assert seen == [("stewart/cmd", b'{"cmd":"home"}'), ("stewart/cmd", b"two"),
-                    ("stewart/M1/P_Controller_State", b'{"seq": 1}'), ("stewart/x", b"q1")]
+    assert seen == [
+        ("stewart/cmd", b'{"cmd":"home"}'),
+        ("stewart/cmd", b"two"),
+        ("stewart/M1/P_Controller_State", b'{"seq": 1}'),
+        ("stewart/x", b"q1"),
+    ]
 
 
 def test_bus_retained_and_will_on_socket_close(bus):
@@ -178,6 +190,7 @@ def test_bus_retained_and_will_on_socket_close(bus):
 
 def test_close_all_drops_every_connection_like_a_reset(bus):
     from host_emulator.umqtt import simple
+
     seen = []
     bus.host_client("host").subscribe("st/+", lambda t, p: seen.append(t))
     clients = []
@@ -361,6 +374,7 @@ def test_native_blocking_wraps_the_waits(bus, monkeypatch):
 
 # --- real brokers -----------------------------------------------------------------------------
 
+
 def test_real_round_trip(broker):
     w = Watcher(broker, "rt/#")
     try:
@@ -530,8 +544,9 @@ def test_real_connection_refused():
         c.publish("t", b"x")
 
 
-@pytest.mark.parametrize("start", [brokers.start_mosquitto, brokers.start_embedded],
-                         ids=["mosquitto", "embedded"])
+@pytest.mark.parametrize(
+    "start", [brokers.start_mosquitto, brokers.start_embedded], ids=["mosquitto", "embedded"]
+)
 def test_real_oserror_after_broker_stops(start):
     if start is brokers.start_mosquitto and brokers.find_mosquitto() is None:
         pytest.skip("mosquitto is not installed")

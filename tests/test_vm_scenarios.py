@@ -41,8 +41,9 @@ def _in_vm(name):
 
 
 def _in_cpython(name):
-    p = subprocess.run([PYTHON, str(VM_DIR / name)], cwd=REPO, capture_output=True, text=True,
-                       timeout=TIMEOUT)
+    p = subprocess.run(
+        [PYTHON, str(VM_DIR / name)], cwd=REPO, capture_output=True, text=True, timeout=TIMEOUT
+    )
     assert p.returncode == 0, "CPython %s failed:\n%s%s" % (name, p.stdout, p.stderr)
     return _result(p.stdout, "CPython " + name)
 
@@ -51,8 +52,11 @@ def _in_cpython(name):
 def runs():
     """All scenarios in both interpreters, started at once (each a process of its own)."""
     with ThreadPoolExecutor(max_workers=2 * len(SCENARIOS)) as pool:
-        futures = {(name, where): pool.submit(fn, name) for name in SCENARIOS
-                   for where, fn in (("vm", _in_vm), ("cpython", _in_cpython))}
+        futures = {
+            (name, where): pool.submit(fn, name)
+            for name in SCENARIOS
+            for where, fn in (("vm", _in_vm), ("cpython", _in_cpython))
+        }
         for f in futures.values():
             f.exception()  # wait; a failure is raised by the test that needs it
     return futures
@@ -227,8 +231,11 @@ def test_node_expectations(runs):
     assert homed["plant_mp"] == [0, 0]  # against the retracted end stop
     parked = snaps["parked"]
     assert parked["counts"] == [100, 100] and parked["targets_mp"] == [100000, 100000]
-    for label, want in (("parked", [100, 100]), ("sp 150 120", [150, 120]),
-                        ("sp 200 90", [200, 90])):
+    for label, want in (
+        ("parked", [100, 100]),
+        ("sp 150 120", [150, 120]),
+        ("sp 200 90", [200, 90]),
+    ):
         s = snaps[label]
         assert s["counts"] == want, label
         # within the half pitch, plus where the end stop is in its half (a quarter pitch)
@@ -253,8 +260,11 @@ def test_node_expectations(runs):
     assert ["fault", "stall: M1 driven with no hall edge for 50 ms", "ERROR"] in errors
     # ERROR is left only by reset: home, drive, idle refused; set points ignored
     assert ["cmd", "home refused: in ERROR: send reset first", "ERROR"] in errors
-    assert ["cmd", "drive refused: drive needs IDLE (homed and parked), state is ERROR",
-            "ERROR"] in errors
+    assert [
+        "cmd",
+        "drive refused: drive needs IDLE (homed and parked), state is ERROR",
+        "ERROR",
+    ] in errors
     assert ["cmd", "idle refused: in ERROR: send reset first", "ERROR"] in errors
     in_error = snaps["in ERROR"]
     assert in_error["state"] == "ERROR" and in_error["targets_mp"] == stalled["targets_mp"]
@@ -268,8 +278,9 @@ def test_node_expectations(runs):
     assert r["published"] == sum(topics.values()) > 0
     assert topics["stewart/node/motor1/status"] == len(r["status"])
     assert topics["stewart/node/motor1/error"] == len(r["errors"]) == 6
-    state_counts = {topics["stewart/M%d/%s_Controller_State" % (m, pv)]
-                    for m in (1, 2) for pv in "PV"}
+    state_counts = {
+        topics["stewart/M%d/%s_Controller_State" % (m, pv)] for m in (1, 2) for pv in "PV"
+    }
     assert len(state_counts) == 1 and state_counts.pop() > 400  # 50 Hz each, ~9.9 s
     assert [s[0] for s in r["status"]][-2:] == ["ERROR", "START"]
     assert "stewart/setpoints" in r["subscriptions"] and "stewart/cmd" in r["subscriptions"]
@@ -281,13 +292,29 @@ def test_node_expectations(runs):
 # -- (e) ImuNode --------------------------------------------------------------------------------
 def test_imu_expectations(runs):
     r, _ = _both(runs, "scn_imu.py")
-    assert r["states"] == ["START", "RUN", "FAULT", "START", "RUN", "FAULT", "START", "RUN",
-                           "FAULT", "START", "RUN", "CALIBRATE", "RUN"]
+    assert r["states"] == [
+        "START",
+        "RUN",
+        "FAULT",
+        "START",
+        "RUN",
+        "FAULT",
+        "START",
+        "RUN",
+        "FAULT",
+        "START",
+        "RUN",
+        "CALIBRATE",
+        "RUN",
+    ]
     # CONFIG, reset, page 0, normal power, units, axis map and sign, the offsets, NDOF
     assert r["write_sequence"] == [0x3D, 0x3F, 0x07, 0x3E, 0x3B, 0x41, 0x42, 0x55, 0x3D]
     (offsets,) = r["offsets_written"]
-    le = [v & 0xFF if k % 2 == 0 else (v >> 8) & 0xFF
-          for v in (-22, -13, -29, -1820, 230, 70, -2, -2, 1, 1000, 816) for k in (0, 1)]
+    le = [
+        v & 0xFF if k % 2 == 0 else (v >> 8) & 0xFF
+        for v in (-22, -13, -29, -1820, 230, 70, -2, -2, 1, 1000, 816)
+        for k in (0, 1)
+    ]
     assert offsets == le  # the thesis' averages, little-endian, accel mag gyro radii
     assert r["published_before_fault"] in (75, 76)  # 100 Hz from the end of configuration
     assert r["stamp_gaps_ms"][1] <= 10 and r["stamp_gaps_ms"][0] >= 9
@@ -303,12 +330,25 @@ def test_imu_expectations(runs):
     assert errors[1].endswith("re-initialising in 200 ms")  # the back-off doubles
     assert errors[2].startswith("the chip left its mode") and "0x00" in errors[2]
     assert errors[3].startswith("calibrate refused: not calibrated yet (sys 0, gyro 0")
-    assert errors[4:] == ["unknown cmd 'home' (one of calibrate, reset)",  # own topic only
-                          "force must be true or false", "payload is not JSON"]
+    assert errors[4:] == [
+        "unknown cmd 'home' (one of calibrate, reset)",  # own topic only
+        "force must be true or false",
+        "payload is not JSON",
+    ]
     assert r["retried"] == 1  # one NACK is covered by a retry, no fault
-    assert r["status"] == {"state": "RUN", "fault": None, "offsets": "stored", "i2c_faults": 3,
-                           "kind": "imu"}
+    assert r["status"] == {
+        "state": "RUN",
+        "fault": None,
+        "offsets": "stored",
+        "i2c_faults": 3,
+        "kind": "imu",
+    }
     assert r["saves"] == 1 and r["offsets_msg"] == {"source": "stored", "stored": True}
-    assert r["stored"] == {"accel": [-22, -13, -29], "mag": [-1820, 230, 70],
-                           "gyro": [-2, -2, 1], "accel_radius": 1000, "mag_radius": 816}
+    assert r["stored"] == {
+        "accel": [-22, -13, -29],
+        "mag": [-1820, 230, 70],
+        "gyro": [-2, -2, 1],
+        "accel_radius": 1000,
+        "mag_radius": 816,
+    }
     assert r["max_wait_ms"] <= 10  # the loop never sleeps past a sample or the link

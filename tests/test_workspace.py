@@ -11,14 +11,20 @@ from tools.geometry import kinematics as K
 from tools.dev import workspace as W
 
 D = math.pi / 180
-H2 = 0.408 ** 2 + 0.210 ** 2 - 2 * 0.408 * 0.210 * math.cos(35 * D)  # horizontal leg², level
+H2 = 0.408**2 + 0.210**2 - 2 * 0.408 * 0.210 * math.cos(35 * D)  # horizontal leg², level
 DZ = 0.106 + 0.105  # platform origin above the joint planes' separation
 
 
 def test_numpy_lengths_match_the_pure_module():
     rng = np.random.default_rng(7)
-    poses = np.column_stack([rng.uniform(-0.2, 0.2, 50), rng.uniform(-0.2, 0.2, 50),
-                             rng.uniform(1.0, 1.5, 50), rng.uniform(-0.3, 0.3, (50, 3))])
+    poses = np.column_stack(
+        [
+            rng.uniform(-0.2, 0.2, 50),
+            rng.uniform(-0.2, 0.2, 50),
+            rng.uniform(1.0, 1.5, 50),
+            rng.uniform(-0.3, 0.3, (50, 3)),
+        ]
+    )
     ls = W.leg_lengths(poses)
     assert ls.shape == (50, 6)
     for q, l in zip(poses, ls):
@@ -45,8 +51,8 @@ def test_small_grid_against_the_pure_module():
 
 def test_heave_range_by_hand_and_on_a_grid():
     lo, hi = W.heave_range(0.0)
-    assert lo == pytest.approx(DZ + math.sqrt(0.88 ** 2 - H2), abs=1e-12)
-    assert hi == pytest.approx(DZ + math.sqrt(1.33 ** 2 - H2), abs=1e-12)
+    assert lo == pytest.approx(DZ + math.sqrt(0.88**2 - H2), abs=1e-12)
+    assert hi == pytest.approx(DZ + math.sqrt(1.33**2 - H2), abs=1e-12)
     assert hi - lo == pytest.approx(0.464, abs=1e-3)
     # the thesis' claim of 43 cm at 45° yaw does not hold at the centre (40.4 cm)
     lo45, hi45 = W.heave_range(45 * D)
@@ -80,8 +86,9 @@ def test_compensating_poses_match_the_limiter():
     from tools.geometry import limiter as L
 
     for cz in (0.0, K.HOME_Z):
-        p = W.compensating_poses(np.array([3 * D]), np.array([-2 * D]), np.array([5 * D]),
-                                 np.array([0.04]), cz)[0]
+        p = W.compensating_poses(
+            np.array([3 * D]), np.array([-2 * D]), np.array([5 * D]), np.array([0.04]), cz
+        )[0]
         want = L.compensating_pose_rpy(3 * D, -2 * D, 5 * D, 0.04, cz)
         assert p == pytest.approx(want, abs=1e-12)
 

@@ -29,8 +29,11 @@ def _fits(default, v):
     (JSON's 112 for 112.0); a name default (a string) also takes a list of raw values (the
     IMU's placement: "P1" or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN]; the board's own checks judge it)."""
     want, got = _kind(default), _kind(v)
-    return (want == got or (want == "a number" and got == "an integer")
-            or (want == "a string" and got == "a list"))
+    return (
+        want == got
+        or (want == "a number" and got == "an integer")
+        or (want == "a string" and got == "a list")
+    )
 
 
 def merge(defaults, overrides, where="board.json"):

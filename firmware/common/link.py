@@ -44,8 +44,15 @@ class Link:
     will, on_message(topic, msg), on_oversize(topic, length), on_up(), on_down(),
     before_block(), after_poll(now_ms) before the first poll(now_ms)."""
 
-    def __init__(self, mqtt_config, wifi=None, client_id="board", client_factory=MQTTClient,
-                 wlan=None, nodelay=True):
+    def __init__(
+        self,
+        mqtt_config,
+        wifi=None,
+        client_id="board",
+        client_factory=MQTTClient,
+        wlan=None,
+        nodelay=True,
+    ):
         m = mqtt_config
         self._mqtt = m
         self._wifi = wifi if wifi and wifi.get("ssid") else None
@@ -219,8 +226,14 @@ class Link:
         user = m.get("user") or None
         # umqtt.simple sends the password whenever there is a user: len(None) is a TypeError
         password = (m.get("password") or "") if user else None
-        c = self._factory(self.client_id, m["host"], m.get("port", 1883), user=user,
-                          password=password, keepalive=self.keepalive_s)
+        c = self._factory(
+            self.client_id,
+            m["host"],
+            m.get("port", 1883),
+            user=user,
+            password=password,
+            keepalive=self.keepalive_s,
+        )
         if self.will is not None:
             c.set_last_will(self.will[0], self.will[1], True)
         try:
@@ -238,8 +251,9 @@ class Link:
                 _set_nodelay(sock)
         except MQTTException as e:  # the broker answered and refused (CONNACK code)
             code = e.args[0] if e.args else 0
-            self._fail_connect(c, "mqtt: %s (CONNACK %s)"
-                               % (_CONNACK_REFUSED.get(code, "refused"), code), now_ms)
+            self._fail_connect(
+                c, "mqtt: %s (CONNACK %s)" % (_CONNACK_REFUSED.get(code, "refused"), code), now_ms
+            )
             return
         except Exception as e:  # OSError, IndexError (closed before CONNACK), ...
             self._fail_connect(c, "mqtt: cannot connect to %s (%s)" % (where, _why(e)), now_ms)

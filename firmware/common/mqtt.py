@@ -45,8 +45,9 @@ def publish_packet(topic, payload, retain=False):
     if isinstance(payload, str):
         payload = payload.encode()
     body = len(topic) + 2 + len(payload)
-    return b"".join((bytes((0x30 | (1 if retain else 0),)), encode_length(body),
-                     _string(topic), payload))
+    return b"".join(
+        (bytes((0x30 | (1 if retain else 0),)), encode_length(body), _string(topic), payload)
+    )
 
 
 def subscribe_packet(pid, topics):
@@ -122,7 +123,7 @@ class Reader:
             if start >= cap:  # skipping: the rest cycles through the second half
                 start = keep + (start - cap) % (cap - keep)
             want = min(self.length - self._got, cap - start)
-            n = sock.readinto(self._mv[start:start + want])
+            n = sock.readinto(self._mv[start : start + want])
             if n is None:
                 return None
             if n == 0:
@@ -140,7 +141,7 @@ class Reader:
             return None
         if 2 + n > self.length:
             raise ProtocolError("topic longer than the PUBLISH")
-        return bytes(self._mv[2:2 + n])
+        return bytes(self._mv[2 : 2 + n])
 
     def payload(self):
         """The payload of the PUBLISH just read (QoS 0: right after the topic), as bytes."""
@@ -148,7 +149,7 @@ class Reader:
         start = 2 + n
         if self.flags & 6:
             start += 2  # a packet identifier (QoS 1/2: never subscribed, but allowed)
-        return bytes(self._mv[start:self.length])
+        return bytes(self._mv[start : self.length])
 
 
 class Writer:

@@ -72,8 +72,11 @@ class Node:
 
     def on_loop_held(self, held_ms):
         """The loop guard tripped: the loop had been held `held_ms` (drives at standstill)."""
-        self.report("loop", "the loop was held for %d ms: drives commanded to standstill"
-                    % held_ms, force=True)
+        self.report(
+            "loop",
+            "the loop was held for %d ms: drives commanded to standstill" % held_ms,
+            force=True,
+        )
 
     # -- messages ---------------------------------------------------------------------------
     def on_message(self, topic, msg):
@@ -95,8 +98,11 @@ class Node:
 
     def _on_oversize(self, topic, length):
         what = topic.decode() if topic is not None else "mqtt"
-        self.report(what, "payload of %d bytes is over the %d-byte limit: dropped unread"
-                    % (length, self.link.max_packet))
+        self.report(
+            what,
+            "payload of %d bytes is over the %d-byte limit: dropped unread"
+            % (length, self.link.max_packet),
+        )
 
     def _on_cmd(self, msg):
         d = wire.decode(msg)
@@ -129,13 +135,25 @@ class Node:
     def _send_error(self, now, what, reason, suppressed):
         self._last_error_ms = now
         log("error", "%s: %s" % (what, reason))
-        return self.link.publish(self.topic_error, json.dumps({
-            "node": self.name, "about": what, "error": reason, "state": self.state_name(),
-            "suppressed": suppressed}))
+        return self.link.publish(
+            self.topic_error,
+            json.dumps(
+                {
+                    "node": self.name,
+                    "about": what,
+                    "error": reason,
+                    "state": self.state_name(),
+                    "suppressed": suppressed,
+                }
+            ),
+        )
 
     def _after_link_poll(self, now):
-        if (self.errors_suppressed and self.link.connected
-                and ticks_diff(now, self._last_error_ms) >= _ERROR_GAP_MS):
+        if (
+            self.errors_suppressed
+            and self.link.connected
+            and ticks_diff(now, self._last_error_ms) >= _ERROR_GAP_MS
+        ):
             # the newest refusal counted goes out now, carrying the count of the others
             what, reason = self._suppressed_about or ("error", "refused")
             if self._send_error(now, what, reason, self.errors_suppressed - 1):
@@ -146,14 +164,24 @@ class Node:
         self.publish_status()
         link = self.link
         if link.faults > self._link_faults and link.last_error is not None:
-            self._send_error(ticks_ms(), "link", "%s (%d link faults since boot)"
-                             % (link.last_error, link.faults), 0)
+            self._send_error(
+                ticks_ms(),
+                "link",
+                "%s (%d link faults since boot)" % (link.last_error, link.faults),
+                0,
+            )
         self._link_faults = link.faults
 
     def status(self):
-        return {"online": True, "node": self.name, "kind": self.kind,
-                "state": self.state_name(), "fault": self.fault, "uptime_ms": self._uptime.ms,
-                "version": VERSION}
+        return {
+            "online": True,
+            "node": self.name,
+            "kind": self.kind,
+            "state": self.state_name(),
+            "fault": self.fault,
+            "uptime_ms": self._uptime.ms,
+            "version": VERSION,
+        }
 
     def publish_status(self):
         self.link.publish(self.topic_status, json.dumps(self.status()), True)

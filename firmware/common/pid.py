@@ -39,8 +39,9 @@ class PID:
     dead_band |e| <= dead_band counts as 0
     """
 
-    def __init__(self, y_max, ta_ms=10, p=0.0, i=0.0, d=0.0, i_clamp=0.0, antiwindup=True,
-                 dead_band=0):
+    def __init__(
+        self, y_max, ta_ms=10, p=0.0, i=0.0, d=0.0, i_clamp=0.0, antiwindup=True, dead_band=0
+    ):
         self.y_max = int(y_max)
         self._q = _RANGE_BITS - _bits(self.y_max)
         self.dead_band = int(dead_band)
@@ -91,8 +92,11 @@ class PID:
         acc = self._acc + self._ki * _clamp(e, self._ei_max)
         acc = _clamp(acc, self._i_lim)
         self._acc = acc
-        s = (self._kp * _clamp(e, self._ep_max) + acc
-             + self._kd * _clamp(e - self._e_prev, self._ed_max))
+        s = (
+            self._kp * _clamp(e, self._ep_max)
+            + acc
+            + self._kd * _clamp(e - self._e_prev, self._ed_max)
+        )
         self._e_prev = e
         self.e = e
         q = self._q

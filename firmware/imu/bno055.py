@@ -50,8 +50,16 @@ POLL_MS = const(10)  # while waiting for the chip to answer
 
 # AXIS_MAP_CONFIG, AXIS_MAP_SIGN for the placements P0..P7 (DS p.25; FACTS A2); P1 is the
 # chip's default.
-PLACEMENTS = ((0x21, 0x04), (0x24, 0x00), (0x24, 0x06), (0x21, 0x02),
-              (0x24, 0x03), (0x21, 0x01), (0x21, 0x07), (0x24, 0x05))
+PLACEMENTS = (
+    (0x21, 0x04),
+    (0x24, 0x00),
+    (0x24, 0x06),
+    (0x21, 0x02),
+    (0x24, 0x03),
+    (0x21, 0x01),
+    (0x21, 0x07),
+    (0x24, 0x05),
+)
 
 # The burst from MAG_DATA (0x0E) to OPR_MODE (0x3D): byte offsets of what read() uses
 _BURST = const(_OPR_MODE - _MAG_DATA + 1)  # 48 bytes
@@ -94,12 +102,17 @@ def axis_map(placement):
         if not 0 <= placement <= 7:
             raise ValueError("placement must be 0..7 or P0..P7, not %r" % placement)
         return PLACEMENTS[placement]
-    if (isinstance(placement, (list, tuple)) and len(placement) == 2
-            and all(isinstance(v, int) for v in placement)
-            and 0 <= placement[0] <= 0x3F and 0 <= placement[1] <= 0x07):
+    if (
+        isinstance(placement, (list, tuple))
+        and len(placement) == 2
+        and all(isinstance(v, int) for v in placement)
+        and 0 <= placement[0] <= 0x3F
+        and 0 <= placement[1] <= 0x07
+    ):
         return placement[0], placement[1]
-    raise ValueError("placement must be 0..7, P0..P7 or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN], not %r"
-                     % (placement,))
+    raise ValueError(
+        "placement must be 0..7, P0..P7 or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN], not %r" % (placement,)
+    )
 
 
 def pack_offsets(offsets):
@@ -110,11 +123,17 @@ def pack_offsets(offsets):
     for name, n in _OFFSET_FIELDS:
         v = offsets.get(name)
         vals = [v] if n == 1 else v
-        if (not isinstance(vals, (list, tuple)) or len(vals) != n
-                or not all(isinstance(x, int) and not isinstance(x, bool)
-                           and -32768 <= x <= 32767 for x in vals)):
-            raise ValueError("offsets.%s must be %s" % (
-                name, "an int16" if n == 1 else "%d int16 values" % n))
+        if (
+            not isinstance(vals, (list, tuple))
+            or len(vals) != n
+            or not all(
+                isinstance(x, int) and not isinstance(x, bool) and -32768 <= x <= 32767
+                for x in vals
+            )
+        ):
+            raise ValueError(
+                "offsets.%s must be %s" % (name, "an int16" if n == 1 else "%d int16 values" % n)
+            )
         for x in vals:
             out[i] = x & 0xFF
             out[i + 1] = (x >> 8) & 0xFF
@@ -138,7 +157,12 @@ def unpack_offsets(buf):
 def format_offsets(d):
     """The offsets dict as one line, in a fixed order."""
     return "accel %s mag %s gyro %s radius accel %d mag %d" % (
-        d["accel"], d["mag"], d["gyro"], d["accel_radius"], d["mag_radius"])
+        d["accel"],
+        d["mag"],
+        d["gyro"],
+        d["accel_radius"],
+        d["mag_radius"],
+    )
 
 
 def _s16(b, i):
@@ -202,8 +226,10 @@ class BNO055:
             self._i2c.writeto_mem(self.address, _OFFSETS, packed)
             self._i2c.readfrom_mem_into(self.address, _OFFSETS, self._check)
             if self._check != packed:
-                raise BNO055Error("calibration offsets read back as %s, written %s" % (
-                    unpack_offsets(self._check), unpack_offsets(packed)))
+                raise BNO055Error(
+                    "calibration offsets read back as %s, written %s"
+                    % (unpack_offsets(self._check), unpack_offsets(packed))
+                )
         self._write_u8(_OPR_MODE, mode)
         yield FROM_CONFIG_MS
         got = self._read_u8(_OPR_MODE) & 0x0F
@@ -222,10 +248,12 @@ class BNO055:
                 return
             if waited >= boot_ms:
                 if got is None:
-                    raise BNO055Error("no answer at I2C address 0x%02x within %d ms"
-                                      % (self.address, boot_ms))
-                raise BNO055Error("chip id 0x%02x at 0x%02x: not a BNO055 (0x%02x)"
-                                  % (got, self.address, CHIP_ID))
+                    raise BNO055Error(
+                        "no answer at I2C address 0x%02x within %d ms" % (self.address, boot_ms)
+                    )
+                raise BNO055Error(
+                    "chip id 0x%02x at 0x%02x: not a BNO055 (0x%02x)" % (got, self.address, CHIP_ID)
+                )
             yield POLL_MS
             waited += POLL_MS
 

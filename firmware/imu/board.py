@@ -11,8 +11,15 @@ from imu.bno055 import BNO055, MODES, axis_map, pack_offsets
 from imu.node import ImuNode
 from imu.offsets_file import OffsetsFile
 
-BOARD = {"node": "imu", "kind": "imu", "wifi": WIFI, "mqtt": MQTT,
-         "pins": defaults.PINS, "gains": {}, "imu": defaults.IMU}
+BOARD = {
+    "node": "imu",
+    "kind": "imu",
+    "wifi": WIFI,
+    "mqtt": MQTT,
+    "pins": defaults.PINS,
+    "gains": {},
+    "imu": defaults.IMU,
+}
 
 
 def settings(raw):
@@ -22,8 +29,10 @@ def settings(raw):
         raise ValueError("board.json: kind %r is not an IMU board" % c["kind"])
     m = c["imu"]
     if m["mode"] not in MODES:
-        raise ValueError("board.json: imu.mode %r is not a fusion mode (%s)"
-                         % (m["mode"], ", ".join(sorted(MODES))))
+        raise ValueError(
+            "board.json: imu.mode %r is not a fusion mode (%s)"
+            % (m["mode"], ", ".join(sorted(MODES)))
+        )
     try:
         axis_map(m["placement"])
         pack_offsets(m["offsets"])
@@ -35,7 +44,7 @@ def settings(raw):
     if not isinstance(m["mag_every"], int) or m["mag_every"] < 1:
         raise ValueError("board.json: imu.mag_every must be 1 or more")
     if c["pins"]["i2c"] not in (0, 1, "soft"):
-        raise ValueError("board.json: pins.i2c must be 0 or 1 (hardware) or \"soft\"")
+        raise ValueError('board.json: pins.i2c must be 0 or 1 (hardware) or "soft"')
     return c
 
 
@@ -48,8 +57,13 @@ def build(raw):
         i2c = SoftI2C(scl, sda, freq=p["freq"], timeout=p["timeout_us"])
     else:
         # ports/esp32/machine_i2c.c takes timeout= (µs); the generic stubs do not list it
-        i2c = I2C(p["i2c"], scl=scl, sda=sda, freq=p["freq"],  # pyright: ignore[reportCallIssue]
-                  timeout=p["timeout_us"])
+        i2c = I2C(
+            p["i2c"],
+            scl=scl,
+            sda=sda,
+            freq=p["freq"],  # pyright: ignore[reportCallIssue]
+            timeout=p["timeout_us"],
+        )
     chip = BNO055(i2c, p["address"], c["imu"]["retries"])
     link = Link(c["mqtt"], c["wifi"], client_id=c["node"])
     wdt = WDT(timeout=c["imu"]["wdt_ms"]) if c["imu"]["wdt_ms"] > 0 else None

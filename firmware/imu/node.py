@@ -31,8 +31,12 @@ CALIBRATE = const(3)
 STATE_NAMES = ("START", "RUN", "FAULT", "CALIBRATE")
 
 _MAX_SLEEP_MS = const(10)  # the loop wakes at least this often to serve the link
-_ERRNO_NAMES = {19: "ENODEV: no ACK", 5: "EIO", 110: "ETIMEDOUT: clock stretched too long",
-                116: "ETIMEDOUT: clock stretched too long"}  # 110 Linux/internal, 116 newlib
+_ERRNO_NAMES = {
+    19: "ENODEV: no ACK",
+    5: "EIO",
+    110: "ETIMEDOUT: clock stretched too long",
+    116: "ETIMEDOUT: clock stretched too long",
+}  # 110 Linux/internal, 116 newlib
 
 
 def describe(e):
@@ -79,8 +83,11 @@ class ImuNode(Node):
         self.topic_offsets = p + "/imu/offsets"
         self.command("calibrate", self._cmd_calibrate)
         self.command("reset", self._cmd_reset)
-        log("imu", "%s boots: BNO055 at 0x%02x, %s, %d Hz, %s offsets" % (
-            self.name, chip.address, c["mode"], c["rate_hz"], self.offsets_source))
+        log(
+            "imu",
+            "%s boots: BNO055 at 0x%02x, %s, %d Hz, %s offsets"
+            % (self.name, chip.address, c["mode"], c["rate_hz"], self.offsets_source),
+        )
         self._configure()
 
     def state_name(self):
@@ -144,8 +151,11 @@ class ImuNode(Node):
 
     def _configure(self):
         c = self.cfg
-        self._run(self.chip.configure(self.offsets, c["placement"], self.mode, c["boot_ms"]),
-                  self._configured, START)
+        self._run(
+            self.chip.configure(self.offsets, c["placement"], self.mode, c["boot_ms"]),
+            self._configured,
+            START,
+        )
         self.publish_status()
 
     def _configured(self):
@@ -154,8 +164,11 @@ class ImuNode(Node):
         self.state = RUN
         now = ticks_ms()
         self._sample = Every(self._sample.period_ms, now)
-        log("imu", "BNO055 configured: %s, placement %s, %s offsets written" % (
-            self.cfg["mode"], self.cfg["placement"], self.offsets_source))
+        log(
+            "imu",
+            "BNO055 configured: %s, placement %s, %s offsets written"
+            % (self.cfg["mode"], self.cfg["placement"], self.offsets_source),
+        )
         self.publish_status()
 
     def _fail(self, reason):
@@ -164,8 +177,7 @@ class ImuNode(Node):
         self.fault = reason
         self.state = FAULT
         self._retry_ms = ticks_add(ticks_ms(), self._backoff_ms)
-        self.report("i2c", "%s; re-initialising in %d ms" % (reason, self._backoff_ms),
-                    force=True)
+        self.report("i2c", "%s; re-initialising in %d ms" % (reason, self._backoff_ms), force=True)
         self._backoff_ms = min(2 * self._backoff_ms, self.cfg["backoff_max_ms"])
         self.publish_status()
 
@@ -178,8 +190,10 @@ class ImuNode(Node):
             self._fail("read failed: " + describe(e))
             return
         if not chip.operating():
-            self._fail("the chip left its mode (a reset or brown-out): OPR_MODE reads 0x%02x"
-                       % chip.opr_mode())
+            self._fail(
+                "the chip left its mode (a reset or brown-out): OPR_MODE reads 0x%02x"
+                % chip.opr_mode()
+            )
             return
         if chip.sys_status() == 1:  # "system error" (FACTS A1)
             self._fail("the chip reports system error %d (SYS_ERR)" % chip.sys_err())
@@ -218,9 +232,10 @@ class ImuNode(Node):
             return "the chip is not running (state %s)" % STATE_NAMES[self.state]
         levels = self.chip.calibration()
         if levels != (3, 3, 3, 3) and not force:
-            return ("not calibrated yet (sys %d, gyro %d, accel %d, mag %d; 3 each): hold it "
-                    "still, then still on each of 6 faces, then figure-eights (SPEC §4)"
-                    % levels)
+            return (
+                "not calibrated yet (sys %d, gyro %d, accel %d, mag %d; 3 each): hold it "
+                "still, then still on each of 6 faces, then figure-eights (SPEC §4)" % levels
+            )
         self._run(self.chip.read_offsets(), self._calibrated, CALIBRATE)
         return None
 
@@ -251,35 +266,64 @@ class ImuNode(Node):
         d["skipped"] = self.skipped
         d["i2c_faults"] = self.i2c_faults
         d["i2c_retried"] = self.chip.retried
-        d["calibration"] = {"sys": levels[0], "gyro": levels[1], "accel": levels[2],
-                            "mag": levels[3]}
+        d["calibration"] = {
+            "sys": levels[0],
+            "gyro": levels[1],
+            "accel": levels[2],
+            "mag": levels[3],
+        }
         return d
 
     def _publish_offsets(self, stored):
-        self.link.publish(self.topic_offsets, json.dumps({
-            "node": self.name, "offsets": self.offsets, "source": self.offsets_source,
-            "stored": stored}), True)
+        self.link.publish(
+            self.topic_offsets,
+            json.dumps(
+                {
+                    "node": self.name,
+                    "offsets": self.offsets,
+                    "source": self.offsets_source,
+                    "stored": stored,
+                }
+            ),
+            True,
+        )
 
     def publish_imu(self, stamp):
         r = self.raw
         q = bno055.QUA_SCALE
         g = bno055.GYR_TO_RAD_S
         a = bno055.LIA_TO_M_S2
-        self.link.publish(self.topic_imu, _IMU % (
-            self._seq, stamp, r[QUA + 1] * q, r[QUA + 2] * q, r[QUA + 3] * q, r[QUA] * q,
-            r[GYR] * g, r[GYR + 1] * g, r[GYR + 2] * g,
-            r[LIA] * a, r[LIA + 1] * a, r[LIA + 2] * a))
+        self.link.publish(
+            self.topic_imu,
+            _IMU
+            % (
+                self._seq,
+                stamp,
+                r[QUA + 1] * q,
+                r[QUA + 2] * q,
+                r[QUA + 3] * q,
+                r[QUA] * q,
+                r[GYR] * g,
+                r[GYR + 1] * g,
+                r[GYR + 2] * g,
+                r[LIA] * a,
+                r[LIA + 1] * a,
+                r[LIA + 2] * a,
+            ),
+        )
 
     def publish_mag(self, stamp):
         r = self.raw
         t = bno055.MAG_TO_TESLA
-        self.link.publish(self.topic_mag, _MAG % (
-            self._seq, stamp, r[MAG] * t, r[MAG + 1] * t, r[MAG + 2] * t))
+        self.link.publish(
+            self.topic_mag, _MAG % (self._seq, stamp, r[MAG] * t, r[MAG + 1] * t, r[MAG + 2] * t)
+        )
 
     def publish_calibration(self):
-        self.link.publish(self.topic_calibration,
-                          '{"sys": %d, "gyro": %d, "accel": %d, "mag": %d}'
-                          % self.chip.calibration())
+        self.link.publish(
+            self.topic_calibration,
+            '{"sys": %d, "gyro": %d, "accel": %d, "mag": %d}' % self.chip.calibration(),
+        )
 
     @property
     def raw(self):
@@ -290,11 +334,15 @@ class ImuNode(Node):
 # "unknown". linear_acceleration is the chip's gravity-free LIA output, as in the thesis.
 _HEADER = '{"header": {"seq": %d, "stamp": %.3f, "frame_id": "imu_bno055"}, '
 _UNKNOWN = "[0, 0, 0, 0, 0, 0, 0, 0, 0]"
-_IMU = (_HEADER + '"orientation": {"x": %.6f, "y": %.6f, "z": %.6f, "w": %.6f}, '
-        '"orientation_covariance": ' + _UNKNOWN + ', '
-        '"angular_velocity": {"x": %.5f, "y": %.5f, "z": %.5f}, '
-        '"angular_velocity_covariance": ' + _UNKNOWN + ', '
-        '"linear_acceleration": {"x": %.2f, "y": %.2f, "z": %.2f}, '
-        '"linear_acceleration_covariance": ' + _UNKNOWN + '}')
-_MAG = (_HEADER + '"magnetic_field": {"x": %.4e, "y": %.4e, "z": %.4e}, '
-        '"magnetic_field_covariance": ' + _UNKNOWN + '}')
+_IMU = (
+    _HEADER + '"orientation": {"x": %.6f, "y": %.6f, "z": %.6f, "w": %.6f}, '
+    '"orientation_covariance": ' + _UNKNOWN + ", "
+    '"angular_velocity": {"x": %.5f, "y": %.5f, "z": %.5f}, '
+    '"angular_velocity_covariance": ' + _UNKNOWN + ", "
+    '"linear_acceleration": {"x": %.2f, "y": %.2f, "z": %.2f}, '
+    '"linear_acceleration_covariance": ' + _UNKNOWN + "}"
+)
+_MAG = (
+    _HEADER + '"magnetic_field": {"x": %.4e, "y": %.4e, "z": %.4e}, '
+    '"magnetic_field_covariance": ' + _UNKNOWN + "}"
+)

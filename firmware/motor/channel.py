@@ -39,10 +39,12 @@ class Channel:
         self.tick_ms = 1000 // gains["velocity_hz"]
         self.position_every = gains["velocity_hz"] // gains["position_hz"]
         # the position loop's output is clamped by the learned speed of its direction later
-        self.position_pid = PID(2 * v_max, self.tick_ms * self.position_every,
-                                dead_band=_HOLD_BAND_MP - 1)
-        self.speed_pid = PID(FULL, self.tick_ms,
-                             dead_band=speed_from_mm_s(gains["dead_band"] * 1000))
+        self.position_pid = PID(
+            2 * v_max, self.tick_ms * self.position_every, dead_band=_HOLD_BAND_MP - 1
+        )
+        self.speed_pid = PID(
+            FULL, self.tick_ms, dead_band=speed_from_mm_s(gains["dead_band"] * 1000)
+        )
         self.gains = {"position": {}, "velocity": {}}  # as set, in the units of motor.defaults
         self.set_gains("position", gains["position"])
         self.set_gains("velocity", gains["velocity"])
@@ -72,11 +74,13 @@ class Channel:
         """Set any of p, i, d, i_clamp, antiwindup of loop "position" or "velocity"."""
         k, k_clamp = _GAIN_SCALE[loop]
         pid = self.position_pid if loop == "position" else self.speed_pid
-        pid.set(p=g["p"] * k if "p" in g else None,
-                i=g["i"] * k if "i" in g else None,
-                d=g["d"] * k if "d" in g else None,
-                i_clamp=g["i_clamp"] * k_clamp if "i_clamp" in g else None,
-                antiwindup=g.get("antiwindup"))
+        pid.set(
+            p=g["p"] * k if "p" in g else None,
+            i=g["i"] * k if "i" in g else None,
+            d=g["d"] * k if "d" in g else None,
+            i_clamp=g["i_clamp"] * k_clamp if "i_clamp" in g else None,
+            antiwindup=g.get("antiwindup"),
+        )
         self.gains[loop].update(g)
 
     # -- sensing ---------------------------------------------------------------------------
@@ -97,7 +101,8 @@ class Channel:
         driven = self.enabled and (c >= self.stall_command or c <= -self.stall_command)
         self._driven_ms = self._driven_ms + dt if driven and not n else 0
         self.stalled = self._driven_ms >= self.stall_ms or (
-            self._driven_ms > 0 and est.travel_mp >= STALL_TRAVEL_MP)
+            self._driven_ms > 0 and est.travel_mp >= STALL_TRAVEL_MP
+        )
         return n
 
     # -- control ---------------------------------------------------------------------------

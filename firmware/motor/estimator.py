@@ -120,11 +120,15 @@ class Estimator:
     def set_full_speed(self, out, inward):
         """Speeds at full command (speed units), e.g. stored on the flash or from tune."""
         if out is not None:
-            self.v_out = _SPEED_MIN if out < _SPEED_MIN else (
-                _SPEED_MAX if out > _SPEED_MAX else out)
+            self.v_out = (
+                _SPEED_MIN if out < _SPEED_MIN else (_SPEED_MAX if out > _SPEED_MAX else out)
+            )
         if inward is not None:
-            self.v_in = _SPEED_MIN if inward < _SPEED_MIN else (
-                _SPEED_MAX if inward > _SPEED_MAX else inward)
+            self.v_in = (
+                _SPEED_MIN
+                if inward < _SPEED_MIN
+                else (_SPEED_MAX if inward > _SPEED_MAX else inward)
+            )
 
     def _learn(self, direction, sample):
         v = self.v_out if direction > 0 else self.v_in
@@ -243,8 +247,12 @@ class Estimator:
                     self._span_ums += rest
             else:
                 self._anchored = False
-            if not self._anchored and sure and s == sign \
-                    and self._steady_ms >= _LEARN_SETTLE * self.lag_ms:
+            if (
+                not self._anchored
+                and sure
+                and s == sign
+                and self._steady_ms >= _LEARN_SETTLE * self.lag_ms
+            ):
                 self._anchored = True
                 self._anchor_sign = sign
                 self._span_edges = 0

@@ -26,14 +26,15 @@ class LearnedFile:
         except OSError:
             return {}
         except ValueError:
-            log("motor", "%s is not JSON: ignored, learning from board.json's v_max_mm_s"
-                % self.path)
+            log(
+                "motor",
+                "%s is not JSON: ignored, learning from board.json's v_max_mm_s" % self.path,
+            )
             return {}
         try:
             return _check(d, legs)
         except ValueError as e:
-            log("motor", "%s: %s: ignored, learning from board.json's v_max_mm_s"
-                % (self.path, e))
+            log("motor", "%s: %s: ignored, learning from board.json's v_max_mm_s" % (self.path, e))
             return {}
 
     def save(self, speeds):
@@ -70,10 +71,15 @@ def _check(d, legs):
         v = []
         for k in KEYS:
             x = e.get(k)
-            if isinstance(x, bool) or not isinstance(x, (int, float)) \
-                    or not _RANGE_MM_S[0] <= x <= _RANGE_MM_S[1]:
-                raise ValueError("leg %s: %s=%r is not a speed of %g … %g mm/s"
-                                 % (leg, k, x, _RANGE_MM_S[0], _RANGE_MM_S[1]))
+            if (
+                isinstance(x, bool)
+                or not isinstance(x, (int, float))
+                or not _RANGE_MM_S[0] <= x <= _RANGE_MM_S[1]
+            ):
+                raise ValueError(
+                    "leg %s: %s=%r is not a speed of %g … %g mm/s"
+                    % (leg, k, x, _RANGE_MM_S[0], _RANGE_MM_S[1])
+                )
             v.append(float(x))
         out[leg] = (v[0], v[1])
     return out

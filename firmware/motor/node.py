@@ -119,8 +119,11 @@ class MotorNode(Node):
         limit = self.motion["edge_fault_limit"]
         for ch in chs:
             if ch.est.faults_since_home > limit:
-                self._fail("hall", "M%d: %d hall edges contradicted the model since homing"
-                           % (ch.motor, ch.est.faults_since_home))
+                self._fail(
+                    "hall",
+                    "M%d: %d hall edges contradicted the model since homing"
+                    % (ch.motor, ch.est.faults_since_home),
+                )
                 return
         if st == START:
             if self.homing:
@@ -128,9 +131,14 @@ class MotorNode(Node):
             return
         for ch in chs:
             if ch.stalled:
-                self._fail("stall", "M%d driven with no hall edge for %d ms" % (
-                    ch.motor, ch.stall_ms if ch.est.travel_mp < STALL_TRAVEL_MP else
-                    ch._driven_ms))
+                self._fail(
+                    "stall",
+                    "M%d driven with no hall edge for %d ms"
+                    % (
+                        ch.motor,
+                        ch.stall_ms if ch.est.travel_mp < STALL_TRAVEL_MP else ch._driven_ms,
+                    ),
+                )
                 return
         if self.halted is not None:
             return  # channels stand still (stop() when halted)
@@ -139,8 +147,11 @@ class MotorNode(Node):
             return
         if st == DRIVE and ticks_diff(now_ms, self._since_ms) > self.motion["link_timeout_ms"]:
             self._halt("link_timeout")
-            self.report("setpoints", "no valid set point for %d ms: legs stopped, send drive"
-                        % self.motion["link_timeout_ms"])
+            self.report(
+                "setpoints",
+                "no valid set point for %d ms: legs stopped, send drive"
+                % self.motion["link_timeout_ms"],
+            )
             return
         self._tick_n += 1
         if self._tick_n >= self._position_every:
@@ -184,8 +195,11 @@ class MotorNode(Node):
             self._park()
             self._save_learned()
         elif ticks_diff(now_ms, self._since_ms) > self.motion["home_timeout_ms"]:
-            self._fail("homing_timeout", "hall edges did not stop within %d ms of retracting"
-                       % self.motion["home_timeout_ms"])
+            self._fail(
+                "homing_timeout",
+                "hall edges did not stop within %d ms of retracting"
+                % self.motion["home_timeout_ms"],
+            )
 
     def _park(self):
         for ch in self.channels:
@@ -333,11 +347,12 @@ class MotorNode(Node):
             self._check_target(ch0, sp[k], "set_point[%d]" % k)
             if spd is not None:
                 wire.number(spd[k], "set_point_dot[%d]" % k, -1000, 1000)
-        targets = [self._check_target(ch, sp[ch.motor - 1], "set_point[%d]" % (ch.motor - 1))
-                   for ch in self.channels]  # each leg's own range too, before any is applied
+        targets = [
+            self._check_target(ch, sp[ch.motor - 1], "set_point[%d]" % (ch.motor - 1))
+            for ch in self.channels
+        ]  # each leg's own range too, before any is applied
         for k, ch in enumerate(self.channels):
-            self._set_target(ch, targets[k], spd[ch.motor - 1] if spd is not None else 0,
-                             stamp_ms)
+            self._set_target(ch, targets[k], spd[ch.motor - 1] if spd is not None else 0, stamp_ms)
 
     def _setting(self, ch, loop):
         def handle(msg):
@@ -357,6 +372,7 @@ class MotorNode(Node):
             ch.set_gains(loop, g)
             if target is not None:
                 self._set_target(ch, target, 0, None)
+
         return handle
 
     def _check_target(self, ch, x, name):
@@ -401,9 +417,11 @@ class MotorNode(Node):
         for k, ch in enumerate(self.channels):
             drift = self.drift_mp[k]
             legs[str(ch.motor)] = {
-                "v_out_mm_s": ch.est.v_out / 10, "v_in_mm_s": ch.est.v_in / 10,
+                "v_out_mm_s": ch.est.v_out / 10,
+                "v_in_mm_s": ch.est.v_in / 10,
                 "drift_pulses": None if drift is None else drift / MILLI,
-                "edge_faults": ch.est.edge_faults}
+                "edge_faults": ch.est.edge_faults,
+            }
         d["legs"] = legs
         self._published_speeds = self._speeds()
         return d
@@ -413,9 +431,10 @@ class MotorNode(Node):
         return [(ch.est.v_out, ch.est.v_in) for ch in self.channels]
 
     def _speeds_text(self):
-        return ", ".join("M%d out %.1f in %.1f mm/s" % (ch.motor, ch.est.v_out / 10,
-                                                        ch.est.v_in / 10)
-                         for ch in self.channels)
+        return ", ".join(
+            "M%d out %.1f in %.1f mm/s" % (ch.motor, ch.est.v_out / 10, ch.est.v_in / 10)
+            for ch in self.channels
+        )
 
     def _changed(self, before):
         """Whether a learned speed moved by more than _NOTICE_PER_MILLE since `before`."""
@@ -435,8 +454,7 @@ class MotorNode(Node):
             if v is not None:
                 ch.est.set_full_speed(speed_from_mm_s(v[0]), speed_from_mm_s(v[1]))
         if stored:
-            log("motor", "learned speeds from %s: %s" % (self._learned.path,
-                                                        self._speeds_text()))
+            log("motor", "learned speeds from %s: %s" % (self._learned.path, self._speeds_text()))
 
     def _save_learned(self, force=False):
         if not force and not self._changed(self._saved_speeds):
@@ -461,23 +479,56 @@ class MotorNode(Node):
             pg = ch.gains["position"]
             vg = ch.gains["velocity"]
             head = '{"header": {"seq": %d, "stamp": %.3f, "frame_id": "M%d"}' % (
-                self._seq, stamp, ch.motor)
-            self.link.publish(p_topic, head + _STATE % (
-                ch.set_point_mp / MILLI, ch.position_mp / MILLI, speed_to_m_s(ch.speed),
-                (ch.set_point_mp - ch.position_mp) / MILLI, ch.position_pid.ta_ms / 1000,
-                speed_to_m_s(ch.speed_set), pg["p"], pg["i"], pg["d"], pg["i_clamp"],
-                "true" if pg["antiwindup"] else "false", state))
-            self.link.publish(v_topic, head + _STATE % (
-                speed_to_m_s(ch.speed_set), speed_to_m_s(ch.speed), speed_to_m_s(ch.accel),
-                speed_to_m_s(ch.speed_set - ch.speed), ch.speed_pid.ta_ms / 1000,
-                ch.command / 100, vg["p"], vg["i"], vg["d"], vg["i_clamp"],
-                "true" if vg["antiwindup"] else "false", state))
+                self._seq,
+                stamp,
+                ch.motor,
+            )
+            self.link.publish(
+                p_topic,
+                head
+                + _STATE
+                % (
+                    ch.set_point_mp / MILLI,
+                    ch.position_mp / MILLI,
+                    speed_to_m_s(ch.speed),
+                    (ch.set_point_mp - ch.position_mp) / MILLI,
+                    ch.position_pid.ta_ms / 1000,
+                    speed_to_m_s(ch.speed_set),
+                    pg["p"],
+                    pg["i"],
+                    pg["d"],
+                    pg["i_clamp"],
+                    "true" if pg["antiwindup"] else "false",
+                    state,
+                ),
+            )
+            self.link.publish(
+                v_topic,
+                head
+                + _STATE
+                % (
+                    speed_to_m_s(ch.speed_set),
+                    speed_to_m_s(ch.speed),
+                    speed_to_m_s(ch.accel),
+                    speed_to_m_s(ch.speed_set - ch.speed),
+                    ch.speed_pid.ta_ms / 1000,
+                    ch.command / 100,
+                    vg["p"],
+                    vg["i"],
+                    vg["d"],
+                    vg["i_clamp"],
+                    "true" if vg["antiwindup"] else "false",
+                    state,
+                ),
+            )
 
 
 # control_msgs/JointControllerState after the header (SPEC §9.2). Position loop: set_point
 # (as commanded; the loop's target moves on from it between set points), process_value,
 # error = set_point - process_value in pulses, process_value_dot in m/s, command = speed set point (m/s).
 # Velocity loop: m/s, command in % of full speed (negative = retract).
-_STATE = (', "set_point": %.3f, "process_value": %.3f, "process_value_dot": %.4f, '
-          '"error": %.3f, "time_step": %.3f, "command": %.4f, "p": %g, "i": %g, "d": %g, '
-          '"i_clamp": %g, "antiwindup": %s, "state": "%s"}')
+_STATE = (
+    ', "set_point": %.3f, "process_value": %.3f, "process_value_dot": %.4f, '
+    '"error": %.3f, "time_step": %.3f, "command": %.4f, "p": %g, "i": %g, "d": %g, '
+    '"i_clamp": %g, "antiwindup": %s, "state": "%s"}'
+)

@@ -56,7 +56,7 @@ def analyse(t_us, count, n, command, pulse_m=0.00127):
             v.append((count[k] - count[k - 1]) * pulse_m / dt)
     if len(v) < 8:
         raise ValueError("too few hall edges (%d) for a step response" % len(v))
-    tail = v[-(len(v) // 4):]
+    tail = v[-(len(v) // 4) :]
     v_final = sum(tail) / len(tail)
     xs = []
     ys = []

@@ -28,12 +28,48 @@ import math
 from host_emulator import clock as _clock
 from host_emulator.i2c import nack_error
 from host_emulator.bno055.registers import (
-    ABSOLUTE, ACC_DATA, ACC_OFFSET, AXIS_MAP_CONFIG, AXIS_MAP_SIGN, CALIB_STAT, CONFIG, FUSION,
-    INT_EN, INT_MSK, INT_STA, NDOF, OFFSETS_END, OPR_MODE, PAGE1_CONFIG, PAGE_ID, PWR_MODE, Read,
-    SELF_TEST_US, SIC_MATRIX, ST_RESULT, SWITCH_FROM_CONFIG_US, SWITCH_TO_CONFIG_US,
-    SYS_CLK_STATUS, SYS_ERR, SYS_ERROR, SYS_FUSION, SYS_IDLE, SYS_NO_FUSION, SYS_SELF_TEST,
-    SYS_STATUS, SYS_TRIGGER, TEMP, TEMP_SOURCE, TRIG_CLK_SEL, TRIG_RST_INT, TRIG_RST_SYS,
-    TRIG_SELF_TEST, UNIT_SEL, Write, remap_matrix)
+    ABSOLUTE,
+    ACC_DATA,
+    ACC_OFFSET,
+    AXIS_MAP_CONFIG,
+    AXIS_MAP_SIGN,
+    CALIB_STAT,
+    CONFIG,
+    FUSION,
+    INT_EN,
+    INT_MSK,
+    INT_STA,
+    NDOF,
+    OFFSETS_END,
+    OPR_MODE,
+    PAGE1_CONFIG,
+    PAGE_ID,
+    PWR_MODE,
+    Read,
+    SELF_TEST_US,
+    SIC_MATRIX,
+    ST_RESULT,
+    SWITCH_FROM_CONFIG_US,
+    SWITCH_TO_CONFIG_US,
+    SYS_CLK_STATUS,
+    SYS_ERR,
+    SYS_ERROR,
+    SYS_FUSION,
+    SYS_IDLE,
+    SYS_NO_FUSION,
+    SYS_SELF_TEST,
+    SYS_STATUS,
+    SYS_TRIGGER,
+    TEMP,
+    TEMP_SOURCE,
+    TRIG_CLK_SEL,
+    TRIG_RST_INT,
+    TRIG_RST_SYS,
+    TRIG_SELF_TEST,
+    UNIT_SEL,
+    Write,
+    remap_matrix,
+)
 
 
 class Access:
@@ -83,7 +119,7 @@ class Access:
             self.p1[PAGE_ID] = 1
             src = self.p1
         if reg + n <= len(src):  # the usual burst: one slice
-            out = bytes(src[reg:reg + n])
+            out = bytes(src[reg : reg + n])
         else:  # past the register map: zeros
             out = bytes(src[a] if a < 128 else 0 for a in range(reg, reg + n))
         self._ptr = (reg + n) & 0xFF
@@ -138,7 +174,8 @@ class Access:
         elif reg == SYS_TRIGGER:
             self._trigger(v, t)
         elif reg in (UNIT_SEL, PWR_MODE, TEMP_SOURCE, AXIS_MAP_SIGN) or (
-                SIC_MATRIX <= reg < OFFSETS_END):
+            SIC_MATRIX <= reg < OFFSETS_END
+        ):
             if self._config_only():
                 self.p0[reg] = v
                 self._cfg_ver += 1

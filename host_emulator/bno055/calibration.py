@@ -27,16 +27,42 @@ import math
 from host_emulator import clock as _clock
 from host_emulator import sea
 from host_emulator.bno055.registers import (
-    ACC_LSB_PER_MS2, ACC_OFFSET, ACC_RADIUS, CAL_GYRO, CAL_MAG, FUSION, GYR_LSB_PER_DPS,
-    GYR_LSB_PER_RPS, GYR_OFFSET, MAG_LSB_PER_UT, MAG_OFFSET, MAG_RADIUS, NDOF_FMC_OFF, SYS_SENSORS,
-    THESIS_ACC_RADIUS, UNIT_SEL, pack_i16, unpack_i16)
+    ACC_LSB_PER_MS2,
+    ACC_OFFSET,
+    ACC_RADIUS,
+    CAL_GYRO,
+    CAL_MAG,
+    FUSION,
+    GYR_LSB_PER_DPS,
+    GYR_LSB_PER_RPS,
+    GYR_OFFSET,
+    MAG_LSB_PER_UT,
+    MAG_OFFSET,
+    MAG_RADIUS,
+    NDOF_FMC_OFF,
+    SYS_SENSORS,
+    THESIS_ACC_RADIUS,
+    UNIT_SEL,
+    pack_i16,
+    unpack_i16,
+)
 
 
-CALIBRATION = {"gyro_step_s": 0.5, "gyro_still_dps": 1.0, "gyro_moving_rate": 0.25,
-               "acc_still_dps": 3.0, "acc_dwell_s": 0.5, "acc_station_deg": 30.0,
-               "acc_stations": (2, 4, 6), "mag_step_deg": 30.0, "preset_level": 2,
-               "preset_confirm_s": 1.0,
-               "gyro_tol_dps": 0.2, "acc_tol_ms2": 0.05, "mag_tol_ut": 2.0}
+CALIBRATION = {
+    "gyro_step_s": 0.5,
+    "gyro_still_dps": 1.0,
+    "gyro_moving_rate": 0.25,
+    "acc_still_dps": 3.0,
+    "acc_dwell_s": 0.5,
+    "acc_station_deg": 30.0,
+    "acc_stations": (2, 4, 6),
+    "mag_step_deg": 30.0,
+    "preset_level": 2,
+    "preset_confirm_s": 1.0,
+    "gyro_tol_dps": 0.2,
+    "acc_tol_ms2": 0.05,
+    "mag_tol_ut": 2.0,
+}
 
 
 def norm(v):
@@ -98,8 +124,8 @@ class Calibration:
                 else:
                     self._cand_s += dt
                     if self._cand_s >= c["acc_dwell_s"] and all(
-                            angle_deg(self._cand, st) >= c["acc_station_deg"]
-                            for st in self._stations):
+                        angle_deg(self._cand, st) >= c["acc_station_deg"] for st in self._stations
+                    ):
                         self._stations.append(self._cand)
             else:
                 self._cand = None
@@ -150,11 +176,11 @@ class Calibration:
     def _store_offsets(self, name, phys):
         r = self._OFFSET_REG[name]
         k = self._offset_lsb(name)
-        self.p0[r:r + 6] = pack_i16([x / k for x in phys])
+        self.p0[r : r + 6] = pack_i16([x / k for x in phys])
         if name == "acc":
-            self.p0[ACC_RADIUS:ACC_RADIUS + 2] = pack_i16([THESIS_ACC_RADIUS])
+            self.p0[ACC_RADIUS : ACC_RADIUS + 2] = pack_i16([THESIS_ACC_RADIUS])
         if name == "mag":
-            self.p0[MAG_RADIUS:MAG_RADIUS + 2] = pack_i16([self.field_ut * MAG_LSB_PER_UT])
+            self.p0[MAG_RADIUS : MAG_RADIUS + 2] = pack_i16([self.field_ut * MAG_LSB_PER_UT])
         self._cfg_ver += 1
 
     def _judge_offsets(self, t):

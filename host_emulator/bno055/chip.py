@@ -16,24 +16,72 @@ from host_emulator.bno055.calibration import CALIBRATION, Calibration
 from host_emulator.bno055.outputs import NOISE_SIGMA, Outputs
 from host_emulator.i2c import I2CDevice
 from host_emulator.bno055.registers import (
-    ACC_ID, ACC_ID_VALUE, ACC_LSB_PER_MS2, AXIS_MAP_CONFIG, AXIS_MAP_CONFIG_DEFAULT, AXIS_MAP_SIGN,
-    AXIS_MAP_SIGN_DEFAULT, BL_REV, BL_REV_VALUE, CHIP_ID, CHIP_ID_VALUE, CONFIG, GYR_ID,
-    GYR_ID_VALUE, GYR_LSB_PER_DPS, MAG_ID, MAG_ID_VALUE, MAG_LSB_PER_UT, NDOF, PAGE1_DEFAULTS,
-    PLACEMENTS, QUA_LSB, SIC_MATRIX, ST_ALL_PASSED, SW_REV_LSB, SW_REV_MSB, SW_REV_VALUE,
-    THESIS_ACC_OFFSETS, THESIS_GYR_OFFSETS, THESIS_MAG_OFFSETS, THESIS_MAG_RADIUS, UNIQUE_ID,
-    UNIT_SEL, UNIT_SEL_DEFAULT, pack_i16, remap_matrix)
+    ACC_ID,
+    ACC_ID_VALUE,
+    ACC_LSB_PER_MS2,
+    AXIS_MAP_CONFIG,
+    AXIS_MAP_CONFIG_DEFAULT,
+    AXIS_MAP_SIGN,
+    AXIS_MAP_SIGN_DEFAULT,
+    BL_REV,
+    BL_REV_VALUE,
+    CHIP_ID,
+    CHIP_ID_VALUE,
+    CONFIG,
+    GYR_ID,
+    GYR_ID_VALUE,
+    GYR_LSB_PER_DPS,
+    MAG_ID,
+    MAG_ID_VALUE,
+    MAG_LSB_PER_UT,
+    NDOF,
+    PAGE1_DEFAULTS,
+    PLACEMENTS,
+    QUA_LSB,
+    SIC_MATRIX,
+    ST_ALL_PASSED,
+    SW_REV_LSB,
+    SW_REV_MSB,
+    SW_REV_VALUE,
+    THESIS_ACC_OFFSETS,
+    THESIS_GYR_OFFSETS,
+    THESIS_MAG_OFFSETS,
+    THESIS_MAG_RADIUS,
+    UNIQUE_ID,
+    UNIT_SEL,
+    UNIT_SEL_DEFAULT,
+    pack_i16,
+    remap_matrix,
+)
 
 
 class BNO055(Access, Calibration, Outputs, I2CDevice):
-    def __init__(self, motion=None, *, placement="P1", boot_ms=400, reset_ms=650,
-                 reset_write_raises=True, clk_busy_ms=20, odr_hz=100,
-                 gyro_bias_dps=tuple(v / GYR_LSB_PER_DPS for v in THESIS_GYR_OFFSETS),
-                 acc_bias_ms2=tuple(v / ACC_LSB_PER_MS2 for v in THESIS_ACC_OFFSETS),
-                 mag_hard_iron_ut=tuple(v / MAG_LSB_PER_UT for v in THESIS_MAG_OFFSETS),
-                 field_ut=THESIS_MAG_RADIUS / MAG_LSB_PER_UT, inclination_deg=67.0,
-                 north_yaw_deg=0.0, noise=1.0, noise_sigma=None, seed=0, temp_c=23.0,
-                 stretch_us=0, calibration=None, learn_error=None, booted=False,
-                 log_reads=False):
+    def __init__(
+        self,
+        motion=None,
+        *,
+        placement="P1",
+        boot_ms=400,
+        reset_ms=650,
+        reset_write_raises=True,
+        clk_busy_ms=20,
+        odr_hz=100,
+        gyro_bias_dps=tuple(v / GYR_LSB_PER_DPS for v in THESIS_GYR_OFFSETS),
+        acc_bias_ms2=tuple(v / ACC_LSB_PER_MS2 for v in THESIS_ACC_OFFSETS),
+        mag_hard_iron_ut=tuple(v / MAG_LSB_PER_UT for v in THESIS_MAG_OFFSETS),
+        field_ut=THESIS_MAG_RADIUS / MAG_LSB_PER_UT,
+        inclination_deg=67.0,
+        north_yaw_deg=0.0,
+        noise=1.0,
+        noise_sigma=None,
+        seed=0,
+        temp_c=23.0,
+        stretch_us=0,
+        calibration=None,
+        learn_error=None,
+        booted=False,
+        log_reads=False,
+    ):
         if placement not in PLACEMENTS:
             raise ValueError("placement must be one of P0..P7")
         self.motion = motion if motion is not None else sea.Still()
@@ -89,17 +137,22 @@ class BNO055(Access, Calibration, Outputs, I2CDevice):
         self.p0 = bytearray(128)
         self.p1 = bytearray(128)
         p0 = self.p0
-        p0[CHIP_ID], p0[ACC_ID], p0[MAG_ID], p0[GYR_ID] = (CHIP_ID_VALUE, ACC_ID_VALUE,
-                                                            MAG_ID_VALUE, GYR_ID_VALUE)
+        p0[CHIP_ID], p0[ACC_ID], p0[MAG_ID], p0[GYR_ID] = (
+            CHIP_ID_VALUE,
+            ACC_ID_VALUE,
+            MAG_ID_VALUE,
+            GYR_ID_VALUE,
+        )
         p0[SW_REV_LSB], p0[SW_REV_MSB] = SW_REV_VALUE & 0xFF, SW_REV_VALUE >> 8
         p0[BL_REV] = BL_REV_VALUE
         p0[UNIT_SEL] = UNIT_SEL_DEFAULT
         p0[AXIS_MAP_CONFIG], p0[AXIS_MAP_SIGN] = AXIS_MAP_CONFIG_DEFAULT, AXIS_MAP_SIGN_DEFAULT
-        p0[SIC_MATRIX:SIC_MATRIX + 18] = pack_i16([QUA_LSB, 0, 0, 0, QUA_LSB, 0, 0, 0, QUA_LSB])
+        p0[SIC_MATRIX : SIC_MATRIX + 18] = pack_i16([QUA_LSB, 0, 0, 0, QUA_LSB, 0, 0, 0, QUA_LSB])
         for reg, v in PAGE1_DEFAULTS.items():
             self.p1[reg] = v
-        self.p1[UNIQUE_ID:UNIQUE_ID + 16] = bytes((self.seed * 37 + 11 * i) & 0xFF
-                                                  for i in range(16))
+        self.p1[UNIQUE_ID : UNIQUE_ID + 16] = bytes(
+            (self.seed * 37 + 11 * i) & 0xFF for i in range(16)
+        )
         self.mode = CONFIG
         self._mode_t0 = self._ready_us
         self._pending = None  # (mode, t_effective)

@@ -37,23 +37,55 @@ import random
 
 from host_emulator import sea
 from host_emulator.bno055.registers import (
-    ABSOLUTE, ACC_CONFIG, ACC_DATA, ACC_LSB_PER_MG, ACC_LSB_PER_MS2, ACC_RANGE_G, AXIS_MAP_CONFIG,
-    AXIS_MAP_SIGN, CONFIG, EUL_DATA, EUL_LSB_PER_DEG, EUL_LSB_PER_RAD, FUSION, FUSION_ACC_RANGE_G,
-    FUSION_GYR_RANGE_DPS, GRV_DATA, GYR_CONFIG0, GYR_DATA, GYR_LSB_PER_DPS, GYR_LSB_PER_RPS,
-    GYR_RANGE_DPS, LIA_DATA, MAG_DATA, MAG_LSB_PER_UT, MAG_RANGE_UT, MODE_SENSORS, QUA_DATA,
-    QUA_LSB, TEMP, UNIT_SEL, pack_i16, remap_matrix)
+    ABSOLUTE,
+    ACC_CONFIG,
+    ACC_DATA,
+    ACC_LSB_PER_MG,
+    ACC_LSB_PER_MS2,
+    ACC_RANGE_G,
+    AXIS_MAP_CONFIG,
+    AXIS_MAP_SIGN,
+    CONFIG,
+    EUL_DATA,
+    EUL_LSB_PER_DEG,
+    EUL_LSB_PER_RAD,
+    FUSION,
+    FUSION_ACC_RANGE_G,
+    FUSION_GYR_RANGE_DPS,
+    GRV_DATA,
+    GYR_CONFIG0,
+    GYR_DATA,
+    GYR_LSB_PER_DPS,
+    GYR_LSB_PER_RPS,
+    GYR_RANGE_DPS,
+    LIA_DATA,
+    MAG_DATA,
+    MAG_LSB_PER_UT,
+    MAG_RANGE_UT,
+    MODE_SENSORS,
+    QUA_DATA,
+    QUA_LSB,
+    TEMP,
+    UNIT_SEL,
+    pack_i16,
+    remap_matrix,
+)
 
 
-NOISE_SIGMA = {"acc": 0.012,  # m/s²: 150 µg/√Hz over ~62 Hz
-               "gyr": 0.1,  # dps: 0.014 dps/√Hz over ~47 Hz
-               "mag": 0.3,  # µT
-               "ori": 0.02}  # degrees, per axis, on the fused orientation
+NOISE_SIGMA = {
+    "acc": 0.012,  # m/s²: 150 µg/√Hz over ~62 Hz
+    "gyr": 0.1,  # dps: 0.014 dps/√Hz over ~47 Hz
+    "mag": 0.3,  # µT
+    "ori": 0.02,
+}  # degrees, per axis, on the fused orientation
 
 
 def _det(m):
-    return (m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]))
+    return (
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+        - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
+    )
 
 
 def _rot_z(a):
@@ -83,8 +115,7 @@ class Outputs:
         f = self._frames_cache
         if f is None or f[0] is not a or f[1] is not cb:
             af = (a[0], a[1], tuple(-x for x in a[2])) if _det(a) < 0 else a
-            f = self._frames_cache = (a, cb, sea.mat_mul(a, cb),
-                                      sea.transpose(sea.mat_mul(af, cb)))
+            f = self._frames_cache = (a, cb, sea.mat_mul(a, cb), sea.transpose(sea.mat_mul(af, cb)))
         return f[2], f[3]
 
     def _fusion_matrix(self, s, ref):
@@ -95,7 +126,7 @@ class Outputs:
     def _fill_data(self, t):
         p0 = self.p0
         if self.mode == CONFIG:
-            p0[ACC_DATA:TEMP + 1] = bytes(TEMP + 1 - ACC_DATA)
+            p0[ACC_DATA : TEMP + 1] = bytes(TEMP + 1 - ACC_DATA)
             return
         k = (t - self._mode_t0) // self.period_us
         ts = self._mode_t0 + k * self.period_us
@@ -104,7 +135,7 @@ class Outputs:
         if self._cache == key:
             return
         self._cache = key
-        p0[ACC_DATA:TEMP + 1] = self._sample(ts)
+        p0[ACC_DATA : TEMP + 1] = self._sample(ts)
 
     def _sample(self, ts):
         s = self.motion.state(ts / 1e6)
@@ -126,7 +157,7 @@ class Outputs:
         out = bytearray(TEMP + 1 - ACC_DATA)
 
         def put(reg, vals):
-            out[reg - ACC_DATA:reg - ACC_DATA + 2 * len(vals)] = pack_i16(vals)
+            out[reg - ACC_DATA : reg - ACC_DATA + 2 * len(vals)] = pack_i16(vals)
 
         acc_k = (1000 / sea.G) * ACC_LSB_PER_MG if unit & 1 else ACC_LSB_PER_MS2
         if fusion:
@@ -135,6 +166,7 @@ class Outputs:
         else:
             acc_range = ACC_RANGE_G[self.p1[ACC_CONFIG] & 3] * sea.G
             gyr_range = GYR_RANGE_DPS[min(self.p1[GYR_CONFIG0] & 7, 4)]
+
         def measured(v, bias, name, r):
             """What a sensor reads of v (chip frame): + bias − offset, noise, clamped to
             ±r (a number or one per axis)."""
@@ -150,16 +182,20 @@ class Outputs:
             return out
 
         if "a" in sens:
-            f = measured(sea.mat_vec(cb, s.specific_force_body()), self.acc_bias, "acc",
-                         acc_range)
+            f = measured(sea.mat_vec(cb, s.specific_force_body()), self.acc_bias, "acc", acc_range)
             put(ACC_DATA, [x * acc_k for x in sea.mat_vec(a_reg, f)])
         if "m" in sens:
-            b = measured(sea.mat_vec(cb, sea.mat_vec(rt, self.b_world)), self.hard_iron, "mag",
-                         MAG_RANGE_UT)
+            b = measured(
+                sea.mat_vec(cb, sea.mat_vec(rt, self.b_world)), self.hard_iron, "mag", MAG_RANGE_UT
+            )
             put(MAG_DATA, [x * MAG_LSB_PER_UT for x in sea.mat_vec(a_reg, b)])
         if "g" in sens:
-            w = measured(sea.mat_vec(cb, tuple(math.degrees(x) for x in s.omega_body)),
-                         self.gyro_bias, "gyr", gyr_range)
+            w = measured(
+                sea.mat_vec(cb, tuple(math.degrees(x) for x in s.omega_body)),
+                self.gyro_bias,
+                "gyr",
+                gyr_range,
+            )
             gk = GYR_LSB_PER_RPS * math.pi / 180 if unit & 2 else GYR_LSB_PER_DPS
             put(GYR_DATA, [x * gk for x in sea.mat_vec(a_reg, w)])
         if fusion:

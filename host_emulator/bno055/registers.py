@@ -25,10 +25,26 @@ ACC_CONFIG, MAG_CONFIG, GYR_CONFIG0, GYR_CONFIG1 = 0x08, 0x09, 0x0A, 0x0B
 INT_MSK, INT_EN = 0x0F, 0x10
 UNIQUE_ID = 0x50  # 16 bytes
 PAGE1_CONFIG = range(0x08, 0x20)
-PAGE1_DEFAULTS = {ACC_CONFIG: 0x0D, MAG_CONFIG: 0x0B, GYR_CONFIG0: 0x38, GYR_CONFIG1: 0x00,
-                  0x11: 0x14, 0x12: 0x03, 0x13: 0x0F, 0x14: 0xC0, 0x15: 0x0A, 0x16: 0x0B,
-                  0x18: 0x01, 0x19: 0x19, 0x1A: 0x01, 0x1B: 0x19, 0x1C: 0x01, 0x1D: 0x19,
-                  0x1E: 0x04, 0x1F: 0x0A}
+PAGE1_DEFAULTS = {
+    ACC_CONFIG: 0x0D,
+    MAG_CONFIG: 0x0B,
+    GYR_CONFIG0: 0x38,
+    GYR_CONFIG1: 0x00,
+    0x11: 0x14,
+    0x12: 0x03,
+    0x13: 0x0F,
+    0x14: 0xC0,
+    0x15: 0x0A,
+    0x16: 0x0B,
+    0x18: 0x01,
+    0x19: 0x19,
+    0x1A: 0x01,
+    0x1B: 0x19,
+    0x1C: 0x01,
+    0x1D: 0x19,
+    0x1E: 0x04,
+    0x1F: 0x0A,
+}
 
 # -- values ------------------------------------------------------------------------------------
 CHIP_ID_VALUE, ACC_ID_VALUE, MAG_ID_VALUE, GYR_ID_VALUE = 0xA0, 0xFB, 0x32, 0x0F
@@ -39,9 +55,21 @@ AXIS_MAP_CONFIG_DEFAULT, AXIS_MAP_SIGN_DEFAULT = 0x24, 0x00
 
 CONFIG, ACCONLY, MAGONLY, GYRONLY, ACCMAG, ACCGYRO, MAGGYRO, AMG = range(8)
 IMU, COMPASS, M4G, NDOF_FMC_OFF, NDOF = 0x08, 0x09, 0x0A, 0x0B, 0x0C
-MODE_SENSORS = {CONFIG: "", ACCONLY: "a", MAGONLY: "m", GYRONLY: "g", ACCMAG: "am",
-                ACCGYRO: "ag", MAGGYRO: "mg", AMG: "amg", IMU: "ag", COMPASS: "am", M4G: "am",
-                NDOF_FMC_OFF: "amg", NDOF: "amg"}
+MODE_SENSORS = {
+    CONFIG: "",
+    ACCONLY: "a",
+    MAGONLY: "m",
+    GYRONLY: "g",
+    ACCMAG: "am",
+    ACCGYRO: "ag",
+    MAGGYRO: "mg",
+    AMG: "amg",
+    IMU: "ag",
+    COMPASS: "am",
+    M4G: "am",
+    NDOF_FMC_OFF: "amg",
+    NDOF: "amg",
+}
 FUSION = frozenset((IMU, COMPASS, M4G, NDOF_FMC_OFF, NDOF))
 ABSOLUTE = frozenset((COMPASS, NDOF_FMC_OFF, NDOF))
 CAL_GYRO = frozenset((IMU, NDOF_FMC_OFF, NDOF))
@@ -56,9 +84,16 @@ SYS_IDLE, SYS_ERROR, SYS_SELF_TEST, SYS_FUSION, SYS_NO_FUSION = 0, 1, 4, 5, 6
 TRIG_SELF_TEST, TRIG_RST_SYS, TRIG_RST_INT, TRIG_CLK_SEL = 0x01, 0x20, 0x40, 0x80
 
 # placements: (AXIS_MAP_CONFIG, AXIS_MAP_SIGN) of the remap that corrects them (FACTS A2)
-PLACEMENTS = {"P0": (0x21, 0x04), "P1": (0x24, 0x00), "P2": (0x24, 0x06),
-              "P3": (0x21, 0x02), "P4": (0x24, 0x03), "P5": (0x21, 0x01),
-              "P6": (0x21, 0x07), "P7": (0x24, 0x05)}
+PLACEMENTS = {
+    "P0": (0x21, 0x04),
+    "P1": (0x24, 0x00),
+    "P2": (0x24, 0x06),
+    "P3": (0x21, 0x02),
+    "P4": (0x24, 0x03),
+    "P5": (0x21, 0x01),
+    "P6": (0x21, 0x07),
+    "P7": (0x24, 0x05),
+}
 
 # scales (FACTS A3)
 ACC_LSB_PER_MS2, ACC_LSB_PER_MG = 100, 1
@@ -87,8 +122,10 @@ def remap_matrix(config, sign):
     if 3 in axes or len(set(axes)) != 3:
         return None
     neg = [(sign >> 2) & 1, (sign >> 1) & 1, sign & 1]  # bit2 x, bit1 y, bit0 z
-    return tuple(tuple((-1.0 if neg[i] else 1.0) if j == axes[i] else 0.0 for j in range(3))
-                 for i in range(3))
+    return tuple(
+        tuple((-1.0 if neg[i] else 1.0) if j == axes[i] else 0.0 for j in range(3))
+        for i in range(3)
+    )
 
 
 def clamp_i16(x):
@@ -99,9 +136,12 @@ def clamp_i16(x):
 def pack_i16(vals):
     """Little-endian int16s (the chip's LSB-first data registers), each clamped."""
     # clamp_i16 written out (a sample packs eight vectors)
-    return bytearray(struct.pack("<%dh" % len(vals),
-                                 *[-32768 if v < -32768 else 32767 if v > 32767 else v
-                                   for v in map(round, vals)]))
+    return bytearray(
+        struct.pack(
+            "<%dh" % len(vals),
+            *[-32768 if v < -32768 else 32767 if v > 32767 else v for v in map(round, vals)],
+        )
+    )
 
 
 def unpack_i16(b, off):

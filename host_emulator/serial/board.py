@@ -90,7 +90,7 @@ class SerialBoard(Repl):
                 real = os.path.realpath(fn)
                 if not real.startswith(self.flash_dir + os.sep):
                     continue  # the emulator's own frames: not on a board
-                fn = real[len(self.flash_dir) + 1:]
+                fn = real[len(self.flash_dir) + 1 :]
             lines.append('  File "%s", line %d, in %s' % (fn, fr.lineno, fr.name))
         lines.append(vm.exception_line(e))
         return "\r\n".join(lines) + "\r\n"
@@ -134,8 +134,9 @@ class SerialBoard(Repl):
                 fn()
             return None
         except emulated.BoardReset as e:
-            raise HardReset("TG1WDT_SYS_RESET" if "watchdog" in str(e)
-                            else "SW_CPU_RESET") from None
+            raise HardReset(
+                "TG1WDT_SYS_RESET" if "watchdog" in str(e) else "SW_CPU_RESET"
+            ) from None
         except (HardReset, SoftReboot, PowerOff):
             raise
         except SystemExit:
@@ -158,6 +159,7 @@ class SerialBoard(Repl):
             finally:
                 sys.path.remove(self.flash_dir)
                 emulator_run.forget_firmware_modules()
+
         err = self.run_user(go)
         if err is not None:
             self.out(self.traceback_text(err))
@@ -170,22 +172,35 @@ class SerialBoard(Repl):
         try:
             cfg = json.loads(pathlib.Path(self.flash_dir, "board.json").read_text())
             kind = cfg.get("kind")
-            key = (kind, json.dumps(emulator_run.board_pins(self.flash_dir, kind, cfg),
-                                    sort_keys=True))
+            key = (
+                kind,
+                json.dumps(emulator_run.board_pins(self.flash_dir, kind, cfg), sort_keys=True),
+            )
         except Exception as e:  # no or broken board.json: the firmware will say so itself
             sys.__stderr__.write("serial_board: no hardware attached (%r)\n" % (e,))
             return
         if key == self.device_key:
             return
-        positions = [getattr(d, "x", p) for d, p in zip(self.devices, self.positions)] \
-            if self.devices and kind == "motor" else self.positions
+        positions = (
+            [getattr(d, "x", p) for d, p in zip(self.devices, self.positions)]
+            if self.devices and kind == "motor"
+            else self.positions
+        )
         for d in self.devices:
             if d in self.world.devices:
                 self.world.devices.remove(d)
         self.hw.i2c_buses = {}
         self.devices = emulator_run.attach_models(
-            self.world, self.hw, kind, self.flash_dir, cfg, v_max=self.opt.v_max,
-            lag_ms=self.opt.lag_ms, start_mm=positions, sea=self.opt.sea)
+            self.world,
+            self.hw,
+            kind,
+            self.flash_dir,
+            cfg,
+            v_max=self.opt.v_max,
+            lag_ms=self.opt.lag_ms,
+            start_mm=positions,
+            sea=self.opt.sea,
+        )
         self.device_key = key
 
     # -- the chip's life ---------------------------------------------------------------------
@@ -197,8 +212,9 @@ class SerialBoard(Repl):
         if hw.wdt_timeout_ms is not None:
             hw.check_watchdog(clock.now_us())
             if hw.reset_cause is not None:
-                self.out("E (%d) task_wdt: Task watchdog got triggered.\r\n"
-                         % (clock.now_us() // 1000))
+                self.out(
+                    "E (%d) task_wdt: Task watchdog got triggered.\r\n" % (clock.now_us() // 1000)
+                )
                 raise HardReset("TG1WDT_SYS_RESET")
 
     def getc(self):
@@ -219,10 +235,13 @@ class SerialBoard(Repl):
         self.hw.reset_cause = None
         self.raw = False
         self.flash.cwd = "/"
-        self.out("\r\nets Jul 29 2019 12:21:46\r\n\r\nrst:%s,boot:0x13 (SPI_FAST_FLASH_BOOT)\r\n"
-                 % {"POWERON_RESET": "0x1 (POWERON_RESET)",
-                    "TG1WDT_SYS_RESET": "0x8 (TG1WDT_SYS_RESET)"}.get(cause,
-                                                                      "0xc (SW_CPU_RESET)"))
+        self.out(
+            "\r\nets Jul 29 2019 12:21:46\r\n\r\nrst:%s,boot:0x13 (SPI_FAST_FLASH_BOOT)\r\n"
+            % {
+                "POWERON_RESET": "0x1 (POWERON_RESET)",
+                "TG1WDT_SYS_RESET": "0x8 (TG1WDT_SYS_RESET)",
+            }.get(cause, "0xc (SW_CPU_RESET)")
+        )
         deadline = _host_time.monotonic() + self.opt.boot_ms / 1000
         while _host_time.monotonic() < deadline:
             _host_time.sleep(0.01)
@@ -247,8 +266,9 @@ class SerialBoard(Repl):
                 self.run_main()
             elif os.path.isfile(os.path.join(self.flash_dir, script)):
                 path = os.path.join(self.flash_dir, script)
-                err = self.run_user(lambda: exec(compile(pathlib.Path(path).read_text(),
-                                                         script, "exec"), self.ns))
+                err = self.run_user(
+                    lambda: exec(compile(pathlib.Path(path).read_text(), script, "exec"), self.ns)
+                )
                 if err is not None:
                     self.out(self.traceback_text(err))
 

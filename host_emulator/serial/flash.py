@@ -86,14 +86,14 @@ class Flash:
                     return fn(*a)
                 except OSError as e:
                     raise fs._oserror(e) from None
+
             f.__name__ = fn.__name__
             return f
 
         def ilistdir(path=""):
             real = fs.host(path)
             if not os.path.isdir(real):
-                raise OSError(errno.ENOENT if not os.path.exists(real) else errno.ENOTDIR,
-                              "ENOENT")
+                raise OSError(errno.ENOENT if not os.path.exists(real) else errno.ENOTDIR, "ENOENT")
             out = []
             for name in sorted(os.listdir(real)):
                 p = os.path.join(real, name)
@@ -152,11 +152,17 @@ class Flash:
             machine = property(lambda s: s[4])
 
         def uname():
-            return uname_result(("esp32", "esp32", release, "v%s on 2024-11-29" % release,
-                                 "Generic ESP32 module with ESP32"))
+            return uname_result(
+                (
+                    "esp32",
+                    "esp32",
+                    release,
+                    "v%s on 2024-11-29" % release,
+                    "Generic ESP32 module with ESP32",
+                )
+            )
 
-        for fn in (ilistdir, listdir, mkdir, remove, rmdir, rename, getcwd, chdir, stat,
-                   statvfs):
+        for fn in (ilistdir, listdir, mkdir, remove, rmdir, rename, getcwd, chdir, stat, statvfs):
             setattr(m, fn.__name__, wrap(fn))
         m.uname = uname
         m.sync = lambda: None

@@ -30,15 +30,30 @@ class SerialBoardProcess:
         self.port_file.unlink(missing_ok=True)
         repo = str(pathlib.Path(__file__).resolve().parents[2])
         env = dict(os.environ)
-        env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH")
-                                    else "")
-        args = [self.python, "-m", "host_emulator.serial_board", "--flash", str(self.flash),
-                "--port-file", str(self.port_file), "--tcp-port", str(self.tcp_port),
-                "--name", self.name] + self.extra_args
+        env["PYTHONPATH"] = repo + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        args = [
+            self.python,
+            "-m",
+            "host_emulator.serial_board",
+            "--flash",
+            str(self.flash),
+            "--port-file",
+            str(self.port_file),
+            "--tcp-port",
+            str(self.tcp_port),
+            "--name",
+            self.name,
+        ] + self.extra_args
         log = open(self.log_path, "ab")
         try:
-            self.proc = subprocess.Popen(args, cwd=repo, env=env, stdin=subprocess.DEVNULL,
-                                         stdout=log, stderr=subprocess.STDOUT)
+            self.proc = subprocess.Popen(
+                args,
+                cwd=repo,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
         finally:
             log.close()
         deadline = _host_time.monotonic() + timeout

@@ -9,8 +9,10 @@ import struct
 from host_emulator.serial import vm
 from host_emulator.serial.resets import SoftReboot
 
-BANNER = ("MicroPython v%s on 2024-11-29; Generic ESP32 module with ESP32\r\n"
-          "Type \"help()\" for more information.\r\n")
+BANNER = (
+    "MicroPython v%s on 2024-11-29; Generic ESP32 module with ESP32\r\n"
+    'Type "help()" for more information.\r\n'
+)
 RAW_BANNER = b"raw REPL; CTRL-B to exit\r\n"
 PASTE_WINDOW = 256
 
@@ -139,20 +141,28 @@ class Repl:
         try:
             code = compile(src, "<stdin>", "exec")
         except (SyntaxError, ValueError) as e:
-            self.out(b"\x04" + ("Traceback (most recent call last):\r\n  File \"<stdin>\", "
-                                "line %s\r\n%s\r\n" % (getattr(e, "lineno", 1) or 1,
-                                                       vm.exception_line(e))).encode() + b"\x04")
+            self.out(
+                b"\x04"
+                + (
+                    'Traceback (most recent call last):\r\n  File "<stdin>", '
+                    "line %s\r\n%s\r\n" % (getattr(e, "lineno", 1) or 1, vm.exception_line(e))
+                ).encode()
+                + b"\x04"
+            )
             return
         err = self.run_user(lambda: exec(code, self.ns))
-        self.out(b"\x04" + (self.traceback_text(err).encode() if err is not None else b"")
-                 + b"\x04")
+        self.out(
+            b"\x04" + (self.traceback_text(err).encode() if err is not None else b"") + b"\x04"
+        )
 
     def exec_line(self, src):
         try:
             code = compile(src, "<stdin>", "single")
         except SyntaxError as e:
-            self.out("Traceback (most recent call last):\r\n  File \"<stdin>\", line 1\r\n%s\r\n"
-                     % vm.exception_line(e))
+            self.out(
+                'Traceback (most recent call last):\r\n  File "<stdin>", line 1\r\n%s\r\n'
+                % vm.exception_line(e)
+            )
             return
         err = self.run_user(lambda: exec(code, self.ns))
         if err is not None:

@@ -10,12 +10,43 @@ from host_emulator import clock, mptime
 from host_emulator import machine as emulated_machine
 from host_emulator.serial.resets import HardReset, SoftReboot
 
-STDLIB = frozenset(("json", "struct", "math", "cmath", "select", "errno", "binascii",
-                    "hashlib", "io", "re", "random", "array", "collections", "heapq",
-                    "micropython", "network", "umqtt", "socket", "asyncio", "_thread"))
-ALIASES = {"ujson": "json", "ustruct": "struct", "uerrno": "errno", "ubinascii": "binascii",
-           "uhashlib": "hashlib", "uio": "io", "uselect": "select", "ure": "re",
-           "urandom": "random", "ucollections": "collections", "uasyncio": "asyncio"}
+STDLIB = frozenset(
+    (
+        "json",
+        "struct",
+        "math",
+        "cmath",
+        "select",
+        "errno",
+        "binascii",
+        "hashlib",
+        "io",
+        "re",
+        "random",
+        "array",
+        "collections",
+        "heapq",
+        "micropython",
+        "network",
+        "umqtt",
+        "socket",
+        "asyncio",
+        "_thread",
+    )
+)
+ALIASES = {
+    "ujson": "json",
+    "ustruct": "struct",
+    "uerrno": "errno",
+    "ubinascii": "binascii",
+    "uhashlib": "hashlib",
+    "uio": "io",
+    "uselect": "select",
+    "ure": "re",
+    "urandom": "random",
+    "ucollections": "collections",
+    "uasyncio": "asyncio",
+}
 
 
 def modules(board):
@@ -24,13 +55,16 @@ def modules(board):
     sysm = types.ModuleType("sys")
     major, minor, micro = (int(x) for x in (board.release.split(".") + ["0", "0"])[:3])
     sysm.implementation = types.SimpleNamespace(
-        name="micropython", version=(major, minor, micro, ""),
-        _machine="Generic ESP32 module with ESP32", _mpy=0x0A06 if minor < 23 else 0x0B06)
+        name="micropython",
+        version=(major, minor, micro, ""),
+        _machine="Generic ESP32 module with ESP32",
+        _mpy=0x0A06 if minor < 23 else 0x0B06,
+    )
     sysm.version = "3.4.0; MicroPython v%s on 2024-11-29" % board.release
     sysm.version_info = (3, 4, 0)
     sysm.platform = "esp32"
     sysm.byteorder = "little"
-    sysm.maxsize = 2 ** 31 - 1
+    sysm.maxsize = 2**31 - 1
     sysm.path = ["", ".frozen", "/lib"]
     sysm.argv = []
     sysm.modules = {}
@@ -57,9 +91,16 @@ def modules(board):
 
     def mount(*a, **k):
         raise OSError(errno.EPERM, "EPERM")  # one littlefs at "/", not remountable here
+
     vfsm.mount = mount
-    mods = {"os": osm, "sys": sysm, "time": timem, "gc": gcm, "machine": machine_module(board),
-            "vfs": vfsm}
+    mods = {
+        "os": osm,
+        "sys": sysm,
+        "time": timem,
+        "gc": gcm,
+        "machine": machine_module(board),
+        "vfs": vfsm,
+    }
     for alias, name in (("uos", "os"), ("usys", "sys"), ("utime", "time")):
         mods[alias] = mods[name]
     return mods
@@ -69,8 +110,17 @@ def machine_module(board):
     """The emulator's `machine` (host_emulator.machine) with the ESP32's WDT and resets of
     this board."""
     m = types.ModuleType("machine")
-    for name in ("Pin", "PWM", "I2C", "SoftI2C", "unique_id", "freq", "disable_irq",
-                 "enable_irq", "idle"):
+    for name in (
+        "Pin",
+        "PWM",
+        "I2C",
+        "SoftI2C",
+        "unique_id",
+        "freq",
+        "disable_irq",
+        "enable_irq",
+        "idle",
+    ):
         setattr(m, name, getattr(emulated_machine, name))
 
     class WDT:

@@ -61,7 +61,7 @@ def _split(buf):
             raise Malformed("remaining length over 4 bytes")
     if len(buf) < i + n:
         return None
-    return buf[0], bytes(buf[i:i + n]), i + n
+    return buf[0], bytes(buf[i : i + n]), i + n
 
 
 class _Body:
@@ -72,7 +72,7 @@ class _Body:
     def take(self, n):
         if self.i + n > len(self.b):
             raise Malformed("packet shorter than its fields")
-        out = self.b[self.i:self.i + n]
+        out = self.b[self.i : self.i + n]
         self.i += n
         return out
 
@@ -83,7 +83,7 @@ class _Body:
         return self.take(self.u16())
 
     def rest(self):
-        out = self.b[self.i:]
+        out = self.b[self.i :]
         self.i = len(self.b)
         return out
 
@@ -214,8 +214,14 @@ class BusStream(Stream):
         if not b.done():
             raise Malformed("CONNECT longer than its fields")
         try:
-            self.session = self.bus.connect(client_id, will=will, clean_session=bool(flags & 2),
-                                            user=user, password=password, keepalive=keepalive)
+            self.session = self.bus.connect(
+                client_id,
+                will=will,
+                clean_session=bool(flags & 2),
+                user=user,
+                password=password,
+                keepalive=keepalive,
+            )
         except _bus.Refused as e:
             self._rx += packet(0x20, bytes((0, e.code)))
             self._eof = True  # the server closes the connection [MQTT-3.2.2-5]
@@ -278,9 +284,11 @@ class BusStream(Stream):
             return None
         if self.timeout:
             raise OSError(errno.ETIMEDOUT, "ETIMEDOUT")  # lockstep: the wait found nothing
-        raise RuntimeError("emulator deadlock: a blocking read on bus %r would wait forever "
-                           "(nothing pending for %r; set bus.on_block to advance the world)"
-                           % (self.bus.name, self.session and self.session.client_id))
+        raise RuntimeError(
+            "emulator deadlock: a blocking read on bus %r would wait forever "
+            "(nothing pending for %r; set bus.on_block to advance the world)"
+            % (self.bus.name, self.session and self.session.client_id)
+        )
 
     def close(self):
         """Close without DISCONNECT: the bus publishes the will."""

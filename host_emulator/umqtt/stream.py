@@ -61,7 +61,7 @@ class Stream:
         d = self.read(want)
         if d is None:
             return None
-        mv[:len(d)] = d
+        mv[: len(d)] = d
         return len(d)
 
     def write(self, buf, n=None):

@@ -65,8 +65,14 @@ masked = [h3.edges, h3.rejected]
 # Under the heap lock, a fixed number of calls (no loop), inside a function: any allocation
 # raises MemoryError, which is caught and the heap unlocked first thing.
 h4 = HallCounter(None, debounce_us=5000, ticks_us=fake_ticks)
-TIMES = ((now[0] + 6000) & MASK, (now[0] + 6500) & MASK, (now[0] + 12000) & MASK,
-         (now[0] + 12001) & MASK, MASK, 3000)
+TIMES = (
+    (now[0] + 6000) & MASK,
+    (now[0] + 6500) & MASK,
+    (now[0] + 12000) & MASK,
+    (now[0] + 12001) & MASK,
+    MASK,
+    3000,
+)
 
 
 def under_lock():
@@ -93,12 +99,14 @@ def under_lock():
 
 locked_alloc = under_lock()
 
-vclock.emit({
-    "impl": vclock.IMPL,
-    "t0": T0,
-    "rows": rows,
-    "registered": registered,
-    "masked": masked,
-    "locked_alloc": locked_alloc,
-    "locked": [h4.edges, h4.rejected, h4.interval_us, h4.last_us],
-})
+vclock.emit(
+    {
+        "impl": vclock.IMPL,
+        "t0": T0,
+        "rows": rows,
+        "registered": registered,
+        "masked": masked,
+        "locked_alloc": locked_alloc,
+        "locked": [h4.edges, h4.rejected, h4.interval_us, h4.last_us],
+    }
+)

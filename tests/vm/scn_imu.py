@@ -69,10 +69,12 @@ bus.calib = 0xFF
 run(30)
 node.on_message(b"stewart/node/imu/cmd", b'{"cmd": "calibrate"}')
 run(100)
-for topic, msg in ((b"stewart/cmd", b'{"cmd": "home"}'),
-                   (b"stewart/node/imu/cmd", b'{"cmd": "home"}'),
-                   (b"stewart/node/imu/cmd", b'{"cmd": "calibrate", "force": 1}'),
-                   (b"stewart/node/imu/cmd", b"not json")):
+for topic, msg in (
+    (b"stewart/cmd", b'{"cmd": "home"}'),
+    (b"stewart/node/imu/cmd", b'{"cmd": "home"}'),
+    (b"stewart/node/imu/cmd", b'{"cmd": "calibrate", "force": 1}'),
+    (b"stewart/node/imu/cmd", b"not json"),
+):
     node.on_message(topic, msg)
     run(300)  # error reports closer than 200 ms are counted, not sent
 
@@ -86,29 +88,33 @@ def r5(v):
     return int(v * 100000 + (0.5 if v >= 0 else -0.5))
 
 
-vclock.emit({
-    "impl": vclock.IMPL,
-    "states": states,
-    "write_sequence": configured,
-    "offsets_written": offsets_written,
-    "faulted": faulted,
-    "published_before_fault": n_before,
-    "imu_messages": len(seqs),
-    "mag_messages": len(topics("stewart/mag")),
-    "calibration_messages": len(topics("stewart/imu/calibration")),
-    "seq_increasing": all(seqs[i] < seqs[i + 1] for i in range(len(seqs) - 1)),
-    "stamp_gaps_ms": [min(gaps), max(gaps)],
-    "first": {"orientation": [r5(first["orientation"][k]) for k in "xyzw"],
-              "angular_velocity": [r5(first["angular_velocity"][k]) for k in "xyz"],
-              "linear_acceleration": [r5(first["linear_acceleration"][k]) for k in "xyz"],
-              "frame_id": first["header"]["frame_id"]},
-    "refused_before_calibration": refused,
-    "errors": errors,
-    "resets": bus.resets,
-    "retried": chip.retried,
-    "status": {k: status[k] for k in ("state", "fault", "offsets", "i2c_faults", "kind")},
-    "stored": store.stored,
-    "saves": store.saves,
-    "offsets_msg": {"source": offsets["source"], "stored": offsets["stored"]},
-    "max_wait_ms": max(waits),
-})
+vclock.emit(
+    {
+        "impl": vclock.IMPL,
+        "states": states,
+        "write_sequence": configured,
+        "offsets_written": offsets_written,
+        "faulted": faulted,
+        "published_before_fault": n_before,
+        "imu_messages": len(seqs),
+        "mag_messages": len(topics("stewart/mag")),
+        "calibration_messages": len(topics("stewart/imu/calibration")),
+        "seq_increasing": all(seqs[i] < seqs[i + 1] for i in range(len(seqs) - 1)),
+        "stamp_gaps_ms": [min(gaps), max(gaps)],
+        "first": {
+            "orientation": [r5(first["orientation"][k]) for k in "xyzw"],
+            "angular_velocity": [r5(first["angular_velocity"][k]) for k in "xyz"],
+            "linear_acceleration": [r5(first["linear_acceleration"][k]) for k in "xyz"],
+            "frame_id": first["header"]["frame_id"],
+        },
+        "refused_before_calibration": refused,
+        "errors": errors,
+        "resets": bus.resets,
+        "retried": chip.retried,
+        "status": {k: status[k] for k in ("state", "fault", "offsets", "i2c_faults", "kind")},
+        "stored": store.stored,
+        "saves": store.saves,
+        "offsets_msg": {"source": offsets["source"], "stored": offsets["stored"]},
+        "max_wait_ms": max(waits),
+    }
+)

@@ -98,8 +98,7 @@ for k in range(2):
     pwm = fakehw.PWM(fakehw.Pin(15 + k), freq=5000, duty_u16=0)
     dir_pin = fakehw.Pin(2 + k, fakehw.Pin.OUT, value=0)
     hall = HallCounter(None, debounce_us=defaults.MOTION["debounce_ms"] * 1000)
-    channels.append(Channel(LEGS[k], hall, Drive(pwm, dir_pin), MOTION,
-                            defaults.GAINS))
+    channels.append(Channel(LEGS[k], hall, Drive(pwm, dir_pin), MOTION, defaults.GAINS))
     plants.append(Plant(pwm, dir_pin, enable, START_PULSES[k]))
 node = MotorNode(CONFIG, channels, enable, link)
 
@@ -158,8 +157,7 @@ def setpoints(a, b, stamp=0):
     sp = [100, 100, 100, 100, 100, 100]
     sp[LEGS[0] - 1] = a
     sp[LEGS[1] - 1] = b
-    node.on_message(b"stewart/setpoints",
-                    json.dumps({"stamp": stamp, "set_point": sp}).encode())
+    node.on_message(b"stewart/setpoints", json.dumps({"stamp": stamp, "set_point": sp}).encode())
 
 
 def stream(a, b, ms, period_ms=100):
@@ -168,18 +166,25 @@ def stream(a, b, ms, period_ms=100):
 
 
 def snap(label):
-    return {"label": label, "t_ms": t_ms, "state": STATE_NAMES[node.state],
-            "halted": node.halted, "fault": node.fault, "homed": node.homed,
-            "counts": [ch.count for ch in channels],
-            "position_mp": [ch.position_mp for ch in channels],
-            "plant_mp": [p.position_mp() for p in plants],
-            "targets_mp": [ch.target_mp for ch in channels],
-            "commands": [ch.command for ch in channels],
-            "enable": enable.level, "duty": [p.pwm.duty for p in plants],
-            "edges": [ch.hall.edges for ch in channels],
-            "falling": [p.falling for p in plants],
-            "true_edges": [p.edges for p in plants],
-            "rejected": [ch.hall.rejected for ch in channels]}
+    return {
+        "label": label,
+        "t_ms": t_ms,
+        "state": STATE_NAMES[node.state],
+        "halted": node.halted,
+        "fault": node.fault,
+        "homed": node.homed,
+        "counts": [ch.count for ch in channels],
+        "position_mp": [ch.position_mp for ch in channels],
+        "plant_mp": [p.position_mp() for p in plants],
+        "targets_mp": [ch.target_mp for ch in channels],
+        "commands": [ch.command for ch in channels],
+        "enable": enable.level,
+        "duty": [p.pwm.duty for p in plants],
+        "edges": [ch.hall.edges for ch in channels],
+        "falling": [p.falling for p in plants],
+        "true_edges": [p.edges for p in plants],
+        "rejected": [ch.hall.rejected for ch in channels],
+    }
 
 
 snaps = [snap("boot")]
@@ -204,8 +209,11 @@ snaps.append(snap("reset refused"))
 cmd("drive")
 stream(300, 120, 400)  # moving towards 300 ...
 plants[0].jammed = True  # ... when leg 1 jams
-stalled = run(2000, until=lambda: node.state == 3,
-              every=lambda n: setpoints(300, 120, t_ms) if n % 100 == 0 else None)
+stalled = run(
+    2000,
+    until=lambda: node.state == 3,
+    every=lambda n: setpoints(300, 120, t_ms) if n % 100 == 0 else None,
+)
 snaps.append(snap("stalled"))
 cmd("home")  # all refused or ignored in ERROR
 cmd("drive")
@@ -240,13 +248,21 @@ try:
     os.remove(LEARNED)
 except OSError:
     pass
-vclock.emit({
-    "impl": vclock.IMPL,
-    "homed_in_time": homed, "stalled_in_time": stalled,
-    "states": states, "snaps": snaps, "errors": errors, "status": status,
-    "topics": topics, "published": link.count,
-    "subscriptions": sorted(link.subscriptions),  # sorted: MicroPython dicts are unordered
-    "will": [link.will[0], json.loads(link.will[1])],
-    "first_state_msgs": samples, "last_state_msgs": last_state,
-    "suppressed": node.errors_suppressed,
-})
+vclock.emit(
+    {
+        "impl": vclock.IMPL,
+        "homed_in_time": homed,
+        "stalled_in_time": stalled,
+        "states": states,
+        "snaps": snaps,
+        "errors": errors,
+        "status": status,
+        "topics": topics,
+        "published": link.count,
+        "subscriptions": sorted(link.subscriptions),  # sorted: MicroPython dicts are unordered
+        "will": [link.will[0], json.loads(link.will[1])],
+        "first_state_msgs": samples,
+        "last_state_msgs": last_state,
+        "suppressed": node.errors_suppressed,
+    }
+)

@@ -75,6 +75,7 @@ class Broker:
 
 # --- Mosquitto -------------------------------------------------------------------------------
 
+
 def find_mosquitto():
     """Path of the mosquitto binary, or None."""
     for path in MOSQUITTO_PATHS:
@@ -126,9 +127,10 @@ def start_mosquitto(config_lines=(), port=None, timeout=5.0):
     readable by anyone: a root-started mosquitto keeps running as root (`user` = current)."""
     exe = find_mosquitto()
     if exe is None:
-        raise RuntimeError("mosquitto is not installed (looked in %s and PATH); "
-                           "install it, e.g. `apt-get install mosquitto`"
-                           % ", ".join(MOSQUITTO_PATHS))
+        raise RuntimeError(
+            "mosquitto is not installed (looked in %s and PATH); "
+            "install it, e.g. `apt-get install mosquitto`" % ", ".join(MOSQUITTO_PATHS)
+        )
     port = free_port() if port is None else int(port)
     workdir = tempfile.mkdtemp(prefix="mosquitto-")
     lines = list(config_lines)
@@ -139,16 +141,24 @@ def start_mosquitto(config_lines=(), port=None, timeout=5.0):
     if "user" not in keys:
         # As root, mosquitto would switch to user "mosquitto" and then fail to read our files.
         conf.append("user %s" % pwd.getpwuid(os.geteuid()).pw_name)
-    conf += ["set_tcp_nodelay true", "persistence false", "log_dest stderr",
-             "log_type error", "log_type warning", "log_type notice", "log_type information"]
+    conf += [
+        "set_tcp_nodelay true",
+        "persistence false",
+        "log_dest stderr",
+        "log_type error",
+        "log_type warning",
+        "log_type notice",
+        "log_type information",
+    ]
     conf += lines
     conf_path = os.path.join(workdir, "mosquitto.conf")
     with open(conf_path, "w") as f:
         f.write("\n".join(conf) + "\n")
     log = open(os.path.join(workdir, "mosquitto.log"), "wb")
     try:
-        proc = subprocess.Popen([exe, "-c", conf_path], stdin=subprocess.DEVNULL,
-                                stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            [exe, "-c", conf_path], stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT
+        )
     finally:
         log.close()
     broker = MosquittoBroker(HOST, port, proc, workdir)
@@ -164,12 +174,18 @@ def mosquitto_passwd(path, user, password):
     exe = shutil.which("mosquitto_passwd") or "/usr/bin/mosquitto_passwd"
     if not os.access(exe, os.X_OK):
         raise RuntimeError("mosquitto_passwd is not installed")
-    subprocess.run([exe, "-b", "-c", path, user, password], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, timeout=10)
+    subprocess.run(
+        [exe, "-b", "-c", path, user, password],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        timeout=10,
+    )
     return path
 
 
 # --- amqtt (embedded) ------------------------------------------------------------------------
+
 
 class _SnapshotDict(dict):
     """amqtt 0.12.1 iterates its subscription table across awaits while other sessions
@@ -203,9 +219,13 @@ class _ProbeFilter(logging.Filter):
 
     def filter(self, record):
         text = record.getMessage()
-        return not (self.NO_DATA in text and (text.startswith("No data from ") or
-                                              text.startswith("Failed to initialize client "
-                                                              "session: ")))
+        return not (
+            self.NO_DATA in text
+            and (
+                text.startswith("No data from ")
+                or text.startswith("Failed to initialize client session: ")
+            )
+        )
 
 
 _probe_filter = _ProbeFilter()
@@ -248,8 +268,9 @@ class EmbeddedBroker(Broker):
         config = {
             "listeners": {"default": {"type": "tcp", "bind": "%s:%d" % (self.host, self.port)}},
             # Only anonymous auth: no $SYS, no packet logging, no files, no network.
-            "plugins": {"amqtt.plugins.authentication.AnonymousAuthPlugin":
-                        {"allow_anonymous": True}},
+            "plugins": {
+                "amqtt.plugins.authentication.AnonymousAuthPlugin": {"allow_anonymous": True}
+            },
         }
         self._broker = AmqttBroker(config)
         logging.getLogger("amqtt.broker").addFilter(_probe_filter)  # once: filters are a set
@@ -293,6 +314,9 @@ def start_site_broker(site, workdir):
     """Mosquitto on 127.0.0.1 at a free port with a site's password file, ACL and
     mosquitto/stewart.conf (tools.rig.mosquitto.write); for tests and trials."""
     conf = mosquitto_files.write(site, workdir)
-    lines = [ln for ln in conf.read_text().splitlines()
-             if ln.strip() and not ln.startswith("#") and not ln.startswith("listener")]
+    lines = [
+        ln
+        for ln in conf.read_text().splitlines()
+        if ln.strip() and not ln.startswith("#") and not ln.startswith("listener")
+    ]
     return start_mosquitto(lines)

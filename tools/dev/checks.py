@@ -81,9 +81,20 @@ def install_stubs(force=False):
         return False
     shutil.rmtree(TYPINGS, ignore_errors=True)
     r = subprocess.run(
-        [sys.executable, "-m", "pip", "install", "-q", "--disable-pip-version-check", "--no-deps",
-         "--target", str(TYPINGS)] + STUBS,
-        capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--disable-pip-version-check",
+            "--no-deps",
+            "--target",
+            str(TYPINGS),
+        ]
+        + STUBS,
+        capture_output=True,
+        text=True,
     )
     if r.returncode != 0:
         raise RuntimeError("pip install of the stubs failed:\n" + r.stdout + r.stderr)
@@ -108,10 +119,14 @@ CHECKS = ("mpy", "pyright", "stubs")
 
 def main(argv=None):
     ap = argparse.ArgumentParser(
-        prog="python -m tools.dev.checks", description=__doc__.split("\n\n", 1)[0],
-        epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("checks", nargs="*", metavar="CHECK",
-                    help="%s (default: mpy pyright)" % ", ".join(CHECKS))
+        prog="python -m tools.dev.checks",
+        description=__doc__.split("\n\n", 1)[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "checks", nargs="*", metavar="CHECK", help="%s (default: mpy pyright)" % ", ".join(CHECKS)
+    )
     args = ap.parse_args(argv)
     unknown = [w for w in args.checks if w not in CHECKS]
     if unknown:

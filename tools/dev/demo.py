@@ -64,9 +64,11 @@ class DemoFailed(Exception):
 
 
 # Board console lines shown without --verbose: state changes, errors, boots, faults.
-_INTERESTING = re.compile(r"->|error|fault|boots|reset|refused|lost|traceback|exception|"
-                          r"configured|timeout|halt|stop|watchdog|connected",
-                          re.IGNORECASE)
+_INTERESTING = re.compile(
+    r"->|error|fault|boots|reset|refused|lost|traceback|exception|"
+    r"configured|timeout|halt|stop|watchdog|connected",
+    re.IGNORECASE,
+)
 
 
 def _board_echo(echo, node, verbose, errors):
@@ -79,13 +81,29 @@ def _board_echo(echo, node, verbose, errors):
             errors.append((node, line))
         if verbose or _INTERESTING.search(line):
             echo(node, line)
+
     return f
 
 
-def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72.1, hop_ms=0,
-                 controller_config=None, echo=None, *, settle_s=2.0, verbose=False,
-                 light_telemetry=False, keep_dir=None, record=None, foxglove=None,
-                 ideal=False):
+def run_realtime(
+    broker_host,
+    broker_port,
+    seconds,
+    sea="sine",
+    seed=1,
+    v_max=72.1,
+    hop_ms=0,
+    controller_config=None,
+    echo=None,
+    *,
+    settle_s=2.0,
+    verbose=False,
+    light_telemetry=False,
+    keep_dir=None,
+    record=None,
+    foxglove=None,
+    ideal=False,
+):
     """Run the emulated platform in real time on the broker at broker_host:broker_port:
     three motor boards and the IMU board (one process each, shared epoch), the platform
     controller over paho (tools.rig.controller.run_with_paho) for `seconds` of DRIVE, then the
@@ -114,15 +132,24 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
     try:  # before any board starts: a board without a broker only retries
         socket.create_connection((broker_host, int(broker_port)), timeout=5).close()
     except OSError as e:
-        raise DemoFailed("cannot reach the MQTT broker at %s:%s: %s"
-                         % (broker_host, broker_port, e)) from e
+        raise DemoFailed(
+            "cannot reach the MQTT broker at %s:%s: %s" % (broker_host, broker_port, e)
+        ) from e
     workdir = keep_dir or tempfile.mkdtemp(prefix="demo-platform-")
     os.makedirs(workdir, exist_ok=True)
     boards = []
     console_errors = []
-    recording = RunRecording(record, foxglove, run={
-        "source": "demo (emulated)", "sea": sea, "seed": seed, "v_max_mm_s": v_max,
-        "hop_ms": hop_ms})
+    recording = RunRecording(
+        record,
+        foxglove,
+        run={
+            "source": "demo (emulated)",
+            "sea": sea,
+            "seed": seed,
+            "v_max_mm_s": v_max,
+            "hop_ms": hop_ms,
+        },
+    )
     try:
         epoch = time.monotonic_ns()
         rng = random.Random(seed)
@@ -135,36 +162,89 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
         params = ideal_actuators(6, v_max) if ideal else spread(seed, 6)
         for node, legs in MOTOR_BOARDS:
             start = (round(rng.uniform(10, 60), 1), round(rng.uniform(10, 60), 1))
-            own = params[legs[0] - 1:legs[1]]
-            files[node] = (os.path.join(workdir, node + ".probe.jsonl"),
-                           os.path.join(workdir, node + ".trace.jsonl"))
-            echo("demo", "starting %s (legs %d, %d; actuators at %g, %g mm, %s mm/s out, "
-                 "%s in)" % (node, legs[0], legs[1], start[0], start[1],
-                             "/".join("%.1f" % a["v_max_mm_s"] for a in own),
-                             "/".join("%.1f" % (a["v_max_mm_s"] * a["retract_ratio"])
-                                      for a in own)))
-            cfg = board_config(broker_host, broker_port, node=node, legs=legs,
-                               motion=dict(motion))
-            boards.append((node, legs, start, BoardProcess(
-                cfg, start_mm=start, v_max=v_max,
-                echo=_board_echo(echo, node, verbose, console_errors),
-                extra_args=("--epoch-ns", str(epoch), "--probe", files[node][0],
-                            "--trace", files[node][1], "--actuators", json.dumps(own)))))
+            own = params[legs[0] - 1 : legs[1]]
+            files[node] = (
+                os.path.join(workdir, node + ".probe.jsonl"),
+                os.path.join(workdir, node + ".trace.jsonl"),
+            )
+            echo(
+                "demo",
+                "starting %s (legs %d, %d; actuators at %g, %g mm, %s mm/s out, "
+                "%s in)"
+                % (
+                    node,
+                    legs[0],
+                    legs[1],
+                    start[0],
+                    start[1],
+                    "/".join("%.1f" % a["v_max_mm_s"] for a in own),
+                    "/".join("%.1f" % (a["v_max_mm_s"] * a["retract_ratio"]) for a in own),
+                ),
+            )
+            cfg = board_config(broker_host, broker_port, node=node, legs=legs, motion=dict(motion))
+            boards.append(
+                (
+                    node,
+                    legs,
+                    start,
+                    BoardProcess(
+                        cfg,
+                        start_mm=start,
+                        v_max=v_max,
+                        echo=_board_echo(echo, node, verbose, console_errors),
+                        extra_args=(
+                            "--epoch-ns",
+                            str(epoch),
+                            "--probe",
+                            files[node][0],
+                            "--trace",
+                            files[node][1],
+                            "--actuators",
+                            json.dumps(own),
+                        ),
+                    ),
+                )
+            )
         files[IMU_NODE] = (os.path.join(workdir, "imu.probe.jsonl"), None)
-        echo("demo", "starting %s (BNO055 model on the %s sea%s)"
-             % (IMU_NODE, sea, ", seed %d" % seed if sea == "irregular" else ""))
-        icfg = imu_config(broker_host, broker_port, node=IMU_NODE,
-                          **({"imu": imu_section} if imu_section else {}))
-        boards.append((IMU_NODE, (), None, BoardProcess(
-            icfg, echo=_board_echo(echo, IMU_NODE, verbose, console_errors),
-            extra_args=("--sea", sea, "--seed", str(seed), "--epoch-ns", str(epoch),
-                        "--probe", files[IMU_NODE][0]))))
+        echo(
+            "demo",
+            "starting %s (BNO055 model on the %s sea%s)"
+            % (IMU_NODE, sea, ", seed %d" % seed if sea == "irregular" else ""),
+        )
+        icfg = imu_config(
+            broker_host, broker_port, node=IMU_NODE, **({"imu": imu_section} if imu_section else {})
+        )
+        boards.append(
+            (
+                IMU_NODE,
+                (),
+                None,
+                BoardProcess(
+                    icfg,
+                    echo=_board_echo(echo, IMU_NODE, verbose, console_errors),
+                    extra_args=(
+                        "--sea",
+                        sea,
+                        "--seed",
+                        str(seed),
+                        "--epoch-ns",
+                        str(epoch),
+                        "--probe",
+                        files[IMU_NODE][0],
+                    ),
+                ),
+            )
+        )
 
         def now():
             return (time.monotonic_ns() - epoch) / 1e9  # emulator time: the boards' and sea's
 
-        cfg = {"boards": MOTOR_BOARDS, "imu": IMU_NODE, "v_max": v_max / 1000.0,
-               "duration_s": seconds}
+        cfg = {
+            "boards": MOTOR_BOARDS,
+            "imu": IMU_NODE,
+            "v_max": v_max / 1000.0,
+            "duration_s": seconds,
+        }
         cfg.update(controller_config or {})
         stats = {}
         window = {}  # DRIVE: t0, first/last (t, received, sent)
@@ -175,15 +255,17 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
         held = []
 
         def make(publish, now_):
-            held.append(C.PlatformController(publish, now_, cfg, on_status=on_status,
-                                             log=lambda s: echo("controller", s)))
+            held.append(
+                C.PlatformController(
+                    publish, now_, cfg, on_status=on_status, log=lambda s: echo("controller", s)
+                )
+            )
             return held[0]
 
         def on_poll(ctl):
             for node, _, _, b in boards:
                 if not b.alive():
-                    return ctl.abort("the %s process exited (code %s)"
-                                     % (node, b.proc.returncode))
+                    return ctl.abort("the %s process exited (code %s)" % (node, b.proc.returncode))
             if ctl.state == C.DRIVE:
                 mark = (now(), stats["received"], stats["sent"])
                 window.setdefault("t0", ctl.drive_t0)
@@ -191,19 +273,29 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
                     window["first"] = mark
                 window["last"] = mark
 
-        code = C.run_with_paho(recording.wrap(make), broker_host, broker_port, now=now,
-                               relay=Hop(hop_ms / 1000.0, time.monotonic) if hop_ms else None,
-                               on_poll=on_poll, stats=stats,
-                               out=lambda line: echo("controller", line))
+        code = C.run_with_paho(
+            recording.wrap(make),
+            broker_host,
+            broker_port,
+            now=now,
+            relay=Hop(hop_ms / 1000.0, time.monotonic) if hop_ms else None,
+            on_poll=on_poll,
+            stats=stats,
+            out=lambda line: echo("controller", line),
+        )
         ctl = held[0] if held else None
         ctl_state = ctl.state if ctl else None
         ctl_reason = ctl.reason if ctl else None
         if code == 130:
             raise KeyboardInterrupt
         if code != 0:
-            raise DemoFailed("the controller %s: %s" % (
-                "aborted" if ctl_state == C.ABORTED else "did not run",
-                ctl_reason or "no connection to the broker"))
+            raise DemoFailed(
+                "the controller %s: %s"
+                % (
+                    "aborted" if ctl_state == C.ABORTED else "did not run",
+                    ctl_reason or "no connection to the broker",
+                )
+            )
         time.sleep(0.3)  # the stop commands reach the boards; the legs stand still
         echo("demo", "stopping the boards (SIGINT; they write their traces and probes out)")
         for _, _, _, b in boards:
@@ -214,8 +306,9 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
                 echo("demo", "%s exited with code %s" % (node, rc))
 
         if "first" not in window or "last" not in window:
-            raise DemoFailed("DRIVE ended before the settle time (%g s): nothing to measure"
-                             % settle_s)
+            raise DemoFailed(
+                "DRIVE ended before the settle time (%g s): nothing to measure" % settle_s
+            )
         t0, t1 = window["first"][0], window["last"][0]
         traces = {legs: F.read_jsonl(files[node][1]) for node, legs, _, _ in boards if legs}
         events = []
@@ -224,24 +317,38 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
         s = make_sea(sea, seed)
         rows = F.truth_rows(s, traces, t0, t1)
         if not rows:
-            raise DemoFailed("no ground truth between %.2f and %.2f s: the traces are empty "
-                             "(%s)" % (t0, t1, ", ".join("%s %d lines" % (n, len(traces[l]))
-                                                        for n, l, _, _ in boards if l)))
+            raise DemoFailed(
+                "no ground truth between %.2f and %.2f s: the traces are empty "
+                "(%s)"
+                % (
+                    t0,
+                    t1,
+                    ", ".join("%s %d lines" % (n, len(traces[l])) for n, l, _, _ in boards if l),
+                )
+            )
         recording.truth(rows)
         fig = F.figures(rows, F.latency_ms(events, t0, t1))
         span = window["last"][0] - window["first"][0]
         rec = window["last"][1] - window["first"][1]
         sent = window["last"][2] - window["first"][2]
-        fig.update({
-            "messages_per_s": (rec + sent) / span if span > 0 else float("nan"),
-            "received_per_s": rec / span if span > 0 else float("nan"),
-            "sent_per_s": sent / span if span > 0 else float("nan"),
-            "board_errors": console_errors,
-            "start_mm": {node: start for node, legs, start, _ in boards if legs},
-            "controller_state": ctl_state, "controller_reason": ctl_reason,
-            "light_telemetry": light_telemetry, "sea": sea, "seed": seed, "v_max": v_max,
-            "hop_ms": hop_ms, "rows": rows, "actuators": params,
-        })
+        fig.update(
+            {
+                "messages_per_s": (rec + sent) / span if span > 0 else float("nan"),
+                "received_per_s": rec / span if span > 0 else float("nan"),
+                "sent_per_s": sent / span if span > 0 else float("nan"),
+                "board_errors": console_errors,
+                "start_mm": {node: start for node, legs, start, _ in boards if legs},
+                "controller_state": ctl_state,
+                "controller_reason": ctl_reason,
+                "light_telemetry": light_telemetry,
+                "sea": sea,
+                "seed": seed,
+                "v_max": v_max,
+                "hop_ms": hop_ms,
+                "rows": rows,
+                "actuators": params,
+            }
+        )
         return fig
     finally:
         recording.close()
@@ -263,6 +370,7 @@ def run_realtime(broker_host, broker_port, seconds, sea="sine", seed=1, v_max=72
 
 # --- the command line --------------------------------------------------------------------------
 
+
 def _lead_text(lead_s):
     """The controller's lead as text: "auto" or "50 ms" (None: the controller's default)."""
     if lead_s is None:
@@ -270,54 +378,107 @@ def _lead_text(lead_s):
     return "auto" if lead_s == "auto" else "%g ms" % (1000 * float(lead_s))
 
 
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter,
-                     argparse.ArgumentDefaultsHelpFormatter):
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
     pass
 
 
 def build_parser():
     ap = argparse.ArgumentParser(
-        prog="demo", description=__doc__.split("\n\n", 1)[1],
+        prog="demo",
+        description=__doc__.split("\n\n", 1)[1],
         epilog="Examples:\n  ./demo\n  ./demo --seconds 60 --sea irregular --seed 3\n"
-               "  ./demo --broker 127.0.0.1:1883     (e.g. a local mosquitto)\n"
-               "  ./demo --hop-ms 20 --lead-ms 50    (WiFi-like links)\n"
-               "  .venv/bin/python -m tools.dev.demo --seconds 5 --plot /tmp/run.png",
-        formatter_class=_HelpFormatter)
-    ap.add_argument("--seconds", type=float, default=30.0,
-                    help="how long the platform compensates (DRIVE), s")
-    ap.add_argument("--broker", type=parse_broker, metavar="HOST:PORT",
-                    help="use this MQTT broker instead of the embedded one (amqtt)")
-    ap.add_argument("--sea", choices=["sine", "irregular"], default="sine",
-                    help="the boat's motion: the thesis profile as a sine, or an irregular sea")
-    ap.add_argument("--seed", type=int, default=1,
-                    help="the irregular sea's seed and the actuators' start positions'")
-    ap.add_argument("--v-max", type=float, default=72.1, metavar="MM_S",
-                    help="the boards' board.json speed at 90 %% duty (and the controller's "
-                         "limit), mm/s; the actuators differ from it and from each other "
-                         "(a seeded spread) unless --ideal")
-    ap.add_argument("--ideal", action="store_true",
-                    help="identical actuators, all at --v-max (the comparison case)")
-    ap.add_argument("--lead-ms", type=parse_lead, default=None, metavar="MS|auto",
-                    help="the controller's prediction lead, ms, or auto (the measured round "
-                         "trip); default: the controller's (%s)" % _lead_text(None))
-    ap.add_argument("--hop-ms", type=float, default=0.0,
-                    help="hold every message at the controller this long each way (an "
-                         "emulated WiFi hop: IMU -> controller -> motor board is two)")
-    ap.add_argument("--settle", type=float, default=2.0,
-                    help="DRIVE time left out of the figures (the controller ramps in), s")
-    ap.add_argument("--plot", default="demo-platform.png", metavar="PATH",
-                    help="where to write the PNG (boat and platform tilt against time)")
-    ap.add_argument("--record", default="demo-platform.mcap", metavar="PATH",
-                    help="the run's MCAP recording (open it in Foxglove; '' for none)")
-    ap.add_argument("--foxglove", nargs="?", const=("127.0.0.1", 8765), metavar="HOST:PORT",
-                    type=parse_hostport,
-                    help="serve the run live to Foxglove (default 127.0.0.1:8765) and "
-                         "compensate until Ctrl-C")
-    ap.add_argument("--light-telemetry", action="store_true",
-                    help="motor boards' controller states at 20 Hz (not 50), stewart/mag "
-                         "every 10th sample: for a broker that cannot keep up")
-    ap.add_argument("--verbose", action="store_true",
-                    help="every console line of the boards (else: state changes, errors)")
+        "  ./demo --broker 127.0.0.1:1883     (e.g. a local mosquitto)\n"
+        "  ./demo --hop-ms 20 --lead-ms 50    (WiFi-like links)\n"
+        "  .venv/bin/python -m tools.dev.demo --seconds 5 --plot /tmp/run.png",
+        formatter_class=_HelpFormatter,
+    )
+    ap.add_argument(
+        "--seconds", type=float, default=30.0, help="how long the platform compensates (DRIVE), s"
+    )
+    ap.add_argument(
+        "--broker",
+        type=parse_broker,
+        metavar="HOST:PORT",
+        help="use this MQTT broker instead of the embedded one (amqtt)",
+    )
+    ap.add_argument(
+        "--sea",
+        choices=["sine", "irregular"],
+        default="sine",
+        help="the boat's motion: the thesis profile as a sine, or an irregular sea",
+    )
+    ap.add_argument(
+        "--seed",
+        type=int,
+        default=1,
+        help="the irregular sea's seed and the actuators' start positions'",
+    )
+    ap.add_argument(
+        "--v-max",
+        type=float,
+        default=72.1,
+        metavar="MM_S",
+        help="the boards' board.json speed at 90 %% duty (and the controller's "
+        "limit), mm/s; the actuators differ from it and from each other "
+        "(a seeded spread) unless --ideal",
+    )
+    ap.add_argument(
+        "--ideal",
+        action="store_true",
+        help="identical actuators, all at --v-max (the comparison case)",
+    )
+    ap.add_argument(
+        "--lead-ms",
+        type=parse_lead,
+        default=None,
+        metavar="MS|auto",
+        help="the controller's prediction lead, ms, or auto (the measured round "
+        "trip); default: the controller's (%s)" % _lead_text(None),
+    )
+    ap.add_argument(
+        "--hop-ms",
+        type=float,
+        default=0.0,
+        help="hold every message at the controller this long each way (an "
+        "emulated WiFi hop: IMU -> controller -> motor board is two)",
+    )
+    ap.add_argument(
+        "--settle",
+        type=float,
+        default=2.0,
+        help="DRIVE time left out of the figures (the controller ramps in), s",
+    )
+    ap.add_argument(
+        "--plot",
+        default="demo-platform.png",
+        metavar="PATH",
+        help="where to write the PNG (boat and platform tilt against time)",
+    )
+    ap.add_argument(
+        "--record",
+        default="demo-platform.mcap",
+        metavar="PATH",
+        help="the run's MCAP recording (open it in Foxglove; '' for none)",
+    )
+    ap.add_argument(
+        "--foxglove",
+        nargs="?",
+        const=("127.0.0.1", 8765),
+        metavar="HOST:PORT",
+        type=parse_hostport,
+        help="serve the run live to Foxglove (default 127.0.0.1:8765) and compensate until Ctrl-C",
+    )
+    ap.add_argument(
+        "--light-telemetry",
+        action="store_true",
+        help="motor boards' controller states at 20 Hz (not 50), stewart/mag "
+        "every 10th sample: for a broker that cannot keep up",
+    )
+    ap.add_argument(
+        "--verbose",
+        action="store_true",
+        help="every console line of the boards (else: state changes, errors)",
+    )
     return ap
 
 
@@ -327,8 +488,12 @@ def main(argv=None):
     if args.foxglove:
         args.seconds = None  # until Ctrl-C
         say("demo", "live in Foxglove: open ws://%s:%d; Ctrl-C ends the run" % args.foxglove)
-    if (args.seconds is not None and args.seconds <= args.settle) or args.settle < 0 \
-            or args.v_max <= 0 or args.hop_ms < 0:
+    if (
+        (args.seconds is not None and args.seconds <= args.settle)
+        or args.settle < 0
+        or args.v_max <= 0
+        or args.hop_ms < 0
+    ):
         ap.error("--seconds must be > --settle >= 0, --v-max > 0 and --hop-ms >= 0")
     controller_config = {} if args.lead_ms is None else {"lead_s": args.lead_ms}
     broker = None
@@ -342,30 +507,56 @@ def main(argv=None):
             host, port = args.broker
             say("demo", "MQTT broker %s:%d" % (host, port))
         if args.light_telemetry:
-            say("demo", "light telemetry: motor boards' P/V_Controller_State at 20 Hz, "
-                        "stewart/mag every 10th IMU sample")
-        fig = run_realtime(host, port, args.seconds, sea=args.sea, seed=args.seed,
-                           v_max=args.v_max, hop_ms=args.hop_ms,
-                           controller_config=controller_config, echo=say, settle_s=args.settle,
-                           verbose=args.verbose, light_telemetry=args.light_telemetry,
-                           record=args.record, foxglove=args.foxglove, ideal=args.ideal)
-        title = "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: " \
-            "ratio %.2f" % (
-                args.sea, " (seed %d)" % args.seed if args.sea == "irregular" else "",
-                fig["seconds"], "amqtt" if broker else "%s:%d" % (host, port),
+            say(
+                "demo",
+                "light telemetry: motor boards' P/V_Controller_State at 20 Hz, "
+                "stewart/mag every 10th IMU sample",
+            )
+        fig = run_realtime(
+            host,
+            port,
+            args.seconds,
+            sea=args.sea,
+            seed=args.seed,
+            v_max=args.v_max,
+            hop_ms=args.hop_ms,
+            controller_config=controller_config,
+            echo=say,
+            settle_s=args.settle,
+            verbose=args.verbose,
+            light_telemetry=args.light_telemetry,
+            record=args.record,
+            foxglove=args.foxglove,
+            ideal=args.ideal,
+        )
+        title = (
+            "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: "
+            "ratio %.2f"
+            % (
+                args.sea,
+                " (seed %d)" % args.seed if args.sea == "irregular" else "",
+                fig["seconds"],
+                "amqtt" if broker else "%s:%d" % (host, port),
                 ", hops %g ms" % args.hop_ms if args.hop_ms else "",
                 _lead_text(args.lead_ms),
-                args.v_max, fig["ratio"])
+                args.v_max,
+                fig["ratio"],
+            )
+        )
         F.plot(fig["rows"], args.plot, title)
         for line in F.format_figures(fig):
             say("demo", line)
-        say("demo", "summary: board errors %d%s" % (
-            len(fig["board_errors"]),
-            "".join("; %s: %s" % e for e in fig["board_errors"][:5])))
+        say(
+            "demo",
+            "summary: board errors %d%s"
+            % (len(fig["board_errors"]), "".join("; %s: %s" % e for e in fig["board_errors"][:5])),
+        )
         say("demo", "plot written to %s" % os.path.abspath(args.plot))
         if args.record:
-            say("demo", "recording written to %s (open it in Foxglove)" % os.path.abspath(
-                args.record))
+            say(
+                "demo",
+                "recording written to %s (open it in Foxglove)" % os.path.abspath(args.record),
+            )
         code = 0
     except StepTimeout as e:
         say("demo", "ERROR: timed out: %s" % e)

@@ -86,8 +86,10 @@ def run(code, paths=None, heapsize=2 * 1024 * 1024, timeout=60):
     in (keeping sub-folders); the VM directory is put on sys.path. Raises MicroPythonError if
     the script raised, MicroPythonTimeout if it ran longer than `timeout` seconds."""
     proc = subprocess.Popen(
-        _command(paths, heapsize), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE
+        _command(paths, heapsize),
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
     )
     try:
         out, err = proc.communicate(code.encode(), timeout=timeout)
@@ -140,8 +142,9 @@ def heap_per_call(setup_code, call_code, n=100, paths=None, timeout=60):
 
 def heap_and_output(setup_code, call_code, after_code="", n=100, paths=None, timeout=60):
     """heap_per_call, then `after_code` at module level; returns (bytes per call, output)."""
-    code = _HEAP_TEMPLATE.format(setup=setup_code, call=_indent(call_code), n=int(n),
-                                 after=after_code)
+    code = _HEAP_TEMPLATE.format(
+        setup=setup_code, call=_indent(call_code), n=int(n), after=after_code
+    )
     out = run(code, paths=paths, timeout=timeout)
     line = [ln for ln in out.splitlines() if ln.startswith("MPVM-HEAP ")][-1]
     return int(line.split()[1]) / n, out
@@ -175,8 +178,9 @@ def locked_call(setup_code, call_code, paths=None, timeout=60):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m tools.dev.mpvm",
-                                 description="Run a script in the MicroPython VM.")
+    ap = argparse.ArgumentParser(
+        prog="python -m tools.dev.mpvm", description="Run a script in the MicroPython VM."
+    )
     ap.add_argument("script")
     ap.add_argument("--path", action="append", default=[], metavar="VMDIR=HOSTDIR")
     ap.add_argument("--heapsize", type=int, default=2 * 1024 * 1024)

@@ -70,8 +70,7 @@ def truth_rows(sea, traces, t0_s, t1_s, every_s=0.01):
     leg_speed (mm/s: the largest |dx/dt| of the six legs over the grid step), fk_ok."""
     series = []  # (legs, ts_s, xs)
     for legs, rows in traces.items():
-        rows = sorted((r for r in rows if isinstance(r, list) and len(r) == 2),
-                      key=lambda r: r[0])
+        rows = sorted((r for r in rows if isinstance(r, list) and len(r) == 2), key=lambda r: r[0])
         series.append((tuple(legs), [r[0] / 1e6 for r in rows], [r[1] for r in rows]))
     got = sorted(leg for legs, _, _ in series for leg in legs)
     if got != [1, 2, 3, 4, 5, 6]:
@@ -122,20 +121,25 @@ def latency_ms(events, t0_s=None, t1_s=None):
 def format_figures(f):
     """The figures as summary lines (each starts with "summary:")."""
     lines = [
-        "summary: %.1f s of compensation measured (ground truth every 10 ms: %s)" % (
-            f["seconds"], "forward kinematics of the traced legs, boat from the sea"
-            + ("" if not f.get("fk_failures") else "; %d FK failures" % f["fk_failures"])),
-        "summary: boat tilt     rms %.3f°  peak %.3f°" % (f["boat_tilt_rms_deg"],
-                                                         f["boat_tilt_peak_deg"]),
-        "summary: platform tilt rms %.3f°  peak %.3f°" % (f["platform_tilt_rms_deg"],
-                                                         f["platform_tilt_peak_deg"]),
+        "summary: %.1f s of compensation measured (ground truth every 10 ms: %s)"
+        % (
+            f["seconds"],
+            "forward kinematics of the traced legs, boat from the sea"
+            + ("" if not f.get("fk_failures") else "; %d FK failures" % f["fk_failures"]),
+        ),
+        "summary: boat tilt     rms %.3f°  peak %.3f°"
+        % (f["boat_tilt_rms_deg"], f["boat_tilt_peak_deg"]),
+        "summary: platform tilt rms %.3f°  peak %.3f°"
+        % (f["platform_tilt_rms_deg"], f["platform_tilt_peak_deg"]),
         "summary: compensation ratio %.3f  (1 - rms platform / rms boat)" % f["ratio"],
         "summary: peak leg speed used %.1f mm/s" % f["peak_leg_speed_mm_s"],
-        "summary: latency IMU sample -> PWM update p50 %.1f ms  p99 %.1f ms  (%d pairs)" % (
-            f["latency_p50_ms"], f["latency_p99_ms"], f["latency_samples"]),
+        "summary: latency IMU sample -> PWM update p50 %.1f ms  p99 %.1f ms  (%d pairs)"
+        % (f["latency_p50_ms"], f["latency_p99_ms"], f["latency_samples"]),
     ]
     if "messages_per_s" in f:
-        lines.append("summary: messages %.0f/s through the broker at the controller "
-                     "(%.0f/s received, %.0f/s sent)" % (
-                         f["messages_per_s"], f["received_per_s"], f["sent_per_s"]))
+        lines.append(
+            "summary: messages %.0f/s through the broker at the controller "
+            "(%.0f/s received, %.0f/s sent)"
+            % (f["messages_per_s"], f["received_per_s"], f["sent_per_s"])
+        )
     return lines

@@ -44,31 +44,40 @@ class StepTimeout(Exception):
 def board_config(host, port, node="motor1", legs=(1, 2), prefix="stewart", **extra):
     """A motor board's board.json (SPEC §9.1) for a broker at host:port. The emulated access
     point (host_emulator/network.py) accepts any SSID and key unless told otherwise."""
-    cfg = {"node": node, "kind": "motor", "legs": list(legs),
-           "wifi": {"ssid": "emulated-ap", "password": "emulated"},
-           "mqtt": {"host": host, "port": int(port), "prefix": prefix}}
+    cfg = {
+        "node": node,
+        "kind": "motor",
+        "legs": list(legs),
+        "wifi": {"ssid": "emulated-ap", "password": "emulated"},
+        "mqtt": {"host": host, "port": int(port), "prefix": prefix},
+    }
     cfg.update(extra)
     return cfg
 
 
 def imu_config(host, port, node="imu", prefix="stewart", **extra):
     """An IMU board's board.json (SPEC §9.1) for a broker at host:port."""
-    cfg = {"node": node, "kind": "imu",
-           "wifi": {"ssid": "emulated-ap", "password": "emulated"},
-           "mqtt": {"host": host, "port": int(port), "prefix": prefix}}
+    cfg = {
+        "node": node,
+        "kind": "imu",
+        "wifi": {"ssid": "emulated-ap", "password": "emulated"},
+        "mqtt": {"host": host, "port": int(port), "prefix": prefix},
+    }
     cfg.update(extra)
     return cfg
 
 
 # --- the board ------------------------------------------------------------------------------
 
+
 class BoardProcess:
     """`python -m host_emulator.run --kind <board.json's kind>` on a board.json (dict), in its
     own temporary directory (board.json and the flash image). `echo(line)` is called for every
     console line, from a reader thread. start_mm / v_max: a motor board's actuators."""
 
-    def __init__(self, board_json, start_mm=(0.0, 0.0), v_max=None, echo=None,
-                 python=None, extra_args=()):
+    def __init__(
+        self, board_json, start_mm=(0.0, 0.0), v_max=None, echo=None, python=None, extra_args=()
+    ):
         self.board_json = board_json
         self.echo = echo
         self._lines = []
@@ -77,20 +86,38 @@ class BoardProcess:
         self.workdir = pathlib.Path(tempfile.mkdtemp(prefix="board-%s-" % board_json["node"]))
         kind = board_json.get("kind", "motor")
         image.build(kind, board_json, self.workdir / "flash")
-        args = [python or sys.executable, "-u", "-m", "host_emulator.run", "--kind", kind,
-                "--flash", str(self.workdir / "flash"),
-                "--start-mm", ",".join("%g" % x for x in start_mm)]
+        args = [
+            python or sys.executable,
+            "-u",
+            "-m",
+            "host_emulator.run",
+            "--kind",
+            kind,
+            "--flash",
+            str(self.workdir / "flash"),
+            "--start-mm",
+            ",".join("%g" % x for x in start_mm),
+        ]
         if v_max is not None:
             args += ["--v-max", "%g" % v_max]
         args += list(extra_args)
         env = dict(os.environ)
-        env["PYTHONPATH"] = str(REPO) + (os.pathsep + env["PYTHONPATH"]
-                                         if env.get("PYTHONPATH") else "")
+        env["PYTHONPATH"] = str(REPO) + (
+            os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else ""
+        )
         env["PYTHONUNBUFFERED"] = "1"
-        self.proc = subprocess.Popen(args, cwd=str(REPO), env=env, stdin=subprocess.DEVNULL,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                     text=True, errors="replace", bufsize=1,
-                                     start_new_session=False)
+        self.proc = subprocess.Popen(
+            args,
+            cwd=str(REPO),
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            errors="replace",
+            bufsize=1,
+            start_new_session=False,
+        )
         self._reader = threading.Thread(target=self._read, name="board-console", daemon=True)
         self._reader.start()
 
@@ -159,14 +186,16 @@ class BoardProcess:
 
 # --- the host -------------------------------------------------------------------------------
 
+
 class Host:
     """The host's MQTT client: subscribes to `<prefix>/#`, keeps the latest message of every
     topic, a bounded history, per-topic counts, and calls `listeners` (topic, body, t) for
     each message (in paho's network thread). Bodies are parsed JSON (raw bytes if not JSON);
     `t` is time.monotonic() at arrival."""
 
-    def __init__(self, host, port, prefix="stewart", client_id=None, history=20000,
-                 connect_timeout=10.0):
+    def __init__(
+        self, host, port, prefix="stewart", client_id=None, history=20000, connect_timeout=10.0
+    ):
         self.prefix = prefix
         self.history = collections.deque(maxlen=history)  # (t, topic, body)
         self.latest = {}  # topic -> (t, body)
@@ -176,9 +205,11 @@ class Host:
         self._cond = threading.Condition()
         self._connected = threading.Event()
         self._mqtt = mqtt
-        self.client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2,
-                                  client_id=client_id or "host-%d" % os.getpid(),
-                                  protocol=mqtt.MQTTv311)
+        self.client = mqtt.Client(
+            mqtt.CallbackAPIVersion.VERSION2,
+            client_id=client_id or "host-%d" % os.getpid(),
+            protocol=mqtt.MQTTv311,
+        )
         self.client.on_socket_open = self._on_socket_open
         self.client.on_connect = self._on_connect
         self.client.on_message = self._on_message
@@ -186,8 +217,9 @@ class Host:
         self.client.loop_start()
         if not self._connected.wait(connect_timeout):
             self.close()
-            raise StepTimeout("host connected to the broker at %s:%s" % (host, port),
-                              connect_timeout)
+            raise StepTimeout(
+                "host connected to the broker at %s:%s" % (host, port), connect_timeout
+            )
 
     # callbacks (paho's thread)
     @staticmethod
@@ -273,8 +305,10 @@ class Host:
         return self.publish(topic, dict(cmd=name, **extra), qos=1)
 
     def setpoints(self, set_point, set_point_dot=None, stamp=None):
-        body = {"stamp": time.time() if stamp is None else stamp,
-                "set_point": [float(x) for x in set_point]}
+        body = {
+            "stamp": time.time() if stamp is None else stamp,
+            "set_point": [float(x) for x in set_point],
+        }
         if set_point_dot is not None:
             body["set_point_dot"] = [float(x) for x in set_point_dot]
         return self.publish(self.prefix + "/setpoints", body)

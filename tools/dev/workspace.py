@@ -61,10 +61,17 @@ AXES = ("x", "y", "z", "phi", "theta", "psi")
 
 def rot_xyz(phi, theta, psi):
     """R = Rx·Ry·Rz for arrays of angles: shape (..., 3, 3)."""
-    phi, theta, psi = np.broadcast_arrays(np.asarray(phi, float), np.asarray(theta, float),
-                                          np.asarray(psi, float))
-    cf, sf, ct, st, cp, sp = (np.cos(phi), np.sin(phi), np.cos(theta), np.sin(theta),
-                              np.cos(psi), np.sin(psi))
+    phi, theta, psi = np.broadcast_arrays(
+        np.asarray(phi, float), np.asarray(theta, float), np.asarray(psi, float)
+    )
+    cf, sf, ct, st, cp, sp = (
+        np.cos(phi),
+        np.sin(phi),
+        np.cos(theta),
+        np.sin(theta),
+        np.cos(psi),
+        np.sin(psi),
+    )
     r = np.empty(phi.shape + (3, 3))
     r[..., 0, 0] = ct * cp
     r[..., 0, 1] = -ct * sp
@@ -102,8 +109,9 @@ def grid_workspace(xs, ys, zs, phi=0.0, theta=0.0, psi=0.0, limits=LIMITS["code"
     d = _fixed_rotation_offsets(phi, theta, psi)  # (3, 6)
     lo2, hi2 = limits[0] ** 2, limits[1] ** 2
     # (x + dx)^2 + (y + dy)^2 per leg: (6, ny, nx), reused for every z
-    h2 = ((xs[None, None, :] + d[0][:, None, None]) ** 2
-          + (ys[None, :, None] + d[1][:, None, None]) ** 2)
+    h2 = (xs[None, None, :] + d[0][:, None, None]) ** 2 + (
+        ys[None, :, None] + d[1][:, None, None]
+    ) ** 2
     hmin = h2.min(axis=0)
     hmax = h2.max(axis=0)
     out = np.zeros((len(zs), len(ys), len(xs)), bool)
@@ -125,14 +133,20 @@ def thesis_grid(step=None):
     """The thesis' axes (x -1.5…1.5 by 0.01, y -1.5…0 by 0.005, z 0…4 by 0.01), or all
     three by `step` (m)."""
     if step is None:
-        return (np.linspace(-1.5, 1.5, 301), np.linspace(-1.5, 0.0, 301),
-                np.linspace(0.0, 4.0, 401))
+        return (
+            np.linspace(-1.5, 1.5, 301),
+            np.linspace(-1.5, 0.0, 301),
+            np.linspace(0.0, 4.0, 401),
+        )
 
     def n(a, b):
         return int(round((b - a) / step)) + 1
 
-    return (np.linspace(-1.5, 1.5, n(-1.5, 1.5)), np.linspace(-1.5, 0.0, n(-1.5, 0.0)),
-            np.linspace(0.0, 4.0, n(0.0, 4.0)))
+    return (
+        np.linspace(-1.5, 1.5, n(-1.5, 1.5)),
+        np.linspace(-1.5, 0.0, n(-1.5, 0.0)),
+        np.linspace(0.0, 4.0, n(0.0, 4.0)),
+    )
 
 
 def heave_range(psi=0.0, x=0.0, y=0.0, phi=0.0, theta=0.0, limits=LIMITS["code"]):
@@ -170,11 +184,13 @@ def _box_points(box, n):
     names = [a for a in AXES if box.get(a)]
     corners = np.array(list(itertools.product(*[(-box[a], box[a]) for a in names])))
     grids = np.array(list(itertools.product(*[np.linspace(-box[a], box[a], n) for a in names])))
+
     def full(arr):
         out = np.zeros((len(arr), 6))
         for j, a in enumerate(names):
             out[:, AXES.index(a)] = arr[:, j]
         return out
+
     return names, full(corners), full(grids)
 
 
@@ -211,12 +227,14 @@ def box_check(box=BOX, limits=LIMITS["soft"], n=7, n_random=20000, seed=1):
         others = [b for b in names if b != a]
         combos = np.array(list(itertools.product(*[(-box[b], 0.0, box[b]) for b in others])))
         for sign in (-1, 1):
+
             def ok(v):
                 pts = np.zeros((len(combos), 6))
                 for j, b in enumerate(others):
                     pts[:, AXES.index(b)] = combos[:, j]
                 pts[:, AXES.index(a)] = sign * v
                 return bool(np.all(headroom(leg_lengths(home + pts), limits) >= 0))
+
             lo, hi = 0.0, 4.0 * box[a]
             if not ok(lo):
                 margins[(a, sign)] = 0.0
@@ -254,7 +272,8 @@ def compensating_poses(roll, pitch, yaw, heave, centre_z=0.0):
     R = Rx(-roll)Ry(-pitch)Rz(-yaw), t = c + R·((0, 0, 1.2 - heave) - c), c = (0, 0,
     centre_z) the rotation centre (tools/limiter.compensating_pose)."""
     roll, pitch, yaw, heave = np.broadcast_arrays(
-        *(np.asarray(v, float) for v in (roll, pitch, yaw, heave)))
+        *(np.asarray(v, float) for v in (roll, pitch, yaw, heave))
+    )
     r = rot_xyz(-roll, -pitch, -yaw)
     zero = np.zeros_like(heave)
     t = r @ np.stack([zero, zero, K.HOME_Z - heave - centre_z], axis=-1)[..., None]
@@ -262,8 +281,16 @@ def compensating_poses(roll, pitch, yaw, heave, centre_z=0.0):
     return np.concatenate([t, np.stack([-roll, -pitch, -yaw], axis=-1)], axis=-1)
 
 
-def sea_leg_speeds(amp_deg=2.0, omega=6.0, phase=1.1, heave_amp=0.0, heave_omega=None,
-                   seconds=None, dt=1e-3, centre_z=0.0):
+def sea_leg_speeds(
+    amp_deg=2.0,
+    omega=6.0,
+    phase=1.1,
+    heave_amp=0.0,
+    heave_omega=None,
+    seconds=None,
+    dt=1e-3,
+    centre_z=0.0,
+):
     """Max |leg speed| (m/s) and max |leg excursion| from home (m) under roll = amp·sin(ωt),
     pitch = amp·sin(ωt + phase), heave = heave_amp·sin(ω_h t), rotating about (0, 0,
     centre_z); over a few periods."""
@@ -272,8 +299,13 @@ def sea_leg_speeds(amp_deg=2.0, omega=6.0, phase=1.1, heave_amp=0.0, heave_omega
         seconds = 4 * 2 * math.pi / min(omega, heave_omega)
     t = np.arange(0.0, seconds, dt)
     a = amp_deg * DEG
-    poses = compensating_poses(a * np.sin(omega * t), a * np.sin(omega * t + phase), 0.0,
-                               heave_amp * np.sin(heave_omega * t), centre_z)
+    poses = compensating_poses(
+        a * np.sin(omega * t),
+        a * np.sin(omega * t + phase),
+        0.0,
+        heave_amp * np.sin(heave_omega * t),
+        centre_z,
+    )
     ls = leg_lengths(poses)
     v = np.gradient(ls, dt, axis=0)
     home = leg_lengths(np.array(K.HOME))
@@ -286,8 +318,9 @@ def max_heave_amplitude(v_leg, omega, amp_deg=2.0, rot_omega=6.0, centre_z=0.0):
     lo, hi = 0.0, 0.5
 
     def f(a):
-        return sea_leg_speeds(amp_deg, rot_omega, heave_amp=a, heave_omega=omega,
-                              centre_z=centre_z)[0]
+        return sea_leg_speeds(
+            amp_deg, rot_omega, heave_amp=a, heave_omega=omega, centre_z=centre_z
+        )[0]
 
     if f(0.0) > v_leg:
         return 0.0
@@ -307,12 +340,16 @@ def report(step=None, plot=None, out=sys.stdout):
 
     home_l = K.leg_lengths(K.HOME)
     w("Stewart platform workspace (SPEC §5 geometry; z = platform origin above base origin)")
-    w("home: legs %.4f m = %.1f pulses (soft range %d…%d)" % (home_l[0], K.pulses(home_l)[0],
-                                                              K.SOFT_MIN, K.SOFT_MAX))
+    w(
+        "home: legs %.4f m = %.1f pulses (soft range %d…%d)"
+        % (home_l[0], K.pulses(home_l)[0], K.SOFT_MIN, K.SOFT_MAX)
+    )
     j = K.jacobian(K.HOME)
     sv = K.singular_values(j)
-    w("home Jacobian: singular values %s, manipulability %.5f, condition %.2f" % (
-        " ".join("%.4f" % v for v in sv), K.manipulability(j), K.condition(j)))
+    w(
+        "home Jacobian: singular values %s, manipulability %.5f, condition %.2f"
+        % (" ".join("%.4f" % v for v in sv), K.manipulability(j), K.condition(j))
+    )
     g = K.leg_forces(K.HOME, [0, 0, 10 * 9.81, 0, 0, 0])
     w("static leg force per 10 kg payload at home: %.2f N per leg" % g[0])
 
@@ -325,13 +362,24 @@ def report(step=None, plot=None, out=sys.stdout):
     dt = time.perf_counter() - t0
     cell = (xs[1] - xs[0]) * (ys[1] - ys[0]) * (zs[1] - zs[0])
     w()
-    w("(1) grid workspace, code limits 0.88…1.33 m, grid %d×%d×%d = %.1f M points (%s), "
-      "2 yaws in %.2f s" % (len(xs), len(ys), len(zs), len(xs) * len(ys) * len(zs) / 1e6,
-                             "thesis steps" if step is None else "step %.3f m" % step, dt))
+    w(
+        "(1) grid workspace, code limits 0.88…1.33 m, grid %d×%d×%d = %.1f M points (%s), "
+        "2 yaws in %.2f s"
+        % (
+            len(xs),
+            len(ys),
+            len(zs),
+            len(xs) * len(ys) * len(zs) / 1e6,
+            "thesis steps" if step is None else "step %.3f m" % step,
+            dt,
+        )
+    )
     for psi_deg, m in masks.items():
         col, ext = vertical_extent(m, zs)
-        w("    yaw %4.0f°: half volume (y <= 0) %.3f m³; largest z span of one column %.3f m; "
-          "z extent of the slice %.3f m" % (psi_deg, m.sum() * cell, col, ext))
+        w(
+            "    yaw %4.0f°: half volume (y <= 0) %.3f m³; largest z span of one column %.3f m; "
+            "z extent of the slice %.3f m" % (psi_deg, m.sum() * cell, col, ext)
+        )
 
     # (2) heave range vs yaw
     w()
@@ -344,67 +392,121 @@ def report(step=None, plot=None, out=sys.stdout):
             hr = heave_range(psi_deg * DEG, limits=LIMITS[name])
             cells.append(hr)
         rows.append((psi_deg, cells))
-        w("    %3d°  " % psi_deg + "  ".join(
-            ("%.3f…%.3f (%.1f cm)" % (c[0], c[1], 100 * (c[1] - c[0]))) if c else "none".ljust(21)
-            for c in cells))
+        w(
+            "    %3d°  " % psi_deg
+            + "  ".join(
+                ("%.3f…%.3f (%.1f cm)" % (c[0], c[1], 100 * (c[1] - c[0])))
+                if c
+                else "none".ljust(21)
+                for c in cells
+            )
+        )
     c45 = heave_range(45 * DEG, limits=LIMITS["code"])
-    w("    thesis: 'even at 45° yaw the platform can still heave 43 cm' -> %.1f cm at the "
-      "centre (code limits): %s" % (100 * (c45[1] - c45[0]),
-                                    "holds" if c45[1] - c45[0] >= 0.43 else "does NOT hold"))
+    w(
+        "    thesis: 'even at 45° yaw the platform can still heave 43 cm' -> %.1f cm at the "
+        "centre (code limits): %s"
+        % (100 * (c45[1] - c45[0]), "holds" if c45[1] - c45[0] >= 0.43 else "does NOT hold")
+    )
 
     # (3) requirement box
     w()
     box = box_check()
     w("(3) requirement box heave ±10 cm, roll ±5°, pitch ±5°, yaw ±10° (soft range 0…354):")
-    w("    min leg headroom: corners %.1f mm, 7^4 grid %.1f mm, 20000 random %.1f mm -> %s" % (
-        1e3 * box["corners"], 1e3 * box["grid"], 1e3 * box["random"],
-        "inside" if box["inside"] else "OUTSIDE"))
+    w(
+        "    min leg headroom: corners %.1f mm, 7^4 grid %.1f mm, 20000 random %.1f mm -> %s"
+        % (
+            1e3 * box["corners"],
+            1e3 * box["grid"],
+            1e3 * box["random"],
+            "inside" if box["inside"] else "OUTSIDE",
+        )
+    )
     wo = box["worst_offset"]
-    w("    tightest pose: z %+.3f m, roll %+.1f°, pitch %+.1f°, yaw %+.1f°" % (
-        wo[2], wo[3] / DEG, wo[4] / DEG, wo[5] / DEG))
+    w(
+        "    tightest pose: z %+.3f m, roll %+.1f°, pitch %+.1f°, yaw %+.1f°"
+        % (wo[2], wo[3] / DEG, wo[4] / DEG, wo[5] / DEG)
+    )
     w("    reach of each axis with the others at their limits (box limit in brackets):")
     for a in box["axes"]:
         unit, f = ("cm", 100.0) if a == "z" else ("°", 1 / DEG)
         lo = box["reach"][(a, -1)]
         hi = box["reach"][(a, 1)]
         cap = 4.0 * BOX[a]
-        w("      %-5s  %s-%.2f … %s+%.2f %s  (±%.1f)%s" % (
-            a, "≥ " if lo >= cap else "", lo * f, "≥ " if hi >= cap else "", hi * f, unit,
-            BOX[a] * f, "" if min(lo, hi) >= BOX[a] else "  SHORT"))
+        w(
+            "      %-5s  %s-%.2f … %s+%.2f %s  (±%.1f)%s"
+            % (
+                a,
+                "≥ " if lo >= cap else "",
+                lo * f,
+                "≥ " if hi >= cap else "",
+                hi * f,
+                unit,
+                BOX[a] * f,
+                "" if min(lo, hi) >= BOX[a] else "  SHORT",
+            )
+        )
     w("    the same box as boat motion (roll, pitch, yaw, heave; 11^4 grid), compensated:")
     for cz, cname in ((0.0, "base origin (thesis)"), (K.HOME_Z, "platform origin")):
         hr, at, side = compensation_box_check(cz)
-        w("      rotating about the %-20s min headroom %+.1f mm at roll %+.0f°, pitch %+.0f°, "
-          "yaw %+.0f°, heave %+.2f m -> %s; platform moves up to %.1f cm sideways" % (
-              cname, 1e3 * hr, at[0] / DEG, at[1] / DEG, at[2] / DEG, at[3],
-              "inside" if hr >= 0 else "OUTSIDE", 100 * side))
+        w(
+            "      rotating about the %-20s min headroom %+.1f mm at roll %+.0f°, pitch %+.0f°, "
+            "yaw %+.0f°, heave %+.2f m -> %s; platform moves up to %.1f cm sideways"
+            % (
+                cname,
+                1e3 * hr,
+                at[0] / DEG,
+                at[1] / DEG,
+                at[2] / DEG,
+                at[3],
+                "inside" if hr >= 0 else "OUTSIDE",
+                100 * side,
+            )
+        )
 
     # (4) leg speeds
     w()
-    w("(4) leg speeds of the compensating motion (roll 2°·sin 6t, pitch 2°·sin(6t + 1.1), "
-      "i.e. 12°/s peak); rotation about the base origin (the thesis' ROS node: the platform")
+    w(
+        "(4) leg speeds of the compensating motion (roll 2°·sin 6t, pitch 2°·sin(6t + 1.1), "
+        "i.e. 12°/s peak); rotation about the base origin (the thesis' ROS node: the platform"
+    )
     w("    origin held fixed in the world) or about the platform origin (attitude only):")
-    cases = [("rotation only", 0.0, 6.0),
-             ("+ heave 10 cm at 0.4 m/s² (ω = 2 rad/s, 0.2 m/s)", 0.10, 2.0),
-             ("+ heave 10 cm at 0.4 m/s (thesis sim, ω = 4 rad/s)", 0.10, 4.0),
-             ("+ heave 10 cm at the wave frequency (ω = 6, 0.6 m/s)", 0.10, 6.0)]
+    cases = [
+        ("rotation only", 0.0, 6.0),
+        ("+ heave 10 cm at 0.4 m/s² (ω = 2 rad/s, 0.2 m/s)", 0.10, 2.0),
+        ("+ heave 10 cm at 0.4 m/s (thesis sim, ω = 4 rad/s)", 0.10, 4.0),
+        ("+ heave 10 cm at the wave frequency (ω = 6, 0.6 m/s)", 0.10, 6.0),
+    ]
     speeds = {}
     for cz, cname in ((0.0, "base origin"), (K.HOME_Z, "platform origin")):
         w("  about the %s:" % cname)
         for label, ha, hw in cases:
             v, ex = sea_leg_speeds(heave_amp=ha, heave_omega=hw, centre_z=cz)
             speeds[(cname, label)] = v
-            w("    %-52s max %6.1f mm/s  (72.1: %s, 112: %s), max excursion %.1f mm" % (
-                label, 1e3 * v, "ok" if v <= K.V_DATASHEET else "OVER",
-                "ok" if v <= K.V_MEASURED else "OVER", 1e3 * ex))
-    w("  largest heave amplitude within the leg speed (heave alone | with the rotation about "
-      "the platform origin):")
+            w(
+                "    %-52s max %6.1f mm/s  (72.1: %s, 112: %s), max excursion %.1f mm"
+                % (
+                    label,
+                    1e3 * v,
+                    "ok" if v <= K.V_DATASHEET else "OVER",
+                    "ok" if v <= K.V_MEASURED else "OVER",
+                    1e3 * ex,
+                )
+            )
+    w(
+        "  largest heave amplitude within the leg speed (heave alone | with the rotation about "
+        "the platform origin):"
+    )
     for v_leg in (K.V_DATASHEET, K.V_MEASURED):
-        w("    %5.1f mm/s: ω = 2 rad/s: %.1f | %.1f cm; ω = 6 rad/s: %.1f | %.1f cm" % (
-            1e3 * v_leg, 100 * max_heave_amplitude(v_leg, 2.0, amp_deg=0.0),
-            100 * max_heave_amplitude(v_leg, 2.0, centre_z=K.HOME_Z),
-            100 * max_heave_amplitude(v_leg, 6.0, amp_deg=0.0),
-            100 * max_heave_amplitude(v_leg, 6.0, centre_z=K.HOME_Z)))
+        w(
+            "    %5.1f mm/s: ω = 2 rad/s: %.1f | %.1f cm; ω = 6 rad/s: %.1f | %.1f cm"
+            % (
+                1e3 * v_leg,
+                100 * max_heave_amplitude(v_leg, 2.0, amp_deg=0.0),
+                100 * max_heave_amplitude(v_leg, 2.0, centre_z=K.HOME_Z),
+                100 * max_heave_amplitude(v_leg, 6.0, amp_deg=0.0),
+                100 * max_heave_amplitude(v_leg, 6.0, centre_z=K.HOME_Z),
+            )
+        )
 
     if plot:
         _plot(plot, xs, ys, zs, masks, rows)
@@ -419,8 +521,14 @@ def _plot(path, xs, ys, zs, masks, rows):
     j = int(np.argmin(np.abs(ys)))  # the y = 0 plane (the thesis' cut, Fig. 3.3b)
     for ax, psi_deg in zip(axs[:2], (0.0, 45.0)):
         m = masks[psi_deg][:, j, :]
-        ax.imshow(m, origin="lower", extent=(xs[0], xs[-1], zs[0], zs[-1]), aspect="equal",
-                  cmap="Blues", interpolation="nearest")
+        ax.imshow(
+            m,
+            origin="lower",
+            extent=(xs[0], xs[-1], zs[0], zs[-1]),
+            aspect="equal",
+            cmap="Blues",
+            interpolation="nearest",
+        )
         ax.axhline(K.HOME_Z, color="r", lw=0.8, ls="--", label="home z = 1.2 m")
         ax.set_title("workspace, y = 0 cut, yaw %g° (code limits)" % psi_deg)
         ax.set_xlabel("x (m)")
@@ -448,12 +556,18 @@ def _plot(path, xs, ys, zs, masks, rows):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m tools.dev.workspace",
-                                 description=__doc__.split("\n\n")[0])
-    ap.add_argument("--step", type=float, default=None,
-                    help="one grid step (m) for x, y, z; default the thesis' 0.01 / 0.005 / 0.01")
-    ap.add_argument("--plot", metavar="PNG",
-                    help="write the workspace slices and heave range vs yaw")
+    ap = argparse.ArgumentParser(
+        prog="python -m tools.dev.workspace", description=__doc__.split("\n\n")[0]
+    )
+    ap.add_argument(
+        "--step",
+        type=float,
+        default=None,
+        help="one grid step (m) for x, y, z; default the thesis' 0.01 / 0.005 / 0.01",
+    )
+    ap.add_argument(
+        "--plot", metavar="PNG", help="write the workspace slices and heave range vs yaw"
+    )
     a = ap.parse_args(argv)
     report(a.step, a.plot)
     return 0

@@ -80,9 +80,17 @@ def rot_xyz(phi, theta, psi):
     st = math.sin(theta)
     cp = math.cos(psi)
     sp = math.sin(psi)
-    return (ct * cp, -ct * sp, st,
-            cf * sp + cp * sf * st, cf * cp - sf * st * sp, -ct * sf,
-            sf * sp - cf * cp * st, cp * sf + cf * st * sp, cf * ct)
+    return (
+        ct * cp,
+        -ct * sp,
+        st,
+        cf * sp + cp * sf * st,
+        cf * cp - sf * st * sp,
+        -ct * sf,
+        sf * sp - cf * cp * st,
+        cp * sf + cf * st * sp,
+        cf * ct,
+    )
 
 
 def rot_zyx(roll, pitch, yaw):
@@ -93,9 +101,17 @@ def rot_zyx(roll, pitch, yaw):
     sp = math.sin(pitch)
     cy = math.cos(yaw)
     sy = math.sin(yaw)
-    return (cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
-            sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
-            -sp, cp * sr, cp * cr)
+    return (
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        -sp,
+        cp * sr,
+        cp * cr,
+    )
 
 
 def _asin(x):
@@ -114,12 +130,17 @@ def zyx_from_matrix(r):
 
 def mat_mul(a, b):
     """3×3 product of row-major 9-tuples."""
-    return (a[0] * b[0] + a[1] * b[3] + a[2] * b[6], a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
-            a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
-            a[3] * b[0] + a[4] * b[3] + a[5] * b[6], a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
-            a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
-            a[6] * b[0] + a[7] * b[3] + a[8] * b[6], a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
-            a[6] * b[2] + a[7] * b[5] + a[8] * b[8])
+    return (
+        a[0] * b[0] + a[1] * b[3] + a[2] * b[6],
+        a[0] * b[1] + a[1] * b[4] + a[2] * b[7],
+        a[0] * b[2] + a[1] * b[5] + a[2] * b[8],
+        a[3] * b[0] + a[4] * b[3] + a[5] * b[6],
+        a[3] * b[1] + a[4] * b[4] + a[5] * b[7],
+        a[3] * b[2] + a[4] * b[5] + a[5] * b[8],
+        a[6] * b[0] + a[7] * b[3] + a[8] * b[6],
+        a[6] * b[1] + a[7] * b[4] + a[8] * b[7],
+        a[6] * b[2] + a[7] * b[5] + a[8] * b[8],
+    )
 
 
 def transpose(r):
@@ -127,9 +148,11 @@ def transpose(r):
 
 
 def mat_vec(r, v):
-    return (r[0] * v[0] + r[1] * v[1] + r[2] * v[2],
-            r[3] * v[0] + r[4] * v[1] + r[5] * v[2],
-            r[6] * v[0] + r[7] * v[1] + r[8] * v[2])
+    return (
+        r[0] * v[0] + r[1] * v[1] + r[2] * v[2],
+        r[3] * v[0] + r[4] * v[1] + r[5] * v[2],
+        r[6] * v[0] + r[7] * v[1] + r[8] * v[2],
+    )
 
 
 # -- quaternions: (w, x, y, z) = (q0, q1, q2, q3) as in eq. 5.7 ---------------------------
@@ -151,18 +174,28 @@ def quat_conj(q):
 
 def quat_mul(a, b):
     """Hamilton product a ⊗ b (rotate by b, then by a, both in the fixed frame)."""
-    return (a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
-            a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
-            a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
-            a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0])
+    return (
+        a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3],
+        a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2],
+        a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1],
+        a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0],
+    )
 
 
 def quat_to_matrix(q):
     """Rotation matrix (row-major 9-tuple) of a unit quaternion (w, x, y, z)."""
     w, x, y, z = q
-    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+    return (
+        1 - 2 * (y * y + z * z),
+        2 * (x * y - w * z),
+        2 * (x * z + w * y),
+        2 * (x * y + w * z),
+        1 - 2 * (x * x + z * z),
+        2 * (y * z - w * x),
+        2 * (x * z - w * y),
+        2 * (y * z + w * x),
+        1 - 2 * (x * x + y * y),
+    )
 
 
 def quat_from_rpy(roll, pitch, yaw):
@@ -173,16 +206,22 @@ def quat_from_rpy(roll, pitch, yaw):
     sp = math.sin(pitch / 2)
     cy = math.cos(yaw / 2)
     sy = math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
 
 
 def quat_to_rpy(q):
     """(roll, pitch, yaw) of a unit quaternion (w, x, y, z), ZYX (thesis eq. 5.7)."""
     q0, q1, q2, q3 = q
-    return (math.atan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2)),
-            _asin(2 * (q0 * q2 - q3 * q1)),
-            math.atan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3)))
+    return (
+        math.atan2(2 * (q0 * q1 + q2 * q3), 1 - 2 * (q1 * q1 + q2 * q2)),
+        _asin(2 * (q0 * q2 - q3 * q1)),
+        math.atan2(2 * (q0 * q3 + q1 * q2), 1 - 2 * (q2 * q2 + q3 * q3)),
+    )
 
 
 # -- inverse kinematics --------------------------------------------------------------------
@@ -194,9 +233,13 @@ def leg_vectors(q):
     for i in range(6):
         px, py, pz = P[i]
         bx, by, bz = B[i]
-        out.append([x + r[0] * px + r[1] * py + r[2] * pz - bx,
-                    y + r[3] * px + r[4] * py + r[5] * pz - by,
-                    z + r[6] * px + r[7] * py + r[8] * pz - bz])
+        out.append(
+            [
+                x + r[0] * px + r[1] * py + r[2] * pz - bx,
+                y + r[3] * px + r[4] * py + r[5] * pz - by,
+                z + r[6] * px + r[7] * py + r[8] * pz - bz,
+            ]
+        )
     return out
 
 

@@ -68,8 +68,9 @@ def clamp_attitude(rpy, limits=ATTITUDE_LIMITS):
     return (_clamp(rpy[0], limits[0]), _clamp(rpy[1], limits[1]), _clamp(rpy[2], limits[2]))
 
 
-def compensating_pose(q_ref, q_now, heave=0.0, limits=ATTITUDE_LIMITS, heave_limit=HEAVE_LIMIT,
-                      centre_z=0.0):
+def compensating_pose(
+    q_ref, q_now, heave=0.0, limits=ATTITUDE_LIMITS, heave_limit=HEAVE_LIMIT, centre_z=0.0
+):
     """Platform pose in the base frame that holds it level at home height in the world.
 
     q_ref, q_now: the boat's (IMU's) attitude, quaternions (w, x, y, z); heave: the boat's
@@ -145,7 +146,10 @@ class Limited:
 
     def __repr__(self):
         return "Limited(s=%.4f, u=%.4f, set_point=%s)" % (
-            self.s, self.u, ["%.2f" % v for v in self.set_point])
+            self.s,
+            self.u,
+            ["%.2f" % v for v in self.set_point],
+        )
 
 
 def speed_budget(v_max):
@@ -179,8 +183,17 @@ def _largest(feasible, iterations, at_zero):
     return lo, best
 
 
-def limit_pose(offset, rate, prev_offset, dt, l_min=L_MIN, l_max=L_MAX, v_max=V_MAX,
-               iterations=24, prev_lengths=None):
+def limit_pose(
+    offset,
+    rate,
+    prev_offset,
+    dt,
+    l_min=L_MIN,
+    l_max=L_MAX,
+    v_max=V_MAX,
+    iterations=24,
+    prev_lengths=None,
+):
     """Limit a desired pose offset (see the module docstring); returns a Limited.
 
     offset, prev_offset: (x, y, z, phi, theta, psi) from HOME (m, rad); rate: its time
@@ -277,8 +290,16 @@ class PoseLimiter:
         return self.prev
 
     def step(self, offset, rate, dt):
-        r = limit_pose(offset, rate, self.prev, dt, self.l_min, self.l_max, self.v_max,
-                       prev_lengths=self._prev_lengths)
+        r = limit_pose(
+            offset,
+            rate,
+            self.prev,
+            dt,
+            self.l_min,
+            self.l_max,
+            self.v_max,
+            prev_lengths=self._prev_lengths,
+        )
         self.prev = r.offset
         self._prev_lengths = r.lengths
         return r

@@ -47,8 +47,9 @@ class RigLink:
         host, port = self.site.broker["host"], self.site.broker["port"]
         user = self.site.controller_user
         password = self.site.mqtt_password(user)
-        c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id=self.client_id,
-                        protocol=mqtt.MQTTv311)
+        c = mqtt.Client(
+            mqtt.CallbackAPIVersion.VERSION2, client_id=self.client_id, protocol=mqtt.MQTTv311
+        )
         c.username_pw_set(user, password)
         c.on_connect = self._on_connect
         c.on_subscribe = self._on_subscribe
@@ -56,23 +57,32 @@ class RigLink:
         try:
             c.connect(host, port, keepalive=10)
         except OSError as e:
-            why = "cannot reach the broker at %s:%d (%s): is Mosquitto running there " \
-                  "(broker.host in %s)?" % (host, port, e, self.site.path)
+            why = (
+                "cannot reach the broker at %s:%d (%s): is Mosquitto running there "
+                "(broker.host in %s)?" % (host, port, e, self.site.path)
+            )
             raise BringupError(why) from e
         c.loop_start()
         self.client = c
         with self.cond:
-            self.cond.wait_for(lambda: self._connack is not None and (
-                self._connack.is_failure or self._subscribed), timeout)
+            self.cond.wait_for(
+                lambda: (
+                    self._connack is not None and (self._connack.is_failure or self._subscribed)
+                ),
+                timeout,
+            )
         if self._connack is None or not (self._connack.is_failure or self._subscribed):
             self.close()
-            raise BringupError("no answer from the broker at %s:%d within %.0f s"
-                               % (host, port, timeout))
+            raise BringupError(
+                "no answer from the broker at %s:%d within %.0f s" % (host, port, timeout)
+            )
         if self._connack.is_failure:
             self.close()
-            raise BringupError("the broker at %s:%d refused user %r: %s; check its password "
-                               "in %s and the broker's password file (stewart site mosquitto)"
-                               % (host, port, user, self._connack, self.site.secrets_path))
+            raise BringupError(
+                "the broker at %s:%d refused user %r: %s; check its password "
+                "in %s and the broker's password file (stewart site mosquitto)"
+                % (host, port, user, self._connack, self.site.secrets_path)
+            )
         return self
 
     def _on_subscribe(self, client, userdata, mid, reason_codes, properties):
@@ -85,11 +95,15 @@ class RigLink:
             self._connack = reason_code
             self.cond.notify_all()
         if not reason_code.is_failure:
-            client.subscribe([(self.prefix + "/node/+/status", 1),
-                              (self.prefix + "/node/+/error", 1),
-                              (self.prefix + "/+/P_Controller_State", 0),
-                              (self.prefix + "/imu/calibration", 0),
-                              (self.prefix + "/imu/offsets", 1)])
+            client.subscribe(
+                [
+                    (self.prefix + "/node/+/status", 1),
+                    (self.prefix + "/node/+/error", 1),
+                    (self.prefix + "/+/P_Controller_State", 0),
+                    (self.prefix + "/imu/calibration", 0),
+                    (self.prefix + "/imu/offsets", 1),
+                ]
+            )
 
     def _on_message(self, client, userdata, msg):
         try:
@@ -160,8 +174,7 @@ class RigLink:
         info.wait_for_publish(5)
 
     def cmd(self, name, node=None, **extra):
-        topic = "%s/cmd" % self.prefix if node is None else "%s/node/%s/cmd" % (self.prefix,
-                                                                                 node)
+        topic = "%s/cmd" % self.prefix if node is None else "%s/node/%s/cmd" % (self.prefix, node)
         self.publish(topic, dict(extra, cmd=name))
 
 
@@ -190,6 +203,7 @@ def _state_line(node, s):
 
 # --- stop -----------------------------------------------------------------------------------
 
+
 def stop(link, out=print, timeout=2.0):
     """{"cmd": "stop"} to every board at once (stewart/cmd), then each motor board's status
     until it shows standstill. Returns the motor boards that did not confirm."""
@@ -203,8 +217,10 @@ def stop(link, out=print, timeout=2.0):
         s = link.status(node)
         fresh = link.since("%s/node/%s/status" % (link.prefix, node), t0) is not None
         return s.get("online") is not False and (
-            s.get("state") == "ERROR" or s.get("halted") == "stop"
-            or (fresh and s.get("state") == "START"))
+            s.get("state") == "ERROR"
+            or s.get("halted") == "stop"
+            or (fresh and s.get("state") == "START")
+        )
 
     link.wait(lambda: all(still(n) for n in motors), timeout)
     missing = [n for n in motors if not still(n)]
@@ -215,6 +231,7 @@ def stop(link, out=print, timeout=2.0):
 
 # --- cmd ------------------------------------------------------------------------------------
 
+
 def command(link, node, name, extra, out=print, timeout=3.0):
     """One command to one board (or all): waits for its status to change or its refusal.
     Returns 0 done, 1 refused or no answer."""
@@ -223,9 +240,10 @@ def command(link, node, name, extra, out=print, timeout=3.0):
     for n in nodes:
         allowed = MOTOR_COMMANDS if kinds[n] == "motor" else IMU_COMMANDS
         if name not in allowed and node != "all":
-            raise BringupError("%s is a%s %s board: its commands are %s"
-                               % (n, "n" if kinds[n] == "imu" else "", kinds[n],
-                                  ", ".join(allowed)))
+            raise BringupError(
+                "%s is a%s %s board: its commands are %s"
+                % (n, "n" if kinds[n] == "imu" else "", kinds[n], ", ".join(allowed))
+            )
     link.settle()
     before = {n: dict(link.status(n)) for n in nodes}
     t0 = time.monotonic()
@@ -238,8 +256,10 @@ def command(link, node, name, extra, out=print, timeout=3.0):
         if name == "calibrate" and link.since("%s/imu/offsets" % link.prefix, t0):
             return True  # the answer to calibrate is its offsets (the status may not change)
         return fresh is not None and fresh != before[n]
-    targets = [n for n in nodes
-               if name in (MOTOR_COMMANDS if kinds[n] == "motor" else IMU_COMMANDS)]
+
+    targets = [
+        n for n in nodes if name in (MOTOR_COMMANDS if kinds[n] == "motor" else IMU_COMMANDS)
+    ]
     link.wait(lambda: all(answered(n) for n in targets), timeout)
     rc = 0
     for n in targets:
@@ -248,8 +268,10 @@ def command(link, node, name, extra, out=print, timeout=3.0):
             out("%s refused %s: %s" % (n, name, _error_text(err)))
             rc = 1
         elif not answered(n):
-            out("%s: no answer to %s within %.0f s (%s)" % (n, name, timeout,
-                                                           _state_line(n, link.status(n))))
+            out(
+                "%s: no answer to %s within %.0f s (%s)"
+                % (n, name, timeout, _state_line(n, link.status(n)))
+            )
             rc = 1
         else:
             out("%s %s: %s" % (n, name, _state_line(n, link.status(n))))
@@ -257,6 +279,7 @@ def command(link, node, name, extra, out=print, timeout=3.0):
 
 
 # --- jog ------------------------------------------------------------------------------------
+
 
 def jog(link, leg, pulses, hold=None, out=print, timeout=30.0):
     """Move one leg by `pulses` from where it stands (SPEC §9.2 P_Controller_Setting
@@ -268,12 +291,15 @@ def jog(link, leg, pulses, hold=None, out=print, timeout=30.0):
     link.wait(lambda: link.status(node), 1.0)
     s = link.status(node)
     if s.get("online") is False or not s:
-        raise BringupError("%s (leg %d) is not online: check it with `stewart monitor %s`"
-                           % (node, leg, node))
+        raise BringupError(
+            "%s (leg %d) is not online: check it with `stewart monitor %s`" % (node, leg, node)
+        )
     if s.get("state") != "IDLE" or not s.get("homed") or s.get("halted"):
-        raise BringupError("jog needs %s homed and in IDLE; it is %s. Home it first: "
-                           "`stewart cmd %s home`, then `stewart cmd %s idle`"
-                           % (node, _state_line(node, s).split(": ", 1)[1], node, node))
+        raise BringupError(
+            "jog needs %s homed and in IDLE; it is %s. Home it first: "
+            "`stewart cmd %s home`, then `stewart cmd %s idle`"
+            % (node, _state_line(node, s).split(": ", 1)[1], node, node)
+        )
     state_topic = "%s/M%d/P_Controller_State" % (link.prefix, leg)
     p = link.wait(lambda: link.body(state_topic), 2.0)
     if not isinstance(p, dict) or "process_value" not in p:
@@ -282,16 +308,22 @@ def jog(link, leg, pulses, hold=None, out=print, timeout=30.0):
     target = round(start + pulses)
     lo, hi = motion["soft_min"], motion["soft_max"]
     if not lo <= target <= hi:
-        raise BringupError("leg %d at %.0f pulses + %d = %d is outside its soft range %d..%d "
-                           "pulses" % (leg, start, pulses, target, lo, hi))
+        raise BringupError(
+            "leg %d at %.0f pulses + %d = %d is outside its soft range %d..%d "
+            "pulses" % (leg, start, pulses, target, lo, hi)
+        )
     t0 = time.monotonic()
     link.cmd("drive", node)
-    if not link.wait(lambda: link.status(node).get("state") == "DRIVE"
-                     or link.error_since(node, t0), 3.0) \
-            or link.status(node).get("state") != "DRIVE":
+    if (
+        not link.wait(
+            lambda: link.status(node).get("state") == "DRIVE" or link.error_since(node, t0), 3.0
+        )
+        or link.status(node).get("state") != "DRIVE"
+    ):
         err = link.error_since(node, t0)
-        raise BringupError("%s did not enter DRIVE: %s" % (node, _error_text(err) if err
-                                                           else "no answer"))
+        raise BringupError(
+            "%s did not enter DRIVE: %s" % (node, _error_text(err) if err else "no answer")
+        )
     setting = "%s/M%d/P_Controller_Setting" % (link.prefix, leg)
     mm = motion["v_max_mm_s"]
     out("leg %d (%s): %.0f -> %d pulses" % (leg, node, start, target))
@@ -308,8 +340,10 @@ def jog(link, leg, pulses, hold=None, out=print, timeout=30.0):
                 out("leg %d at %.1f pulses (target %d)" % (leg, float(pv), target))
                 break
             if time.monotonic() > deadline:
-                out("leg %d did not arrive within %.0f s: at %.1f pulses (target %d, v_max "
-                    "%.1f mm/s)" % (leg, timeout, float(pv), target, mm))
+                out(
+                    "leg %d did not arrive within %.0f s: at %.1f pulses (target %d, v_max "
+                    "%.1f mm/s)" % (leg, timeout, float(pv), target, mm)
+                )
                 rc = 1
                 break
             time.sleep(JOG_PERIOD_S)
@@ -321,8 +355,10 @@ def jog(link, leg, pulses, hold=None, out=print, timeout=30.0):
         raise
     link.cmd("idle", node)  # both legs back to park, IDLE
     link.wait(lambda: link.status(node).get("state") == "IDLE", 3.0)
-    out("%s back to IDLE (park %d pulses): %s" % (node, motion["park"],
-                                                  _state_line(node, link.status(node))))
+    out(
+        "%s back to IDLE (park %d pulses): %s"
+        % (node, motion["park"], _state_line(node, link.status(node)))
+    )
     return rc
 
 
@@ -331,8 +367,7 @@ def _hold(link, setting, target, hold, out):
     done = threading.Event()
     if hold is None:
         out("holding; press Enter to park again")
-        threading.Thread(target=lambda: (sys.stdin.readline(), done.set()),
-                         daemon=True).start()
+        threading.Thread(target=lambda: (sys.stdin.readline(), done.set()), daemon=True).start()
         end = None
     else:
         end = time.monotonic() + hold
@@ -342,6 +377,7 @@ def _hold(link, setting, target, hold, out):
 
 
 # --- calibrate ------------------------------------------------------------------------------
+
 
 def calibrate_imu(link, node=None, force=False, out=print, timeout=600.0, live=None):
     """Show CALIB_STAT (stewart/imu/calibration) until 3/3/3/3 (or at once with `force`), then
@@ -354,8 +390,10 @@ def calibrate_imu(link, node=None, force=False, out=print, timeout=600.0, live=N
     live = sys.stdout.isatty() if live is None else live
     deadline = time.monotonic() + timeout
     last = None
-    out("CALIB_STAT of %s (3 each): gyro: hold it still; accel: still on each of 6 faces; "
-        "mag: figure-eights" % node)
+    out(
+        "CALIB_STAT of %s (3 each): gyro: hold it still; accel: still on each of 6 faces; "
+        "mag: figure-eights" % node
+    )
     while not force:
         c = link.wait(lambda: link.body(topic), min(1.0, max(0.0, deadline - time.monotonic())))
         if isinstance(c, dict):
@@ -375,9 +413,15 @@ def calibrate_imu(link, node=None, force=False, out=print, timeout=600.0, live=N
         if time.monotonic() >= deadline:
             if live:
                 sys.stdout.write("\n")
-            out("not calibrated within %.0f s (last: %s); nothing stored" % (
-                timeout, "sys %s gyro %s accel %s mag %s" % last if last else "no "
-                "stewart/imu/calibration at all: is the IMU board online?"))
+            out(
+                "not calibrated within %.0f s (last: %s); nothing stored"
+                % (
+                    timeout,
+                    "sys %s gyro %s accel %s mag %s" % last
+                    if last
+                    else "no stewart/imu/calibration at all: is the IMU board online?",
+                )
+            )
             return 1
         time.sleep(0.05)
     t0 = time.monotonic()
@@ -392,6 +436,11 @@ def calibrate_imu(link, node=None, force=False, out=print, timeout=600.0, live=N
     if not got:
         out("%s: no offsets on %s within 10 s" % (node, offsets_topic))
         return 1
-    out("offsets %s: %s" % ("stored on the board" if got.get("stored") else "read, NOT stored",
-                            json.dumps({k: v for k, v in got.items() if k not in ("stored",)})))
+    out(
+        "offsets %s: %s"
+        % (
+            "stored on the board" if got.get("stored") else "read, NOT stored",
+            json.dumps({k: v for k, v in got.items() if k not in ("stored",)}),
+        )
+    )
     return 0 if got.get("stored") else 1

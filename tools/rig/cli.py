@@ -28,8 +28,10 @@ from tools.rig import version
 SITE_ENV = "STEWART_SITE"
 # Commands whose module parses its own arguments: (module, help); the module's main(argv).
 DELEGATED = {
-    "run": (("tools.rig.controller.cli", "tools.rig.controller"),
-            "the platform controller: wait for the boards, home, park, compensate"),
+    "run": (
+        ("tools.rig.controller.cli", "tools.rig.controller"),
+        "the platform controller: wait for the boards, home, park, compensate",
+    ),
     "deploy": (("tools.rig.deploy",), "put the firmware and board.json on the boards"),
     "monitor": (("tools.rig.monitor",), "watch the boards' serial consoles"),
     "record": (("tools.rig.recording.record",), "record the rig's topics to a file"),
@@ -52,16 +54,22 @@ COMMAND_MODULES = {
     "site": ("site", "mosquitto"),
 }
 # The errors that end a command with its message instead of a traceback: (module, class).
-COMMAND_ERRORS = (("tools.rig.site", "SiteError"), ("tools.rig.image", "ImageError"),
-                  ("tools.rig.bringup", "BringupError"), ("tools.rig.flash", "FlashError"))
+COMMAND_ERRORS = (
+    ("tools.rig.site", "SiteError"),
+    ("tools.rig.image", "ImageError"),
+    ("tools.rig.bringup", "BringupError"),
+    ("tools.rig.flash", "FlashError"),
+)
 EXIT_USAGE = 2
 # Top-level modules of the developer set (requirements-dev.txt) that a command may need.
 DEVELOPER_MODULES = ("amqtt", "numpy", "matplotlib", "pytest", "hypothesis")
 
 
 def version_text():
-    return "stewart %s (commit %s; firmware images carry the same version, boards report it " \
-           "in their status)" % (version.describe(), version.commit())
+    return (
+        "stewart %s (commit %s; firmware images carry the same version, boards report it "
+        "in their status)" % (version.describe(), version.commit())
+    )
 
 
 def _rig_module(name):
@@ -106,18 +114,23 @@ def _delegate(name, argv):
 def _missing(command, module):
     top = (module or "").split(".")[0]
     return "%s needs the Python package %r, which is not installed%s" % (
-        command, top, " (it is in the developer set: pip install -r requirements-dev.txt, or "
-        "scripts/setup.sh --dev in a checkout)" if top in DEVELOPER_MODULES else "")
+        command,
+        top,
+        " (it is in the developer set: pip install -r requirements-dev.txt, or "
+        "scripts/setup.sh --dev in a checkout)"
+        if top in DEVELOPER_MODULES
+        else "",
+    )
 
 
 # --- the commands this module parses --------------------------------------------------------
+
 
 def _load_site(args):
     sitemod = _rig_module("site")
     path = args.site or os.environ.get(SITE_ENV)
     if not path:
-        raise sitemod.SiteError("no site file: give --site site/<rig>.json or set %s"
-                                % SITE_ENV)
+        raise sitemod.SiteError("no site file: give --site site/<rig>.json or set %s" % SITE_ENV)
     return sitemod.load(path, getattr(args, "secrets", None))
 
 
@@ -130,8 +143,10 @@ def cmd_stop(args):
     with _link(args) as link:
         missing = bringup.stop(link, timeout=args.timeout)
     if missing:
-        _say("no standstill confirmed by %s: use the E-STOP (the drives' power) if a leg "
-             "still moves" % ", ".join(missing))
+        _say(
+            "no standstill confirmed by %s: use the E-STOP (the drives' power) if a leg "
+            "still moves" % ", ".join(missing)
+        )
         return 1
     return 0
 
@@ -161,8 +176,7 @@ def cmd_jog(args):
 def cmd_calibrate(args):
     bringup = _rig_module("bringup")
     with _link(args) as link:
-        return bringup.calibrate_imu(link, node=args.node, force=args.force,
-                                     timeout=args.timeout)
+        return bringup.calibrate_imu(link, node=args.node, force=args.force, timeout=args.timeout)
 
 
 def cmd_ports(args):
@@ -178,8 +192,9 @@ def cmd_flash(args):
         port = _load_site(args).board(args.target).port
     text = flash.check_image(args.image)
     print("flash: %s: MicroPython %s -> %s (%s)" % (args.image, text, port, args.chip))
-    cmds = flash.esptool_commands(port, args.image, chip=args.chip, erase=not args.no_erase,
-                                  baud=args.baud)
+    cmds = flash.esptool_commands(
+        port, args.image, chip=args.chip, erase=not args.no_erase, baud=args.baud
+    )
     if args.dry_run:
         for c in cmds:
             print("  %s -m esptool %s" % (os.path.basename(sys.executable), " ".join(c)))
@@ -188,8 +203,10 @@ def cmd_flash(args):
     if problem:
         raise flash.FlashError(problem)
     flash.run(cmds)
-    print("flash: done; next: stewart deploy %s" % (args.target if port != args.target else
-                                                    "--port " + port))
+    print(
+        "flash: done; next: stewart deploy %s"
+        % (args.target if port != args.target else "--port " + port)
+    )
     return 0
 
 
@@ -198,16 +215,28 @@ def cmd_site(args):
     s = sitemod.load(args.site, args.secrets)
     if args.what == "check":
         for b in s.boards:
-            extra = ", ".join("%s: %s" % (k, ", ".join(sorted(v))) for k, v in
-                              b.sections.items() if v)
-            print("%-8s %-5s %-7s %s%s" % (b.node, b.kind, "legs %s" % ",".join(map(str, b.legs))
-                                           if b.legs else "", b.port,
-                                           "  (%s)" % extra if extra else ""))
-        print("broker %s:%d prefix %s, controller user %s" % (
-            s.broker["host"], s.broker["port"], s.prefix, s.controller_user))
+            extra = ", ".join(
+                "%s: %s" % (k, ", ".join(sorted(v))) for k, v in b.sections.items() if v
+            )
+            print(
+                "%-8s %-5s %-7s %s%s"
+                % (
+                    b.node,
+                    b.kind,
+                    "legs %s" % ",".join(map(str, b.legs)) if b.legs else "",
+                    b.port,
+                    "  (%s)" % extra if extra else "",
+                )
+            )
+        print(
+            "broker %s:%d prefix %s, controller user %s"
+            % (s.broker["host"], s.broker["port"], s.prefix, s.controller_user)
+        )
         if not s.secrets_path.exists():
-            print("secrets %s: missing (copy %s)" % (s.secrets_path,
-                                                     s.path.parent / sitemod.SECRETS_TEMPLATE))
+            print(
+                "secrets %s: missing (copy %s)"
+                % (s.secrets_path, s.path.parent / sitemod.SECRETS_TEMPLATE)
+            )
             return 1
         s.check_secrets()
         print("secrets %s: complete" % s.secrets_path)
@@ -222,86 +251,119 @@ def cmd_site(args):
         conf = mosquitto.write(s, args.out, args.listener, args.conf_dir)
         print("wrote %s, %s, %s" % (conf.with_name("passwd"), conf.with_name("acl"), conf))
         if mosquitto.broker_group() is None:
-            print("(passwd and acl are yours alone, 0600: install them for the broker with "
-                  "`sudo install -m 640 -g mosquitto ...`, README \"On real hardware\" step 3)")
+            print(
+                "(passwd and acl are yours alone, 0600: install them for the broker with "
+                '`sudo install -m 640 -g mosquitto ...`, README "On real hardware" step 3)'
+            )
     return 0
 
 
 # --- the parser -----------------------------------------------------------------------------
 
+
 def _site_args(p, secrets=True):
-    p.add_argument("--site", help="site file, e.g. site/thesis-rig.json (default: $%s)"
-                   % SITE_ENV)
+    p.add_argument("--site", help="site file, e.g. site/thesis-rig.json (default: $%s)" % SITE_ENV)
     if secrets:
-        p.add_argument("--secrets", help="secrets file (default: <site>.secrets.json next to "
-                       "the site file, or $STEWART_SECRETS)")
+        p.add_argument(
+            "--secrets",
+            help="secrets file (default: <site>.secrets.json next to "
+            "the site file, or $STEWART_SECRETS)",
+        )
 
 
 def _broker_args(p, timeout):
     _site_args(p)
-    p.add_argument("--timeout", type=float, default=timeout,
-                   help="seconds to wait for the boards' answer (default %g)" % timeout)
+    p.add_argument(
+        "--timeout",
+        type=float,
+        default=timeout,
+        help="seconds to wait for the boards' answer (default %g)" % timeout,
+    )
     p.add_argument("--connect-timeout", type=float, default=5.0, help=argparse.SUPPRESS)
 
 
 def build_parser():
     ap = argparse.ArgumentParser(
-        prog="stewart", description="One command for the rig and its bench: bring-up, "
+        prog="stewart",
+        description="One command for the rig and its bench: bring-up, "
         "flash, deploy, monitor, the controller, recordings, the emulated demo.",
         epilog="`stewart COMMAND --help` for a command's options. " + __doc__.split("\n\n")[-1],
-        formatter_class=argparse.RawDescriptionHelpFormatter)
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     ap.add_argument("--version", action="version", version=version_text())
     sub = ap.add_subparsers(dest="subcommand", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("stop", help="every board to standstill, confirmed (stewart/cmd)",
-                       description="Send {\"cmd\": \"stop\"} to every board at once and wait "
-                       "for each motor board to confirm standstill. Exit 1 if one does not: "
-                       "then use the E-STOP.")
+    p = sub.add_parser(
+        "stop",
+        help="every board to standstill, confirmed (stewart/cmd)",
+        description='Send {"cmd": "stop"} to every board at once and wait '
+        "for each motor board to confirm standstill. Exit 1 if one does not: "
+        "then use the E-STOP.",
+    )
     _broker_args(p, 2.0)
     p.set_defaults(func=cmd_stop)
 
-    p = sub.add_parser("cmd", help="one command to one board or all",
-                       description="Send a command (SPEC §9.2) to a board and show its answer: "
-                       "its new status or why it refused.")
+    p = sub.add_parser(
+        "cmd",
+        help="one command to one board or all",
+        description="Send a command (SPEC §9.2) to a board and show its answer: "
+        "its new status or why it refused.",
+    )
     p.add_argument("node", help="a board of the site, or all")
-    p.add_argument("command", choices=sorted(set(("home", "idle", "drive", "stop", "tune",
-                                                  "reset", "calibrate"))))
+    p.add_argument(
+        "command",
+        choices=sorted(set(("home", "idle", "drive", "stop", "tune", "reset", "calibrate"))),
+    )
     p.add_argument("--duty", type=float, help="tune: the step's duty, %% (10-90)")
     p.add_argument("--force", action="store_true", help="calibrate: store without 3/3/3/3")
-    p.add_argument("--defaults", action="store_true",
-                   help="calibrate: remove the stored offsets (board.json's again)")
+    p.add_argument(
+        "--defaults",
+        action="store_true",
+        help="calibrate: remove the stored offsets (board.json's again)",
+    )
     _broker_args(p, 3.0)
     p.set_defaults(func=cmd_cmd)
 
-    p = sub.add_parser("jog", help="move one leg by PULSES (from a homed board in IDLE)",
-                       description="Move one leg by PULSES (1.27 mm each; + extends) through "
-                       "its P_Controller_Setting set point: the board must be homed and in "
-                       "IDLE. It is held there until Enter (or --hold seconds), then its board "
-                       "goes back to IDLE (both legs park).")
+    p = sub.add_parser(
+        "jog",
+        help="move one leg by PULSES (from a homed board in IDLE)",
+        description="Move one leg by PULSES (1.27 mm each; + extends) through "
+        "its P_Controller_Setting set point: the board must be homed and in "
+        "IDLE. It is held there until Enter (or --hold seconds), then its board "
+        "goes back to IDLE (both legs park).",
+    )
     p.add_argument("leg", type=int, choices=range(1, 7), metavar="LEG", help="1-6")
     p.add_argument("pulses", type=int, help="how far, in hall pulses (negative: retract)")
-    p.add_argument("--hold", type=float, help="seconds to hold before parking (default: until "
-                   "Enter)")
+    p.add_argument(
+        "--hold", type=float, help="seconds to hold before parking (default: until Enter)"
+    )
     _broker_args(p, 30.0)
     p.set_defaults(func=cmd_jog)
 
-    p = sub.add_parser("calibrate", help="calibrate the IMU: live CALIB_STAT, then store",
-                       description="Show the BNO055's CALIB_STAT live until sys, gyro, accel "
-                       "and mag are 3 each (gyro: still; accel: still on each of 6 faces; mag: "
-                       "figure-eights), then have the board store the offsets.")
+    p = sub.add_parser(
+        "calibrate",
+        help="calibrate the IMU: live CALIB_STAT, then store",
+        description="Show the BNO055's CALIB_STAT live until sys, gyro, accel "
+        "and mag are 3 each (gyro: still; accel: still on each of 6 faces; mag: "
+        "figure-eights), then have the board store the offsets.",
+    )
     p.add_argument("what", choices=["imu"])
     p.add_argument("--node", help="the IMU board (default: the site's)")
-    p.add_argument("--force", action="store_true", help="store the offsets now, whatever "
-                   "CALIB_STAT says")
+    p.add_argument(
+        "--force", action="store_true", help="store the offsets now, whatever CALIB_STAT says"
+    )
     _broker_args(p, 600.0)
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("ports", help="the serial ports, with their /dev/serial/by-id names")
     p.set_defaults(func=cmd_ports)
 
-    p = sub.add_parser("flash", help="flash MicroPython (esptool; v1.22 or later checked)",
-                       description=_rig_module("flash").__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser(
+        "flash",
+        help="flash MicroPython (esptool; v1.22 or later checked)",
+        description=_rig_module("flash").__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     p.add_argument("target", help="a serial port, or a board of the site")
     p.add_argument("image", help="the MicroPython image, e.g. ESP32_GENERIC-20241129-v1.24.1.bin")
     p.add_argument("--chip", default="esp32", help="esptool --chip (default esp32)")
@@ -311,8 +373,9 @@ def build_parser():
     _site_args(p, secrets=False)
     p.set_defaults(func=cmd_flash)
 
-    p = sub.add_parser("site", help="check a site file, print a board.json, write the "
-                       "broker's files")
+    p = sub.add_parser(
+        "site", help="check a site file, print a board.json, write the broker's files"
+    )
     ss = p.add_subparsers(dest="what", metavar="WHAT", required=True)
     c = ss.add_parser("check", help="validate the site (and its secrets, if present)")
     c.add_argument("site")
@@ -327,8 +390,9 @@ def build_parser():
     m.add_argument("--secrets", help="secrets file (default: <site>.secrets.json)")
     m.add_argument("--out", required=True, help="directory to write them into")
     m.add_argument("--conf-dir", help="where passwd and acl will be installed (default: --out)")
-    m.add_argument("--listener", help="listener line instead of the template's, e.g. "
-                   "\"1883 192.168.1.10\"")
+    m.add_argument(
+        "--listener", help='listener line instead of the template\'s, e.g. "1883 192.168.1.10"'
+    )
     p.set_defaults(func=cmd_site)
 
     for name, (_, text) in DELEGATED.items():

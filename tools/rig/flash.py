@@ -17,8 +17,7 @@ import sys
 MIN_MICROPYTHON = (1, 22)  # deploy.py checks the running board against the same
 # Where the image goes (esptool's --chip, MicroPython's download page per chip family):
 # the classic ESP32 and the S2 keep their second-stage boot loader at 0x1000, later chips at 0.
-OFFSETS = {"esp32": 0x1000, "esp32s2": 0x1000, "esp32s3": 0x0, "esp32c3": 0x0,
-           "esp32c6": 0x0}
+OFFSETS = {"esp32": 0x1000, "esp32s2": 0x1000, "esp32s3": 0x0, "esp32c3": 0x0, "esp32c6": 0x0}
 BANNER = re.compile(rb"MicroPython v(\d+)\.(\d+)(?:\.(\d+))?(?:-[\w.]+)? on (\d{4}-\d\d-\d\d)")
 BAUD = 460800
 
@@ -36,9 +35,10 @@ def image_version(path):
         raise FlashError("cannot read %s: %s" % (path, e.strerror or e)) from e
     m = BANNER.search(data)
     if m is None:
-        raise FlashError("%s is not a MicroPython image (no \"MicroPython vX.Y\" banner in it); "
-                         "download one from https://micropython.org/download/ESP32_GENERIC/"
-                         % path)
+        raise FlashError(
+            '%s is not a MicroPython image (no "MicroPython vX.Y" banner in it); '
+            "download one from https://micropython.org/download/ESP32_GENERIC/" % path
+        )
     return int(m.group(1)), int(m.group(2)), int(m.group(3) or 0), m.group(4).decode()
 
 
@@ -47,9 +47,11 @@ def check_image(path):
     major, minor, patch, date = image_version(path)
     text = "v%d.%d.%d (%s)" % (major, minor, patch, date)
     if (major, minor) < MIN_MICROPYTHON:
-        raise FlashError("%s holds MicroPython %s; this firmware needs v%d.%d or later "
-                         "(umqtt.simple frozen in): download a newer one"
-                         % (path, text, MIN_MICROPYTHON[0], MIN_MICROPYTHON[1]))
+        raise FlashError(
+            "%s holds MicroPython %s; this firmware needs v%d.%d or later "
+            "(umqtt.simple frozen in): download a newer one"
+            % (path, text, MIN_MICROPYTHON[0], MIN_MICROPYTHON[1])
+        )
     return text
 
 
@@ -59,8 +61,9 @@ def esptool_commands(port, image, chip="esp32", erase=True, baud=BAUD):
         raise FlashError("unknown chip %r (one of %s)" % (chip, ", ".join(OFFSETS)))
     base = ["--chip", chip, "--port", port]
     cmds = [base + ["erase-flash"]] if erase else []
-    cmds.append(base + ["--baud", str(baud), "write-flash", "-z", "0x%x" % OFFSETS[chip],
-                        str(image)])
+    cmds.append(
+        base + ["--baud", str(baud), "write-flash", "-z", "0x%x" % OFFSETS[chip], str(image)]
+    )
     return cmds
 
 
@@ -70,6 +73,7 @@ def run(cmds, out=print):
         out("flash: " + " ".join(cmd[2:]))
         r = subprocess.run(cmd, stdin=subprocess.DEVNULL)
         if r.returncode != 0:
-            raise FlashError("esptool %s failed (exit %d). If the board does not enter its "
-                             "boot loader, hold BOOT while esptool connects"
-                             % (args[4], r.returncode))
+            raise FlashError(
+                "esptool %s failed (exit %d). If the board does not enter its "
+                "boot loader, hold BOOT while esptool connects" % (args[4], r.returncode)
+            )

@@ -36,12 +36,52 @@ KINDS = ("motor", "imu")
 # Top-level names that must never be files on a board: from v1.21 a machine.py/time.py/...
 # on the flash overrides the built-in module (FACTS B3); the emulator's stand-ins of
 # machine, network, micropython and umqtt are exactly such files.
-SHADOWS = frozenset(("machine", "network", "micropython", "umqtt", "time", "utime", "json",
-                     "os", "sys", "esp", "esp32", "socket", "select", "struct", "gc", "math",
-                     "io", "errno", "binascii", "hashlib", "random", "re", "asyncio",
-                     "uasyncio", "collections", "array", "neopixel", "onewire", "vfs",
-                     "_thread", "bluetooth", "ssl", "tls", "requests", "mip", "ntptime",
-                     "webrepl", "dht", "ds18x20", "inisetup", "_boot", "flashbdev"))
+SHADOWS = frozenset(
+    (
+        "machine",
+        "network",
+        "micropython",
+        "umqtt",
+        "time",
+        "utime",
+        "json",
+        "os",
+        "sys",
+        "esp",
+        "esp32",
+        "socket",
+        "select",
+        "struct",
+        "gc",
+        "math",
+        "io",
+        "errno",
+        "binascii",
+        "hashlib",
+        "random",
+        "re",
+        "asyncio",
+        "uasyncio",
+        "collections",
+        "array",
+        "neopixel",
+        "onewire",
+        "vfs",
+        "_thread",
+        "bluetooth",
+        "ssl",
+        "tls",
+        "requests",
+        "mip",
+        "ntptime",
+        "webrepl",
+        "dht",
+        "ds18x20",
+        "inisetup",
+        "_boot",
+        "flashbdev",
+    )
+)
 
 
 class ImageError(ValueError):
@@ -54,15 +94,19 @@ def check_files(files):
     for src, rel in files:
         src = pathlib.Path(src).resolve()
         if src == EMULATOR or EMULATOR in src.parents:
-            raise ImageError("refusing to put %s on a board: it is the host emulator's "
-                             "stand-in (%s), not firmware" % (rel, src))
+            raise ImageError(
+                "refusing to put %s on a board: it is the host emulator's "
+                "stand-in (%s), not firmware" % (rel, src)
+            )
         top = rel.split("/")[0]
         for ext in (".py", ".mpy"):
             if top.endswith(ext):
-                top = top[:-len(ext)]
+                top = top[: -len(ext)]
         if top in SHADOWS:
-            raise ImageError("refusing to put %s on a board: a file or package named %r "
-                             "shadows MicroPython's built-in module (FACTS B3)" % (rel, top))
+            raise ImageError(
+                "refusing to put %s on a board: a file or package named %r "
+                "shadows MicroPython's built-in module (FACTS B3)" % (rel, top)
+            )
     return files
 
 
@@ -102,8 +146,10 @@ def firmware_files(kind):
 
 def version_module(text):
     """The source of common/version.py for the image (firmware/common/version.py's shape)."""
-    return ("# Written by tools/rig/image.py: the release and commit of the tools that built\n"
-            "# this image.\nVERSION = %r\n" % text)
+    return (
+        "# Written by tools/rig/image.py: the release and commit of the tools that built\n"
+        "# this image.\nVERSION = %r\n" % text
+    )
 
 
 def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=None):
@@ -115,8 +161,10 @@ def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=Non
     dest.mkdir(parents=True, exist_ok=True)
     stamped = dest / ".version.py"
     stamped.write_text(version_module(version_text or version.describe()))
-    files = [(stamped if rel == VERSION_FILE else src, rel)
-             for src, rel in check_files(firmware_files(kind))]
+    files = [
+        (stamped if rel == VERSION_FILE else src, rel)
+        for src, rel in check_files(firmware_files(kind))
+    ]
     for src, rel in files:
         if mpy and rel != "main.py":
             rel = rel[:-3] + ".mpy"

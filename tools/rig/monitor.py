@@ -38,8 +38,7 @@ RETRY_S = 0.5
 class Monitor:
     """One thread per port; `emit(node, text)` writes a stamped line to stdout and the log."""
 
-    def __init__(self, ports, log=None, out=None, soft_reboot=False, until=None,
-                 baudrate=115200):
+    def __init__(self, ports, log=None, out=None, soft_reboot=False, until=None, baudrate=115200):
         self.ports = ports  # [(node, port)]
         self.out = out or sys.stdout
         self.log = open(log, "a", encoding="utf-8") if log else None
@@ -56,8 +55,13 @@ class Monitor:
 
     def emit(self, node, text):
         now = datetime.datetime.now()
-        line = "%s.%03d %-*s | %s" % (now.strftime("%H:%M:%S"), now.microsecond // 1000,
-                                      self.width, node, text)
+        line = "%s.%03d %-*s | %s" % (
+            now.strftime("%H:%M:%S"),
+            now.microsecond // 1000,
+            self.width,
+            node,
+            text,
+        )
         with self._lock:
             self.out.write(line + "\n")
             self.out.flush()
@@ -69,8 +73,9 @@ class Monitor:
 
     def start(self):
         for node, port in self.ports:
-            t = threading.Thread(target=self._watch, args=(node, port), daemon=True,
-                                 name="monitor-%s" % node)
+            t = threading.Thread(
+                target=self._watch, args=(node, port), daemon=True, name="monitor-%s" % node
+            )
             t.start()
             self._threads.append(t)
 
@@ -99,10 +104,12 @@ class Monitor:
                 if not reported_down:  # diagnosed once per outage (it reads /proc)
                     why = _diagnose(port, e) or _reason(e)
                     self.problems[node] = why
-                    self.emit(node, "-- %s: cannot open: %s; waiting for it"
-                              % (port, why) if not was_connected else
-                              "-- %s: unplugged (%s); waiting for it to come back"
-                              % (port, why))
+                    self.emit(
+                        node,
+                        "-- %s: cannot open: %s; waiting for it" % (port, why)
+                        if not was_connected
+                        else "-- %s: unplugged (%s); waiting for it to come back" % (port, why),
+                    )
                     reported_down = True
                 self.stop.wait(RETRY_S)
                 continue
@@ -121,8 +128,9 @@ class Monitor:
             except (serial.SerialException, OSError):
                 pass
             if reason is not None and not self.stop.is_set():
-                self.emit(node, "-- %s: unplugged (%s); waiting for it to come back"
-                          % (port, reason))
+                self.emit(
+                    node, "-- %s: unplugged (%s); waiting for it to come back" % (port, reason)
+                )
                 reported_down = True
 
     def _read(self, node, s):
@@ -183,18 +191,28 @@ def ports_from_args(args):
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="stewart monitor", description=__doc__.splitlines()[0])
     ap.add_argument("boards", nargs="*", help="node names of the site (default: all)")
-    ap.add_argument("--site", default=os.environ.get("STEWART_SITE"),
-                    help="site file: the boards' names and ports (default: $STEWART_SITE)")
+    ap.add_argument(
+        "--site",
+        default=os.environ.get("STEWART_SITE"),
+        help="site file: the boards' names and ports (default: $STEWART_SITE)",
+    )
     ap.add_argument("--secrets", help="(not needed; accepted for symmetry with deploy)")
     ap.add_argument("--port", action="append", help="[NAME=]PORT, repeatable")
     ap.add_argument("--log", help="append every line to this file too")
-    ap.add_argument("--soft-reboot", action="store_true",
-                    help="Ctrl-C, Ctrl-D once connected: main.py starts again")
+    ap.add_argument(
+        "--soft-reboot",
+        action="store_true",
+        help="Ctrl-C, Ctrl-D once connected: main.py starts again",
+    )
     ap.add_argument("--until", help="end (exit 0) when a line matches this regular expression")
     ap.add_argument("--seconds", type=float, help="end after this many seconds")
-    ap.add_argument("--wait", type=float, default=30.0,
-                    help="end (exit 1) if no board has connected after this many seconds "
-                    "(default 30; 0: wait for ever)")
+    ap.add_argument(
+        "--wait",
+        type=float,
+        default=30.0,
+        help="end (exit 1) if no board has connected after this many seconds "
+        "(default 30; 0: wait for ever)",
+    )
     ap.add_argument("--baud", type=int, default=115200, help="(default 115200)")
     args = ap.parse_args(argv)
     if not args.site and not args.port:
@@ -207,8 +225,9 @@ def main(argv=None):
     if not ports:
         print("monitor: no boards", file=sys.stderr)
         return 2
-    m = Monitor(ports, log=args.log, soft_reboot=args.soft_reboot, until=args.until,
-                baudrate=args.baud)
+    m = Monitor(
+        ports, log=args.log, soft_reboot=args.soft_reboot, until=args.until, baudrate=args.baud
+    )
     m.start()
     start = time.monotonic()
     deadline = start + args.seconds if args.seconds else None
@@ -228,8 +247,11 @@ def main(argv=None):
         m.close()
     never = [(n, p) for n, p in ports if n not in m.connected]
     for node, port in never:
-        print("monitor: %s never connected on %s: %s" % (
-            node, port, m.problems.get(node, "nothing answered")), file=sys.stderr)
+        print(
+            "monitor: %s never connected on %s: %s"
+            % (node, port, m.problems.get(node, "nothing answered")),
+            file=sys.stderr,
+        )
     if gave_up:
         print("monitor: no board connected within %g s (--wait)" % args.wait, file=sys.stderr)
         return 1

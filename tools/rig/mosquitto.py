@@ -40,8 +40,10 @@ def board_topics(site, board):
             pub += [m + "P_Controller_State", m + "V_Controller_State", m + "tune"]
             sub += [m + "P_Controller_Setting", m + "V_Controller_Setting"]
         return pub, sub
-    return (["%s/imu" % p, "%s/mag" % p, "%s/imu/calibration" % p, "%s/imu/offsets" % p],
-            ["%s/cmd" % p])
+    return (
+        ["%s/imu" % p, "%s/mag" % p, "%s/imu/calibration" % p, "%s/imu/offsets" % p],
+        ["%s/cmd" % p],
+    )
 
 
 def _display(path):
@@ -54,25 +56,31 @@ def _display(path):
 
 def acl_text(site):
     p = site.prefix
-    lines = ["# Mosquitto ACL for the rig %s, made by tools/rig/mosquitto.py from %s;"
-             % (site.rig, _display(site.path)),
-             "# regenerate it, do not edit it: stewart site mosquitto %s --out DIR"
-             % _display(site.path),
-             "#",
-             "# Every board logs in as its node name (%u): it writes its own status and error",
-             "# topics (the status is retained, the last will too) and reads its own commands.",
-             "pattern write %s/node/%%u/status" % p,
-             "pattern write %s/node/%%u/error" % p,
-             "pattern read %s/node/%%u/cmd" % p,
-             "",
-             "# The platform controller (stewart run) and operators' tools: everything.",
-             "user %s" % site.controller_user,
-             "topic readwrite %s/#" % p]
+    lines = [
+        "# Mosquitto ACL for the rig %s, made by tools/rig/mosquitto.py from %s;"
+        % (site.rig, _display(site.path)),
+        "# regenerate it, do not edit it: stewart site mosquitto %s --out DIR"
+        % _display(site.path),
+        "#",
+        "# Every board logs in as its node name (%u): it writes its own status and error",
+        "# topics (the status is retained, the last will too) and reads its own commands.",
+        "pattern write %s/node/%%u/status" % p,
+        "pattern write %s/node/%%u/error" % p,
+        "pattern read %s/node/%%u/cmd" % p,
+        "",
+        "# The platform controller (stewart run) and operators' tools: everything.",
+        "user %s" % site.controller_user,
+        "topic readwrite %s/#" % p,
+    ]
     for b in site.boards:
         pub, sub = board_topics(site, b)
         what = "legs %s" % " ".join(str(n) for n in b.legs) if b.kind == "motor" else "BNO055"
-        lines += ["", "# %s board %s (%s): publishes only its own topics, reads what it needs."
-                  % (b.kind, b.node, what), "user %s" % b.node]
+        lines += [
+            "",
+            "# %s board %s (%s): publishes only its own topics, reads what it needs."
+            % (b.kind, b.node, what),
+            "user %s" % b.node,
+        ]
         lines += ["topic write %s" % t for t in pub]
         lines += ["topic read %s" % t for t in sub]
     return "\n".join(lines) + "\n"
@@ -90,8 +98,9 @@ def conf_text(site, conf_dir, listener=None):
 def find_mosquitto_passwd():
     exe = shutil.which("mosquitto_passwd") or "/usr/bin/mosquitto_passwd"
     if not os.access(exe, os.X_OK):
-        raise SiteError("mosquitto_passwd is not installed (Debian: sudo apt-get install "
-                        "mosquitto)")
+        raise SiteError(
+            "mosquitto_passwd is not installed (Debian: sudo apt-get install mosquitto)"
+        )
     return exe
 
 
@@ -121,8 +130,9 @@ def write_passwd(site, path, gid=None):
     tmp.unlink(missing_ok=True)
     tmp.touch(mode=PRIVATE_MODE)
     for user, password in entries:
-        r = subprocess.run([exe, "-b", str(tmp), user, password], capture_output=True,
-                           text=True, timeout=30)
+        r = subprocess.run(
+            [exe, "-b", str(tmp), user, password], capture_output=True, text=True, timeout=30
+        )
         if r.returncode != 0:
             raise SiteError("mosquitto_passwd failed for %s: %s" % (user, r.stderr.strip()))
     _own(tmp, FILE_MODE if gid is not None else PRIVATE_MODE, gid)

@@ -48,21 +48,26 @@ def by_id_names(root=BY_ID):
 def list_ports(by_id_root=BY_ID):
     """[Port] of the host (pyserial list_ports.comports), USB ones first."""
     names = by_id_names(by_id_root)
-    ports = [Port(p.device, names.get(os.path.realpath(p.device)), p.description or "",
-                  p.hwid or "") for p in lp.comports()]
+    ports = [
+        Port(p.device, names.get(os.path.realpath(p.device)), p.description or "", p.hwid or "")
+        for p in lp.comports()
+    ]
     return sorted(ports, key=lambda p: (p.hwid in ("", "n/a"), p.device))
 
 
 def describe_ports(ports=None):
     ports = list_ports() if ports is None else ports
     if not ports:
-        return "no serial ports on this host (is the board plugged in? `dmesg | tail` shows " \
-               "what the kernel saw)"
+        return (
+            "no serial ports on this host (is the board plugged in? `dmesg | tail` shows "
+            "what the kernel saw)"
+        )
     lines = []
     for p in ports:
         desc = " ".join(x for x in (p.description, p.hwid) if x and x != "n/a")
-        lines.append("%s%s%s" % (p.name, "  (%s)" % p.device if p.by_id else "",
-                                 "  " + desc if desc else ""))
+        lines.append(
+            "%s%s%s" % (p.name, "  (%s)" % p.device if p.by_id else "", "  " + desc if desc else "")
+        )
     return "\n".join(lines)
 
 
@@ -95,8 +100,10 @@ def _groups_hint(device):
         group = grp.getgrgid(os.stat(device).st_gid).gr_name
     except (OSError, KeyError):
         group = "dialout"
-    return ("no permission to open %s (it belongs to group %s): `sudo usermod -aG %s \"$USER\"`,"
-            " then log out and in again" % (device, group, group))
+    return (
+        'no permission to open %s (it belongs to group %s): `sudo usermod -aG %s "$USER"`,'
+        " then log out and in again" % (device, group, group)
+    )
 
 
 def diagnose(port, error=None):
@@ -107,8 +114,10 @@ def diagnose(port, error=None):
     code = getattr(error, "errno", None)
     if not os.path.exists(port) or code == errno.ENOENT:
         here = [p.name for p in list_ports()]
-        return ("%s does not exist (not plugged in, or another name); ports on this host: %s"
-                % (port, ", ".join(here) if here else "none (`stewart ports`)"))
+        return "%s does not exist (not plugged in, or another name); ports on this host: %s" % (
+            port,
+            ", ".join(here) if here else "none (`stewart ports`)",
+        )
     try:
         mode = os.stat(port).st_mode
     except OSError:
@@ -120,6 +129,8 @@ def diagnose(port, error=None):
     held = holders(port)
     if held or code == errno.EBUSY or "lock" in str(error or "").lower():
         who = ", ".join("%s (pid %d)" % (name, pid) for pid, name in held)
-        return ("%s is in use by %s: stop it (a monitor, a serial terminal, another deploy) "
-                "and try again" % (port, who or "another program"))
+        return (
+            "%s is in use by %s: stop it (a monitor, a serial terminal, another deploy) "
+            "and try again" % (port, who or "another program")
+        )
     return None

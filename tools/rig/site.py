@@ -85,8 +85,9 @@ def validate(raw, secrets_name="<rig>.secrets.json"):
         node, port = b.get("node"), b.get("port")
         if isinstance(node, str):
             if node in nodes:
-                errors.append("%s: the node name %s is used twice (also %s)"
-                              % (where, node, nodes[node]))
+                errors.append(
+                    "%s: the node name %s is used twice (also %s)" % (where, node, nodes[node])
+                )
             nodes.setdefault(node, "board " + node)
         if isinstance(port, str):
             if port in ports:
@@ -94,7 +95,7 @@ def validate(raw, secrets_name="<rig>.secrets.json"):
             ports.setdefault(port, node)
         legs = b.get("legs")
         if b["kind"] == "imu" and legs is not None:
-            errors.append("%s: an imu board drives no legs (remove \"legs\")" % where)
+            errors.append('%s: an imu board drives no legs (remove "legs")' % where)
         elif b["kind"] == "motor" and isinstance(legs, list):
             for n in legs:
                 if isinstance(n, int) and n in legs_of:
@@ -125,8 +126,11 @@ class Site:
         self._secrets = None
         self.rig = raw.get("rig") or self.path.stem
         b = raw["broker"]
-        self.broker = {"host": b["host"], "port": b.get("port", 1883),
-                       "prefix": b.get("prefix", "stewart")}
+        self.broker = {
+            "host": b["host"],
+            "port": b.get("port", 1883),
+            "prefix": b.get("prefix", "stewart"),
+        }
         for k in ("keepalive", "connect_timeout"):
             if k in b:
                 self.broker[k] = b[k]
@@ -141,16 +145,25 @@ class Site:
                 value = _merge(kind_part.get(name, {}), b.get(name, {}))
                 if value or name in ("pins", "gains"):
                     merged[name] = value
-            self.boards.append(Board(b["node"], b["kind"], list(b["legs"]) if b.get("legs")
-                                     else None, b["port"], merged))
+            self.boards.append(
+                Board(
+                    b["node"],
+                    b["kind"],
+                    list(b["legs"]) if b.get("legs") else None,
+                    b["port"],
+                    merged,
+                )
+            )
 
     # -- lookup ------------------------------------------------------------------------------
     def board(self, node):
         for b in self.boards:
             if b.node == node:
                 return b
-        raise SiteError("%s has no board %r (boards: %s)"
-                        % (self.path, node, ", ".join(b.node for b in self.boards)))
+        raise SiteError(
+            "%s has no board %r (boards: %s)"
+            % (self.path, node, ", ".join(b.node for b in self.boards))
+        )
 
     def select(self, names):
         """The boards named (all of them for no names or "all"), in site order."""
@@ -167,8 +180,10 @@ class Site:
         for b in self.motor_boards():
             if leg in b.legs:
                 return b
-        raise SiteError("%s: no board drives leg %r (legs: %s)" % (
-            self.path, leg, ", ".join(str(n) for b in self.motor_boards() for n in b.legs)))
+        raise SiteError(
+            "%s: no board drives leg %r (legs: %s)"
+            % (self.path, leg, ", ".join(str(n) for b in self.motor_boards() for n in b.legs))
+        )
 
     def users(self):
         """[(broker user, its kind or "controller")]."""
@@ -186,17 +201,22 @@ class Site:
             p = self.secrets_path
             template = self.path.parent / SECRETS_TEMPLATE
             if not p.exists():
-                raise SiteError("secrets file %s not found: copy %s to it and fill in the WiFi "
-                                "and MQTT passwords (it stays out of git)" % (p, template))
+                raise SiteError(
+                    "secrets file %s not found: copy %s to it and fill in the WiFi "
+                    "and MQTT passwords (it stays out of git)" % (p, template)
+                )
             try:
                 s = json.loads(p.read_text())
             except ValueError as e:
                 raise SiteError("%s: not valid JSON (%s)" % (p, e))
             except OSError as e:
                 raise SiteError("secrets file %s cannot be read: %s" % (p, e.strerror or e))
-            if not isinstance(s, dict) or not isinstance(s.get("wifi", {}), dict) \
-                    or not isinstance(s.get("mqtt", {}), dict):
-                raise SiteError("%s: wants {\"wifi\": {...}, \"mqtt\": {user: password}}" % p)
+            if (
+                not isinstance(s, dict)
+                or not isinstance(s.get("wifi", {}), dict)
+                or not isinstance(s.get("mqtt", {}), dict)
+            ):
+                raise SiteError('%s: wants {"wifi": {...}, "mqtt": {user: password}}' % p)
             self._secrets = s
         return self._secrets
 
@@ -204,23 +224,32 @@ class Site:
         if not isinstance(value, str) or not value:
             raise SiteError("%s: no %s" % (self.secrets_path, what))
         if PLACEHOLDER in value:
-            raise SiteError("%s: %s is still the template's %s: put the real one in"
-                            % (self.secrets_path, what, PLACEHOLDER))
+            raise SiteError(
+                "%s: %s is still the template's %s: put the real one in"
+                % (self.secrets_path, what, PLACEHOLDER)
+            )
         return value
 
     def mqtt_password(self, user):
-        return self._secret(self.secrets().get("mqtt", {}).get(user),
-                            "MQTT password for user %r (\"mqtt\": {\"%s\": \"...\"})"
-                            % (user, user))
+        return self._secret(
+            self.secrets().get("mqtt", {}).get(user),
+            'MQTT password for user %r ("mqtt": {"%s": "..."})' % (user, user),
+        )
 
     def wifi(self):
         w = self.secrets().get("wifi", {})
         ssid = w.get("ssid", self.wifi_ssid)
         if not isinstance(ssid, str) or not ssid:
-            raise SiteError("%s: no WiFi SSID (\"wifi\": {\"ssid\": ...} in the site or the "
-                            "secrets file)" % self.path)
-        return {"ssid": ssid, "password": self._secret(w.get("password"), "WiFi password "
-                                                       "(\"wifi\": {\"password\": \"...\"})")}
+            raise SiteError(
+                '%s: no WiFi SSID ("wifi": {"ssid": ...} in the site or the '
+                "secrets file)" % self.path
+            )
+        return {
+            "ssid": ssid,
+            "password": self._secret(
+                w.get("password"), 'WiFi password ("wifi": {"password": "..."})'
+            ),
+        }
 
     def check_secrets(self):
         """Every secret the rig needs, present and not the template's (SiteError if not)."""
@@ -251,7 +280,7 @@ def default_secrets_path(path):
     if os.environ.get(SECRETS_ENV):
         return pathlib.Path(os.environ[SECRETS_ENV])
     path = pathlib.Path(path)
-    stem = path.name[:-len(".json")] if path.name.endswith(".json") else path.name
+    stem = path.name[: -len(".json")] if path.name.endswith(".json") else path.name
     return path.with_name(stem + ".secrets.json")
 
 
@@ -274,8 +303,10 @@ def load(path, secrets=None):
     if len(errors) == 1:  # one problem, one line
         raise SiteError("%s: %s" % (path, errors[0]), ["%s: %s" % (path, errors[0])])
     if errors:
-        raise SiteError("%s: %d problems:\n  %s" % (path, len(errors), "\n  ".join(errors)),
-                        ["%s: %s" % (path, e) for e in errors])
+        raise SiteError(
+            "%s: %d problems:\n  %s" % (path, len(errors), "\n  ".join(errors)),
+            ["%s: %s" % (path, e) for e in errors],
+        )
     return Site(path, raw, secrets)
 
 

@@ -69,11 +69,18 @@ RANGES = {  # "kind.section.key[.key]": schema keywords added to the default's t
     "imu.pins.timeout_us": {"minimum": 1},
     "imu.pins.address": {"enum": [0x28, 0x29]},  # COM3 low / high
     "imu.imu.mode": {"enum": BNO055_MODES},
-    "imu.imu.placement": {"type": ["string", "array"],
-                          "oneOf": [{"enum": ["P%d" % n for n in range(8)]},
-                                    {"type": "array", "items": {"type": "integer", "minimum": 0,
-                                                                "maximum": 255},
-                                     "minItems": 2, "maxItems": 2}]},
+    "imu.imu.placement": {
+        "type": ["string", "array"],
+        "oneOf": [
+            {"enum": ["P%d" % n for n in range(8)]},
+            {
+                "type": "array",
+                "items": {"type": "integer", "minimum": 0, "maximum": 255},
+                "minItems": 2,
+                "maxItems": 2,
+            },
+        ],
+    },
     "imu.imu.offsets.accel": {"items": INT16},
     "imu.imu.offsets.mag": {"items": INT16},
     "imu.imu.offsets.gyro": {"items": INT16},
@@ -94,9 +101,11 @@ RANGES = {  # "kind.section.key[.key]": schema keywords added to the default's t
 NAME = {"type": "string", "pattern": "^[A-Za-z0-9_-]{1,32}$"}  # an MQTT topic level and user
 COMMENT = {"type": "string"}
 TOPIC_PREFIX = {"type": "string", "pattern": "^[^+#/](?:[^+#]*[^+#/])?$"}
-PATTERNS = {NAME["pattern"]: "a name of 1-32 letters, digits, - and _ (it is an MQTT user and "
-                             "a topic level)",
-            TOPIC_PREFIX["pattern"]: "a topic prefix: no + or #, no / at either end"}
+PATTERNS = {
+    NAME["pattern"]: "a name of 1-32 letters, digits, - and _ (it is an MQTT user and "
+    "a topic level)",
+    TOPIC_PREFIX["pattern"]: "a topic prefix: no + or #, no / at either end",
+}
 
 
 def firmware_defaults(kind):
@@ -124,9 +133,11 @@ def _typed(value, where):
         if value:
             schema["items"] = _typed(value[0], None)
     elif isinstance(value, dict):
-        schema = {"type": "object", "additionalProperties": False,
-                  "properties": {k: _typed(v, where and "%s.%s" % (where, k))
-                                 for k, v in value.items()}}
+        schema = {
+            "type": "object",
+            "additionalProperties": False,
+            "properties": {k: _typed(v, where and "%s.%s" % (where, k)) for k, v in value.items()},
+        }
     else:
         raise TypeError("%s: no JSON type for %r" % (where, value))
     extra = RANGES.get(where) if where else None
@@ -165,45 +176,81 @@ def kind_schema(kind):
 
 def board_schema(kind):
     """One entry of `boards` of a known kind."""
-    props = {"node": NAME, "kind": {"enum": [kind]}, "port": {"type": "string", "minLength": 1},
-             "_comment": COMMENT}
+    props = {
+        "node": NAME,
+        "kind": {"enum": [kind]},
+        "port": {"type": "string", "minLength": 1},
+        "_comment": COMMENT,
+    }
     props.update(sections_schema(kind))
     required = ["node", "kind", "port"]
     if kind == "motor":
-        props["legs"] = {"type": "array", "items": {"type": "integer", "minimum": 1, "maximum": 6},
-                         "minItems": 2, "maxItems": 2, "uniqueItems": True}
+        props["legs"] = {
+            "type": "array",
+            "items": {"type": "integer", "minimum": 1, "maximum": 6},
+            "minItems": 2,
+            "maxItems": 2,
+            "uniqueItems": True,
+        }
         required.append("legs")
-    return {"type": "object", "additionalProperties": False, "properties": props,
-            "required": required}
+    return {
+        "type": "object",
+        "additionalProperties": False,
+        "properties": props,
+        "required": required,
+    }
 
 
 def site_schema():
     """The site file; the boards' own sections are checked by board_schema(kind)."""
     return {
-        "type": "object", "additionalProperties": False, "required": ["broker", "boards"],
+        "type": "object",
+        "additionalProperties": False,
+        "required": ["broker", "boards"],
         "properties": {
             "_comment": COMMENT,
             "rig": NAME,
             "broker": {
-                "type": "object", "additionalProperties": False, "required": ["host"],
-                "properties": {"host": {"type": "string", "minLength": 1},
-                               "port": {"type": "integer", "minimum": 1, "maximum": 65535},
-                               "prefix": TOPIC_PREFIX,
-                               "keepalive": {"type": "integer", "minimum": 1, "maximum": 65535},
-                               "connect_timeout": {"type": "number", "exclusiveMinimum": 0,
-                                                   "maximum": 60},
-                               "_comment": COMMENT}},
-            "wifi": {"type": "object", "additionalProperties": False,
-                     "properties": {"ssid": {"type": "string", "minLength": 1,
-                                             "maxLength": 32},  # IEEE 802.11: 32 octets
-                                    "_comment": COMMENT}},
-            "controller": {"type": "object", "additionalProperties": False,
-                           "properties": {"user": NAME, "_comment": COMMENT}},
+                "type": "object",
+                "additionalProperties": False,
+                "required": ["host"],
+                "properties": {
+                    "host": {"type": "string", "minLength": 1},
+                    "port": {"type": "integer", "minimum": 1, "maximum": 65535},
+                    "prefix": TOPIC_PREFIX,
+                    "keepalive": {"type": "integer", "minimum": 1, "maximum": 65535},
+                    "connect_timeout": {"type": "number", "exclusiveMinimum": 0, "maximum": 60},
+                    "_comment": COMMENT,
+                },
+            },
+            "wifi": {
+                "type": "object",
+                "additionalProperties": False,
+                "properties": {
+                    "ssid": {
+                        "type": "string",
+                        "minLength": 1,
+                        "maxLength": 32,
+                    },  # IEEE 802.11: 32 octets
+                    "_comment": COMMENT,
+                },
+            },
+            "controller": {
+                "type": "object",
+                "additionalProperties": False,
+                "properties": {"user": NAME, "_comment": COMMENT},
+            },
             "motor": kind_schema("motor"),
             "imu": kind_schema("imu"),
-            "boards": {"type": "array", "minItems": 1,
-                       "items": {"type": "object", "required": ["node", "kind"],
-                                 "properties": {"kind": {"enum": list(image.KINDS)}}}},
+            "boards": {
+                "type": "array",
+                "minItems": 1,
+                "items": {
+                    "type": "object",
+                    "required": ["node", "kind"],
+                    "properties": {"kind": {"enum": list(image.KINDS)}},
+                },
+            },
         },
     }
 
@@ -212,7 +259,8 @@ def _validator_class():
     base = jsonschema.Draft202012Validator
     # JSON's 30.0 is a float to the firmware's json.loads: it is no integer there (config.merge).
     checker = base.TYPE_CHECKER.redefine(
-        "integer", lambda _, x: isinstance(x, int) and not isinstance(x, bool))
+        "integer", lambda _, x: isinstance(x, int) and not isinstance(x, bool)
+    )
     return jsonschema.validators.extend(base, type_checker=checker)
 
 
@@ -229,25 +277,36 @@ def _message(error):
     if v == "additionalProperties":
         known = sorted(error.schema.get("properties", {}))
         unknown = sorted(set(error.instance) - set(known))
-        return "unknown key%s %s (known: %s)" % ("s" if len(unknown) > 1 else "",
-                                                  ", ".join(repr(k) for k in unknown),
-                                                  ", ".join(known) or "none")
+        return "unknown key%s %s (known: %s)" % (
+            "s" if len(unknown) > 1 else "",
+            ", ".join(repr(k) for k in unknown),
+            ", ".join(known) or "none",
+        )
     if v == "pattern":
         what = PATTERNS.get(error.validator_value, "a value matching %s" % error.validator_value)
         return "%r must be %s" % (error.instance, what)
     if v == "required":
         return error.message.replace("is a required property", "is missing")
     if v == "enum":
-        return "%r is not one of %s" % (error.instance, ", ".join(repr(x) for x in
-                                                                   error.validator_value))
+        return "%r is not one of %s" % (
+            error.instance,
+            ", ".join(repr(x) for x in error.validator_value),
+        )
     if v == "type":
         want = error.validator_value
         want = " or ".join(want) if isinstance(want, list) else want
-        return "%s is %s, must be %s" % (_json(error.instance), _kind(error.instance),
-                                         {"integer": "an integer", "number": "a number",
-                                          "array": "a list", "object": "an object",
-                                          "boolean": "true or false",
-                                          "string": "a string"}.get(want, want))
+        return "%s is %s, must be %s" % (
+            _json(error.instance),
+            _kind(error.instance),
+            {
+                "integer": "an integer",
+                "number": "a number",
+                "array": "a list",
+                "object": "an object",
+                "boolean": "true or false",
+                "string": "a string",
+            }.get(want, want),
+        )
     return error.message
 
 
@@ -262,13 +321,16 @@ def _kind(x):
     if isinstance(x, (int, float)):
         return "a number"
     return {str: "a string", list: "a list", dict: "an object", type(None): "null"}.get(
-        type(x), type(x).__name__)
+        type(x), type(x).__name__
+    )
 
 
 def errors(instance, schema, where=()):
     """Every error of `instance` against `schema`: ["path: message", ...], in document order."""
-    found = sorted(_validator_class()(schema).iter_errors(instance),
-                   key=lambda e: [str(p) for p in e.absolute_path])
+    found = sorted(
+        _validator_class()(schema).iter_errors(instance),
+        key=lambda e: [str(p) for p in e.absolute_path],
+    )
     out = []
     for e in found:
         if e.validator == "oneOf" and e.context:  # name the alternatives' first complaint

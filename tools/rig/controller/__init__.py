@@ -33,7 +33,29 @@ DRIVE = State.DRIVE
 STOPPED = State.STOPPED
 ABORTED = State.ABORTED
 
-__all__ = ["ABORTED", "DEFAULTS", "DEFAULT_BOARDS", "DEG", "DRIVE", "GAINS", "HOMING",
-           "INITIAL_LEAD_S", "PARKING", "STOPPED", "WAIT_BOARDS", "Command", "ControlLaw",
-           "PlatformController", "State", "boards_from", "build_parser", "config_from_args",
-           "format_status", "main", "parse_broker", "parse_lead", "predict", "run_with_paho"]
+__all__ = [
+    "ABORTED",
+    "DEFAULTS",
+    "DEFAULT_BOARDS",
+    "DEG",
+    "DRIVE",
+    "GAINS",
+    "HOMING",
+    "INITIAL_LEAD_S",
+    "PARKING",
+    "STOPPED",
+    "WAIT_BOARDS",
+    "Command",
+    "ControlLaw",
+    "PlatformController",
+    "State",
+    "boards_from",
+    "build_parser",
+    "config_from_args",
+    "format_status",
+    "main",
+    "parse_broker",
+    "parse_lead",
+    "predict",
+    "run_with_paho",
+]

@@ -53,56 +53,109 @@ def build_parser():
     ap = argparse.ArgumentParser(
         prog="python -m tools.rig.controller",
         description="The platform controller: homes and parks the six legs, then holds the\n"
-                    "platform level against the boat's motion measured by the IMU board.",
+        "platform level against the boat's motion measured by the IMU board.",
         epilog="Examples:\n  .venv/bin/python -m tools.rig.controller --broker 127.0.0.1:1883 "
-               "--seconds 60\n  .venv/bin/python -m tools.rig.controller --site "
-               "site/thesis-rig.json --lead-ms auto\n\nThe broker password: the site's "
-               "secrets file (--site), or $%s.\nExit code: 0 clean stop after --seconds, "
-               "1 abort (reason printed), 2 bad configuration, 130 Ctrl-C (stop sent)."
-               % PASSWORD_ENV,
-        formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--site", help="a site file (tools/rig/site.py): broker, boards, the "
-                    "controller's user and its password (from the site's secrets file)")
-    ap.add_argument("--broker", type=parse_broker, metavar="HOST:PORT",
-                    help="the MQTT broker (default: the site's)")
-    ap.add_argument("--user", help="broker user (default: the site's controller user; "
-                    "its password from the secrets file or $%s)" % PASSWORD_ENV)
+        "--seconds 60\n  .venv/bin/python -m tools.rig.controller --site "
+        "site/thesis-rig.json --lead-ms auto\n\nThe broker password: the site's "
+        "secrets file (--site), or $%s.\nExit code: 0 clean stop after --seconds, "
+        "1 abort (reason printed), 2 bad configuration, 130 Ctrl-C (stop sent)." % PASSWORD_ENV,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    ap.add_argument(
+        "--site",
+        help="a site file (tools/rig/site.py): broker, boards, the "
+        "controller's user and its password (from the site's secrets file)",
+    )
+    ap.add_argument(
+        "--broker",
+        type=parse_broker,
+        metavar="HOST:PORT",
+        help="the MQTT broker (default: the site's)",
+    )
+    ap.add_argument(
+        "--user",
+        help="broker user (default: the site's controller user; "
+        "its password from the secrets file or $%s)" % PASSWORD_ENV,
+    )
     ap.add_argument("--prefix", help="topic prefix (default: the site's, else stewart)")
-    ap.add_argument("--boards", nargs="+", metavar="NODE:LEGS",
-                    help="motor boards (default: the site's, else motor1:1,2 motor2:3,4 "
-                         "motor3:5,6)")
+    ap.add_argument(
+        "--boards",
+        nargs="+",
+        metavar="NODE:LEGS",
+        help="motor boards (default: the site's, else motor1:1,2 motor2:3,4 motor3:5,6)",
+    )
     ap.add_argument("--imu", help="the IMU board's node (default: the site's, else imu)")
     ap.add_argument("--no-predict", action="store_true", help="no attitude prediction")
-    ap.add_argument("--no-predict-accel", action="store_true",
-                    help="predict at a constant rate (no angular acceleration term)")
+    ap.add_argument(
+        "--no-predict-accel",
+        action="store_true",
+        help="predict at a constant rate (no angular acceleration term)",
+    )
     ap.add_argument("--no-feed-forward", action="store_true", help="no set_point_dot")
     ap.add_argument("--heave", action="store_true", help="heave compensation (default off)")
-    ap.add_argument("--lead-ms", type=parse_lead, default="auto", metavar="MS|auto",
-                    help="prediction lead in ms, or auto: the measured round trip "
-                         "(default auto)")
-    ap.add_argument("--centre", choices=["platform", "base"], default="platform",
-                    help="rotation centre: the platform origin (attitude only; default) or "
-                         "the base origin (the thesis; ~105 mm/s of leg speed on its sea)")
-    ap.add_argument("--reference", choices=["level", "first", "drive"], default="level",
-                    help="level (default): gravity-level; first: the first attitude "
-                         "(SPEC §7); drive: the first attitude in DRIVE")
-    ap.add_argument("--heading-tau", type=float, default=DEFAULTS["heading_tau_s"],
-                    metavar="S", help="time constant of the yaw reference following the "
-                    "boat's heading, s; 0: a fixed heading (default %g)"
-                    % DEFAULTS["heading_tau_s"])
-    ap.add_argument("--v-max", type=float, metavar="MM_S",
-                    help="caps the legs' speed budget, mm/s (default: no cap; the budget is "
-                         "the boards' learned speeds, else the site's motion.v_max_mm_s)")
-    ap.add_argument("--gains", type=json.loads, metavar="JSON",
-                    help='gains sent to every leg before homing (default: position p 60); '
-                         'e.g. \'{"position": {"p": 40}}\', or {} for the boards\' own')
-    ap.add_argument("--seconds", type=float, help="stop cleanly after this long in DRIVE "
-                    "(default: run until stopped)")
-    ap.add_argument("--wait", type=float, default=DEFAULTS["wait_s"], metavar="S",
-                    help="how long to wait for the boards (online, IMU streaming), s "
-                         "(default %g)" % DEFAULTS["wait_s"])
-    ap.add_argument("--home-timeout", type=float, default=DEFAULTS["home_s"], metavar="S",
-                    help="how long homing may take, s (default %g)" % DEFAULTS["home_s"])
+    ap.add_argument(
+        "--lead-ms",
+        type=parse_lead,
+        default="auto",
+        metavar="MS|auto",
+        help="prediction lead in ms, or auto: the measured round trip (default auto)",
+    )
+    ap.add_argument(
+        "--centre",
+        choices=["platform", "base"],
+        default="platform",
+        help="rotation centre: the platform origin (attitude only; default) or "
+        "the base origin (the thesis; ~105 mm/s of leg speed on its sea)",
+    )
+    ap.add_argument(
+        "--reference",
+        choices=["level", "first", "drive"],
+        default="level",
+        help="level (default): gravity-level; first: the first attitude "
+        "(SPEC §7); drive: the first attitude in DRIVE",
+    )
+    ap.add_argument(
+        "--heading-tau",
+        type=float,
+        default=DEFAULTS["heading_tau_s"],
+        metavar="S",
+        help="time constant of the yaw reference following the "
+        "boat's heading, s; 0: a fixed heading (default %g)" % DEFAULTS["heading_tau_s"],
+    )
+    ap.add_argument(
+        "--v-max",
+        type=float,
+        metavar="MM_S",
+        help="caps the legs' speed budget, mm/s (default: no cap; the budget is "
+        "the boards' learned speeds, else the site's motion.v_max_mm_s)",
+    )
+    ap.add_argument(
+        "--gains",
+        type=json.loads,
+        metavar="JSON",
+        help="gains sent to every leg before homing (default: position p 60); "
+        'e.g. \'{"position": {"p": 40}}\', or {} for the boards\' own',
+    )
+    ap.add_argument(
+        "--seconds",
+        type=float,
+        help="stop cleanly after this long in DRIVE (default: run until stopped)",
+    )
+    ap.add_argument(
+        "--wait",
+        type=float,
+        default=DEFAULTS["wait_s"],
+        metavar="S",
+        help="how long to wait for the boards (online, IMU streaming), s "
+        "(default %g)" % DEFAULTS["wait_s"],
+    )
+    ap.add_argument(
+        "--home-timeout",
+        type=float,
+        default=DEFAULTS["home_s"],
+        metavar="S",
+        help="how long homing may take, s (default %g)" % DEFAULTS["home_s"],
+    )
     ap.add_argument("--quiet", action="store_true", help="no status line per second")
     add_live_arguments(ap)  # --record FILE, --foxglove [HOST:PORT]
     return ap
@@ -119,8 +172,10 @@ def configured_speed(site=None):
         if b.kind == "motor":
             v = (b.sections.get("motion") or {}).get("v_max_mm_s", default)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-                raise ConfigError("%s: board %s: motion.v_max_mm_s must be a speed in mm/s, "
-                                  "not %r" % (site.path, b.node, v))
+                raise ConfigError(
+                    "%s: board %s: motion.v_max_mm_s must be a speed in mm/s, "
+                    "not %r" % (site.path, b.node, v)
+                )
             speeds.append(float(v))
     return min(speeds) if speeds else default
 
@@ -130,13 +185,20 @@ def config_from_args(args, environ=None):
     raises ConfigError. The password: $STEWART_MQTT_PASSWORD if set, else the site's secrets
     file (never the command line); args.password_from says which (for error messages)."""
     environ = os.environ if environ is None else environ
-    cfg = {"predict": not args.no_predict, "feed_forward": not args.no_feed_forward,
-           "predict_accel": not args.no_predict_accel, "wait_s": args.wait,
-           "home_s": args.home_timeout,
-           "heave": args.heave, "lead_s": args.lead_ms, "centre": args.centre,
-           "reference": args.reference, "heading_tau_s": args.heading_tau or None,
-           "v_cap": None if args.v_max is None else args.v_max / 1000.0,
-           "duration_s": args.seconds}
+    cfg = {
+        "predict": not args.no_predict,
+        "feed_forward": not args.no_feed_forward,
+        "predict_accel": not args.no_predict_accel,
+        "wait_s": args.wait,
+        "home_s": args.home_timeout,
+        "heave": args.heave,
+        "lead_s": args.lead_ms,
+        "centre": args.centre,
+        "reference": args.reference,
+        "heading_tau_s": args.heading_tau or None,
+        "v_cap": None if args.v_max is None else args.v_max / 1000.0,
+        "duration_s": args.seconds,
+    }
     if args.v_max is not None and not args.v_max > 0:
         raise ConfigError("--v-max must be a speed in mm/s, not %g" % args.v_max)
     if args.gains is not None:
@@ -161,12 +223,15 @@ def config_from_args(args, environ=None):
             try:
                 password = s.mqtt_password(user)
             except site_mod.SiteError as e:
-                raise ConfigError("%s (the broker password of user %s; or set $%s)"
-                                  % (e, user, PASSWORD_ENV)) from None
+                raise ConfigError(
+                    "%s (the broker password of user %s; or set $%s)" % (e, user, PASSWORD_ENV)
+                ) from None
             args.password_from = str(s.secrets_path)
     elif user and password is None:
-        raise ConfigError("--user %s needs its password: set $%s, or use --site (its "
-                          "secrets file)" % (user, PASSWORD_ENV))
+        raise ConfigError(
+            "--user %s needs its password: set $%s, or use --site (its "
+            "secrets file)" % (user, PASSWORD_ENV)
+        )
     cfg["v_max"] = configured_speed(s) / 1000.0
     if args.prefix:
         cfg["prefix"] = args.prefix
@@ -196,8 +261,9 @@ def main(argv=None):
             print("controller | " + format_status(d), flush=True)
 
     def make(publish, now):
-        return PlatformController(publish, now, cfg, on_status=on_status,
-                                  log=lambda s: print(s, flush=True))
+        return PlatformController(
+            publish, now, cfg, on_status=on_status, log=lambda s: print(s, flush=True)
+        )
 
     auth = None
     if user:
@@ -205,7 +271,8 @@ def main(argv=None):
     prefix = cfg.get("prefix", "stewart")
     recording = RunRecording(args.record, args.foxglove, prefix, run={"site": args.site or ""})
     try:
-        return run_with_paho(recording.wrap(make), host, port, user, password, prefix=prefix,
-                             auth=auth)
+        return run_with_paho(
+            recording.wrap(make), host, port, user, password, prefix=prefix, auth=auth
+        )
     finally:
         recording.close()

@@ -242,22 +242,23 @@ class ControlLaw:
             # rate about the world's vertical, in the body frame (R_qᵀ·ẑ: R_q's third row)
             r = K.quat_to_matrix(q)
             d = self.heading_rate
-            omega_body = (omega_body[0] - d * r[6], omega_body[1] - d * r[7],
-                          omega_body[2] - d * r[8])
+            omega_body = (
+                omega_body[0] - d * r[6],
+                omega_body[1] - d * r[7],
+                omega_body[2] - d * r[8],
+            )
         rates = list(zyx_rates(rpy, omega_body))
         clamped = L.clamp_attitude(rpy, self.limits)
         for k in range(3):
             if clamped[k] != rpy[k]:
                 rates[k] = 0.0
-        pose = L.compensating_pose_rpy(clamped[0], clamped[1], clamped[2], heave,
-                                       self.centre_z)
+        pose = L.compensating_pose_rpy(clamped[0], clamped[1], clamped[2], heave, self.centre_z)
         ang = (-rates[0], -rates[1], -rates[2])
         w = K.euler_rates_to_omega(pose, ang)
         rp = K.rot_xyz(pose[3], pose[4], pose[5])
         rel = (pose[0], pose[1], pose[2] - self.centre_z)
         wx = cross(w, rel)
-        t_dot = (wx[0] - rp[2] * heave_rate, wx[1] - rp[5] * heave_rate,
-                 wx[2] - rp[8] * heave_rate)
+        t_dot = (wx[0] - rp[2] * heave_rate, wx[1] - rp[5] * heave_rate, wx[2] - rp[8] * heave_rate)
         return L.to_offset(pose), (t_dot[0], t_dot[1], t_dot[2]) + ang, clamped
 
     # -- heave -----------------------------------------------------------------------------
@@ -310,9 +311,10 @@ class ControlLaw:
             return self._alpha_est
         tau = self.cfg["alpha_tau_s"]
         k = dt / (tau + dt)
-        self._alpha_est = tuple(self._alpha_est[i] + k * ((omega_body[i] - prev[i]) / dt
-                                                          - self._alpha_est[i])
-                                for i in range(3))
+        self._alpha_est = tuple(
+            self._alpha_est[i] + k * ((omega_body[i] - prev[i]) / dt - self._alpha_est[i])
+            for i in range(3)
+        )
         return self._alpha_est
 
     # -- one sample ------------------------------------------------------------------------

@@ -24,8 +24,20 @@ class _Direct:
         pass
 
 
-def run_with_paho(make_controller, host, port, user=None, password=None, prefix="stewart",
-                  now=None, relay=None, on_poll=None, stats=None, out=None, auth=None):
+def run_with_paho(
+    make_controller,
+    host,
+    port,
+    user=None,
+    password=None,
+    prefix="stewart",
+    now=None,
+    relay=None,
+    on_poll=None,
+    stats=None,
+    out=None,
+    auth=None,
+):
     """Run a PlatformController over paho-mqtt until it is done; returns its exit code (0
     stopped, 1 aborted or no broker, 130 Ctrl-C after sending stop).
 
@@ -48,14 +60,18 @@ def run_with_paho(make_controller, host, port, user=None, password=None, prefix=
     # a relay holds messages: pump it often
     pause = 0.005 if relay is None else 0.001
     relay = relay or _Direct()
-    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2,
-                         client_id="controller-%d" % (time.time_ns() % 1000000),
-                         protocol=mqtt.MQTTv311)
+    client = mqtt.Client(
+        mqtt.CallbackAPIVersion.VERSION2,
+        client_id="controller-%d" % (time.time_ns() % 1000000),
+        protocol=mqtt.MQTTv311,
+    )
     if user:
         client.username_pw_set(user, password)
-    client.will_set(prefix + "/controller/status",
-                    json.dumps({"state": "OFFLINE", "reason": "controller connection lost"}),
-                    retain=True)
+    client.will_set(
+        prefix + "/controller/status",
+        json.dumps({"state": "OFFLINE", "reason": "controller connection lost"}),
+        retain=True,
+    )
 
     def send(topic, payload, retain):
         client.publish(topic, payload, qos=1 if "/cmd" in topic else 0, retain=retain)
@@ -78,9 +94,15 @@ def run_with_paho(make_controller, host, port, user=None, password=None, prefix=
         if reason_code.is_failure:
             if not refused:  # paho retries: say it once, then give up
                 refused.append(reason_code)
-                out("controller: the broker at %s:%d refused the connection: %s%s" % (
-                    host, port, reason_code, " (%s)" % auth if auth else
-                    " (no user given: --site or --user)"))
+                out(
+                    "controller: the broker at %s:%d refused the connection: %s%s"
+                    % (
+                        host,
+                        port,
+                        reason_code,
+                        " (%s)" % auth if auth else " (no user given: --site or --user)",
+                    )
+                )
                 c.disconnect()
                 connected.set()
             return
@@ -129,4 +151,3 @@ def run_with_paho(make_controller, host, port, user=None, password=None, prefix=
         time.sleep(0.2)  # let the stop commands and the last status go out
         client.disconnect()
         client.loop_stop()
-

@@ -135,9 +135,15 @@ class PlatformController:
         self._sent = {leg: collections.deque(maxlen=64) for leg in self._rtt_legs}
         self._rtt = {leg: collections.deque(maxlen=50) for leg in self._rtt_legs}
         self._update_speed_budget()
-        self.log("controller: waiting for %s and %s" % (
-            ", ".join("%s (legs %s)" % (b.node, ",".join(map(str, b.legs)))
-                      for b in self.motors), self.imu.node))
+        self.log(
+            "controller: waiting for %s and %s"
+            % (
+                ", ".join(
+                    "%s (legs %s)" % (b.node, ",".join(map(str, b.legs))) for b in self.motors
+                ),
+                self.imu.node,
+            )
+        )
 
     # -- outputs ---------------------------------------------------------------------------
     def publish(self, topic, body, retain=False):
@@ -183,7 +189,7 @@ class PlatformController:
         p = self.prefix + "/"
         if not topic.startswith(p):
             return
-        sub = topic[len(p):]
+        sub = topic[len(p) :]
         if sub in ("setpoints", "cmd") or sub.startswith("controller/"):
             return  # our own
         now = self.now()
@@ -237,8 +243,10 @@ class PlatformController:
         n = len(learned)
         if budget != self.law.v_max:
             self.law.set_speed_budget(budget)
-            self.log("controller: leg speed budget %.1f mm/s out, %.1f mm/s in (%d of 6 legs "
-                     "learned)" % (budget[0] * 1000, budget[1] * 1000, n))
+            self.log(
+                "controller: leg speed budget %.1f mm/s out, %.1f mm/s in (%d of 6 legs "
+                "learned)" % (budget[0] * 1000, budget[1] * 1000, n)
+            )
 
     def _round_trip(self, leg, sp, now):
         """The board echoes its target in P_Controller_State: the time since we sent that
@@ -284,8 +292,9 @@ class PlatformController:
                 if st.get("state") == "DRIVE":
                     b.in_drive = True
                     if st.get("halted"):
-                        return self.abort("%s stopped its legs in DRIVE: %s"
-                                          % (b.node, st["halted"]))
+                        return self.abort(
+                            "%s stopped its legs in DRIVE: %s" % (b.node, st["halted"])
+                        )
                 elif b.in_drive:
                     return self.abort("%s left DRIVE: state %s" % (b.node, st.get("state")))
 
@@ -302,8 +311,11 @@ class PlatformController:
         c = self.cfg
         for leg in range(1, 7):
             e = self.p_state.get(leg)
-            if e is None or e[0] < since or abs(e[1].get("process_value", 1e9) - c["park"]) \
-                    > c["park_tol"]:
+            if (
+                e is None
+                or e[0] < since
+                or abs(e[1].get("process_value", 1e9) - c["park"]) > c["park_tol"]
+            ):
                 return False
         return True
 
@@ -325,7 +337,8 @@ class PlatformController:
                         if bool(have) != bool(v):
                             return False
                     elif not isinstance(have, (int, float)) or abs(have - v) > 1e-6 * max(
-                            1.0, abs(v)):
+                        1.0, abs(v)
+                    ):
                         return False
         return True
 
@@ -339,8 +352,10 @@ class PlatformController:
         if st == State.WAIT_BOARDS:
             bad = [b for b in self.motors if (b.status or {}).get("state") == "ERROR"]
             if bad:
-                self.abort("%s in ERROR (fault %s) before start: send it reset" % (
-                    bad[0].node, (bad[0].status or {}).get("fault")))
+                self.abort(
+                    "%s in ERROR (fault %s) before start: send it reset"
+                    % (bad[0].node, (bad[0].status or {}).get("fault"))
+                )
             elif self._all_online() and self._imu_fresh(now):
                 if c["gains"]:
                     self._send_gains()
@@ -348,17 +363,25 @@ class PlatformController:
                 else:
                     self._home()
             elif age > c["wait_s"]:
-                missing = [b.node for b in self.motors + [self.imu]
-                           if not (b.status or {}).get("online")]
-                self.abort("timeout waiting for the boards: %s" % (
-                    ("%s not online" % ", ".join(missing)) if missing
-                    else "no IMU data on %s/imu" % self.prefix))
+                missing = [
+                    b.node for b in self.motors + [self.imu] if not (b.status or {}).get("online")
+                ]
+                self.abort(
+                    "timeout waiting for the boards: %s"
+                    % (
+                        ("%s not online" % ", ".join(missing))
+                        if missing
+                        else "no IMU data on %s/imu" % self.prefix
+                    )
+                )
         elif st == State.GAINS:
             if self._gains_applied():
                 self._home()
             elif age > c["gains_s"]:
-                self.abort("gains not confirmed by the boards' controller states within %g s"
-                           % c["gains_s"])
+                self.abort(
+                    "gains not confirmed by the boards' controller states within %g s"
+                    % c["gains_s"]
+                )
         elif st == State.HOMING:
             done = True
             for b in self.motors:
@@ -372,17 +395,27 @@ class PlatformController:
                 self._enter(State.PARKING)
             elif age > c["home_s"]:
                 late = [b.node for b in self.motors if b.homed_at is None]
-                self.abort("homing timeout: %s not homed within %g s" % (", ".join(late),
-                                                                        c["home_s"]))
+                self.abort(
+                    "homing timeout: %s not homed within %g s" % (", ".join(late), c["home_s"])
+                )
         elif st == State.PARKING:
             if self._parked(self.since):
                 self._drive(now)
             elif age > c["park_s"]:
-                far = ["M%d %s" % (leg, "-" if self.p_state.get(leg) is None else "%.1f" % (
-                    self.p_state[leg][1].get("process_value", float("nan"))))
-                    for leg in range(1, 7)]
-                self.abort("parking timeout: not all legs at %g ± %g pulses within %g s (%s)"
-                           % (c["park"], c["park_tol"], c["park_s"], ", ".join(far)))
+                far = [
+                    "M%d %s"
+                    % (
+                        leg,
+                        "-"
+                        if self.p_state.get(leg) is None
+                        else "%.1f" % (self.p_state[leg][1].get("process_value", float("nan"))),
+                    )
+                    for leg in range(1, 7)
+                ]
+                self.abort(
+                    "parking timeout: not all legs at %g ± %g pulses within %g s (%s)"
+                    % (c["park"], c["park_tol"], c["park_s"], ", ".join(far))
+                )
         elif st == State.DRIVE:
             self._drive_poll(now, age)
         if not self.done:
@@ -430,8 +463,9 @@ class PlatformController:
         if age > c["drive_s"]:
             late = [b.node for b in self.motors if (b.status or {}).get("state") != "DRIVE"]
             if late:
-                return self.abort("%s not in DRIVE %g s after the drive command"
-                                  % (", ".join(late), c["drive_s"]))
+                return self.abort(
+                    "%s not in DRIVE %g s after the drive command" % (", ".join(late), c["drive_s"])
+                )
         # the controller's own poll loop is watched too: held itself (a busy host), it has
         # not been listening, so it lets what arrived meanwhile in before judging silences
         # (one poll only: a loop that is always slow is still judged every other poll)
@@ -444,8 +478,10 @@ class PlatformController:
         for b in self.motors:
             silent = self.heartbeats.silent(b.node, now)
             if silent > c["heartbeat_s"]:
-                return self.abort("%s silent for %.2f s in DRIVE: no P_Controller_State "
-                                  "(power lost, WiFi, hung?)" % (b.node, silent))
+                return self.abort(
+                    "%s silent for %.2f s in DRIVE: no P_Controller_State "
+                    "(power lost, WiFi, hung?)" % (b.node, silent)
+                )
         silent = self.heartbeats.silent(self.imu.node, now)
         if silent > c["imu_abort_s"]:
             return self.abort("no IMU data for %.2f s in DRIVE" % silent)
@@ -537,4 +573,3 @@ class PlatformController:
         if self.on_status is not None:
             self.on_status(d)
         return d
-

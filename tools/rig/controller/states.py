@@ -13,4 +13,3 @@ class State(enum.StrEnum):
     DRIVE = "DRIVE"  # one set point message per IMU sample
     STOPPED = "STOPPED"  # a clean stop: every motor board told to stop
     ABORTED = "ABORTED"  # a fault: every motor board told to stop; `reason` says why
-

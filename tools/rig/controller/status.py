@@ -36,36 +36,52 @@ def status_of(ctl, now):
     """The status dict of a PlatformController at host time `now`."""
     rates = ctl.rates.rates(now)
     rtt = ctl.rtt()
-    d = {"state": str(ctl.state), "reason": ctl.reason, "t": round(now, 3),
-         "in_state_s": round(now - ctl.since, 3),
-         "boards": {b.node: (b.status or {}).get("state") if (b.status or {}).get(
-             "online") else "offline" for b in ctl.motors + [ctl.imu]},
-         "predict": ctl.cfg["predict"], "feed_forward": ctl.cfg["feed_forward"],
-         "heave": ctl.cfg["heave"], "centre": ctl.cfg["centre"],
-         "reference": ctl.cfg["reference"],
-         "lead_ms": round(ctl.law.lead * 1000, 1) if ctl.cfg["predict"] else 0.0,
-         "rtt_ms": None if rtt is None else round(rtt * 1000, 1),
-         "imu_hz": round(rates.get("imu", 0.0), 1),
-         "setpoints_hz": round(rates.get("setpoints", 0.0), 1),
-         "hold_hz": round(rates.get("hold", 0.0), 1),
-         "limited_hz": round(rates.get("limited", 0.0), 1),
-         "imu_gaps": ctl.imu_gaps, "holding": ctl.holding_since is not None,
-         "worst_silence_ms": ctl.heartbeats.worst_ms(),
-         "speed_budget_mm_s": [round(v * 1000, 1) for v in L.speed_budget(ctl.law.v_max)]}
+    d = {
+        "state": str(ctl.state),
+        "reason": ctl.reason,
+        "t": round(now, 3),
+        "in_state_s": round(now - ctl.since, 3),
+        "boards": {
+            b.node: (b.status or {}).get("state") if (b.status or {}).get("online") else "offline"
+            for b in ctl.motors + [ctl.imu]
+        },
+        "predict": ctl.cfg["predict"],
+        "feed_forward": ctl.cfg["feed_forward"],
+        "heave": ctl.cfg["heave"],
+        "centre": ctl.cfg["centre"],
+        "reference": ctl.cfg["reference"],
+        "lead_ms": round(ctl.law.lead * 1000, 1) if ctl.cfg["predict"] else 0.0,
+        "rtt_ms": None if rtt is None else round(rtt * 1000, 1),
+        "imu_hz": round(rates.get("imu", 0.0), 1),
+        "setpoints_hz": round(rates.get("setpoints", 0.0), 1),
+        "hold_hz": round(rates.get("hold", 0.0), 1),
+        "limited_hz": round(rates.get("limited", 0.0), 1),
+        "imu_gaps": ctl.imu_gaps,
+        "holding": ctl.holding_since is not None,
+        "worst_silence_ms": ctl.heartbeats.worst_ms(),
+        "speed_budget_mm_s": [round(v * 1000, 1) for v in L.speed_budget(ctl.law.v_max)],
+    }
     q = ctl.last_q
     if q is not None:
         r, p, y = K.quat_to_rpy(q)
-        d["boat_deg"] = {"roll": round(r / DEG, 3), "pitch": round(p / DEG, 3),
-                         "yaw": round(y / DEG, 3)}
+        d["boat_deg"] = {
+            "roll": round(r / DEG, 3),
+            "pitch": round(p / DEG, 3),
+            "yaw": round(y / DEG, 3),
+        }
     cmd = ctl.last_cmd
     if cmd is not None and ctl.state in (State.DRIVE, State.STOPPED, State.ABORTED):
         pose = cmd.pose
         hr = cmd.headroom
         i = min(range(6), key=lambda k: hr[k])
-        d["pose"] = {"x_mm": round(pose[0] * 1000, 2), "y_mm": round(pose[1] * 1000, 2),
-                     "z_mm": round(pose[2] * 1000, 2), "phi_deg": round(pose[3] / DEG, 3),
-                     "theta_deg": round(pose[4] / DEG, 3),
-                     "psi_deg": round(pose[5] / DEG, 3)}
+        d["pose"] = {
+            "x_mm": round(pose[0] * 1000, 2),
+            "y_mm": round(pose[1] * 1000, 2),
+            "z_mm": round(pose[2] * 1000, 2),
+            "phi_deg": round(pose[3] / DEG, 3),
+            "theta_deg": round(pose[4] / DEG, 3),
+            "psi_deg": round(pose[5] / DEG, 3),
+        }
         d["headroom_pulses"] = [round(x, 1) for x in hr]
         d["headroom_min"] = round(hr[i], 1)
         d["headroom_leg"] = i + 1
@@ -92,8 +108,10 @@ def format_status(d):
         out.append("boat r %+5.2f p %+5.2f y %+6.2f°" % (b["roll"], b["pitch"], b["yaw"]))
     p = d.get("pose")
     if p:
-        out.append("cmd φ %+5.2f θ %+5.2f ψ %+6.2f° z %6.1f mm" % (
-            p["phi_deg"], p["theta_deg"], p["psi_deg"], p["z_mm"]))
+        out.append(
+            "cmd φ %+5.2f θ %+5.2f ψ %+6.2f° z %6.1f mm"
+            % (p["phi_deg"], p["theta_deg"], p["psi_deg"], p["z_mm"])
+        )
         out.append("headroom %.1f p (leg %d)" % (d["headroom_min"], d["headroom_leg"]))
         out.append("s %.3f u %.3f" % (d["s"], d["u"]))
     out.append("imu %.0f/s sp %.0f/s" % (d["imu_hz"], d["setpoints_hz"]))
@@ -105,9 +123,10 @@ def format_status(d):
     if d["state"] not in (State.DRIVE,):
         out.append(" ".join("%s:%s" % kv for kv in d["boards"].items()))
     if d["state"] in (State.STOPPED, State.ABORTED) and d.get("worst_silence_ms"):
-        out.append("longest silence in DRIVE " + " ".join(
-            "%s %.0f ms" % kv for kv in d["worst_silence_ms"].items()))
+        out.append(
+            "longest silence in DRIVE "
+            + " ".join("%s %.0f ms" % kv for kv in d["worst_silence_ms"].items())
+        )
     if d.get("imu_gaps"):
         out.append("IMU gaps held %d" % d["imu_gaps"])
     return " | ".join(out)
-

@@ -27,8 +27,11 @@ class Heartbeats:
     def silent(self, name, now):
         """How long the stream has been silent (s), since it was armed at the earliest."""
         last = self.last.get(name)
-        since = self.armed_at if last is None or (
-            self.armed_at is not None and last < self.armed_at) else last
+        since = (
+            self.armed_at
+            if last is None or (self.armed_at is not None and last < self.armed_at)
+            else last
+        )
         return 0.0 if since is None else now - since
 
     def worst_ms(self):

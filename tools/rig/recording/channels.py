@@ -72,30 +72,70 @@ XYZ = _obj({"x": NUM, "y": NUM, "z": NUM}, ("x", "y", "z"))
 HEADER = _obj({"seq": INT, "stamp": NUM, "frame_id": STR}, ("stamp",))
 SIX = {"type": "array", "items": NUM, "minItems": 6, "maxItems": 6}
 
-IMU = _obj({"header": HEADER,
-            "orientation": _obj({"x": NUM, "y": NUM, "z": NUM, "w": NUM}, "xyzw"),
-            "orientation_covariance": {"type": "array", "items": NUM},
-            "angular_velocity": XYZ, "angular_velocity_covariance": {"type": "array"},
-            "linear_acceleration": XYZ, "linear_acceleration_covariance": {"type": "array"}},
-           ("header", "orientation"))
+IMU = _obj(
+    {
+        "header": HEADER,
+        "orientation": _obj({"x": NUM, "y": NUM, "z": NUM, "w": NUM}, "xyzw"),
+        "orientation_covariance": {"type": "array", "items": NUM},
+        "angular_velocity": XYZ,
+        "angular_velocity_covariance": {"type": "array"},
+        "linear_acceleration": XYZ,
+        "linear_acceleration_covariance": {"type": "array"},
+    },
+    ("header", "orientation"),
+)
 MAG = _obj({"header": HEADER, "magnetic_field": XYZ}, ("header", "magnetic_field"))
-CONTROLLER_STATE = _obj({  # the thesis' P/V_Controller_State (firmware/motor: one per leg and loop)
-    "header": HEADER, "set_point": NUM, "process_value": NUM, "process_value_dot": NUM,
-    "error": NUM, "time_step": NUM, "command": NUM, "p": NUM, "i": NUM, "d": NUM,
-    "i_clamp": NUM, "antiwindup": BOOL, "state": STR}, ("set_point", "process_value"))
-CONTROLLER_SETTING = _obj({"set_point": NUM, "p": NUM, "i": NUM, "d": NUM, "i_clamp": NUM,
-                           "antiwindup": BOOL})
+CONTROLLER_STATE = _obj(
+    {  # the thesis' P/V_Controller_State (firmware/motor: one per leg and loop)
+        "header": HEADER,
+        "set_point": NUM,
+        "process_value": NUM,
+        "process_value_dot": NUM,
+        "error": NUM,
+        "time_step": NUM,
+        "command": NUM,
+        "p": NUM,
+        "i": NUM,
+        "d": NUM,
+        "i_clamp": NUM,
+        "antiwindup": BOOL,
+        "state": STR,
+    },
+    ("set_point", "process_value"),
+)
+CONTROLLER_SETTING = _obj(
+    {"set_point": NUM, "p": NUM, "i": NUM, "d": NUM, "i_clamp": NUM, "antiwindup": BOOL}
+)
 SETPOINTS = _obj({"stamp": NUM, "set_point": SIX, "set_point_dot": SIX}, ("stamp", "set_point"))
 COMMAND = _obj({"cmd": STR}, ("cmd",))
-NODE_STATUS = _obj({"online": BOOL, "node": STR, "kind": STR, "state": STR,
-                    "fault": NULLABLE_STR, "halted": NULLABLE_STR, "homed": BOOL,
-                    "uptime_ms": NUM, "version": STR})
+NODE_STATUS = _obj(
+    {
+        "online": BOOL,
+        "node": STR,
+        "kind": STR,
+        "state": STR,
+        "fault": NULLABLE_STR,
+        "halted": NULLABLE_STR,
+        "homed": BOOL,
+        "uptime_ms": NUM,
+        "version": STR,
+    }
+)
 ERROR = _obj({"error": STR})
 CALIBRATION = _obj({"sys": INT, "gyro": INT, "accel": INT, "mag": INT})
 RPY = _obj({"roll": NUM, "pitch": NUM, "yaw": NUM})
-CONTROLLER_STATUS = _obj({"state": STR, "reason": NULLABLE_STR, "t": NUM, "boat_deg": RPY,
-                          "lead_ms": NUM, "rtt_ms": {"type": ["number", "null"]},
-                          "set_point": SIX}, ("state",))
+CONTROLLER_STATUS = _obj(
+    {
+        "state": STR,
+        "reason": NULLABLE_STR,
+        "t": NUM,
+        "boat_deg": RPY,
+        "lead_ms": NUM,
+        "rtt_ms": {"type": ["number", "null"]},
+        "set_point": SIX,
+    },
+    ("state",),
+)
 ANY = {"type": "object"}
 INVALID = _obj({"topic": STR, "payload": STR}, ("topic", "payload"))
 
@@ -120,8 +160,14 @@ MQTT_SCHEMAS = (
 
 # What the controller publishes (tools/rig/controller.py); a recording made inside the
 # controller process records these as it sends them, not as the broker echoes them back.
-CONTROLLER_OUTPUTS = ("setpoints", "cmd", "node/*/cmd", "controller/status",
-                      "M*/P_Controller_Setting", "M*/V_Controller_Setting")
+CONTROLLER_OUTPUTS = (
+    "setpoints",
+    "cmd",
+    "node/*/cmd",
+    "controller/status",
+    "M*/P_Controller_Setting",
+    "M*/V_Controller_Setting",
+)
 
 
 def _match(pattern, sub):
@@ -129,7 +175,7 @@ def _match(pattern, sub):
     if len(ps) != len(ss):
         return False
     for p, s in zip(ps, ss):
-        if p == "*" or (p.endswith("*") and s.startswith(p[:-1]) and s[len(p) - 1:].isdigit()):
+        if p == "*" or (p.endswith("*") and s.startswith(p[:-1]) and s[len(p) - 1 :].isdigit()):
             continue
         if p != s:
             return False
@@ -159,20 +205,62 @@ def stamp_ns(body):
 
 # -- derived channels ------------------------------------------------------------------------------
 DEG = 180.0 / math.pi
-POSE = json_spec("/platform/pose", "stewart/PlatformPose", _obj({
-    "t": NUM, "process_value": SIX, "set_point": SIX, "lengths_m": SIX,
-    "x": NUM, "y": NUM, "z": NUM, "phi": NUM, "theta": NUM, "psi": NUM,
-    "roll_deg": NUM, "pitch_deg": NUM, "yaw_deg": NUM, "fk_ok": BOOL, "fk_iterations": INT,
-    "fk_residual_m": NUM}, ("process_value", "x", "y", "z", "phi", "theta", "psi")))
-ATTITUDE = json_spec("/attitude", "stewart/Attitude", _obj({
-    "stamp": NUM, "boat": _obj({"roll": NUM, "pitch": NUM, "yaw": NUM, "tilt": NUM}),
-    "platform": _obj({"roll": NUM, "pitch": NUM, "tilt": NUM}), "residual_tilt_deg": NUM}))
-TRUTH = json_spec("/truth", "stewart/GroundTruth", _obj({
-    "t": NUM, "boat_roll": NUM, "boat_pitch": NUM, "boat_tilt": NUM, "plat_roll": NUM,
-    "plat_pitch": NUM, "plat_tilt": NUM, "leg_speed": NUM, "fk_ok": BOOL}))
+POSE = json_spec(
+    "/platform/pose",
+    "stewart/PlatformPose",
+    _obj(
+        {
+            "t": NUM,
+            "process_value": SIX,
+            "set_point": SIX,
+            "lengths_m": SIX,
+            "x": NUM,
+            "y": NUM,
+            "z": NUM,
+            "phi": NUM,
+            "theta": NUM,
+            "psi": NUM,
+            "roll_deg": NUM,
+            "pitch_deg": NUM,
+            "yaw_deg": NUM,
+            "fk_ok": BOOL,
+            "fk_iterations": INT,
+            "fk_residual_m": NUM,
+        },
+        ("process_value", "x", "y", "z", "phi", "theta", "psi"),
+    ),
+)
+ATTITUDE = json_spec(
+    "/attitude",
+    "stewart/Attitude",
+    _obj(
+        {
+            "stamp": NUM,
+            "boat": _obj({"roll": NUM, "pitch": NUM, "yaw": NUM, "tilt": NUM}),
+            "platform": _obj({"roll": NUM, "pitch": NUM, "tilt": NUM}),
+            "residual_tilt_deg": NUM,
+        }
+    ),
+)
+TRUTH = json_spec(
+    "/truth",
+    "stewart/GroundTruth",
+    _obj(
+        {
+            "t": NUM,
+            "boat_roll": NUM,
+            "boat_pitch": NUM,
+            "boat_tilt": NUM,
+            "plat_roll": NUM,
+            "plat_pitch": NUM,
+            "plat_tilt": NUM,
+            "leg_speed": NUM,
+            "fk_ok": BOOL,
+        }
+    ),
+)
 POLL = json_spec("/controller/poll", "stewart/ControllerPoll", _obj({}))
 INVALID_SPEC = json_spec("/invalid", "stewart/InvalidPayload", INVALID)
-
 
 
 def tilt_deg(r):

@@ -20,8 +20,9 @@ SPECS = {s.topic: s for s in (C.POLL, C.TRUTH, C.INVALID_SPEC, C.POSE, C.ATTITUD
 def serve(stream):
     """Record what comes in on `stream` (a binary file) until None or its end."""
     path, foxglove, prefix, max_bytes, max_seconds = pickle.load(stream)
-    rec = open_recorder(path, foxglove, prefix, threaded=False, max_bytes=max_bytes,
-                        max_seconds=max_seconds)
+    rec = open_recorder(
+        path, foxglove, prefix, threaded=False, max_bytes=max_bytes, max_seconds=max_seconds
+    )
     try:
         while True:
             try:

@@ -10,8 +10,15 @@ import numpy as np
 from foxglove import messages as fm
 
 from tools.geometry import kinematics as K
-from tools.rig.recording.channels import (ATTITUDE, POSE, Spec, quat_from_matrix, quat_z_to,
-                                          rpy_deg, tilt_deg)
+from tools.rig.recording.channels import (
+    ATTITUDE,
+    POSE,
+    Spec,
+    quat_from_matrix,
+    quat_z_to,
+    rpy_deg,
+    tilt_deg,
+)
 
 WORLD, BOAT, BASE, PLATFORM = "world", "boat", "base", "platform"
 LINEAR_FK_M = 0.005  # legs moved further than this since the last FK pose: a full FK
@@ -49,7 +56,7 @@ class Derived:
             return self._imu(body, t_ns)
         if sub.startswith("M") and sub.endswith("/P_Controller_State"):
             try:
-                leg = int(sub[1:sub.index("/")])
+                leg = int(sub[1 : sub.index("/")])
             except ValueError:
                 return ()
             if 1 <= leg <= 6 and isinstance(body.get("process_value"), (int, float)):
@@ -77,15 +84,31 @@ class Derived:
         if ok:
             self._guess = pose
         self.pose = pose
-        self._linear = (pose, np.array(K.leg_lengths(pose)),
-                        np.linalg.inv(np.array(K.jacobian_euler(pose))))
+        self._linear = (
+            pose,
+            np.array(K.leg_lengths(pose)),
+            np.linalg.inv(np.array(K.jacobian_euler(pose))),
+        )
         r = K.rot_xyz(pose[3], pose[4], pose[5])
         roll, pitch, yaw = rpy_deg(r)
-        body = {"t": t_ns / 1e9, "process_value": list(self.pv), "set_point": list(self.sp),
-                "lengths_m": lengths, "x": pose[0], "y": pose[1], "z": pose[2],
-                "phi": pose[3], "theta": pose[4], "psi": pose[5], "roll_deg": roll,
-                "pitch_deg": pitch, "yaw_deg": yaw, "fk_ok": bool(ok), "fk_iterations": it,
-                "fk_residual_m": res}
+        body = {
+            "t": t_ns / 1e9,
+            "process_value": list(self.pv),
+            "set_point": list(self.sp),
+            "lengths_m": lengths,
+            "x": pose[0],
+            "y": pose[1],
+            "z": pose[2],
+            "phi": pose[3],
+            "theta": pose[4],
+            "psi": pose[5],
+            "roll_deg": roll,
+            "pitch_deg": pitch,
+            "yaw_deg": yaw,
+            "fk_ok": bool(ok),
+            "fk_iterations": it,
+            "fk_residual_m": res,
+        }
         out = [(POSE, json.dumps(body).encode(), None)]
         if self.foxglove:
             out.append((self.TF, self._platform_tf(pose, r, t_ns), None))
@@ -101,8 +124,10 @@ class Derived:
         boat = K.quat_to_matrix(q)
         self.boat = boat
         br, bp, by = rpy_deg(boat)
-        d = {"stamp": (body.get("header") or {}).get("stamp"),
-             "boat": {"roll": br, "pitch": bp, "yaw": by, "tilt": tilt_deg(boat)}}
+        d = {
+            "stamp": (body.get("header") or {}).get("stamp"),
+            "boat": {"roll": br, "pitch": bp, "yaw": by, "tilt": tilt_deg(boat)},
+        }
         pose = self._pose_at(t_ns)
         if pose is not None:
             plat = K.mat_mul(boat, K.rot_xyz(pose[3], pose[4], pose[5]))
@@ -122,8 +147,10 @@ class Derived:
         if self._linear is None:
             return None
         pose0, l0, j_inv = self._linear
-        lengths = [K.L_ZERO + (self.pv[i] + self.dot[i] * (t_ns - self.pv_ns[i]) / 1e9)
-                   * K.PULSE_M for i in range(6)]
+        lengths = [
+            K.L_ZERO + (self.pv[i] + self.dot[i] * (t_ns - self.pv_ns[i]) / 1e9) * K.PULSE_M
+            for i in range(6)
+        ]
         dl = np.array(lengths) - l0
         if np.abs(dl).max() > LINEAR_FK_M:  # a jump (homing zeroes the counts): the full FK
             return K.forward(lengths, pose0)[0]
@@ -140,14 +167,20 @@ class Derived:
     def _tf(self, parent, child, xyz, q, t_ns):
         fm = self.fm
         return fm.FrameTransform(
-            timestamp=self._stamp(t_ns), parent_frame_id=parent, child_frame_id=child,
+            timestamp=self._stamp(t_ns),
+            parent_frame_id=parent,
+            child_frame_id=child,
             translation=fm.Vector3(x=xyz[0], y=xyz[1], z=xyz[2]),
-            rotation=fm.Quaternion(x=q[1], y=q[2], z=q[3], w=q[0]))
+            rotation=fm.Quaternion(x=q[1], y=q[2], z=q[3], w=q[0]),
+        )
 
     def _boat_tf(self, q, t_ns):
-        return self.fm.FrameTransforms(transforms=[
-            self._tf(WORLD, BOAT, (0.0, 0.0, 0.0), q, t_ns),
-            self._tf(BOAT, BASE, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), t_ns)]).encode()
+        return self.fm.FrameTransforms(
+            transforms=[
+                self._tf(WORLD, BOAT, (0.0, 0.0, 0.0), q, t_ns),
+                self._tf(BOAT, BASE, (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), t_ns),
+            ]
+        ).encode()
 
     def _platform_tf(self, pose, r, t_ns):
         tfs = [self._tf(BASE, PLATFORM, pose[:3], quat_from_matrix(r), t_ns)]
@@ -158,10 +191,12 @@ class Derived:
     def _hexagon(self, frame, joints, colour, t_ns, thickness):
         fm = self.fm
         pts = [fm.Point3(x=j[0], y=j[1], z=j[2]) for j in joints]
-        line = fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineLoop, thickness=thickness,
-                                points=pts, color=colour)
-        return fm.SceneEntity(timestamp=self._stamp(t_ns), frame_id=frame, id=frame,
-                              frame_locked=True, lines=[line])
+        line = fm.LinePrimitive(
+            type=fm.LinePrimitiveLineType.LineLoop, thickness=thickness, points=pts, color=colour
+        )
+        return fm.SceneEntity(
+            timestamp=self._stamp(t_ns), frame_id=frame, id=frame, frame_locked=True, lines=[line]
+        )
 
     def _scene(self, pose, t_ns):
         fm = self.fm
@@ -173,10 +208,23 @@ class Derived:
             pts.append(fm.Point3(x=b[0], y=b[1], z=b[2]))
             pts.append(fm.Point3(x=pose[0] + p[0], y=pose[1] + p[1], z=pose[2] + p[2]))
         legs = fm.SceneEntity(
-            timestamp=self._stamp(t_ns), frame_id=BASE, id="legs", frame_locked=True,
-            lines=[fm.LinePrimitive(type=fm.LinePrimitiveLineType.LineList, thickness=0.03,
-                                    points=pts, color=fm.Color(r=0.9, g=0.6, b=0.1, a=1.0))])
-        return fm.SceneUpdate(entities=[
-            self._hexagon(BASE, K.B, fm.Color(r=0.4, g=0.4, b=0.45, a=1.0), t_ns, 0.04),
-            self._hexagon(PLATFORM, K.P, fm.Color(r=0.2, g=0.5, b=0.9, a=1.0), t_ns, 0.04),
-            legs]).encode()
+            timestamp=self._stamp(t_ns),
+            frame_id=BASE,
+            id="legs",
+            frame_locked=True,
+            lines=[
+                fm.LinePrimitive(
+                    type=fm.LinePrimitiveLineType.LineList,
+                    thickness=0.03,
+                    points=pts,
+                    color=fm.Color(r=0.9, g=0.6, b=0.1, a=1.0),
+                )
+            ],
+        )
+        return fm.SceneUpdate(
+            entities=[
+                self._hexagon(BASE, K.B, fm.Color(r=0.4, g=0.4, b=0.45, a=1.0), t_ns, 0.04),
+                self._hexagon(PLATFORM, K.P, fm.Color(r=0.2, g=0.5, b=0.9, a=1.0), t_ns, 0.04),
+                legs,
+            ]
+        ).encode()

@@ -22,42 +22,85 @@ COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
 
 def build(prefix="stewart"):
     def series(value, label, colour=None, style=None):
-        return fl.PlotSeries(value=value, label=label, color=colour, line_style=style,
-                             timestamp_method="receiveTime")
+        return fl.PlotSeries(
+            value=value, label=label, color=colour, line_style=style, timestamp_method="receiveTime"
+        )
 
     three_d = fl.ThreeDeePanel(
         title="platform",
         config=fl.ThreeDeeConfig(
-            fixed_frame="world", follow_tf="base", follow_mode="follow-position",
-            camera_state=fl.ThreeDeeCameraState(distance=4.0, phi=65.0, theta_offset=30.0,
-                                                target=(0.0, 0.0, 0.6), perspective=True),
+            fixed_frame="world",
+            follow_tf="base",
+            follow_mode="follow-position",
+            camera_state=fl.ThreeDeeCameraState(
+                distance=4.0, phi=65.0, theta_offset=30.0, target=(0.0, 0.0, 0.6), perspective=True
+            ),
             topics={"/scene": fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
-            layers={"grid": fl.BaseRendererGridLayerSettings(frame_id="world", size=4.0,
-                                                             divisions=8)}))
-    tilt = fl.PlotPanel(title="boat vs platform tilt (°)", config=fl.PlotConfig(paths=[
-        series("/attitude.boat.tilt", "boat", COLOURS[0]),
-        series("/attitude.platform.tilt", "platform (FK of the counts)", COLOURS[3]),
-        series("/truth.plat_tilt", "platform (ground truth, emulated runs)", "#000000",
-               "dashed")]))
-    residual = fl.PlotPanel(title="roll and pitch (°)", config=fl.PlotConfig(paths=[
-        series("/attitude.boat.roll", "boat roll", COLOURS[0]),
-        series("/attitude.boat.pitch", "boat pitch", "#17becf"),
-        series("/attitude.platform.roll", "platform roll", COLOURS[3]),
-        series("/attitude.platform.pitch", "platform pitch", COLOURS[1])]))
+            layers={
+                "grid": fl.BaseRendererGridLayerSettings(frame_id="world", size=4.0, divisions=8)
+            },
+        ),
+    )
+    tilt = fl.PlotPanel(
+        title="boat vs platform tilt (°)",
+        config=fl.PlotConfig(
+            paths=[
+                series("/attitude.boat.tilt", "boat", COLOURS[0]),
+                series("/attitude.platform.tilt", "platform (FK of the counts)", COLOURS[3]),
+                series(
+                    "/truth.plat_tilt",
+                    "platform (ground truth, emulated runs)",
+                    "#000000",
+                    "dashed",
+                ),
+            ]
+        ),
+    )
+    residual = fl.PlotPanel(
+        title="roll and pitch (°)",
+        config=fl.PlotConfig(
+            paths=[
+                series("/attitude.boat.roll", "boat roll", COLOURS[0]),
+                series("/attitude.boat.pitch", "boat pitch", "#17becf"),
+                series("/attitude.platform.roll", "platform roll", COLOURS[3]),
+                series("/attitude.platform.pitch", "platform pitch", COLOURS[1]),
+            ]
+        ),
+    )
     legs = []
     for leg in range(1, 7):
         c = COLOURS[leg - 1]
-        legs.append(series("%s/setpoints.set_point[%d]" % (prefix, leg - 1),
-                           "M%d set point" % leg, c))
-        legs.append(series("%s/M%d/P_Controller_State.process_value" % (prefix, leg),
-                           "M%d position" % leg, c, "dotted"))
-    legs_panel = fl.PlotPanel(title="legs: set point vs position (pulses)",
-                              config=fl.PlotConfig(paths=legs))
-    plots = fl.SplitContainer(direction="column", items=[
-        fl.SplitItem(content=tilt), fl.SplitItem(content=residual),
-        fl.SplitItem(content=legs_panel)])
-    return fl.Layout(content=fl.SplitContainer(direction="row", items=[
-        fl.SplitItem(proportion=1.2, content=three_d), fl.SplitItem(proportion=1, content=plots)]))
+        legs.append(
+            series("%s/setpoints.set_point[%d]" % (prefix, leg - 1), "M%d set point" % leg, c)
+        )
+        legs.append(
+            series(
+                "%s/M%d/P_Controller_State.process_value" % (prefix, leg),
+                "M%d position" % leg,
+                c,
+                "dotted",
+            )
+        )
+    legs_panel = fl.PlotPanel(
+        title="legs: set point vs position (pulses)", config=fl.PlotConfig(paths=legs)
+    )
+    plots = fl.SplitContainer(
+        direction="column",
+        items=[
+            fl.SplitItem(content=tilt),
+            fl.SplitItem(content=residual),
+            fl.SplitItem(content=legs_panel),
+        ],
+    )
+    return fl.Layout(
+        content=fl.SplitContainer(
+            direction="row",
+            items=[
+                fl.SplitItem(proportion=1.2, content=three_d),
+                fl.SplitItem(proportion=1, content=plots),
+            ],
+        )
+    )
 
 
 def layout_json(prefix="stewart"):
@@ -65,8 +108,10 @@ def layout_json(prefix="stewart"):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m tools.rig.recording.layout",
-                                 description="Write the saved Foxglove layout (JSON).")
+    ap = argparse.ArgumentParser(
+        prog="python -m tools.rig.recording.layout",
+        description="Write the saved Foxglove layout (JSON).",
+    )
     ap.add_argument("--out", default=LAYOUT_JSON)
     ap.add_argument("--prefix", default="stewart")
     args = ap.parse_args(argv)

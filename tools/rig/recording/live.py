@@ -20,24 +20,39 @@ from tools.rig.recording.tap import parse_hostport
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m tools.rig.recording.live",
-                                 description="Serve a running rig live to Foxglove.",
-                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    ap.add_argument("--broker", type=lambda s: parse_hostport(s, 1883), required=True,
-                    metavar="HOST:PORT")
+    ap = argparse.ArgumentParser(
+        prog="python -m tools.rig.recording.live",
+        description="Serve a running rig live to Foxglove.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    ap.add_argument(
+        "--broker", type=lambda s: parse_hostport(s, 1883), required=True, metavar="HOST:PORT"
+    )
     ap.add_argument("--user")
     ap.add_argument("--password")
     ap.add_argument("--prefix", default="stewart")
-    ap.add_argument("--foxglove", type=parse_hostport, default=("127.0.0.1", 8765),
-                    metavar="HOST:PORT")
+    ap.add_argument(
+        "--foxglove", type=parse_hostport, default=("127.0.0.1", 8765), metavar="HOST:PORT"
+    )
     ap.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
     args = ap.parse_args(argv)
     rec = R.open_recorder(None, args.foxglove, args.prefix)
-    print("live: ws://%s:%d (Foxglove: Open connection -> Foxglove WebSocket); Ctrl-C ends"
-          % args.foxglove, flush=True)
+    print(
+        "live: ws://%s:%d (Foxglove: Open connection -> Foxglove WebSocket); Ctrl-C ends"
+        % args.foxglove,
+        flush=True,
+    )
     try:
-        R.record(args.broker[0], args.broker[1], rec, args.prefix, args.user, args.password,
-                 args.seconds, stop=threading.Event())
+        R.record(
+            args.broker[0],
+            args.broker[1],
+            rec,
+            args.prefix,
+            args.user,
+            args.password,
+            args.seconds,
+            stop=threading.Event(),
+        )
     finally:
         rec.close()
     return 0

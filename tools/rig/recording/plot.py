@@ -42,8 +42,7 @@ def plot_tilt(rows, path, title=None):
     b.plot(t, [r["boat_roll"] for r in rows], label="boat roll", color="tab:blue", lw=0.8)
     b.plot(t, [r["boat_pitch"] for r in rows], label="boat pitch", color="tab:cyan", lw=0.8)
     b.plot(t, [r["plat_roll"] for r in rows], label="platform roll", color="tab:red", lw=0.8)
-    b.plot(t, [r["plat_pitch"] for r in rows], label="platform pitch", color="tab:orange",
-           lw=0.8)
+    b.plot(t, [r["plat_pitch"] for r in rows], label="platform pitch", color="tab:orange", lw=0.8)
     b.set_xlabel("time in compensation (s)")
     b.set_ylabel("attitude in the world (°)")
     b.legend(loc="upper right", ncol=4, fontsize="small")
@@ -90,7 +89,7 @@ def read_series(paths, prefix="stewart"):
         elif not topic.startswith(prefix):
             continue
         else:
-            sub = topic[len(prefix):]
+            sub = topic[len(prefix) :]
             if sub == "imu":
                 st = (json.loads(data).get("header") or {}).get("stamp")
                 if isinstance(st, (int, float)):
@@ -106,7 +105,7 @@ def read_series(paths, prefix="stewart"):
             elif sub.endswith("/P_Controller_State") and sub.startswith("M"):
                 d = json.loads(data)
                 try:
-                    s.position[int(sub[1:sub.index("/")])].append((t, d["process_value"]))
+                    s.position[int(sub[1 : sub.index("/")])].append((t, d["process_value"]))
                 except (KeyError, ValueError):
                     pass
             elif sub == "controller/status":
@@ -130,41 +129,67 @@ def plot_recording(paths, out, title=None):
     def drive(rows):  # from the first set point on: before it the legs home (counts relative)
         return [r for r in rows if r[0] >= t0]
 
-    s.attitude, s.truth, s.host_latency, s.status = (drive(x) for x in (
-        s.attitude, s.truth, s.host_latency, s.status))
+    s.attitude, s.truth, s.host_latency, s.status = (
+        drive(x) for x in (s.attitude, s.truth, s.host_latency, s.status)
+    )
     s.position = {leg: drive(x) for leg, x in s.position.items()}
 
     att = [r for r in s.attitude if r[2] is not None]
-    a.plot(tt(s.attitude), [r[1] for r in s.attitude], label="boat tilt (IMU)",
-           color="tab:blue")
-    a.plot(tt(att), [r[2] for r in att], label="platform tilt (IMU × FK of the counts)",
-           color="tab:red")
+    a.plot(tt(s.attitude), [r[1] for r in s.attitude], label="boat tilt (IMU)", color="tab:blue")
+    a.plot(
+        tt(att),
+        [r[2] for r in att],
+        label="platform tilt (IMU × FK of the counts)",
+        color="tab:red",
+    )
     if s.truth:
-        a.plot(tt(s.truth), [r[2] for r in s.truth], label="platform tilt (ground truth)",
-               color="black", lw=0.8, ls="--")
+        a.plot(
+            tt(s.truth),
+            [r[2] for r in s.truth],
+            label="platform tilt (ground truth)",
+            color="black",
+            lw=0.8,
+            ls="--",
+        )
     a.set_ylabel("tilt from vertical (°)")
     a.legend(loc="upper right", fontsize="small")
     if title:
         a.set_title(title)
     b.plot(tt(att), [r[2] for r in att], label="residual (FK of the counts)", color="tab:red")
     if s.truth:
-        b.plot(tt(s.truth), [r[2] for r in s.truth], label="residual (ground truth)",
-               color="black", lw=0.8, ls="--")
+        b.plot(
+            tt(s.truth),
+            [r[2] for r in s.truth],
+            label="residual (ground truth)",
+            color="black",
+            lw=0.8,
+            ls="--",
+        )
     b.set_ylabel("residual tilt (°)")
     b.legend(loc="upper right", fontsize="small")
     colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
     for leg in range(1, 7):
         col = colours[leg - 1]
-        c.plot(tt(s.setpoints), [r[1][leg - 1] for r in s.setpoints], color=col, lw=0.8,
-               label="M%d set point" % leg)
+        c.plot(
+            tt(s.setpoints),
+            [r[1][leg - 1] for r in s.setpoints],
+            color=col,
+            lw=0.8,
+            label="M%d set point" % leg,
+        )
         pos = s.position[leg]
-        c.plot(tt(pos), [r[1] for r in pos], color=col, lw=0.8, ls=":",
-               label="M%d position" % leg)
+        c.plot(tt(pos), [r[1] for r in pos], color=col, lw=0.8, ls=":", label="M%d position" % leg)
     c.set_ylabel("leg (pulses)")
     c.legend(loc="upper right", ncol=6, fontsize="x-small")
     if s.host_latency:
-        d.plot(tt(s.host_latency), [r[1] for r in s.host_latency], ".", ms=1.5,
-               color="tab:gray", label="IMU in → set points back, at the recorder")
+        d.plot(
+            tt(s.host_latency),
+            [r[1] for r in s.host_latency],
+            ".",
+            ms=1.5,
+            color="tab:gray",
+            label="IMU in → set points back, at the recorder",
+        )
     rtt = [r for r in s.status if r[1] is not None]
     d.plot(tt(rtt), [r[1] for r in rtt], color="tab:blue", label="round trip (controller)")
     d.plot(tt(s.status), [r[2] for r in s.status], color="tab:green", label="lead")
@@ -179,8 +204,9 @@ def plot_recording(paths, out, title=None):
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m tools.rig.recording.plot",
-                                 description="Plot a run from its MCAP recording.")
+    ap = argparse.ArgumentParser(
+        prog="python -m tools.rig.recording.plot", description="Plot a run from its MCAP recording."
+    )
     ap.add_argument("run", nargs="+", help="the run's MCAP file(s), rotated parts in order")
     ap.add_argument("--out", help="the PNG (default: the first file's name with .png)")
     ap.add_argument("--title")

@@ -37,6 +37,7 @@ from tools.rig.recording.derived import Derived
 from tools.rig.recording.sinks import FoxgloveSink, McapSink
 from tools.rig.recording.tap import parse_hostport
 
+
 class Recorder:
     """Fans each message out to its sinks (sinks.McapSink, sinks.FoxgloveSink), with the derived
     channels. message() for MQTT messages (topic, payload bytes/str, receive time ns)."""
@@ -69,14 +70,17 @@ class Recorder:
     def message(self, topic, payload, log_time_ns):
         self.received += 1
         data = payload.encode() if isinstance(payload, str) else bytes(payload)
-        sub = topic[len(self.prefix):] if topic.startswith(self.prefix) else topic
+        sub = topic[len(self.prefix) :] if topic.startswith(self.prefix) else topic
         try:
             body = json.loads(data)
         except (ValueError, UnicodeDecodeError):
             body = None
         if not isinstance(body, dict):
-            return self.write_json(C.INVALID_SPEC, {
-                "topic": topic, "payload": data.decode("utf-8", "replace")}, log_time_ns)
+            return self.write_json(
+                C.INVALID_SPEC,
+                {"topic": topic, "payload": data.decode("utf-8", "replace")},
+                log_time_ns,
+            )
         self.write(self.spec(topic, sub), data, log_time_ns, C.stamp_ns(body))
         if sub.startswith("node/") and sub.endswith("/status"):
             self._board(sub.split("/")[1], body)
@@ -137,9 +141,9 @@ class ThreadedRecorder:
         self.recorder.close()
 
 
-
-def open_recorder(path=None, foxglove=None, prefix="stewart", threaded=True, max_bytes=None,
-                  max_seconds=None):
+def open_recorder(
+    path=None, foxglove=None, prefix="stewart", threaded=True, max_bytes=None, max_seconds=None
+):
     """A recorder on an MCAP file (path) and/or a live Foxglove server (foxglove: (host,
     port)); None if neither is asked for."""
     sinks = []
@@ -157,8 +161,9 @@ def build_parser():
     ap = argparse.ArgumentParser(
         prog="python -m tools.rig.recording.record",
         description="Record every message of a run under the topic prefix into an MCAP file "
-                    "(and derived channels: the platform's pose, attitudes, Foxglove 3D).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        "(and derived channels: the platform's pose, attitudes, Foxglove 3D).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     ap.add_argument("--broker", type=lambda s: parse_hostport(s, 1883), metavar="HOST:PORT")
     ap.add_argument("--site", help="a site file: broker, prefix, user and password")
     ap.add_argument("--user")
@@ -168,23 +173,45 @@ def build_parser():
     ap.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
     ap.add_argument("--rotate-mb", type=float, help="start a new file after this many MB")
     ap.add_argument("--rotate-min", type=float, help="start a new file after this many minutes")
-    ap.add_argument("--foxglove", nargs="?", const=("127.0.0.1", 8765), type=parse_hostport,
-                    metavar="HOST:PORT", help="also serve live to Foxglove")
-    ap.add_argument("--note", action="append", default=[], metavar="KEY=VALUE",
-                    help="a field of the run's metadata (e.g. sea=irregular)")
+    ap.add_argument(
+        "--foxglove",
+        nargs="?",
+        const=("127.0.0.1", 8765),
+        type=parse_hostport,
+        metavar="HOST:PORT",
+        help="also serve live to Foxglove",
+    )
+    ap.add_argument(
+        "--note",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a field of the run's metadata (e.g. sea=irregular)",
+    )
     return ap
 
 
-def record(host, port, recorder, prefix="stewart", user=None, password=None, seconds=None,
-           ready=None, stop=None):
+def record(
+    host,
+    port,
+    recorder,
+    prefix="stewart",
+    user=None,
+    password=None,
+    seconds=None,
+    ready=None,
+    stop=None,
+):
     """Subscribe to prefix/# at host:port and hand every message to recorder.message (receive
     time, ns since the epoch) until `seconds` have passed, stop (a threading.Event) is set or
     Ctrl-C. ready: an Event set once subscribed. Returns the number of messages received."""
     count = [0]
     subscribed = ready or threading.Event()
-    client = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2,
-                         client_id="recorder-%d" % (time.time_ns() % 1000000),
-                         protocol=mqtt.MQTTv311)
+    client = mqtt.Client(
+        mqtt.CallbackAPIVersion.VERSION2,
+        client_id="recorder-%d" % (time.time_ns() % 1000000),
+        protocol=mqtt.MQTTv311,
+    )
     if user:
         client.username_pw_set(user, password)
 
@@ -238,13 +265,25 @@ def main(argv=None):
     for note in args.note:
         k, _, v = note.partition("=")
         run[k] = v
-    rec = open_recorder(args.out, args.foxglove, prefix,
-                        max_bytes=None if args.rotate_mb is None else int(args.rotate_mb * 1e6),
-                        max_seconds=None if args.rotate_min is None else args.rotate_min * 60)
+    rec = open_recorder(
+        args.out,
+        args.foxglove,
+        prefix,
+        max_bytes=None if args.rotate_mb is None else int(args.rotate_mb * 1e6),
+        max_seconds=None if args.rotate_min is None else args.rotate_min * 60,
+    )
     rec.set_metadata("run", run)
-    print("record: %s:%d %s/# -> %s%s (Ctrl-C ends)" % (
-        broker[0], broker[1], prefix, args.out,
-        "" if not args.foxglove else ", live on ws://%s:%d" % args.foxglove), flush=True)
+    print(
+        "record: %s:%d %s/# -> %s%s (Ctrl-C ends)"
+        % (
+            broker[0],
+            broker[1],
+            prefix,
+            args.out,
+            "" if not args.foxglove else ", live on ws://%s:%d" % args.foxglove,
+        ),
+        flush=True,
+    )
     try:
         n = record(broker[0], broker[1], rec, prefix, user, password, args.seconds)
     finally:

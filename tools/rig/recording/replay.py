@@ -94,11 +94,17 @@ class Result:
             if sp is not None:
                 matched += 1
                 diff = max(diff, max(abs(a - b) for a, b in zip(sp, body["set_point"])))
-        return {"recorded": len(self.recorded), "replayed": len(self.replayed),
-                "identical": same,
-                "bit_for_bit": same == len(self.recorded) == len(self.replayed),
-                "matched_stamps": matched, "max_set_point_diff_pulses": diff,
-                "exact_timing": self.exact, "state": self.state, "reason": self.reason}
+        return {
+            "recorded": len(self.recorded),
+            "replayed": len(self.replayed),
+            "identical": same,
+            "bit_for_bit": same == len(self.recorded) == len(self.replayed),
+            "matched_stamps": matched,
+            "max_set_point_diff_pulses": diff,
+            "exact_timing": self.exact,
+            "state": self.state,
+            "reason": self.reason,
+        }
 
 
 def replay(paths, overrides=None, out=None, controller_class=None):
@@ -125,9 +131,11 @@ def replay(paths, overrides=None, out=None, controller_class=None):
     recorder = None
     if out:
         recorder = R.Recorder([McapSink(out)], prefix=cfg.get("prefix", "stewart"))
-        tap = ControllerTap(recorder, base_ns=base or 0,
-                              run={"replay_of": json.dumps(list(paths)),
-                                   "overrides": json.dumps(overrides or {})})
+        tap = ControllerTap(
+            recorder,
+            base_ns=base or 0,
+            run={"replay_of": json.dumps(list(paths)), "overrides": json.dumps(overrides or {})},
+        )
         make = tap.wrap(make)
     sent = res.replayed
 
@@ -152,7 +160,7 @@ def replay(paths, overrides=None, out=None, controller_class=None):
                 if topic == C.POLL.topic:
                     ctl.poll()
                 continue
-            sub = topic[len(prefix):]
+            sub = topic[len(prefix) :]
             if C.is_controller_output(sub):
                 if sub == "setpoints":
                     res.recorded.append((log_ns - base, bytes(data)))
@@ -180,24 +188,34 @@ def build_parser():
     ap = argparse.ArgumentParser(
         prog="python -m tools.rig.recording.replay",
         description="Feed a recorded run into the controller core offline and compare the set "
-                    "points it sends with the recorded ones (options change the recorded "
-                    "configuration).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        "points it sends with the recorded ones (options change the recorded "
+        "configuration).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
     ap.add_argument("run", nargs="+", help="the run's MCAP file(s), rotated parts in order")
-    ap.add_argument("--out", help="the replayed run's MCAP file (default RUN.replay.mcap; "
-                                  "'' for none)")
+    ap.add_argument(
+        "--out", help="the replayed run's MCAP file (default RUN.replay.mcap; '' for none)"
+    )
     ap.add_argument("--lead-ms", type=parse_lead, metavar="MS|auto")
-    ap.add_argument("--gains", type=json.loads, metavar="JSON",
-                    help="gains sent to every leg (the boards' answers stay the recorded)")
+    ap.add_argument(
+        "--gains",
+        type=json.loads,
+        metavar="JSON",
+        help="gains sent to every leg (the boards' answers stay the recorded)",
+    )
     ap.add_argument("--v-max", type=float, metavar="MM_S", help="the limiter's leg speed")
     ap.add_argument("--heave", action="store_true", default=None)
     ap.add_argument("--no-predict", action="store_true")
     ap.add_argument("--no-feed-forward", action="store_true")
     ap.add_argument("--reference", choices=["level", "first", "drive"])
     ap.add_argument("--centre", choices=["platform", "base"])
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
-                    help="any controller option (tools.rig.controller.DEFAULTS), e.g. "
-                         "ramp_s=1.0")
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=JSON",
+        help="any controller option (tools.rig.controller.DEFAULTS), e.g. ramp_s=1.0",
+    )
     return ap
 
 
@@ -233,13 +251,27 @@ def main(argv=None):
     res = replay(args.run, o, out=args.out or None)
     f = res.compare()
     print("replay: %s%s" % (", ".join(args.run), (" with %s" % json.dumps(o)) if o else ""))
-    print("replay: timing %s" % ("exact (a controller recording)" if f["exact_timing"] else
-                                 "approximate (no controller clock: polled every 5 ms)"))
-    print("replay: set points recorded %d, replayed %d, identical %d (%s)" % (
-        f["recorded"], f["replayed"], f["identical"],
-        "bit for bit" if f["bit_for_bit"] else "they differ"))
-    print("replay: largest set point difference at the same stamp %.4f pulses (%d stamps)"
-          % (f["max_set_point_diff_pulses"], f["matched_stamps"]))
+    print(
+        "replay: timing %s"
+        % (
+            "exact (a controller recording)"
+            if f["exact_timing"]
+            else "approximate (no controller clock: polled every 5 ms)"
+        )
+    )
+    print(
+        "replay: set points recorded %d, replayed %d, identical %d (%s)"
+        % (
+            f["recorded"],
+            f["replayed"],
+            f["identical"],
+            "bit for bit" if f["bit_for_bit"] else "they differ",
+        )
+    )
+    print(
+        "replay: largest set point difference at the same stamp %.4f pulses (%d stamps)"
+        % (f["max_set_point_diff_pulses"], f["matched_stamps"])
+    )
     print("replay: controller ends %s%s" % (f["state"], ": " + f["reason"] if f["reason"] else ""))
     if args.out:
         print("replay: written to %s" % args.out)

@@ -58,9 +58,11 @@ class McapSink:
             sid = self._schemas.get(key)
             if sid is None:
                 sid = self._schemas[key] = w.register_schema(
-                    spec.schema_name, spec.schema_encoding, spec.schema_data)
+                    spec.schema_name, spec.schema_encoding, spec.schema_data
+                )
             cid = self._channels[spec.topic] = w.register_channel(
-                spec.topic, spec.message_encoding, sid)
+                spec.topic, spec.message_encoding, sid
+            )
         w.add_message(cid, log_time_ns, data, publish_time_ns, sequence=sequence & 0xFFFFFFFF)
         self.messages += 1
 
@@ -69,8 +71,9 @@ class McapSink:
 
     def _finish(self):
         for name, fields in self.metadata.items():
-            self._writer.add_metadata(name, {k: v if isinstance(v, str) else json.dumps(v)
-                                             for k, v in fields.items()})
+            self._writer.add_metadata(
+                name, {k: v if isinstance(v, str) else json.dumps(v) for k, v in fields.items()}
+            )
         self._writer.finish()
         self._file.close()
         self._writer = None
@@ -88,8 +91,7 @@ class FoxgloveSink:
 
     def __init__(self, host="127.0.0.1", port=8765, name="stewart"):
         self.context = foxglove.Context()
-        self.server = foxglove.start_server(name=name, host=host, port=port,
-                                            context=self.context)
+        self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
         self.host = host
         self.port = self.server.port
         self._channels = {}
@@ -97,11 +99,15 @@ class FoxgloveSink:
     def write(self, spec, data, log_time_ns, publish_time_ns, sequence):
         ch = self._channels.get(spec.topic)
         if ch is None:
-            schema = foxglove.Schema(name=spec.schema_name, encoding=spec.schema_encoding,
-                               data=spec.schema_data)
+            schema = foxglove.Schema(
+                name=spec.schema_name, encoding=spec.schema_encoding, data=spec.schema_data
+            )
             ch = self._channels[spec.topic] = foxglove.Channel(
-                spec.topic, schema=schema, message_encoding=spec.message_encoding,
-                context=self.context)
+                spec.topic,
+                schema=schema,
+                message_encoding=spec.message_encoding,
+                context=self.context,
+            )
         ch.log(data, log_time=log_time_ns)
 
     def close(self):

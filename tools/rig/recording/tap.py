@@ -25,8 +25,7 @@ import time
 from tools.rig.recording import channels as C
 
 CHILD = "tools.rig.recording.child"  # the recorder's process (python -m CHILD)
-REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
-    os.path.abspath(__file__)))))
+REPO = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
 
 
 class ProcessRecorder:
@@ -38,14 +37,18 @@ class ProcessRecorder:
     and runs at a lower priority (nice +child.NICE): on a busy host the control path goes
     first and the queue holds what the recorder has not written yet."""
 
-    def __init__(self, path=None, foxglove=None, prefix="stewart", max_bytes=None,
-                 max_seconds=None):
+    def __init__(
+        self, path=None, foxglove=None, prefix="stewart", max_bytes=None, max_seconds=None
+    ):
         self.prefix = prefix.rstrip("/") + "/"
         self._q = queue.SimpleQueue()
         self._q.put((path, foxglove, prefix, max_bytes, max_seconds))
         path_env = os.pathsep.join(p for p in (REPO, os.environ.get("PYTHONPATH")) if p)
-        self._proc = subprocess.Popen([sys.executable, "-m", CHILD], stdin=subprocess.PIPE,
-                                      env=dict(os.environ, PYTHONPATH=path_env))
+        self._proc = subprocess.Popen(
+            [sys.executable, "-m", CHILD],
+            stdin=subprocess.PIPE,
+            env=dict(os.environ, PYTHONPATH=path_env),
+        )
         self._feeder = threading.Thread(target=self._feed, name="recorder-feeder", daemon=True)
         self._feeder.start()
 
@@ -86,8 +89,12 @@ class ProcessRecorder:
         self._feeder.join()
         code = self._proc.wait()
         if code != 0:
-            print("recorder: the recorder process ended with code %s: the recording may be "
-                  "incomplete" % code, file=sys.stderr, flush=True)
+            print(
+                "recorder: the recorder process ended with code %s: the recording may be "
+                "incomplete" % code,
+                file=sys.stderr,
+                flush=True,
+            )
 
 
 class _Tapped:
@@ -128,12 +135,14 @@ class ControllerTap:
         self.recorder = recorder
         self.base_ns = time.time_ns() if base_ns is None else int(base_ns)
         self.prefix = getattr(recorder, "prefix", None) or getattr(
-            getattr(recorder, "recorder", None), "prefix", "stewart/")
+            getattr(recorder, "recorder", None), "prefix", "stewart/"
+        )
         self._now = None
         self._held_ns = None  # the time of the call in progress
         self._depth = 0
-        recorder.set_metadata("clock", {"log_time_zero_ns": str(self.base_ns),
-                                        "source": "controller"})
+        recorder.set_metadata(
+            "clock", {"log_time_zero_ns": str(self.base_ns), "source": "controller"}
+        )
         if run:
             recorder.set_metadata("run", run)
 
@@ -169,14 +178,15 @@ class ControllerTap:
                 ctl = make_controller(publish_recorded, lambda: self._t_ns() / 1e9)
             cfg = getattr(ctl, "cfg", None)
             if cfg is not None:
-                self.recorder.set_metadata("controller", {
-                    "config": json.dumps(cfg), "created_ns": str(created)})
+                self.recorder.set_metadata(
+                    "controller", {"config": json.dumps(cfg), "created_ns": str(created)}
+                )
             return _Tapped(self, ctl)
 
         return make
 
     def incoming(self, topic, payload, t_ns):
-        sub = topic[len(self.prefix):] if topic.startswith(self.prefix) else topic
+        sub = topic[len(self.prefix) :] if topic.startswith(self.prefix) else topic
         if not C.is_controller_output(sub):
             self.recorder.message(topic, payload, self.base_ns + t_ns)
 
@@ -223,6 +233,11 @@ def parse_hostport(text, default_port=8765):
 def add_live_arguments(ap):
     """--record FILE and --foxglove [HOST:PORT] (the controller's and the demo's options)."""
     ap.add_argument("--record", metavar="FILE", help="record the run into this MCAP file")
-    ap.add_argument("--foxglove", nargs="?", const=("127.0.0.1", 8765), type=parse_hostport,
-                    metavar="HOST:PORT",
-                    help="serve the run live to Foxglove (default 127.0.0.1:8765)")
+    ap.add_argument(
+        "--foxglove",
+        nargs="?",
+        const=("127.0.0.1", 8765),
+        type=parse_hostport,
+        metavar="HOST:PORT",
+        help="serve the run live to Foxglove (default 127.0.0.1:8765)",
+    )
