@@ -35,6 +35,18 @@ def run_sea(lw, sea, seconds, dt=0.01, t0=0.0):
     return out
 
 
+def feed_forward_error(out, dt):
+    """(worst |central difference of set_point - set_point_dot|, peak |set_point_dot|) over a
+    run_sea() output sampled every dt."""
+    worst = 0.0
+    for k in range(1, len(out) - 1):
+        for i in range(6):
+            fd = (out[k + 1][2].set_point[i] - out[k - 1][2].set_point[i]) / (2 * dt)
+            worst = max(worst, abs(fd - out[k][2].set_point_dot[i]))
+    peak = max(abs(v) for _, _, c in out for v in c.set_point_dot)
+    return worst, peak
+
+
 def settle(lw, s):
     """Start the limiter on the pose the boat asks for at state s (no catch-up from home)."""
     lw.start()
@@ -168,12 +180,7 @@ def test_feed_forward_matches_finite_differences(centre, predict):
     # few samples of 1 ms)
     out = out[50:]
     assert all(c.s == 1.0 and c.u == 1.0 for _, _, c in out)
-    worst = 0.0
-    for k in range(1, len(out) - 1):
-        for i in range(6):
-            fd = (out[k + 1][2].set_point[i] - out[k - 1][2].set_point[i]) / (2 * dt)
-            worst = max(worst, abs(fd - out[k][2].set_point_dot[i]))
-    peak = max(abs(v) for _, _, c in out for v in c.set_point_dot)
+    worst, peak = feed_forward_error(out, dt)
     assert peak > 5.0
     # with prediction the set points move at the rate of the predicted attitude, ω + α·T
     # to first order (the jerk term ½·j·T² is left out: ~1 % here)
@@ -698,12 +705,7 @@ def test_feed_forward_matches_finite_differences_while_the_reference_turns():
     dt = 0.001
     out = run_sea(lw, sea, 3.0, dt=dt)[50:]
     assert all(c.s == 1.0 and c.u == 1.0 for _, _, c in out)
-    worst = 0.0
-    for k in range(1, len(out) - 1):
-        for i in range(6):
-            fd = (out[k + 1][2].set_point[i] - out[k - 1][2].set_point[i]) / (2 * dt)
-            worst = max(worst, abs(fd - out[k][2].set_point_dot[i]))
-    peak = max(abs(v) for _, _, c in out for v in c.set_point_dot)
+    worst, peak = feed_forward_error(out, dt)
     assert lw.heading_rate > 3 * D  # the reference turned with the boat
     assert worst < 0.002 * peak
 
