@@ -41,6 +41,8 @@ def test_counts_and_learned_speeds_across_the_spread(seed):
         for a, ch, leg in zip(rig.board.actuators, rig.node.channels, ("1", "2")):
             assert ch.est.v_out / 10 == pytest.approx(a.v_max_mm_s, rel=0.05)
             assert ch.est.v_in / 10 == pytest.approx(a.v_max_mm_s * a.retract_ratio, rel=0.05)
+            # the lag, measured from homing's start from rest (motor/lag.py StartProbe)
+            assert ch.est.lag_measured / 16 == pytest.approx(a.lag_s * 1000, rel=0.1)
             assert set(legs[leg]) == {"v_out_mm_s", "v_in_mm_s", "drift_pulses", "edge_faults"}
             assert legs[leg]["drift_pulses"] is None and legs[leg]["edge_faults"] == 0
         rig.send("drive")
@@ -60,12 +62,6 @@ def test_counts_and_learned_speeds_across_the_spread(seed):
         rig.close()
 
 
-@pytest.mark.xfail(
-    reason="open (issue 9): leg 2 of this seed lags 53 ms against the 30 ms the "
-    "board assumes; at the overshoot of a full-speed move its count "
-    "slips by a pulse (1.47)",
-    strict=False,
-)
 def test_a_load_step_mid_run_stays_counted():
     rig = _rig(3)
     try:

@@ -25,6 +25,7 @@ from time import ticks_add, ticks_diff
 from micropython import const
 
 from motor.hall import EDGE_MASK
+from motor.lag import LagLearner, StartProbe, a1_of, alpha
 from motor.units import FULL, MILLI, PULSE_SPEED_US, SPEED_US_PER_MP, speed_from_mm_s
 
 HALF_MP = const(500)  # one edge: half a pitch
@@ -37,6 +38,7 @@ _LEARN_MAX_EDGES = const(16)  # ... and at most eight (_SPEED_NUM · 16 < 2**30)
 _LEARN_MIN = const(2000)  # learn at 20 % of full command or more (off the standstill band)
 _LEARN_SETTLE = const(3)  # the command's sign held for 3 lags: the lag's start is over
 _LEARN_WEIGHT = const(8)  # later samples are averaged in with this weight
+_LAG_AFTER = const(4)  # speed samples of a direction before its edges teach the lag
 _SPEED_MIN = const(50)  # learned speed at full command stays within 5 … 300 mm/s
 _SPEED_MAX = const(3000)
 _LAG16_MIN = const(160)  # lag within 10 … 150 ms (1/16 ms)
@@ -59,7 +61,12 @@ class Estimator:
         self.samples_out = 0  # speed samples taken in each direction since boot
         self.samples_in = 0
         self.debounce_us = hall.debounce_us
-        self.set_lag(int(motion["lag_ms"] * 16 + 0.5))
+        self.lag = LagLearner(int(motion["lag_ms"] * 16 + 0.5), _LAG16_MIN, _LAG16_MAX)
+        self._use_lag(self.lag.lag16)
+        self.probe = StartProbe()
+        self.lag_measured = 0  # the last lag StartProbe measured (1/16 ms; 0: none yet)
+        self._was_command = 0  # the command of the tick before, and when that tick was
+        self._was_us = 0
         self.position_mp = 0  # position estimate, milli-pulses (0 = retracted end)
         self.count = 0  # the same, to the nearest pulse
         self.half = 0
@@ -72,7 +79,7 @@ class Estimator:
         self._moved_mp = 0  # ... signed, from _edge_mp
         self._edge_mp = 0  # the position of the last edge (or of the zero, a correction)
         self._turning_ms = 0  # the modelled speed crossed zero: edges unsure this long
-        self._pair_n = 0  # edges (and modelled travel) since the last model correction
+        self._pair_n = 0  # boundaries crossed (and modelled travel) at the last edge, mp
         self._pair_mp = 0
         self._pair_sign = 0
         self._target = 0  # the modelled speed's target (command · learned speed)
@@ -93,25 +100,16 @@ class Estimator:
 
     # -- the actuator's speed ----------------------------------------------------------------
     def set_lag(self, lag16):
-        """The ESCON's lag in 1/16 ms (board.json's lag_ms, or Tg measured by tune)."""
-        lag16 = _LAG16_MIN if lag16 < _LAG16_MIN else (_LAG16_MAX if lag16 > _LAG16_MAX else lag16)
+        """The ESCON's lag in 1/16 ms (stored, or Tg measured by tune): learning goes on from
+        it (motor/lag.py)."""
+        self.lag.set(lag16)
+        self._use_lag(self.lag.lag16)
+
+    def _use_lag(self, lag16):
         self.lag16 = lag16
         self.lag_ms = (lag16 + 8) >> 4
-        # 1 - exp(-1 ms / lag) in 2**-15, by its Padé approximant 2 / (2 lag + 1): within
-        # 1e-5 of it for lags of 10 ms and more
-        self._a1 = 1048576 // (2 * lag16 + 16)
-
-    def _alpha(self, dt_ms):
-        """1 - exp(-dt / lag) in 2**-15: (1 - a1)**dt by squaring, 15-bit ints (< 2**30)."""
-        b = 32768 - self._a1
-        r = 32768
-        k = dt_ms
-        while k:
-            if k & 1:
-                r = r * b >> 15
-            b = b * b >> 15
-            k >>= 1
-        return 32768 - r
+        self._a1 = a1_of(lag16)
+        self._alpha_dt = 0  # alpha anew
 
     def full_speed(self, direction):
         """Learned speed at full command (speed units) for direction > 0 (out) or < 0 (in)."""
@@ -152,10 +150,13 @@ class Estimator:
         commanded `command` (0.01 % of full speed; 0 when disabled). Returns the number of
         new edges."""
         dt_ms = 1 if dt_ms < 1 else (_MAX_DT_MS if dt_ms > _MAX_DT_MS else dt_ms)
-        alpha = self._alpha(dt_ms)
+        if dt_ms != self._alpha_dt:  # (the tick's length hardly ever changes)
+            self._alpha_dt = dt_ms
+            self._alpha = alpha(self._a1, dt_ms)
+        a = self._alpha
         # the learning's integrand and whether the command's sign has settled
         u0 = self._u
-        u1 = u0 + (((command - u0) * alpha) >> 15)
+        u1 = u0 + (((command - u0) * a) >> 15)
         self._u = u1
         s = 1 if command >= _LEARN_MIN else (-1 if command <= -_LEARN_MIN else 0)
         if s == 0 or s != self._cmd_sign:
@@ -166,8 +167,9 @@ class Estimator:
         self._cmd_sign = s
         # the modelled speed and the dead-reckoned position
         v0 = self.model
-        crossed = self._model_speed(command, now_us, dt_ms, alpha)
+        crossed = self._model_speed(command, now_us, dt_ms, a)
         v1 = self.model
+        self.lag.tick(self._target, dt_ms)
         if crossed:
             self._turning_ms = self.lag16 >> 3  # two lags
         elif self._turning_ms > 0:
@@ -217,11 +219,17 @@ class Estimator:
                 j = i + k if sign > 0 else i + k + 1
             edge = self._grid_mp + j * HALF_MP
             moved = self._moved_mp - (x - at_edge)  # modelled, from the last edge to this
+            # the lag is learned once the speed of this direction is (a speed far off would
+            # pass for a lag)
+            learned = (self.samples_out if sign > 0 else self.samples_in) >= _LAG_AFTER
+            lag16 = self.lag.edge(edge - self._edge_mp, since_us, sure and learned)
+            if lag16:
+                self._use_lag(lag16)
             off = moved - (edge - self._edge_mp)
             if off > _CONTRADICTION_MP or off < -_CONTRADICTION_MP:
                 self._fault()  # more or fewer edges than the model can explain
             if sure:
-                self._correct_model(sign, n, moved)
+                self._correct_model(sign, edge - self._edge_mp, moved)
             else:
                 self._pair_n = 0
             self.half = i + k
@@ -269,28 +277,38 @@ class Estimator:
         self.position_mp = x
         self._check_level(n, now_us)
         self.count = (self.position_mp + 500) // MILLI
+        lag16 = self.probe.tick(
+            command, self._was_command, -3 < v0 < 3, self._was_us, n, hall.last_us
+        )
+        if lag16:
+            self.lag_measured = lag16
+            self.set_lag(lag16)
+        self._was_command = command
+        self._was_us = now_us
         self._sense_speed(now_us)
         return n
 
-    def _correct_model(self, sign, n, moved):
+    def _correct_model(self, sign, crossed, moved):
         """The measurement corrects the model: over the last whole pitch moved one way (the
-        hall's duty cancels), the modelled travel against the true one scales the modelled
-        speed (an ESCON slower or faster to follow than lag_ms says turns later or sooner
-        than modelled, and edges near a turn are signed by the model)."""
+        hall's duty cancels), the modelled travel against the boundaries crossed scales the
+        modelled speed (an ESCON slower or faster to follow than lag_ms says turns later or
+        sooner than modelled, and edges near a turn are signed by the model). crossed and
+        moved are signed milli-pulses since the last edge; the first edge after a turn
+        crossed the boundary it last crossed: crossed is 0 there, and nothing is scaled."""
         m = moved if sign > 0 else -moved
-        pn = self._pair_n if sign == self._pair_sign else 0
-        self._pair_sign = sign
-        if n & 1 and pn:  # odd: with the batch before, a whole number of pitches
-            t_n = n + pn
+        c = crossed if sign > 0 else -crossed
+        if sign == self._pair_sign and self._pair_n:
+            t_c = c + self._pair_n
             t_mp = m + self._pair_mp
         else:
-            t_n = n
+            t_c = c
             t_mp = m
-        self._pair_n = n
+        self._pair_sign = sign
+        self._pair_n = c
         self._pair_mp = m
-        if t_n & 1 or t_n > _LEARN_MAX_EDGES or t_mp <= 0:
+        if t_c <= 0 or t_c % (2 * HALF_MP) or t_c > _LEARN_MAX_EDGES * HALF_MP or t_mp <= 0:
             return
-        f = t_n * HALF_MP * 1024 // t_mp
+        f = t_c * 1024 // t_mp
         f = 512 if f < 512 else (2048 if f > 2048 else f)
         v = self.model * f >> 10
         lim = (self.v_out if sign > 0 else self.v_in) * 9 >> 3  # no faster than full speed
@@ -343,6 +361,7 @@ class Estimator:
         self._moved_mp = 0
         self.travel_mp = 0
         self._anchored = False
+        self.lag.forget()
         self._fault()
 
     def _fault(self):
@@ -367,7 +386,7 @@ class Estimator:
                         v = -v
         self.speed = v
 
-    def _model_speed(self, command, now_us, dt_ms, alpha):
+    def _model_speed(self, command, now_us, dt_ms, a):
         # A first-order lag (exact discretisation) of the command held since the last tick,
         # times the learned speed of its direction. If the modelled speed crosses zero within
         # this tick, the time of the crossing is found in 1 ms steps. Returns whether it
@@ -375,7 +394,7 @@ class Estimator:
         target = command * (self.v_out if command > 0 else self.v_in) // FULL
         self._target = target
         v0 = self.model
-        v1 = v0 + (((target - v0) * alpha) >> 15)
+        v1 = v0 + (((target - v0) * a) >> 15)
         self.model = v1
         crossed = (v0 > 0 and v1 <= 0) or (v0 < 0 and v1 >= 0)
         if crossed:
@@ -413,4 +432,5 @@ class Estimator:
         self.travel_mp = 0
         self._mismatch = False
         self._anchored = False
+        self.lag.forget()
         self.faults_since_home = 0
