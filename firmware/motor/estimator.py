@@ -44,6 +44,8 @@ _SPEED_MAX = const(3000)
 _LAG16_MIN = const(160)  # lag within 10 … 150 ms (1/16 ms)
 _LAG16_MAX = const(2400)
 _CONTRADICTION_MP = const(1500)  # an edge this far from where the model has the leg
+_PLACE_MIN_MP = const(50)  # the end stop's half reaches this far above it at least ...
+_PLACE_MAX_MP = const(650)  # ... and at most (a half is 40 … 60 % of a pitch)
 STALL_TRAVEL_MP = const(3000)  # modelled travel of three pitches with no edge: stalled
 
 
@@ -217,8 +219,17 @@ class Estimator:
                     k = -n
                     sign = -1
                 j = i + k if sign > 0 else i + k + 1
-            edge = self._grid_mp + j * HALF_MP
             moved = self._moved_mp - (x - at_edge)  # modelled, from the last edge to this
+            if self._place_grid:
+                self._place_grid = False
+                if sure and sign > 0 and n == 1 and j == self._floor_half + 1:
+                    # the first edge out of the end stop: the boundaries are where the model,
+                    # lag measured, says this one is (where in its half the stop is, the
+                    # hall cannot say): instead of the middle of the half
+                    d = _PLACE_MIN_MP if moved < _PLACE_MIN_MP else moved
+                    d = _PLACE_MAX_MP if d > _PLACE_MAX_MP else d
+                    self._grid_mp = d - j * HALF_MP
+            edge = self._grid_mp + j * HALF_MP
             # the lag is learned once the speed of this direction is (a speed far off would
             # pass for a lag)
             learned = (self.samples_out if sign > 0 else self.samples_in) >= _LAG_AFTER
@@ -422,6 +433,7 @@ class Estimator:
             level = self.hall.level()
         self.half = 0 if level is None or level else 1
         self._floor_half = self.half if at_stop else -(1 << 28)
+        self._place_grid = at_stop
         self._grid_mp = -_QUARTER_MP - self.half * HALF_MP
         self.position_mp = 0
         self.count = 0
