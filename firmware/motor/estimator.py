@@ -74,6 +74,8 @@ class Estimator:
         self.half = 0
         self._grid_mp = -_QUARTER_MP  # where boundary 0 of the half pitches is
         self.model = 0  # modelled actuator speed, speed units
+        self._model4 = 0  # the same in 1/4 speed units: the lag's recursion rounds (a floor
+        # would bias a slow model by up to 1/alpha units: 0.35 mm/s, drift while holding)
         self.speed = 0  # measured speed (hall), speed units, signed
         self.edge_faults = 0  # edges that contradicted the model, cumulative
         self.faults_since_home = 0
@@ -84,7 +86,7 @@ class Estimator:
         self._pair_n = 0  # boundaries crossed (and modelled travel) at the last edge, mp
         self._pair_mp = 0
         self._pair_sign = 0
-        self._target = 0  # the modelled speed's target (command · learned speed)
+        self._target4 = 0  # the modelled speed's target (command · learned speed), 1/4 units
         self._seen = hall.edges
         self._seen_rejected = hall.rejected
         self._sign = 1  # the modelled direction at the last tick
@@ -171,7 +173,7 @@ class Estimator:
         v0 = self.model
         crossed = self._model_speed(command, now_us, dt_ms, a)
         v1 = self.model
-        self.lag.tick(self._target, dt_ms)
+        self.lag.tick(self._target4, dt_ms)
         if crossed:
             self._turning_ms = self.lag16 >> 3  # two lags
         elif self._turning_ms > 0:
@@ -321,9 +323,11 @@ class Estimator:
             return
         f = t_c * 1024 // t_mp
         f = 512 if f < 512 else (2048 if f > 2048 else f)
-        v = self.model * f >> 10
-        lim = (self.v_out if sign > 0 else self.v_in) * 9 >> 3  # no faster than full speed
-        self.model = lim if v > lim else (-lim if v < -lim else v)
+        v = self._model4 * f >> 10
+        lim = (self.v_out if sign > 0 else self.v_in) * 9 >> 1  # no faster than full speed
+        v = lim if v > lim else (-lim if v < -lim else v)
+        self._model4 = v
+        self.model = (v + 2) >> 2
 
     def _sure(self, command, v0, v1, crossed):
         """The direction of this tick's edges where the model is certain of it (1 out, -1
@@ -402,19 +406,21 @@ class Estimator:
         # times the learned speed of its direction. If the modelled speed crosses zero within
         # this tick, the time of the crossing is found in 1 ms steps. Returns whether it
         # crossed; ints only (while loop: `range` would allocate).
-        target = command * (self.v_out if command > 0 else self.v_in) // FULL
-        self._target = target
-        v0 = self.model
-        v1 = v0 + (((target - v0) * a) >> 15)
+        target4 = command * (self.v_out if command > 0 else self.v_in) * 4 // FULL
+        self._target4 = target4
+        m0 = self._model4
+        m1 = m0 + (((target4 - m0) * a + 16384) >> 15)
+        self._model4 = m1
+        v1 = (m1 + 2) >> 2
         self.model = v1
-        crossed = (v0 > 0 and v1 <= 0) or (v0 < 0 and v1 >= 0)
+        crossed = (m0 > 0 and m1 <= 0) or (m0 < 0 and m1 >= 0)
         if crossed:
-            v = v0
+            v = m0
             k = 0
             while k < dt_ms:
                 k += 1
-                v += ((target - v) * self._a1) >> 15
-                if (v0 > 0 and v <= 0) or (v0 < 0 and v >= 0):
+                v += ((target4 - v) * self._a1 + 16384) >> 15
+                if (m0 > 0 and v <= 0) or (m0 < 0 and v >= 0):
                     break
             self._cross_us = ticks_add(now_us, (k - dt_ms) * 1000)
         if v1 > 0:
@@ -438,6 +444,7 @@ class Estimator:
         self.position_mp = 0
         self.count = 0
         self.model = 0
+        self._model4 = 0
         self._u = 0
         self._edge_mp = 0
         self._moved_mp = 0

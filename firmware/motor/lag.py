@@ -60,23 +60,23 @@ def _better(a, b):
 class _Shadow:
     def __init__(self):
         self.a1 = 0
-        self.v = 0  # modelled speed, speed units
+        self.v4 = 0  # modelled speed, 1/4 speed units (motor/estimator.py)
         self.moved = 0  # modelled travel since the last edge, milli-pulses
         self.misses = 0  # sum of squared misses over the window
         self._dt = 0
         self._alpha = 0
 
-    def tick(self, target, dt_ms):
+    def tick(self, target4, dt_ms):
         if dt_ms != self._dt:
             self._dt = dt_ms
             self._alpha = alpha(self.a1, dt_ms)
-        v0 = self.v
-        v1 = v0 + (((target - v0) * self._alpha) >> 15)
-        self.v = v1
-        self.moved += (v0 + v1) * dt_ms * 500 // SPEED_US_PER_MP
+        v0 = self.v4
+        v1 = v0 + (((target4 - v0) * self._alpha + 16384) >> 15)
+        self.v4 = v1
+        self.moved += (v0 + v1) * dt_ms * 125 // SPEED_US_PER_MP
 
     def edge(self, crossed_mp, since_us, score):
-        after = self.v * since_us // SPEED_US_PER_MP  # travel since the edge, this tick
+        after = self.v4 * (since_us >> 2) // SPEED_US_PER_MP  # travel since the edge
         if score:
             off = self.moved - after - crossed_mp
             off = _OFF_MAX if off > _OFF_MAX else (-_OFF_MAX if off < -_OFF_MAX else off)
@@ -112,11 +112,12 @@ class LagLearner:
         self._scored = 0
         self.short.misses = self.mid.misses = self.long.misses = 0
 
-    def tick(self, target, dt_ms):
-        """A control tick of dt_ms in which the modelled speed's target was `target`."""
-        self.short.tick(target, dt_ms)
-        self.mid.tick(target, dt_ms)
-        self.long.tick(target, dt_ms)
+    def tick(self, target4, dt_ms):
+        """A control tick of dt_ms in which the modelled speed's target was target4 (1/4
+        speed units)."""
+        self.short.tick(target4, dt_ms)
+        self.mid.tick(target4, dt_ms)
+        self.long.tick(target4, dt_ms)
 
     def edge(self, crossed_mp, since_us, sure):
         """Edges in this tick crossed `crossed_mp` (signed, milli-pulses, since the last
