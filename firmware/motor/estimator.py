@@ -44,6 +44,10 @@ _SPEED_MAX = const(3000)
 _LAG16_MIN = const(160)  # lag within 10 … 150 ms (1/16 ms)
 _LAG16_MAX = const(2400)
 _CONTRADICTION_MP = const(1500)  # an edge this far from where the model has the leg
+_DUTY_MIN_MP = const(350)  # a learned high half stays within 35 … 65 % of a pitch
+_DUTY_MAX_MP = const(650)
+_DUTY_WEIGHT = const(16)  # duty samples are averaged in with this weight
+_DUTY_PITCH_MAX_US = const(1000000)  # (t · 1000 stays below 2**30)
 _PLACE_MIN_MP = const(50)  # the end stop's half reaches this far above it at least ...
 _PLACE_MAX_MP = const(650)  # ... and at most (a half is 40 … 60 % of a pitch)
 STALL_TRAVEL_MP = const(3000)  # modelled travel of three pitches with no edge: stalled
@@ -73,6 +77,12 @@ class Estimator:
         self.count = 0  # the same, to the nearest pulse
         self.half = 0
         self._grid_mp = -_QUARTER_MP  # where boundary 0 of the half pitches is
+        self.high_mp = HALF_MP  # the high half's length (the hall's duty), learned
+        self.duty_samples = 0
+        self._anchor_j = 0  # the grid hangs on boundary _anchor_j at _anchor_mp (or, with
+        self._anchor_mp = 0  # _anchor_mid, on the middle of half _anchor_j): a learned duty
+        self._anchor_mid = True  # moves the other boundaries, not that one
+        self._single_sign = 0  # the direction of the last edge, when it came alone and sure
         self.model = 0  # modelled actuator speed, speed units
         self._model4 = 0  # the same in 1/4 speed units: the lag's recursion rounds (a floor
         # would bias a slow model by up to 1/alpha units: 0.35 mm/s, drift while holding)
@@ -204,7 +214,7 @@ class Estimator:
                 # turning, or nearly standing: the boundary nearest to the dead-reckoned
                 # position, among those n edges can reach. Both edges of a reversal are at
                 # one boundary, close in time: they cancel, whatever the model's sign.
-                j = (at_edge - self._grid_mp + _QUARTER_MP) // HALF_MP
+                j = self._nearest(at_edge)
                 if (j - i - n) & 1:
                     k = j - i - 1  # in: the last edge entered half j - 1 from above
                     sign = -1
@@ -230,8 +240,14 @@ class Estimator:
                     # hall cannot say): instead of the middle of the half
                     d = _PLACE_MIN_MP if moved < _PLACE_MIN_MP else moved
                     d = _PLACE_MAX_MP if d > _PLACE_MAX_MP else d
-                    self._grid_mp = d - j * HALF_MP
-            edge = self._grid_mp + j * HALF_MP
+                    self._hang(j, d, False)
+            if sure and n == 1:
+                if self._single_sign == sign:
+                    self._learn_duty(i, v1)
+                self._single_sign = sign
+            else:
+                self._single_sign = 0
+            edge = self._boundary(j)
             # the lag is learned once the speed of this direction is (a speed far off would
             # pass for a lag)
             learned = (self.samples_out if sign > 0 else self.samples_in) >= _LAG_AFTER
@@ -282,11 +298,13 @@ class Estimator:
             self._span_ums += um * dt_ms
             if self._span_ums > 100000000 or self._span_ums < -100000000:
                 self._anchored = False
-        lo = self._grid_mp + self.half * HALF_MP
+        lo = self._boundary(self.half)
         if x < lo:
             x = lo
-        elif x >= lo + HALF_MP:
-            x = lo + HALF_MP - 1
+        else:
+            hi = self._boundary(self.half + 1)
+            if x >= hi:
+                x = hi - 1
         self.position_mp = x
         self._check_level(n, now_us)
         self.count = (self.position_mp + 500) // MILLI
@@ -329,6 +347,58 @@ class Estimator:
         self._model4 = v
         self.model = (v + 2) >> 2
 
+    # -- the hall's grid of boundaries ----------------------------------------------------------
+    def _offset(self, j):
+        """Boundary j from boundary 0 (the start of a high half), milli-pulses."""
+        return (j >> 1) * (2 * HALF_MP) + (self.high_mp if j & 1 else 0)
+
+    def _boundary(self, j):
+        return self._grid_mp + self._offset(j)
+
+    def _nearest(self, x):
+        """The boundary nearest to x."""
+        r = x - self._grid_mp
+        p = r // (2 * HALF_MP)
+        r -= p * 2 * HALF_MP
+        h = self.high_mp
+        if r < h >> 1:
+            return 2 * p
+        if r < (h + 2 * HALF_MP) >> 1:
+            return 2 * p + 1
+        return 2 * p + 2
+
+    def _hang(self, j, x, mid):
+        """Hang the grid on boundary j at x (mid: on the middle of half j at x)."""
+        self._anchor_j = j
+        self._anchor_mp = x
+        self._anchor_mid = mid
+        o = self._offset(j)
+        if mid:
+            o = (o + self._offset(j + 1)) >> 1
+        self._grid_mp = x - o
+
+    def _learn_duty(self, i, v1):
+        """The hall's duty from two halves crossed one after the other, each edge alone and
+        sure, the same way, at speed (the hall's last interval is half i's, the one before
+        the other half's): time in the high half over the pitch's, averaged in at 1/16.
+        Speeding up and slowing down bias a sample by as much either way."""
+        slow = (self.v_out if self.v_out < self.v_in else self.v_in) // 5
+        if -slow < v1 < slow:
+            return
+        hall = self.hall
+        w = hall.pitch_us
+        d = hall.interval_us
+        if not 0 < d < w < _DUTY_PITCH_MAX_US:
+            return
+        t_high = d if not i & 1 else w - d
+        sample = t_high * (2 * HALF_MP) // w
+        sample = _DUTY_MIN_MP if sample < _DUTY_MIN_MP else sample
+        sample = _DUTY_MAX_MP if sample > _DUTY_MAX_MP else sample
+        e = sample - self.high_mp
+        self.high_mp += e // _DUTY_WEIGHT if e >= 0 else -((-e) // _DUTY_WEIGHT)
+        self.duty_samples += 1
+        self._hang(self._anchor_j, self._anchor_mp, self._anchor_mid)
+
     def _sure(self, command, v0, v1, crossed):
         """The direction of this tick's edges where the model is certain of it (1 out, -1
         in), else 0: certain when the modelled speed is not near zero and did not cross it
@@ -365,10 +435,11 @@ class Estimator:
             self._mismatch = True
             return
         self._mismatch = False
-        lo = self._grid_mp + self.half * HALF_MP
-        if self.position_mp - lo >= _QUARTER_MP:
+        lo = self._boundary(self.half)
+        hi = self._boundary(self.half + 1)
+        if self.position_mp - lo >= (hi - lo) >> 1:
             self.half += 1
-            self.position_mp = lo + HALF_MP
+            self.position_mp = hi
         else:
             self.half -= 1
             self.position_mp = lo - 1
@@ -376,6 +447,7 @@ class Estimator:
         self._moved_mp = 0
         self.travel_mp = 0
         self._anchored = False
+        self._single_sign = 0
         self.lag.forget()
         self._fault()
 
@@ -440,7 +512,8 @@ class Estimator:
         self.half = 0 if level is None or level else 1
         self._floor_half = self.half if at_stop else -(1 << 28)
         self._place_grid = at_stop
-        self._grid_mp = -_QUARTER_MP - self.half * HALF_MP
+        self._hang(self.half, 0, True)
+        self._single_sign = 0
         self.position_mp = 0
         self.count = 0
         self.model = 0
