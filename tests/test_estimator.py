@@ -45,7 +45,15 @@ def test_counts_and_learned_speeds_across_the_spread(seed):
             assert ch.est.lag_measured / 16 == pytest.approx(a.lag_s * 1000, rel=0.1)
             # and the hall's duty, from the halves' times at speed
             assert ch.est.high_mp / 1000 == pytest.approx(a.hall_duty, abs=0.03)
-            assert set(legs[leg]) == {"v_out_mm_s", "v_in_mm_s", "drift_pulses", "edge_faults"}
+            assert set(legs[leg]) == {
+                "v_out_mm_s",
+                "v_in_mm_s",
+                "lag_ms",
+                "hall_duty",
+                "drift_pulses",
+                "edge_faults",
+            }
+            assert legs[leg]["lag_ms"] == ch.est.lag16 / 16
             assert legs[leg]["drift_pulses"] is None and legs[leg]["edge_faults"] == 0
         rig.send("drive")
         worst = 0.0
@@ -100,6 +108,7 @@ def test_rehome_reports_the_drift_and_the_flash_keeps_the_speeds(tmp_path):
         stored = json.load(open(path))["legs"]
         ch = rig.node.channels[0]
         assert stored["1"]["v_out_mm_s"] == pytest.approx(ch.est.v_out / 10, rel=0.03)
+        assert stored["1"]["lag_ms"] == pytest.approx(ch.est.lag16 / 16, rel=0.03)
     finally:
         rig.close()
     # a reboot starts from it; a corrupt file is ignored with a message
@@ -112,6 +121,7 @@ def test_rehome_reports_the_drift_and_the_flash_keeps_the_speeds(tmp_path):
         assert rig.node.channels[0].est.v_out / 10 == pytest.approx(
             stored["1"]["v_out_mm_s"], abs=0.1
         )
+        assert rig.node.channels[0].est.lag16 / 16 == pytest.approx(stored["1"]["lag_ms"], abs=0.1)
     finally:
         rig.close()
     with open(path, "w") as f:

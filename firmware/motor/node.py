@@ -419,6 +419,8 @@ class MotorNode(Node):
             legs[str(ch.motor)] = {
                 "v_out_mm_s": ch.est.v_out / 10,
                 "v_in_mm_s": ch.est.v_in / 10,
+                "lag_ms": ch.est.lag16 / 16,
+                "hall_duty": ch.est.high_mp / 1000,
                 "drift_pulses": None if drift is None else drift / MILLI,
                 "edge_faults": ch.est.edge_faults,
             }
@@ -428,19 +430,21 @@ class MotorNode(Node):
 
     # -- what the board learned (motor/estimator.py), on its flash ---------------------------
     def _speeds(self):
-        return [(ch.est.v_out, ch.est.v_in) for ch in self.channels]
+        return [(ch.est.v_out, ch.est.v_in, ch.est.lag16) for ch in self.channels]
 
     def _speeds_text(self):
         return ", ".join(
-            "M%d out %.1f in %.1f mm/s" % (ch.motor, ch.est.v_out / 10, ch.est.v_in / 10)
+            "M%d out %.1f in %.1f mm/s, lag %.1f ms"
+            % (ch.motor, ch.est.v_out / 10, ch.est.v_in / 10, ch.est.lag16 / 16)
             for ch in self.channels
         )
 
     def _changed(self, before):
-        """Whether a learned speed moved by more than _NOTICE_PER_MILLE since `before`."""
+        """Whether a learned speed or lag moved by more than _NOTICE_PER_MILLE since
+        `before`."""
         now = self._speeds()
         for k in range(len(now)):
-            for j in (0, 1):
+            for j in (0, 1, 2):
                 a = before[k][j]
                 b = now[k][j]
                 if abs(b - a) * 1000 > _NOTICE_PER_MILLE * a:
@@ -453,6 +457,8 @@ class MotorNode(Node):
             v = stored.get(ch.motor)
             if v is not None:
                 ch.est.set_full_speed(speed_from_mm_s(v[0]), speed_from_mm_s(v[1]))
+                if v[2] is not None:
+                    ch.est.set_lag(int(v[2] * 16 + 0.5))
         if stored:
             log("motor", "learned speeds from %s: %s" % (self._learned.path, self._speeds_text()))
 
@@ -461,7 +467,7 @@ class MotorNode(Node):
             return
         speeds = {}
         for ch in self.channels:
-            speeds[ch.motor] = (ch.est.v_out / 10, ch.est.v_in / 10)
+            speeds[ch.motor] = (ch.est.v_out / 10, ch.est.v_in / 10, ch.est.lag16 / 16)
         try:
             self._learned.save(speeds)
             self._saved_speeds = self._speeds()
