@@ -53,7 +53,7 @@ def test_counts_and_learned_speeds_across_the_spread(seed):
                 "drift_pulses",
                 "edge_faults",
             }
-            assert legs[leg]["lag_ms"] == ch.est.lag16 / 16
+            assert legs[leg]["lag_ms"] == pytest.approx(a.lag_s * 1000, rel=0.15)
             assert legs[leg]["drift_pulses"] is None and legs[leg]["edge_faults"] == 0
         rig.send("drive")
         worst = 0.0

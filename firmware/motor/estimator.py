@@ -241,6 +241,7 @@ class Estimator:
                     d = _PLACE_MIN_MP if moved < _PLACE_MIN_MP else moved
                     d = _PLACE_MAX_MP if d > _PLACE_MAX_MP else d
                     self._hang(j, d, False)
+                    self._placed_us = hall.last_us  # (placed again when the lag is measured)
             if sure and n == 1:
                 if self._single_sign == sign:
                     self._learn_duty(i, v1)
@@ -309,11 +310,13 @@ class Estimator:
         self._check_level(n, now_us)
         self.count = (self.position_mp + 500) // MILLI
         lag16 = self.probe.tick(
-            command, self._was_command, -3 < v0 < 3, self._was_us, n, hall.last_us
+            command, self._was_command, -3 < v0 < 3, self._was_us, now_us, n, hall.last_us
         )
         if lag16:
             self.lag_measured = lag16
             self.set_lag(lag16)
+            if self._placed_us and self.probe.from_t1 == self._placed_us:
+                self._place_again(lag16)
         self._was_command = command
         self._was_us = now_us
         self._sense_speed(now_us)
@@ -376,6 +379,17 @@ class Estimator:
         if mid:
             o = (o + self._offset(j + 1)) >> 1
         self._grid_mp = x - o
+
+    def _place_again(self, lag16):
+        """The start that placed the grid measured the lag: where the first edge out of the
+        end stop is, with that lag (the grid, the position and the last edge move alike)."""
+        self._placed_us = 0
+        d = self.probe.first_edge_travel(lag16, self.v_out)
+        d = _PLACE_MIN_MP if d < _PLACE_MIN_MP else (_PLACE_MAX_MP if d > _PLACE_MAX_MP else d)
+        shift = d - self._anchor_mp
+        self._hang(self._anchor_j, d, False)
+        self.position_mp += shift
+        self._edge_mp += shift
 
     def _learn_duty(self, i, v1):
         """The hall's duty from two halves crossed one after the other, each edge alone and
@@ -512,6 +526,7 @@ class Estimator:
         self.half = 0 if level is None or level else 1
         self._floor_half = self.half if at_stop else -(1 << 28)
         self._place_grid = at_stop
+        self._placed_us = 0
         self._hang(self.half, 0, True)
         self._single_sign = 0
         self.position_mp = 0

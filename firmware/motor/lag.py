@@ -18,6 +18,7 @@
 # for a lag).
 #
 # Ints only, no allocation per tick (motor.units; products stay below 2**30).
+from array import array
 from time import ticks_diff
 from micropython import const
 
@@ -160,129 +161,204 @@ class LagLearner:
 
 
 _PROBE_SETTLE_US = const(300000)  # the lag's transient is over (5 lags of 60 ms)
-_PROBE_SPAN = const(8)  # edges (four whole pitches) timed for the steady speed
+_PROBE_SPAN = const(8)  # edges (four whole pitches) per span
 _PROBE_QUIET_US = const(500000)  # no edge this long: the leg stopped (an end stop): no probe
-_PROBE_AGREE = const(200)  # the two spans' times agree within 1/200 (a jitter-free speed)
-_PROBE_MAX = const(400)  # edges: beyond this the products below could leave the small ints
+_PROBE_AGREE = const(200)  # the two spans' rates agree within 1/200 (no late edge in them)
+_PROBE_MAX = const(100)  # edges: beyond this the products below could leave the small ints
+_PROBE_MIN = const(2000)  # |command| of at least 20 %: off the ESCON's standstill band
+# the lags tried: 10 ms · 1.25**k, k = 0 … 11 (1/16 ms)
+_CANDIDATES = (160, 200, 250, 312, 390, 488, 610, 763, 954, 1192, 1490, 1863)
+_N = const(12)
 
 
 class StartProbe:
-    """The lag measured from a start from rest at one constant command (homing's retract,
-    parking's first stretch), independent of the speed the board believes: the first edge
-    comes at t1 after the command (t0), the leg is then at some boundary; a whole number of
-    pitches later, once the lag's transient is over, the edges K1 … K2 give the steady speed v.
-    For a first-order lag L the travel from t1 to tK1 is v · (tK1 - t1 - L · (e^(-t1/L) -
-    e^(-tK1/L))) (t from t0); it is (K1 - 1) half pitches (whole pitches: the hall's duty
-    cancels), so L · (e^(-t1/L) - e^(-tK1/L)) = tK1 - t1 - (K1 - 1) · h / v, which grows with
-    L: bisection. Ints only; done once per start, at an edge."""
+    """The lag measured from a start from rest (homing's retract, the park move, the first
+    move of a drive), independent of the speed the board believes and of how the command
+    varies: beside the estimator, the command is lagged by each of twelve candidate lags
+    (10 … 116 ms) and integrated, from the moment it leaves zero. The first edge comes at
+    t1: the leg is then at a boundary, where in the half it started is unknown. Once the
+    lag's transient is over (300 ms), edges K1 < K2 < K3 follow, K1 - 1 and the spans
+    K2 - K1 = K3 - K2 whole pitches (the hall's duty cancels). The travel is the speed times
+    the lagged command's integral, so for the true lag A / (K1 - 1) = B / (K2 - K1), A and B
+    the integrals over t1 … tK1 and tK1 … tK2: the candidate where A / (K1 - 1) - B / (K2 -
+    K1) changes sign, interpolated. Spans K1 … K2 and K2 … K3 must agree (a soft IRQ that ran
+    late would stretch one of them); the third edge is a second anchor (a late handler makes
+    the lag look shorter: the longer result counts). Ints only, nothing allocated per tick
+    (the arrays are made once); the command must keep its sign and at least 20 %."""
 
     def __init__(self):
-        self.phase = 0  # 0 idle, 1 the first edge, 2 settling, 3 and 4 timing the speed
-        self._cmd = 0
-        self._t0 = 0
+        self.phase = 0  # 0 idle, 1 the first edge, 2 settling, 3 K2, 4 K3
+        self._a1 = array("i", [a1_of(c) for c in _CANDIDATES])
+        self._alpha = array("i", [0] * _N)
+        self._u = array("i", [0] * _N)  # the command lagged by each candidate
+        self._i = array("i", [0] * _N)  # its integral since the start (command · ms / 16)
+        self._u0 = array("i", [0] * _N)  # ... both at the tick's start
+        self._i0 = array("i", [0] * _N)
+        self._at1 = array("i", [0] * _N)  # ... at the first edge
+        self._at3 = array("i", [0] * _N)  # ... at the third
+        self._atk1 = array("i", [0] * _N)  # ... at K1
+        self._atk2 = array("i", [0] * _N)  # ... at K2
+        self._dt = 0
+        self._c = 0
         self._t1 = 0
-        self._k1 = 0
-        self._tk1 = 0
-        self._k2 = 0
-        self._tk2 = 0
-        self._t3 = 0
+        self.from_t1 = 0
+        self._sign = 0
         self._edges = 0
+        self._has3 = False
+        self._k1 = 0
+        self._k2 = 0
+        self._tk1 = 0
+        self._tk2 = 0
         self._last_us = 0
 
-    def tick(self, command, was_command, at_rest, since_us, n, last_us):
-        """A control tick: `command` was held since the tick before, at since_us (`was_command`
-        before that); n edges came, the last at last_us. Returns the lag in 1/16 ms when
+    def tick(self, command, was_command, at_rest, since_us, now_us, n, last_us):
+        """A control tick from since_us to now_us in which `command` was held (`was_command`
+        before it); n edges came, the last at last_us. Returns the lag in 1/16 ms when
         measured, else 0."""
         if self.phase == 0:
-            if command and not was_command and at_rest:
-                self.phase = 1
-                self._cmd = command
-                self._t0 = self._last_us = since_us
-                self._edges = 0
-            return 0
-        if command != self._cmd:
+            if not (command and not was_command and at_rest):
+                return 0
+            self.phase = 1
+            self._sign = 1 if command > 0 else -1
+            self._edges = 0
+            self._last_us = since_us
+            k = 0
+            while k < _N:
+                self._u[k] = 0
+                self._i[k] = 0
+                k += 1
+        c = command if self._sign > 0 else -command
+        if c < _PROBE_MIN:
             self.phase = 0
             return 0
+        dt = (ticks_diff(now_us, since_us) + 500) // 1000
+        if dt < 1 or dt > 200:
+            self.phase = 0
+            return 0
+        self._c = c
+        self._integrate(c, dt)
         if not n:
-            if ticks_diff(since_us, self._last_us) > _PROBE_QUIET_US:
+            if ticks_diff(now_us, self._last_us) > _PROBE_QUIET_US:
                 self.phase = 0
             return 0
         self._last_us = last_us
+        into = dt * 1000 - ticks_diff(now_us, last_us)  # µs into the tick: the edge
+        into = 0 if into < 0 else into
         e = self._edges + n
         self._edges = e
         if e > _PROBE_MAX:
             self.phase = 0
         elif self.phase == 1:
             if n == 1:  # its time is the last edge's
+                self._snap(self._at1, into)
                 self._t1 = last_us
-                self._t3 = 0
+                self._has3 = False
                 self.phase = 2
             else:
                 self.phase = 0
         elif self.phase == 2:
             if e == 3 and n == 1:
-                self._t3 = last_us  # a second anchor, a pitch later
-            if ticks_diff(last_us, self._t0) >= _PROBE_SETTLE_US and not (e - 1) & 1:
+                self._snap(self._at3, into)
+                self._has3 = True
+            if ticks_diff(last_us, self._t1) >= _PROBE_SETTLE_US and not (e - 1) & 1:
                 self._k1 = e
                 self._tk1 = last_us
+                self._snap(self._atk1, into)
                 self.phase = 3
         elif self.phase == 3:
             if e - self._k1 >= _PROBE_SPAN and not (e - self._k1) & 1:
                 self._k2 = e
                 self._tk2 = last_us
+                self._snap(self._atk2, into)
                 self.phase = 4
-        elif e - self._k2 >= e - self._k1 - (e - self._k2) and not (e - self._k2) & 1:
-            # two spans K1 … K2 … K3 of equal edges: their times agree unless an edge's
-            # handler ran late (a soft IRQ waits out a blocking call): then start over later
-            t1 = ticks_diff(self._tk2, self._tk1)
-            t2 = ticks_diff(last_us, self._tk2)
+        elif e - self._k2 >= self._k2 - self._k1 and not (e - self._k2) & 1:
+            t1 = ticks_diff(self._tk2, self._tk1) * (e - self._k2)
+            t2 = ticks_diff(last_us, self._tk2) * (self._k2 - self._k1)
             d = t1 - t2 if t1 > t2 else t2 - t1
-            if d * _PROBE_AGREE <= t1:
+            if d * _PROBE_AGREE <= t1:  # (µs · edges: below 2**30 for spans < 10 s)
                 self.phase = 0
-                return self._solve(self._k2, self._tk2)
+                lag16 = self._solve(self._at1, 1)
+                self.from_t1 = self._t1  # the measurement's first edge
+                if self._has3:
+                    lag3 = self._solve(self._at3, 3)
+                    if lag3 > lag16:
+                        lag16 = lag3
+                return lag16
+            # an edge of them came late: the spans move on
             self._k1 = self._k2
             self._tk1 = self._tk2
             self._k2 = e
             self._tk2 = last_us
+            k = 0
+            while k < _N:
+                self._atk1[k] = self._atk2[k]
+                k += 1
+            self._snap(self._atk2, into)
         return 0
 
-    def _solve(self, k2, tk2):
-        """The lag from the first edge and, where it was timed, from the third (an edge's
-        handler can only run late, and a late anchor makes the lag look shorter: the longer
-        of the two)."""
-        lag16 = self._anchored(1, self._t1, k2, tk2)
-        if self._t3:
-            lag3 = self._anchored(3, self._t3, k2, tk2)
-            if lag3 > lag16:
-                lag16 = lag3
-        return lag16
+    def _integrate(self, c, dt):
+        if dt != self._dt:
+            self._dt = dt
+            k = 0
+            while k < _N:
+                self._alpha[k] = alpha(self._a1[k], dt)
+                k += 1
+        u = self._u
+        i = self._i
+        a = self._alpha
+        k = 0
+        while k < _N:
+            u0 = u[k]
+            self._u0[k] = u0
+            self._i0[k] = i[k]
+            d = ((c - u0) * a[k] + 16384) >> 15  # the lag's exact solution for c held
+            u[k] = u0 + d
+            i[k] += (c * dt >> 4) - (d * _CANDIDATES[k] >> 8)  # c·dt - (c - u0)·L·alpha
+            k += 1
 
-    def _anchored(self, j, tj, k2, tk2):
-        # times in 0.1 ms; the travel from edge j to K1 at the steady speed, in 0.1 ms
-        t = ticks_diff(tk2, self._tk1) // 100
-        span = ticks_diff(self._tk1, tj) // 100
-        if t <= 0 or span <= 0 or span > 30000:
-            return 0
-        d = span - (self._k1 - j) * t // (k2 - self._k1)  # L · (e^(-tj/L) - e^(-tK1/L))
-        t1 = (ticks_diff(tj, self._t0) + 500) // 1000  # ms
-        tk1 = (ticks_diff(self._tk1, self._t0) + 500) // 1000
-        lo = 16  # 1/16 ms
-        hi = 4800
-        if d <= _transient(lo, t1, tk1):
-            return lo
-        if d >= _transient(hi, t1, tk1):
-            return hi
-        while hi - lo > 1:
-            mid = (lo + hi) >> 1
-            if _transient(mid, t1, tk1) < d:
-                lo = mid
-            else:
-                hi = mid
-        return hi
+    def _snap(self, at, into_us):
+        """The integrals at an edge into_us after the tick's start: whole milliseconds by
+        the lag's exact solution, the rest at the speed reached."""
+        c = self._c
+        m = into_us // 1000
+        f = into_us - m * 1000
+        k = 0
+        while k < _N:
+            d = ((c - self._u0[k]) * alpha(self._a1[k], m) + 16384) >> 15
+            at[k] = (
+                self._i0[k]
+                + (c * m >> 4)
+                - (d * _CANDIDATES[k] >> 8)
+                + (self._u0[k] + d) * f // 16000
+            )
+            k += 1
 
+    def _solve(self, anchor, j):
+        """The lag (1/16 ms) from the integrals since edge j, or 0: f = A / (K1 - j) - B /
+        (K2 - K1) falls with the lag; where it crosses zero, between two candidates."""
+        n1 = self._k1 - j
+        n2 = self._k2 - self._k1
+        prev = 0
+        k = 0
+        while k < _N:
+            f = (self._atk1[k] - anchor[k]) // n1 - (self._atk2[k] - self._atk1[k]) // n2
+            if f <= 0:
+                if k == 0:
+                    return 0  # shorter than the shortest candidate: no measurement
+                lo = _CANDIDATES[k - 1]
+                return lo + (_CANDIDATES[k] - lo) * prev // (prev - f)
+            prev = f
+            k += 1
+        return 0  # longer than the longest
 
-def _transient(lag16, t1_ms, tk1_ms):
-    """L · (e^(-t1/L) - e^(-tK1/L)) in 0.1 ms, for a lag of lag16 / 16 ms."""
-    a1 = a1_of(lag16)
-    e = alpha(a1, tk1_ms) - alpha(a1, t1_ms)  # (e^(-t1/L) - e^(-tK1/L)) · 2**15
-    return (lag16 * 10 >> 4) * e >> 15
+    def first_edge_travel(self, lag16, speed):
+        """How far the leg went from its start to the first edge (milli-pulses), for a lag
+        (1/16 ms, within the candidates) at `speed` at full command (speed units): the
+        lagged command's integral up to the first edge, interpolated between candidates."""
+        k = 1
+        while k < _N - 1 and _CANDIDATES[k] < lag16:
+            k += 1
+        lo = _CANDIDATES[k - 1]
+        a = self._at1[k - 1]
+        i = a + (self._at1[k] - a) * (lag16 - lo) // (_CANDIDATES[k] - lo)
+        return (speed * i // 10000) * 16000 // SPEED_US_PER_MP  # command · ms / 16 -> mp
