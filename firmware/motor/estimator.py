@@ -9,12 +9,16 @@
 #   position   dead-reckoned inside that half from a model of the actuator's speed, and set
 #              to the boundary at each edge: never outside the half the edges say (the model
 #              never overrules the hall). Milli-pulses from the retracted end stop.
-#   model      the ESCON's speed: a first-order lag (lag_ms) of the command times the learned
-#              speed at full command for that direction (v_out, v_in).
+#   grid       the boundaries: hung on the first edge out of the end stop after homing (where
+#              the model puts it), each pitch a high half of the learned duty, then a low one.
+#   model      the ESCON's speed: a first-order lag of the command times the learned speed at
+#              full command for that direction (v_out, v_in); the lag measured at each start
+#              from rest and learned while moving (motor/lag.py), board.json's lag_ms before.
 #   learning   over every two whole pitches moved in one direction with the command's sign
 #              settled for 3 lags: speed at full command = distance / ∫ lagged command dt
 #              (the duty of the hall cancels over whole pitches). Starts from board.json's
 #              v_max_mm_s; the first sample replaces it, later ones are averaged in (1/8).
+#              The duty: the high half's time over the pitch's, at speed.
 #
 # Edges carry no direction. The DIR pin gives the wrong sign while the actuator still coasts
 # after a reversal (FACTS F), so edges are signed by the modelled speed; where it is close to
