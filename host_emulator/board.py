@@ -136,9 +136,10 @@ class EmulatedBoard:
     """`spend_us(us)`: what the time of a native blocking call does to the world (the I2C
     buses' transfers spend it); by default the current world's (host_emulator.world)."""
 
-    def __init__(self, name="board", spend_us=_world.spend_us):
+    def __init__(self, name="board", spend_us=None):
         self.name = name
-        self.spend_us = spend_us
+        # by default the current world's, blocking this board's soft IRQs only
+        self.spend_us = spend_us or (lambda us: _world.spend_us(us, self))
         self.gpios = {}
         self.pin_changes = 0  # counts every change of a pin's electrical state (Gpio)
         self.scheduler = Scheduler()

@@ -31,7 +31,10 @@ class World:
         self.boards.append(b)
         return b
 
-    def advance_to(self, t_us, drain=True):
+    def advance_to(self, t_us, drain=True, blocked=None):
+        """Move the world on to t_us. drain=False: no board's soft IRQs run (a native call
+        of unknown board); blocked: that board's do not (it is inside a native call), the
+        others' do: every board has its own CPU."""
         clock = _clock.get()
         devices = self.devices
         try:
@@ -51,14 +54,14 @@ class World:
                     for te, gpio, level in events:
                         clock.hold(te)
                         gpio.drive(level)
-                        if drain:
+                        if drain and gpio.board is not blocked:
                             gpio.board.scheduler.run()
                 clock.hold(t1)
                 self.t_us = t1
                 for b in self.boards:  # (the checks inline: 4 boards × every step)
                     if b.wdt_timeout_ms is not None:
                         b.check_watchdog(t1)
-                    if drain and b.scheduler.queue:
+                    if drain and b.scheduler.queue and b is not blocked:
                         b.scheduler.run()
         finally:
             clock.release()
@@ -99,20 +102,22 @@ def end_native():
     _native_depth -= 1
 
 
-def spend_us(us):
-    """The time a native blocking call takes (an I2C transfer on the wire): the world moves on
-    by `us` without draining the scheduler queue (soft IRQs wait, as in native code). Real
-    time: waits only for spans of a millisecond or more (a timeout, a long clock stretch);
-    shorter ones are lost in the host's own overhead."""
+def spend_us(us, board=None):
+    """The time a native blocking call of `board` takes (an I2C transfer on the wire): the
+    world moves on by `us` without draining that board's scheduler queue (its soft IRQs wait,
+    as in native code; the other boards' run: each has its own CPU; board None: nobody's).
+    Real time: waits only for spans of a millisecond or more (a timeout, a long clock
+    stretch); shorter ones are lost in the host's own overhead."""
     if us <= 0:
         return
     clock = _clock.get()
+    drain = board is not None
     if clock.realtime:
         if us >= 1000:
             clock.wall_wait_until(clock.now_us() + us)
-        _world.advance_to(clock.now_us(), drain=False)
+        _world.advance_to(clock.now_us(), drain=drain, blocked=board)
         return
     target = clock.now_us() + int(us)
-    _world.advance_to(target, drain=False)
+    _world.advance_to(target, drain=drain, blocked=board)
     if clock.now_us() < target:  # a world that was not installed on this clock
         clock.advance_to(target)

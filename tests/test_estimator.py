@@ -256,3 +256,38 @@ def test_a_corrupt_learned_file_is_ignored_with_a_message(tmp_path, capsys):
         assert "is not JSON: ignored" in capsys.readouterr().out
     finally:
         rig.close()
+
+
+@pytest.mark.parametrize("late_edges", [True, False])
+def test_edges_handled_late_by_a_paused_board_still_count(late_edges, monkeypatch):
+    # a board paused 4 ms every 30 ms (a garbage collection, a blocking call: its soft IRQs
+    # wait, FACTS B1) while its legs run at 150 mm/s: two edges are handled microseconds
+    # apart and the debounce takes the second for bounce; the estimator counts it anyway
+    # where the model says the leg crossed that boundary (without: the count falls behind)
+    rig = Rig(positions_mm=(20.0, 20.0), params=[dict(WIDE_FAST), dict(WIDE_FAST)])
+    try:
+        if not late_edges:
+            est = type(rig.node.channels[0].est)
+            monkeypatch.setattr(est, "_late_edges", lambda self, *a: 0)
+        rig.home()
+        assert rig.park()
+        rig.send("drive")
+        world = rig.ls.world
+        for target in (300, 60, 300):
+            for _ in range(150):
+                rig.setpoints({1: target, 2: target})
+                rig.run(26)
+                world.advance_to(rig.ls.clock.now_us() + 4000, blocked=rig.board.hw)
+        assert rig.run(2000, lambda: True)
+        rejected = sum(ch.hall.rejected for ch in rig.node.channels)
+        worst = max(abs(c - x) for c, x in zip(rig.counts(), rig.true_pulses()))
+        assert rejected > 0  # the pauses did make the debounce reject real edges
+        if late_edges:
+            assert worst <= 1.0
+        else:
+            assert worst > 1.0
+    finally:
+        rig.close()
+
+
+WIDE_FAST = {"v_max_mm_s": 150.0, "retract_ratio": 1.0, "lag_ms": 30.0, "hall_duty": 0.5}

@@ -10,6 +10,7 @@ tests/vm/vclock.py hides the one difference (the clock); tests/vm/fakehw.py is t
 """
 
 import json
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -257,7 +258,11 @@ def test_node_expectations(runs):
     assert stalled["state"] == "ERROR" and stalled["fault"] == "stall"
     assert stalled["enable"] == 0 and stalled["duty"] == [0, 0]
     # jammed at speed: three pitches of the learned speed's travel without an edge
-    assert ["fault", "stall: M1 driven with no hall edge for 50 ms", "ERROR"] in errors
+    # (how long that takes follows the lag the board measured at homing: 40-50 ms here)
+    stall = [e for e in errors if e[0] == "fault"]
+    assert len(stall) == 1 and stall[0][2] == "ERROR"
+    m = re.fullmatch(r"stall: M1 driven with no hall edge for (\d+) ms", stall[0][1])
+    assert m and 20 <= int(m.group(1)) <= 60, stall
     # ERROR is left only by reset: home, drive, idle refused; set points ignored
     assert ["cmd", "home refused: in ERROR: send reset first", "ERROR"] in errors
     assert [

@@ -103,6 +103,7 @@ class Estimator:
         self._target4 = 0  # the modelled speed's target (command · learned speed), 1/4 units
         self._seen = hall.edges
         self._seen_rejected = hall.rejected
+        self._seen_late = hall.bursts  # (rejected edges looked at by _late_edges)
         self._sign = 1  # the modelled direction at the last tick
         self._cross_us = 0  # when the modelled speed last crossed zero
         self._speed_valid = False
@@ -211,6 +212,10 @@ class Estimator:
             i = self.half
             sign = self._sure(command, v0, v1, crossed)
             sure = sign != 0
+            r = (hall.bursts - self._seen_late) & EDGE_MASK
+            self._seen_late = hall.bursts
+            if sure and r:
+                n += self._late_edges(i, sign, n, r, at_edge)
             if sure:
                 k = sign * n
                 j = i + k if sign > 0 else i + k + 1  # the boundary of the last edge
@@ -416,6 +421,18 @@ class Estimator:
         self.high_mp += e // _DUTY_WEIGHT if e >= 0 else -((-e) // _DUTY_WEIGHT)
         self.duty_samples += 1
         self._hang(self._anchor_j, self._anchor_mp, self._anchor_mid)
+
+    def _late_edges(self, i, sign, n, r, at_edge):
+        """How many of the r edges the hall's debounce rejected in this tick, handled right
+        after the edge before (motor/hall.py `bursts`), were real: a soft IRQ waits out a
+        blocking call or a collection (FACTS B1), so two edges can be handled, and
+        timestamped, microseconds apart, and the second looks like contact bounce. Moving
+        surely one way, the model says how many boundaries the leg crossed: as many of them
+        count as that leaves unexplained."""
+        j = self._nearest(at_edge)
+        expected = j - i if sign > 0 else i + 1 - j
+        late = expected - n
+        return 0 if late <= 0 else (r if late > r else late)
 
     def _sure(self, command, v0, v1, crossed):
         """The direction of this tick's edges where the model is certain of it (1 out, -1

@@ -15,6 +15,7 @@ from micropython import const
 
 EDGE_MASK = const(0xFFFFFF)  # `edges` wraps here, well inside the small-int range
 _LONG_AGO_US = const(0x1FFFFFFF)  # an interval beyond ticks_us' half period
+_BURST_US = const(150)  # handlers this close ran from a queue, not at their edges
 BOTH_EDGES = const(3)  # Pin.IRQ_RISING | Pin.IRQ_FALLING (1 | 2 on the ESP32 port)
 
 
@@ -30,6 +31,8 @@ class HallCounter:
         self.interval_us = 0  # time between the last two accepted edges (0: none yet)
         self.pitch_us = 0  # time across the last three (a whole pitch; 0: not yet)
         self.rejected = 0  # edges ignored as contact bounce
+        self.bursts = 0  # ... of them, those handled right after the one before (< 150 µs:
+        # queued while the VM was blocked, not bounce: motor/estimator.py _late_edges)
         self._handler = self.on_edge  # bind once: creating a bound method allocates
         if pin is not None:
             pin.irq(handler=self._handler, trigger=Pin.IRQ_RISING | Pin.IRQ_FALLING)
@@ -39,6 +42,8 @@ class HallCounter:
         d = ticks_diff(now, self.last_us)
         if 0 <= d < self.debounce_us:  # d < 0: the last edge is older than ticks' half period
             self.rejected = (self.rejected + 1) & EDGE_MASK
+            if d < _BURST_US:
+                self.bursts = (self.bursts + 1) & EDGE_MASK
             return
         d = d if d >= 0 else _LONG_AGO_US  # after > 9 min: "very slow"
         w = self.interval_us
