@@ -22,8 +22,11 @@ emulated lags and speeds head their tables.
 At the end the controller stops the legs ({"cmd": "stop"} to every motor board), and
 {"cmd": "home"} to every motor board re-homes them: each board reports the count it found at
 the retracted end stop (`drift_pulses` in its status; firmware/motor/node.py `drift_mp`): the
-drift the hall accumulated over the hour. The true position there is 0 (the end stop). Then the
-wall time and the emulator's speed (virtual s per wall s).
+drift the hall accumulated over the hour. The true position there is 0 (the end stop); where in
+its half pitch the stop lies the hall cannot say, so the figure carries a few tenths of a pulse
+of its own (the position error just before, from the emulator's truth, is printed beside it). A
+board in ERROR (e.g. "hall": more than edge_fault_limit contradicting edges since homing) is
+sent {"cmd": "reset"} first. Then the wall time and the emulator's speed (virtual s per wall s).
 """
 
 import argparse
@@ -101,15 +104,20 @@ def rehome(p):
     p.controller.stop("drift bench: re-home")
     p.ls.run(500)  # the stop crosses a hop; the legs run down with their lag
     before = position_errors(p)
+    faulted = ["%s: %s" % (b.node.name, b.node.fault) for b in p.motor_boards if b.state == "ERROR"]
     for b in p.motor_boards:
-        p.ls.host.publish("stewart/node/%s/cmd" % b.node.name, json.dumps({"cmd": "home"}))
+        topic = "stewart/node/%s/cmd" % b.node.name
+        if b.state == "ERROR":  # home is refused in ERROR: reset first (SPEC §3)
+            p.ls.host.publish(topic, json.dumps({"cmd": "reset"}))
+            p.ls.run(100)
+        p.ls.host.publish(topic, json.dumps({"cmd": "home"}))
     p.ls.run(200)  # the command crosses a hop; homing begins (state START)
     ok = p.ls.run(
         REHOME_S * 1000,
         lambda: all(b.state == "IDLE" and b.node.homed for b in p.motor_boards),
     )
     drift = [None if d is None else d / 1000 for b in p.motor_boards for d in b.node.drift_mp]
-    return drift, before, ok
+    return drift, before, ok, faulted
 
 
 def fmt_legs(values, spec):
@@ -187,12 +195,14 @@ def main(argv=None):
         for r in rows:
             print("%6g | %s" % (r["minute"], "  ".join("%.1f/%.1f" % s for s in r["speeds"])))
         with contextlib.redirect_stdout(io.StringIO()):
-            drift, before, ok = rehome(p)
+            drift, before, ok, faulted = rehome(p)
         print()
         print(
             're-home after %g min (the controller stopped, then {"cmd": "home"} to every '
             "motor board)%s" % (done, "" if ok else ": NOT every board homed and parked")
         )
+        if faulted:
+            print("  in ERROR before (reset first): %s" % "; ".join(faulted))
         print("  position error at standstill before: %s" % fmt_legs(before, "%+7.2f"))
         print(
             "  drift_pulses (count at the end stop): %s"
