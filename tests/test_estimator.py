@@ -291,3 +291,46 @@ def test_edges_handled_late_by_a_paused_board_still_count(late_edges, monkeypatc
 
 
 WIDE_FAST = {"v_max_mm_s": 150.0, "retract_ratio": 1.0, "lag_ms": 30.0, "hall_duty": 0.5}
+
+
+def test_a_return_edge_the_debounce_rejected_is_no_edge_fault():
+    # a leg holding on a hall boundary, its speed loop dithering: the hall toggles there and
+    # back within the debounce, the return edge is rejected as bounce; the settled level
+    # puts the count right, and that is the debounce's doing, not a contradiction
+    rig = Rig(positions_mm=(30.0, 50.0))
+    try:
+        rig.home()
+        assert rig.park()
+        est = rig.node.channels[0].est
+        hall_pin = rig.board.actuators[0]._hall
+        scheduler = rig.board.hw.scheduler
+        before = est.edge_faults
+        level = hall_pin.level()
+        for k, to in enumerate((1 - level, level)):
+            if k:
+                rig.ls.world.advance_to(rig.ls.clock.now_us() + 500)
+            hall_pin.drive(to)
+            scheduler.run()
+        assert rig.node.channels[0].hall.rejected >= 1
+        rig.run(200)
+        assert abs(rig.counts()[0] - rig.true_pulses()[0]) <= 0.5
+        assert est.debounce_fixes == 1 and est.edge_faults == before
+    finally:
+        rig.close()
+
+
+def test_reset_clears_the_edge_faults_so_homing_can_start():
+    rig = Rig()
+    try:
+        rig.home()
+        assert rig.park()
+        est = rig.node.channels[0].est
+        est.faults_since_home = rig.node.motion["edge_fault_limit"] + 1  # a hall gone bad
+        assert rig.run(500, lambda: rig.state == "ERROR")
+        assert rig.node.fault == "hall"
+        rig.send("reset")
+        rig.home()
+        assert rig.state == "IDLE" and rig.node.homed
+        assert rig.status()["legs"]["1"]["drift_pulses"] is not None  # a re-home: measured
+    finally:
+        rig.close()

@@ -92,6 +92,8 @@ class Estimator:
         # would bias a slow model by up to 1/alpha units: 0.35 mm/s, drift while holding)
         self.speed = 0  # measured speed (hall), speed units, signed
         self.edge_faults = 0  # edges that contradicted the model, cumulative
+        self.debounce_fixes = 0  # parity corrections an edge rejected as bounce explains
+        self._rej_before_edge = hall.rejected  # hall.rejected before the last counted edge
         self.faults_since_home = 0
         self.travel_mp = 0  # modelled travel since the last edge (unsigned)
         self._moved_mp = 0  # ... signed, from _edge_mp
@@ -203,6 +205,7 @@ class Estimator:
         um = (u0 + u1) // 2
         if n:
             self._seen = edges
+            self._rej_before_edge = self._seen_rejected
             since_us = ticks_diff(now_us, hall.last_us)
             if since_us < 0:
                 since_us = 0
@@ -484,7 +487,13 @@ class Estimator:
         self._anchored = False
         self._single_sign = 0
         self.lag.forget()
-        self._fault()
+        if hall.rejected != self._rej_before_edge:
+            # an edge was rejected since the last one counted: the leg came back over that
+            # boundary within the debounce (a speed loop dithering on it): the hall was
+            # right, the debounce was not; not a contradiction
+            self.debounce_fixes += 1
+        else:
+            self._fault()
 
     def _fault(self):
         self.edge_faults += 1

@@ -324,8 +324,11 @@ class MotorNode(Node):
         if self.state != ERROR:
             return "reset leaves ERROR only; state is " + STATE_NAMES[self.state]
         self.fault = None
+        self._rehoming = self.homed or self._rehoming  # the next homing measures the drift
         self.homed = False
         self.halted = None
+        for ch in self.channels:
+            ch.est.faults_since_home = 0  # acknowledged: homing starts afresh
         self._enter(START)
 
     # -- messages --------------------------------------------------------------------------
