@@ -37,10 +37,10 @@ def test_closed_loop_compensates_the_sine_sea(platforms):
     assert r["controller_state"] == "DRIVE" and r["motor_states"] == ["DRIVE"] * 3
     assert r["fk_failures"] == 0
     assert r["boat_tilt_rms_deg"] == pytest.approx(2.0, abs=0.1)  # the sea: ±2°
-    assert r["ratio"] > 0.85  # bench: ~0.98
+    assert r["ratio"] > 0.9  # this run: 0.960
     assert r["peak_leg_speed_mm_s"] <= max(a["v_max_mm_s"] for a in p.actuator_params) + 0.5
     for out, inward, l_out, l_in, err in p.learned():  # what the boards learned
-        assert abs(err) <= 3.0  # open (issue 9): up to 2.6 pulses on one leg in this run
+        assert abs(err) <= 1.0  # count - truth (the count is whole pulses)
         assert l_out == pytest.approx(out, rel=0.05) and l_in == pytest.approx(inward, rel=0.05)
     # two 10 ms hops, then the next 10 ms control tick of the board
     assert 20 <= r["latency_p50_ms"] <= 32 and r["latency_samples"] > 1000
@@ -60,16 +60,15 @@ def test_without_feed_forward_and_prediction_it_does_worse(platforms):
 
 
 def test_platform_level_when_the_boat_is_still(platforms):
-    # ideal actuators (open, issue 9: on the realistic spread a leg's count can end up to 2
-    # pulses off, 0.31° rms)
-    p = _platform(sea.Still(3.0, -2.0, 20.0), v_max_mm_s=72.1, seed=5, actuators="ideal")
+    # the realistic spread: each leg's lag, duty and end stop placement measured (0.028° rms)
+    p = _platform(sea.Still(3.0, -2.0, 20.0), v_max_mm_s=72.1, seed=5)
     platforms.append(p)
     with contextlib.redirect_stdout(io.StringIO()):
         p.start()
         p.measure(3, settle_s=3)
     r = p.report()
     assert r["boat_tilt_rms_deg"] == pytest.approx(3.6, abs=0.05)
-    assert r["platform_tilt_rms_deg"] < 0.15  # a pulse on one leg is ~0.135°
+    assert r["platform_tilt_rms_deg"] < 0.1  # a pulse on one leg is ~0.135°
 
 
 def test_tilt_deg():
