@@ -40,6 +40,7 @@ from host_emulator.bno055.registers import (
     ABSOLUTE,
     ACC_CONFIG,
     ACC_DATA,
+    ACC_OFFSET,
     ACC_LSB_PER_MG,
     ACC_LSB_PER_MS2,
     ACC_RANGE_G,
@@ -55,6 +56,7 @@ from host_emulator.bno055.registers import (
     GRV_DATA,
     GYR_CONFIG0,
     GYR_DATA,
+    GYR_OFFSET,
     GYR_LSB_PER_DPS,
     GYR_LSB_PER_RPS,
     GYR_RANGE_DPS,
@@ -138,26 +140,27 @@ class Outputs:
         p0[ACC_DATA : TEMP + 1] = self._sample(ts)
 
     def _sample(self, ts):
+        # one sample per 10 ms, read per IMU message: written out (no closures, one pack);
+        # the noise draws keep their order (acc, mag, gyr, ori, lia): repeatable per seed
         s = self.motion.state(ts / 1e6)
         rng = random.Random(self.seed * 1_000_003 + ts)
         nz = self.noise
         gauss = rng.gauss
-
-        def noisy(v, sigma):
-            if not nz or not sigma:
-                return v
-            return tuple([x + gauss(0.0, sigma * nz) for x in v])
-
-        sens = MODE_SENSORS[self.mode]
-        fusion = self.mode in FUSION
+        mat_vec = sea.mat_vec
+        mode = self.mode
+        sens = MODE_SENSORS[mode]
+        fusion = mode in FUSION
         unit = self.p0[UNIT_SEL]
         rt = sea.transpose(s.matrix())
         cb = self._chip_from_body
         a_reg = self._remap()
-        out = bytearray(TEMP + 1 - ACC_DATA)
+        sigma = self.sigma
+        offsets = self._offsets_now()
+        vals = [0] * ((TEMP - ACC_DATA) // 2)  # the int16 registers ACC_DATA … GRV_DATA
 
-        def put(reg, vals):
-            out[reg - ACC_DATA : reg - ACC_DATA + 2 * len(vals)] = pack_i16(vals)
+        def put(reg, v, k):
+            i = (reg - ACC_DATA) // 2
+            vals[i : i + len(v)] = [x * k for x in v]
 
         acc_k = (1000 / sea.G) * ACC_LSB_PER_MG if unit & 1 else ACC_LSB_PER_MS2
         if fusion:
@@ -167,58 +170,70 @@ class Outputs:
             acc_range = ACC_RANGE_G[self.p1[ACC_CONFIG] & 3] * sea.G
             gyr_range = GYR_RANGE_DPS[min(self.p1[GYR_CONFIG0] & 7, 4)]
 
-        def measured(v, bias, name, r):
-            """What a sensor reads of v (chip frame): + bias − offset, noise, clamped to
-            ±r (a number or one per axis)."""
-            sigma = self.sigma[name]
-            noisy = nz and sigma
-            rs = (r, r, r) if isinstance(r, (int, float)) else r
-            out = []
-            for x, b, o, ri in zip(v, bias, self.offsets(name), rs):
-                x = x + b - o
-                if noisy:
-                    x = x + gauss(0.0, sigma * nz)
-                out.append(max(-ri, min(ri, x)))
-            return out
-
         if "a" in sens:
-            f = measured(sea.mat_vec(cb, s.specific_force_body()), self.acc_bias, "acc", acc_range)
-            put(ACC_DATA, [x * acc_k for x in sea.mat_vec(a_reg, f)])
+            aw = s.acc_world
+            v = mat_vec(cb, mat_vec(rt, (aw[0], aw[1], aw[2] + sea.G)))
+            f = _measured(v, self.acc_bias, offsets[0], nz and sigma["acc"], nz, gauss, acc_range)
+            put(ACC_DATA, mat_vec(a_reg, f), acc_k)
         if "m" in sens:
-            b = measured(
-                sea.mat_vec(cb, sea.mat_vec(rt, self.b_world)), self.hard_iron, "mag", MAG_RANGE_UT
-            )
-            put(MAG_DATA, [x * MAG_LSB_PER_UT for x in sea.mat_vec(a_reg, b)])
+            v = mat_vec(cb, mat_vec(rt, self.b_world))
+            b = _measured(v, self.hard_iron, offsets[1], nz and sigma["mag"], nz, gauss, None)
+            put(MAG_DATA, mat_vec(a_reg, b), MAG_LSB_PER_UT)
         if "g" in sens:
-            w = measured(
-                sea.mat_vec(cb, tuple(math.degrees(x) for x in s.omega_body)),
-                self.gyro_bias,
-                "gyr",
-                gyr_range,
-            )
+            ob = s.omega_body
+            v = mat_vec(cb, (math.degrees(ob[0]), math.degrees(ob[1]), math.degrees(ob[2])))
+            w = _measured(v, self.gyro_bias, offsets[2], nz and sigma["gyr"], nz, gauss, gyr_range)
             gk = GYR_LSB_PER_RPS * math.pi / 180 if unit & 2 else GYR_LSB_PER_DPS
-            put(GYR_DATA, [x * gk for x in sea.mat_vec(a_reg, w)])
+            put(GYR_DATA, mat_vec(a_reg, w), gk)
         if fusion:
-            wm = self._fusion_matrix(s, self.north if self.mode in ABSOLUTE else self._yaw_ref)
-            so = self.sigma["ori"] * nz
+            wm = self._fusion_matrix(s, self.north if mode in ABSOLUTE else self._yaw_ref)
+            so = sigma["ori"] * nz
             if so:
-                e = [math.radians(rng.gauss(0.0, so)) for _ in range(3)]
+                e = [math.radians(gauss(0.0, so)) for _ in range(3)]
                 wm = sea.mat_mul(wm, sea.matrix_from_euler(*e))
-            q = sea.quat_from_matrix(wm)
-            put(QUA_DATA, [c * QUA_LSB for c in q])
+            put(QUA_DATA, sea.quat_from_matrix(wm), QUA_LSB)
             phi = math.atan2(wm[2][1], wm[2][2])
             theta = math.asin(max(-1.0, min(1.0, -wm[2][0])))
             psi = math.atan2(wm[1][0], wm[0][0])
             heading = (-psi) % (2 * math.pi)
             pitch = -phi if unit & 0x80 else phi
             ek = EUL_LSB_PER_RAD if unit & 4 else EUL_LSB_PER_DEG * 180 / math.pi
-            put(EUL_DATA, [heading * ek, theta * ek, pitch * ek])
+            put(EUL_DATA, (heading, theta, pitch), ek)
             c_out = self._frames()[0]  # A·C
-            lia = noisy(sea.mat_vec(c_out, sea.mat_vec(rt, s.acc_world)), self.sigma["acc"])
-            grv = sea.mat_vec(c_out, sea.mat_vec(rt, (0.0, 0.0, sea.G)))
-            put(LIA_DATA, [x * acc_k for x in lia])
-            put(GRV_DATA, [x * acc_k for x in grv])
+            lia = mat_vec(c_out, mat_vec(rt, s.acc_world))
+            sa = sigma["acc"]
+            if nz and sa:
+                lia = [x + gauss(0.0, sa * nz) for x in lia]
+            grv = mat_vec(c_out, mat_vec(rt, (0.0, 0.0, sea.G)))
+            put(LIA_DATA, lia, acc_k)
+            put(GRV_DATA, grv, acc_k)
         tc = self.temp_c * 9 / 5 + 32 if unit & 0x10 else self.temp_c
         tv = int(round(tc / 2 if unit & 0x10 else tc))  # BOSCH: 1 LSB = 1 °C or 2 °F
-        out[TEMP - ACC_DATA] = max(-128, min(127, tv)) & 0xFF
+        out = pack_i16(vals)
+        out.append(max(-128, min(127, tv)) & 0xFF)
         return bytes(out)
+
+    _offsets_cache = (None, None)
+
+    def _offsets_now(self):
+        """(acc, mag, gyr) offsets (Calibration.offsets), recomputed when their registers or
+        UNIT_SEL changed."""
+        p0 = self.p0
+        key = bytes(p0[ACC_OFFSET : GYR_OFFSET + 6]) + bytes((p0[UNIT_SEL],))
+        c = self._offsets_cache
+        if c[0] != key:
+            c = self._offsets_cache = (key, tuple(self.offsets(n) for n in ("acc", "mag", "gyr")))
+        return c[1]
+
+
+def _measured(v, bias, offsets, noisy, nz, gauss, r):
+    """What a sensor reads of v (chip frame): + bias − offset, noise (sigma `noisy`, scaled
+    by nz), clamped to ±r (a number, or None: MAG_RANGE_UT per axis)."""
+    rs = MAG_RANGE_UT if r is None else (r, r, r)
+    out = []
+    for x, b, o, ri in zip(v, bias, offsets, rs):
+        x = x + b - o
+        if noisy:
+            x = x + gauss(0.0, noisy * nz)
+        out.append(max(-ri, min(ri, x)))
+    return out
