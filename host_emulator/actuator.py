@@ -171,6 +171,7 @@ class Actuator:
         return self.x / self.pulse_mm
 
     def step(self, t0, t1):
+        # every step of every actuator (6 x 200/s and more): attributes read once
         if self.dead_us:
             vc = self._command(t0)
         elif self.board.pin_changes == self._sv_key:  # set_value()'s cached case, inline
@@ -179,44 +180,54 @@ class Actuator:
             vc = self.set_value()
         if self.jammed:
             self.v = vc = 0.0
-        if vc == 0.0 and self.v == 0.0 and not self._later:  # standing still
+        v0 = self.v
+        later = self._later
+        if vc == 0.0 and v0 == 0.0 and not later:  # standing still
             if self.trace is not None:
                 self.trace.append((t1, self.x, 0.0, 0.0))
             return ()
-        dt = (t1 - t0) / 1e6
-        a = self._decay.get(t1 - t0)
+        dt_us = t1 - t0
+        dt = dt_us / 1e6
+        lag = self.lag_s
+        a = self._decay.get(dt_us)
         if a is None:  # the lag's decay over this step length (a handful of lengths recur)
-            a = math.exp(-dt / self.lag_s) if self.lag_s > 0 else 0.0
+            a = math.exp(-dt / lag) if lag > 0 else 0.0
             if len(self._decay) < 64:
-                self._decay[t1 - t0] = a
+                self._decay[dt_us] = a
         x0 = self.x
-        v0 = self.v
         v1 = vc + (v0 - vc) * a
-        x1 = x0 + vc * dt + (v0 - vc) * self.lag_s * (1 - a)
+        x1 = x0 + vc * dt + (v0 - vc) * lag * (1 - a)
         if x1 <= 0.0:
             x1, v1 = 0.0, max(v1, 0.0) if vc > 0 else 0.0
         elif x1 >= self.stroke_mm:
             x1, v1 = self.stroke_mm, min(v1, 0.0) if vc < 0 else 0.0
-        self.x, self.v = x1, v1
+        self.x = x1
+        self.v = v1
         if self.trace is not None:
             self.trace.append((t1, x1, v1, vc))
-        events = []
-        if self._later:
-            events = [e for e in self._later if e[0] <= t1]
-            self._later = [e for e in self._later if e[0] > t1]
-        i1 = self._m if self._lo <= x1 < self._hi else self._half(x1)
+        events = None
+        if later:
+            events = [e for e in later if e[0] <= t1]
+            self._later = [e for e in later if e[0] > t1]
+        m = self._m
+        inside = self._lo <= x1 < self._hi
+        i1 = m if inside else self._half(x1)
         # a turn needs the speed and the command of opposite signs (most steps: no call)
         turn = self._turn_s(v0, vc, dt) if (v0 < 0.0) != (vc < 0.0) else None
         if turn is None:
-            if i1 != self._m:
+            if i1 != m:
+                if events is None:
+                    events = []
                 self._crossings(t0, t1, 0.0, dt, x0, v0, vc, i1, events)
         else:  # the motion turns inside the step: edges on the way there and back
+            if events is None:
+                events = []
             xt = self._at(turn, x0, v0, vc)
             self._crossings(t0, t1, 0.0, turn, x0, v0, vc, self._half(xt), events)
             self._crossings(t0, t1, turn, dt, x0, v0, vc, i1, events)
-        if self._m != i1 or not self._lo <= x1 < self._hi:
+        if not inside or self._m != i1:
             self._set_half(i1)
-        return events
+        return events or ()
 
     def _set_half(self, m):
         self._m = m

@@ -32,15 +32,20 @@ class World:
         return b
 
     def advance_to(self, t_us, drain=True):
+        t = self.t_us
         clock = _clock.get()
-        devices = self.devices
+        steps = [d.step for d in self.devices]
+        boards = self.boards
+        step_us = self.step_us
         try:
-            while self.t_us < t_us:
-                t0 = self.t_us
-                t1 = min(t0 + self.step_us, t_us)
+            while t < t_us:
+                t0 = t
+                t1 = t0 + step_us
+                if t1 > t_us:
+                    t1 = t_us
                 events = None  # most steps have no edge: no list for them
-                for d in devices:
-                    ev = d.step(t0, t1)
+                for step in steps:
+                    ev = step(t0, t1)
                     if ev:
                         if events is None:
                             events = list(ev)
@@ -54,8 +59,8 @@ class World:
                         if drain:
                             gpio.board.scheduler.run()
                 clock.hold(t1)
-                self.t_us = t1
-                for b in self.boards:  # (the checks inline: 4 boards × every step)
+                self.t_us = t = t1
+                for b in boards:  # (the checks inline: 4 boards × every step)
                     if b.wdt_timeout_ms is not None:
                         b.check_watchdog(t1)
                     if drain and b.scheduler.queue:
