@@ -58,7 +58,8 @@ class Stream:
     def readinto(self, buf, n=None):
         mv = memoryview(buf).cast("B")
         want = len(mv) if n is None else min(n, len(mv))
-        d = self.read(want)
+        # non-blocking (the firmware's every poll): read()'s one attempt, without the call
+        d = self._recv(want, False) if self.timeout == 0 and want >= 0 else self.read(want)
         if d is None:
             return None
         mv[: len(d)] = d
