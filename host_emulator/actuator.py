@@ -97,14 +97,8 @@ class Actuator:
         self._high_mm = hall_duty * pulse_mm  # the high part of each pitch
         self.stroke_mm = stroke_mm
         self.pulse_mm = pulse_mm
-        # the motion: (x, v) at _ta, moving on under the command _vc; steps that cannot
-        # reach a hall boundary or an end stop (before _safe_us) only move _tw on, and x, v
-        # are brought up to _tw when read (the lag's exact solution over the whole span)
-        self._ta = self._tw = 0
-        self._vc = 0.0
-        self._safe_us = -1
-        self._x = float(position_mm)  # mm from the retracted end
-        self._v = 0.0  # mm/s
+        self.x = float(position_mm)  # mm from the retracted end
+        self.v = 0.0  # mm/s
         self.bounce = bounce
         self.bounce_us = bounce_us
         self._rng = random.Random(seed)
@@ -117,7 +111,7 @@ class Actuator:
         self.jammed = False  # stuck: no motion whatever the set value (a stall, for tests)
         self.falling_edges = 0  # true falling edges emitted (without bounce)
         self.edges = 0  # true edges emitted, both kinds (without bounce)
-        self._trace = None
+        self.trace = None  # set to a list to record (t_us, x_mm, v_mm_s, set value)
         self._set_half(self._half(self.x))
         self._hall.ext_level = 1 if self._m % 2 == 0 else 0
 
@@ -176,77 +170,6 @@ class Actuator:
     def position_pulses(self):
         return self.x / self.pulse_mm
 
-    @property
-    def trace(self):
-        """None, or a list to record (t_us, x_mm, v_mm_s, set value) of every step in."""
-        return self._trace
-
-    @trace.setter
-    def trace(self, value):
-        self._trace = value
-        self._safe_us = -1  # every step computed from now on
-
-    @property
-    def x(self):
-        """Position, mm from the retracted end, at the end of the world's last step."""
-        if self._ta != self._tw:
-            self._catch_up(self._tw)
-        return self._x
-
-    @x.setter
-    def x(self, value):
-        self._catch_up(self._tw)
-        self._x = float(value)
-        self._safe_us = -1
-
-    @property
-    def v(self):
-        """Speed, mm/s (positive extending), at the end of the world's last step."""
-        if self._ta != self._tw:
-            self._catch_up(self._tw)
-        return self._v
-
-    @v.setter
-    def v(self, value):
-        self._catch_up(self._tw)
-        self._v = float(value)
-        self._safe_us = -1
-
-    def _decay_over(self, dt_us, dt):
-        a = self._decay.get(dt_us)
-        if a is None:  # the lag's decay over this span (a handful of lengths recur)
-            a = math.exp(-dt / self.lag_s) if self.lag_s > 0 else 0.0
-            if len(self._decay) < 64:
-                self._decay[dt_us] = a
-        return a
-
-    def _catch_up(self, t):
-        """Move (x, v) from _ta to t under the command _vc (the steps skipped: no hall
-        boundary and no end stop on the way, see _safe_us)."""
-        if t <= self._ta:
-            return
-        vc = self._vc
-        x0, v0 = self._x, self._v
-        dt = (t - self._ta) / 1e6
-        a = self._decay_over(t - self._ta, dt)
-        self._v = vc + (v0 - vc) * a
-        self._x = x0 + vc * dt + (v0 - vc) * self.lag_s * (1 - a)
-        self._ta = t
-
-    def _plan(self, t1, vc):
-        """After a computed step ending at t1: until when steps under the command vc may be
-        skipped. The lag moves v monotonically from v to vc, so |v| stays within
-        max(|v|, |vc|) and x within that times the time from the nearest of the half
-        pitch's ends and the end stops (1 µs short of it)."""
-        self._vc = vc
-        x, v = self._x, self._v
-        vmax = max(abs(v), abs(vc))
-        if vmax == 0.0 or self.dead_us or self._later or self._trace is not None:
-            self._safe_us = -1 if vmax else t1
-            return
-        d = min(x - self._lo, self._hi - x, x, self.stroke_mm - x)
-        self._safe_us = t1 + int(d / vmax * 1e6) - 1 if d > 0.0 else -1
-
     def step(self, t0, t1):
         # every step of every actuator (6 x 200/s and more): attributes read once
         if self.dead_us:
@@ -256,39 +179,32 @@ class Actuator:
         else:
             vc = self.set_value()
         if self.jammed:
-            self._catch_up(t0)
-            self._v = vc = 0.0
-        elif t1 <= self._safe_us and vc == self._vc:  # nothing to see in this step
-            self._tw = t1
-            return ()
-        if self._ta != t0:
-            self._catch_up(t0)
-        self._tw = self._ta = t1
-        v0 = self._v
+            self.v = vc = 0.0
+        v0 = self.v
         later = self._later
         if vc == 0.0 and v0 == 0.0 and not later:  # standing still
-            if self._trace is not None:
-                self._trace.append((t1, self._x, 0.0, 0.0))
-            self._vc = 0.0
-            self._safe_us = -1
+            if self.trace is not None:
+                self.trace.append((t1, self.x, 0.0, 0.0))
             return ()
         dt_us = t1 - t0
         dt = dt_us / 1e6
         lag = self.lag_s
         a = self._decay.get(dt_us)
-        if a is None:
-            a = self._decay_over(dt_us, dt)
-        x0 = self._x
+        if a is None:  # the lag's decay over this step length (a handful of lengths recur)
+            a = math.exp(-dt / lag) if lag > 0 else 0.0
+            if len(self._decay) < 64:
+                self._decay[dt_us] = a
+        x0 = self.x
         v1 = vc + (v0 - vc) * a
         x1 = x0 + vc * dt + (v0 - vc) * lag * (1 - a)
         if x1 <= 0.0:
             x1, v1 = 0.0, max(v1, 0.0) if vc > 0 else 0.0
         elif x1 >= self.stroke_mm:
             x1, v1 = self.stroke_mm, min(v1, 0.0) if vc < 0 else 0.0
-        self._x = x1
-        self._v = v1
-        if self._trace is not None:
-            self._trace.append((t1, x1, v1, vc))
+        self.x = x1
+        self.v = v1
+        if self.trace is not None:
+            self.trace.append((t1, x1, v1, vc))
         events = None
         if later:
             events = [e for e in later if e[0] <= t1]
@@ -311,7 +227,6 @@ class Actuator:
             self._crossings(t0, t1, turn, dt, x0, v0, vc, i1, events)
         if not inside or self._m != i1:
             self._set_half(i1)
-        self._plan(t1, vc)
         return events or ()
 
     def _set_half(self, m):

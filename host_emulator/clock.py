@@ -73,10 +73,12 @@ def get():
 
 def use(clock):
     """Make `clock` the emulator's clock; returns it."""
-    global _clock
+    global _clock, now_us
     _clock = clock
+    now_us = clock.now_us  # the current clock's own method: one call where it is read
     return clock
 
 
-def now_us():
-    return _clock.now_us()
+# now_us(): the current clock's reading, µs; the clock's own bound method (use() rebinds it),
+# so a reading is one call
+now_us = _clock.now_us
