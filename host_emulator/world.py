@@ -61,8 +61,9 @@ class World:
                 clock.hold(t1)
                 self.t_us = t = t1
                 for b in boards:  # (the checks inline: 4 boards × every step)
-                    if b.wdt_timeout_ms is not None:
-                        b.check_watchdog(t1)
+                    wdt = b.wdt_timeout_ms
+                    if wdt is not None and t1 - b.wdt_fed_us > wdt * 1000:
+                        b.check_watchdog(t1)  # it bites (unless the board is resetting)
                     if drain and b.scheduler.queue:
                         b.scheduler.run()
         finally:

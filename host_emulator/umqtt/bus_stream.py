@@ -18,6 +18,7 @@ import errno
 import struct
 
 from host_emulator import bus as _bus
+from host_emulator import clock as _clock
 from host_emulator import native
 from host_emulator.umqtt.stream import Stream
 
@@ -115,7 +116,9 @@ class BusStream(Stream):
     # -- the broker's side ------------------------------------------------------------------
     def _pump(self):
         """Move the session's deliveries into the receive buffer; notice a closed session."""
-        self.bus.expire()
+        bus = self.bus
+        if bus._expired_at != _clock.now_us():  # (Bus.expire's own first test, inline)
+            bus.expire()
         s = self.session
         if s is None:
             return
@@ -262,6 +265,24 @@ class BusStream(Stream):
 
     def _visible(self):
         return len(self._rx) if self.hold is None else min(self.hold, len(self._rx))
+
+    def readinto(self, buf, n=None):
+        # the firmware's every poll reads here, non-blocking, mostly a byte at a time: what
+        # Stream.readinto does over _recv(want, False), in one call
+        if self.timeout != 0 or self._closed or self.hold is not None:
+            return Stream.readinto(self, buf, n)
+        mv = memoryview(buf).cast("B")
+        want = len(mv) if n is None else min(n, len(mv))
+        if want < 0:
+            return Stream.readinto(self, buf, n)
+        self._pump()
+        rx = self._rx
+        k = want if want < len(rx) else len(rx)
+        if k:
+            mv[:k] = rx[:k]
+            del rx[:k]
+            return k
+        return 0 if self._eof and not rx else None
 
     def _recv(self, n, block):
         if self._closed:
