@@ -104,10 +104,16 @@ class socket:
         return self._live().read(n)
 
     def readinto(self, buf, n=None):
-        return self._live().readinto(buf, n)
+        stream = self._stream  # (_live() inline: a board reads here on every poll)
+        if stream is None or self._closed:
+            stream = self._live()
+        return stream.readinto(buf, n)
 
     def write(self, buf, n=None):
-        return self._live().write(buf, n)
+        stream = self._stream
+        if stream is None or self._closed:
+            stream = self._live()
+        return stream.write(buf, n)
 
     def close(self):
         self._closed = True
