@@ -154,15 +154,19 @@ class Lockstep:
         something is due (a board's main loop wakes, a hook's `next_us()`), in whole
         milliseconds: the world still moves in its own step_us, edges and IRQs at their
         times. A hook without `next_us` is run every millisecond."""
-        end = self.clock.now_us() + int(ms) * 1000
+        now_us = self.clock.now_us
+        advance_to = self.world.advance_to
+        boards = self.boards
+        sleep = self.sleep
+        end = now_us() + int(ms) * 1000
         hooks = self.hooks
-        jump = self.sleep and all(hasattr(h, "next_us") for h in hooks)
-        while self.clock.now_us() < end:
-            now = self.clock.now_us()
+        jump = sleep and all(hasattr(h, "next_us") for h in hooks)
+        while now_us() < end:
+            now = now_us()
             t = now + 1000
             if jump:
                 due = end
-                for b in self.boards:
+                for b in boards:
                     if b.wake_us < due:
                         due = b.wake_us
                 for h in hooks:
@@ -171,12 +175,12 @@ class Lockstep:
                         due = n
                 if due > t:  # whole milliseconds, as the boards' sleep_ms
                     t = now + (due - now + 999) // 1000 * 1000
-            self.world.advance_to(min(t, end))
-            now = self.clock.now_us()
+            advance_to(t if t < end else end)
+            now = now_us()
             for hook in hooks:
                 hook(now)
-            for b in self.boards:
-                if self.sleep and now < b.wake_us:
+            for b in boards:
+                if sleep and now < b.wake_us:
                     continue
                 with b.hw.active():
                     wait_ms = b.node.poll()
