@@ -19,9 +19,21 @@ import re
 _STAMP = re.compile(rb'"stamp"\s*:\s*(-?[0-9.eE+-]+)')
 
 
+_last = [None, None]  # the last set point message searched and its stamp: the three motor
+# boards take in the same message one after another
+
+
 def _stamp(msg):
     """The set point's "stamp", rounded to ms (a regular expression: the probe runs with every
     set point on every board, and the node has parsed the JSON already), or None."""
+    if msg == _last[0]:
+        return _last[1]
+    _last[0] = bytes(msg) if isinstance(msg, bytearray) else msg
+    _last[1] = stamp = _search_stamp(msg)
+    return stamp
+
+
+def _search_stamp(msg):
     m = _STAMP.search(msg if isinstance(msg, (bytes, bytearray)) else msg.encode())
     if m is None:
         return None

@@ -32,20 +32,19 @@ class World:
         return b
 
     def advance_to(self, t_us, drain=True):
-        t = self.t_us
         clock = _clock.get()
-        steps = [d.step for d in self.devices]
+        devices = self.devices
         boards = self.boards
         step_us = self.step_us
         try:
-            while t < t_us:
-                t0 = t
+            while self.t_us < t_us:
+                t0 = self.t_us
                 t1 = t0 + step_us
                 if t1 > t_us:
                     t1 = t_us
                 events = None  # most steps have no edge: no list for them
-                for step in steps:
-                    ev = step(t0, t1)
+                for d in devices:
+                    ev = d.step(t0, t1)
                     if ev:
                         if events is None:
                             events = list(ev)
@@ -59,7 +58,7 @@ class World:
                         if drain:
                             gpio.board.scheduler.run()
                 clock.hold(t1)
-                self.t_us = t = t1
+                self.t_us = t1
                 for b in boards:  # (the checks inline: 4 boards × every step)
                     wdt = b.wdt_timeout_ms
                     if wdt is not None and t1 - b.wdt_fed_us > wdt * 1000:
