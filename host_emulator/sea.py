@@ -82,17 +82,19 @@ def quat_from_matrix(m):
     return q if q[0] >= 0 else tuple(-c for c in q)
 
 
-def mat_mul(a, b):
-    # written out: the BNO055 model and the platform's physics call these per sample
-    (a0, a1, a2), (b0, b1, b2) = a, b
-    return tuple(
-        (
-            r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
-            r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
-            r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2],
-        )
-        for r in (a0, a1, a2)
+def _row_times(r, b0, b1, b2):
+    return (
+        r[0] * b0[0] + r[1] * b1[0] + r[2] * b2[0],
+        r[0] * b0[1] + r[1] * b1[1] + r[2] * b2[1],
+        r[0] * b0[2] + r[1] * b1[2] + r[2] * b2[2],
     )
+
+
+def mat_mul(a, b):
+    # written out (no generator): the BNO055 model and the platform's physics call these
+    # per sample
+    (a0, a1, a2), (b0, b1, b2) = a, b
+    return (_row_times(a0, b0, b1, b2), _row_times(a1, b0, b1, b2), _row_times(a2, b0, b1, b2))
 
 
 def mat_vec(m, v):
