@@ -75,9 +75,12 @@ class Gpio:
         self.pwm = None  # the PWM attached to this pin, if any
 
     def __setattr__(self, name, value):
-        object.__setattr__(self, name, value)
         if name in ELECTRICAL:
+            d = self.__dict__
+            if name in d and d[name] is value:  # the same level written again: no change
+                return
             self.board.pin_changes += 1
+        object.__setattr__(self, name, value)
 
     def level(self):
         if self.mode in ("out", "od") and self.pwm is None:

@@ -138,9 +138,12 @@ class PWM:
             self._g.pwm = None
 
     def __setattr__(self, name, value):
-        object.__setattr__(self, name, value)
         if name in PWM._OUTPUT:  # the pin's signal changed (board.Gpio: pin_changes)
+            d = self.__dict__
+            if name in d and d[name] == value and type(d[name]) is type(value):
+                return  # the same duty written again (every tick): no change
             self._g.board.pin_changes += 1
+        object.__setattr__(self, name, value)
 
     def _check(self):
         if not self.active:
