@@ -24,10 +24,6 @@ def _bits(n):
     return b
 
 
-def _clamp(x, lim):
-    return lim if x > lim else (-lim if x < -lim else x)
-
-
 class PID:
     """One loop of the cascade; `e` and `y` are ints in the loop's units.
 
@@ -87,20 +83,25 @@ class PID:
         self.y = 0
 
     def update(self, e):
+        # each clamp to ±lim written out (two loops per leg and tick: no calls)
         if -self.dead_band <= e <= self.dead_band:
             e = 0
-        acc = self._acc + self._ki * _clamp(e, self._ei_max)
-        acc = _clamp(acc, self._i_lim)
+        lim = self._ei_max
+        acc = self._acc + self._ki * (lim if e > lim else (-lim if e < -lim else e))
+        lim = self._i_lim
+        acc = lim if acc > lim else (-lim if acc < -lim else acc)
         self._acc = acc
-        s = (
-            self._kp * _clamp(e, self._ep_max)
-            + acc
-            + self._kd * _clamp(e - self._e_prev, self._ed_max)
-        )
+        lim = self._ep_max
+        s = self._kp * (lim if e > lim else (-lim if e < -lim else e)) + acc
+        de = e - self._e_prev
+        lim = self._ed_max
+        s += self._kd * (lim if de > lim else (-lim if de < -lim else de))
         self._e_prev = e
         self.e = e
         q = self._q
-        y = _clamp((s + (1 << (q - 1))) >> q, self.y_max)
+        lim = self.y_max
+        y = (s + (1 << (q - 1))) >> q
+        y = lim if y > lim else (-lim if y < -lim else y)
         self.y = y
         return y
 
