@@ -260,15 +260,21 @@ class Actuator:
         xa = self._at(sa, x0, v0, vc)
         xb = self._at(sb, x0, v0, vc)
         lag = self.lag_s
+        stroke = self.stroke_mm
         for m in range(i0 + 1, i_end + 1) if up else range(i0, i_end, -1):
             b = self._boundary(m)
             s = sa + (b - xa) / (xb - xa) * (sb - sa) if xb != xa else sa
-            for _ in range(3):  # Newton on x(s) = b
-                e = math.exp(-s / lag) if lag > 0 else 0.0
+            for _ in range(3):  # Newton on x(s) = b (x(s): _at's, with this e)
+                if lag > 0:
+                    e = math.exp(-s / lag)
+                    x = x0 + vc * s + (v0 - vc) * lag * (1 - e)
+                else:
+                    e = 0.0
+                    x = x0 + vc * s
                 v = vc + (v0 - vc) * e
                 if v == 0.0:
                     break
-                s -= (self._at(s, x0, v0, vc) - b) / v
+                s -= (min(max(x, 0.0), stroke) - b) / v
                 s = min(max(s, sa), sb)
             tb = t0 + int(s * 1e6)
             level = (1 if m % 2 == 0 else 0) if up else (1 if (m - 1) % 2 == 0 else 0)
