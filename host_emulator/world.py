@@ -37,10 +37,14 @@ class World:
         others' do: every board has its own CPU."""
         clock = _clock.get()
         devices = self.devices
+        boards = self.boards
+        step_us = self.step_us
         try:
             while self.t_us < t_us:
                 t0 = self.t_us
-                t1 = min(t0 + self.step_us, t_us)
+                t1 = t0 + step_us
+                if t1 > t_us:
+                    t1 = t_us
                 events = None  # most steps have no edge: no list for them
                 for d in devices:
                     ev = d.step(t0, t1)
@@ -58,9 +62,10 @@ class World:
                             gpio.board.scheduler.run()
                 clock.hold(t1)
                 self.t_us = t1
-                for b in self.boards:  # (the checks inline: 4 boards × every step)
-                    if b.wdt_timeout_ms is not None:
-                        b.check_watchdog(t1)
+                for b in boards:  # (the checks inline: 4 boards × every step)
+                    wdt = b.wdt_timeout_ms
+                    if wdt is not None and t1 - b.wdt_fed_us > wdt * 1000:
+                        b.check_watchdog(t1)  # it bites (unless the board is resetting)
                     if drain and b.scheduler.queue and b is not blocked:
                         b.scheduler.run()
         finally:
