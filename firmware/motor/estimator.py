@@ -94,6 +94,7 @@ class Estimator:
         self.edge_faults = 0  # edges that contradicted the model, cumulative
         self.debounce_fixes = 0  # parity corrections an edge rejected as bounce explains
         self._rej_before_edge = hall.rejected  # hall.rejected before the last counted edge
+        self._last_sign = 0  # the direction the last edges were counted in (0: unknown)
         self.faults_since_home = 0
         self.travel_mp = 0  # modelled travel since the last edge (unsigned)
         self._moved_mp = 0  # ... signed, from _edge_mp
@@ -275,6 +276,7 @@ class Estimator:
             else:
                 self._pair_n = 0
             self.half = i + k
+            self._last_sign = sign
             x = edge + (x - at_edge)
             self._edge_mp = edge
             self._moved_mp = x - edge
@@ -475,7 +477,11 @@ class Estimator:
         self._mismatch = False
         lo = self._boundary(self.half)
         hi = self._boundary(self.half + 1)
-        if self.position_mp - lo >= (hi - lo) >> 1:
+        # an edge rejected since the last one counted explains it: the leg came back over
+        # that boundary within the debounce (a speed loop dithering on it): undo that edge.
+        # Else step to the neighbouring half on the side the estimate is on.
+        back = hall.rejected != self._rej_before_edge and self._last_sign != 0
+        if (self._last_sign < 0) if back else (self.position_mp - lo >= (hi - lo) >> 1):
             self.half += 1
             self.position_mp = hi
         else:
@@ -487,10 +493,8 @@ class Estimator:
         self._anchored = False
         self._single_sign = 0
         self.lag.forget()
-        if hall.rejected != self._rej_before_edge:
-            # an edge was rejected since the last one counted: the leg came back over that
-            # boundary within the debounce (a speed loop dithering on it): the hall was
-            # right, the debounce was not; not a contradiction
+        self._last_sign = 0
+        if back:  # the hall was right, the debounce was not: not a contradiction
             self.debounce_fixes += 1
         else:
             self._fault()
