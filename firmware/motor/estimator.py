@@ -33,7 +33,6 @@ from motor.lag import LagLearner, StartProbe, a1_of, alpha
 from motor.units import FULL, MILLI, PULSE_SPEED_US, SPEED_US_PER_MP, speed_from_mm_s
 
 HALF_MP = const(500)  # one edge: half a pitch
-_QUARTER_MP = const(250)
 _SPEED_TIMEOUT_US = const(500000)  # no edge for 500 ms: speed is 0 (thesis Counter_conf.h)
 _MAX_DT_MS = const(200)  # a tick later than this is integrated as this long
 _SPEED_NUM = const(63500000)  # speed at full command = edges · this / (∫ command dt, ms)
@@ -55,6 +54,11 @@ _DUTY_PITCH_MAX_US = const(1000000)  # (t · 1000 stays below 2**30)
 _PLACE_MIN_MP = const(50)  # the end stop's half reaches this far above it at least ...
 _PLACE_MAX_MP = const(650)  # ... and at most (a half is 40 … 60 % of a pitch)
 STALL_TRAVEL_MP = const(3000)  # modelled travel of three pitches with no edge: stalled
+
+
+def _stop_half(d):
+    """The end stop's half pitch reaches d milli-pulses above it, within what a half can be."""
+    return _PLACE_MIN_MP if d < _PLACE_MIN_MP else (_PLACE_MAX_MP if d > _PLACE_MAX_MP else d)
 
 
 class Estimator:
@@ -80,7 +84,7 @@ class Estimator:
         self.position_mp = 0  # position estimate, milli-pulses (0 = retracted end)
         self.count = 0  # the same, to the nearest pulse
         self.half = 0
-        self._grid_mp = -_QUARTER_MP  # where boundary 0 of the half pitches is
+        self._grid_mp = 0  # where boundary 0 of the half pitches is (zero() hangs it)
         self.high_mp = HALF_MP  # the high half's length (the hall's duty), learned
         self.duty_samples = 0
         self._anchor_j = 0  # the grid hangs on boundary _anchor_j at _anchor_mp (or, with
@@ -251,9 +255,7 @@ class Estimator:
                     # the first edge out of the end stop: the boundaries are where the model,
                     # lag measured, says this one is (where in its half the stop is, the
                     # hall cannot say): instead of the middle of the half
-                    d = _PLACE_MIN_MP if moved < _PLACE_MIN_MP else moved
-                    d = _PLACE_MAX_MP if d > _PLACE_MAX_MP else d
-                    self._hang(j, d, False)
+                    self._hang(j, _stop_half(moved), False)
                     self._placed_us = hall.last_us  # (placed again when the lag is measured)
             if sure and n == 1:
                 if self._single_sign == sign:
@@ -398,8 +400,7 @@ class Estimator:
         """The start that placed the grid measured the lag: where the first edge out of the
         end stop is, with that lag (the grid, the position and the last edge move alike)."""
         self._placed_us = 0
-        d = self.probe.first_edge_travel(lag16, self.v_out)
-        d = _PLACE_MIN_MP if d < _PLACE_MIN_MP else (_PLACE_MAX_MP if d > _PLACE_MAX_MP else d)
+        d = _stop_half(self.probe.first_edge_travel(lag16, self.v_out))
         shift = d - self._anchor_mp
         self._hang(self._anchor_j, d, False)
         self.position_mp += shift
