@@ -203,17 +203,19 @@ rates = st.tuples(*[st.floats(-2.0, 2.0)] * 3)
 def test_set_points_stay_in_range_and_speed(seq, centre, predict, heave):
     lw = law(centre=centre, predict=predict, heave=heave, reference="first")
     lw.start(K.lengths_from_pulses([100.0] * 6))
-    prev = [100.0] * 6
+    follower = [100.0] * 6  # legs following the set points at full speed
+    slack = L.STEP_SLACK_M / K.PULSE_M
     for k, (rpy, w) in enumerate(seq):
         c = lw.step(K.quat_from_rpy(*rpy), w, (0.0, 0.0, 3.0), stamp=0.01 * k)
         lo = K.SOFT_MIN + L.MARGIN_PULSES - 1e-9
         hi = K.SOFT_MAX - L.MARGIN_PULSES + 1e-9
         assert all(lo <= x <= hi for x in c.set_point)
         assert all(abs(v) <= V_MAX_P * (1 + 1e-9) for v in c.set_point_dot)
-        if k:  # no leg moves more than v_max·dt in a sample
-            assert all(abs(a - b) <= V_MAX_P * 0.01 + 1e-6 for a, b in zip(c.set_point, prev))
+        step = V_MAX_P * 0.01
+        for i, x in enumerate(c.set_point):  # never more than the slack ahead of them
+            assert abs(x - follower[i]) <= step + slack + 1e-6
+            follower[i] += max(-step, min(step, x - follower[i]))
         assert min(c.headroom) >= -1e-6
-        prev = c.set_point
 
 
 def test_ramp_from_park():
@@ -635,9 +637,19 @@ def _legs(*speeds):
     }
 
 
-def test_the_speed_budget_is_the_slowest_learned_leg_per_direction():
+def _flat(pairs):
+    return [v for pair in pairs for v in pair]
+
+
+def _per_leg(*pairs):
+    """legs 1..6 (v_out, v_in) m/s from {leg: (v_out, v_in)} (mm/s), 0.112 for the others."""
+    d = dict(pairs)
+    return tuple(tuple(v / 1000 for v in d.get(leg, (112.0, 112.0))) for leg in range(1, 7))
+
+
+def test_the_speed_budget_is_each_legs_learned_speed_per_direction():
     ctl = C.PlatformController(lambda *a: None, lambda: 0.0, {"v_max": 0.112}, log=lambda s: None)
-    assert ctl.law.v_max == (0.112, 0.112)  # nothing learned yet: the configured speed
+    assert ctl.law.v_max == ((0.112, 0.112),) * 6  # nothing learned yet: the configured speed
 
     def status(node, legs):
         ctl.on_message(
@@ -646,15 +658,21 @@ def test_the_speed_budget_is_the_slowest_learned_leg_per_direction():
         )
 
     status("motor3", [5, 6])  # today's boards: "legs" lists the leg numbers, no speeds
-    assert ctl.law.v_max == (0.112, 0.112)
+    assert ctl.law.v_max == ((0.112, 0.112),) * 6
     status("motor1", _legs((1, (70.0, 80.0)), (2, (75.0, 60.0))))
-    assert ctl.law.v_max == pytest.approx((0.070, 0.060))  # legs 3-6: still 112
+    assert _flat(ctl.law.v_max) == pytest.approx(
+        _flat(_per_leg((1, (70.0, 80.0)), (2, (75.0, 60.0))))
+    )
     status("motor2", _legs((3, (90.0, 55.0)), (4, ("fast", 50.0))))  # leg 4: not a number
-    assert ctl.law.v_max == pytest.approx((0.070, 0.055))
+    want = _per_leg((1, (70.0, 80.0)), (2, (75.0, 60.0)), (3, (90.0, 55.0)))
+    assert _flat(ctl.law.v_max) == pytest.approx(_flat(want))
     assert ctl.law.limiter.v_max == ctl.law.v_max
-    assert ctl.status()["speed_budget_mm_s"] == [70.0, 55.0]
+    assert ctl.status()["speed_budget_mm_s"] == [70.0, 55.0]  # the slowest leg's each way
+    assert ctl.status()["leg_speed_budget_mm_s"][2] == [90.0, 55.0]
     status("motor2", _legs((3, (90.0, 0.0)), (4, (72.0, float("nan")))))  # unusable: ignored
-    assert ctl.law.v_max == pytest.approx((0.070, 0.060))
+    assert _flat(ctl.law.v_max) == pytest.approx(
+        _flat(_per_leg((1, (70.0, 80.0)), (2, (75.0, 60.0))))
+    )
     # a cap (the command line's --v-max) still caps it
     capped = C.PlatformController(
         lambda *a: None, lambda: 0.0, {"v_max": 0.112, "v_cap": 0.065}, log=lambda s: None
@@ -665,28 +683,35 @@ def test_the_speed_budget_is_the_slowest_learned_leg_per_direction():
             {"online": True, "state": "IDLE", "legs": _legs((1, (70.0, 58.0)), (2, (75.0, 60.0)))}
         ),
     )
-    assert capped.law.v_max == pytest.approx((0.065, 0.058))
+    assert _flat(capped.law.v_max) == pytest.approx(
+        _flat(((0.065, 0.058), (0.065, 0.060)) + ((0.065,) * 2,) * 4)
+    )
 
 
 def test_drive_keeps_to_the_learned_speeds(platform):
-    """motor2's leg 3 learned 40 mm/s out and 30 mm/s in (slower than the sea needs): every
-    set point's feed-forward and step stay within them, per direction."""
+    """motor2's leg 3 learned 40 mm/s out and 30 mm/s in (slower than the sea needs): its
+    set points' feed-forward stays within them, and the set points never get more than the
+    slack ahead of a leg following them at those speeds, per direction."""
     p = platform()
     b = p.motors[1]
     report = b.node.status
     b.node.status = lambda: dict(report(), legs=_legs((3, (40.0, 30.0)), (4, (72.1, 72.1))))
     assert p.until_state("DRIVE")
     p.run(4000)
-    assert p.ctl.law.v_max == pytest.approx((0.040, 0.030))
+    assert _flat(p.ctl.law.v_max[2:4]) == pytest.approx(_flat(((0.040, 0.030), (0.0721, 0.0721))))
     sps = p.on("stewart/setpoints", int(p.ctl.drive_t0 * 1000) + 100)
     v_out, v_in = 40.0 / 1000 / K.PULSE_M, 30.0 / 1000 / K.PULSE_M  # pulses/s
-    dots = [v for m in sps for v in m["set_point_dot"]]
+    dots = [m["set_point_dot"][2] for m in sps]
     assert all(-v_in * (1 + 1e-6) - 1e-3 <= v <= v_out * (1 + 1e-6) + 1e-3 for v in dots)
-    assert max(dots) > 0.9 * v_out and min(dots) < -0.9 * v_in  # the budget is what limits
+    assert min(dots) < -0.9 * v_in  # its budget is what limits (retracting: extending is
+    # spared by the lift, which raises the platform while leg 3 retracts at its limit)
+    slack = L.STEP_SLACK_M / K.PULSE_M
+    follower = sps[0]["set_point"][2]  # leg 3 following its set points at full speed
     for a, c in zip(sps, sps[1:]):
         dt = c["stamp"] - a["stamp"]
-        for x, y in zip(a["set_point"], c["set_point"]):
-            assert -v_in * dt - 0.01 <= y - x <= v_out * dt + 0.01
+        d = c["set_point"][2] - follower
+        assert -v_in * dt - slack - 0.01 <= d <= v_out * dt + slack + 0.01
+        follower += max(-v_in * dt, min(v_out * dt, d))
 
 
 # -- real boats turn: the yaw reference follows the heading (issue 9 item 6) -----------------

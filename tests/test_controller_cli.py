@@ -105,7 +105,7 @@ def test_the_boards_configured_speed_is_the_one_source_of_the_budget(rig):
     cfg, *_ = C.config_from_args(args, environ={})
     assert cfg["v_max"] == pytest.approx(0.080) and cfg["v_cap"] == pytest.approx(0.060)
     ctl = C.PlatformController(lambda *a: None, lambda: 0.0, cfg, log=lambda s: None)
-    assert ctl.law.v_max == pytest.approx((0.060, 0.060))  # the cap caps it
+    assert ctl.law.v_max == ((0.060, 0.060),) * 6  # the cap caps it
 
 
 def test_controller_errors_go_to_stderr(capsys, monkeypatch):

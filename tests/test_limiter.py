@@ -77,14 +77,40 @@ def test_clamps_and_signs():
 
 
 # -- the limiter ---------------------------------------------------------------------------
-def _check(r, prev_offset, dt, v_max=L.V_MAX):
+class Follower:
+    """Legs that follow the set points at full speed (budget per leg and direction): what a
+    PoseLimiter promises is that no set point gets more than its slack ahead of them."""
+
+    def __init__(self, lengths, v_max=L.V_MAX, slack=L.STEP_SLACK_M):
+        self.at = list(lengths)
+        self.v_out, self.v_in = L.leg_budgets(v_max)
+        self.slack = slack
+        self.most_out = self.most_in = 0.0  # the largest move in a tick each way (m)
+
+    def check(self, r, dt):
+        for i in range(6):
+            d = r.lengths[i] - self.at[i]
+            out, back = self.v_out[i] * dt, self.v_in[i] * dt
+            assert -back - self.slack - TOL <= d <= out + self.slack + TOL, (i, d)
+            m = max(-back, min(out, d))
+            self.at[i] += m
+            self.most_out, self.most_in = max(self.most_out, m), max(self.most_in, -m)
+            assert -self.v_in[i] - TOL <= r.leg_speed[i] <= self.v_out[i] + TOL
+
+
+def _check(r, prev_offset, dt, v_max=L.V_MAX, follower=None):
+    """In range, feed-forward within the budget; follower None (limit_pose, no slack): no leg
+    moves faster than v_max within the tick, else within the follower's slack."""
     lo = K.SOFT_MIN + L.MARGIN_PULSES
     hi = K.SOFT_MAX - L.MARGIN_PULSES
     assert all(lo - 1e-6 <= v <= hi + 1e-6 for v in r.set_point), r.set_point
     assert all(h >= -TOL for h in r.headroom)
-    prev = K.leg_lengths(L.from_offset(prev_offset))
-    for a, b in zip(r.lengths, prev):
-        assert abs(a - b) <= v_max * dt + TOL  # never faster than the leg within a tick
+    if follower is None:
+        prev = K.leg_lengths(L.from_offset(prev_offset))
+        for a, b in zip(r.lengths, prev):
+            assert abs(a - b) <= v_max * dt + TOL  # never faster than the leg within a tick
+    else:
+        follower.check(r, dt)
     assert all(abs(v) <= v_max + TOL for v in r.leg_speed)
     assert all(abs(v) * K.PULSE_M <= v_max + TOL for v in r.set_point_dot)
     assert 0.0 <= r.s <= 1.0 and 0.0 <= r.u <= 1.0
@@ -240,6 +266,7 @@ def test_sea_tracking_in_a_loop():
             q_ref, K.quat_mul(q_ref, quat(0, 2 * D * math.sin(1.1), 0)), centre_z=cz
         )
         lim = L.PoseLimiter(start=L.to_offset(start))
+        follower = Follower(K.leg_lengths(start))
         dt = 0.02
         any_limited = False
         for k in range(150):
@@ -248,7 +275,7 @@ def test_sea_tracking_in_a_loop():
             pose, _ = L.compensating_pose(q_ref, K.quat_mul(q_ref, quat(r_, p_, 0)), centre_z=cz)
             prev = lim.prev
             r = lim.step(L.to_offset(pose), None, dt)
-            _check(r, prev, dt)
+            _check(r, prev, dt, follower=follower)
             any_limited = any_limited or r.limited
         assert any_limited == expect_limited
 
@@ -257,9 +284,9 @@ def test_a_speed_budget_per_direction():
     """v_max = (extending, retracting): each leg's step and feed-forward speed stay within
     its direction's budget, and extending may use more than the slower retraction."""
     v_out, v_in = 0.06, 0.03
-    lim = L.PoseLimiter(v_max=(v_out, v_in))
+    lim = L.PoseLimiter(v_max=(v_out, v_in), lift=False)
+    follower = Follower(K.leg_lengths(K.HOME), (v_out, v_in))
     dt = 0.01
-    most_out = most_in = 0.0
     for k in range(400):
         t = k * dt
         off = (
@@ -278,12 +305,97 @@ def test_a_speed_budget_per_direction():
             -0.1 * math.sin(2.5 * t),
             0.0,
         )
-        prev = K.leg_lengths(L.from_offset(lim.prev))
-        r = lim.step(off, rate, dt)
-        for a, b in zip(r.lengths, prev):
-            assert -v_in * dt - TOL <= a - b <= v_out * dt + TOL
-            most_out, most_in = max(most_out, a - b), max(most_in, b - a)
-        assert all(-v_in - TOL <= v <= v_out + TOL for v in r.leg_speed)
-    assert most_in > 0.99 * v_in * dt  # retraction is what limits here
-    assert most_out > 1.3 * v_in * dt  # extension is not held to the slower direction
+        follower.check(lim.step(off, rate, dt), dt)
+    assert follower.most_in > 0.99 * v_in * dt  # retraction is what limits here
+    assert follower.most_out > 1.3 * v_in * dt  # extension is not held to the slower direction
     assert L.speed_budget(0.05) == (0.05, 0.05) and L.speed_budget((0.05, 0.04)) == (0.05, 0.04)
+
+
+def test_a_speed_budget_per_leg():
+    """Six pairs: each leg keeps to its own budget, and a fast leg is not held to the slowest."""
+    pairs = ((0.07, 0.05), (0.06, 0.03), (0.072, 0.06), (0.05, 0.05), (0.08, 0.07), (0.065, 0.04))
+    assert L.leg_budgets(pairs) == (tuple(p[0] for p in pairs), tuple(p[1] for p in pairs))
+    assert L.leg_budgets(0.05) == ((0.05,) * 6, (0.05,) * 6)
+    assert L.leg_budgets((0.05, 0.04)) == ((0.05,) * 6, (0.04,) * 6)
+    assert L.speed_budget(pairs) == (0.05, 0.03)  # the slowest leg's each way
+    lim = L.PoseLimiter(v_max=pairs, lift=False)
+    follower = Follower(K.leg_lengths(K.HOME), pairs)
+    dt = 0.01
+    for k in range(300):
+        t = k * dt
+        off = (0.0, 0.0, 0.0, 0.06 * math.sin(3 * t), 0.05 * math.cos(3 * t), 0.0)
+        rate = (0.0, 0.0, 0.0, 0.18 * math.cos(3 * t), -0.15 * math.sin(3 * t), 0.0)
+        follower.check(lim.step(off, rate, dt), dt)
+    assert follower.most_out > 1.2 * 0.05 * dt and follower.most_in > 1.2 * 0.03 * dt
+
+
+def _noisy_roll(lim, noise, ticks=200, dt=0.01):
+    """A roll at a steady rate (legs well within the budget) whose samples carry alternating
+    noise of `noise` rad: how many ticks the limiter limits, and the largest |command -
+    desired| (rad)."""
+    rate = 0.7 * 0.0721 / 0.24  # rad/s: about 0.7 of the budget on the busiest leg
+    limited, worst = 0, 0.0
+    for k in range(ticks):
+        phi = -0.04 + rate * k * dt + (noise if k % 2 else -noise)
+        r = lim.step((0.0, 0.0, 0.0, phi, 0.0, 0.0), (0.0, 0.0, 0.0, rate, 0.0, 0.0), dt)
+        limited += r.u < 1.0
+        worst = max(worst, abs(r.offset[3] - phi))
+    return limited, worst
+
+
+def test_sample_noise_within_the_budget_passes_unlimited():
+    """The set points' sample-to-sample noise (in the emulated platform ~10 mm/s rms of leg
+    speed) is not clipped while the motion is within the budget: the slack lets a set point
+    run half a pulse ahead of a leg at full speed. Without slack every noisy tick is cut."""
+    start = (0.0, 0.0, 0.0, -0.04, 0.0, 0.0)
+    noise = 0.4 * 0.0721 * 0.01 / 0.24  # a noisy sample asks 1.1 of the budget for a tick
+    limited, worst = _noisy_roll(L.PoseLimiter(start=start, lift=False), noise)
+    assert limited <= 1 and worst < 1e-12
+    limited, worst = _noisy_roll(L.PoseLimiter(start=start, lift=False, slack=0.0), noise)
+    assert limited > 50 and worst > 0.5 * noise
+
+
+def _loaded_sea(lift, seconds=6.0, dt=0.01):
+    """The thesis sea (roll/pitch 2° at 6 rad/s) about the platform origin on legs that
+    retract at 45 of their 72 mm/s (its peak asks ~48 mm/s of a leg each way); then 2 s at
+    rest. Returns (results, desired offsets, follower)."""
+    budget = (0.072, 0.045)
+    q_ref = quat(0, 0, 0)
+    start, lengths = L.compensating_pose(
+        q_ref, quat(0, 2 * D * math.sin(1.1), 0), centre_z=K.HOME_Z
+    )
+    lim = L.PoseLimiter(v_max=budget, lift=lift, start=L.to_offset(start))
+    follower = Follower(lengths, budget)
+    out, want = [], []
+    n = int(seconds / dt)
+    for k in range(n + int(2.0 / dt)):
+        t = min(k, n) * dt
+        r_, p_ = 2 * D * math.sin(6 * t), 2 * D * math.sin(6 * t + 1.1)
+        pose, _ = L.compensating_pose(q_ref, quat(r_, p_, 0), centre_z=K.HOME_Z)
+        off = L.to_offset(pose)
+        if k < n:  # the pose's rate: -(roll, pitch) rates (small angles, exact enough here)
+            rate = (0, 0, 0, -12 * D * math.cos(6 * t), -12 * D * math.cos(6 * t + 1.1), 0)
+        else:
+            rate = (0.0,) * 6
+        r = lim.step(off, rate, dt)
+        follower.check(r, dt)
+        out.append(r)
+        want.append(off)
+    return out, want
+
+
+def test_the_lift_lets_legs_short_of_retract_speed_keep_the_attitude():
+    """Without the lift the limiter scales the sea down on legs that retract too slowly;
+    with it the attitude is kept exactly (only z differs, by at most LIFT_LIMIT), every leg
+    within its budget each way, and the lift goes back to 0 at rest."""
+    plain, _ = _loaded_sea(lift=False)
+    assert min(r.s for r in plain) < 0.95
+    lifted, want = _loaded_sea(lift=True)
+    assert all(r.s == 1.0 for r in lifted)
+    for r, w in zip(lifted, want):
+        assert r.offset[3:] == pytest.approx(w[3:], abs=1e-12)
+        assert r.offset[:2] == pytest.approx(w[:2], abs=1e-12)
+        assert abs(r.offset[2] - w[2]) <= L.LIFT_LIMIT + 1e-12
+    lifts = [r.lift for r in lifted]
+    assert max(abs(x) for x in lifts) > 1e-4  # it did lift
+    assert abs(lifts[-1]) < 1e-4  # and came back down at rest

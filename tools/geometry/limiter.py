@@ -27,14 +27,26 @@ d = (x, y, z, phi, theta, psi) (m, rad; XYZ angles), its rate, the previous comm
 and the tick dt, it commands
     1. q_s = HOME + s·d with the largest s in [0, 1] (bisection) such that every leg is
        within [l_min, l_max] and its feed-forward speed J·(s·rate) within [-v_in, v_out];
-    2. q = q_prev + u·(q_s - q_prev) with the largest u in [0, 1] such that no leg moves
-       more than v_out·dt out or v_in·dt in this tick (and stays within range).
-The speed budget v_max is one speed for both directions, or a pair (v_out, v_in): extending
-and retracting (a loaded leg retracts faster than it extends), the slowest leg's each.
+    2. q = q_prev + u·(q_s - q_prev) with the largest u in [0, 1] such that no leg's set
+       point gets more than `slack` ahead of a leg that follows the set points at full speed
+       (v_out·dt out or v_in·dt in per tick; with slack 0: no leg moves more than that in a
+       tick), and every leg stays within range.
+The speed budget v_max is one speed for both directions, a pair (v_out, v_in), extending and
+retracting, for every leg, or six such pairs, one per leg (leg_budgets): each leg's own
+learned speeds each way (a loaded leg retracts slower than it extends).
 One factor for all legs at each stage: the pose is scaled toward home (then rate-limited
 along a straight line in pose space), never clipped leg by leg. s = 1 and u = 1 whenever the
 desired motion is feasible. The bisection assumes the constraints are monotone along the
 ray (they are, near home, for this geometry); the result is checked and s/u only ever shrink.
+
+The lift (PoseLimiter, lift_rate). The compensation asks for a rotation: the platform's
+height is free, and every leg lengthens as it rises. Legs that retract slower than they
+extend (loaded) run out of speed first while they retract; a slow rise at those moments
+(d(leg)/dz·rate_z added to every leg) moves the demand toward extension, where they have
+speed to spare, and the platform sinks back in between. PoseLimiter adds such a heave, the
+lift, of at most LIFT_LIMIT: its rate keeps every leg within LIFT_SHARE of its budget (else
+within the budget) where one rate can, and heads back to 0 within LIFT_BACK_S where the
+budget leaves room. It moves the platform's height by a few mm and leaves its attitude alone.
 """
 
 import math
@@ -51,6 +63,15 @@ MARGIN_PULSES = 2.0  # kept from the soft range's ends
 L_MIN = K.L_ZERO + (K.SOFT_MIN + MARGIN_PULSES) * K.PULSE_M
 L_MAX = K.L_ZERO + (K.SOFT_MAX - MARGIN_PULSES) * K.PULSE_M
 V_MAX = K.V_DATASHEET  # m/s (56.8 pulses/s)
+# the set points may run this far ahead of legs moving at full speed toward them (stage 2):
+# their sample-to-sample noise passes (about 10 mm/s rms of leg speed in the emulated platform,
+# the BNO055's quantisation and noise through the prediction), a jump is spread at full speed
+STEP_SLACK_M = 0.5 * K.PULSE_M
+# the lift (PoseLimiter): a heave of at most LIFT_LIMIT that keeps the legs' speeds within
+# LIFT_SHARE of their budgets where one rate can, back to 0 within LIFT_BACK_S where it can
+LIFT_SHARE = 0.9
+LIFT_LIMIT = 0.02  # m
+LIFT_BACK_S = 0.5
 
 
 def _clamp(x, lim):
@@ -130,9 +151,10 @@ class Limited:
     pose; lengths (m) and set_point (pulses) of the legs; set_point_dot (pulses/s) and
     leg_speed (m/s): the legs' feed-forward speed; s: the scale of stage 1, u: the share of
     the step taken in stage 2 (both 1 when nothing was limited); headroom (m, per leg, from
-    [l_min, l_max]); limited: s < 1 or u < 1."""
+    [l_min, l_max]); limited: s < 1 or u < 1; follower (m, per leg): legs that follow the
+    set points at full speed (stage 2); lift (m): the lift in the pose (PoseLimiter)."""
 
-    def __init__(self, offset, lengths, leg_speed, s, u, l_min, l_max):
+    def __init__(self, offset, lengths, leg_speed, s, u, l_min, l_max, follower):
         self.offset = offset
         self.pose = from_offset(offset)
         self.lengths = lengths
@@ -143,6 +165,8 @@ class Limited:
         self.u = u
         self.headroom = headroom(lengths, l_min, l_max)
         self.limited = s < 1.0 or u < 1.0
+        self.follower = follower
+        self.lift = 0.0
 
     def __repr__(self):
         return "Limited(s=%.4f, u=%.4f, set_point=%s)" % (
@@ -152,11 +176,20 @@ class Limited:
         )
 
 
-def speed_budget(v_max):
-    """(v_out, v_in) (m/s) of a speed budget: one speed or a pair (extending, retracting)."""
+def leg_budgets(v_max):
+    """(v_out per leg, v_in per leg) (m/s, six each) of a speed budget: one speed, a pair
+    (extending, retracting) for every leg, or six such pairs (legs 1..6)."""
     if isinstance(v_max, (tuple, list)):
-        return float(v_max[0]), float(v_max[1])
-    return float(v_max), float(v_max)
+        if len(v_max) == 6:
+            return tuple(float(v[0]) for v in v_max), tuple(float(v[1]) for v in v_max)
+        return (float(v_max[0]),) * 6, (float(v_max[1]),) * 6
+    return (float(v_max),) * 6, (float(v_max),) * 6
+
+
+def speed_budget(v_max):
+    """(v_out, v_in) (m/s) of a speed budget (see leg_budgets): the slowest leg's each way."""
+    v_out, v_in = leg_budgets(v_max)
+    return min(v_out), min(v_in)
 
 
 def _in_range(lengths, l_min, l_max):
@@ -193,22 +226,26 @@ def limit_pose(
     v_max=V_MAX,
     iterations=24,
     prev_lengths=None,
+    follower=None,
+    slack=0.0,
 ):
     """Limit a desired pose offset (see the module docstring); returns a Limited.
 
     offset, prev_offset: (x, y, z, phi, theta, psi) from HOME (m, rad); rate: its time
     derivative (m/s, rad/s; None = unknown, no feed-forward check); dt: the tick (s);
     l_min/l_max: leg length range (m; default the soft range less 2 pulses each end);
-    v_max: leg speed limit (m/s), or (extending, retracting) (see speed_budget()).
+    v_max: leg speed limit (m/s; see leg_budgets()).
     prev_offset must itself be within range (a previous output of this function, or HOME's
     offset (0,)*6 at start); prev_lengths: its leg lengths, if known (saves an inverse
-    kinematics)."""
+    kinematics); follower: the lengths of legs following the set points at full speed (the
+    previous result's `follower`; None: prev_lengths), and slack (m): how far ahead of them a
+    set point may get."""
     ok_home = _HOME_OK.get((l_min, l_max))
     if ok_home is None:
         ok_home = _HOME_OK[(l_min, l_max)] = _in_range(K.leg_lengths(K.HOME), l_min, l_max)
     if not ok_home:
         raise ValueError("home is outside the leg length range")
-    v_out, v_in = speed_budget(v_max)
+    v_out, v_in = leg_budgets(v_max)
 
     def stage1(s):
         q = from_offset(offset, s)
@@ -218,8 +255,8 @@ def limit_pose(
         if rate is None:
             return ls, None
         sp = K.pose_rate_leg_speeds(q, [s * v for v in rate])
-        for v in sp:
-            if v > v_out or -v > v_in:
+        for i in range(6):
+            if sp[i] > v_out[i] or -sp[i] > v_in[i]:
                 return None
         return ls, sp
 
@@ -232,13 +269,15 @@ def limit_pose(
 
     if prev_lengths is None:
         prev_lengths = K.leg_lengths(from_offset(prev_offset))
-    out_step = v_out * dt
-    in_step = v_in * dt
+    if follower is None:
+        follower = prev_lengths
+    out_step = [v * dt for v in v_out]  # a leg at full speed, this tick
+    in_step = [v * dt for v in v_in]
 
     def too_far(ls):
         for i in range(6):
-            d = ls[i] - prev_lengths[i]
-            if d > out_step or -d > in_step:
+            d = ls[i] - follower[i]
+            if d > out_step[i] + slack or -d > in_step[i] + slack:
                 return True
         return False
 
@@ -250,24 +289,57 @@ def limit_pose(
         return o, ls
 
     u = 1.0
-    # u = 1 is the target itself, whose lengths stage 1 has (in range): only the step
-    if too_far(lengths):
+    limited = too_far(lengths)  # u = 1 is the target itself, whose lengths stage 1 has
+    if limited:
         u, (target, lengths) = _largest(stage2, iterations, (tuple(prev_offset), prev_lengths))
-        # feed-forward: the speed this step implies (within the budget by construction)
-        speeds = [(lengths[i] - prev_lengths[i]) / dt for i in range(6)] if dt > 0 else [0.0] * 6
+    moved = [  # the legs at full speed toward the set points
+        max(-in_step[i], min(out_step[i], lengths[i] - follower[i])) for i in range(6)
+    ]
+    if limited:  # feed-forward: the following legs' speed (within the budget)
+        speeds = [m / dt for m in moved] if dt > 0 else [0.0] * 6
     elif speeds is None:
         speeds = [0.0] * 6
-    return Limited(target, lengths, speeds, s, u, l_min, l_max)
+    follower = [follower[i] + moved[i] for i in range(6)]
+    return Limited(target, lengths, speeds, s, u, l_min, l_max, follower)
+
+
+def lift_rate(pose, rate, lift, dt, v_max, share=LIFT_SHARE, limit=LIFT_LIMIT, back_s=LIFT_BACK_S):
+    """The rate (m/s, base z) for the lift at `lift` (m) that keeps every leg's speed
+    J·(rate + rate_z) within `share` of its budget (else within the budget; else as near it
+    as one rate gets them), heading back to 0 within back_s where the budget leaves room,
+    never past ±limit."""
+    rows = K.jacobian_euler(pose)
+    v_out, v_in = leg_budgets(v_max)
+    want = -lift / back_s
+    floor, ceil = (-limit - lift) / dt, (limit - lift) / dt
+    for k in (share, 1.0):
+        lo, hi = floor, ceil
+        for i in range(6):
+            row = rows[i]
+            b = row[2]  # d(leg i)/dz: every leg lengthens as the platform rises
+            v = sum(row[j] * rate[j] for j in range(6))
+            lo = max(lo, (-k * v_in[i] - v) / b)
+            hi = min(hi, (k * v_out[i] - v) / b)
+        if lo <= hi:
+            return min(max(want, lo), hi)
+    return min(max(0.5 * (lo + hi), floor), ceil)
 
 
 class PoseLimiter:
-    """limit_pose with the previous commanded offset kept: step(offset, rate, dt). v_max (one
-    speed or (extending, retracting), m/s) may be changed between steps."""
+    """limit_pose with the previous commanded offset, the follower and the lift kept:
+    step(offset, rate, dt). v_max (see leg_budgets) may be changed between steps; lift=False:
+    no lift. Setting `prev` (a new start) forgets the follower and the lift."""
 
-    def __init__(self, l_min=L_MIN, l_max=L_MAX, v_max=V_MAX, start=None):
+    def __init__(
+        self, l_min=L_MIN, l_max=L_MAX, v_max=V_MAX, start=None, slack=STEP_SLACK_M, lift=True
+    ):
         self.l_min = l_min
         self.l_max = l_max
         self.v_max = v_max
+        self.slack = slack
+        self.use_lift = lift
+        self._follower = None
+        self.lift = 0.0
         self._prev_lengths = None  # of prev, once a step computed them
         self.prev = (0.0,) * 6 if start is None else tuple(start)
 
@@ -280,6 +352,8 @@ class PoseLimiter:
     def prev(self, offset):
         self._prev = tuple(offset)
         self._prev_lengths = None
+        self._follower = None
+        self.lift = 0.0
 
     def reset_from_lengths(self, lengths, guess=K.HOME):
         """Start from the pose the legs are at (forward kinematics)."""
@@ -290,16 +364,26 @@ class PoseLimiter:
         return self.prev
 
     def step(self, offset, rate, dt):
+        lift = self.lift
+        if self.use_lift and rate is not None and dt > 0:
+            offset = (offset[0], offset[1], offset[2] + lift) + tuple(offset[3:])
+            lr = lift_rate(from_offset(offset), rate, lift, dt, self.v_max)
+            rate = (rate[0], rate[1], rate[2] + lr) + tuple(rate[3:])
+            lift += lr * dt
         r = limit_pose(
             offset,
             rate,
-            self.prev,
+            self._prev,
             dt,
             self.l_min,
             self.l_max,
             self.v_max,
             prev_lengths=self._prev_lengths,
+            follower=self._follower,
+            slack=self.slack,
         )
-        self.prev = r.offset
+        self._prev = r.offset
         self._prev_lengths = r.lengths
+        self._follower = r.follower
+        self.lift = r.lift = lift
         return r

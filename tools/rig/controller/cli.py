@@ -94,6 +94,11 @@ def build_parser():
     ap.add_argument("--no-feed-forward", action="store_true", help="no set_point_dot")
     ap.add_argument("--heave", action="store_true", help="heave compensation (default off)")
     ap.add_argument(
+        "--no-lift",
+        action="store_true",
+        help="no lift (the limiter's few mm of heave for legs short of retract speed)",
+    )
+    ap.add_argument(
         "--lead-ms",
         type=parse_lead,
         default="auto",
@@ -192,6 +197,7 @@ def config_from_args(args, environ=None):
         "wait_s": args.wait,
         "home_s": args.home_timeout,
         "heave": args.heave,
+        "lift": not args.no_lift,
         "lead_s": args.lead_ms,
         "centre": args.centre,
         "reference": args.reference,

@@ -25,11 +25,12 @@ DEFAULTS = {
     "heave_limit": L.HEAVE_LIMIT,  # m
     "limits_deg": (5.0, 5.0, 10.0),  # roll, pitch, yaw
     "heading_tau_s": 2.0,  # s: the yaw reference follows the boat's heading (None: fixed)
-    # the legs' speed budget: the slowest leg's learned speed each way, from the boards'
-    # status ("legs": {"<leg>": {"v_out_mm_s", "v_in_mm_s"}}); v_max for a leg not reported
-    # (the speed its board is configured with), and never above v_cap (None: no cap)
+    # the legs' speed budget: each leg's learned speed each way, from the boards' status
+    # ("legs": {"<leg>": {"v_out_mm_s", "v_in_mm_s"}}); v_max for a leg not reported (the
+    # speed its board is configured with), and never above v_cap (None: no cap)
     "v_max": L.V_MAX,  # m/s (datasheet 72.1 mm/s)
     "v_cap": None,  # m/s
+    "lift": True,  # the limiter's lift: a few mm of heave for legs short of retract speed
     "margin_pulses": L.MARGIN_PULSES,  # kept from both ends of the soft range
     "ramp_s": 2.0,
     "nominal_dt": 0.01,  # s, the IMU period when stamps are missing

@@ -56,11 +56,13 @@ At each IMU sample (ControlLaw.step; frames and signs):
     angle rates, mapped back to ω_p (kinematics.euler_rates_to_omega; = -ω_b when nothing
     is clamped); ṫ = ω_p × (t - c) - R_p·ẑ·ḣ; leg speeds = J(pose)·[ṫ; ω_p] (pulses/s) as
     `set_point_dot`. Off: no set_point_dot in the message (the board's feed-forward is 0).
-  - Limits (tools.geometry.limiter.PoseLimiter): every command is scaled toward home by one factor s
-    (legs within the soft range less 2 pulses, feed-forward speeds within the speed budget),
-    then rate limited by one factor u (no leg moves more than the budget·dt in a sample);
-    never clipped leg
-    by leg. The status reports s, u and the smallest headroom (pulses) with its leg.
+  - Limits (tools.geometry.limiter.PoseLimiter): every command is scaled toward home by one
+    factor s (legs within the soft range less 2 pulses, feed-forward speeds within each leg's
+    speed budget), then rate limited by one factor u (no set point more than half a pulse
+    ahead of a leg following them at its full speed); never clipped leg by leg. The limiter
+    also lifts the platform by a few mm while legs that retract slower than they extend
+    would run out of speed (`lift`, default on; the height is free, the attitude untouched).
+    The status reports s, u, the lift and the smallest headroom (pulses) with its leg.
   - DRIVE starts with a ramp (`ramp_s`, 2 s, smoothstep) from the pose the legs are parked
     at (forward kinematics of the measured process values) to the compensating pose.
   - Heave (`heave`, default off): the world-vertical acceleration (R_q · linear_acceleration)
@@ -126,7 +128,7 @@ def cross(a, b):
 class Command:
     """One output of the law: set_point / set_point_dot (pulses, pulses/s, legs 1..6), the
     boat's relative attitude rpy (rad, clamped), the commanded pose, s/u and headroom
-    (pulses) of the limiter, heave (m, commanded), lead (s)."""
+    (pulses) of the limiter, heave (m, commanded), lift (m, the limiter's), lead (s)."""
 
     def __init__(self, limited, rpy, heave, lead, ramp):
         self.limited = limited
@@ -138,6 +140,7 @@ class Command:
         self.headroom = [h / K.PULSE_M for h in limited.headroom]
         self.rpy = rpy
         self.heave = heave
+        self.lift = limited.lift
         self.lead = lead
         self.ramp = ramp
 
@@ -158,7 +161,7 @@ class ControlLaw:
         m = c["margin_pulses"]
         self.l_min = K.L_ZERO + (K.SOFT_MIN + m) * K.PULSE_M
         self.l_max = K.L_ZERO + (K.SOFT_MAX - m) * K.PULSE_M
-        self.v_max = c["v_max"]  # the speed budget: m/s, or (extending, retracting)
+        self.v_max = c["v_max"]  # the speed budget (tools.geometry.limiter.leg_budgets)
         # "auto": INITIAL_LEAD_S until a round trip has been measured
         self.lead = INITIAL_LEAD_S if c["lead_s"] == "auto" else float(c["lead_s"])
         self.q_ref = None
@@ -166,7 +169,7 @@ class ControlLaw:
         # vertical, moving at heading_rate (rad/s); `turn_rate` is the turn it has learned
         self.heading = self.heading_rate = self.turn_rate = 0.0
         self._heading_from_next = False  # start(): the next sample's heading is the reference
-        self.limiter = L.PoseLimiter(self.l_min, self.l_max, self.v_max)
+        self.limiter = L.PoseLimiter(self.l_min, self.l_max, self.v_max, lift=c["lift"])
         self._ramp = None  # (start offset, t0, ramp_s) while ramping in
         self._last_stamp = None
         self._omega_prev = None
@@ -174,7 +177,8 @@ class ControlLaw:
         self.heave_reset()
 
     def set_speed_budget(self, v_max):
-        """The legs' speed budget from now on: m/s, or (extending, retracting) m/s."""
+        """The legs' speed budget from now on: m/s, (extending, retracting) m/s, or six such
+        pairs, legs 1..6."""
         self.v_max = v_max
         self.limiter.v_max = v_max
 
@@ -285,13 +289,13 @@ class ControlLaw:
         rp = K.rot_xyz(pose[3], pose[4], pose[5])
         down = (-rp[2], -rp[5], -rp[8])
         lo, hi = -1e9, 1e9
-        v_out, v_in = L.speed_budget(self.v_max)
-        out_budget, in_budget = c["heave_budget"] * v_out, c["heave_budget"] * v_in
+        v_out, v_in = L.leg_budgets(self.v_max)
+        share = c["heave_budget"]
         for i, row in enumerate(K.jacobian(pose)):
             b = row[0] * down[0] + row[1] * down[1] + row[2] * down[2]
             if abs(b) < 1e-9:
                 continue
-            w_out, w_in = max(out_budget, tilt[i]), max(in_budget, -tilt[i])
+            w_out, w_in = max(share * v_out[i], tilt[i]), max(share * v_in[i], -tilt[i])
             x1, x2 = (-w_in - tilt[i]) / b, (w_out - tilt[i]) / b
             lo, hi = max(lo, min(x1, x2)), min(hi, max(x1, x2))
         lim = c["heave_limit"]

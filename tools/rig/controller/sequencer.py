@@ -240,12 +240,11 @@ class PlatformController:
     def _update_speed_budget(self):
         learned = learned_speeds((b.status, b.legs) for b in self.motors)
         budget = speed_budget(learned, self.cfg["v_max"], self.cfg["v_cap"])
-        n = len(learned)
         if budget != self.law.v_max:
             self.law.set_speed_budget(budget)
             self.log(
-                "controller: leg speed budget %.1f mm/s out, %.1f mm/s in (%d of 6 legs "
-                "learned)" % (budget[0] * 1000, budget[1] * 1000, n)
+                "controller: leg speed budget (out/in mm/s) %s (%d of 6 legs learned)"
+                % (" ".join("%.1f/%.1f" % (o * 1000, i * 1000) for o, i in budget), len(learned))
             )
 
     def _round_trip(self, leg, sp, now):

@@ -1,6 +1,6 @@
 """The legs' speed budget from what the boards learned (issue 9): each motor board reports its
 legs' speeds in its retained status, "legs": {"<leg>": {"v_out_mm_s", "v_in_mm_s", ...}}; the
-limiter keeps every leg within the slowest leg's speed each way."""
+limiter keeps every leg within its own speed each way."""
 
 import math
 
@@ -30,10 +30,12 @@ def learned_speeds(boards):
 
 
 def speed_budget(learned, fallback, cap=None, legs=range(1, 7)):
-    """(v_out, v_in) m/s: the slowest leg's each way, `fallback` for a leg not in `learned`,
-    neither above `cap` (None: no cap)."""
-    v_out = min(learned.get(leg, (fallback, fallback))[0] for leg in legs)
-    v_in = min(learned.get(leg, (fallback, fallback))[1] for leg in legs)
-    if cap is not None:
-        v_out, v_in = min(v_out, cap), min(v_in, cap)
-    return v_out, v_in
+    """((v_out, v_in) m/s per leg, in the order of `legs`): each leg's learned speeds,
+    `fallback` both ways for a leg not in `learned`, neither above `cap` (None: no cap)."""
+    out = []
+    for leg in legs:
+        v_out, v_in = learned.get(leg, (fallback, fallback))
+        if cap is not None:
+            v_out, v_in = min(v_out, cap), min(v_in, cap)
+        out.append((v_out, v_in))
+    return tuple(out)

@@ -60,6 +60,9 @@ def status_of(ctl, now):
         "holding": ctl.holding_since is not None,
         "worst_silence_ms": ctl.heartbeats.worst_ms(),
         "speed_budget_mm_s": [round(v * 1000, 1) for v in L.speed_budget(ctl.law.v_max)],
+        "leg_speed_budget_mm_s": [
+            [round(o * 1000, 1), round(i * 1000, 1)] for o, i in zip(*L.leg_budgets(ctl.law.v_max))
+        ],
     }
     q = ctl.last_q
     if q is not None:
@@ -89,6 +92,7 @@ def status_of(ctl, now):
         d["u"] = round(cmd.u, 4)
         d["ramp"] = round(cmd.ramp, 3)
         d["heave_mm"] = round(cmd.heave * 1000, 2)
+        d["lift_mm"] = round(cmd.lift * 1000, 2)
         d["heading_ref_deg"] = round(K.quat_to_rpy(ctl.law.reference())[2] / DEG, 2)
         d["turn_rate_deg_s"] = round(ctl.law.turn_rate / DEG, 2)
         d["set_point"] = [round(x, 2) for x in cmd.set_point]
