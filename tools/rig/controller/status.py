@@ -48,6 +48,7 @@ def status_of(ctl, now):
         "predict": ctl.cfg["predict"],
         "feed_forward": ctl.cfg["feed_forward"],
         "heave": ctl.cfg["heave"],
+        "lift": ctl.cfg["lift"],
         "centre": ctl.cfg["centre"],
         "reference": ctl.cfg["reference"],
         "lead_ms": round(ctl.law.lead * 1000, 1) if ctl.cfg["predict"] else 0.0,
