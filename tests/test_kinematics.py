@@ -172,8 +172,10 @@ def test_forward_from_a_close_pose_takes_few_steps(q, d):
     # the emulator's case: the last pose is a few ms old (legs move <= 0.11 m/s)
     guess = [q[k] + 2e-4 * d[k] for k in range(6)]
     pose, (it, res, ok) = K.forward(K.leg_lengths(q), guess)
-    assert ok and it <= 3
-    assert pose == pytest.approx(q, abs=1e-9)
+    assert ok and it <= 3 and res <= K.FK_TOL
+    # within what FK_TOL leaves: a guess already within it is taken as it is (yaw at home
+    # moves a leg by ~0.05 m/rad, so 2e-9 rad of yaw is 1e-10 m of length)
+    assert pose == pytest.approx(q, abs=1e-8)
 
 
 def test_forward_reports_failure():

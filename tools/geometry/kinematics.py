@@ -327,6 +327,11 @@ def jacobian_euler(q):
     return _rows(q, True)[1]
 
 
+def lengths_and_jacobian_euler(q):
+    """(leg_lengths(q), jacobian_euler(q)) in one pass."""
+    return _rows(q, True)
+
+
 def euler_rates_to_omega(q, rates):
     """Angular velocity (base frame, rad/s) of R = Rx·Ry·Rz moving at (phi, theta, psi)
     rates: omega = phi_dot·x + theta_dot·Rx(phi)·y + psi_dot·Rx(phi)Ry(theta)·z."""
@@ -341,7 +346,9 @@ def euler_rates_to_omega(q, rates):
 
 
 def mat_vec6(m, v):
-    return [sum(row[k] * v[k] for k in range(len(v))) for row in m]
+    """m·v for a 6-column matrix (list of rows) and a 6-vector."""
+    a, b, c, d, e, f = v
+    return [r[0] * a + r[1] * b + r[2] * c + r[3] * d + r[4] * e + r[5] * f for r in m]
 
 
 def leg_speeds(q, t_dot, omega):

@@ -228,6 +228,7 @@ def limit_pose(
     prev_lengths=None,
     follower=None,
     slack=0.0,
+    at_full=None,
 ):
     """Limit a desired pose offset (see the module docstring); returns a Limited.
 
@@ -239,7 +240,8 @@ def limit_pose(
     offset (0,)*6 at start); prev_lengths: its leg lengths, if known (saves an inverse
     kinematics); follower: the lengths of legs following the set points at full speed (the
     previous result's `follower`; None: prev_lengths), and slack (m): how far ahead of them a
-    set point may get."""
+    set point may get; at_full: (leg lengths, leg speeds J·rate) of the desired pose itself,
+    if known (saves its kinematics)."""
     ok_home = _HOME_OK.get((l_min, l_max))
     if ok_home is None:
         ok_home = _HOME_OK[(l_min, l_max)] = _in_range(K.leg_lengths(K.HOME), l_min, l_max)
@@ -247,21 +249,24 @@ def limit_pose(
         raise ValueError("home is outside the leg length range")
     v_out, v_in = leg_budgets(v_max)
 
-    def stage1(s):
-        q = from_offset(offset, s)
-        ls = K.leg_lengths(q)
+    def feasible(ls, sp):
         if not _in_range(ls, l_min, l_max):
             return None
-        if rate is None:
-            return ls, None
-        sp = K.pose_rate_leg_speeds(q, [s * v for v in rate])
-        for i in range(6):
-            if sp[i] > v_out[i] or -sp[i] > v_in[i]:
-                return None
+        if sp is not None:
+            for i in range(6):
+                if sp[i] > v_out[i] or -sp[i] > v_in[i]:
+                    return None
         return ls, sp
 
+    def stage1(s):
+        q = from_offset(offset, s)
+        if rate is None:
+            return feasible(K.leg_lengths(q), None)
+        ls, rows = K.lengths_and_jacobian_euler(q)
+        return feasible(ls, K.mat_vec6(rows, [s * v for v in rate]))
+
     s = 1.0
-    r = stage1(1.0)
+    r = stage1(1.0) if at_full is None else feasible(*at_full)
     if r is None:
         s, r = _largest(stage1, iterations, stage1(0.0))
     target = tuple(s * v for v in offset)
@@ -303,21 +308,20 @@ def limit_pose(
     return Limited(target, lengths, speeds, s, u, l_min, l_max, follower)
 
 
-def lift_rate(pose, rate, lift, dt, v_max, share=LIFT_SHARE, limit=LIFT_LIMIT, back_s=LIFT_BACK_S):
+def lift_rate(
+    speeds, rises, lift, dt, v_max, share=LIFT_SHARE, limit=LIFT_LIMIT, back_s=LIFT_BACK_S
+):
     """The rate (m/s, base z) for the lift at `lift` (m) that keeps every leg's speed
-    J·(rate + rate_z) within `share` of its budget (else within the budget; else as near it
-    as one rate gets them), heading back to 0 within back_s where the budget leaves room,
-    never past ±limit."""
-    rows = K.jacobian_euler(pose)
+    speeds[i] + rises[i]·rate within `share` of its budget (else within the budget; else as
+    near it as one rate gets them), heading back to 0 within back_s where the budget leaves
+    room, never past ±limit. speeds: the legs' speeds without it (m/s), rises: d(leg)/dz."""
     v_out, v_in = leg_budgets(v_max)
     want = -lift / back_s
     floor, ceil = (-limit - lift) / dt, (limit - lift) / dt
     for k in (share, 1.0):
         lo, hi = floor, ceil
         for i in range(6):
-            row = rows[i]
-            b = row[2]  # d(leg i)/dz: every leg lengthens as the platform rises
-            v = sum(row[j] * rate[j] for j in range(6))
+            b, v = rises[i], speeds[i]
             lo = max(lo, (-k * v_in[i] - v) / b)
             hi = min(hi, (k * v_out[i] - v) / b)
         if lo <= hi:
@@ -365,10 +369,15 @@ class PoseLimiter:
 
     def step(self, offset, rate, dt):
         lift = self.lift
+        at_full = None
         if self.use_lift and rate is not None and dt > 0:
             offset = (offset[0], offset[1], offset[2] + lift) + tuple(offset[3:])
-            lr = lift_rate(from_offset(offset), rate, lift, dt, self.v_max)
+            lengths, rows = K.lengths_and_jacobian_euler(from_offset(offset))
+            speeds = K.mat_vec6(rows, rate)
+            rises = [row[2] for row in rows]  # every leg lengthens as the platform rises
+            lr = lift_rate(speeds, rises, lift, dt, self.v_max)
             rate = (rate[0], rate[1], rate[2] + lr) + tuple(rate[3:])
+            at_full = (lengths, [speeds[i] + rises[i] * lr for i in range(6)])
             lift += lr * dt
         r = limit_pose(
             offset,
@@ -381,6 +390,7 @@ class PoseLimiter:
             prev_lengths=self._prev_lengths,
             follower=self._follower,
             slack=self.slack,
+            at_full=at_full,
         )
         self._prev = r.offset
         self._prev_lengths = r.lengths
