@@ -496,3 +496,37 @@ def test_replay_is_exact_when_the_clock_moves_within_a_call(tmp_path):
             rec.close()
     f = RP.replay(path).compare()
     assert f["recorded"] > 50 and f["bit_for_bit"], f
+
+
+def test_the_controllers_record_option_rotates_too(tmp_path):
+    """tools.rig.controller --record FILE --rotate-mb MB (as the record command): the
+    controller's own recording is rotated by size into parts that replay as one run."""
+    from tools.rig.controller import cli as controller_cli
+    from tools.rig.recording.tap import rotation
+
+    path = str(tmp_path / "ctl.mcap")
+    args = controller_cli.build_parser().parse_args(
+        ["--broker", "h:1", "--record", path, "--rotate-mb", "0.05"]
+    )
+    assert rotation(args) == {"max_bytes": 50_000, "max_seconds": None}
+    with pytest.raises(SystemExit), contextlib.redirect_stderr(io.StringIO()):
+        controller_cli.build_parser().parse_args(["--record", path, "--rotate-min", "0"])
+    recording = RunRecording(path, run={"source": "lockstep"}, **rotation(args))
+    with contextlib.redirect_stdout(io.StringIO()):
+        p = Platform(
+            sea.SineSea(),
+            recording.wrap(lambda pub, now: PlatformController(pub, now, {})),
+            hop_ms=10,
+            seed=4,
+        )
+        try:
+            p.start()
+            p.ls.run(2000)
+        finally:
+            p.close()
+            recording.close()
+    n = len(list(tmp_path.glob("ctl*.mcap")))
+    assert n >= 2
+    parts = [path] + [str(tmp_path / ("ctl.%d.mcap" % k)) for k in range(1, n)]  # in order
+    f = RP.replay(parts).compare()
+    assert f["bit_for_bit"] and f["recorded"] > 50

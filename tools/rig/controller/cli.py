@@ -19,7 +19,7 @@ from tools.rig.controller.link import run_with_paho
 from tools.rig.controller.sequencer import PlatformController
 from tools.rig.controller.states import State
 from tools.rig.controller.status import format_status
-from tools.rig.recording.tap import RunRecording, add_live_arguments
+from tools.rig.recording.tap import RunRecording, add_live_arguments, rotation
 
 
 def parse_broker(text):
@@ -275,7 +275,9 @@ def main(argv=None):
     if user:
         auth = "user %s, its password from %s" % (user, args.password_from)
     prefix = cfg.get("prefix", "stewart")
-    recording = RunRecording(args.record, args.foxglove, prefix, run={"site": args.site or ""})
+    recording = RunRecording(
+        args.record, args.foxglove, prefix, run={"site": args.site or ""}, **rotation(args)
+    )
     try:
         return run_with_paho(
             recording.wrap(make), host, port, user, password, prefix=prefix, auth=auth

@@ -35,7 +35,7 @@ from tools.rig import site as site_mod
 from tools.rig.recording import channels as C
 from tools.rig.recording.derived import Derived
 from tools.rig.recording.sinks import FoxgloveSink, McapSink
-from tools.rig.recording.tap import parse_hostport
+from tools.rig.recording.tap import add_rotation_arguments, parse_hostport, rotation
 
 
 class Recorder:
@@ -171,8 +171,7 @@ def build_parser():
     ap.add_argument("--prefix", default=None, help="topic prefix (default stewart)")
     ap.add_argument("--out", default="run.mcap", help="the MCAP file")
     ap.add_argument("--seconds", type=float, help="stop after this long (default: Ctrl-C)")
-    ap.add_argument("--rotate-mb", type=float, help="start a new file after this many MB")
-    ap.add_argument("--rotate-min", type=float, help="start a new file after this many minutes")
+    add_rotation_arguments(ap)
     ap.add_argument(
         "--foxglove",
         nargs="?",
@@ -265,13 +264,7 @@ def main(argv=None):
     for note in args.note:
         k, _, v = note.partition("=")
         run[k] = v
-    rec = open_recorder(
-        args.out,
-        args.foxglove,
-        prefix,
-        max_bytes=None if args.rotate_mb is None else int(args.rotate_mb * 1e6),
-        max_seconds=None if args.rotate_min is None else args.rotate_min * 60,
-    )
+    rec = open_recorder(args.out, args.foxglove, prefix, **rotation(args))
     rec.set_metadata("run", run)
     print(
         "record: %s:%d %s/# -> %s%s (Ctrl-C ends)"

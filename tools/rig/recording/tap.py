@@ -200,9 +200,13 @@ class RunRecording:
     site in the process that runs the core; truth(rows) adds an emulated run's ground truth
     (host_emulator.platform rows, t = the controller's seconds) as /truth; close() at the end."""
 
-    def __init__(self, path=None, foxglove=None, prefix="stewart", run=None):
+    def __init__(
+        self, path=None, foxglove=None, prefix="stewart", run=None, max_bytes=None, max_seconds=None
+    ):
         self.path = path or None
-        self.recorder = ProcessRecorder(path, foxglove, prefix) if path or foxglove else None
+        self.recorder = None
+        if path or foxglove:  # the file rotated after max_bytes or max_seconds (McapSink)
+            self.recorder = ProcessRecorder(path, foxglove, prefix, max_bytes, max_seconds)
         self.tap = None if self.recorder is None else ControllerTap(self.recorder, run=run)
 
     def wrap(self, make_controller):
@@ -230,9 +234,33 @@ def parse_hostport(text, default_port=8765):
     return host, int(port)
 
 
+def _positive(text):
+    x = float(text)
+    if not x > 0:
+        raise argparse.ArgumentTypeError("must be more than 0, not %s" % text)
+    return x
+
+
+def add_rotation_arguments(ap):
+    """--rotate-mb and --rotate-min: an MCAP file rotated by size or by time (see
+    rotation())."""
+    ap.add_argument("--rotate-mb", type=_positive, help="start a new file after this many MB")
+    ap.add_argument("--rotate-min", type=_positive, help="start a new file after this many minutes")
+
+
+def rotation(args):
+    """{"max_bytes", "max_seconds"} of --rotate-mb / --rotate-min (None: not by that)."""
+    return {
+        "max_bytes": None if args.rotate_mb is None else int(args.rotate_mb * 1e6),
+        "max_seconds": None if args.rotate_min is None else args.rotate_min * 60,
+    }
+
+
 def add_live_arguments(ap):
-    """--record FILE and --foxglove [HOST:PORT] (the controller's and the demo's options)."""
+    """--record FILE (with --rotate-mb / --rotate-min) and --foxglove [HOST:PORT] (the
+    controller's options)."""
     ap.add_argument("--record", metavar="FILE", help="record the run into this MCAP file")
+    add_rotation_arguments(ap)
     ap.add_argument(
         "--foxglove",
         nargs="?",
