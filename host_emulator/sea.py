@@ -77,9 +77,9 @@ def quat_from_matrix(m):
     else:
         s = 2 * math.sqrt(1 + m22 - m00 - m11)
         q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, s / 4)
-    n = math.sqrt(sum(c * c for c in q))
-    q = tuple(c / n for c in q)
-    return q if q[0] >= 0 else tuple(-c for c in q)
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)  # (sum()'s order: the same bits)
+    return (w / n, x / n, y / n, z / n) if w / n >= 0 else (-w / n, -x / n, -y / n, -z / n)
 
 
 def _row_times(r, b0, b1, b2):
@@ -130,7 +130,7 @@ class MotionState:
         "droll",
         "dpitch",
         "dyaw",
-        "q",
+        "_q",
         "omega_body",
         "acc_world",
         "heave",
@@ -154,12 +154,20 @@ class MotionState:
         self.t = t
         self.roll, self.pitch, self.yaw = roll, pitch, yaw
         self.droll, self.dpitch, self.dyaw = droll, dpitch, dyaw
-        self.q = quat_from_euler(roll, pitch, yaw)
+        self._q = None  # q: computed when asked for (the BNO055 model never is)
         self.omega_body = omega_from_euler_rates(roll, pitch, droll, dpitch, dyaw)
         self.acc_world = tuple(acc_world)
         self.heave = heave
         self.heave_rate = heave_rate
         self._matrix = None
+
+    @property
+    def q(self):
+        """(w, x, y, z) of the attitude, w ≥ 0 (computed once)."""
+        q = self._q
+        if q is None:
+            q = self._q = quat_from_euler(self.roll, self.pitch, self.yaw)
+        return q
 
     def matrix(self):
         """R, body → world (computed once: a state is an instant, never changed after)."""

@@ -47,25 +47,19 @@ from host_emulator.bno055.registers import (
     AXIS_MAP_CONFIG,
     AXIS_MAP_SIGN,
     CONFIG,
-    EUL_DATA,
     EUL_LSB_PER_DEG,
     EUL_LSB_PER_RAD,
     FUSION,
     FUSION_ACC_RANGE_G,
     FUSION_GYR_RANGE_DPS,
-    GRV_DATA,
     GYR_CONFIG0,
-    GYR_DATA,
     GYR_OFFSET,
     GYR_LSB_PER_DPS,
     GYR_LSB_PER_RPS,
     GYR_RANGE_DPS,
-    LIA_DATA,
-    MAG_DATA,
     MAG_LSB_PER_UT,
     MAG_RANGE_UT,
     MODE_SENSORS,
-    QUA_DATA,
     QUA_LSB,
     TEMP,
     UNIT_SEL,
@@ -140,27 +134,24 @@ class Outputs:
         p0[ACC_DATA : TEMP + 1] = self._sample(ts)
 
     def _sample(self, ts):
-        # one sample per 10 ms, read per IMU message: written out (no closures, one pack);
-        # the noise draws keep their order (acc, mag, gyr, ori, lia): repeatable per seed
+        # one sample per 10 ms, read per IMU message: written out (no closures, no lists per
+        # vector), one pack; the noise draws keep their order (acc, mag, gyr, ori, lia):
+        # repeatable per seed
         s = self.motion.state(ts / 1e6)
         rng = random.Random(self.seed * 1_000_003 + ts)
         nz = self.noise
         gauss = rng.gauss
-        mat_vec = sea.mat_vec
         mode = self.mode
         sens = MODE_SENSORS[mode]
         fusion = mode in FUSION
         unit = self.p0[UNIT_SEL]
+        mat_vec = sea.mat_vec
         rt = sea.transpose(s.matrix())
         cb = self._chip_from_body
-        a_reg = self._remap()
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._remap()
         sigma = self.sigma
         offsets = self._offsets_now()
         vals = [0] * ((TEMP - ACC_DATA) // 2)  # the int16 registers ACC_DATA … GRV_DATA
-
-        def put(reg, v, k):
-            i = (reg - ACC_DATA) // 2
-            vals[i : i + len(v)] = [x * k for x in v]
 
         acc_k = (1000 / sea.G) * ACC_LSB_PER_MG if unit & 1 else ACC_LSB_PER_MS2
         if fusion:
@@ -172,41 +163,67 @@ class Outputs:
 
         if "a" in sens:
             aw = s.acc_world
-            v = mat_vec(cb, mat_vec(rt, (aw[0], aw[1], aw[2] + sea.G)))
-            f = _measured(v, self.acc_bias, offsets[0], nz and sigma["acc"], nz, gauss, acc_range)
-            put(ACC_DATA, mat_vec(a_reg, f), acc_k)
+            x, y, z = mat_vec(cb, mat_vec(rt, (aw[0], aw[1], aw[2] + sea.G)))
+            x, y, z = _measured(
+                x, y, z, self.acc_bias, offsets[0], nz and sigma["acc"], nz, gauss, acc_range
+            )
+            vals[0] = (a00 * x + a01 * y + a02 * z) * acc_k
+            vals[1] = (a10 * x + a11 * y + a12 * z) * acc_k
+            vals[2] = (a20 * x + a21 * y + a22 * z) * acc_k
         if "m" in sens:
-            v = mat_vec(cb, mat_vec(rt, self.b_world))
-            b = _measured(v, self.hard_iron, offsets[1], nz and sigma["mag"], nz, gauss, None)
-            put(MAG_DATA, mat_vec(a_reg, b), MAG_LSB_PER_UT)
+            x, y, z = mat_vec(cb, mat_vec(rt, self.b_world))
+            x, y, z = _measured(
+                x, y, z, self.hard_iron, offsets[1], nz and sigma["mag"], nz, gauss, None
+            )
+            vals[3] = (a00 * x + a01 * y + a02 * z) * MAG_LSB_PER_UT
+            vals[4] = (a10 * x + a11 * y + a12 * z) * MAG_LSB_PER_UT
+            vals[5] = (a20 * x + a21 * y + a22 * z) * MAG_LSB_PER_UT
         if "g" in sens:
-            ob = s.omega_body
-            v = mat_vec(cb, (math.degrees(ob[0]), math.degrees(ob[1]), math.degrees(ob[2])))
-            w = _measured(v, self.gyro_bias, offsets[2], nz and sigma["gyr"], nz, gauss, gyr_range)
+            x, y, z = s.omega_body
+            x, y, z = mat_vec(cb, (math.degrees(x), math.degrees(y), math.degrees(z)))
+            x, y, z = _measured(
+                x, y, z, self.gyro_bias, offsets[2], nz and sigma["gyr"], nz, gauss, gyr_range
+            )
             gk = GYR_LSB_PER_RPS * math.pi / 180 if unit & 2 else GYR_LSB_PER_DPS
-            put(GYR_DATA, mat_vec(a_reg, w), gk)
+            vals[6] = (a00 * x + a01 * y + a02 * z) * gk
+            vals[7] = (a10 * x + a11 * y + a12 * z) * gk
+            vals[8] = (a20 * x + a21 * y + a22 * z) * gk
         if fusion:
             wm = self._fusion_matrix(s, self.north if mode in ABSOLUTE else self._yaw_ref)
             so = sigma["ori"] * nz
             if so:
-                e = [math.radians(gauss(0.0, so)) for _ in range(3)]
-                wm = sea.mat_mul(wm, sea.matrix_from_euler(*e))
-            put(QUA_DATA, sea.quat_from_matrix(wm), QUA_LSB)
+                e0 = math.radians(gauss(0.0, so))
+                e1 = math.radians(gauss(0.0, so))
+                e2 = math.radians(gauss(0.0, so))
+                wm = sea.mat_mul(wm, sea.matrix_from_euler(e0, e1, e2))
+            w, qx, qy, qz = sea.quat_from_matrix(wm)
+            vals[12] = w * QUA_LSB
+            vals[13] = qx * QUA_LSB
+            vals[14] = qy * QUA_LSB
+            vals[15] = qz * QUA_LSB
             phi = math.atan2(wm[2][1], wm[2][2])
             theta = math.asin(max(-1.0, min(1.0, -wm[2][0])))
             psi = math.atan2(wm[1][0], wm[0][0])
             heading = (-psi) % (2 * math.pi)
             pitch = -phi if unit & 0x80 else phi
             ek = EUL_LSB_PER_RAD if unit & 4 else EUL_LSB_PER_DEG * 180 / math.pi
-            put(EUL_DATA, (heading, theta, pitch), ek)
+            vals[9] = heading * ek
+            vals[10] = theta * ek
+            vals[11] = pitch * ek
             c_out = self._frames()[0]  # A·C
-            lia = mat_vec(c_out, mat_vec(rt, s.acc_world))
+            x, y, z = mat_vec(c_out, mat_vec(rt, s.acc_world))
             sa = sigma["acc"]
             if nz and sa:
-                lia = [x + gauss(0.0, sa * nz) for x in lia]
-            grv = mat_vec(c_out, mat_vec(rt, (0.0, 0.0, sea.G)))
-            put(LIA_DATA, lia, acc_k)
-            put(GRV_DATA, grv, acc_k)
+                x = x + gauss(0.0, sa * nz)
+                y = y + gauss(0.0, sa * nz)
+                z = z + gauss(0.0, sa * nz)
+            vals[16] = x * acc_k
+            vals[17] = y * acc_k
+            vals[18] = z * acc_k
+            x, y, z = mat_vec(c_out, mat_vec(rt, (0.0, 0.0, sea.G)))
+            vals[19] = x * acc_k
+            vals[20] = y * acc_k
+            vals[21] = z * acc_k
         tc = self.temp_c * 9 / 5 + 32 if unit & 0x10 else self.temp_c
         tv = int(round(tc / 2 if unit & 0x10 else tc))  # BOSCH: 1 LSB = 1 °C or 2 °F
         out = pack_i16(vals)
@@ -226,14 +243,21 @@ class Outputs:
         return c[1]
 
 
-def _measured(v, bias, offsets, noisy, nz, gauss, r):
-    """What a sensor reads of v (chip frame): + bias − offset, noise (sigma `noisy`, scaled
-    by nz), clamped to ±r (a number, or None: MAG_RANGE_UT per axis)."""
-    rs = MAG_RANGE_UT if r is None else (r, r, r)
-    out = []
-    for x, b, o, ri in zip(v, bias, offsets, rs):
-        x = x + b - o
-        if noisy:
-            x = x + gauss(0.0, noisy * nz)
-        out.append(max(-ri, min(ri, x)))
-    return out
+def _measured(x, y, z, bias, offsets, noisy, nz, gauss, r):
+    """What a sensor reads of (x, y, z) (chip frame): + bias − offset, noise (sigma `noisy`,
+    scaled by nz), clamped to ±r (a number, or None: MAG_RANGE_UT per axis)."""
+    rx, ry, rz = MAG_RANGE_UT if r is None else (r, r, r)
+    x = x + bias[0] - offsets[0]
+    if noisy:
+        x = x + gauss(0.0, noisy * nz)
+    y = y + bias[1] - offsets[1]
+    if noisy:
+        y = y + gauss(0.0, noisy * nz)
+    z = z + bias[2] - offsets[2]
+    if noisy:
+        z = z + gauss(0.0, noisy * nz)
+    return (
+        -rx if x < -rx else rx if x > rx else x,
+        -ry if y < -ry else ry if y > ry else y,
+        -rz if z < -rz else rz if z > rz else z,
+    )
