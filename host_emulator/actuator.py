@@ -212,8 +212,9 @@ class Actuator:
         m = self._m
         inside = self._lo <= x1 < self._hi
         i1 = m if inside else self._half(x1)
-        # a turn needs the speed and the command of opposite signs (most steps: no call)
-        turn = self._turn_s(v0, vc, dt) if (v0 < 0.0) != (vc < 0.0) else None
+        # a turn needs the speed and the command non-zero and of opposite signs (most steps:
+        # no call)
+        turn = self._turn_s(v0, vc, dt) if (v0 < 0.0) != (vc < 0.0) and v0 and vc else None
         if turn is None:
             if i1 != m:
                 if events is None:

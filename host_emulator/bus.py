@@ -17,6 +17,7 @@ Buses are addressed like brokers: `register(host, port, bus)` makes every emulat
 
 import errno
 import json
+import math
 from collections import deque
 
 from host_emulator import clock
@@ -294,6 +295,9 @@ class Bus:
         self._dispatching = False
         self._auto_id = 0
         self._expired_at = None
+        # expire(): before this time no session can have been silent too long (the earliest
+        # keep-alive deadline when it last looked, lowered when a client connects)
+        self._no_expiry_until = -math.inf
 
     def __repr__(self):
         return "<Bus %r: %d clients, %d retained>" % (
@@ -349,6 +353,9 @@ class Bus:
             filters = filters if present else {}
         s = _cls(self, client_id, will, bool(clean_session), int(keepalive), filters, present)
         self._clients[client_id] = s
+        if s.keepalive:
+            deadline = s.last_seen_us + s.keepalive * 1_500_000
+            self._no_expiry_until = min(self._no_expiry_until, deadline)
         return s
 
     def host_client(self, client_id="host"):
@@ -376,9 +383,18 @@ class Bus:
         if now == self._expired_at:
             return  # already looked at this instant
         self._expired_at = now
+        if now <= self._no_expiry_until:
+            return  # no deadline has passed yet (a packet only moves a deadline later)
+        self._no_expiry_until = math.inf  # (a client connecting meanwhile lowers it)
+        first = math.inf
         for s in list(self._clients.values()):
-            if s.keepalive and s.connected and now - s.last_seen_us > s.keepalive * 1_500_000:
-                s.drop()
+            if s.keepalive and s.connected:
+                deadline = s.last_seen_us + s.keepalive * 1_500_000
+                if now > deadline:
+                    s.drop()
+                elif deadline < first:
+                    first = deadline
+        self._no_expiry_until = min(self._no_expiry_until, first)
 
     def stop(self):
         """The broker goes away: every connection closes, no wills are sent (no broker left to

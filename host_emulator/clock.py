@@ -27,8 +27,7 @@ class VirtualClock:
             raise ValueError("virtual time cannot go back (%d < %d)" % (t_us, self._t))
         self._t = int(t_us)
 
-    def hold(self, t_us):
-        self.advance_to(t_us)
+    hold = advance_to  # (the same method: the world holds the clock at every step and edge)
 
     def release(self):
         pass

@@ -275,7 +275,9 @@ class BusStream(Stream):
         want = len(mv) if n is None else min(n, len(mv))
         if want < 0:
             return Stream.readinto(self, buf, n)
-        self._pump()
+        s = self.session  # _pump() only when it has something to do (its tests, inline)
+        if self.bus._expired_at != _clock.now_us() or s is None or s.inbox or not s.connected:
+            self._pump()
         rx = self._rx
         k = want if want < len(rx) else len(rx)
         if k:

@@ -377,8 +377,9 @@ def _eliminate(m, n):
         piv = k
         big = abs(m[k][k])
         for i in range(k + 1, n):
-            if abs(m[i][k]) > big:
-                big = abs(m[i][k])
+            a = abs(m[i][k])
+            if a > big:
+                big = a
                 piv = i
         if big <= tiny:
             raise ValueError("singular matrix")
