@@ -229,6 +229,14 @@ def active_or_none():
     return _current
 
 
+def make_active(board):
+    """Make `board` the active one (None: none); returns the one it replaces (the lockstep's
+    poll loop: `with board.active()` without its object, per poll)."""
+    global _current
+    prev, _current = _current, board
+    return prev
+
+
 def current():
     if _current is None:
         raise RuntimeError("no emulated board is active (use `with board.active():`)")

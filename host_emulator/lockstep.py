@@ -158,6 +158,7 @@ class Lockstep:
         advance_to = self.world.advance_to
         boards = self.boards
         sleep = self.sleep
+        make_active = emulated.make_active
         end = now_us() + int(ms) * 1000
         hooks = self.hooks
         jump = sleep and all(hasattr(h, "next_us") for h in hooks)
@@ -182,8 +183,11 @@ class Lockstep:
             for b in boards:
                 if sleep and now < b.wake_us:
                     continue
-                with b.hw.active():
+                prev = make_active(b.hw)  # (b.hw.active() without its object)
+                try:
                     wait_ms = b.node.poll()
+                finally:
+                    make_active(prev)
                 b.wake_us = now + (wait_ms if wait_ms and wait_ms > 0 else 0) * 1000
             if until is not None and until():
                 return True

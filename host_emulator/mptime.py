@@ -12,6 +12,7 @@ from host_emulator import world as _world
 TICKS_PERIOD = 1 << 30  # ESP32: MICROPY_PY_TIME_TICKS_PERIOD (FACTS B1)
 _MASK = TICKS_PERIOD - 1
 _HALF = TICKS_PERIOD // 2
+assert (_HALF, _MASK) == (0x20000000, 0x3FFFFFFF)  # ticks_diff's literals
 NAMES = ("ticks_ms", "ticks_us", "ticks_cpu", "ticks_diff", "ticks_add", "sleep_ms", "sleep_us")
 
 _ticks_offset_us = 0
@@ -51,9 +52,11 @@ def _int(x):
 
 
 def ticks_diff(ticks1, ticks2):
-    if type(ticks1) is not int or type(ticks2) is not int:  # fast path: plain ints
+    # the firmware's most frequent call: plain ints take one test; _HALF and _MASK written
+    # as literals (asserted above)
+    if type(ticks1) is not int or type(ticks2) is not int:
         _int(ticks1), _int(ticks2)
-    return ((ticks1 - ticks2 + _HALF) & _MASK) - _HALF
+    return ((ticks1 - ticks2 + 0x20000000) & 0x3FFFFFFF) - 0x20000000
 
 
 def ticks_add(ticks, delta):

@@ -47,7 +47,10 @@ def tilt_deg(r):
 
 
 def _mat9(m):
-    return m if len(m) == 9 else tuple(x for row in m for x in row)
+    if len(m) == 9:
+        return m
+    (a, b, c), (d, e, f), (g, h, i) = m
+    return (a, b, c, d, e, f, g, h, i)
 
 
 class _Hook:
@@ -151,7 +154,7 @@ class Truth:
         self._next_us = now_us + self.every_us
         lengths = [L_ZERO + a.x / 1000.0 for a in self.actuators]
         row, self._pose = ground_truth(self.sea, now_us / 1e6, lengths, self._pose)
-        row["leg_speed"] = max(abs(a.v) for a in self.actuators)
+        row["leg_speed"] = max([abs(a.v) for a in self.actuators])
         self.rows.append(row)
 
 
