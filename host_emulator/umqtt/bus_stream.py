@@ -41,7 +41,9 @@ def _length(n):
 
 
 def packet(first, body):
-    return bytes((first,)) + _length(len(body)) + body
+    n = len(body)
+    # (a remaining length under 128 is its one byte: most packets)
+    return bytes((first, n)) + body if n < 0x80 else bytes((first,)) + _length(n) + body
 
 
 def _split(buf):
@@ -131,6 +133,19 @@ class BusStream(Stream):
 
     def _handle(self, first, body):
         kind = first >> 4
+        if first & 0xF6 == 0x30 and self.session is not None and len(body) >= 2:
+            # a QoS 0 PUBLISH (the firmware's every message): the general case's checks and
+            # actions without its field reader
+            n = (body[0] << 8) | body[1]
+            if 2 + n <= len(body):
+                topic = body[2 : 2 + n]
+                try:
+                    _bus.check_topic_name(topic)
+                except ValueError:
+                    raise Malformed("bad topic name") from None
+                self.session.publish(topic, body[2 + n :], bool(first & 1))
+                self._pump()
+                return
         b = _Body(body)
         if self.session is None:
             if kind != _CONNECT:
