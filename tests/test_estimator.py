@@ -10,6 +10,7 @@ import math
 
 import pytest
 
+from host_emulator import runtime
 from host_emulator.actuator import WIDE, spread
 from host_emulator.lockstep import Lockstep
 from support import Rig
@@ -334,3 +335,91 @@ def test_reset_clears_the_edge_faults_so_homing_can_start():
         assert rig.status()["legs"]["1"]["drift_pulses"] is not None  # a re-home: measured
     finally:
         rig.close()
+
+
+class _LevelPin:
+    """The hall's input for an Estimator driven alone: its level, and the IRQ registered."""
+
+    def __init__(self, level):
+        self.level = level
+        self.handler = None
+
+    def irq(self, handler, trigger):
+        self.handler = handler
+
+    def value(self):
+        return self.level
+
+
+class _Ticks:
+    def __init__(self, t):
+        self.t = t
+
+    def __call__(self):
+        return self.t & (2**30 - 1)
+
+
+def _lagged_travel(commands, v_mm_s, lag_ms, tick_ms, step_us):
+    """An actuator exactly as the board believes it (a first-order lag of each tick's command
+    times v_mm_s, from rest): its position (milli-pulses from the start) every step_us."""
+    a = math.exp(-step_us / 1000 / lag_ms)
+    x, v = 0.0, 0.0
+    out = [x]
+    for c in commands:
+        target = c / 10000 * v_mm_s
+        for _ in range(tick_ms * 1000 // step_us):
+            v = target + (v - target) * a
+            x += v * step_us / 1e6 / 1.27 * 1000
+            out.append(x)
+    return out
+
+
+def test_a_leg_leaving_a_dither_on_a_boundary_at_full_command_keeps_its_count():
+    # the slip of bench/drift.py (leg 5, minute 42): a leg creeping out turns on a hall boundary
+    # (a -100 %, +100 % command pair: the speed loop on a position step). Out over the
+    # boundary, back 10 ms later, out again 0.05 ms later: the debounce rejects that last edge,
+    # and two ticks later the settled level undoes the back edge. By then the leg is a third
+    # of a pitch past the boundary; if the estimate restarts at the boundary, the next edge,
+    # still inside the turn (signed by the nearer boundary), is counted back, not out: a whole
+    # pulse lost, quietly (the parity is right again). The board's model is exact here.
+    with runtime.installed():
+        from motor.estimator import HALF_MP, Estimator
+        from motor.hall import HallCounter
+    v_mm_s, lag_ms, tick_ms, step_us = 70.0, 57.5, 10, 10
+    creep = 40
+    commands = [1500] * creep + [-10000] + [10000] * 31
+    travel = _lagged_travel(commands, v_mm_s, lag_ms, tick_ms, step_us)
+    # the estimator's grid before homing: half 0 is [-HALF_MP / 2, HALF_MP / 2)
+    def half_of(x):
+        return math.floor((x + HALF_MP / 2) / HALF_MP)
+
+    # start where the turn's lowest point lies 0.05 mp below a boundary
+    per_tick = tick_ms * 1000 // step_us
+    after = travel[creep * per_tick :]
+    top = next(k for k in range(len(after) - 1) if after[k + 1] < after[k])
+    low = after[next(k for k in range(top, len(after) - 1) if after[k + 1] > after[k])]
+    start = math.ceil((low + HALF_MP / 2) / HALF_MP) * HALF_MP - HALF_MP / 2 - low - 0.05
+    start -= HALF_MP * math.floor((start + HALF_MP / 2) / HALF_MP)  # inside half 0
+    x = [start + d for d in travel]
+    ticks = _Ticks(1000000)
+    t0 = ticks.t
+    pin = _LevelPin(1)  # half 0: high
+    hall = HallCounter(pin, debounce_us=2000, ticks_us=ticks)
+    est = Estimator(hall, {"v_max_mm_s": v_mm_s, "lag_ms": lag_ms})
+    half = 0
+    worst = 0.0
+    for k, c in enumerate(commands):
+        for s in range(k * per_tick + 1, (k + 1) * per_tick + 1):
+            if half_of(x[s]) != half:
+                half = half_of(x[s])
+                pin.level = 1 if half % 2 == 0 else 0
+                ticks.t = t0 + s * step_us
+                hall.on_edge(pin)
+        ticks.t = t0 + (k + 1) * per_tick * step_us
+        est.update(c, ticks.t, tick_ms)
+        if k > creep:
+            worst = max(worst, abs(est.position_mp - x[(k + 1) * per_tick]))
+    assert hall.rejected == 1 and est.debounce_fixes == 1  # the dither happened as described
+    assert est.half == half
+    assert worst < HALF_MP
+    assert est.edge_faults == 0

@@ -481,16 +481,29 @@ class Estimator:
         # an edge rejected since the last one counted explains it: the leg came back over
         # that boundary within the debounce (a speed loop dithering on it): undo that edge.
         # Else step to the neighbouring half on the side the estimate is on.
+        # Undone, the leg has been past that boundary (_edge_mp) since the return, as far as
+        # the model moved it the way back since that edge (the return came within the
+        # debounce of it): not at the boundary, where the leg was two ticks ago or more (a
+        # leg leaving a turn at full command is a third of a pitch on by now, and the next
+        # edge, still in the turn, is signed by the nearer boundary: the wrong one).
         back = hall.rejected != self._rej_before_edge and self._last_sign != 0
+        m = self._moved_mp if back else 0
         if (self._last_sign < 0) if back else (self.position_mp - lo >= (hi - lo) >> 1):
             self.half += 1
-            self.position_mp = hi
+            edge = hi
+            x = hi + (m if m > 0 else 0)
+            top = self._boundary(self.half + 1) - 1
+            x = top if x > top else x
         else:
             self.half -= 1
-            self.position_mp = lo - 1
-        self._edge_mp = self.position_mp
-        self._moved_mp = 0
-        self.travel_mp = 0
+            edge = lo
+            x = lo - 1 + (m if m < 0 else 0)
+            bottom = self._boundary(self.half)
+            x = bottom if x < bottom else x
+        self.position_mp = x
+        self._edge_mp = edge
+        self._moved_mp = x - edge
+        self.travel_mp = x - edge if x >= edge else edge - x
         self._anchored = False
         self._single_sign = 0
         self.lag.forget()
