@@ -389,6 +389,7 @@ def test_a_leg_leaving_a_dither_on_a_boundary_at_full_command_keeps_its_count():
     creep = 40
     commands = [1500] * creep + [-10000] + [10000] * 31
     travel = _lagged_travel(commands, v_mm_s, lag_ms, tick_ms, step_us)
+
     # the estimator's grid before homing: half 0 is [-HALF_MP / 2, HALF_MP / 2)
     def half_of(x):
         return math.floor((x + HALF_MP / 2) / HALF_MP)
