@@ -479,13 +479,12 @@ class Estimator:
         lo = self._boundary(self.half)
         hi = self._boundary(self.half + 1)
         # an edge rejected since the last one counted explains it: the leg came back over
-        # that boundary within the debounce (a speed loop dithering on it): undo that edge.
-        # Else step to the neighbouring half on the side the estimate is on.
-        # Undone, the leg has been past that boundary (_edge_mp) since the return, as far as
-        # the model moved it the way back since that edge (the return came within the
-        # debounce of it): not at the boundary, where the leg was two ticks ago or more (a
-        # leg leaving a turn at full command is a third of a pitch on by now, and the next
-        # edge, still in the turn, is signed by the nearer boundary: the wrong one).
+        # that boundary (_edge_mp) within the debounce (a speed loop dithering on it): undo
+        # that edge, and put the leg as far past the boundary as the model has moved it the
+        # way back since, not at the boundary, where it was two ticks ago or more (leaving
+        # the turn at full command it is a third of a pitch on by now, and the next edge,
+        # still in the turn, is signed by the nearer boundary: from there, the wrong one).
+        # Else step to the neighbouring half on the side the estimate is on, at its boundary.
         back = hall.rejected != self._rej_before_edge and self._last_sign != 0
         m = self._moved_mp if back else 0
         if (self._last_sign < 0) if back else (self.position_mp - lo >= (hi - lo) >> 1):
