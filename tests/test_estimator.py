@@ -360,8 +360,8 @@ class _Ticks:
 
 
 def _lagged_travel(commands, v_mm_s, lag_ms, tick_ms, step_us):
-    """An actuator exactly as the board believes it (a first-order lag of each tick's command
-    times v_mm_s, from rest): its position (milli-pulses from the start) every step_us."""
+    """An actuator as the board models one (a first-order lag of each tick's command times
+    v_mm_s, from rest): its position (milli-pulses from the start) every step_us."""
     a = math.exp(-step_us / 1000 / lag_ms)
     x, v = 0.0, 0.0
     out = [x]
@@ -424,3 +424,61 @@ def test_a_leg_leaving_a_dither_on_a_boundary_at_full_command_keeps_its_count():
     assert est.half == half
     assert worst < HALF_MP
     assert est.edge_faults == 0
+
+
+def test_a_leg_stopping_on_a_boundary_counts_its_dither_there_and_back():
+    # the slip of bench/drift.py (leg 1, minute 29): a leg retracting brakes to a stop on a
+    # hall boundary. Its ESCON follows quicker than the board's lag says: the actuator turns
+    # and goes back over the boundary by micrometres while the model only touches zero; the
+    # command turns in again and the actuator crosses down once more. Near standstill those
+    # edges were signed the way the command speeds the model up, as if the leg started from
+    # rest: both back edges counted in, a pulse lost, quietly (the parity is right). A leg
+    # that crossed a boundary moments ago is turning on it: the nearest boundary signs them.
+    with runtime.installed():
+        from motor.estimator import HALF_MP, Estimator
+        from motor.hall import HallCounter
+    v_mm_s, board_lag_ms, lag_ms, tick_ms, step_us = 70.0, 57.5, 40.0, 10, 10
+    run_in = 40
+    commands = [-3000] * run_in + [3000] * 3 + [-600] * 20
+    travel = _lagged_travel(commands, v_mm_s, lag_ms, tick_ms, step_us)
+    per_tick = tick_ms * 1000 // step_us
+    # the turn's lowest point and the top of the way back; a boundary half way between them
+    low = next(k for k in range(run_in * per_tick, len(travel)) if travel[k + 1] > travel[k])
+    top = next(k for k in range(low, len(travel)) if travel[k + 1] < travel[k])
+    assert 0 < travel[top] - travel[low] < 10  # milli-pulses: micrometres
+
+    # the estimator's grid before homing: half 0 is [-HALF_MP / 2, HALF_MP / 2)
+    def half_of(x):
+        return math.floor((x + HALF_MP / 2) / HALF_MP)
+
+    start = HALF_MP / 2 - (travel[low] + travel[top]) / 2
+    start -= HALF_MP * half_of(start)  # inside half 0
+    x = [start + d for d in travel]
+    ticks = _Ticks(1000000)
+    t0 = ticks.t
+    pin = _LevelPin(1)  # half 0: high
+    hall = HallCounter(pin, debounce_us=2000, ticks_us=ticks)
+    est = Estimator(hall, {"v_max_mm_s": v_mm_s, "lag_ms": board_lag_ms})
+    half = 0
+    worst = 0.0
+    model_top = -math.inf
+    turn_edges = 0
+    for k, c in enumerate(commands):
+        for s in range(k * per_tick + 1, (k + 1) * per_tick + 1):
+            if half_of(x[s]) != half:
+                half = half_of(x[s])
+                pin.level = 1 if half % 2 == 0 else 0
+                ticks.t = t0 + s * step_us
+                hall.on_edge(pin)
+                turn_edges += k >= run_in
+        ticks.t = t0 + (k + 1) * per_tick * step_us
+        est.update(c, ticks.t, tick_ms)
+        if k >= run_in:
+            model_top = max(model_top, est.model)
+            worst = max(worst, abs(est.position_mp - x[(k + 1) * per_tick]))
+    # as described: there and back and there again over one boundary, each edge counted
+    # (none debounced), the model never crossing zero
+    assert turn_edges == 3 and hall.rejected == 0 and model_top < 0
+    assert est.half == half
+    assert worst < HALF_MP
+    assert est.edge_faults == 0 and est.debounce_fixes == 0

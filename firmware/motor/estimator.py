@@ -444,17 +444,30 @@ class Estimator:
         """The direction of this tick's edges where the model is certain of it (1 out, -1
         in), else 0: certain when the modelled speed is not near zero and did not cross it
         within two lags (a slower actuator than modelled turns later), or when it speeds up
-        from standstill the way it is commanded (a leg at rest starts the way it is driven)."""
+        from standstill the way it is commanded (a leg at rest starts the way it is driven;
+        one that has just stopped on a boundary may still go either way: _at_rest)."""
         if crossed or self._turning_ms > 0:
             return 0
         slow = (self.v_out if self.v_out < self.v_in else self.v_in) // 10
         if not (-slow < v0 < slow or -slow < v1 < slow):
             return 1 if v1 > 0 else -1
+        if not self._at_rest():
+            return 0
         if command > 0 and v1 > 0 and v1 >= v0:
             return 1
         if command < 0 and v1 < 0 and v1 <= v0:
             return -1
         return 0
+
+    def _at_rest(self):
+        """Whether the leg stood before this tick's last edge: no edge for two lags before it
+        (or none yet, or it is the first out of the end stop). A leg that crossed a boundary
+        moments ago and stops is turning on that boundary, not starting: its speed loop
+        dithers, the actuator goes back and forth over it by micrometres, and the model, as
+        near zero as the actuator's speed, cannot say which way (it touches zero where the
+        actuator crosses it). The nearest boundary can: the last edge put the estimate there."""
+        w = self.hall.interval_us
+        return self._place_grid or w == 0 or w >= (self.lag16 >> 3) * 1000
 
     def _check_level(self, n, now_us):
         """The settled hall level must match the parity of the half: if it does not for two
