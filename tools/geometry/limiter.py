@@ -332,7 +332,8 @@ def lift_rate(
 class PoseLimiter:
     """limit_pose with the previous commanded offset, the follower and the lift kept:
     step(offset, rate, dt). v_max (see leg_budgets) may be changed between steps; lift=False:
-    no lift. Setting `prev` (a new start) forgets the follower and the lift."""
+    no lift (nor without the pose's rate: it needs the legs' speeds). Setting `prev` (a new
+    start) forgets the follower and the lift."""
 
     def __init__(
         self, l_min=L_MIN, l_max=L_MAX, v_max=V_MAX, start=None, slack=STEP_SLACK_M, lift=True
