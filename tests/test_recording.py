@@ -366,12 +366,9 @@ def test_rotated_files_replay_as_one_run(run, tmp_path):
     assert f["bit_for_bit"] and f["recorded"] > 300
 
 
-def test_the_controller_process_recording_replays_too(tmp_path):
-    """RunRecording (what tools.rig.controller --record and ./demo use: the recorder in a
-    process of its own) around a lockstep run: the file is complete after close() and replays
-    bit for bit."""
-    path = str(tmp_path / "proc.mcap")
-    recording = RunRecording(path, run={"source": "lockstep"})
+def _record_lockstep(recording, ms, truth=False):
+    """`recording` around the controller of a lockstep platform: boot, home, park, drive, `ms`
+    more (and the ground truth, with truth=True); closed at the end."""
     with contextlib.redirect_stdout(io.StringIO()):
         p = Platform(
             sea.SineSea(),
@@ -381,11 +378,20 @@ def test_the_controller_process_recording_replays_too(tmp_path):
         )
         try:
             p.start()
-            p.ls.run(1000)
-            recording.truth(p.truth.rows)
+            p.ls.run(ms)
+            if truth:
+                recording.truth(p.truth.rows)
         finally:
             p.close()
             recording.close()
+
+
+def test_the_controller_process_recording_replays_too(tmp_path):
+    """RunRecording (what tools.rig.controller --record and ./demo use: the recorder in a
+    process of its own) around a lockstep run: the file is complete after close() and replays
+    bit for bit."""
+    path = str(tmp_path / "proc.mcap")
+    _record_lockstep(RunRecording(path, run={"source": "lockstep"}), 1000, truth=True)
     f = RP.replay(path).compare()
     assert f["bit_for_bit"] and f["recorded"] > 50
     assert RP.metadata([path])["run"]["source"] == "lockstep"
@@ -511,20 +517,7 @@ def test_the_controllers_record_option_rotates_too(tmp_path):
     assert rotation(args) == {"max_bytes": 50_000, "max_seconds": None}
     with pytest.raises(SystemExit), contextlib.redirect_stderr(io.StringIO()):
         controller_cli.build_parser().parse_args(["--record", path, "--rotate-min", "0"])
-    recording = RunRecording(path, run={"source": "lockstep"}, **rotation(args))
-    with contextlib.redirect_stdout(io.StringIO()):
-        p = Platform(
-            sea.SineSea(),
-            recording.wrap(lambda pub, now: PlatformController(pub, now, {})),
-            hop_ms=10,
-            seed=4,
-        )
-        try:
-            p.start()
-            p.ls.run(2000)
-        finally:
-            p.close()
-            recording.close()
+    _record_lockstep(RunRecording(path, run={"source": "lockstep"}, **rotation(args)), 2000)
     n = len(list(tmp_path.glob("ctl*.mcap")))
     assert n >= 2
     parts = [path] + [str(tmp_path / ("ctl.%d.mcap" % k)) for k in range(1, n)]  # in order

@@ -10,6 +10,7 @@ import json
 import os
 
 from common.log import log
+from common.wire import number
 
 _RANGE_MM_S = (5.0, 300.0)  # a stored speed outside this is not a speed this board learned
 KEYS = ("v_out_mm_s", "v_in_mm_s")
@@ -76,28 +77,18 @@ def _check(d, legs):
             continue
         if not isinstance(e, dict):
             raise ValueError("leg %s is not an object" % leg)
-        v = []
-        for k in KEYS:
-            x = e.get(k)
-            if (
-                isinstance(x, bool)
-                or not isinstance(x, (int, float))
-                or not _RANGE_MM_S[0] <= x <= _RANGE_MM_S[1]
-            ):
-                raise ValueError(
-                    "leg %s: %s=%r is not a speed of %g … %g mm/s"
-                    % (leg, k, x, _RANGE_MM_S[0], _RANGE_MM_S[1])
-                )
-            v.append(float(x))
+        where = "leg %s: " % leg
+        v_out, v_in = (_value(e.get(k), where + k, _RANGE_MM_S) for k in KEYS)
         lag = e.get(LAG_KEY)
-        if lag is not None and (
-            isinstance(lag, bool)
-            or not isinstance(lag, (int, float))
-            or not _LAG_RANGE_MS[0] <= lag <= _LAG_RANGE_MS[1]
-        ):
-            raise ValueError(
-                "leg %s: %s=%r is not a lag of %g … %g ms"
-                % (leg, LAG_KEY, lag, _LAG_RANGE_MS[0], _LAG_RANGE_MS[1])
-            )
-        out[leg] = (v[0], v[1], None if lag is None else float(lag))
+        out[leg] = (
+            v_out,
+            v_in,
+            None if lag is None else _value(lag, where + LAG_KEY, _LAG_RANGE_MS),
+        )
     return out
+
+
+def _value(x, name, bounds):
+    """x as a float, or ValueError if it is no number within bounds (lo, hi)."""
+    number(x, name, bounds[0], bounds[1])
+    return float(x)

@@ -47,7 +47,7 @@ import math
 from tools.geometry import kinematics as K
 from tools.rig.controller.config import DEFAULTS, boards_from
 from tools.rig.controller.law import ControlLaw
-from tools.rig.controller.speeds import learned_speeds, speed_budget
+from tools.rig.controller.speeds import learned_speeds, leg_speed_budgets
 from tools.rig.controller.states import State
 from tools.rig.controller.status import Rates, status_of
 from tools.rig.controller.watch import Heartbeats
@@ -239,7 +239,7 @@ class PlatformController:
 
     def _update_speed_budget(self):
         learned = learned_speeds((b.status, b.legs) for b in self.motors)
-        budget = speed_budget(learned, self.cfg["v_max"], self.cfg["v_cap"])
+        budget = leg_speed_budgets(learned, self.cfg["v_max"], self.cfg["v_cap"])
         if budget != self.law.v_max:
             self.law.set_speed_budget(budget)
             self.log(

@@ -29,7 +29,7 @@ def learned_speeds(boards):
     return out
 
 
-def speed_budget(learned, fallback, cap=None, legs=range(1, 7)):
+def leg_speed_budgets(learned, fallback, cap=None, legs=range(1, 7)):
     """((v_out, v_in) m/s per leg, in the order of `legs`): each leg's learned speeds,
     `fallback` both ways for a leg not in `learned`, neither above `cap` (None: no cap)."""
     out = []
