@@ -301,6 +301,11 @@ def test_help_texts():
         ["site", "mosquitto"],
         ["deploy"],
         ["monitor"],
+        ["run"],
+        ["record"],
+        ["replay"],
+        ["plot"],
+        ["demo"],
     ):
         r = stewart(*args, "--help")
         assert r.returncode == 0, (args, r.stderr)

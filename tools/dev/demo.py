@@ -10,7 +10,9 @@ its own process on one shared clock (`python -m host_emulator.run --epoch-ns`): 
 board, its BNO055 model moved by the emulated --sea. Then the platform controller
 (tools/rig/controller.py, in this process) does what the host does: waits for the boards, homes
 them, parks the six legs and drives them against the boat's motion for --seconds, then
-stops. It prints its status every second and the boards' console lines ("motor1 | ...").
+stops. It prints its status every second, state changes and errors (the boards' lines as
+"motor1 | ..."), and the legs' speed budget when it has changed (tools/dev/console.py);
+--verbose prints every line.
 
 At the end it prints the figures, from ground truth (the boards' actuator traces, forward
 kinematics, the same sea at the same emulator time; tools/dev/platform_figures.py) over the
@@ -42,10 +44,12 @@ from host_emulator.actuator import ideal as ideal_actuators, spread
 from host_emulator.run import make_sea
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
+from tools.dev.console import BUDGET_EVERY_S, BUDGET_STEP_MM_S, Console
 from tools.dev.hop import Hop
 from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
 from tools.rig import controller as C
 from tools.rig.controller import DEFAULTS, parse_broker, parse_lead
+from tools.rig.helptext import RawDefaultsHelpFormatter
 from tools.rig.recording.tap import RunRecording, parse_hostport
 
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
@@ -378,19 +382,15 @@ def _lead_text(lead_s):
     return "auto" if lead_s == "auto" else "%g ms" % (1000 * float(lead_s))
 
 
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    pass
-
-
 def build_parser():
     ap = argparse.ArgumentParser(
-        prog="demo",
+        prog="stewart demo",
         description=__doc__.split("\n\n", 1)[1],
         epilog="Examples:\n  ./demo\n  ./demo --seconds 60 --sea irregular --seed 3\n"
         "  ./demo --broker 127.0.0.1:1883     (e.g. a local mosquitto)\n"
         "  ./demo --hop-ms 20 --lead-ms 50    (WiFi-like links)\n"
         "  .venv/bin/python -m tools.dev.demo --seconds 5 --plot /tmp/run.png",
-        formatter_class=_HelpFormatter,
+        formatter_class=RawDefaultsHelpFormatter,
     )
     ap.add_argument(
         "--seconds", type=float, default=30.0, help="how long the platform compensates (DRIVE), s"
@@ -477,7 +477,9 @@ def build_parser():
     ap.add_argument(
         "--verbose",
         action="store_true",
-        help="every console line of the boards (else: state changes, errors)",
+        help="every console line (else: the status each second, state changes, errors, and "
+        "the legs' speed budget when a leg's moved by over %g mm/s, at most every %g s)"
+        % (BUDGET_STEP_MM_S, BUDGET_EVERY_S),
     )
     return ap
 
@@ -512,23 +514,27 @@ def main(argv=None):
                 "light telemetry: motor boards' P/V_Controller_State at 20 Hz, "
                 "stewart/mag every 10th IMU sample",
             )
-        fig = run_realtime(
-            host,
-            port,
-            args.seconds,
-            sea=args.sea,
-            seed=args.seed,
-            v_max=args.v_max,
-            hop_ms=args.hop_ms,
-            controller_config=controller_config,
-            echo=say,
-            settle_s=args.settle,
-            verbose=args.verbose,
-            light_telemetry=args.light_telemetry,
-            record=args.record,
-            foxglove=args.foxglove,
-            ideal=args.ideal,
-        )
+        console = Console(say, verbose=args.verbose)
+        try:
+            fig = run_realtime(
+                host,
+                port,
+                args.seconds,
+                sea=args.sea,
+                seed=args.seed,
+                v_max=args.v_max,
+                hop_ms=args.hop_ms,
+                controller_config=controller_config,
+                echo=console,
+                settle_s=args.settle,
+                verbose=args.verbose,
+                light_telemetry=args.light_telemetry,
+                record=args.record,
+                foxglove=args.foxglove,
+                ideal=args.ideal,
+            )
+        finally:
+            console.flush()
         title = (
             "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: "
             "ratio %.2f"

@@ -51,11 +51,11 @@ class ConfigError(Exception):
 
 def build_parser():
     ap = argparse.ArgumentParser(
-        prog="python -m tools.rig.controller",
+        prog="stewart run",
         description="The platform controller: homes and parks the six legs, then holds the\n"
         "platform level against the boat's motion measured by the IMU board.",
-        epilog="Examples:\n  .venv/bin/python -m tools.rig.controller --broker 127.0.0.1:1883 "
-        "--seconds 60\n  .venv/bin/python -m tools.rig.controller --site "
+        epilog="Examples:\n  stewart run --broker 127.0.0.1:1883 "
+        "--seconds 60\n  stewart run --site "
         "site/thesis-rig.json --lead-ms auto\n\nThe broker password: the site's "
         "secrets file (--site), or $%s.\nExit code: 0 clean stop after --seconds, "
         "1 abort (reason printed), 2 bad configuration, 130 Ctrl-C (stop sent)." % PASSWORD_ENV,

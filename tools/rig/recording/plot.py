@@ -205,7 +205,7 @@ def plot_recording(paths, out, title=None):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(
-        prog="python -m tools.rig.recording.plot", description="Plot a run from its MCAP recording."
+        prog="stewart plot", description="Plot a run from its MCAP recording."
     )
     ap.add_argument("run", nargs="+", help="the run's MCAP file(s), rotated parts in order")
     ap.add_argument("--out", help="the PNG (default: the first file's name with .png)")

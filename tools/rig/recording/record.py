@@ -32,6 +32,7 @@ import time
 import paho.mqtt.client as mqtt
 
 from tools.rig import site as site_mod
+from tools.rig.helptext import DefaultsHelpFormatter
 from tools.rig.recording import channels as C
 from tools.rig.recording.derived import Derived
 from tools.rig.recording.sinks import FoxgloveSink, McapSink
@@ -159,10 +160,10 @@ def open_recorder(
 
 def build_parser():
     ap = argparse.ArgumentParser(
-        prog="python -m tools.rig.recording.record",
+        prog="stewart record",
         description="Record every message of a run under the topic prefix into an MCAP file "
         "(and derived channels: the platform's pose, attitudes, Foxglove 3D).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     ap.add_argument("--broker", type=lambda s: parse_hostport(s, 1883), metavar="HOST:PORT")
     ap.add_argument("--site", help="a site file: broker, prefix, user and password")

@@ -30,6 +30,7 @@ import sys
 from mcap.reader import make_reader
 
 from tools.rig.controller import PlatformController, parse_lead
+from tools.rig.helptext import DefaultsHelpFormatter
 from tools.rig.recording import channels as C
 from tools.rig.recording import record as R
 from tools.rig.recording.sinks import McapSink
@@ -186,11 +187,11 @@ def replay(paths, overrides=None, out=None, controller_class=None):
 # -- the command line ------------------------------------------------------------------------------
 def build_parser():
     ap = argparse.ArgumentParser(
-        prog="python -m tools.rig.recording.replay",
+        prog="stewart replay",
         description="Feed a recorded run into the controller core offline and compare the set "
         "points it sends with the recorded ones (options change the recorded "
         "configuration).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=DefaultsHelpFormatter,
     )
     ap.add_argument("run", nargs="+", help="the run's MCAP file(s), rotated parts in order")
     ap.add_argument(

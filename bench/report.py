@@ -1,0 +1,443 @@
+"""The benchmark page: runs the bench/ scripts and writes docs/BENCHMARKS.md, each script's
+output verbatim with the command, the commit, the machine and the date it was measured on;
+then the README's headline table, read from that page. No figure is typed by hand.
+
+    .venv/bin/python bench/report.py               every bench, full (by hand: tens of minutes)
+    .venv/bin/python bench/report.py --quick       every bench, short (CI: minutes)
+    .venv/bin/python bench/report.py --only faults --only drift [--quick]   these sections only
+    .venv/bin/python bench/report.py --readme      the README's table from the page, nothing run
+
+A section not run keeps what the page holds. Each section is a block of the page between
+`<!-- bench:NAME {...} -->` and `<!-- /bench:NAME -->`; the JSON in the opening marker is the
+run's record (command, mode, commit, dirty, machine, date, wall time, exit code), which
+tests/test_docs.py reads. Adding a bench is one entry in BENCHES: its script, its full and
+quick arguments, a line on what it measures, and optionally the headline figures it gives.
+"""
+
+import argparse
+import datetime
+import json
+import os
+import pathlib
+import platform
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+PAGE = ROOT / "docs" / "BENCHMARKS.md"
+README = ROOT / "README.md"
+PYTHON = ".venv/bin/python"
+# bench/lockstep_speed.py compares this tree's emulator with another tree's: this one, the
+# commit before the boards learned their actuators (the reference of issue 9's speed target).
+REFERENCE_COMMIT = "32de307"
+SECTION = re.compile(
+    r"<!-- bench:(?P<name>[\w-]+) (?P<meta>\{.*?\}) -->\n(?P<body>.*?)<!-- /bench:(?P=name) -->\n",
+    re.S,
+)
+HEADLINE = re.compile(r"<!-- headline -->\n(?P<body>.*?)<!-- /headline -->\n", re.S)
+# The bench scripts that are imported by others and are not benches of their own: none yet.
+NOT_BENCHES = {"report"}
+# What the figures depend on: a change here outside a commit makes a section "dirty".
+MEASURED = (
+    "firmware",
+    "host_emulator",
+    "tools",
+    "bench",
+    "tests",
+    "requirements.txt",
+    "requirements-dev.txt",
+)
+
+
+class Bench:
+    """One bench script: bench/<name>.py run with `full` or `quick` arguments. `about`: what
+    it measures, one line for the page. `headline(output)`: [(figure, value)] for the
+    README's table, read from the script's output (a figure not found reads "not found")."""
+
+    def __init__(self, name, about, full=(), quick=(), headline=None, needs_base=False):
+        self.name = name
+        self.about = about
+        self.full = list(full)
+        self.quick = list(quick)
+        self.headline = headline
+        self.needs_base = needs_base  # --base DIR: a worktree of REFERENCE_COMMIT
+
+    def argv(self, quick, base=None):
+        args = list(self.quick if quick else self.full)
+        if self.needs_base:
+            args = ["--base", base or "BASE"] + args
+        return ["bench/%s.py" % self.name] + args
+
+
+def _find(pattern, text, group=1, flags=re.M):
+    m = re.search(pattern, text, flags)
+    return m.group(group) if m else None
+
+
+def _compensation(out):
+    ratios = {}
+    for line in out.splitlines():
+        cols = [c.strip() for c in line.split("|")]
+        head = cols[0].split()
+        # "this project sine realistic 72.1 72.1 20": the defaults, the realistic spread
+        if (
+            len(cols) > 4
+            and head[:2] == ["this", "project"]
+            and head[3:7]
+            == [
+                "realistic",
+                "72.1",
+                "72.1",
+                "20",
+            ]
+        ):
+            ratios[head[2]] = cols[3]
+    rt = re.search(r"^ratio ([\d.-]+) .*latency p50 ([\d.]+) ms p99 ([\d.]+) ms", out, re.M)
+    rows = [
+        (
+            "compensation ratio, actuators spread around 72.1 mm/s, 20 ms end to end (sine / "
+            "irregular sea)",
+            "%s / %s" % (ratios.get("sine"), ratios.get("irregular")) if ratios else None,
+        )
+    ]
+    if rt:
+        rows.append(
+            (
+                "latency IMU sample → PWM update, real time over Mosquitto (p50 / p99)",
+                "%s ms / %s ms" % (rt.group(2), rt.group(3)),
+            )
+        )
+    return rows
+
+
+def _faults(out):
+    rows = [line.split("|")[1:-1] for line in out.splitlines() if line.startswith("| ")]
+    rows = [[c.strip() for c in r] for r in rows if r and r[0].strip() != "fault"]
+    if not rows:
+        return [("fault campaign", None)]
+    survived = sum(1 for r in rows if r[7] == "yes")
+    out_of_range = sum(int(r[4]) for r in rows if r[4].isdigit())
+    still = [int(r[3]) for r in rows if r[3].isdigit()]
+    return [
+        (
+            "fault campaign: faults survived, legs past the soft range, slowest standstill",
+            "%d of %d, %d, %s ms"
+            % (survived, len(rows), out_of_range, max(still) if still else "-"),
+        )
+    ]
+
+
+def _drift(out):
+    segs = re.findall(r"^\s*([\d.]+) \|\s+([\d.-]+)\s+[\d.]+° \|\s+([\d.]+) \|", out, re.M)
+    if not segs:
+        return [("drift", None)]
+    ratios = [float(r) for _, r, _ in segs]
+    return [
+        (
+            "%s min at sea: compensation ratio per segment, largest |estimate − truth|"
+            % segs[-1][0],
+            "%.3f–%.3f, %.2f pulse" % (min(ratios), max(ratios), max(float(e) for *_, e in segs)),
+        )
+    ]
+
+
+def _heap(out):
+    return [("heap bytes allocated per control tick (MicroPython VM)", _tick_bytes(out))]
+
+
+def _tick_bytes(out):
+    for line in out.splitlines():
+        if "control_tick" in line or "control tick" in line:
+            nums = re.findall(r"(?<![\w.])(\d+(?:\.\d+)?)(?![\w.])", line)
+            if nums:
+                return nums[0]
+    return None
+
+
+def _motor_step(out):
+    return [
+        (
+            "50-pulse step at 72.1 mm/s, firmware defaults: settled within a pulse",
+            _find(r"^firmware defaults\s+72\.1\s+([\d.]+ s)", out),
+        )
+    ]
+
+
+def _lockstep(out):
+    m = re.search(r"base ([\d.]+)×, this tree ([\d.]+)× .*ratio ([\d.]+)", out)
+    return [
+        (
+            "lockstep emulator speed, this tree against %s (virtual s per CPU s)"
+            % REFERENCE_COMMIT,
+            "%s× against %s×" % (m.group(2), m.group(1)) if m else None,
+        )
+    ]
+
+
+BENCHES = [
+    Bench(
+        "motor_step",
+        "one motor board's 50-pulse step: this firmware against a thesis-like 10 Hz P loop; "
+        "actuators that differ from board.json, learned",
+        headline=_motor_step,
+    ),
+    Bench(
+        "heap_per_tick",
+        "heap bytes per call in the MicroPython VM (the control path allocates nothing)",
+        headline=_heap,
+    ),
+    Bench(
+        "imu_board",
+        "the IMU board: heap bytes per sample in the VM, publication rate in lockstep",
+    ),
+    Bench(
+        "compensation",
+        "the whole platform: thesis-like against this project, seas, actuators, latencies",
+        quick=["--quick", "--seconds", "5"],
+        headline=_compensation,
+    ),
+    Bench(
+        "faults",
+        "the fault campaign on the whole platform",
+        quick=["--after", "1.5"],
+        headline=_faults,
+    ),
+    Bench(
+        "drift",
+        "an hour of compensation: drift, edge faults, learned lags and speeds, a re-home",
+        quick=["--minutes", "2", "--every", "1"],
+        headline=_drift,
+    ),
+    Bench(
+        "link_delay",
+        "the IMU stream's delay to Mosquitto: stand-in and genuine umqtt.simple, "
+        "TCP_NODELAY on and off",
+        quick=["--seconds", "2", "--rounds", "1"],
+    ),
+    Bench(
+        "recording",
+        "the recorder's throughput, the control path with and without recording",
+        quick=["--seconds", "3", "--pairs", "1", "--rounds", "1", "--burst", "2000"],
+    ),
+    Bench(
+        "lockstep_speed",
+        "the lockstep emulator's speed, this tree against %s" % REFERENCE_COMMIT,
+        quick=["--seconds", "1", "--rounds", "1"],
+        headline=_lockstep,
+        needs_base=True,
+    ),
+]
+
+
+# --- the record of a run -----------------------------------------------------------------------
+
+
+def _git(*args):
+    return subprocess.run(
+        ["git", *args], cwd=ROOT, capture_output=True, text=True, timeout=60
+    ).stdout.strip()
+
+
+def commit():
+    """(short commit, dirty): dirty when a tracked file of the measured code differs from it
+    (the figures are then the working tree's, not the commit's alone; documents do not
+    count)."""
+    return _git("rev-parse", "--short=7", "HEAD"), bool(
+        _git("status", "--porcelain", "--untracked-files=no", "--", *MEASURED)
+    )
+
+
+def machine():
+    cpu = "unknown CPU"
+    try:
+        for line in pathlib.Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return "%d × %s, %s, Python %s, load average %.1f at the start" % (
+        os.cpu_count() or 0,
+        cpu,
+        platform.platform(terse=True),
+        platform.python_version(),
+        os.getloadavg()[0],
+    )
+
+
+def run(bench, quick, base=None):
+    """Run one bench; the page's section for it (text)."""
+    argv = bench.argv(quick, base)
+    sha, dirty = commit()
+    meta = {
+        "command": " ".join([PYTHON] + bench.argv(quick)),
+        "mode": "quick" if quick else "full",
+        "commit": sha,
+        "dirty": dirty,
+        "machine": machine(),
+        "date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+    }
+    print("report: %s" % meta["command"], file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    proc = subprocess.run(
+        [sys.executable, *argv], cwd=ROOT, capture_output=True, text=True, timeout=4 * 3600
+    )
+    meta["wall_s"] = round(time.monotonic() - t0)
+    meta["exit"] = proc.returncode
+    output = proc.stdout
+    if base:
+        output = output.replace(base, "BASE")
+    if proc.returncode:
+        output += "\n[exit code %d]\n%s" % (proc.returncode, proc.stderr[-3000:])
+    return format_section(bench, meta, output)
+
+
+def format_section(bench, meta, output):
+    lines = [
+        "<!-- bench:%s %s -->" % (bench.name, json.dumps(meta, ensure_ascii=False)),
+        "## %s" % bench.name,
+        "",
+        "%s (`bench/%s.py`)." % (bench.about[0].upper() + bench.about[1:], bench.name),
+        "",
+        "- command: `%s`%s" % (meta["command"], " (quick mode)" if meta["mode"] == "quick" else ""),
+        "- commit: `%s`%s" % (meta["commit"], " with local changes" if meta["dirty"] else ""),
+        "- machine: %s" % meta["machine"],
+        "- date: %s, %d s of wall time" % (meta["date"], meta["wall_s"]),
+        "",
+        "```text",
+        output.rstrip("\n"),
+        "```",
+        "<!-- /bench:%s -->" % bench.name,
+        "",
+    ]
+    return "\n".join(lines)
+
+
+# --- the page ----------------------------------------------------------------------------------
+
+
+def parse(text):
+    """{name: (meta, body)} of the page's sections."""
+    return {m["name"]: (json.loads(m["meta"]), m["body"]) for m in SECTION.finditer(text)}
+
+
+def output_of(body):
+    """The bench's output in a section's body (what is inside the text fence)."""
+    m = re.search(r"```text\n(.*?)```", body, re.S)
+    return m.group(1) if m else ""
+
+
+def headline_rows(sections):
+    """[(figure, value, bench, commit, mode)] from the sections' outputs."""
+    rows = []
+    for bench in BENCHES:
+        if bench.headline is None or bench.name not in sections:
+            continue
+        meta, body = sections[bench.name]
+        for figure, value in bench.headline(output_of(body)):
+            rows.append((figure, value or "not found", bench.name, meta["commit"], meta["mode"]))
+    return rows
+
+
+def headline_table(rows):
+    out = ["| figure | value | bench | commit |", "|---|---|---|---|"]
+    for figure, value, name, sha, mode in rows:
+        out.append(
+            "| %s | %s | [%s](BENCHMARKS.md#%s)%s | `%s` |"
+            % (figure, value, name, name, " (quick)" if mode == "quick" else "", sha)
+        )
+    return "\n".join(out) + "\n"
+
+
+def write_page(sections):
+    order = [b.name for b in BENCHES] + sorted(set(sections) - {b.name for b in BENCHES})
+    body = "".join(sections[n] for n in order if n in sections)
+    parsed = parse(body)
+    text = (
+        "# Benchmarks\n\n"
+        "Generated by `bench/report.py` (do not edit: run it again). Each section is one "
+        "script of `bench/`, its output as printed, with the command, the commit, the machine "
+        "and the date it was measured on. The benches print figures and assert nothing (the "
+        "tests assert behaviour); on a shared machine the real-time and wall-time figures "
+        "carry its load, which each section names. A section marked *quick* ran the script's "
+        "short mode (`bench/report.py --quick`); the full set is `bench/report.py` with no "
+        "option, one section `bench/report.py --only NAME`.\n\n"
+        "## Headline figures\n\n"
+        "The README's table is this one (`bench/report.py --readme` copies it).\n\n"
+        "<!-- headline -->\n"
+        + headline_table(headline_rows(parsed))
+        + "<!-- /headline -->\n\n"
+        + body
+    )
+    PAGE.write_text(text)
+    return text
+
+
+def readme_table(page_text):
+    """The headline table as the README shows it: the page's, its links made relative to the
+    repository's root."""
+    m = HEADLINE.search(page_text)
+    if not m:
+        raise SystemExit("report: %s has no headline table" % PAGE.relative_to(ROOT))
+    return m["body"].replace("](BENCHMARKS.md", "](docs/BENCHMARKS.md")
+
+
+def fill_readme(page_text):
+    text = README.read_text()
+    start, end = "<!-- headline -->\n", "<!-- /headline -->\n"
+    if start not in text or end not in text:
+        print("report: README.md has no headline markers: left alone", file=sys.stderr)
+        return
+    head, rest = text.split(start, 1)
+    _, tail = rest.split(end, 1)
+    README.write_text(head + start + readme_table(page_text) + end + tail)
+
+
+def _sections_of(text):
+    return {m["name"]: m.group(0) for m in SECTION.finditer(text)}
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(prog="bench/report.py", description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="each bench's short mode (CI)")
+    ap.add_argument(
+        "--only",
+        action="append",
+        choices=[b.name for b in BENCHES],
+        help="run this bench only (repeatable); the page keeps the other sections",
+    )
+    ap.add_argument("--readme", action="store_true", help="only copy the headline table")
+    ap.add_argument(
+        "--base-commit",
+        default=REFERENCE_COMMIT,
+        help="the tree bench/lockstep_speed.py compares against",
+    )
+    args = ap.parse_args(argv)
+    sections = _sections_of(PAGE.read_text()) if PAGE.exists() else {}
+    if not args.readme:
+        for bench in BENCHES:
+            if args.only and bench.name not in args.only:
+                continue
+            base = None
+            try:
+                if bench.needs_base:
+                    base = tempfile.mkdtemp(prefix="bench-base-")
+                    os.rmdir(base)
+                    _git("worktree", "add", "--detach", base, args.base_commit)
+                sections[bench.name] = run(bench, args.quick, base)
+            finally:
+                if base:
+                    _git("worktree", "remove", "--force", base)
+                    shutil.rmtree(base, ignore_errors=True)
+            write_page(sections)  # after each: a long run keeps what it has measured
+    text = write_page(sections)
+    fill_readme(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
