@@ -34,6 +34,7 @@ PYTHON = ".venv/bin/python"
 # bench/lockstep_speed.py compares this tree's emulator with another tree's: this one, the
 # commit before the boards learned their actuators (the reference of issue 9's speed target).
 REFERENCE_COMMIT = "32de307"
+STILL_TARGET_MS = 500  # bench/faults.py's target: every leg still within 500 ms of a fault
 SECTION = re.compile(
     r"<!-- bench:(?P<name>[\w-]+) (?P<meta>\{.*?\}) -->\n(?P<body>.*?)<!-- /bench:(?P=name) -->\n",
     re.S,
@@ -58,9 +59,10 @@ class Bench:
     it measures, one line for the page. `headline(output)`: [(figure, value)] for the
     README's table, read from the script's output (a figure not found reads "not found")."""
 
-    def __init__(self, name, about, full=(), quick=(), headline=None, needs_base=False):
+    def __init__(self, name, about, full=(), quick=(), headline=None, needs_base=False, notes=""):
         self.name = name
         self.about = about
+        self.notes = notes  # how to read the output, without figures (they are the output's)
         self.full = list(full)
         self.quick = list(quick)
         self.headline = headline
@@ -121,12 +123,21 @@ def _faults(out):
         return [("fault campaign", None)]
     survived = sum(1 for r in rows if r[7] == "yes")
     out_of_range = sum(int(r[4]) for r in rows if r[4].isdigit())
-    still = [int(r[3]) for r in rows if r[3].isdigit()]
+    judged = [(r[0], int(r[3])) for r in rows if r[3].isdigit()]
+    late = ["%s %d ms" % (name, ms) for name, ms in judged if ms > STILL_TARGET_MS]
     return [
         (
-            "fault campaign: faults survived, legs past the soft range, slowest standstill",
-            "%d of %d, %d, %s ms"
-            % (survived, len(rows), out_of_range, max(still) if still else "-"),
+            "fault campaign: runs survived; legs past the soft range; legs still within %d ms"
+            % STILL_TARGET_MS,
+            "%d of %d; %d; %d of %d rows%s"
+            % (
+                survived,
+                len(rows),
+                out_of_range,
+                len(judged) - len(late),
+                len(judged),
+                " (not: %s)" % ", ".join(late) if late else "",
+            ),
         )
     ]
 
@@ -159,10 +170,11 @@ def _tick_bytes(out):
 
 
 def _motor_step(out):
+    settled = _find(r"^firmware defaults\s+72\.1\s+([\d.]+)", out)
     return [
         (
             "50-pulse step at 72.1 mm/s, firmware defaults: settled within a pulse",
-            _find(r"^firmware defaults\s+72\.1\s+([\d.]+ s)", out),
+            settled and settled + " s",
         )
     ]
 
@@ -198,12 +210,30 @@ BENCHES = [
         "compensation",
         "the whole platform: thesis-like against this project, seas, actuators, latencies",
         quick=["--quick", "--seconds", "5"],
+        notes="Thesis-like: the boards' position loop at 10 Hz, P only, the controller without "
+        "prediction and feed-forward. This project: the defaults. `ideal` actuators are as "
+        "board.json says; `realistic` ones differ from it and from each other (a seeded "
+        "spread around the nominal speed, retracting slower, their own lag, hall duty and "
+        "phase); `dflt`: board.json without `v_max_mm_s` (the firmware starts from its default "
+        "and learns). The 57.5 mm/s rows are the full-load speed, where the slowest leg "
+        "retracts slower than the sea asks and the limiter's lift works.",
         headline=_compensation,
     ),
     Bench(
         "faults",
         "the fault campaign on the whole platform",
         quick=["--after", "1.5"],
+        notes="Targets: every leg still within 500 ms of a fault that ends compensation, none "
+        "past the soft range, no fault unreported. Two rows cannot be within the contract: a "
+        "controller crash and a motor board's side of a WiFi partition are noticed by the "
+        "boards only at their set-point timeout (`link_timeout_ms`, 500 ms, SPEC §9.3), so "
+        "their legs are still at 500 ms + the ESCON's lag. A hung motor board (its loop stops "
+        "with the last duty on its drives) is stopped only by its own watchdog (`wdt_ms`, "
+        "5 s): its legs are not judged. A motor board reboot and a power loss look alike to "
+        "the controller (the stream stops; the will comes 1 s later, or not for 15 s): both "
+        "are caught by its heartbeat watch. The columns are explained in the script's "
+        'docstring; "/stop": halted by the controller, "/link_timeout" or '
+        '"/link_lost": halted by the board itself.',
         headline=_faults,
     ),
     Bench(
@@ -275,7 +305,7 @@ def run(bench, quick, base=None):
     sha, dirty = commit()
     meta = {
         "command": " ".join([PYTHON] + bench.argv(quick)),
-        "mode": "quick" if quick else "full",
+        "mode": "quick" if quick and bench.quick != bench.full else "full",
         "commit": sha,
         "dirty": dirty,
         "machine": machine(),
@@ -303,6 +333,7 @@ def format_section(bench, meta, output):
         "",
         "%s (`bench/%s.py`)." % (bench.about[0].upper() + bench.about[1:], bench.name),
         "",
+        *([bench.notes, ""] if bench.notes else []),
         "- command: `%s`%s" % (meta["command"], " (quick mode)" if meta["mode"] == "quick" else ""),
         "- commit: `%s`%s" % (meta["commit"], " with local changes" if meta["dirty"] else ""),
         "- machine: %s" % meta["machine"],
@@ -343,12 +374,16 @@ def headline_rows(sections):
     return rows
 
 
+def _cell(text):
+    return text.replace("|", "\\|")
+
+
 def headline_table(rows):
     out = ["| figure | value | bench | commit |", "|---|---|---|---|"]
     for figure, value, name, sha, mode in rows:
         out.append(
             "| %s | %s | [%s](BENCHMARKS.md#%s)%s | `%s` |"
-            % (figure, value, name, name, " (quick)" if mode == "quick" else "", sha)
+            % (_cell(figure), _cell(value), name, name, " (quick)" if mode == "quick" else "", sha)
         )
     return "\n".join(out) + "\n"
 
