@@ -52,6 +52,7 @@ MEASURED = (
     "requirements.txt",
     "requirements-dev.txt",
 )
+NOT_MEASURED = ":(exclude)bench/report.py"  # this script: it writes the page, measures nothing
 
 
 class Bench:
@@ -277,7 +278,7 @@ def commit():
     (the figures are then the working tree's, not the commit's alone; documents do not
     count)."""
     return _git("rev-parse", "--short=7", "HEAD"), bool(
-        _git("status", "--porcelain", "--untracked-files=no", "--", *MEASURED)
+        _git("status", "--porcelain", "--untracked-files=no", "--", *MEASURED, NOT_MEASURED)
     )
 
 
@@ -319,10 +320,11 @@ def run(bench, quick, base=None):
     meta["wall_s"] = round(time.monotonic() - t0)
     meta["exit"] = proc.returncode
     output = proc.stdout
-    if base:
-        output = output.replace(base, "BASE")
     if proc.returncode:
         output += "\n[exit code %d]\n%s" % (proc.returncode, proc.stderr[-3000:])
+    if base:
+        output = output.replace(base, "BASE")
+    output = output.replace(str(ROOT) + os.sep, "")  # paths as the repository's
     return format_section(bench, meta, output)
 
 

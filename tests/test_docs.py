@@ -3,6 +3,7 @@ section of docs/SPEC.md or docs/FACTS.md, no tracked file points outside the rep
 paths and links the documents give exist, and every board.json key the firmware accepts is
 documented in the contract."""
 
+import importlib.util
 import os
 import pathlib
 import re
@@ -189,3 +190,138 @@ def test_every_board_json_key_is_in_the_contract(kind):
         "board.json keys of a %s board that docs/SPEC.md §9.1 does not "
         "describe: %s" % (kind, ", ".join(missing))
     )
+
+
+# -- the pages of docs/: the stewart command, the benchmark page, the README's figures ----------
+
+BENCH = REPO / "bench"
+BOARD_KEY = re.compile(r"`(pins|gains|motion|imu)\.([a-z_]+)`")
+
+
+def _load(name, path):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def report():
+    return _load("bench_report", BENCH / "report.py")
+
+
+def test_every_stewart_command_and_option_is_in_the_docs():
+    """docs/COMMANDS.md lists every subcommand's --help; a command or option the parsers have
+    and the page does not fails here (tools/dev/commands_doc.py regenerates the page)."""
+    from tools.dev import commands_doc
+
+    problems = commands_doc.missing((DOCS / "COMMANDS.md").read_text())
+    assert not problems, (
+        "docs/COMMANDS.md lacks (run .venv/bin/python -m tools.dev.commands_doc):\n  "
+        + "\n  ".join(problems)
+    )
+
+
+def test_the_command_check_finds_a_missing_option():
+    from tools.dev import commands_doc
+
+    page = (DOCS / "COMMANDS.md").read_text()
+    assert "--heading-tau" in page
+    assert "stewart run: --heading-tau not listed" in commands_doc.missing(
+        page.replace("--heading-tau", "--h-tau")
+    )
+    assert "stewart jog: no section" in commands_doc.missing(
+        page.replace("## stewart jog\n", "## jog\n")
+    )
+
+
+def test_the_benchmark_page_names_existing_commits_and_has_every_bench(report):
+    """docs/BENCHMARKS.md (bench/report.py) parses, each section was measured on a commit of
+    this repository, and every bench script has a section and an entry in report.BENCHES."""
+    sections = report.parse((DOCS / "BENCHMARKS.md").read_text())
+    assert sections, "docs/BENCHMARKS.md has no sections: run .venv/bin/python bench/report.py"
+    problems = []
+    for name, (meta, body) in sections.items():
+        for key in ("command", "mode", "commit", "machine", "date"):
+            if not meta.get(key):
+                problems.append("section %s: no %s" % (name, key))
+        sha = meta.get("commit", "")
+        ok = subprocess.run(
+            ["git", "cat-file", "-e", sha + "^{commit}"], cwd=REPO, capture_output=True
+        ).returncode
+        if ok != 0:
+            problems.append("section %s: commit %r is not in this repository" % (name, sha))
+        if meta.get("mode") not in ("full", "quick"):
+            problems.append("section %s: mode %r" % (name, meta.get("mode")))
+        if "```text\n" not in body:
+            problems.append("section %s: no output" % name)
+    registered = {b.name for b in report.BENCHES}
+    for script in sorted(BENCH.glob("*.py")):
+        name = script.stem
+        if name in report.NOT_BENCHES:
+            continue
+        if name not in registered:
+            problems.append(
+                "bench/%s.py has no entry in BENCHES of bench/report.py: add one" % name
+            )
+        if name not in sections:
+            problems.append(
+                "bench/%s.py has no section %r in docs/BENCHMARKS.md: run "
+                ".venv/bin/python bench/report.py --only %s and commit the page"
+                % (name, name, name)
+            )
+    for name in sorted(registered):
+        if not (BENCH / (name + ".py")).exists():
+            problems.append("BENCHES names bench/%s.py, which does not exist" % name)
+    assert not problems, "docs/BENCHMARKS.md:\n  " + "\n  ".join(problems)
+
+
+def test_the_benchmark_page_parser_reads_what_the_report_writes(report):
+    bench = report.Bench("example", "an example", quick=["--quick"])
+    meta = {
+        "command": ".venv/bin/python bench/example.py",
+        "mode": "full",
+        "commit": "abc1234",
+        "dirty": False,
+        "machine": "2 × CPU",
+        "date": "2026-01-01 00:00 UTC",
+        "wall_s": 3,
+        "exit": 0,
+    }
+    text = report.format_section(bench, meta, "a | b\nfigure 1.0\n")
+    parsed = report.parse(text)
+    assert parsed["example"][0] == meta
+    assert report.output_of(parsed["example"][1]) == "a | b\nfigure 1.0\n"
+
+
+def test_the_readmes_headline_figures_are_the_benchmark_pages(report):
+    """The README's headline table is copied from docs/BENCHMARKS.md (bench/report.py
+    --readme), not typed: a figure changed by hand, or a page regenerated without the
+    README, fails here."""
+    readme = (REPO / "README.md").read_text()
+    start, end = "<!-- headline -->\n", "<!-- /headline -->\n"
+    assert start in readme and end in readme, "README.md has no headline markers"
+    table = readme.split(start, 1)[1].split(end, 1)[0]
+    expected = report.readme_table((DOCS / "BENCHMARKS.md").read_text())
+    assert table == expected, "run .venv/bin/python bench/report.py --readme"
+    assert "not found" not in table, "a headline figure was not found in its bench's output"
+
+
+def test_the_readme_is_a_landing_page():
+    assert len((REPO / "README.md").read_text().splitlines()) <= 200
+
+
+def test_board_json_keys_named_in_the_documents_exist():
+    """A `section.key` of board.json a document names (`motion.v_max_mm_s`) is a key some
+    board kind's firmware accepts: a renamed or removed key leaves no stale page behind."""
+    known = {}
+    for kind in ("motor", "imu"):
+        for section, keys in _defaults(kind).items():
+            known.setdefault(section, set()).update(keys)
+    bad = []
+    for doc in documents():
+        for k, line in enumerate((REPO / doc).read_text().splitlines(), 1):
+            for section, key in BOARD_KEY.findall(line):
+                if key not in known.get(section, ()):
+                    bad.append("%s:%d: `%s.%s`" % (doc, k, section, key))
+    assert not bad, "board.json keys no firmware accepts:\n  " + "\n  ".join(bad)

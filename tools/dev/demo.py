@@ -8,7 +8,7 @@ the one given with --broker), boots four boards' firmware unmodified in the emul
 its own process on one shared clock (`python -m host_emulator.run --epoch-ns`): motor1 (legs
 1, 2), motor2 (3, 4), motor3 (5, 6), their actuators at seeded random positions, and the IMU
 board, its BNO055 model moved by the emulated --sea. Then the platform controller
-(tools/rig/controller.py, in this process) does what the host does: waits for the boards, homes
+(tools/rig/controller/, in this process) does what the host does: waits for the boards, homes
 them, parks the six legs and drives them against the boat's motion for --seconds, then
 stops. It prints its status every second, state changes and errors (the boards' lines as
 "motor1 | ..."), and the legs' speed budget when it has changed (tools/dev/console.py);
