@@ -755,7 +755,7 @@ def test_a_turn_is_followed_and_the_yaw_oscillation_compensated():
     wave = [2.0 * D * math.sin(3.0 * s.t) for s, _ in after]
     err = [c.rpy[2] - w for (_, c), w in zip(after, wave)]
     rms = lambda x: math.sqrt(sum(v * v for v in x) / len(x))  # noqa: E731
-    assert rms(err) < 0.3 * rms(wave)  # README: 24 % at 3 rad/s with τ = 2 s
+    assert rms(err) < 0.3 * rms(wave)  # docs/CONTROLLER.md: 24 % at 3 rad/s with τ = 2 s
     # roll and pitch are compensated as on a boat that keeps its course
     straight = law(predict=False, heading_tau_s=C.DEFAULTS["heading_tau_s"], v_max=10.0)
     straight.start()

@@ -242,7 +242,7 @@ class Link:
             except TypeError:
                 if c.sock is not None:
                     raise  # the call ran: the TypeError is its own
-                c.connect()  # an older release: no bound but TCP's own (README)
+                c.connect()  # an older release: no bound but TCP's own (docs/LINK.md)
             sock = c.sock
             if sock is None:
                 raise OSError(-1, "no socket after connect()")

@@ -4,7 +4,7 @@
 PINS = {
     "pwm": [15, 16],  # ESCON set value, channel A (M1) and B (M2) — thesis Param_conf.h
     "dir": [2, 33],  # low = extend
-    "hall": [21, 22],  # input, pull-up, both edges (README "Position")
+    "hall": [21, 22],  # input, pull-up, both edges (docs/MOTOR.md "Position")
     "enable": 19,  # ACTIVE_DRIVE, both ESCONs
     "pwm_hz": 5000,
 }

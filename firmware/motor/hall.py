@@ -1,6 +1,6 @@
 # Hall pulse counter of one actuator: both edges of the hall signal, half a 1.27 mm pitch
 # apart (SPEC §2 gives one falling edge per pitch; counting rising edges too halves the step,
-# see README "Position").
+# see docs/MOTOR.md "Position").
 #
 # On the ESP32, Pin.irq handlers are soft (FACTS B1): they run from the scheduler queue,
 # between bytecodes, and a full queue drops edges. The handler therefore does integer work
