@@ -1,11 +1,15 @@
-"""The README's pictures, regenerated: a short `./demo` run's plot, its console, and a render of
-its recording.
+"""The README's pictures, regenerated: a run of the whole emulated platform, its plot and a
+render of its recording.
 
     .venv/bin/python -m tools.dev.figures [--seconds 20] [--out docs/images]
+    .venv/bin/python -m tools.dev.figures --mcap RUN.mcap --out DIR     render a recording
 
-Writes into --out:
-    demo-platform.png     the demo's own plot (boat and platform tilt against time)
-    demo-console.txt      what the demo printed
+The run is what `./demo` runs (the four boards' firmware, the platform controller, the recorder
+inside it, the thesis' sine sea, the actuators' seeded spread) on the lockstep emulator's virtual
+clock instead of in real time: the pictures come out the same on any machine, however loaded
+(seed 1, 10 ms WiFi hops). Writes into --out:
+    demo-platform.png     the demo's plot of the run (boat and platform tilt against time, from
+                          the emulator's ground truth: tools/rig/recording/plot.py plot_tilt)
     recording.png         a render of the run's MCAP recording with matplotlib, in the manner
                           of the Foxglove layout (tools/rig/recording/stewart-layout.json): the
                           3D model at the moment of the boat's largest tilt (the base on the
@@ -16,35 +20,53 @@ Writes into --out:
 """
 
 import argparse
+import contextlib
+import io
 import json
 import math
-import os
 import pathlib
-import subprocess
 import sys
 import tempfile
 
 from matplotlib.figure import Figure
 
+from host_emulator import sea
+from host_emulator.platform import Platform
 from tools.geometry import kinematics as K
+from tools.rig.controller import PlatformController
 from tools.rig.recording import channels as C
-from tools.rig.recording.plot import read_series
+from tools.rig.recording import record as R
+from tools.rig.recording.plot import plot_tilt, read_series
 from tools.rig.recording.replay import messages
+from tools.rig.recording.sinks import McapSink
+from tools.rig.recording.tap import ControllerTap
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
+SEED = 1
+HOP_MS = 10  # each way: 20 ms end to end, IMU -> host -> motor board
+WINDOW_S = 8.0  # the plots' time window before the 3D model's moment, as a Foxglove plot scrolls
 BASE_COLOUR, PLATFORM_COLOUR, LEG_COLOUR, BOAT_COLOUR = "0.35", "tab:red", "tab:orange", "tab:blue"
 
 
-def run_demo(seconds, out_dir, mcap):
-    """./demo for `seconds`, its plot into out_dir, its recording to mcap; the console text."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    argv = [sys.executable, "-m", "tools.dev.demo", "--seconds", str(seconds)]
-    argv += ["--plot", str(out_dir / "demo-platform.png"), "--record", str(mcap)]
-    r = subprocess.run(argv, cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
-    text = r.stdout + r.stderr
-    if r.returncode:
-        raise SystemExit("figures: the demo failed (exit %d):\n%s" % (r.returncode, text))
-    return text
+def lockstep_run(seconds, mcap, seed=SEED):
+    """The whole platform in lockstep, recorded into `mcap` from inside the controller (as
+    ./demo records); the ground-truth rows of `seconds` of compensation."""
+    rec = R.Recorder([McapSink(str(mcap))])
+    tap = ControllerTap(rec, base_ns=0)
+    with contextlib.redirect_stdout(io.StringIO()):
+        p = Platform(
+            sea.SineSea(),
+            tap.wrap(lambda pub, now: PlatformController(pub, now, {})),
+            hop_ms=HOP_MS,
+            seed=seed,
+        )
+        try:
+            p.start()
+            p.measure(seconds)
+            return list(p.truth.rows)
+        finally:
+            p.close()
+            rec.close()
 
 
 def poses(path):
@@ -137,6 +159,7 @@ def render(mcap, png, title):
         [x for x, _, _ in att], [p for _, _, p in att], color=PLATFORM_COLOUR, label="platform tilt"
     )
     a.axvline(t - series.t0, color="0.5", lw=0.8, ls=":")
+    a.set_xlim(max(0.0, t - series.t0 - WINDOW_S), t - series.t0 + 1.0)
     a.set_ylabel("tilt from vertical (°), /attitude")
     a.legend(loc="upper right", fontsize="small")
     a.grid(True, alpha=0.3)
@@ -168,22 +191,26 @@ def main(argv=None):
     ap = argparse.ArgumentParser(
         prog="python -m tools.dev.figures", description=__doc__.split("\n\n")[0]
     )
-    ap.add_argument("--seconds", type=float, default=20.0, help="the demo's compensation, s")
-    ap.add_argument("--out", default=str(ROOT / "docs" / "images"), help="where the files go")
-    ap.add_argument("--mcap", help="render this recording instead of running the demo")
+    ap.add_argument("--seconds", type=float, default=20.0, help="compensation recorded, s")
+    ap.add_argument("--out", help="where the files go (default: docs/images)")
+    ap.add_argument("--mcap", help="only render this recording (no run, no plot)")
     args = ap.parse_args(argv)
-    out = pathlib.Path(args.out)
+    out = pathlib.Path(args.out) if args.out else ROOT / "docs" / "images"
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="figures-") as tmp:
-        mcap = pathlib.Path(args.mcap) if args.mcap else pathlib.Path(tmp) / "demo.mcap"
+        mcap = pathlib.Path(args.mcap) if args.mcap else pathlib.Path(tmp) / "run.mcap"
         if not args.mcap:
-            console = run_demo(args.seconds, out, mcap)
-            console = console.replace(str(mcap), "demo-platform.mcap")
-            (out / "demo-console.txt").write_text(console.replace(str(ROOT) + "/", ""))
+            rows = lockstep_run(args.seconds, mcap)
+            plot_tilt(
+                rows,
+                str(out / "demo-platform.png"),
+                "Emulated platform, sine sea, lockstep (seed %d, %d ms end to end): ground truth"
+                % (SEED, 2 * HOP_MS),
+            )
         render(
             mcap,
             out / "recording.png",
-            "A render of the demo's recording (matplotlib, from the MCAP file; not Foxglove)",
+            "A render of the run's MCAP recording (matplotlib; not Foxglove)",
         )
     print("figures written to %s" % out)
     return 0
