@@ -8,7 +8,7 @@ The run is what `./demo` runs (the four boards' firmware, the platform controlle
 inside it, the thesis' sine sea, the actuators' seeded spread) on the lockstep emulator's virtual
 clock instead of in real time: the pictures come out the same on any machine, however loaded
 (seed 1, 10 ms WiFi hops). Writes into --out:
-    demo-platform.png     the demo's plot of the run (boat and platform tilt against time, from
+    demo-plot.png         the demo's plot of the run (boat and platform tilt against time, from
                           the emulator's ground truth: tools/rig/recording/plot.py plot_tilt)
     recording.png         a render of the run's MCAP recording with matplotlib, in the manner
                           of the Foxglove layout (tools/rig/recording/stewart-layout.json): the
@@ -203,7 +203,7 @@ def main(argv=None):
             rows = lockstep_run(args.seconds, mcap)
             plot_tilt(
                 rows,
-                str(out / "demo-platform.png"),
+                str(out / "demo-plot.png"),
                 "Emulated platform, sine sea, lockstep (seed %d, %d ms end to end): ground truth"
                 % (SEED, 2 * HOP_MS),
             )
