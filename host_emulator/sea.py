@@ -8,17 +8,24 @@ Frames and conventions (SPEC §4):
   (v_world = R·v_body); `q` = (w, x, y, z) of the same rotation, w ≥ 0.
 - `omega_body`: the body-frame angular velocity, exact from the Euler rates:
   ω = (φ' − ψ'·sinθ,  θ'·cosφ + ψ'·sinφ·cosθ,  −θ'·sinφ + ψ'·cosφ·cosθ).
-- `acc_world`: the boat's linear acceleration in the world frame (heave on z), m/s²;
-  `heave`: the z displacement, m.
+- `acc_world`: the linear acceleration of the boat's centre of rotation in the world frame
+  (heave on z; surge and centripetal acceleration when underway), m/s²; `heave`: the z
+  displacement, m.
+- `alpha_body`: the body-frame angular acceleration (the derivative of `omega_body`), from
+  the Euler angles' second derivatives; `specific_force_at(r)`: what an ideal
+  accelerometer at `r` (body frame, m from the centre of rotation: the lever arm) reads.
+
+A boat underway (course and speed changes) is host_emulator/underway.py.
 
 Every source has `state(t_s)` → MotionState; all derivatives are analytic, so a state is
 exact at any t and sources are pure functions of time (deterministic for a given seed).
 
 Sources: `Still` (a fixed attitude), `SineSea` (the thesis profile, SPEC §6: roll and pitch
 ±2° at ±12°/s, heave acceleration ±0.4 m/s², slow yaw), `IrregularSea` (a seeded
-Pierson-Moskowitz/JONSWAP sum of sinusoids scaled to the same peaks) and `Stations` (hold a
-list of attitudes in turn with smooth moves between them: the "six faces" of a manual
-accelerometer calibration).
+Pierson-Moskowitz/JONSWAP sum of sinusoids scaled to the same peaks; `swell()`: one with
+periods of 3–8 s and ±5°, the thesis' requirement) and `Stations` (hold a list of
+attitudes in turn with smooth moves between them: the "six faces" of a manual accelerometer
+calibration).
 """
 
 import math
@@ -118,6 +125,31 @@ def omega_from_euler_rates(roll, pitch, droll, dpitch, dyaw):
     return (droll - dyaw * sp, dpitch * cr + dyaw * sr * cp, -dpitch * sr + dyaw * cr * cp)
 
 
+def alpha_from_euler(roll, pitch, droll, dpitch, dyaw, ddroll, ddpitch, ddyaw):
+    """Body-frame angular acceleration: the time derivative of omega_from_euler_rates."""
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    return (
+        ddroll - ddyaw * sp - dyaw * dpitch * cp,
+        ddpitch * cr
+        - dpitch * droll * sr
+        + ddyaw * sr * cp
+        + dyaw * (droll * cr * cp - dpitch * sr * sp),
+        -ddpitch * sr
+        - dpitch * droll * cr
+        + ddyaw * cr * cp
+        - dyaw * (droll * sr * cp + dpitch * cr * sp),
+    )
+
+
+def cross(a, b):
+    return (
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    )
+
+
 # -- the state ---------------------------------------------------------------------------------
 class MotionState:
     """The boat at one instant (see the module docstring for frames and units)."""
@@ -136,6 +168,7 @@ class MotionState:
         "heave",
         "heave_rate",
         "_matrix",
+        "dd",
     )
 
     def __init__(
@@ -150,6 +183,7 @@ class MotionState:
         acc_world=(0.0, 0.0, 0.0),
         heave=0.0,
         heave_rate=0.0,
+        dd=(0.0, 0.0, 0.0),
     ):
         self.t = t
         self.roll, self.pitch, self.yaw = roll, pitch, yaw
@@ -160,6 +194,7 @@ class MotionState:
         self.heave = heave
         self.heave_rate = heave_rate
         self._matrix = None
+        self.dd = dd  # the Euler angles' second derivatives (roll'', pitch'', yaw''), rad/s²
 
     @property
     def q(self):
@@ -184,6 +219,22 @@ class MotionState:
         """What an ideal accelerometer on the boat reads: Rᵀ·(acc_world + g·z_up), m/s²."""
         a = self.acc_world
         return mat_vec(transpose(self.matrix()), (a[0], a[1], a[2] + g))
+
+    @property
+    def alpha_body(self):
+        """The body-frame angular acceleration, rad/s²."""
+        return alpha_from_euler(self.roll, self.pitch, self.droll, self.dpitch, self.dyaw, *self.dd)
+
+    def specific_force_at(self, r, g=G):
+        """What an ideal accelerometer at r (body frame, m from the centre of rotation: the
+        lever arm) reads, body frame: Rᵀ·(acc_world + g·z_up) + α×r + ω×(ω×r)."""
+        f = self.specific_force_body(g)
+        if not (r[0] or r[1] or r[2]):
+            return f
+        w = self.omega_body
+        t = cross(self.alpha_body, r)
+        c = cross(w, cross(w, r))
+        return (f[0] + t[0] + c[0], f[1] + t[1] + c[1], f[2] + t[2] + c[2])
 
     def __repr__(self):
         return "MotionState(t=%.3f, roll=%.3f°, pitch=%.3f°, yaw=%.3f°, heave=%.4f m)" % (
@@ -293,33 +344,43 @@ class Turn:
         self.duration = abs(degrees) / abs(rate_deg_s) + ramp_s
 
     def at(self, t):
-        """(yaw, yaw rate) the turn adds at t (rad, rad/s)."""
+        """(yaw, yaw rate, yaw acceleration) the turn adds at t (rad, rad/s, rad/s²)."""
         u = t - self.start
         d, ramp, r = self.duration, self.ramp, self.rate
         if u <= 0:
-            return 0.0, 0.0
+            return 0.0, 0.0, 0.0
         if u >= d:
-            return r * (d - ramp), 0.0
+            return r * (d - ramp), 0.0, 0.0
         if u < ramp:
-            return 0.5 * r * u * u / ramp, r * u / ramp
+            return 0.5 * r * u * u / ramp, r * u / ramp, r / ramp
         if u <= d - ramp:
-            return r * (u - 0.5 * ramp), r
+            return r * (u - 0.5 * ramp), r, 0.0
         v = d - u  # time left
-        return r * (d - ramp) - 0.5 * r * v * v / ramp, r * v / ramp
+        return r * (d - ramp) - 0.5 * r * v * v / ramp, r * v / ramp, -r / ramp
 
 
 def _state(t, roll, pitch, yaw, yaw0, yaw_rate, heave, turn=None):
-    r, dr, _ = roll.all(t)
-    p, dp, _ = pitch.all(t)
-    y, dy, _ = yaw.all(t)
+    r, dr, ddr = roll.all(t)
+    p, dp, ddp = pitch.all(t)
+    y, dy, ddy = yaw.all(t)
     if turn is not None:
-        ty, tdy = turn.at(t)
-        y, dy = y + ty, dy + tdy
+        ty, tdy, tddy = turn.at(t)
+        y, dy, ddy = y + ty, dy + tdy, ddy + tddy
     z = dz = ddz = 0.0
     if heave is not None:
         z, dz, ddz = heave.all(t)
     return MotionState(
-        t, r, p, yaw0 + y + yaw_rate * t, dr, dp, dy + yaw_rate, (0.0, 0.0, ddz), z, dz
+        t,
+        r,
+        p,
+        yaw0 + y + yaw_rate * t,
+        dr,
+        dp,
+        dy + yaw_rate,
+        (0.0, 0.0, ddz),
+        z,
+        dz,
+        (ddr, ddp, ddy),
     )
 
 
@@ -414,9 +475,25 @@ class IrregularSea(MotionSource):
         )
 
 
-def _smoothstep(u):
-    """(s, ds/du) of 3u² − 2u³ on [0, 1]: starts and ends at rest."""
-    return u * u * (3 - 2 * u), 6 * u * (1 - u)
+def swell(seed=0, **kw):
+    """A swell within the thesis' requirement (SPEC §6: ±5° at periods of 3–8 s): an
+    IrregularSea narrow around a 6 s period, its components between 3 and 8 s, roll and
+    pitch peaking at 5° (the angle binds: the rate stays near 5°/s), heave ±0.5 m/s²."""
+    wp = 2 * math.pi / 6.0
+    args = dict(
+        omega_p=wp,
+        w_range=(2 * math.pi / 8.0 / wp, 2 * math.pi / 3.0 / wp),
+        peak_angle_deg=5.0,
+        peak_rate_deg_s=12.0,
+        heave_acc=0.5,
+    )
+    args.update(kw)
+    return IrregularSea(seed=seed, **args)
+
+
+def smoothstep(u):
+    """(s, ds/du, d²s/du²) of 3u² − 2u³ on [0, 1]: starts and ends at rest."""
+    return u * u * (3 - 2 * u), 6 * u * (1 - u), 6 - 12 * u
 
 
 class Stations(MotionSource):
@@ -440,7 +517,8 @@ class Stations(MotionSource):
         a, b = self.att[k], self.att[k + 1]
         if u <= 0:
             return MotionState(t_s, *a)
-        s, ds = _smoothstep(u / self.move)
+        s, ds, dds = smoothstep(u / self.move)
         ang = [x + (y - x) * s for x, y in zip(a, b)]
         rates = [(y - x) * ds / self.move for x, y in zip(a, b)]
-        return MotionState(t_s, *ang, *rates)
+        acc = tuple((y - x) * dds / self.move**2 for x, y in zip(a, b))
+        return MotionState(t_s, *ang, *rates, dd=acc)

@@ -75,6 +75,11 @@ def rig():
     runtime.restore(before)
 
 
+# the fused outputs as the truth and the accelerometer at the centre of rotation (the chip's
+# own fusion and its lever arm: test_bno055_fusion.py)
+IDEAL = dict(fusion="ideal", lever_arm_m=(0, 0, 0))
+
+
 def _errno(exc):
     return exc.value.args[0]
 
@@ -117,7 +122,7 @@ def test_outputs_read_zero_in_config(rig):
 
 # -- modes and their timing --------------------------------------------------------------------
 def test_mode_switch_takes_effect_after_its_time_and_counts_early_access(rig):
-    r = rig(sea.SineSea(), booted=True, noise=0)
+    r = rig(sea.SineSea(), booted=True, noise=0, **IDEAL)
     r.wr(B.OPR_MODE, B.NDOF)
     assert r.u8(B.OPR_MODE) == B.CONFIG  # polling OPR_MODE is allowed
     assert r.chip.too_fast == 0
@@ -243,7 +248,7 @@ def test_placement_with_its_remap_gives_the_body_frame(rig, placement):
     src = sea.SineSea(
         roll_deg=15, pitch_deg=-25, omega=1.5, yaw_deg=30, heave_acc=2.0, heave_omega=1.0
     )
-    r = rig(src, booted=True, noise=0, placement=placement)
+    r = rig(src, booted=True, noise=0, **IDEAL, placement=placement)
     cfg, sign = B.PLACEMENTS[placement]
     r.wr(B.AXIS_MAP_CONFIG, cfg)
     r.wr(B.AXIS_MAP_SIGN, sign)
@@ -285,7 +290,9 @@ def test_a_rotated_chip_without_its_remap_is_not_in_the_body_frame(rig):
 # -- scales and units --------------------------------------------------------------------------
 def test_units_selected_by_unit_sel(rig):
     src = sea.Still(roll_deg=10, pitch_deg=-20, yaw_deg=-40)
-    r = rig(src, booted=True, noise=0, gyro_bias_dps=(1.5, -2.0, 3.0), acc_bias_ms2=(0, 0, 0))
+    r = rig(
+        src, booted=True, noise=0, **IDEAL, gyro_bias_dps=(1.5, -2.0, 3.0), acc_bias_ms2=(0, 0, 0)
+    )
     s = src.state(0)
     r.mode(B.NDOF)
     acc = r.vec(B.ACC_DATA)
@@ -350,7 +357,7 @@ def test_quaternion_norm_on_an_irregular_sea(rig):
 
 def test_relative_heading_in_imu_mode(rig):
     src = sea.Still(yaw_deg=30)
-    r = rig(src, booted=True, noise=0)
+    r = rig(src, booted=True, noise=0, **IDEAL)
     r.mode(B.NDOF)
     assert r.vec(B.EUL_DATA)[0] == (360 - 30) * 16
     r.mode(B.CONFIG)
@@ -396,7 +403,7 @@ def test_gyro_calibrates_at_rest_but_the_accel_not_on_a_boat(rig):
 
 
 def test_good_offsets_start_high_and_give_unbiased_data(rig):
-    r = rig(sea.SineSea(), booted=True, noise=0)
+    r = rig(sea.SineSea(), booted=True, noise=0, **IDEAL)
     r.i2c.writeto_mem(ADDR, B.ACC_OFFSET, THESIS_OFFSETS)
     r.mode(B.NDOF)
     assert r.chip.calibration() == (2, 2, 2, 2)

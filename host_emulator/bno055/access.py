@@ -27,6 +27,7 @@ import math
 
 from host_emulator import clock as _clock
 from host_emulator.i2c import nack_error
+from host_emulator.bno055.fusion import Fusion
 from host_emulator.bno055.registers import (
     ABSOLUTE,
     ACC_DATA,
@@ -259,6 +260,7 @@ class Access:
             if prev == CONFIG and self._offsets_written:
                 self._judge_offsets(t)
             self._offsets_written = False
+            self._fusion = Fusion(self.fusion_params, m, t) if self.fusion_model == "chip" else None
             if m not in ABSOLUTE:
                 w = self._fusion_matrix(self.motion.state(t / 1e6), 0.0)
                 self._yaw_ref = math.atan2(w[1][0], w[0][0])

@@ -1,6 +1,12 @@
 """The BNO055: its construction, power-on state and resets; the behaviour is in the mixins
 (access, calibration, outputs).
 
+Options beyond the register map: `fusion` "chip" (the default: fusion.py, fed by the model's
+own sensors, its parameters `fusion_params` over fusion.draw(seed)) or "ideal" (the truth plus
+noise, as before: for comparison); `lever_arm_m` (x, y, z): where the chip sits from the
+boat's centre of rotation (body frame, m; default 0.5 m up): the accelerometer reads the
+specific force there.
+
 Records: `writes` [Write(t_us, reg, data, page)], `reads` (when `log_reads`), `sample_us`
 (the time of the sample last read), `calibration()` → (sys, gyr, acc, mag), `mode` (the
 mode in effect as of the last access), counters `too_fast`, `ignored_writes`, `ro_writes`,
@@ -13,6 +19,7 @@ from host_emulator import clock as _clock
 from host_emulator import sea
 from host_emulator.bno055.access import Access
 from host_emulator.bno055.calibration import CALIBRATION, Calibration
+from host_emulator.bno055.fusion import BiasWander, draw
 from host_emulator.bno055.outputs import NOISE_SIGMA, Outputs
 from host_emulator.i2c import I2CDevice
 from host_emulator.bno055.registers import (
@@ -55,6 +62,9 @@ from host_emulator.bno055.registers import (
 )
 
 
+LEVER_ARM_M = (0.0, 0.0, 0.5)  # the chip from the boat's centre of rotation, body frame, m
+
+
 class BNO055(Access, Calibration, Outputs, I2CDevice):
     def __init__(
         self,
@@ -81,6 +91,9 @@ class BNO055(Access, Calibration, Outputs, I2CDevice):
         learn_error=None,
         booted=False,
         log_reads=False,
+        fusion="chip",
+        fusion_params=None,
+        lever_arm_m=LEVER_ARM_M,
     ):
         if placement not in PLACEMENTS:
             raise ValueError("placement must be one of P0..P7")
@@ -99,8 +112,15 @@ class BNO055(Access, Calibration, Outputs, I2CDevice):
         self.hard_iron = tuple(mag_hard_iron_ut)
         inc = math.radians(inclination_deg)
         self.field_ut = field_ut
-        self.b_world = (field_ut * math.cos(inc), 0.0, -field_ut * math.sin(inc))
         self.north = math.radians(north_yaw_deg)
+        b_north = (field_ut * math.cos(inc), 0.0, -field_ut * math.sin(inc))
+        self.b_world = sea.mat_vec(sea.matrix_from_euler(0.0, 0.0, self.north), b_north)
+        if fusion not in ("chip", "ideal"):
+            raise ValueError("fusion must be 'chip' or 'ideal'")
+        self.fusion_model = fusion
+        self.fusion_params = draw(seed, **(fusion_params or {}))
+        self.wander = BiasWander(self.fusion_params, seed) if fusion == "chip" else None
+        self.lever_arm = tuple(float(v) for v in lever_arm_m)
         self.noise = noise
         self.sigma = dict(NOISE_SIGMA, **(noise_sigma or {}))
         self.seed = seed
@@ -165,6 +185,8 @@ class BNO055(Access, Calibration, Outputs, I2CDevice):
         self._offsets_written = False
         self._yaw_ref = 0.0
         self._cache = None
+        self._raw_cache = None
+        self._fusion = None  # the chip's fusion of the mode running (fusion.py)
         self._cfg_ver = 0
         self.sample_us = None  # time of the sample the data registers last showed
         # calibration

@@ -100,19 +100,27 @@ class Outputs:
             self._remap_cache = (key, m)
         return self._remap_cache[1]
 
-    _frames_cache = None  # (remap matrix, chip_from_body, A·C, (A'·C)ᵀ): see _frames
+    _frames_cache = None  # (remap matrix, chip_from_body, A·C, (A'·C)ᵀ, A'ᵀ): see _frames
+    _raw_cache = None  # ((ts, mode, config version), _raw_at's result)
 
     def _frames(self):
-        """(A·C, (A'·C)ᵀ): the body → output frame of the sensors (A the axis remap, C chip
-        from body) and the transpose of the fusion's (A' = A with z flipped for a left-handed
-        map). They change only with the configuration: computed once per remap."""
+        """(A·C, (A'·C)ᵀ, A'ᵀ): the body → output frame of the sensors (A the axis remap, C
+        chip from body), the transpose of the fusion's (A' = A with z flipped for a
+        left-handed map) and A'ᵀ alone (the chip's own fusion, in the chip frame). They
+        change only with the configuration: computed once per remap."""
         a = self._remap()
         cb = self._chip_from_body
         f = self._frames_cache
         if f is None or f[0] is not a or f[1] is not cb:
             af = (a[0], a[1], tuple(-x for x in a[2])) if _det(a) < 0 else a
-            f = self._frames_cache = (a, cb, sea.mat_mul(a, cb), sea.transpose(sea.mat_mul(af, cb)))
-        return f[2], f[3]
+            f = self._frames_cache = (
+                a,
+                cb,
+                sea.mat_mul(a, cb),
+                sea.transpose(sea.mat_mul(af, cb)),
+                sea.transpose(af),
+            )
+        return f[2], f[3], f[4]
 
     def _fusion_matrix(self, s, ref):
         """W: the output frame's orientation, its yaw measured from `ref` (world yaw)."""
@@ -133,102 +141,144 @@ class Outputs:
         self._cache = key
         p0[ACC_DATA : TEMP + 1] = self._sample(ts)
 
-    def _sample(self, ts):
-        # one sample per 10 ms, read per IMU message: written out (no closures, no lists per
-        # vector), one pack; the noise draws keep their order (acc, mag, gyr, ori, lia):
-        # repeatable per seed
-        s = self.motion.state(ts / 1e6)
-        rng = random.Random(self.seed * 1_000_003 + ts)
-        nz = self.noise
-        gauss = rng.gauss
-        mode = self.mode
-        sens = MODE_SENSORS[mode]
-        fusion = mode in FUSION
-        unit = self.p0[UNIT_SEL]
-        mat_vec = sea.mat_vec
-        rt = sea.transpose(s.matrix())
+    def _raw(self, s, ts, gauss):
+        """The sensors' samples at ts (µs) from the motion state s, chip frame, as measured:
+        (acc m/s², mag µT, gyr dps), each None when the mode has not that sensor. The noise
+        draws keep their order (acc, mag, gyr): repeatable per seed."""
+        sens = MODE_SENSORS[self.mode]
         cb = self._chip_from_body
-        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._remap()
+        mat_vec = sea.mat_vec
         sigma = self.sigma
+        nz = self.noise
         offsets = self._offsets_now()
-        vals = [0] * ((TEMP - ACC_DATA) // 2)  # the int16 registers ACC_DATA … GRV_DATA
-
-        acc_k = (1000 / sea.G) * ACC_LSB_PER_MG if unit & 1 else ACC_LSB_PER_MS2
-        if fusion:
+        if self.mode in FUSION:
             acc_range = FUSION_ACC_RANGE_G * sea.G
             gyr_range = FUSION_GYR_RANGE_DPS
         else:
             acc_range = ACC_RANGE_G[self.p1[ACC_CONFIG] & 3] * sea.G
             gyr_range = GYR_RANGE_DPS[min(self.p1[GYR_CONFIG0] & 7, 4)]
-
+        acc = mag = gyr = None
         if "a" in sens:
-            aw = s.acc_world
-            x, y, z = mat_vec(cb, mat_vec(rt, (aw[0], aw[1], aw[2] + sea.G)))
-            x, y, z = _measured(
+            x, y, z = mat_vec(cb, s.specific_force_at(self.lever_arm))
+            acc = _measured(
                 x, y, z, self.acc_bias, offsets[0], nz and sigma["acc"], nz, gauss, acc_range
             )
-            vals[0] = (a00 * x + a01 * y + a02 * z) * acc_k
-            vals[1] = (a10 * x + a11 * y + a12 * z) * acc_k
-            vals[2] = (a20 * x + a21 * y + a22 * z) * acc_k
         if "m" in sens:
-            x, y, z = mat_vec(cb, mat_vec(rt, self.b_world))
-            x, y, z = _measured(
+            x, y, z = mat_vec(cb, mat_vec(sea.transpose(s.matrix()), self.b_world))
+            mag = _measured(
                 x, y, z, self.hard_iron, offsets[1], nz and sigma["mag"], nz, gauss, None
             )
-            vals[3] = (a00 * x + a01 * y + a02 * z) * MAG_LSB_PER_UT
-            vals[4] = (a10 * x + a11 * y + a12 * z) * MAG_LSB_PER_UT
-            vals[5] = (a20 * x + a21 * y + a22 * z) * MAG_LSB_PER_UT
         if "g" in sens:
             x, y, z = s.omega_body
             x, y, z = mat_vec(cb, (math.degrees(x), math.degrees(y), math.degrees(z)))
-            x, y, z = _measured(
-                x, y, z, self.gyro_bias, offsets[2], nz and sigma["gyr"], nz, gauss, gyr_range
-            )
-            gk = GYR_LSB_PER_RPS * math.pi / 180 if unit & 2 else GYR_LSB_PER_DPS
+            bias = self.gyro_bias
+            if self.wander is not None:
+                w = self.wander.at(ts / 1e6)
+                bias = (bias[0] + w[0], bias[1] + w[1], bias[2] + w[2])
+            gyr = _measured(x, y, z, bias, offsets[2], nz and sigma["gyr"], nz, gauss, gyr_range)
+        return acc, mag, gyr
+
+    def _raw_at(self, ts):
+        """_raw at ts with its own seeded noise (the fusion's steps); the last one kept."""
+        c = self._raw_cache
+        key = (ts, self.mode, self._cfg_ver)
+        if c is not None and c[0] == key:
+            return c[1]
+        s = self.motion.state(ts / 1e6)
+        acc, mag, gyr = self._raw(s, ts, random.Random(self.seed * 1_000_003 + ts).gauss)
+        r = (acc, mag, gyr and tuple(math.radians(v) for v in gyr), s, gyr)
+        self._raw_cache = (key, r)
+        return r
+
+    def _sample(self, ts):
+        # one sample per 10 ms, read per IMU message: one pack; the noise draws keep their
+        # order (acc, mag, gyr, then the ideal fusion's ori, lia): repeatable per seed
+        mode = self.mode
+        fusion = mode in FUSION
+        unit = self.p0[UNIT_SEL]
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = self._remap()
+        vals = [0] * ((TEMP - ACC_DATA) // 2)  # the int16 registers ACC_DATA … GRV_DATA
+        acc_k = (1000 / sea.G) * ACC_LSB_PER_MG if unit & 1 else ACC_LSB_PER_MS2
+        gk = GYR_LSB_PER_RPS * math.pi / 180 if unit & 2 else GYR_LSB_PER_DPS
+
+        chip = fusion and self.fusion_model == "chip"
+        if chip:
+            self._fusion.advance(ts, self._raw_at)
+            acc, mag, _, s, gyr = self._raw_at(ts)
+            gauss = None
+        else:
+            s = self.motion.state(ts / 1e6)
+            gauss = random.Random(self.seed * 1_000_003 + ts).gauss
+            acc, mag, gyr = self._raw(s, ts, gauss)
+        for i, v in ((0, acc), (3, mag)):
+            if v is not None:
+                x, y, z = v
+                vals[i] = (a00 * x + a01 * y + a02 * z) * (acc_k if i == 0 else MAG_LSB_PER_UT)
+                vals[i + 1] = (a10 * x + a11 * y + a12 * z) * (acc_k if i == 0 else MAG_LSB_PER_UT)
+                vals[i + 2] = (a20 * x + a21 * y + a22 * z) * (acc_k if i == 0 else MAG_LSB_PER_UT)
+        if fusion:
+            if chip:
+                wm, gyr, grv, lia = self._chip_fusion(ts)
+            else:
+                wm, grv, lia = self._ideal_fusion(s, gauss)
+            vals[9:12] = _euler(wm, unit)
+            w, qx, qy, qz = sea.quat_from_matrix(wm)
+            vals[12:16] = (w * QUA_LSB, qx * QUA_LSB, qy * QUA_LSB, qz * QUA_LSB)
+            vals[16:19] = (lia[0] * acc_k, lia[1] * acc_k, lia[2] * acc_k)
+            vals[19:22] = (grv[0] * acc_k, grv[1] * acc_k, grv[2] * acc_k)
+        if gyr is not None:
+            x, y, z = gyr
             vals[6] = (a00 * x + a01 * y + a02 * z) * gk
             vals[7] = (a10 * x + a11 * y + a12 * z) * gk
             vals[8] = (a20 * x + a21 * y + a22 * z) * gk
-        if fusion:
-            wm = self._fusion_matrix(s, self.north if mode in ABSOLUTE else self._yaw_ref)
-            so = sigma["ori"] * nz
-            if so:
-                e0 = math.radians(gauss(0.0, so))
-                e1 = math.radians(gauss(0.0, so))
-                e2 = math.radians(gauss(0.0, so))
-                wm = sea.mat_mul(wm, sea.matrix_from_euler(e0, e1, e2))
-            w, qx, qy, qz = sea.quat_from_matrix(wm)
-            vals[12] = w * QUA_LSB
-            vals[13] = qx * QUA_LSB
-            vals[14] = qy * QUA_LSB
-            vals[15] = qz * QUA_LSB
-            phi = math.atan2(wm[2][1], wm[2][2])
-            theta = math.asin(max(-1.0, min(1.0, -wm[2][0])))
-            psi = math.atan2(wm[1][0], wm[0][0])
-            heading = (-psi) % (2 * math.pi)
-            pitch = -phi if unit & 0x80 else phi
-            ek = EUL_LSB_PER_RAD if unit & 4 else EUL_LSB_PER_DEG * 180 / math.pi
-            vals[9] = heading * ek
-            vals[10] = theta * ek
-            vals[11] = pitch * ek
-            c_out = self._frames()[0]  # A·C
-            x, y, z = mat_vec(c_out, mat_vec(rt, s.acc_world))
-            sa = sigma["acc"]
-            if nz and sa:
-                x = x + gauss(0.0, sa * nz)
-                y = y + gauss(0.0, sa * nz)
-                z = z + gauss(0.0, sa * nz)
-            vals[16] = x * acc_k
-            vals[17] = y * acc_k
-            vals[18] = z * acc_k
-            x, y, z = mat_vec(c_out, mat_vec(rt, (0.0, 0.0, sea.G)))
-            vals[19] = x * acc_k
-            vals[20] = y * acc_k
-            vals[21] = z * acc_k
         tc = self.temp_c * 9 / 5 + 32 if unit & 0x10 else self.temp_c
         tv = int(round(tc / 2 if unit & 0x10 else tc))  # BOSCH: 1 LSB = 1 °C or 2 °F
         out = pack_i16(vals)
         out.append(max(-128, min(127, tv)) & 0xFF)
         return bytes(out)
+
+    def _ideal_fusion(self, s, gauss):
+        """The truth plus noise: (W, GRV, LIA), the latter two in the output frame, m/s²."""
+        nz = self.noise
+        wm = self._fusion_matrix(s, self.north if self.mode in ABSOLUTE else self._yaw_ref)
+        so = self.sigma["ori"] * nz
+        if so:
+            e0 = math.radians(gauss(0.0, so))
+            e1 = math.radians(gauss(0.0, so))
+            e2 = math.radians(gauss(0.0, so))
+            wm = sea.mat_mul(wm, sea.matrix_from_euler(e0, e1, e2))
+        c_out = self._frames()[0]  # A·C
+        rt = sea.transpose(s.matrix())
+        f = s.specific_force_at(self.lever_arm)
+        gb = sea.mat_vec(rt, (0.0, 0.0, sea.G))
+        x, y, z = sea.mat_vec(c_out, (f[0] - gb[0], f[1] - gb[1], f[2] - gb[2]))
+        sa = self.sigma["acc"]
+        if nz and sa:
+            x = x + gauss(0.0, sa * nz)
+            y = y + gauss(0.0, sa * nz)
+            z = z + gauss(0.0, sa * nz)
+        return wm, sea.mat_vec(c_out, gb), (x, y, z)
+
+    def _chip_fusion(self, ts):
+        """The chip's fusion (fusion.py) as of ts: (W, fused rate dps chip frame, GRV, LIA),
+        the latter two in the output frame, m/s². Relative modes: heading 0 at the
+        filter's first step."""
+        f = self._fusion
+        snap = f.output(ts)
+        e = sea.matrix_from_quat(snap.q)  # chip -> world (x north)
+        wm = sea.mat_mul(e, self._frames()[2])
+        if self.mode not in ABSOLUTE:
+            if f.ref is None:
+                f.ref = math.atan2(wm[1][0], wm[0][0])
+            wm = sea.mat_mul(_rot_z(-f.ref), wm)
+        a = self._remap()
+        up = e[2]
+        g = sea.G
+        grv = (up[0] * g, up[1] * g, up[2] * g)
+        acc = snap.acc or grv
+        lia = (acc[0] - grv[0], acc[1] - grv[1], acc[2] - grv[2])
+        rate = tuple(math.degrees(v) for v in snap.rate)
+        return wm, rate, sea.mat_vec(a, grv), sea.mat_vec(a, lia)
 
     _offsets_cache = (None, None)
 
@@ -241,6 +291,17 @@ class Outputs:
         if c[0] != key:
             c = self._offsets_cache = (key, tuple(self.offsets(n) for n in ("acc", "mag", "gyr")))
         return c[1]
+
+
+def _euler(wm, unit):
+    """EUL_DATA (heading, roll, pitch) in LSB of the output frame's orientation W."""
+    phi = math.atan2(wm[2][1], wm[2][2])
+    theta = math.asin(max(-1.0, min(1.0, -wm[2][0])))
+    psi = math.atan2(wm[1][0], wm[0][0])
+    heading = (-psi) % (2 * math.pi)
+    pitch = -phi if unit & 0x80 else phi
+    ek = EUL_LSB_PER_RAD if unit & 4 else EUL_LSB_PER_DEG * 180 / math.pi
+    return heading * ek, theta * ek, pitch * ek
 
 
 def _measured(x, y, z, bias, offsets, noisy, nz, gauss, r):
