@@ -181,13 +181,13 @@ class Fusion:
 
     def _step(self, t, acc, mag, gyr):
         mag = mag if self.use_mag else None
-        rate = (0.0, 0.0, 0.0)
+        rate = self._gyro(gyr) if self.use_gyro else (0.0, 0.0, 0.0)
         if self.q is None:
             self.q = initial_quat(acc, mag)
         else:
-            if self.use_gyro:
-                rate = self._gyro(gyr)
-            self.q = _rotate(self.q, self._corrected(rate, acc, mag), self.dt)
+            p = self._history[-1].rate  # the step covers (t − dt, t]: its mean rate
+            mean = ((p[0] + rate[0]) / 2, (p[1] + rate[1]) / 2, (p[2] + rate[2]) / 2)
+            self.q = _rotate(self.q, self._corrected(mean, acc, mag), self.dt)
         h = self._history
         h.append(Snapshot(t, self.q, rate, acc, self.frozen))
         if len(h) > self._keep:
