@@ -14,7 +14,9 @@ forward kinematics of the actuator models), for every combination of
     actuators       identical ("ideal", as the board.json says): 72.1 mm/s (datasheet) and
                     112 mm/s (measured), 1.27 mm per hall pulse
     latency         end to end 0, 20 and 100 ms (two WiFi hops, IMU -> host -> motor board)
-and, this project's defaults at 20 ms on both seas, actuators that differ from board.json and
+the IMU the BNO055 model with its own fusion of its sensors 0.5 m above the boat's centre
+of rotation (--ideal-imu: its fused orientation the truth plus noise, as before), and, this
+project's defaults at 20 ms on both seas, actuators that differ from board.json and
 from each other (host_emulator.actuator.spread, seed 1): "realistic" around 72.1 mm/s (board.json
 72.1), the same around the full-load 57.5 mm/s, and datasheet actuators (72.1, ideal) with the
 firmware at its defaults (board.json without v_max_mm_s: 112). `cnt err` is the largest
@@ -42,6 +44,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from host_emulator.bno055 import LEVER_ARM_M  # noqa: E402  (after the path)
+
 CONFIGS = {
     "thesis-like": {
         "controller": {"predict": False, "feed_forward": False, "gains": None},
@@ -59,7 +63,8 @@ def one_run(args):
     """One configuration in lockstep; returns its row (a dict). v_max: board.json's (None:
     the firmware's default); actuators: "ideal" (all at nominal) or "realistic" (around it)."""
     config, sea_name, v_max, latency_ms, seconds = args[:5]
-    actuators, nominal = args[5:] if len(args) > 5 else ("ideal", v_max)
+    actuators, nominal = args[5:7] if len(args) > 5 else ("ideal", v_max)
+    imu = args[7] if len(args) > 7 else "chip"
     from host_emulator.platform import Platform
     from host_emulator.run import make_sea
     from tools.rig.controller import PlatformController
@@ -77,6 +82,7 @@ def one_run(args):
             motor_gains=c["motor_gains"],
             actuators=actuators,
             nominal_mm_s=nominal,
+            imu=imu,
         )
     try:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -105,7 +111,7 @@ def one_run(args):
     return r
 
 
-def realtime_row(seconds):
+def realtime_row(seconds, imu="chip"):
     from tools.dev import brokers
     from tools.dev.demo import run_realtime
 
@@ -113,7 +119,9 @@ def realtime_row(seconds):
         return None
     broker = brokers.start_mosquitto()
     try:
-        return run_realtime(broker.host, broker.port, seconds, sea="sine", seed=SEED)
+        return run_realtime(
+            broker.host, broker.port, seconds, sea="sine", seed=SEED, ideal_imu=imu == "ideal"
+        )
     finally:
         broker.stop()
 
@@ -124,18 +132,25 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="72.1 mm/s and 20 ms only")
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
     ap.add_argument("--no-realtime", action="store_true", help="skip the Mosquitto run")
+    ap.add_argument(
+        "--ideal-imu",
+        action="store_true",
+        help="the BNO055 model's fused orientation is the truth plus noise (the comparison "
+        "case) instead of its own fusion of its sensors",
+    )
     args = ap.parse_args(argv)
+    imu = "ideal" if args.ideal_imu else "chip"
     v_maxes = (72.1,) if args.quick else V_MAX
     latencies = (20,) if args.quick else LATENCY_MS
     runs = [
-        (c, s, v, lat, args.seconds)
+        (c, s, v, lat, args.seconds, "ideal", v, imu)
         for v in v_maxes
         for lat in latencies
         for s in SEAS
         for c in CONFIGS
     ]
     runs += [
-        ("this project", s, board, 20, args.seconds, act, nominal)
+        ("this project", s, board, 20, args.seconds, act, nominal, imu)
         for board, act, nominal in (
             (72.1, "realistic", 72.1),
             (72.1, "realistic", 57.5),
@@ -148,8 +163,16 @@ def main(argv=None):
         % (" " + " ".join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else "")
     )
     print(
-        "# lockstep emulator, %g s measured per run after 2 s of settling, seed %d"
-        % (args.seconds, SEED)
+        "# lockstep emulator, %g s measured per run after 2 s of settling, seed %d; IMU: %s, "
+        "%g m above the boat's centre of rotation"
+        % (
+            args.seconds,
+            SEED,
+            "the truth plus noise (--ideal-imu)"
+            if imu == "ideal"
+            else "the BNO055 model's own fusion (seeded spread)",
+            LEVER_ARM_M[2],
+        )
     )
     print()
     head = "%-12s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %6s" % (
@@ -230,7 +253,7 @@ def main(argv=None):
         "lockstep emulator, whole platform, %d runs side by side: %.1f× real time (mean; "
         "min %.1f×)" % (args.jobs, sum(speeds) / len(speeds), min(speeds))
     )
-    solo = one_run(("this project", "sine", 72.1, 20, args.seconds))
+    solo = one_run(("this project", "sine", 72.1, 20, args.seconds, "ideal", 72.1, imu))
     print(
         "lockstep emulator, whole platform, one run alone (this project, sine, 72.1 mm/s, "
         "20 ms): %.1f× real time while compensating, %.1f× over the whole run"
@@ -243,7 +266,7 @@ def main(argv=None):
         "# real time over Mosquitto: four board processes, the controller over paho, "
         "this project's defaults, sine sea, 72.1 mm/s, no added latency, %g s" % args.seconds
     )
-    r = realtime_row(args.seconds)
+    r = realtime_row(args.seconds, imu)
     if r is None:
         print("mosquitto is not installed: skipped")
         return 0

@@ -30,6 +30,7 @@ import random
 
 from host_emulator import probes
 from host_emulator.actuator import DATASHEET_MM_S, REALISTIC, ideal, spread
+from host_emulator.bno055 import LEVER_ARM_M
 from host_emulator.lockstep import Lockstep
 from tools.geometry import kinematics as K
 
@@ -209,6 +210,8 @@ class Platform:
         mag_every=10,
         actuators="realistic",
         nominal_mm_s=DATASHEET_MM_S,
+        imu="chip",
+        lever_arm_m=LEVER_ARM_M,
     ):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute.
@@ -218,7 +221,12 @@ class Platform:
         (host_emulator.actuator.spread), independent of it: "realistic" (a seeded spread
         around nominal_mm_s, the datasheet's 72.1 by default, `seed`), "ideal" (all at
         nominal_mm_s with lag_ms: today's equality), or a
-        list of six keyword dicts."""
+        list of six keyword dicts.
+
+        imu: the BNO055 model's fusion, "chip" (its own fusion of its sensors, a seeded
+        spread from `seed`: host_emulator/bno055/fusion.py) or "ideal" (the truth plus
+        noise: the comparison case); lever_arm_m: where it sits from the boat's centre of
+        rotation (boat frame, m)."""
         self.sea = sea
         # the actuators move in 5 ms steps (the lag's exact solution; edges at their exact
         # times, turns inside a step included); boards sleep as main.py
@@ -254,7 +262,11 @@ class Platform:
             # control ticks do not line up with each other or with the IMU's samples
         # stewart/mag with every 10th sample: nothing here uses it (the boards' default: all)
         self.imu_board = ls.add_imu_board(
-            ls.imu_config(imu={"mag_every": mag_every}), motion=sea, seed=seed
+            ls.imu_config(imu={"mag_every": mag_every}),
+            motion=sea,
+            seed=seed,
+            fusion=imu,
+            lever_arm_m=lever_arm_m,
         )
         self.truth = Truth(sea, actuators)
         self.controller = controller_factory(

@@ -1,14 +1,16 @@
 """Run a board's firmware in the emulator, in real time, one board per process.
 
     python -m host_emulator.run --kind motor --flash DIR [actuator options]
-    python -m host_emulator.run --kind imu --flash DIR [--sea sine|irregular|still]
+    python -m host_emulator.run --kind imu --flash DIR [--sea NAME] [--ideal-imu]
+                                [--lever-arm X,Y,Z]
 
 The board's image (main.py, board.json, common/, <kind>/) is laid out in a flash directory
 (tools/rig/image.py, as `deploy` puts it on a real board); the process changes into it and runs
 main.py unmodified against the emulated machine, network and umqtt modules, a real broker
 and the hardware models: a motor board's two actuators, or an IMU board's BNO055 on the
-emulated sea. machine.reset() and a watchdog bite reboot the board: pins go back
-to inputs (drives off), the firmware's modules are forgotten and main.py runs again.
+emulated sea (its own fusion, 0.5 m above the boat's centre of rotation unless told).
+machine.reset() and a watchdog bite reboot the board: pins go back to inputs (drives off),
+the firmware's modules are forgotten and main.py runs again.
 """
 
 import argparse
@@ -22,19 +24,34 @@ import sys
 import time as _host_time
 
 from host_emulator import board as emulated
-from host_emulator import clock, probes, runtime, sea
+from host_emulator import clock, probes, runtime, sea, underway
 from host_emulator.actuator import motor_board_actuators
-from host_emulator.bno055 import BNO055
+from host_emulator.bno055 import BNO055, LEVER_ARM_M
+
+
+# the seas by name (--sea): the pontoon's (sine: the thesis profile, irregular, still), the
+# swell of the thesis' requirement and the boat underway (sea.py, underway.py)
+SEAS = {
+    "sine": lambda seed: sea.SineSea(),
+    "irregular": lambda seed: sea.IrregularSea(seed=seed),
+    "still": lambda seed: sea.Still(),
+    "swell": lambda seed: sea.swell(seed),
+    "underway": lambda seed: underway.underway(),
+}
 
 
 def make_sea(name="sine", seed=1):
-    if name == "irregular":
-        return sea.IrregularSea(seed=seed)
-    if name == "sine":
-        return sea.SineSea()
-    if name == "still":
-        return sea.Still()
-    raise ValueError("unknown sea %r (sine, irregular, still)" % name)
+    if name not in SEAS:
+        raise ValueError("unknown sea %r (%s)" % (name, ", ".join(SEAS)))
+    return SEAS[name](seed)
+
+
+def parse_vector(text):
+    """ "x,y,z" -> (x, y, z) floats (a lever arm, m)."""
+    v = tuple(float(x) for x in text.split(","))
+    if len(v) != 3:
+        raise argparse.ArgumentTypeError("three numbers, x,y,z: %r" % text)
+    return v
 
 
 def forget_firmware_modules():
@@ -68,10 +85,13 @@ def attach_models(
     sea="sine",
     seed=1,
     actuators=None,
+    fusion="chip",
+    lever_arm_m=LEVER_ARM_M,
 ):
     """The hardware a board of `kind` is wired to, on the pins its firmware will use: a motor
     board's two actuators (v_max, lag_ms for both, or `actuators`: a keyword dict each,
-    host_emulator.actuator.spread), or an IMU board's BNO055 moved by the sea. Returns the
+    host_emulator.actuator.spread), or an IMU board's BNO055 moved by the sea (its fusion
+    "chip" or "ideal", its lever arm from the boat's centre of rotation). Returns the
     models."""
     pins = board_pins(flash, kind, board_json)
     if kind == "motor":
@@ -81,7 +101,7 @@ def attach_models(
         for a in models:
             world.add_device(a)
         return models
-    chip = BNO055(make_sea(sea, seed))
+    chip = BNO055(make_sea(sea, seed), seed=seed, fusion=fusion, lever_arm_m=lever_arm_m)
     hw.i2c_bus(pins["scl"], pins["sda"]).attach(pins["address"], chip)
     return [chip]
 
@@ -166,10 +186,25 @@ def main(argv=None):
     ap.add_argument(
         "--sea",
         default="sine",
-        choices=["sine", "irregular", "still"],
+        choices=list(SEAS),
         help="IMU board: the boat's motion",
     )
-    ap.add_argument("--seed", type=int, default=1, help="IMU board: the irregular sea's seed")
+    ap.add_argument(
+        "--seed", type=int, default=1, help="IMU board: the irregular sea's and the chip's seed"
+    )
+    ap.add_argument(
+        "--ideal-imu",
+        action="store_true",
+        help="IMU board: the chip's fused orientation is the truth plus noise (the comparison "
+        "case) instead of its own fusion of its sensors",
+    )
+    ap.add_argument(
+        "--lever-arm",
+        type=parse_vector,
+        default=LEVER_ARM_M,
+        metavar="X,Y,Z",
+        help="IMU board: the chip from the boat's centre of rotation, boat frame, m",
+    )
     ap.add_argument(
         "--epoch-ns",
         type=int,
@@ -199,6 +234,8 @@ def main(argv=None):
         sea=args.sea,
         seed=args.seed,
         actuators=args.actuators,
+        fusion="ideal" if args.ideal_imu else "chip",
+        lever_arm_m=args.lever_arm,
     )
     on_node = None
     if args.probe:

@@ -4,6 +4,11 @@ import json
 
 from host_emulator.lockstep import Lockstep
 
+# BNO055 options for a test that needs the fused orientation to be the truth and the
+# accelerometer at the boat's centre of rotation (the default is the chip's own fusion, 0.5 m
+# up: host_emulator/bno055/fusion.py, test_bno055_fusion.py)
+IDEAL_IMU = {"fusion": "ideal", "lever_arm_m": (0.0, 0.0, 0.0)}
+
 
 def closing(make):
     """For a fixture (`yield from closing(Rig)`): a factory of make(...) objects, each closed

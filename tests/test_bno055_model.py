@@ -9,6 +9,7 @@ import pytest
 
 from host_emulator import board, clock, machine, mptime, runtime, sea
 from host_emulator import bno055 as B
+from support import IDEAL_IMU
 
 SCL, SDA = 22, 21
 ADDR = B.ADDRESS
@@ -75,9 +76,7 @@ def rig():
     runtime.restore(before)
 
 
-# the fused outputs as the truth and the accelerometer at the centre of rotation (the chip's
-# own fusion and its lever arm: test_bno055_fusion.py)
-IDEAL = dict(fusion="ideal", lever_arm_m=(0, 0, 0))
+IDEAL = IDEAL_IMU  # the fused outputs the truth, the accelerometer at the centre of rotation
 
 
 def _errno(exc):

@@ -12,7 +12,7 @@ import pytest
 from host_emulator import bno055 as chipmodel
 from host_emulator import sea
 from host_emulator.lockstep import Lockstep
-from support import closing, recorder
+from support import IDEAL_IMU, closing, recorder
 
 DEG = math.pi / 180
 
@@ -154,7 +154,7 @@ def _last_imu(r):
 
 def test_scales_and_units_against_the_sea(rig):
     motion = sea.SineSea()
-    r = rig(motion, noise=0.0).start()
+    r = rig(motion, noise=0.0, **IDEAL_IMU).start()
     r.run(500)
     t = r.ls.clock.now_us() / 1e6
     m = _last_imu(r)
@@ -188,7 +188,7 @@ def _euler_spec(q):
     "angles", [(0, 0, 0), (10, 0, 0), (0, -5, 0), (0, 0, 30), (4, -3, 120), (-2, 2, -45)]
 )
 def test_quaternion_to_euler_known_angles(rig, angles):
-    r = rig(sea.Still(*angles), noise=0.0).start()
+    r = rig(sea.Still(*angles), noise=0.0, **IDEAL_IMU).start()
     r.run(200)
     got = _euler_spec(_last_imu(r)["orientation"])
     assert got == pytest.approx(angles, abs=0.02)  # 2**-14 resolution

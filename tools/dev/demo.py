@@ -1,13 +1,14 @@
 """The demo: the whole emulated platform in real time, over MQTT, compensating the sea.
 
-    ./demo [--seconds 30] [--broker HOST:PORT] [--sea sine|irregular] [--seed 1] [--plot PNG]
+    ./demo [--seconds 30] [--broker HOST:PORT] [--sea NAME] [--seed 1] [--plot PNG]
     .venv/bin/python -m tools.dev.demo --help
 
 It starts an MQTT broker (amqtt, embedded in this process, 127.0.0.1 at a free port; or uses
 the one given with --broker), boots four boards' firmware unmodified in the emulator, each in
 its own process on one shared clock (`python -m host_emulator.run --epoch-ns`): motor1 (legs
 1, 2), motor2 (3, 4), motor3 (5, 6), their actuators at seeded random positions, and the IMU
-board, its BNO055 model moved by the emulated --sea. Then the platform controller
+board, its BNO055 model moved by the emulated --sea (its own fusion of its sensors, 0.5 m
+above the boat's centre of rotation; --ideal-imu, --lever-arm). Then the platform controller
 (tools/rig/controller.py, in this process) does what the host does: waits for the boards, homes
 them, parks the six legs and drives them against the boat's motion for --seconds, then
 stops. It prints its status every second and the boards' console lines ("motor1 | ...").
@@ -39,7 +40,8 @@ import threading
 import time
 
 from host_emulator.actuator import ideal as ideal_actuators, spread
-from host_emulator.run import make_sea
+from host_emulator.bno055 import LEVER_ARM_M
+from host_emulator.run import SEAS, make_sea, parse_vector
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
 from tools.dev.hop import Hop
@@ -103,6 +105,8 @@ def run_realtime(
     record=None,
     foxglove=None,
     ideal=False,
+    ideal_imu=False,
+    lever_arm_m=LEVER_ARM_M,
 ):
     """Run the emulated platform in real time on the broker at broker_host:broker_port:
     three motor boards and the IMU board (one process each, shared epoch), the platform
@@ -114,10 +118,13 @@ def run_realtime(
     start positions and their own parameters (host_emulator.actuator.spread: a realistic
     spread around the datasheet's 72.1 mm/s, independent of board.json). v_max: the boards'
     motion.v_max_mm_s and the controller's limit; ideal: the actuators all at v_max instead
-    (today's equality, for comparison). hop_ms: held at the controller per message
-    each way (an emulated WiFi hop). controller_config: overrides tools.rig.controller.DEFAULTS.
-    echo(prefix, line): progress, status and console lines (None: silent). verbose: every
-    console line (else only state changes, errors and the like). light_telemetry: the motor
+    (today's equality, for comparison). ideal_imu: the BNO055 model's fused orientation
+    is the truth plus noise instead of its own fusion of its sensors (for comparison);
+    lever_arm_m: the chip from the boat's centre of rotation (boat frame, m). hop_ms: held
+    at the controller per message each way (an emulated WiFi hop). controller_config:
+    overrides tools.rig.controller.DEFAULTS. echo(prefix, line): progress, status and
+    console lines (None: silent). verbose: every console line (else only state changes,
+    errors and the like). light_telemetry: the motor
     boards' state_hz 20 and the IMU's mag_every 10 (for a broker that cannot keep up).
     keep_dir: write the probe and trace files there (kept) instead of a temporary directory.
     record: an MCAP file for the run (tools.rig.recording: every message, derived channels,
@@ -148,6 +155,8 @@ def run_realtime(
             "seed": seed,
             "v_max_mm_s": v_max,
             "hop_ms": hop_ms,
+            "imu_fusion": "ideal" if ideal_imu else "chip",
+            "imu_lever_arm_m": list(lever_arm_m),
         },
     )
     try:
@@ -209,7 +218,7 @@ def run_realtime(
         echo(
             "demo",
             "starting %s (BNO055 model on the %s sea%s)"
-            % (IMU_NODE, sea, ", seed %d" % seed if sea == "irregular" else ""),
+            % (IMU_NODE, sea, ", seed %d" % seed if sea in ("irregular", "swell") else ""),
         )
         icfg = imu_config(
             broker_host, broker_port, node=IMU_NODE, **({"imu": imu_section} if imu_section else {})
@@ -227,6 +236,9 @@ def run_realtime(
                         sea,
                         "--seed",
                         str(seed),
+                        "--lever-arm",
+                        ",".join(repr(float(v)) for v in lever_arm_m),
+                        *(("--ideal-imu",) if ideal_imu else ()),
                         "--epoch-ns",
                         str(epoch),
                         "--probe",
@@ -403,15 +415,31 @@ def build_parser():
     )
     ap.add_argument(
         "--sea",
-        choices=["sine", "irregular"],
+        choices=list(SEAS),
         default="sine",
-        help="the boat's motion: the thesis profile as a sine, or an irregular sea",
+        help="the boat's motion: on a pontoon the thesis profile as a sine, an irregular "
+        "sea or none; a swell of 3-8 s periods and 5 deg; or underway at 2 m/s, turning 90 "
+        "deg at 6 deg/s and back every 30 s",
+    )
+    ap.add_argument(
+        "--ideal-imu",
+        action="store_true",
+        help="the BNO055 model's fused orientation is the truth plus noise (the comparison "
+        "case) instead of its own fusion of its sensors",
+    )
+    ap.add_argument(
+        "--lever-arm",
+        type=parse_vector,
+        default=LEVER_ARM_M,
+        metavar="X,Y,Z",
+        help="the IMU from the boat's centre of rotation, boat frame (x forward, z up), m",
     )
     ap.add_argument(
         "--seed",
         type=int,
         default=1,
-        help="the irregular sea's seed and the actuators' start positions'",
+        help="the irregular sea's and the swell's seed, the BNO055 model's and the "
+        "actuators' start positions'",
     )
     ap.add_argument(
         "--v-max",
@@ -528,13 +556,15 @@ def main(argv=None):
             record=args.record,
             foxglove=args.foxglove,
             ideal=args.ideal,
+            ideal_imu=args.ideal_imu,
+            lever_arm_m=args.lever_arm,
         )
         title = (
             "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: "
             "ratio %.2f"
             % (
                 args.sea,
-                " (seed %d)" % args.seed if args.sea == "irregular" else "",
+                " (seed %d)" % args.seed if args.sea in ("irregular", "swell") else "",
                 fig["seconds"],
                 "amqtt" if broker else "%s:%d" % (host, port),
                 ", hops %g ms" % args.hop_ms if args.hop_ms else "",
