@@ -19,7 +19,13 @@ DEG = math.pi / 180
 CENTRE = (0.0, 0.0, 0.0)
 # a filter whose corrections are slow and whose threshold never bites, unless a test says
 QUIET = dict(
-    still_dps=0.01, still_hold_s=0.0, tau_acc_s=100.0, tau_mag_s=100.0, delay_ms=0.0, wander_dps=0.0
+    still_dps=0.01,
+    still_hold_s=0.0,
+    tau_acc_s=100.0,
+    tau_mag_s=100.0,
+    tau_bias_track_s=1e6,
+    delay_ms=0.0,
+    wander_dps=0.0,
 )
 
 

@@ -15,6 +15,9 @@ from tools.rig.controller import PlatformController
 
 
 def _platform(motion, config=None, **kw):
+    # the controller and the legs under test: the IMU's fused orientation the truth (the
+    # chip's own fusion: test_bno055_fusion.py, bench/attitude.py)
+    kw.setdefault("imu", "ideal")
     with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
         return Platform(motion, lambda pub, now: PlatformController(pub, now, config or {}), **kw)
 

@@ -13,6 +13,8 @@ in COMPASS), on the chip-frame data after the written offsets:
   acceleration (by atan(a/g) in the long run);
 - the magnetometer's heading correction (modes with the magnetometer), `tau_mag_s`, about the
   vertical only;
+- what the corrections keep adding is taken for gyro bias (`tau_bias_track_s`: an integral
+  term, so a constant bias leaves no lasting tilt);
 - the outputs (orientation, fused rate, gravity) are those of `delay_ms` earlier.
 No gyroscope (COMPASS, M4G): the attitude is the accelerometer's and magnetometer's, through
 the same corrections. The filter starts at the mode's start from the first sample: tilt from
@@ -40,6 +42,7 @@ SPREAD = {
     "still_dps": (2.0, 5.0, "lin"),
     "still_hold_s": (0.0, 5.0, "lin"),
     "tau_bias_s": (1.0, 10.0, "log"),
+    "tau_bias_track_s": (20.0, 200.0, "log"),
     "tau_acc_s": (0.5, 8.0, "log"),
     "tau_mag_s": (2.0, 30.0, "log"),
     "delay_ms": (5.0, 40.0, "lin"),
@@ -158,6 +161,7 @@ class Fusion:
         self._k_acc = 1.0 / params["tau_acc_s"]
         self._k_mag = 1.0 / params["tau_mag_s"]
         self._k_bias = self.dt / params["tau_bias_s"]
+        self._k_track = self.dt / params["tau_bias_track_s"]
 
     def advance(self, t_us, raw_at):
         """Run every algorithm step up to t_us; raw_at(t) -> (acc, mag, gyr, ...), chip
@@ -216,15 +220,18 @@ class Fusion:
         """rate + the accelerometer's and magnetometer's corrections (chip frame, rad/s)."""
         m = sea.matrix_from_quat(self.q)
         up = m[2]  # the world's vertical in chip axes
-        wx, wy, wz = rate
+        cx = cy = cz = 0.0
         an = _norm(acc)
         if an is not None:
             e = sea.cross(an, up)  # turns the estimated vertical towards the measured one
             k = self._k_acc
-            wx, wy, wz = wx + k * e[0], wy + k * e[1], wz + k * e[2]
+            cx, cy, cz = k * e[0], k * e[1], k * e[2]
         if mag is not None:
             north_x = m[0][0] * mag[0] + m[0][1] * mag[1] + m[0][2] * mag[2]
             west_y = m[1][0] * mag[0] + m[1][1] * mag[1] + m[1][2] * mag[2]
             k = -self._k_mag * math.atan2(west_y, north_x)  # about the vertical only
-            wx, wy, wz = wx + k * up[0], wy + k * up[1], wz + k * up[2]
-        return (wx, wy, wz)
+            cx, cy, cz = cx + k * up[0], cy + k * up[1], cz + k * up[2]
+        if self.use_gyro:  # what the corrections keep adding is taken for gyro bias
+            k, b = self._k_track, self.bias
+            self.bias = (b[0] - k * cx, b[1] - k * cy, b[2] - k * cz)
+        return (rate[0] + cx, rate[1] + cy, rate[2] + cz)
