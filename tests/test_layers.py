@@ -34,7 +34,7 @@ MICROPYTHON_MODULES = {
 EMULATOR_LAYERS = [
     {"clock", "probes"},
     {"i2c", "world", "network", "bus", "actuator", "sea"},
-    {"board", "bno055"},
+    {"board", "bno055", "underway"},
     {"mptime", "micropython", "native"},
     {"machine"},
     {"umqtt"},

@@ -99,6 +99,16 @@ def test_board_json_has_the_spec_shape(thesis):
         sys.path.remove(str(REPO / "firmware"))
 
 
+def test_the_imu_lever_arm_is_the_sites_or_half_a_metre_up(tmp_path):
+    raw = thesis_raw()
+    assert site.load(write_site(tmp_path, raw)).imu_lever_arm_m == (0.0, 0.0, 0.5)
+    raw["boat"] = {"imu_lever_arm_m": [0.2, 0, 1.5]}
+    assert site.load(write_site(tmp_path, raw)).imu_lever_arm_m == (0.2, 0.0, 1.5)
+    raw["boat"] = {"imu_lever_arm_m": [0.2, 1.5]}
+    with pytest.raises(site.SiteError, match=r"boat\.imu_lever_arm_m"):
+        site.load(write_site(tmp_path, raw))
+
+
 def test_overrides_merge_site_then_board(tmp_path):
     raw = thesis_raw()
     raw["motor"]["gains"] = {"position": {"p": 10.0}}

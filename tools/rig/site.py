@@ -15,6 +15,7 @@ Site file:
      "broker": {"host": "192.168.1.10", "port": 1883, "prefix": "stewart"},
      "wifi": {"ssid": "stewart-rig"},
      "controller": {"user": "host"},
+     "boat": {"imu_lever_arm_m": [0.0, 0.0, 0.5]},     # the IMU from the centre of rotation
      "motor": {"gains": {...}, "motion": {...}},       # every motor board of this rig
      "imu": {"imu": {...}},                            # every IMU board
      "boards": [{"node": "motor1", "kind": "motor", "legs": [1, 2], "port": "/dev/ttyUSB0",
@@ -35,6 +36,7 @@ import pathlib
 from tools.rig import image, site_schema
 
 PLACEHOLDER = "CHANGE-ME"
+IMU_LEVER_ARM_M = (0.0, 0.0, 0.5)  # boat.imu_lever_arm_m when the site does not say (SPEC §9.5)
 MASK = "***"
 SECRETS_TEMPLATE = "secrets.template.json"
 SECRETS_ENV = "STEWART_SECRETS"  # a secrets file's path instead of <rig>.secrets.json
@@ -137,6 +139,10 @@ class Site:
         self.prefix = self.broker["prefix"]
         self.wifi_ssid = raw.get("wifi", {}).get("ssid")
         self.controller_user = raw.get("controller", {}).get("user", "host")
+        # where the IMU sits from the boat's centre of rotation (boat frame, m; SPEC §9.5)
+        self.imu_lever_arm_m = tuple(
+            float(v) for v in raw.get("boat", {}).get("imu_lever_arm_m", IMU_LEVER_ARM_M)
+        )
         self.boards = []
         for b in raw["boards"]:
             kind_part = raw.get(b["kind"], {})

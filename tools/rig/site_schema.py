@@ -240,6 +240,19 @@ def site_schema():
                 "additionalProperties": False,
                 "properties": {"user": NAME, "_comment": COMMENT},
             },
+            "boat": {
+                "type": "object",
+                "additionalProperties": False,
+                "properties": {
+                    "imu_lever_arm_m": {
+                        "type": "array",
+                        "items": {"type": "number", "minimum": -20, "maximum": 20},
+                        "minItems": 3,
+                        "maxItems": 3,
+                    },
+                    "_comment": COMMENT,
+                },
+            },
             "motor": kind_schema("motor"),
             "imu": kind_schema("imu"),
             "boards": {
