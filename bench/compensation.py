@@ -15,7 +15,8 @@ forward kinematics of the actuator models), for every combination of
                     112 mm/s (measured), 1.27 mm per hall pulse
     latency         end to end 0, 20 and 100 ms (two WiFi hops, IMU -> host -> motor board)
 the IMU the BNO055 model with its own fusion of its sensors 0.5 m above the boat's centre
-of rotation (--ideal-imu: its fused orientation the truth plus noise, as before), and, this
+of rotation (--ideal-imu: its fused orientation the truth plus noise, as before;
+--lever-arm), and, this
 project's defaults at 20 ms on both seas, actuators that differ from board.json and
 from each other (host_emulator.actuator.spread, seed 1): "realistic" around 72.1 mm/s (board.json
 72.1), the same around the full-load 57.5 mm/s, and datasheet actuators (72.1, ideal) with the
@@ -45,6 +46,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from host_emulator.bno055 import LEVER_ARM_M  # noqa: E402  (after the path)
+from host_emulator.run import add_imu_arguments  # noqa: E402
 
 CONFIGS = {
     "thesis-like": {
@@ -64,7 +66,7 @@ def one_run(args):
     the firmware's default); actuators: "ideal" (all at nominal) or "realistic" (around it)."""
     config, sea_name, v_max, latency_ms, seconds = args[:5]
     actuators, nominal = args[5:7] if len(args) > 5 else ("ideal", v_max)
-    imu = args[7] if len(args) > 7 else "chip"
+    imu = args[7] if len(args) > 7 else {}  # Platform's imu, lever_arm_m
     from host_emulator.platform import Platform
     from host_emulator.run import make_sea
     from tools.rig.controller import PlatformController
@@ -82,7 +84,7 @@ def one_run(args):
             motor_gains=c["motor_gains"],
             actuators=actuators,
             nominal_mm_s=nominal,
-            imu=imu,
+            **imu,
         )
     try:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -111,7 +113,7 @@ def one_run(args):
     return r
 
 
-def realtime_row(seconds, imu="chip"):
+def realtime_row(seconds, imu):
     from tools.dev import brokers
     from tools.dev.demo import run_realtime
 
@@ -120,7 +122,13 @@ def realtime_row(seconds, imu="chip"):
     broker = brokers.start_mosquitto()
     try:
         return run_realtime(
-            broker.host, broker.port, seconds, sea="sine", seed=SEED, ideal_imu=imu == "ideal"
+            broker.host,
+            broker.port,
+            seconds,
+            sea="sine",
+            seed=SEED,
+            ideal_imu=imu.get("imu") == "ideal",
+            lever_arm_m=imu.get("lever_arm_m", LEVER_ARM_M),
         )
     finally:
         broker.stop()
@@ -132,14 +140,9 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="72.1 mm/s and 20 ms only")
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
     ap.add_argument("--no-realtime", action="store_true", help="skip the Mosquitto run")
-    ap.add_argument(
-        "--ideal-imu",
-        action="store_true",
-        help="the BNO055 model's fused orientation is the truth plus noise (the comparison "
-        "case) instead of its own fusion of its sensors",
-    )
+    add_imu_arguments(ap)
     args = ap.parse_args(argv)
-    imu = "ideal" if args.ideal_imu else "chip"
+    imu = {"imu": "ideal" if args.ideal_imu else "chip", "lever_arm_m": args.lever_arm}
     v_maxes = (72.1,) if args.quick else V_MAX
     latencies = (20,) if args.quick else LATENCY_MS
     runs = [
@@ -164,14 +167,14 @@ def main(argv=None):
     )
     print(
         "# lockstep emulator, %g s measured per run after 2 s of settling, seed %d; IMU: %s, "
-        "%g m above the boat's centre of rotation"
+        "at %s m from the boat's centre of rotation"
         % (
             args.seconds,
             SEED,
             "the truth plus noise (--ideal-imu)"
-            if imu == "ideal"
+            if args.ideal_imu
             else "the BNO055 model's own fusion (seeded spread)",
-            LEVER_ARM_M[2],
+            ",".join("%g" % v for v in args.lever_arm),
         )
     )
     print()

@@ -54,6 +54,24 @@ def parse_vector(text):
     return v
 
 
+def add_imu_arguments(ap, prefix=""):
+    """--ideal-imu and --lever-arm (the BNO055 model's fusion and mounting point), as the
+    emulator's entry points share them; `prefix` starts their help."""
+    ap.add_argument(
+        "--ideal-imu",
+        action="store_true",
+        help=prefix + "the BNO055 model's fused orientation is the truth plus noise (the "
+        "comparison case) instead of its own fusion of its sensors",
+    )
+    ap.add_argument(
+        "--lever-arm",
+        type=parse_vector,
+        default=LEVER_ARM_M,
+        metavar="X,Y,Z",
+        help=prefix + "the IMU from the boat's centre of rotation, boat frame (x forward, z up), m",
+    )
+
+
 def forget_firmware_modules():
     for name in list(sys.modules):
         if name.split(".")[0] in ("common", "motor", "imu", "main"):
@@ -192,19 +210,7 @@ def main(argv=None):
     ap.add_argument(
         "--seed", type=int, default=1, help="IMU board: the irregular sea's and the chip's seed"
     )
-    ap.add_argument(
-        "--ideal-imu",
-        action="store_true",
-        help="IMU board: the chip's fused orientation is the truth plus noise (the comparison "
-        "case) instead of its own fusion of its sensors",
-    )
-    ap.add_argument(
-        "--lever-arm",
-        type=parse_vector,
-        default=LEVER_ARM_M,
-        metavar="X,Y,Z",
-        help="IMU board: the chip from the boat's centre of rotation, boat frame, m",
-    )
+    add_imu_arguments(ap, "IMU board: ")
     ap.add_argument(
         "--epoch-ns",
         type=int,

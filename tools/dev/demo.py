@@ -41,7 +41,7 @@ import time
 
 from host_emulator.actuator import ideal as ideal_actuators, spread
 from host_emulator.bno055 import LEVER_ARM_M
-from host_emulator.run import SEAS, make_sea, parse_vector
+from host_emulator.run import SEAS, add_imu_arguments, make_sea
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
 from tools.dev.hop import Hop
@@ -421,19 +421,7 @@ def build_parser():
         "sea or none; a swell of 3-8 s periods and 5 deg; or underway at 2 m/s, turning 90 "
         "deg at 6 deg/s and back every 30 s",
     )
-    ap.add_argument(
-        "--ideal-imu",
-        action="store_true",
-        help="the BNO055 model's fused orientation is the truth plus noise (the comparison "
-        "case) instead of its own fusion of its sensors",
-    )
-    ap.add_argument(
-        "--lever-arm",
-        type=parse_vector,
-        default=LEVER_ARM_M,
-        metavar="X,Y,Z",
-        help="the IMU from the boat's centre of rotation, boat frame (x forward, z up), m",
-    )
+    add_imu_arguments(ap)
     ap.add_argument(
         "--seed",
         type=int,
