@@ -1,5 +1,11 @@
 """The BNO055's outputs: the data registers sampled from the motion source.
 
+The raw sensors are physics (ACC the specific force at the chip's `lever_arm_m`, GYR the
+true rate + bias + its wander, MAG the field; + noise − offsets). The fused outputs (QUA,
+EUL, LIA, GRV, and GYR in fusion modes) come from the chip's own fusion of those samples
+(fusion.py; `fusion="chip"`, the default), or with `fusion="ideal"` from the truth plus
+noise as follows (the comparison case).
+
 Frames
 - The boat's body frame (sea.py): x forward, y left, z up (REP-103); the world: z up, x =
   magnetic north by default (`north_yaw_deg`: the world yaw of magnetic north).
@@ -21,8 +27,10 @@ Frames
   (Windows), −φ with bit7 = 1 (Android; the DS reset value 0x80 has it set). Signs are not
   verified on hardware: use the quaternion.
 - With A = A_reg·A_Pnᵀ (bias and offset terms in the chip frame, before A_reg):
-  ACC = A·Rᵀ·(acc_world + g·z) + bias − offset (the specific force);
-  LIA = A·Rᵀ·acc_world; GRV = A·Rᵀ·g·z (so ACC ≈ LIA + GRV); GYR = A·ω_body + bias − offset;
+  ACC = A·(Rᵀ·(acc_world + g·z) + α×r + ω×(ω×r)) + bias − offset (the specific force at
+  the lever arm r); ideal: LIA = ACC's true part − GRV, GRV = A·Rᵀ·g·z (so ACC ≈ LIA +
+  GRV); chip: GRV = g along the fusion's vertical, LIA = ACC − GRV; GYR = A·ω_body + bias −
+  offset (chip, in fusion modes: the fused rate);
   MAG = A·Rᵀ·B_world + hard iron − offset, B_world = `field_ut` (51 µT: the thesis' mag
   radius 816/16) dipping `inclination_deg` below north.
 
