@@ -229,3 +229,21 @@ def test_swell_is_within_the_thesis_requirement():
     assert s.peaks["roll_deg"] == pytest.approx(5.0) and s.peaks["pitch_deg"] == pytest.approx(5.0)
     periods = [2 * math.pi / w for _, w, _ in s.roll.terms]
     assert 3.0 <= min(periods) and max(periods) <= 8.0
+
+
+@pytest.mark.parametrize("heave, learns", [(0.0, True), (0.5, False)])
+def test_a_frozen_slow_rotation_is_taken_for_bias_only_when_the_accelerometer_is_still(
+    heave, learns
+):
+    params = dict(F.draw(1), **QUIET)
+    params.update(still_dps=3.0, still_hold_s=0.5, tau_bias_s=1.0, still_acc_ms2=0.1)
+    f = F.Fusion(params, B.IMU, 0)
+    rate = 2.0 * DEG  # about z, under the threshold
+
+    def raw_at(t_us):
+        t = t_us / 1e6
+        return ((0.0, 0.0, sea.G + heave * math.sin(3 * t)), None, (0.0, 0.0, rate))
+
+    f.advance(10_000_000, raw_at)
+    assert f.frozen
+    assert f.bias[2] == pytest.approx(rate if learns else 0.0, abs=0.01 * DEG)

@@ -7,7 +7,9 @@ in COMPASS), on the chip-frame data after the written offsets:
 - gyro integration (modes with the gyroscope), less the fusion's own bias estimate;
 - the slow-motion threshold: while the rate (its norm) stays below `still_dps` for
   `still_hold_s`, the gyro is ignored and the fused rate reads zero (the output "frozen");
-  the fusion then takes what the gyro reads as its bias (time constant `tau_bias_s`);
+  if the accelerometer is still too (within `still_acc_ms2` of its running mean for a
+  second), the fusion takes what the gyro reads for its bias (time constant `tau_bias_s`):
+  a slow steady rotation is calibrated away;
 - the accelerometer's tilt correction with time constant `tau_acc_s`: the estimate's vertical
   is pulled towards the measured specific force, so it leans under a sustained horizontal
   acceleration (by atan(a/g) in the long run);
@@ -36,12 +38,14 @@ from host_emulator import sea
 from host_emulator.bno055.registers import COMPASS, IMU, M4G, MODE_SENSORS, NDOF, NDOF_FMC_OFF
 
 ALGO_HZ = {IMU: 100, COMPASS: 20, M4G: 50, NDOF_FMC_OFF: 100, NDOF: 100}  # DS Table 3-14
+ACC_STILL_S = 1.0  # the accelerometer counts as still after this long near its mean (FACTS A7)
 
 # parameter: (low, high, "lin" | "log"), drawn per seed; sources and reasons: FACTS A7
 SPREAD = {
     "still_dps": (2.0, 5.0, "lin"),
     "still_hold_s": (0.0, 5.0, "lin"),
     "tau_bias_s": (1.0, 10.0, "log"),
+    "still_acc_ms2": (0.05, 0.5, "log"),
     "tau_bias_track_s": (20.0, 200.0, "log"),
     "tau_acc_s": (0.5, 8.0, "log"),
     "tau_mag_s": (2.0, 30.0, "log"),
@@ -162,6 +166,8 @@ class Fusion:
         self._k_mag = 1.0 / params["tau_mag_s"]
         self._k_bias = self.dt / params["tau_bias_s"]
         self._k_track = self.dt / params["tau_bias_track_s"]
+        self._acc_mean = None  # the accelerometer's running mean (still or not)
+        self.acc_still_s = 0.0  # how long it has stayed near that mean
 
     def advance(self, t_us, raw_at):
         """Run every algorithm step up to t_us; raw_at(t) -> (acc, mag, gyr, ...), chip
@@ -185,7 +191,7 @@ class Fusion:
 
     def _step(self, t, acc, mag, gyr):
         mag = mag if self.use_mag else None
-        rate = self._gyro(gyr) if self.use_gyro else (0.0, 0.0, 0.0)
+        rate = self._gyro(gyr, self._acc_still(acc)) if self.use_gyro else (0.0, 0.0, 0.0)
         if self.q is None:
             self.q = initial_quat(acc, mag)
         else:
@@ -197,8 +203,25 @@ class Fusion:
         if len(h) > self._keep:
             del h[0]
 
-    def _gyro(self, gyr):
-        """The fused rate (rad/s): the gyro less the bias estimate, or zero while frozen."""
+    def _acc_still(self, acc):
+        """Whether the accelerometer has stayed within still_acc_ms2 of its running mean
+        (time constant ACC_STILL_S) for ACC_STILL_S."""
+        m = self._acc_mean
+        if m is None:
+            self._acc_mean = acc
+            return False
+        k = self.dt / ACC_STILL_S
+        self._acc_mean = m = tuple(a + (b - a) * k for a, b in zip(m, acc))
+        d = (acc[0] - m[0], acc[1] - m[1], acc[2] - m[2])
+        if math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) < self.p["still_acc_ms2"]:
+            self.acc_still_s += self.dt
+        else:
+            self.acc_still_s = 0.0
+        return self.acc_still_s >= ACC_STILL_S
+
+    def _gyro(self, gyr, acc_still):
+        """The fused rate (rad/s): the gyro less the bias estimate, or zero while frozen;
+        frozen with a still accelerometer, the fusion takes what the gyro reads for bias."""
         b = self.bias
         w = (gyr[0] - b[0], gyr[1] - b[1], gyr[2] - b[2])
         if math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) < self._still:
@@ -208,6 +231,8 @@ class Fusion:
         self.frozen = self.still_s > 0 and self.still_s >= self.p["still_hold_s"]
         if not self.frozen:
             return w
+        if not acc_still:
+            return (0.0, 0.0, 0.0)
         k = self._k_bias  # still, as the fusion believes: what the gyro reads is its bias
         self.bias = (
             b[0] + (gyr[0] - b[0]) * k,
