@@ -141,6 +141,19 @@ class Lockstep:
         self.boards.append(b)
         return b
 
+    def reboot(self, board):
+        """A reset (machine.reset(), a watchdog bite): the board's hardware as a reset leaves
+        it (pins floating: the drives' enable falls), then its firmware boots again from its
+        board.json; its devices stay where they are, its session is taken over on connect."""
+        if isinstance(board, MotorBoard):
+            from motor import board as kind
+        else:
+            from imu import board as kind
+        board.hw.hard_reset()
+        with board.hw.active():
+            board.node = kind.build(board.config)
+        board.wake_us = 0
+
     @property
     def now_ms(self):
         return self.clock.now_us() // 1000

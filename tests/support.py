@@ -50,6 +50,12 @@ class Rig:
     def close(self):
         self.ls.close()
 
+    def reboot(self):
+        """The board resets (a watchdog bite) and boots again; the legs stay where they are."""
+        self.ls.reboot(self.board)
+        self.node = self.board.node
+        assert self.run(2000, lambda: self.node.link.connected), "board did not connect"
+
     # -- driving it -------------------------------------------------------------------------
     def run(self, ms, until=None):
         return self.ls.run(ms, until)

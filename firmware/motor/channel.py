@@ -4,7 +4,7 @@
 from micropython import const
 
 from common.pid import PID
-from motor.estimator import STALL_TRAVEL_MP, Estimator
+from motor.estimator import Estimator
 from motor.units import FULL, MILLI, SPEED_US_PER_MP, speed_from_mm_s
 
 # From the gains' units (motor.defaults.GAINS) to the loops' integer units (motor.units):
@@ -14,6 +14,7 @@ _GAIN_SCALE = {"position": (0.0127, 12.7), "velocity": (0.01, 100.0)}
 
 _HOLD_BAND_MP = const(200)  # |target - position| below this: on target, hold still
 _FOLLOW_MS = const(50)  # a set point's target moves on with its speed for this long at most
+STALL_TRAVEL_MP = const(3000)  # driven one way, modelled three pitches on, no edge: stalled
 _BRAKE_MARGIN_MP = const(1500)  # braking aims this far inside the soft range: the
 # estimate's error (where the end stop sits in its half pitch, the hall's duty, dead
 # reckoning) stays within a pulse and a half
@@ -63,8 +64,12 @@ class Channel:
         self.command = 0  # last command, 0.01 % of full speed
         self.enabled = False
         self.homing = False  # homing may drive below soft_min
+        # the stall watch (SPEC §9.3 rule 3): how long, and how far by the model, the leg has
+        # been driven one way (_driven_sign) since its last hall edge; every run starts at 0
         self.stalled = False
-        self._driven_ms = 0
+        self._driven_sign = 0
+        self.driven_ms = 0  # (the fault report says how long)
+        self._driven_mp = 0
         # the soft range's braking: the speed allowed towards an edge of the range is the
         # room left over brake_ms (a first-order approach; >= 4 true lags: no overshoot)
         self.brake_ms = motion["brake_ms"]
@@ -86,9 +91,12 @@ class Channel:
     # -- sensing ---------------------------------------------------------------------------
     def sense(self, now_us, dt_ms):
         """Move the position estimate on (motor.estimator) with the command held since the
-        last tick; watch for a stall: driven with no hall edge for stall_ms, or over
+        last tick, and watch for a stall: a leg commanded to move that does not. Driven one
+        way (at least stall_speed of full speed) with no hall edge for stall_ms, or over
         STALL_TRAVEL_MP of the travel the learned speed models (a dead hall or a jam at
-        speed shows within a few pitches, not after 300 ms of full speed)."""
+        speed shows within a few pitches, not after 300 ms of full speed). An edge, a
+        command below stall_speed or a reversal starts the watch afresh: a leg holding its
+        target, dithering across it, is not stalled."""
         est = self.est
         dt = 1 if dt_ms < 1 else dt_ms
         n = est.update(self.command if self.enabled else 0, now_us, dt)
@@ -98,11 +106,17 @@ class Channel:
         self.speed = est.speed
         self.accel = (self.speed - v) * 1000 // dt
         c = self.command
-        driven = self.enabled and (c >= self.stall_command or c <= -self.stall_command)
-        self._driven_ms = self._driven_ms + dt if driven and not n else 0
-        self.stalled = self._driven_ms >= self.stall_ms or (
-            self._driven_ms > 0 and est.travel_mp >= STALL_TRAVEL_MP
-        )
+        s = 0
+        if self.enabled and not n:
+            s = 1 if c >= self.stall_command else (-1 if c <= -self.stall_command else 0)
+        if s == 0 or s != self._driven_sign:
+            self.driven_ms = 0
+            self._driven_mp = 0
+        self._driven_sign = s
+        if s:
+            self.driven_ms += dt
+            self._driven_mp += est.step_mp if s > 0 else -est.step_mp
+        self.stalled = self.driven_ms >= self.stall_ms or self._driven_mp >= STALL_TRAVEL_MP
         return n
 
     # -- control ---------------------------------------------------------------------------
@@ -131,13 +145,19 @@ class Channel:
         ta = self.position_pid.ta_ms
         if self._follow_ms < 0:
             self._follow_ms = _FOLLOW_MS
-        elif self._follow_ms > 0 and self.feed_forward:
+        elif self._follow_ms > 0:
             self._follow_ms -= ta
             d = self.feed_forward * ta * 1000
             t = self.target_mp + (d // SPEED_US_PER_MP if d >= 0 else -(-d // SPEED_US_PER_MP))
             lo = self.soft_min * MILLI
             hi = self.soft_max * MILLI
             self.target_mp = lo if t < lo else (hi if t > hi else t)
+        else:
+            # the set points stopped coming: the target stands, so its speed is 0 (a speed
+            # fed forward to a standing target pushes the leg off it, the position loop's
+            # hold band pulls it back: a limit cycle inside one half pitch, no edge)
+            self.feed_forward = 0
+            self.lead = 0
         v = self.position_pid.update(self.target_mp - self.position_mp) + self.feed_forward
         if v > 0:
             lim = self.est.v_out
@@ -219,7 +239,9 @@ class Channel:
         self.command = 0
         self.speed_set = 0
         self.stalled = False
-        self._driven_ms = 0
+        self._driven_sign = 0
+        self.driven_ms = 0
+        self._driven_mp = 0
         self.position_pid.reset()
         self.speed_pid.reset()
         if on:

@@ -53,7 +53,6 @@ _DUTY_WEIGHT = const(16)  # duty samples are averaged in with this weight
 _DUTY_PITCH_MAX_US = const(1000000)  # (t · 1000 stays below 2**30)
 _PLACE_MIN_MP = const(50)  # the end stop's half reaches this far above it at least ...
 _PLACE_MAX_MP = const(650)  # ... and at most (a half is 40 … 60 % of a pitch)
-STALL_TRAVEL_MP = const(3000)  # modelled travel of three pitches with no edge: stalled
 
 
 def _stop_half(d):
@@ -100,7 +99,7 @@ class Estimator:
         self._rej_before_edge = hall.rejected  # hall.rejected before the last counted edge
         self._last_sign = 0  # the direction the last edges were counted in (0: unknown)
         self.faults_since_home = 0
-        self.travel_mp = 0  # modelled travel since the last edge (unsigned)
+        self.step_mp = 0  # the model's travel in the last tick (signed: the stall watch's)
         self._moved_mp = 0  # ... signed, from _edge_mp
         self._edge_mp = 0  # the position of the last edge (or of the zero, a correction)
         self._turning_ms = 0  # the modelled speed crossed zero: edges unsure this long
@@ -203,7 +202,7 @@ class Estimator:
         step = (v0 + v1) * dt_ms * 500 // SPEED_US_PER_MP  # mean speed · dt
         x = self.position_mp + step
         self._moved_mp += step
-        self.travel_mp += step if step >= 0 else -step
+        self.step_mp = step
         hall = self.hall
         edges = hall.edges
         n = (edges - self._seen) & EDGE_MASK
@@ -282,7 +281,6 @@ class Estimator:
             x = edge + (x - at_edge)
             self._edge_mp = edge
             self._moved_mp = x - edge
-            self.travel_mp = self._moved_mp if self._moved_mp >= 0 else -self._moved_mp
             self._speed_valid = True
             # learning: a span from an edge to an edge, in one direction, command settled
             rest = um * (since_us // 100) // 10  # the tick after the last edge
@@ -515,7 +513,6 @@ class Estimator:
         self.position_mp = x
         self._edge_mp = edge
         self._moved_mp = x - edge
-        self.travel_mp = x - edge if x >= edge else edge - x
         self._anchored = False
         self._single_sign = 0
         self.lag.forget()
@@ -596,7 +593,7 @@ class Estimator:
         self._u = 0
         self._edge_mp = 0
         self._moved_mp = 0
-        self.travel_mp = 0
+        self.step_mp = 0
         self._mismatch = False
         self._anchored = False
         self.lag.forget()

@@ -13,7 +13,6 @@ from common.clock import Every
 from common.log import log
 from common.node import Node
 from motor import tune
-from motor.estimator import STALL_TRAVEL_MP
 from motor.drive import command_of_duty
 from motor.learned_file import LearnedFile
 from motor.units import FULL, MILLI, speed_from_mm_s, speed_from_pulses_s, speed_to_m_s
@@ -132,12 +131,7 @@ class MotorNode(Node):
         for ch in chs:
             if ch.stalled:
                 self._fail(
-                    "stall",
-                    "M%d driven with no hall edge for %d ms"
-                    % (
-                        ch.motor,
-                        ch.stall_ms if ch.est.travel_mp < STALL_TRAVEL_MP else ch._driven_ms,
-                    ),
+                    "stall", "M%d driven with no hall edge for %d ms" % (ch.motor, ch.driven_ms)
                 )
                 return
         if self.halted is not None:
