@@ -594,6 +594,7 @@ class Estimator:
         self._edge_mp = 0
         self._moved_mp = 0
         self.step_mp = 0
+        self._pair_n = 0  # (no whole pitch spans the zero)
         self._mismatch = False
         self._anchored = False
         self.lag.forget()

@@ -211,6 +211,8 @@ class MotorNode(Node):
         """ERROR: drives disabled at once; only reset leaves it (SPEC §3)."""
         self._drives(False)
         self.homing = False
+        for ch in self.channels:
+            ch.homing = False
         self.fault = fault
         log("motor", "ERROR %s: %s" % (fault, detail))
         self._enter(ERROR)
@@ -259,9 +261,10 @@ class MotorNode(Node):
             return "in ERROR: send reset first"
         if self.state == TUNE:
             return "tuning: send stop first"
-        self._drives(True)
+        self._drives(True)  # (every channel's stall watch starts afresh: Channel.enable)
         for ch in self.channels:
             ch.homing = True
+            ch.est.faults_since_home = 0  # a new homing run: its own edge faults only
         self._rehoming = self.homed or self._rehoming
         self.homing = True
         self.homed = False
