@@ -45,7 +45,7 @@ def test_counts_and_learned_speeds_across_the_spread(seed):
             # the lag, measured from homing's start from rest (motor/lag.py StartProbe)
             assert ch.est.lag_measured / 16 == pytest.approx(a.lag_s * 1000, rel=0.1)
             # and the hall's duty, from the halves' times at speed
-            assert ch.est.high_mp / 1000 == pytest.approx(a.hall_duty, abs=0.03)
+            assert ch.est.grid.high_mp / 1000 == pytest.approx(a.hall_duty, abs=0.03)
             assert set(legs[leg]) == {
                 "v_out_mm_s",
                 "v_in_mm_s",

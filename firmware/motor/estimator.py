@@ -9,8 +9,9 @@
 #   position   dead-reckoned inside that half from a model of the actuator's speed, and set
 #              to the boundary at each edge: never outside the half the edges say (the model
 #              never overrules the hall). Milli-pulses from the retracted end stop.
-#   grid       the boundaries: hung on the first edge out of the end stop after homing (where
-#              the model puts it), each pitch a high half of the learned duty, then a low one.
+#   grid       the boundaries (motor/grid.py): hung on the first edge out of the end stop
+#              after homing (where the model puts it), each pitch a high half of the learned
+#              duty, then a low one.
 #   model      the ESCON's speed: a first-order lag of the command times the learned speed at
 #              full command for that direction (v_out, v_in); the lag measured at each start
 #              from rest and learned while moving (motor/lag.py), board.json's lag_ms before.
@@ -28,11 +29,11 @@
 from time import ticks_add, ticks_diff
 from micropython import const
 
+from motor.grid import HALF_MP, HallGrid, stop_half
 from motor.hall import EDGE_MASK
 from motor.lag import LagLearner, StartProbe, a1_of, alpha
 from motor.units import FULL, MILLI, PULSE_SPEED_US, SPEED_US_PER_MP, speed_from_mm_s
 
-HALF_MP = const(500)  # one edge: half a pitch
 _SPEED_TIMEOUT_US = const(500000)  # no edge for 500 ms: speed is 0 (thesis Counter_conf.h)
 _MAX_DT_MS = const(200)  # a tick later than this is integrated as this long
 _SPEED_NUM = const(63500000)  # speed at full command = edges · this / (∫ command dt, ms)
@@ -47,17 +48,7 @@ _SPEED_MAX = const(3000)
 _LAG16_MIN = const(160)  # lag within 10 … 150 ms (1/16 ms)
 _LAG16_MAX = const(2400)
 _CONTRADICTION_MP = const(1500)  # an edge this far from where the model has the leg
-_DUTY_MIN_MP = const(350)  # a learned high half stays within 35 … 65 % of a pitch
-_DUTY_MAX_MP = const(650)
-_DUTY_WEIGHT = const(16)  # duty samples are averaged in with this weight
 _DUTY_PITCH_MAX_US = const(1000000)  # (t · 1000 stays below 2**30)
-_PLACE_MIN_MP = const(50)  # the end stop's half reaches this far above it at least ...
-_PLACE_MAX_MP = const(650)  # ... and at most (a half is 40 … 60 % of a pitch)
-
-
-def _stop_half(d):
-    """The end stop's half pitch reaches d milli-pulses above it, within what a half can be."""
-    return _PLACE_MIN_MP if d < _PLACE_MIN_MP else (_PLACE_MAX_MP if d > _PLACE_MAX_MP else d)
 
 
 class Estimator:
@@ -83,12 +74,7 @@ class Estimator:
         self.position_mp = 0  # position estimate, milli-pulses (0 = retracted end)
         self.count = 0  # the same, to the nearest pulse
         self.half = 0
-        self._grid_mp = 0  # where boundary 0 of the half pitches is (zero() hangs it)
-        self.high_mp = HALF_MP  # the high half's length (the hall's duty), learned
-        self.duty_samples = 0
-        self._anchor_j = 0  # the grid hangs on boundary _anchor_j at _anchor_mp (or, with
-        self._anchor_mp = 0  # _anchor_mid, on the middle of half _anchor_j): a learned duty
-        self._anchor_mid = True  # moves the other boundaries, not that one
+        self.grid = HallGrid()  # the boundaries of the half pitches (zero() hangs it)
         self._single_sign = 0  # the direction of the last edge, when it came alone and sure
         self.model = 0  # modelled actuator speed, speed units
         self._model4 = 0  # the same in 1/4 speed units: the lag's recursion rounds (a floor
@@ -230,7 +216,7 @@ class Estimator:
                 # turning, or nearly standing: the boundary nearest to the dead-reckoned
                 # position, among those n edges can reach. Both edges of a reversal are at
                 # one boundary, close in time: they cancel, whatever the model's sign.
-                j = self._nearest(at_edge)
+                j = self.grid.nearest(at_edge)
                 if (j - i - n) & 1:
                     k = j - i - 1  # in: the last edge entered half j - 1 from above
                     sign = -1
@@ -254,7 +240,7 @@ class Estimator:
                     # the first edge out of the end stop: the boundaries are where the model,
                     # lag measured, says this one is (where in its half the stop is, the
                     # hall cannot say): instead of the middle of the half
-                    self._hang(j, _stop_half(moved), False)
+                    self.grid.hang(j, stop_half(moved), False)
                     self._placed_us = hall.last_us  # (placed again when the lag is measured)
             if sure and n == 1:
                 if self._single_sign == sign:
@@ -262,7 +248,7 @@ class Estimator:
                 self._single_sign = sign
             else:
                 self._single_sign = 0
-            edge = self._boundary(j)
+            edge = self.grid.boundary(j)
             # the lag is learned once the speed of this direction is (a speed far off would
             # pass for a lag)
             learned = (self.samples_out if sign > 0 else self.samples_in) >= _LAG_AFTER
@@ -313,11 +299,11 @@ class Estimator:
             self._span_ums += um * dt_ms
             if self._span_ums > 100000000 or self._span_ums < -100000000:
                 self._anchored = False
-        lo = self._boundary(self.half)
+        lo = self.grid.boundary(self.half)
         if x < lo:
             x = lo
         else:
-            hi = self._boundary(self.half + 1)
+            hi = self.grid.boundary(self.half + 1)
             if x >= hi:
                 x = hi - 1
         self.position_mp = x
@@ -364,51 +350,20 @@ class Estimator:
         self._model4 = v
         self.model = (v + 2) >> 2
 
-    # -- the hall's grid of boundaries ----------------------------------------------------------
-    def _offset(self, j):
-        """Boundary j from boundary 0 (the start of a high half), milli-pulses."""
-        return (j >> 1) * (2 * HALF_MP) + (self.high_mp if j & 1 else 0)
-
-    def _boundary(self, j):
-        return self._grid_mp + self._offset(j)
-
-    def _nearest(self, x):
-        """The boundary nearest to x."""
-        r = x - self._grid_mp
-        p = r // (2 * HALF_MP)
-        r -= p * 2 * HALF_MP
-        h = self.high_mp
-        if r < h >> 1:
-            return 2 * p
-        if r < (h + 2 * HALF_MP) >> 1:
-            return 2 * p + 1
-        return 2 * p + 2
-
-    def _hang(self, j, x, mid):
-        """Hang the grid on boundary j at x (mid: on the middle of half j at x)."""
-        self._anchor_j = j
-        self._anchor_mp = x
-        self._anchor_mid = mid
-        o = self._offset(j)
-        if mid:
-            o = (o + self._offset(j + 1)) >> 1
-        self._grid_mp = x - o
-
+    # -- the hall's grid of boundaries (motor/grid.py) -----------------------------------------
     def _place_again(self, lag16):
         """The start that placed the grid measured the lag: where the first edge out of the
         end stop is, with that lag (the grid, the position and the last edge move alike)."""
         self._placed_us = 0
-        d = _stop_half(self.probe.first_edge_travel(lag16, self.v_out))
-        shift = d - self._anchor_mp
-        self._hang(self._anchor_j, d, False)
+        shift = self.grid.place_again(self.probe.first_edge_travel(lag16, self.v_out))
         self.position_mp += shift
         self._edge_mp += shift
 
     def _learn_duty(self, i, v1):
         """The hall's duty from two halves crossed one after the other, each edge alone and
         sure, the same way, at speed (the hall's last interval is half i's, the one before
-        the other half's): time in the high half over the pitch's, averaged in at 1/16.
-        Speeding up and slowing down bias a sample by as much either way."""
+        the other half's): time in the high half over the pitch's. Speeding up and slowing
+        down bias a sample by as much either way."""
         slow = (self.v_out if self.v_out < self.v_in else self.v_in) // 5
         if -slow < v1 < slow:
             return
@@ -418,13 +373,7 @@ class Estimator:
         if not 0 < d < w < _DUTY_PITCH_MAX_US:
             return
         t_high = d if not i & 1 else w - d
-        sample = t_high * (2 * HALF_MP) // w
-        sample = _DUTY_MIN_MP if sample < _DUTY_MIN_MP else sample
-        sample = _DUTY_MAX_MP if sample > _DUTY_MAX_MP else sample
-        e = sample - self.high_mp
-        self.high_mp += e // _DUTY_WEIGHT if e >= 0 else -((-e) // _DUTY_WEIGHT)
-        self.duty_samples += 1
-        self._hang(self._anchor_j, self._anchor_mp, self._anchor_mid)
+        self.grid.learn_duty(t_high * (2 * HALF_MP) // w)
 
     def _late_edges(self, i, sign, n, r, at_edge):
         """How many of the r edges the hall's debounce rejected in this tick, handled right
@@ -433,7 +382,7 @@ class Estimator:
         timestamped, microseconds apart, and the second looks like contact bounce. Moving
         surely one way, the model says how many boundaries the leg crossed: as many of them
         count as that leaves unexplained."""
-        j = self._nearest(at_edge)
+        j = self.grid.nearest(at_edge)
         expected = j - i if sign > 0 else i + 1 - j
         late = expected - n
         return 0 if late <= 0 else (r if late > r else late)
@@ -487,8 +436,8 @@ class Estimator:
             self._mismatch = True
             return
         self._mismatch = False
-        lo = self._boundary(self.half)
-        hi = self._boundary(self.half + 1)
+        lo = self.grid.boundary(self.half)
+        hi = self.grid.boundary(self.half + 1)
         # an edge rejected since the last one counted explains it: the leg came back over
         # that boundary (_edge_mp) within the debounce (a speed loop dithering on it): undo
         # that edge, and put the leg as far past the boundary as the model has moved it the
@@ -502,13 +451,13 @@ class Estimator:
             self.half += 1
             edge = hi
             x = hi + (m if m > 0 else 0)
-            top = self._boundary(self.half + 1) - 1
+            top = self.grid.boundary(self.half + 1) - 1
             x = top if x > top else x
         else:
             self.half -= 1
             edge = lo
             x = lo - 1 + (m if m < 0 else 0)
-            bottom = self._boundary(self.half)
+            bottom = self.grid.boundary(self.half)
             x = bottom if x < bottom else x
         self.position_mp = x
         self._edge_mp = edge
@@ -584,7 +533,7 @@ class Estimator:
         self._floor_half = self.half if at_stop else -(1 << 28)
         self._place_grid = at_stop
         self._placed_us = 0
-        self._hang(self.half, 0, True)
+        self.grid.hang(self.half, 0, True)
         self._single_sign = 0
         self.position_mp = 0
         self.count = 0

@@ -420,7 +420,7 @@ class MotorNode(Node):
                 "v_out_mm_s": ch.est.v_out / 10,
                 "v_in_mm_s": ch.est.v_in / 10,
                 "lag_ms": ch.est.lag16 / 16,
-                "hall_duty": ch.est.high_mp / 1000,
+                "hall_duty": ch.est.grid.high_mp / 1000,
                 "drift_pulses": None if drift is None else drift / MILLI,
                 "edge_faults": ch.est.edge_faults,
             }
