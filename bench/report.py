@@ -255,6 +255,12 @@ BENCHES = [
         quick=["--seconds", "3", "--pairs", "1", "--rounds", "1", "--burst", "2000"],
     ),
     Bench(
+        "attitude",
+        "the attitude the BNO055 model's own fusion gives against the truth, per sea, lever "
+        "arm and chip seed",
+        quick=["--quick"],
+    ),
+    Bench(
         "lockstep_speed",
         "the lockstep emulator's speed, this tree against %s" % REFERENCE_COMMIT,
         quick=["--seconds", "1", "--rounds", "1"],

@@ -13,7 +13,6 @@ from common.clock import Every
 from common.log import log
 from common.node import Node
 from motor import tune
-from motor.estimator import STALL_TRAVEL_MP
 from motor.drive import command_of_duty
 from motor.learned_file import LearnedFile
 from motor.units import FULL, MILLI, speed_from_mm_s, speed_from_pulses_s, speed_to_m_s
@@ -132,12 +131,7 @@ class MotorNode(Node):
         for ch in chs:
             if ch.stalled:
                 self._fail(
-                    "stall",
-                    "M%d driven with no hall edge for %d ms"
-                    % (
-                        ch.motor,
-                        ch.stall_ms if ch.est.travel_mp < STALL_TRAVEL_MP else ch._driven_ms,
-                    ),
+                    "stall", "M%d driven with no hall edge for %d ms" % (ch.motor, ch.driven_ms)
                 )
                 return
         if self.halted is not None:
@@ -217,6 +211,8 @@ class MotorNode(Node):
         """ERROR: drives disabled at once; only reset leaves it (SPEC §3)."""
         self._drives(False)
         self.homing = False
+        for ch in self.channels:
+            ch.homing = False
         self.fault = fault
         log("motor", "ERROR %s: %s" % (fault, detail))
         self._enter(ERROR)
@@ -265,9 +261,10 @@ class MotorNode(Node):
             return "in ERROR: send reset first"
         if self.state == TUNE:
             return "tuning: send stop first"
-        self._drives(True)
+        self._drives(True)  # (every channel's stall watch starts afresh: Channel.enable)
         for ch in self.channels:
             ch.homing = True
+            ch.est.faults_since_home = 0  # a new homing run: its own edge faults only
         self._rehoming = self.homed or self._rehoming
         self.homing = True
         self.homed = False
@@ -423,7 +420,7 @@ class MotorNode(Node):
                 "v_out_mm_s": ch.est.v_out / 10,
                 "v_in_mm_s": ch.est.v_in / 10,
                 "lag_ms": ch.est.lag16 / 16,
-                "hall_duty": ch.est.high_mp / 1000,
+                "hall_duty": ch.est.grid.high_mp / 1000,
                 "drift_pulses": None if drift is None else drift / MILLI,
                 "edge_faults": ch.est.edge_faults,
             }

@@ -1,17 +1,51 @@
-"""The demo's console, quiet by default: the controller's status line (once a second: its
-status_s), state changes, errors and the summary pass; the controller's "leg speed budget" line,
-logged on every change of what the boards learned (several times a second while they learn),
-passes only when some leg's budget has moved by more than BUDGET_STEP_MM_S since the last one
-shown, and then at most every BUDGET_EVERY_S (a change held back is shown when it is due, with
-the next line, or at the end: `flush`). verbose: every line."""
+"""The demo's console, quiet by default. `say` prints a line as "prefix | text". A board's
+console lines pass `board_echo` when they tell a state change, an error, a boot or a fault.
+The controller's status line (once a second: its status_s), state changes, errors and the
+summary pass `Console`; the controller's "leg speed budget" line, logged on every change of
+what the boards learned (several times a second while they learn), passes only when some
+leg's budget has moved by more than BUDGET_STEP_MM_S since the last one shown, and then at
+most every BUDGET_EVERY_S (a change held back is shown when it is due, with the next line, or
+at the end: `flush`). verbose: every line."""
 
 import re
+import threading
 import time
 
 BUDGET_STEP_MM_S = 1.0  # a leg's budget, out or in, moved by more than this since last shown
 BUDGET_EVERY_S = 5.0  # and not sooner than this after the last one shown
 # tools/rig/controller/sequencer.py's log line: "... leg speed budget (out/in mm/s) 72.0/57.3 ..."
 _BUDGET = re.compile(r"leg speed budget \(out/in mm/s\) ((?:[\d.]+/[\d.]+ ?)+)")
+
+
+_print_lock = threading.Lock()
+# Board console lines shown without --verbose: state changes, errors, boots, faults.
+_INTERESTING = re.compile(
+    r"->|error|fault|boots|reset|refused|lost|traceback|exception|"
+    r"configured|timeout|halt|stop|watchdog|connected",
+    re.IGNORECASE,
+)
+
+
+def say(prefix, text):
+    with _print_lock:
+        print("%-10s | %s" % (prefix, text), flush=True)
+
+
+def board_echo(echo, node, verbose, errors):
+    """echo(node, line) for a board's console: every line if verbose, else the interesting
+    ones; the firmware's errors are also appended to `errors` as (node, line)."""
+
+    def f(line):
+        # the firmware's log lines are "<ms> <tag> <text>" (common/log.py): its errors carry
+        # the tag "error" or "fatal"; a "link" line is the link retrying (a broker's hiccup)
+        parts = line.split(None, 2)
+        tag = parts[1] if len(parts) > 1 and parts[0].isdigit() else None
+        if tag in ("error", "fatal") or "Traceback" in line:
+            errors.append((node, line))
+        if verbose or _INTERESTING.search(line):
+            echo(node, line)
+
+    return f
 
 
 def budget_of(line):
