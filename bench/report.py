@@ -100,10 +100,12 @@ def _compensation(out):
         ):
             ratios[head[2]] = cols[3]
     rt = re.search(r"^ratio ([\d.-]+) .*latency p50 ([\d.]+) ms p99 ([\d.]+) ms", out, re.M)
+    imu = re.search(r"IMU: (.*?), at ([\d.,-]+) m", out)
     rows = [
         (
-            "compensation ratio, actuators spread around 72.1 mm/s, 20 ms end to end (sine / "
-            "irregular sea)",
+            "compensation ratio, actuators spread around 72.1 mm/s, 20 ms end to end%s (sine / "
+            "irregular sea)"
+            % ("; IMU: %s, %s m from the centre of rotation" % imu.groups() if imu else ""),
             "%s / %s" % (ratios.get("sine"), ratios.get("irregular")) if ratios else None,
         )
     ]
