@@ -12,11 +12,12 @@ clock instead of in real time: the pictures come out the same on any machine, ho
                           the emulator's ground truth: tools/rig/recording/plot.py plot_tilt)
     recording.png         a render of the run's MCAP recording with matplotlib, in the manner
                           of the Foxglove layout (tools/rig/recording/stewart-layout.json): the
-                          3D model at the moment of the boat's largest tilt (the base on the
-                          boat, the six legs, the platform, from /platform/pose and the IMU's
-                          orientation), boat against platform tilt (/attitude), and each leg's
-                          set point against its position. Foxglove itself is a desktop or web
-                          application, not a library: this is not a screenshot of it.
+                          3D model at the moment of the boat's largest tilt after the ramp-in
+                          (the base on the boat, the six legs, the platform, from
+                          /platform/pose and the IMU's orientation), boat against platform tilt
+                          (/attitude), and each leg's set point against its position.
+                          Foxglove itself is a desktop or web application, not a library: this
+                          is not a screenshot of it.
 """
 
 import argparse
@@ -44,6 +45,7 @@ from tools.rig.recording.tap import ControllerTap
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 SEED = 1
 HOP_MS = 10  # each way: 20 ms end to end, IMU -> host -> motor board
+SETTLE_S = 2.0  # the controller's ramp-in: the 3D model's moment is chosen after it
 WINDOW_S = 8.0  # the plots' time window before the 3D model's moment, as a Foxglove plot scrolls
 BASE_COLOUR, PLATFORM_COLOUR, LEG_COLOUR, BOAT_COLOUR = "0.35", "tab:red", "tab:orange", "tab:blue"
 
@@ -135,7 +137,7 @@ def _polygon(points):
 
 def render(mcap, png, title):
     series = read_series(str(mcap))
-    frames = [f for f in poses(mcap) if f[0] >= series.t0]
+    frames = [f for f in poses(mcap) if f[0] >= series.t0 + SETTLE_S]
     if not frames:
         raise SystemExit("figures: %s has no /platform/pose in DRIVE" % mcap)
     t, pose, boat = max(frames, key=lambda f: C.tilt_deg(f[2]))
