@@ -151,6 +151,7 @@ class EmulatedBoard:
         self.wdt_fed_us = 0
         self.reset_cause = None
         self.resets = 0
+        self.wifi = None  # its WiFi station (host_emulator.network), made on first use
 
     def gpio(self, num):
         if num not in VALID_GPIOS:
@@ -194,6 +195,7 @@ class EmulatedBoard:
         self.scheduler = Scheduler()
         self.wdt_timeout_ms = None
         self.reset_cause = None
+        self.wifi = None  # the radio is off, its power save back to the default
         self.resets += 1
 
     def active(self):

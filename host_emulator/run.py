@@ -22,7 +22,7 @@ import sys
 import time as _host_time
 
 from host_emulator import board as emulated
-from host_emulator import clock, probes, runtime, sea
+from host_emulator import clock, network, probes, runtime, sea
 from host_emulator.actuator import motor_board_actuators
 from host_emulator.bno055 import BNO055
 
@@ -176,6 +176,18 @@ def main(argv=None):
         help="emulator time 0 as a time.monotonic_ns() reading, shared by the "
         "processes of one platform (and the sea's time)",
     )
+    ap.add_argument(
+        "--dtim-period",
+        type=int,
+        default=network.environment.dtim_period,
+        help="the emulated AP's DTIM period, in beacons of 102.4 ms (docs/WIFI.md)",
+    )
+    ap.add_argument(
+        "--ignore-pm",
+        action="store_true",
+        help="the board ignores the firmware's WLAN.config(pm=...): modem sleep stays on, "
+        "as with a firmware that never turns it off (docs/WIFI.md)",
+    )
     ap.add_argument("--probe", help="write IMU-sample / PWM-update events here (JSON lines)")
     ap.add_argument("--trace", help="motor board: write the actuator positions here every 10 ms")
     args = ap.parse_args(argv)
@@ -183,6 +195,8 @@ def main(argv=None):
     flash = pathlib.Path(args.flash)
     board_json = json.loads((flash / "board.json").read_text())
 
+    network.environment.dtim_period = args.dtim_period
+    network.environment.ignore_pm = args.ignore_pm
     real = clock.RealClock(args.epoch_ns)
     world = runtime.install(real)
     hw = world.add_board(emulated.EmulatedBoard(board_json["node"]))

@@ -35,6 +35,8 @@ PACKET_STALL_MS = 200  # no byte for this long in the middle of a packet: link f
 _RELOG_MS = 30000  # an unchanged connection error is logged again this often
 _BACKOFF_MS = (500, 8000)  # first and longest wait between connect attempts
 _CONNACK_REFUSED = {4: "bad user name or password", 5: "not authorised"}
+# WLAN.config("pm") as the status says it (docs/WIFI.md): ESP-IDF's wifi_ps_type_t
+PM_NAMES = {0: "none", 1: "performance", 2: "powersave"}
 
 
 class Link:
@@ -88,6 +90,7 @@ class Link:
         self._stalled_ms = None  # since when the send backlog has not moved
         self._partial_ms = None  # since when a packet begun has had no byte
         self._wifi_started = False
+        self.wifi_pm = None  # the radio's power save as read back, None: no WLAN
         self._logged_ms = 0
 
     def poll(self, now_ms):
@@ -208,12 +211,29 @@ class Link:
             return True
         if not self._wifi_started:
             w.active(True)
+            self._radio_awake(w)
             w.connect(self._wifi["ssid"], self._wifi.get("password", ""))
             self._wifi_started = True
             log("link", "wifi: joining %s" % self._wifi["ssid"])
         elif w.status() == getattr(network, "STAT_WRONG_PASSWORD", -1000):
             self._error("wifi: wrong password for %s" % self._wifi["ssid"])
         return False
+
+    def _radio_awake(self, w):
+        # An ESP32 station boots in modem sleep (WIFI_PS_MIN_MODEM): what the broker sends
+        # waits at the AP for the next DTIM beacon, 100-300 ms (docs/WIFI.md). Keep the
+        # radio awake; MicroPython >= 1.21 has `pm`. The mode read back goes in the status.
+        pm_none = getattr(w, "PM_NONE", None)
+        try:
+            if pm_none is not None:
+                w.config(pm=pm_none)
+            pm = w.config("pm")
+        except Exception as e:  # OSError, ValueError: a port without `pm`
+            self._error("wifi: cannot turn power save off: %r" % (e,))
+            return
+        self.wifi_pm = PM_NAMES.get(pm, str(pm))
+        if pm != pm_none:
+            self._error("wifi: power save is still %s" % self.wifi_pm)
 
     def _connect(self, now_ms):
         if not self._wifi_up():

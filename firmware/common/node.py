@@ -181,6 +181,7 @@ class Node:
             "fault": self.fault,
             "uptime_ms": self._uptime.ms,
             "version": VERSION,
+            "wifi_pm": self.link.wifi_pm,
         }
 
     def publish_status(self):

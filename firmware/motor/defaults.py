@@ -42,7 +42,7 @@ MOTION = {
     "home_timeout_ms": 60000,
     "stall_ms": 300,  # driven with no hall edge this long: end stop (START) or fault
     "stall_speed": 0.1,  # "driven" means commanded at least this fraction of full speed
-    "link_timeout_ms": 500,  # DRIVE: no valid set point this long -> standstill
+    "link_timeout_ms": 300,  # DRIVE: no valid set point this long -> standstill (SPEC §9.3)
     "debounce_ms": 2,  # the thesis' 5 ms would drop edges above 127 mm/s with both edges
     "tune_duty": 90,  # TUNE step height, % duty (10 … 90)
     "tune_ms": 1000,  # TUNE step length, at most

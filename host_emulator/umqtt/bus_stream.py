@@ -12,15 +12,24 @@ Lockstep time does not move by itself: a blocking read that finds nothing calls
 `bus.on_block(session)` once to advance the world; if that brings nothing it raises
 RuntimeError (an emulator deadlock), never waits. `hold` (bytes, or None) limits how much
 more of the receive buffer reads may see: a fault injection for partial messages.
+
+A board whose WiFi is on when it connects receives through the air (host_emulator/umqtt/
+air.py): with its radio in modem sleep, what the bus sends it (deliveries and acks alike)
+reaches the receive buffer only at the radio's next wake; a blocking read waits for it (the
+board's native call: the world moves on), bounded by the socket's timeout as the ESP32 port
+bounds it (stream.port_wait_s).
 """
 
 import errno
 import struct
 
+from host_emulator import board as _board
 from host_emulator import bus as _bus
 from host_emulator import clock as _clock
-from host_emulator import native
-from host_emulator.umqtt.stream import Stream
+from host_emulator import native, network
+from host_emulator import world as _world
+from host_emulator.umqtt.air import Air
+from host_emulator.umqtt.stream import Stream, port_wait_s
 
 # MQTT 3.1.1 packet types (§2.2.1)
 _CONNECT, _PUBLISH, _PUBACK, _SUBSCRIBE = 1, 3, 4, 8
@@ -104,6 +113,8 @@ class BusStream(Stream):
         self._rx = bytearray()
         self._eof = False  # the bus closed the connection (after what is in _rx)
         self._closed = False
+        self._air = None  # the board's last hop when its WiFi is on (connect())
+        self._board = None
 
     def __repr__(self):
         return "<bus stream %r %r>" % (self.bus.name, self.session)
@@ -114,6 +125,20 @@ class BusStream(Stream):
     def connect(self, addr):
         if not self.bus.running:
             raise OSError(errno.ECONNREFUSED, "ECONNREFUSED")
+        radio = network.radio_of_active_board()
+        self._air = Air(radio) if radio is not None else None
+        self._board = _board.active_or_none()
+
+    def _arrive(self, data):
+        """Bytes the bus sends the client: into the receive buffer, through the air."""
+        air = self._air
+        if air is None:
+            self._rx += data
+        else:
+            self._rx += air.send(data, _clock.now_us())
+
+    def _in_air(self):
+        return self._air is not None and bool(self._air.chunks)
 
     # -- the broker's side ------------------------------------------------------------------
     def _pump(self):
@@ -121,13 +146,16 @@ class BusStream(Stream):
         bus = self.bus
         if bus._expired_at != _clock.now_us():  # (Bus.expire's own first test, inline)
             bus.expire()
+        air = self._air
+        if air is not None and air.chunks:
+            self._rx += air.arrived(_clock.now_us())
         s = self.session
         if s is None:
             return
         while s.inbox:
             d = s.inbox.popleft()
             retain = 1 if getattr(d, "retain", False) else 0
-            self._rx += packet(0x30 | retain, struct.pack("!H", len(d[0])) + d[0] + d[1])
+            self._arrive(packet(0x30 | retain, struct.pack("!H", len(d[0])) + d[0] + d[1]))
         if not s.connected:
             self._eof = True
 
@@ -170,9 +198,9 @@ class BusStream(Stream):
             s.publish(topic, b.rest(), bool(first & 1))
             self._pump()
             if qos == 1:
-                self._rx += packet(0x40, struct.pack("!H", pid))
+                self._arrive(packet(0x40, struct.pack("!H", pid)))
             elif qos == 2:
-                self._rx += packet(0x50, struct.pack("!H", pid))  # PUBREC
+                self._arrive(packet(0x50, struct.pack("!H", pid)))  # PUBREC
         elif kind == _SUBSCRIBE:
             if first & 0x0F != 2:
                 raise Malformed("SUBSCRIBE flags")  # [MQTT-3.8.1-1]
@@ -191,7 +219,7 @@ class BusStream(Stream):
             if not filters:
                 raise Malformed("SUBSCRIBE without a filter")  # [MQTT-3.8.3-3]
             self._pump()
-            self._rx += packet(0x90, struct.pack("!H", pid) + bytes(len(filters)))
+            self._arrive(packet(0x90, struct.pack("!H", pid) + bytes(len(filters))))
             for f in filters:  # the retained messages follow the SUBACK
                 s.subscribe(f)
             self._pump()
@@ -202,11 +230,11 @@ class BusStream(Stream):
             while not b.done():
                 s.unsubscribe(b.string())
             self._pump()
-            self._rx += packet(0xB0, struct.pack("!H", pid))
+            self._arrive(packet(0xB0, struct.pack("!H", pid)))
         elif kind == _PINGREQ:
             s.ping()
             self._pump()
-            self._rx += b"\xd0\x00"
+            self._arrive(b"\xd0\x00")
         elif kind == _DISCONNECT:
             s.disconnect()
             self._eof = True
@@ -217,7 +245,7 @@ class BusStream(Stream):
 
     def _connect(self, b):
         if b.string() != b"MQTT" or b.take(1) != b"\x04":
-            self._rx += packet(0x20, b"\x00\x01")  # unacceptable protocol version
+            self._arrive(packet(0x20, b"\x00\x01"))  # unacceptable protocol version
             self._eof = True
             return
         flags = b.take(1)[0]
@@ -241,13 +269,13 @@ class BusStream(Stream):
                 keepalive=keepalive,
             )
         except _bus.Refused as e:
-            self._rx += packet(0x20, bytes((0, e.code)))
+            self._arrive(packet(0x20, bytes((0, e.code))))
             self._eof = True  # the server closes the connection [MQTT-3.2.2-5]
             return
         except ConnectionRefusedError:
             self._eof = True
             return
-        self._rx += packet(0x20, bytes((1 if self.session.session_present else 0, 0)))
+        self._arrive(packet(0x20, bytes((1 if self.session.session_present else 0, 0))))
 
     def _violation(self):
         if self.session is not None:
@@ -291,7 +319,13 @@ class BusStream(Stream):
         if want < 0:
             return Stream.readinto(self, buf, n)
         s = self.session  # _pump() only when it has something to do (its tests, inline)
-        if self.bus._expired_at != _clock.now_us() or s is None or s.inbox or not s.connected:
+        if (
+            self.bus._expired_at != _clock.now_us()
+            or s is None
+            or s.inbox
+            or not s.connected
+            or self._air is not None
+        ):
             self._pump()
         rx = self._rx
         k = want if want < len(rx) else len(rx)
@@ -299,12 +333,26 @@ class BusStream(Stream):
             mv[:k] = rx[:k]
             del rx[:k]
             return k
-        return 0 if self._eof and not rx else None
+        return 0 if self._eof and not rx and not self._in_air() else None
+
+    def _wait_for_air(self):
+        """A blocking read with nothing visible but bytes in the air: the board waits in the
+        native call for them, at most as long as the port's timeout lets it; False if that
+        ran out first."""
+        wait = self._air.next_us() - _clock.now_us()
+        bound = None if not self.timeout else int(port_wait_s(self.timeout) * 1e6)
+        with native.blocking():
+            _world.spend_us(wait if bound is None else min(wait, bound), self._board)
+        self._pump()
+        return bound is None or wait <= bound
 
     def _recv(self, n, block):
         if self._closed:
             raise OSError(errno.EBADF, "EBADF")
         self._pump()
+        while block and not self._visible() and self._in_air():
+            if not self._wait_for_air():
+                raise OSError(errno.ETIMEDOUT, "ETIMEDOUT")
         if not self._visible() and block and not self._eof and self.bus.on_block is not None:
             with native.blocking():  # the board waits in a native call: its IRQs wait too
                 self.bus.on_block(self.session)
@@ -316,7 +364,7 @@ class BusStream(Stream):
             if self.hold is not None:
                 self.hold -= k
             return out
-        if self._eof and not self._rx:
+        if self._eof and not self._rx and not self._in_air():
             return b""
         if not block:
             return None

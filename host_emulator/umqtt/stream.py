@@ -11,6 +11,18 @@ end provides: `_recv(n, block)` and `_send(data, block)`.
 
 import errno
 
+POLL_US = 100000  # ports/esp32/modsocket.c SOCKET_POLL_US
+
+
+def port_wait_s(t):
+    """How long a blocking socket call with timeout t (s) may wait on the ESP32 port: it
+    waits in steps of 100 ms, one more step than t holds whole (modsocket.c
+    _socket_settimeout: retries = t / 100 ms; connect, recv, send: `i <= retries`), so 0.4 s
+    waits up to 0.5 s. None (forever) and 0 (non-blocking) stay as they are."""
+    if not t:
+        return t
+    return (int(t * 1000) * 1000 // POLL_US + 1) * POLL_US / 1e6
+
 
 def data_of(buf, n=None):
     """The bytes a write(buf[, n]) sends: any buffer, or str (MicroPython takes its UTF-8)."""

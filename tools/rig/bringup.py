@@ -20,7 +20,7 @@ import paho.mqtt.client as mqtt
 
 MOTOR_COMMANDS = ("home", "idle", "drive", "stop", "tune", "reset")
 IMU_COMMANDS = ("calibrate", "reset")
-JOG_PERIOD_S = 0.1  # set points while jogging: well inside the boards' link_timeout (500 ms)
+JOG_PERIOD_S = 0.1  # set points while jogging: well inside the boards' link_timeout (300 ms)
 ARRIVED_PULSES = 1.0
 
 

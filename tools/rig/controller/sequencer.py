@@ -19,7 +19,7 @@ heartbeat (50 Hz by default, ≥ 20 Hz): silent for more than `heartbeat_s` (0.2
 a board that loses power or its WiFi (no last will for 15 s, or 1.5 s late) stops every board
 within 0.2 s. The IMU stream (100 Hz): silent for more than `imu_hold_s` (0.2 s) -> hold: each
 leg's last reported position is its set point, sent every `hold_every_s` with set_point_dot
-0 (the legs stand still, the boards stay in DRIVE: their 500 ms link_timeout is not
+0 (the legs stand still, the boards stay in DRIVE: their 300 ms link_timeout is not
 reached). The IMU back within `imu_abort_s` (2 s; a BNO055 reset takes 1.1-1.35 s until it
 streams again) -> resume: the law ramps from the held set point to the compensating pose
 over `resume_ramp_s` (0.5 s). Silent
