@@ -6,7 +6,7 @@ compensates, and what followed.
 
 Columns: the fault, how it is injected, what is expected, then observed over `--after`
 seconds: ms until every judged leg is still (under 1 mm/s and staying so; a hung board's own
-legs are not judged: nothing but its watchdog stops them; "-" if they keep moving:
+legs are shown apart, "/ own N": nothing but its watchdog stops them; "-" if they keep moving:
 compensation goes on; "held A-B": still from A ms while the controller holds, until it
 resumes at B), legs past the soft range (0 ... 354 pulses, true positions), who reported the
 fault (each board's error reports on stewart/node/+/error, with the ms of the first; the
@@ -144,12 +144,13 @@ def wifi_partition(p):
 
 
 class Fault:
-    """judge: the legs whose stillness counts (a hung board's own legs are stopped by
-    nothing but its watchdog: they are left out, and the row says so)."""
+    """judge: the legs whose stillness counts; own: a hung board's legs, stopped by nothing
+    but its watchdog, judged apart (the row shows both)."""
 
-    def __init__(self, name, how, expected, inject, judge=range(6), ends=True):
+    def __init__(self, name, how, expected, inject, judge=range(6), ends=True, own=()):
         self.name, self.how, self.expected, self.inject = name, how, expected, inject
-        self.judge = list(judge)
+        self.judge = [k for k in judge if k not in own]
+        self.own = list(own)
         self.ends = ends  # the fault ends compensation (False: it goes on, or is held)
 
 
@@ -157,8 +158,7 @@ FAULTS = [
     Fault(
         "controller crash",
         "controller stops, no set points",
-        "the boards notice only at link_timeout_ms (500): still at 500 ms + lag, over "
-        "500 ms within the contract",
+        "the boards notice only at link_timeout_ms (300): still <= 500 ms (300 ms + lag)",
         controller_crash,
     ),
     Fault(
@@ -176,8 +176,8 @@ FAULTS = [
     Fault(
         "WiFi partition 2 s",
         "motor3 cut off both ways for 2 s",
-        "stop to the others <= 200 ms; motor3 stops itself at link_timeout_ms (500) + "
-        "lag: over 500 ms within the contract",
+        "stop to the others <= 200 ms; motor3 stops itself at link_timeout_ms (300) + "
+        "lag: still <= 500 ms",
         wifi_partition,
     ),
     Fault(
@@ -203,10 +203,10 @@ FAULTS = [
     Fault(
         "motor board hang",
         "motor2's loop stops (a native call that never returns)",
-        "stop to the others <= 200 ms, M1 M2 M5 M6 still <= 500 ms; M3 M4 (motor2's) "
-        "only by its watchdog (wdt_ms 5 s): not judged",
+        "stop to the others <= 200 ms, M1 M2 M5 M6 still <= 500 ms; M3 M4 (motor2's, "
+        "own) only by its watchdog (wdt_ms 1.2 s): still <= 1.5 s",
         motor_board_hang,
-        judge=(0, 1, 4, 5),
+        own=(2, 3),
     ),
     Fault(
         "partial message",
@@ -236,6 +236,17 @@ FAULTS = [
         ends=False,
     ),
 ]
+
+
+def _still_from(samples, t0):
+    """ms after t0 from which the legs stay still ((t_us, still) samples), or "-"."""
+    still_ms = None
+    for t, still in samples:
+        if not still:
+            still_ms = None
+        elif still_ms is None:
+            still_ms = (t - t0) / 1000
+    return "-" if still_ms is None else "%.0f" % still_ms
 
 
 def _reporters(errors, ctl, gaps0, acted_ms):
@@ -270,14 +281,17 @@ def run_one(fault, after_s):
             p.ls.run(2000)
         actuators = [a for b in p.motor_boards for a in b.actuators]
         judged = [actuators[k] for k in fault.judge]
+        own = [actuators[k] for k in fault.own]
         p.fault_us = t0 = p.ls.clock.now_us()
         acted = []  # ms after the fault at which the controller aborted or began to hold
         n_errors = len(errors)
         gaps0 = p.controller.imu_gaps
         trace = []  # (t_us, judged legs still, out of range, controller holding)
+        own_still = []  # (t_us, the hung board's legs still)
 
         def watch(now_us):
             still = all(abs(a.v) < STILL_MM_S for a in judged)
+            own_still.append((now_us, all(abs(a.v) < STILL_MM_S for a in own)))
             out = [
                 k
                 for k, a in enumerate(actuators)
@@ -298,13 +312,9 @@ def run_one(fault, after_s):
                 survived = "no: %r" % e
         out = sorted({k for _, _, o, _ in trace for k in o})
         if fault.ends:
-            still_ms = None
-            for t, still, _, _ in trace:  # the first moment from which the legs stay still
-                if not still:
-                    still_ms = None
-                elif still_ms is None:
-                    still_ms = (t - t0) / 1000
-            observed = "-" if still_ms is None else "%.0f" % still_ms
+            observed = _still_from([(t, still) for t, still, _, _ in trace], t0)
+            if fault.own:
+                observed += " / own " + _still_from(own_still, t0)
         else:  # still while the controller holds, if it held
             held = [(t, s) for t, s, _, h in trace if h]
             observed = "-"

@@ -175,13 +175,22 @@ class EmulatedBoard:
         return g.pwm.duty_fraction(), g.pwm.freq_hz
 
     def check_watchdog(self, t_us):
+        """The task watchdog bites when it was not fed for its timeout: the chip resets at
+        once (ESP-IDF's panic handler, trigger_panic), whatever the firmware is doing, even
+        inside a native call that never returns: its pins are released now; the firmware
+        learns of it (BoardReset) at its next sleep or native call."""
         if self.wdt_timeout_ms is not None and self.reset_cause is None:
             if t_us - self.wdt_fed_us > self.wdt_timeout_ms * 1000:
                 self.reset_cause = "watchdog"
+                self.release_pins()
 
-    def hard_reset(self):
-        """What a reset does to the hardware: every pin back to a floating input, PWM off,
-        watchdog gone. The ESCONs see their enable input low and stop."""
+    def raise_reset(self):
+        """The firmware's run ends here: the chip was reset (`reset_cause`)."""
+        raise BoardReset(self.reset_cause)
+
+    def release_pins(self):
+        """Every pin back to a floating input, PWM off: the ESCONs see their enable input
+        low and stop."""
         for g in self.gpios.values():
             g.mode = None
             g.pull = None
@@ -192,6 +201,10 @@ class EmulatedBoard:
             if g.pwm is not None:
                 g.pwm.active = False
                 g.pwm = None
+
+    def hard_reset(self):
+        """What a reset does to the hardware: pins released, soft IRQs and watchdog gone."""
+        self.release_pins()
         self.scheduler = Scheduler()
         self.wdt_timeout_ms = None
         self.reset_cause = None

@@ -3,7 +3,12 @@ faster than real time, talking over an in-process bus with MQTT's semantics.
 
 Every millisecond of virtual time the world moves (actuators, hall edges, IRQs), then each
 board's node polls once, as its main loop would. The firmware is the very same code that
-main.py runs; only the loop around it is the harness's.
+main.py runs; only the loop around it is the harness's. A board whose watchdog bites is reset
+(its pins released, host_emulator.board) and stays down: lockstep does not reboot it.
+
+A board's board.json may have a "wifi" section (`board_config(wifi={"ssid": "x"})`): its
+firmware then brings the emulated WLAN up (host_emulator.network) and its radio's power
+save holds what the bus sends it (modem sleep, docs/WIFI.md).
 """
 
 import copy
@@ -181,11 +186,13 @@ class Lockstep:
             for hook in hooks:
                 hook(now)
             for b in boards:
-                if sleep and now < b.wake_us:
-                    continue
+                if sleep and now < b.wake_us or b.hw.reset_cause is not None:
+                    continue  # (a board its watchdog reset stays down: no reboot here)
                 prev = make_active(b.hw)  # (b.hw.active() without its object)
                 try:
                     wait_ms = b.node.poll()
+                except emulated.BoardReset:
+                    continue  # it was reset inside its poll (its watchdog bit a native call)
                 finally:
                     make_active(prev)
                 b.wake_us = now + (wait_ms if wait_ms and wait_ms > 0 else 0) * 1000

@@ -205,7 +205,9 @@ class WDT:
             raise ValueError("WDT timeout too short")
         b = _board.current()
         self._board = b
-        b.wdt_timeout_ms = max(timeout, 1000) if b.wdt_timeout_ms is None else b.wdt_timeout_ms
+        # ms as given: since v1.21 the port hands them to esp_task_wdt_reconfigure (before,
+        # whole seconds: the quickref's "1s is the minimum"); FACTS B4
+        b.wdt_timeout_ms = int(timeout) if b.wdt_timeout_ms is None else b.wdt_timeout_ms
         b.wdt_fed_us = _clock.now_us()
 
     def feed(self):

@@ -121,8 +121,16 @@ def spend_us(us, board=None):
         if us >= 1000:
             clock.wall_wait_until(clock.now_us() + us)
         _world.advance_to(clock.now_us(), drain=drain, blocked=board)
+        _reset_if_bitten(board)
         return
     target = clock.now_us() + int(us)
     _world.advance_to(target, drain=drain, blocked=board)
     if clock.now_us() < target:  # a world that was not installed on this clock
         clock.advance_to(target)
+    _reset_if_bitten(board)
+
+
+def _reset_if_bitten(board):
+    """A board whose watchdog bit during its native call does not return from it."""
+    if board is not None and board.reset_cause is not None:
+        board.raise_reset()

@@ -43,7 +43,7 @@ SPEC_NUM = re.compile(r"§\s*(\d+(?:\.\d+)*)")
 FACTS_REF = re.compile(r"\bFACTS(?:\.md)?((?:\s*(?:,|/|and)?\s*\b[A-Z]\d?\b(?![\w'’-]))+)")
 FACTS_KEY = re.compile(r"\b([A-Z]\d?)\b")
 SPEC_HEADING = re.compile(r"^#{2,4}\s+(\d+(?:\.\d+)*)\.?\s", re.M)
-FACTS_HEADING = re.compile(r"^#{2,4}\s+([A-G]\d?)\.\s", re.M)
+FACTS_HEADING = re.compile(r"^#{2,4}\s+([A-Z]\d?)\.\s", re.M)
 MD_LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 REPO_PATH = re.compile(
     r"`((?:firmware|host_emulator|tools|tests|bench|site|mosquitto|scripts"

@@ -68,6 +68,11 @@ class Channel:
         # the soft range's braking: the speed allowed towards an edge of the range is the
         # room left over brake_ms (a first-order approach; >= 4 true lags: no overshoot)
         self.brake_ms = motion["brake_ms"]
+        # the speed loop's slew: a command rises (away from standstill, or across it) by at
+        # most slew_step per tick, full scale in slew_ms; it falls towards standstill at once
+        # (FACTS H: what the ESCON and the actuator follow). 0: no limit
+        slew_ms = motion["slew_ms"]
+        self.slew_step = FULL * self.tick_ms // slew_ms if slew_ms > 0 else 0
         self.zero(False)  # until homed, the power-up position counts as 0
 
     def set_gains(self, loop, g):
@@ -166,7 +171,23 @@ class Channel:
         meas = m + d if meas > m + d else (m - d if meas < m - d else meas)
         y = self.speed_pid.update(v - meas)
         f = v + self.lead
-        self.apply(f * FULL // (est.v_out if f > 0 else est.v_in) + y)
+        self.apply(self._slewed(f * FULL // (est.v_out if f > 0 else est.v_in) + y))
+
+    def _slewed(self, c):
+        """Command c, rising from the last one by at most slew_step (towards standstill: at
+        once). A reversal drops to standstill, then rises the other way."""
+        step = self.slew_step
+        if step:
+            p = self.command
+            if c > 0:
+                lo = p if p > 0 else 0
+                if c > lo + step:
+                    return lo + step
+            elif c < 0:
+                hi = p if p < 0 else 0
+                if c < hi - step:
+                    return hi - step
+        return c
 
     def apply(self, command):
         """Send a command to the ESCON, never past the soft range (SPEC §9.3): towards an

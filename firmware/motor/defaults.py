@@ -31,6 +31,8 @@ MOTION = {
     # only where learning starts: the board learns each actuator's speed per direction from
     # the hall (motor/estimator.py) and keeps it in learned_file
     "lag_ms": 30,  # ESCON + motor speed lag; signs the hall edges after a reversal
+    "slew_ms": 60,  # the speed loop's command rises by full scale in this long at most (a
+    # reversal: 120 ms, 4 x the ESCON's 30 ms lag; FACTS H); 0 = no limit
     "brake_ms": 240,  # soft range: the speed towards its edge is at most room / brake_ms
     # (no overshoot while brake_ms >= 4 x the actuator's true lag: lags up to 60 ms)
     "edge_fault_limit": 8,  # hall edges contradicting the model since homing: more is a fault
@@ -49,5 +51,7 @@ MOTION = {
     "tune_margin": 20,  # pulses kept from soft_max during TUNE
     "state_hz": 50,  # P/V_Controller_State rate, each
     "status_ms": 5000,  # retained status refresh
-    "wdt_ms": 5000,  # machine.WDT timeout; 0 = no watchdog
+    "wdt_ms": 1200,  # machine.WDT timeout; 0 = no watchdog. Over the longest blocking
+    # call (a connect attempt, ~1.0 s on the port), short enough that a hung board's legs
+    # stand still within 1.5 s (docs/WIFI.md)
 }

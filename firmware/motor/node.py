@@ -78,7 +78,7 @@ class MotorNode(Node):
         self.command("tune", self._cmd_tune)
         self.command("reset", self._cmd_reset)
         link.on_down = self._on_link_down
-        link.before_block = self._before_block
+        link.before_block = self._before_connect
         self._drives(False)
         log("motor", "%s boots in START, legs %s" % (self.name, [c.motor for c in channels]))
 
@@ -96,8 +96,7 @@ class MotorNode(Node):
                 self.publish_status()
             elif self._notice_every.due(now) and self._changed(self._published_speeds):
                 self.publish_status()
-        if self.wdt is not None:
-            self.wdt.feed()
+        self._feed()
         return self._tick.wait_ms(ticks_ms())
 
     def shutdown(self):
@@ -401,6 +400,16 @@ class MotorNode(Node):
             self._halt("loop_held")  # motion resumes only on a new drive command
         Node.on_loop_held(self, held_ms)
 
+    def _before_connect(self):
+        # The connect attempt may block up to ~1 s (docs/WIFI.md): legs still, and the
+        # watchdog's whole timeout for it.
+        self._before_block()
+        self._feed()
+
+    def _feed(self):
+        if self.wdt is not None:
+            self.wdt.feed()
+
     def _before_block(self):
         # The link is about to make a call that may block (connect): no leg may keep moving.
         if self.state != ERROR:
@@ -471,11 +480,13 @@ class MotorNode(Node):
         speeds = {}
         for ch in self.channels:
             speeds[ch.motor] = (ch.est.v_out / 10, ch.est.v_in / 10, ch.est.lag16 / 16)
+        self._feed()  # a flash write may erase sectors: up to ~1 s (docs/WIFI.md)
         try:
             self._learned.save(speeds)
             self._saved_speeds = self._speeds()
         except OSError as e:
             self.report("learned", "cannot write %s: %s" % (self._learned.path, e))
+        self._feed()
 
     def publish_state(self):
         if not self.link.connected:

@@ -131,7 +131,7 @@ def machine_module(board):
                 raise ValueError("")
             if timeout <= 0:
                 raise ValueError("WDT timeout too short")
-            board.hw.wdt_timeout_ms = max(int(timeout), 1000)
+            board.hw.wdt_timeout_ms = int(timeout)  # ms, as v1.21+ (FACTS B4)
             board.hw.wdt_fed_us = clock.now_us()
 
         def feed(self):

@@ -81,6 +81,7 @@ class Link:
         self.faults = 0
         self.last_error = None
         self.max_packet = 2048
+        self.wifi_pm = None  # no WLAN
 
     def publish(self, topic, payload, retain=False):
         self.count += 1

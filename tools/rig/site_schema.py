@@ -62,6 +62,7 @@ RANGES = {  # "kind.section.key[.key]": schema keywords added to the default's t
     "motor.motion.state_hz": {"minimum": 1, "maximum": 100},
     "motor.motion.status_ms": {"minimum": 100},
     "motor.motion.wdt_ms": {"minimum": 0},
+    "motor.motion.slew_ms": {"minimum": 0},
     "imu.pins.i2c": {"type": ["integer", "string"], "enum": [0, 1, "soft"]},
     "imu.pins.scl": GPIO_OUT,
     "imu.pins.sda": GPIO_OUT,
