@@ -1,6 +1,6 @@
-"""The speed loop's slew (FACTS H): its command rises by at most full scale per slew_ms,
-across standstill too (a reversal drops to standstill, then rises the other way), and falls
-towards standstill at once."""
+"""The speed loop's slew at a reversal (FACTS H): while the leg still moves the old way (or
+stands), a command the other way rises from standstill by at most full scale per slew_ms;
+once the leg turns, and towards standstill, nothing is slowed."""
 
 from support import Rig
 
@@ -8,11 +8,12 @@ FULL = 10000  # motor.units.FULL: 100 % of full speed, in 0.01 %
 
 
 def record(rig, ch, ms, legs):
-    """The commands the channel's ESCON got while set points to `legs` stream at 100 Hz."""
+    """(command, the leg's modelled speed then) for each command the ESCON got while set
+    points to `legs` stream at 100 Hz."""
     sent = []
     drive = ch.drive
     inner = drive.command
-    drive.command = lambda c: (sent.append(c), inner(c))
+    drive.command = lambda c: (sent.append((c, ch.est.model)), inner(c))
     try:
         for _ in range(ms // 10):
             rig.setpoints(legs)
@@ -22,16 +23,7 @@ def record(rig, ch, ms, legs):
     return sent
 
 
-def rise(a, b):
-    """How far command b went past a away from standstill (0 if it did not)."""
-    if b > 0:
-        return max(0, b - max(a, 0))
-    if b < 0:
-        return max(0, min(a, 0) - b)
-    return 0
-
-
-def test_a_full_speed_reversal_goes_through_standstill_at_the_slew():
+def test_a_full_speed_reversal_rises_through_standstill_at_the_slew():
     rig = Rig()
     try:
         rig.home()
@@ -42,10 +34,13 @@ def test_a_full_speed_reversal_goes_through_standstill_at_the_slew():
         assert step == FULL * ch.tick_ms // rig.node.motion["slew_ms"] > 0
         out = record(rig, ch, 400, {1: 300, 2: 100})  # out at full speed
         back = record(rig, ch, 400, {1: 0, 2: 100})  # and at once back in
-        assert max(out) == FULL and min(back) == -FULL
+        assert max(c for c, _ in out) == FULL and min(c for c, _ in back) == -FULL
         sent = out + back
-        assert max(rise(a, b) for a, b in zip(sent, sent[1:])) <= step
-        flips = [(a, b) for a, b in zip(sent, sent[1:]) if a > 0 > b]
-        assert flips and all(b >= -step for a, b in flips)  # the reverse starts from 0
+        against = [  # a command in, while the leg still moves out or stands
+            (a, b) for (a, _), (b, m) in zip(sent, sent[1:]) if b < 0 and m >= 0
+        ]
+        assert against, "no reversal seen"
+        assert all(min(a, 0) - b <= step for a, b in against)
+        assert any(a == FULL for a, _ in against)  # from full speed out
     finally:
         rig.close()

@@ -68,9 +68,9 @@ class Channel:
         # the soft range's braking: the speed allowed towards an edge of the range is the
         # room left over brake_ms (a first-order approach; >= 4 true lags: no overshoot)
         self.brake_ms = motion["brake_ms"]
-        # the speed loop's slew: a command rises (away from standstill, or across it) by at
-        # most slew_step per tick, full scale in slew_ms; it falls towards standstill at once
-        # (FACTS H: what the ESCON and the actuator follow). 0: no limit
+        # the speed loop's slew at a reversal: while the leg still moves the old way (or
+        # stands), a command the other way rises from standstill by at most slew_step per
+        # tick, full scale in slew_ms; towards standstill at once (FACTS H). 0: no limit
         slew_ms = motion["slew_ms"]
         self.slew_step = FULL * self.tick_ms // slew_ms if slew_ms > 0 else 0
         self.zero(False)  # until homed, the power-up position counts as 0
@@ -174,16 +174,18 @@ class Channel:
         self.apply(self._slewed(f * FULL // (est.v_out if f > 0 else est.v_in) + y))
 
     def _slewed(self, c):
-        """Command c, rising from the last one by at most slew_step (towards standstill: at
-        once). A reversal drops to standstill, then rises the other way."""
+        """Command c, limited at a reversal: against the leg's modelled motion (or from
+        standstill) it rises from the last command, or from 0 across it, by at most
+        slew_step; with the motion, and towards standstill, it is not limited."""
         step = self.slew_step
         if step:
             p = self.command
-            if c > 0:
+            m = self.est.model  # the leg's modelled speed: the old way still, or standing
+            if c > 0 and m <= 0:
                 lo = p if p > 0 else 0
                 if c > lo + step:
                     return lo + step
-            elif c < 0:
+            elif c < 0 and m >= 0:
                 hi = p if p < 0 else 0
                 if c < hi - step:
                     return hi - step

@@ -31,8 +31,9 @@ MOTION = {
     # only where learning starts: the board learns each actuator's speed per direction from
     # the hall (motor/estimator.py) and keeps it in learned_file
     "lag_ms": 30,  # ESCON + motor speed lag; signs the hall edges after a reversal
-    "slew_ms": 60,  # the speed loop's command rises by full scale in this long at most (a
-    # reversal: 120 ms, 4 x the ESCON's 30 ms lag; FACTS H); 0 = no limit
+    "slew_ms": 30,  # a reversal: the speed loop's command the other way rises from
+    # standstill by full scale in this long at most, while the leg still moves the old way
+    # (the ESCON's 30 ms lag; FACTS H); 0 = no limit
     "brake_ms": 240,  # soft range: the speed towards its edge is at most room / brake_ms
     # (no overshoot while brake_ms >= 4 x the actuator's true lag: lags up to 60 ms)
     "edge_fault_limit": 8,  # hall edges contradicting the model since homing: more is a fault
