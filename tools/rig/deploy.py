@@ -11,7 +11,7 @@ For each board named (all of the site's by default):
 2. survey the board (`mpremote connect PORT exec ...`): its MicroPython version (v1.22 or
    later) and its files. The same call stretches the ESP32's task watchdog to an hour: once
    the firmware has armed machine.WDT it survives Ctrl-C and soft resets, and would reset
-   the board in the middle of a copy that takes longer than its 5 s.
+   the board in the middle of a copy that takes longer than its 1.2 s (wdt_ms).
 3. copy (`mpremote connect PORT fs rm :main.py + fs mkdir ... + fs cp ... + fs rm ...`):
    main.py first removed and copied last, so a board cut off half-way boots to the REPL
    instead of running half-new firmware; mpremote skips files whose SHA-256 already
