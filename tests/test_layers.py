@@ -33,9 +33,9 @@ MICROPYTHON_MODULES = {
 # host_emulator's own layers, bottom up (docs/ARCHITECTURE.md): imports only go down.
 EMULATOR_LAYERS = [
     {"clock", "probes"},
-    {"i2c", "world", "network", "bus", "actuator", "sea"},
+    {"i2c", "world", "bus", "actuator", "sea"},
     {"board", "bno055"},
-    {"mptime", "micropython", "native"},
+    {"mptime", "micropython", "native", "network"},
     {"machine"},
     {"umqtt"},
     {"runtime"},
