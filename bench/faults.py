@@ -319,16 +319,7 @@ def run_one(fault, after_s):
             held = [(t, s) for t, s, _, h in trace if h]
             observed = "-"
             if held:
-                still_ms = None
-                for t, still in held:
-                    if not still:
-                        still_ms = None
-                    elif still_ms is None:
-                        still_ms = (t - t0) / 1000
-                observed = "held %s-%.0f" % (
-                    "-" if still_ms is None else "%.0f" % still_ms,
-                    (held[-1][0] - t0) / 1000,
-                )
+                observed = "held %s-%.0f" % (_still_from(held, t0), (held[-1][0] - t0) / 1000)
         states = " ".join(
             "%s:%s%s" % (b.node.name, b.state, "/" + b.node.halted if b.node.halted else "")
             for b in p.motor_boards

@@ -95,7 +95,7 @@ def test_every_refusal_is_counted_on_the_wire_even_the_last_of_a_burst(rig):
 def test_set_point_on_a_leg_setting_is_checked_before_any_gain_is_applied(rig):
     driving(rig)
     gains = dict(rig.node.channels[0].gains["position"])
-    rig.run(300)
+    rig.run(250)  # past the 200 ms between error reports, before the 300 ms link timeout
     rig.publish("stewart/M1/P_Controller_Setting", {"p": 3.0, "set_point": 1e9})
     rig.run(20)
     assert rig.node.channels[0].gains["position"] == gains
@@ -104,7 +104,7 @@ def test_set_point_on_a_leg_setting_is_checked_before_any_gain_is_applied(rig):
 
 def test_an_oversize_payload_is_dropped_unread_and_reported(rig):
     driving(rig)
-    rig.run(300)
+    rig.run(250)  # past the 200 ms between error reports, before the 300 ms link timeout
     t0 = rig.ls.now_ms
     rig.publish("stewart/setpoints", json.dumps({"set_point": [100.0] * 6, "pad": "x" * 100000}))
     rig.setpoints({1: 130.0, 2: 170.0})
