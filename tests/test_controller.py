@@ -585,20 +585,21 @@ def test_a_bno055_reset_is_held_and_resumed(platform):
 
 
 def test_a_controller_held_itself_does_not_blame_the_boards(platform):
-    """A busy host holds the controller's loop for 300 ms: what the boards sent meanwhile is
-    let in first; no board is taken for silent (a board that is silent still is)."""
+    """A busy host holds the controller's loop for 250 ms (inside the boards' 300 ms link
+    timeout): what the boards sent meanwhile is let in first; no board is taken for silent
+    (a board that is silent still is)."""
     p = platform()
     assert p.until_state("DRIVE")
     p.run(1500)
     p.backlog = []
-    p.ls.run(300)  # the controller neither polls nor receives for 300 ms
+    p.ls.run(250)  # the controller neither polls nor receives for 250 ms
     backlog, p.backlog = p.backlog, None
     p.ctl.poll()  # its loop may run before its network thread hands over the backlog
     for topic, payload in backlog:
         p.ctl.on_message(topic, payload)
     p.run(500)
     assert p.ctl.state == "DRIVE", p.ctl.reason
-    assert p.ctl.status()["worst_silence_ms"]["controller"] >= 300
+    assert p.ctl.status()["worst_silence_ms"]["controller"] >= 250
     p.ls.boards.remove(p.motors[0])
     assert p.run(500, lambda: p.ctl.done) and "motor1" in p.ctl.reason
 
