@@ -6,9 +6,10 @@ board's node polls once, as its main loop would. The firmware is the very same c
 main.py runs; only the loop around it is the harness's. A board whose watchdog bites is reset
 (its pins released, host_emulator.board) and stays down: lockstep does not reboot it.
 
-A board's board.json may have a "wifi" section (`board_config(wifi={"ssid": "x"})`): its
-firmware then brings the emulated WLAN up (host_emulator.network) and its radio's power
-save holds what the bus sends it (modem sleep, docs/WIFI.md).
+A board's board.json may have a "wifi" section (`board_config(wifi={"ssid": "x"})`, or
+`Lockstep(wifi=...)` for every board it configures): its firmware then brings the emulated
+WLAN up (host_emulator.network) and its radio's power save holds what the bus sends it
+(modem sleep, docs/WIFI.md).
 """
 
 import copy
@@ -64,11 +65,13 @@ class ImuBoard(Board):
 
 
 class Lockstep:
-    def __init__(self, step_us=500, ticks_offset_ms=0, sleep=False):
+    def __init__(self, step_us=500, ticks_offset_ms=0, sleep=False, wifi=None):
         """sleep=True: a board polls again only when the sleep its poll() asked for is over,
         as main.py's `time.sleep_ms(node.poll())` (faster; messages wait for the next poll
-        as on the board); False: every board polls every millisecond."""
+        as on the board); False: every board polls every millisecond. wifi: the "wifi"
+        section of every board.json board_config() and imu_config() make (None: none)."""
         self.sleep = sleep
+        self.wifi = wifi
         self.clock = clock.VirtualClock()
         self.world = runtime.install(self.clock, step_us, ticks_offset_ms)
         if str(FIRMWARE) not in sys.path:
@@ -99,6 +102,8 @@ class Lockstep:
             "legs": list(legs),
             "mqtt": {"host": BUS_HOST, "port": BUS_PORT},
         }
+        if self.wifi is not None:
+            cfg["wifi"] = dict(self.wifi)
         cfg.update(copy.deepcopy(sections))
         motion = cfg.setdefault("motion", {})
         motion.setdefault("learned_file", self.flash_path(node + "-learned.json"))
@@ -125,6 +130,8 @@ class Lockstep:
 
     def imu_config(self, node="imu", **sections):
         cfg = {"node": node, "kind": "imu", "mqtt": {"host": BUS_HOST, "port": BUS_PORT}}
+        if self.wifi is not None:
+            cfg["wifi"] = dict(self.wifi)
         cfg.update(copy.deepcopy(sections))
         imu = cfg.setdefault("imu", {})
         imu.setdefault("offsets_file", self.flash_path(node + "-calibration.json"))

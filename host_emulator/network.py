@@ -24,7 +24,7 @@ wakes every `listen_interval` beacons (3: ESP-IDF's default). `environment.ignor
 emulates a firmware that leaves power save on: `config(pm=...)` is accepted and changes
 nothing. `config(pm=)` before `active(True)` raises OSError("Wifi Invalid Mode"), a value
 other than the three constants RuntimeError("Wifi Unknown Error 0x0102"): stricter than the
-chip may be, where ESP-IDF documents nothing (docs/FACTS.md, WiFi).
+chip may be, where ESP-IDF documents nothing (FACTS B4).
 
 Simplifications: a lost AP is noticed at once (a real ESP32 waits for a beacon timeout);
 `active(False)` also forgets the connect request; one WLAN(AP_IF) object exists but AP mode

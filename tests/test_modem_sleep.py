@@ -4,7 +4,7 @@ downlink held to the next DTIM beacon while it is on, and the firmware keeping i
 import pytest
 
 from host_emulator import network
-from host_emulator.lockstep import BUS_HOST, BUS_PORT
+from host_emulator.lockstep import BUS_HOST, BUS_PORT, Lockstep
 from support import Rig
 
 DTIM_US = 2 * 100 * 1024  # the emulated AP: DTIM period 2, beacon interval 100 TU
@@ -123,3 +123,15 @@ def test_a_board_without_wifi_has_no_radio_to_sleep(air):
         assert reply_delay_us(rig) <= 20_000
     finally:
         rig.close()
+
+
+def test_lockstep_gives_every_board_its_wifi_and_the_firmware_keeps_each_awake(air):
+    ls = Lockstep(wifi={"ssid": "rig"}, sleep=True)
+    try:
+        motor = ls.add_motor_board(ls.board_config())
+        imu = ls.add_imu_board()
+        assert ls.run(3000, lambda: motor.node.link.connected and imu.node.link.connected)
+        assert motor.hw.wifi is not imu.hw.wifi  # a radio each
+        assert motor.hw.wifi.pm == imu.hw.wifi.pm == network.WLAN.PM_NONE
+    finally:
+        ls.close()
