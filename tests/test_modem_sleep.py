@@ -135,3 +135,51 @@ def test_lockstep_gives_every_board_its_wifi_and_the_firmware_keeps_each_awake(a
         assert motor.hw.wifi.pm == imu.hw.wifi.pm == network.WLAN.PM_NONE
     finally:
         ls.close()
+
+
+class _Radio:
+    """A station stub: asleep (what reaches the AP waits an hour) or awake."""
+
+    active = True
+
+    def __init__(self, asleep):
+        self.asleep = asleep
+
+    def downlink_wake_us(self, t_us):
+        return t_us + 3_600_000_000 if self.asleep else t_us
+
+
+@pytest.mark.parametrize("asleep", [True, False])
+def test_the_tcp_path_holds_what_reaches_a_sleeping_radio(asleep):
+    import errno
+    import socket
+
+    from host_emulator import board as emulated
+    from host_emulator import clock, runtime
+    from host_emulator.umqtt import tcp
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    with runtime.installed(clock.RealClock()):
+        hw = emulated.EmulatedBoard("radio")
+        hw.wifi = _Radio(asleep)
+        with hw.active():
+            s = tcp.TcpStream()
+            s.connect(srv.getsockname())
+        peer, _ = srv.accept()
+        try:
+            peer.sendall(b"\x30\x05hello")
+            s.settimeout(0.1)
+            if asleep:
+                with pytest.raises(OSError) as e:  # the port's wait (0.2 s) runs out first
+                    s.read(7)
+                assert e.value.errno == errno.ETIMEDOUT
+                s.setblocking(False)
+                assert s.read(7) is None  # in the air, not on the board
+            else:
+                assert s.read(7) == b"\x30\x05hello"
+        finally:
+            peer.close()
+            s.close()
+            srv.close()
