@@ -1,10 +1,15 @@
 """Modem sleep (docs/WIFI.md): the emulated WLAN's power save as the ESP32 port's, the
 downlink held to the next DTIM beacon while it is on, and the firmware keeping it off."""
 
+import errno
+import socket
+
 import pytest
 
-from host_emulator import network
+from host_emulator import board as emulated
+from host_emulator import clock, network, runtime
 from host_emulator.lockstep import BUS_HOST, BUS_PORT, Lockstep
+from host_emulator.umqtt import tcp
 from support import Rig
 
 DTIM_US = 2 * 100 * 1024  # the emulated AP: DTIM period 2, beacon interval 100 TU
@@ -151,13 +156,6 @@ class _Radio:
 
 @pytest.mark.parametrize("asleep", [True, False])
 def test_the_tcp_path_holds_what_reaches_a_sleeping_radio(asleep):
-    import errno
-    import socket
-
-    from host_emulator import board as emulated
-    from host_emulator import clock, runtime
-    from host_emulator.umqtt import tcp
-
     srv = socket.socket()
     srv.bind(("127.0.0.1", 0))
     srv.listen(1)
