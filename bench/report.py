@@ -227,10 +227,10 @@ BENCHES = [
         "the fault campaign on the whole platform",
         quick=["--after", "1.5"],
         notes="Targets: every leg still within 500 ms of a fault that ends compensation, none "
-        "past the soft range, no fault unreported. Two rows cannot be within the contract: a "
-        "controller crash and a motor board's side of a WiFi partition are noticed by the "
-        "boards only at their set-point timeout (`link_timeout_ms`, 500 ms, SPEC §9.3), so "
-        "their legs are still at 500 ms + the ESCON's lag. A hung motor board (its loop stops "
+        "past the soft range, no fault unreported. A controller crash and a motor board's side "
+        "of a WiFi partition are noticed by the boards only at their set-point timeout "
+        "(`link_timeout_ms`, SPEC §9.3), so their legs are still at that timeout + the "
+        "ESCON's lag. A hung motor board (its loop stops "
         "with the last duty on its drives) is stopped only by its own watchdog (`wdt_ms`, "
         "5 s): its legs are not judged. A motor board reboot and a power loss look alike to "
         "the controller (the stream stops; the will comes 1 s later, or not for 15 s): both "
@@ -261,6 +261,11 @@ BENCHES = [
         "the attitude the BNO055 model's own fusion gives against the truth, per sea, lever "
         "arm and chip seed",
         quick=["--quick"],
+    ),
+    Bench(
+        "blocking",
+        "what a motor board's watchdog must outlast: the firmware's longest blocking calls "
+        "(a connect attempt, writing learned.json), in the emulator",
     ),
     Bench(
         "lockstep_speed",
