@@ -4,7 +4,7 @@
 
 1. Heap bytes per call in the genuine MicroPython VM (tools.dev.mpvm.heap_and_output): the node and
    driver on the fake BNO055 bus of tests/vm/fakehw.py, after a warm-up, mean of N calls less
-   an empty call. Reading and checking a sample should show 0; publishing it (two messages,
+   an empty call. Reading and checking a sample should show 0; publishing it (three messages,
    formatted with %) allocates and is shown for scale.
 2. The publication rate the node holds in the lockstep emulator: an IMU board on the
    register-level BNO055 model and the sine sea, over the in-process bus, 20 s of virtual
@@ -39,14 +39,15 @@ NOW = time.ticks_ms()
 CHECK = 'print("CHECK", STATE_NAMES[node.state], node.samples, node.skipped, link.count)\n'
 
 ROWS = [
-    ("BNO055.read (48-byte burst, decode)", SETUP, "chip.read()\n", CHECK),
+    ("BNO055.read (54-byte burst, decode)", SETUP, "chip.read()\n", CHECK),
     (
-        "BNO055.read + operating/sys_status/quaternion_ok",
+        "BNO055.read + operating/sys_status/fusion/quaternion_ok",
         SETUP,
         """\
 chip.read()
 chip.operating()
 chip.sys_status()
+chip.fusion()
 chip.quaternion_ok()
 """,
         CHECK,
@@ -57,7 +58,12 @@ chip.quaternion_ok()
         "node.sample(NOW)\n",
         CHECK,
     ),
-    ("ImuNode.sample, publishing Imu + MagneticField", SETUP, "node.sample(NOW)\n", CHECK),
+    (
+        "ImuNode.sample, publishing Imu + Imu raw + MagneticField",
+        SETUP,
+        "node.sample(NOW)\n",
+        CHECK,
+    ),
 ]
 
 

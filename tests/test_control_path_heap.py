@@ -27,8 +27,8 @@ CONTROL_PATH = {  # row -> what its check line starts with
     "Channel.sense+position_step+speed_step, holding on target": "count 0 speed 0 command 0",
     "Channel.apply+sense, reversing each tick (model crosses 0)": "crossings ",
     "MotorNode.control_tick, DRIVE, both legs moving": "DRIVE None ",
-    "BNO055.read (48-byte burst, decode)": "RUN ",
-    "BNO055.read + operating/sys_status/quaternion_ok": "RUN ",
+    "BNO055.read (54-byte burst, decode)": "RUN ",
+    "BNO055.read + operating/sys_status/fusion/quaternion_ok": "RUN ",
     "ImuNode.sample, link down (read and checks only)": "RUN %d 0 " % (N + 1),
 }
 ROWS = {row[0]: row[1:] for row in heap_per_tick.ROWS + imu_board.ROWS}

@@ -152,6 +152,47 @@ def _last_imu(r):
     return r.on("stewart/imu")[-1]
 
 
+def test_raw_stream_with_every_sample_in_a_fusion_mode(rig):
+    """NDOF: stewart/imu/raw beside stewart/imu, sample for sample: no orientation (ROS:
+    covariance[0] = -1), the fused rate the chip reports, its accelerometer with gravity."""
+    r = rig(sea.SineSea(), noise=0.0).start()
+    r.run(300)
+    imu, raw = r.on("stewart/imu"), r.on("stewart/imu/raw")
+    assert len(raw) == len(imu) > 20
+    last, fused = raw[-1], imu[-1]
+    assert last["header"]["seq"] == fused["header"]["seq"]
+    assert last["orientation_covariance"][0] == -1
+    assert last["angular_velocity"] == fused["angular_velocity"]
+    f = last["linear_acceleration"]
+    assert math.sqrt(f["x"] ** 2 + f["y"] ** 2 + f["z"] ** 2) == pytest.approx(sea.G, abs=0.7)
+
+
+def test_amg_publishes_rates_a_fusion_mode_holds_at_zero(rig):
+    """AMG (FACTS A8): a slow roll (1° at 1 rad/s: 1 °/s, below the fusion's slow-motion
+    threshold) shows in stewart/imu/raw's rates; no stewart/imu (no fusion); the data are
+    uncompensated (DS 3.6), the node takes the offsets off: the accelerometer reads the
+    specific force at the chip's mounting point within noise, not the thesis' 0.29 m/s² of
+    accelerometer offset off."""
+    motion = sea.SineSea(roll_deg=1.0, pitch_deg=0.5, omega=1.0, heave_acc=0.0)
+    r = rig(motion, imu={"mode": "AMG"}, noise=0.0, fusion_params={"wander_dps": 0.02})
+    r.start()
+    r.run(3000)
+    assert r.on("stewart/imu") == []
+    raw = r.on("stewart/imu/raw")
+    assert len(raw) > 250
+    t = r.ls.clock.now_us() / 1e6
+    s = motion.state(t - 0.005)
+    last = raw[-1]
+    tol = 0.02 * DEG + 1.1e-3  # 10 ms of change at 1°/s² of angular acceleration, 1 LSB
+    for k, axis in enumerate("xyz"):
+        assert last["angular_velocity"][axis] == pytest.approx(s.omega_body[k], abs=tol), axis
+    assert max(abs(m["angular_velocity"]["x"]) for m in raw) > 0.8 * DEG
+    f = s.specific_force_at(r.chip.lever_arm)
+    for k, axis in enumerate("xyz"):
+        assert last["linear_acceleration"][axis] == pytest.approx(f[k], abs=0.03), axis
+    assert r.node.status()["mode"] == "AMG"
+
+
 def test_scales_and_units_against_the_sea(rig):
     motion = sea.SineSea()
     r = rig(motion, noise=0.0).start()
@@ -335,7 +376,7 @@ def test_board_json_errors():
 
     base = {"node": "imu", "kind": "imu"}
     for bad, msg in (
-        ({"imu": {"mode": "FAST"}}, "imu.mode 'FAST' is not a fusion mode"),
+        ({"imu": {"mode": "FAST"}}, "imu.mode 'FAST' is not a mode the board runs"),
         ({"imu": {"placement": 9}}, "placement must be"),
         ({"imu": {"rate_hz": 33}}, "rate_hz must divide 1000"),
         ({"imu": {"offsets": {"accel": [1, 2]}}}, "offsets.accel must be 3"),

@@ -330,6 +330,13 @@ def test_imu_expectations(runs):
     assert first["orientation"] == [round(1420 / 16384 * 1e5), 0, 0, round(16383 / 16384 * 1e5)]
     assert first["angular_velocity"] == [round(-159 / 16 * 3.141592653589793 / 180 * 1e5), 0, 0]
     assert first["linear_acceleration"] == [40000, 0, 0]
+    # stewart/imu/raw with every sample (NDOF: the chip's compensated data, nothing taken
+    # off): no orientation, the same gyro, the accelerometer with gravity (ACC z 980 / 100)
+    assert r["raw_messages"] == r["imu_messages"]
+    raw = r["first_raw"]
+    assert raw["orientation_covariance"] == -1
+    assert raw["angular_velocity"] == first["angular_velocity"]
+    assert raw["linear_acceleration"] == [0, 0, 980000]
     errors = r["errors"]
     assert errors[0] == "read failed: OSError 19 (ENODEV: no ACK); re-initialising in 100 ms"
     assert errors[1].endswith("re-initialising in 200 ms")  # the back-off doubles

@@ -18,7 +18,7 @@ CHIP_ID = const(0xA0)
 # Page 0 registers (FACTS A1)
 _CHIP_ID = const(0x00)
 _PAGE_ID = const(0x07)
-_MAG_DATA = const(0x0E)  # first register of the burst: MAG GYR EUL QUA LIA GRV TEMP ... OPR_MODE
+_ACC_DATA = const(0x08)  # first register of the burst: ACC MAG GYR EUL QUA LIA GRV ... OPR_MODE
 _OPR_MODE = const(0x3D)
 _PWR_MODE = const(0x3E)
 _SYS_TRIGGER = const(0x3F)
@@ -28,14 +28,24 @@ _AXIS_MAP_SIGN = const(0x42)
 _OFFSETS = const(0x55)  # ACC x y z, MAG x y z, GYR x y z, ACC radius, MAG radius (FACTS A4)
 OFFSET_BYTES = const(22)
 
-# OPR_MODE values (DS Table 3-5, FACTS A2)
+# OPR_MODE values (DS Table 3-5, FACTS A2). AMG: the three sensors, no fusion: the only
+# mode whose gyro rates are not held at zero under slow motion (FACTS A8), uncompensated
+# (DS 3.6: the node takes the offsets off itself)
 CONFIG = const(0x00)
+AMG = const(0x07)
 IMU = const(0x08)
 COMPASS = const(0x09)
 M4G = const(0x0A)
 NDOF_FMC_OFF = const(0x0B)
 NDOF = const(0x0C)
-MODES = {"IMU": IMU, "COMPASS": COMPASS, "M4G": M4G, "NDOF_FMC_OFF": NDOF_FMC_OFF, "NDOF": NDOF}
+MODES = {
+    "AMG": AMG,
+    "IMU": IMU,
+    "COMPASS": COMPASS,
+    "M4G": M4G,
+    "NDOF_FMC_OFF": NDOF_FMC_OFF,
+    "NDOF": NDOF,
+}
 
 _PWR_NORMAL = const(0x00)
 _RST_SYS = const(0x20)  # SYS_TRIGGER bit 5
@@ -61,13 +71,14 @@ PLACEMENTS = (
     (0x24, 0x05),
 )
 
-# The burst from MAG_DATA (0x0E) to OPR_MODE (0x3D): byte offsets of what read() uses
-_BURST = const(_OPR_MODE - _MAG_DATA + 1)  # 48 bytes
-_B_QUA = const(0x20 - _MAG_DATA)
-_B_CALIB = const(0x35 - _MAG_DATA)
-_B_SYS_STATUS = const(0x39 - _MAG_DATA)
-_B_SYS_ERR = const(0x3A - _MAG_DATA)
-_B_OPR_MODE = const(_OPR_MODE - _MAG_DATA)
+# The burst from ACC_DATA (0x08) to OPR_MODE (0x3D): byte offsets of what read() uses
+_BURST = const(_OPR_MODE - _ACC_DATA + 1)  # 54 bytes
+_B_MAG = const(0x0E - _ACC_DATA)
+_B_QUA = const(0x20 - _ACC_DATA)
+_B_CALIB = const(0x35 - _ACC_DATA)
+_B_SYS_STATUS = const(0x39 - _ACC_DATA)
+_B_SYS_ERR = const(0x3A - _ACC_DATA)
+_B_OPR_MODE = const(_OPR_MODE - _ACC_DATA)
 
 # raw[] after read(): int16 LSB values, in this order
 MAG = const(0)  # x y z: 16 LSB = 1 µT
@@ -75,7 +86,8 @@ GYR = const(3)  # x y z: 16 LSB = 1 dps
 QUA = const(6)  # w x y z: 2**14 LSB = 1
 LIA = const(10)  # x y z: 100 LSB = 1 m/s² (linear acceleration, gravity removed)
 GRV = const(13)  # x y z: 100 LSB = 1 m/s²
-_RAW = const(16)
+ACC = const(16)  # x y z: 100 LSB = 1 m/s² (the specific force: gravity included)
+_RAW = const(19)
 _NORM2_LO = const(13589545)  # (2**14 / 4)**2 · 0.9**2: |q| >= 0.9
 _NORM2_HI = const(20300431)  # (2**14 / 4)**2 · 1.1**2: |q| <= 1.1
 
@@ -83,7 +95,7 @@ _NORM2_HI = const(20300431)  # (2**14 / 4)**2 · 1.1**2: |q| <= 1.1
 # 900 LSB/(rad/s) of the rps setting does not match (the thesis sent dps as rad/s).
 QUA_SCALE = 1 / 16384
 GYR_TO_RAD_S = 3.141592653589793 / (180 * 16)
-LIA_TO_M_S2 = 1 / 100
+LIA_TO_M_S2 = 1 / 100  # LIA, GRV and ACC alike
 MAG_TO_TESLA = 1e-6 / 16
 
 _OFFSET_FIELDS = (("accel", 3), ("mag", 3), ("gyro", 3), ("accel_radius", 1), ("mag_radius", 1))
@@ -113,6 +125,24 @@ def axis_map(placement):
     raise ValueError(
         "placement must be 0..7, P0..P7 or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN], not %r" % (placement,)
     )
+
+
+def output_offsets(offsets, placement):
+    """The offsets dict's accel, mag and gyro vectors (chip LSB, the chip's own axes) in the
+    output frame of `placement`'s axis map (DS p.24: output axis i = chip axis AXIS_MAP_CONFIG
+    bits 2i+1:2i, negated by AXIS_MAP_SIGN bit 2-i): what a non-fusion mode's data, which the
+    chip does not compensate (DS 3.6), have to lose. Three tuples of 3 ints."""
+    cfg, sign = axis_map(placement)
+    out = []
+    for name in ("accel", "mag", "gyro"):
+        v = offsets[name]
+        out.append(
+            tuple(
+                -v[(cfg >> (2 * i)) & 3] if (sign >> (2 - i)) & 1 else v[(cfg >> (2 * i)) & 3]
+                for i in range(3)
+            )
+        )
+    return tuple(out)
 
 
 def pack_offsets(offsets):
@@ -282,7 +312,7 @@ class BNO055:
         tries = 0
         while True:
             try:
-                self._i2c.readfrom_mem_into(self.address, _MAG_DATA, self._burst)
+                self._i2c.readfrom_mem_into(self.address, _ACC_DATA, self._burst)
                 break
             except OSError:
                 tries += 1
@@ -293,8 +323,13 @@ class BNO055:
         b = self._burst
         raw = self.raw
         k = 0
-        while k < _RAW:  # MAG GYR at 0..11; EUL skipped; QUA LIA GRV from 18
-            i = 2 * k if k < QUA else 2 * k + 6
+        while k < _RAW:  # ACC at 0; MAG GYR at 6..17; EUL skipped; QUA LIA GRV from 24
+            if k < QUA:
+                i = _B_MAG + 2 * k
+            elif k < ACC:
+                i = _B_QUA + 2 * (k - QUA)
+            else:
+                i = 2 * (k - ACC)
             v = b[i] | (b[i + 1] << 8)
             raw[k] = v - 0x10000 if v & 0x8000 else v
             k += 1
@@ -306,6 +341,11 @@ class BNO055:
 
     def opr_mode(self):
         return self._burst[_B_OPR_MODE]
+
+    def fusion(self):
+        """True in a fusion mode (QUA, LIA, GRV and the fused rates are the chip's fusion's;
+        in AMG the data are the sensors' own, uncompensated: DS 3.6)."""
+        return self.mode >= IMU
 
     def quaternion_ok(self):
         """The fused quaternion of the last burst has a norm near 1 (zero while fusion

@@ -30,7 +30,7 @@ def settings(raw):
     m = c["imu"]
     if m["mode"] not in MODES:
         raise ValueError(
-            "board.json: imu.mode %r is not a fusion mode (%s)"
+            "board.json: imu.mode %r is not a mode the board runs (%s)"
             % (m["mode"], ", ".join(sorted(MODES)))
         )
     try:

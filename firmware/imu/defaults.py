@@ -20,7 +20,7 @@ THESIS_OFFSETS = {
 }
 
 IMU = {
-    "mode": "NDOF",  # fusion mode (bno055.MODES)
+    "mode": "NDOF",  # bno055.MODES: a fusion mode, or AMG for the controller's own estimate
     "placement": "P1",  # "P0".."P7" (DS p.25) or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN]; P1: as shipped
     "offsets": THESIS_OFFSETS,  # written at every start unless a calibrate command stored others
     "offsets_file": "calibration.json",  # where calibrate stores the chip's offsets

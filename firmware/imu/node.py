@@ -1,13 +1,19 @@
 # The IMU board: configure the BNO055, then read it and publish at 100 Hz (SPEC §4, §9.2):
-#   stewart/imu              sensor_msgs/Imu (quaternion, rad/s, m/s² gravity removed)
+#   stewart/imu              sensor_msgs/Imu (quaternion, rad/s, m/s² gravity removed): the
+#                            chip's fusion, in fusion modes only
+#   stewart/imu/raw          sensor_msgs/Imu without orientation: the gyroscope (rad/s) and
+#                            the accelerometer (m/s², gravity included), every mode; in AMG
+#                            (no fusion: rates not held at zero under slow motion, FACTS A8)
+#                            the data are uncompensated (DS 3.6) and the node takes the
+#                            offsets off itself
 #   stewart/mag              sensor_msgs/MagneticField (tesla)
 #   stewart/imu/calibration  CALIB_STAT, 1 Hz
 #   stewart/imu/offsets      retained: the offsets a calibrate command read from the chip
 #
 # States: START (the chip is being configured), RUN, FAULT (an I2C failure or a chip that
 # lost its configuration: re-initialised after a back-off that doubles), CALIBRATE (reading
-# the chip's offsets). Only a sample read this period, from a chip in its fusion mode, with a
-# unit quaternion, is published: never stale data as fresh.
+# the chip's offsets). Only a sample read this period, from a chip in its mode (a fusion mode:
+# with a unit quaternion), is published: never stale data as fresh.
 #
 # poll() is the whole node; the chip's waits (reset, mode switches) are steps of a
 # generator, so the link keeps being served. Reading a sample allocates nothing; formatting
@@ -22,7 +28,7 @@ from common.clock import Every
 from common.log import log
 from common.node import Node
 from imu import bno055
-from imu.bno055 import GYR, LIA, MAG, QUA
+from imu.bno055 import ACC, GYR, LIA, MAG, QUA
 
 START = const(0)
 RUN = const(1)
@@ -72,12 +78,14 @@ class ImuNode(Node):
         self._mag_n = 0
         self._good = 0  # samples since the last (re)configuration
         self._backoff_ms = c["backoff_ms"]
+        self._less = ((0, 0, 0),) * 3  # accel, mag, gyro offsets the node takes off (LSB)
         self._retry_ms = now
         self._job = None  # a chip generator being stepped, and what to do when it ends
         self._job_done = None
         self._job_ms = now
         p = self.prefix
         self.topic_imu = p + "/imu"
+        self.topic_raw = p + "/imu/raw"
         self.topic_mag = p + "/mag"
         self.topic_calibration = p + "/imu/calibration"
         self.topic_offsets = p + "/imu/offsets"
@@ -160,6 +168,12 @@ class ImuNode(Node):
 
     def _configured(self):
         self.fault = None
+        # what the data lose: nothing in a fusion mode (the chip compensates them, DS 3.6)
+        self._less = (
+            ((0, 0, 0),) * 3
+            if self.chip.fusion()
+            else bno055.output_offsets(self.offsets, self.cfg["placement"])
+        )
         self._good = 0
         self.state = RUN
         now = ticks_ms()
@@ -198,7 +212,8 @@ class ImuNode(Node):
         if chip.sys_status() == 1:  # "system error" (FACTS A1)
             self._fail("the chip reports system error %d (SYS_ERR)" % chip.sys_err())
             return
-        if not chip.quaternion_ok():
+        fused = chip.fusion()
+        if fused and not chip.quaternion_ok():
             self.skipped += 1
             return
         self._good += 1
@@ -209,7 +224,9 @@ class ImuNode(Node):
         if not self.link.connected:
             return
         stamp = self._uptime.ms / 1000  # poll() brought it up to `now`
-        self.publish_imu(stamp)
+        if fused:
+            self.publish_imu(stamp)
+        self.publish_raw(stamp)
         self._mag_n += 1
         if self._mag_n >= self.cfg["mag_every"]:
             self._mag_n = 0
@@ -312,11 +329,40 @@ class ImuNode(Node):
             ),
         )
 
+    def publish_raw(self, stamp):
+        r = self.raw
+        g = bno055.GYR_TO_RAD_S
+        a = bno055.LIA_TO_M_S2
+        acc, _, gyr = self._less
+        self.link.publish(
+            self.topic_raw,
+            _RAW
+            % (
+                self._seq,
+                stamp,
+                (r[GYR] - gyr[0]) * g,
+                (r[GYR + 1] - gyr[1]) * g,
+                (r[GYR + 2] - gyr[2]) * g,
+                (r[ACC] - acc[0]) * a,
+                (r[ACC + 1] - acc[1]) * a,
+                (r[ACC + 2] - acc[2]) * a,
+            ),
+        )
+
     def publish_mag(self, stamp):
         r = self.raw
         t = bno055.MAG_TO_TESLA
+        m = self._less[1]
         self.link.publish(
-            self.topic_mag, _MAG % (self._seq, stamp, r[MAG] * t, r[MAG + 1] * t, r[MAG + 2] * t)
+            self.topic_mag,
+            _MAG
+            % (
+                self._seq,
+                stamp,
+                (r[MAG] - m[0]) * t,
+                (r[MAG + 1] - m[1]) * t,
+                (r[MAG + 2] - m[2]) * t,
+            ),
         )
 
     def publish_calibration(self):
@@ -337,6 +383,16 @@ _UNKNOWN = "[0, 0, 0, 0, 0, 0, 0, 0, 0]"
 _IMU = (
     _HEADER + '"orientation": {"x": %.6f, "y": %.6f, "z": %.6f, "w": %.6f}, '
     '"orientation_covariance": ' + _UNKNOWN + ", "
+    '"angular_velocity": {"x": %.5f, "y": %.5f, "z": %.5f}, '
+    '"angular_velocity_covariance": ' + _UNKNOWN + ", "
+    '"linear_acceleration": {"x": %.2f, "y": %.2f, "z": %.2f}, '
+    '"linear_acceleration_covariance": ' + _UNKNOWN + "}"
+)
+# stewart/imu/raw: no orientation (ROS: orientation_covariance[0] = -1), the gyroscope and
+# the accelerometer's specific force (gravity included: +9.81 up at rest)
+_RAW = (
+    _HEADER + '"orientation": {"x": 0, "y": 0, "z": 0, "w": 1}, '
+    '"orientation_covariance": [-1, 0, 0, 0, 0, 0, 0, 0, 0], '
     '"angular_velocity": {"x": %.5f, "y": %.5f, "z": %.5f}, '
     '"angular_velocity_covariance": ' + _UNKNOWN + ", "
     '"linear_acceleration": {"x": %.2f, "y": %.2f, "z": %.2f}, '

@@ -20,7 +20,8 @@ Frames
   EUL_Roll (0x1C) = θ (±90°), EUL_Pitch (0x1E) = φ (±180°) with UNIT_SEL bit7 = 0
   (Windows), −φ with bit7 = 1 (Android; the DS reset value 0x80 has it set). Signs are not
   verified on hardware: use the quaternion.
-- With A = A_reg·A_Pnᵀ (bias and offset terms in the chip frame, before A_reg):
+- With A = A_reg·A_Pnᵀ (bias and offset terms in the chip frame, before A_reg; the offsets
+  only in fusion modes: non-fusion data are "uncompensated", DS 3.6):
   ACC = A·Rᵀ·(acc_world + g·z) + bias − offset (the specific force);
   LIA = A·Rᵀ·acc_world; GRV = A·Rᵀ·g·z (so ACC ≈ LIA + GRV); GYR = A·ω_body + bias − offset;
   MAG = A·Rᵀ·B_world + hard iron − offset, B_world = `field_ut` (51 µT: the thesis' mag
@@ -74,6 +75,9 @@ NOISE_SIGMA = {
     "mag": 0.3,  # µT
     "ori": 0.02,
 }  # degrees, per axis, on the fused orientation
+
+
+_NO_OFFSETS = ((0.0, 0.0, 0.0),) * 3
 
 
 def _det(m):
@@ -150,7 +154,9 @@ class Outputs:
         mat_vec = sea.mat_vec
         sigma = self.sigma
         nz = self.noise
-        offsets = self._offsets_now()
+        # the offsets compensate the data in fusion modes only: a non-fusion mode's are
+        # "uncompensated" (DS 3.6, 3.6.5.1-3)
+        offsets = self._offsets_now() if self.mode in FUSION else _NO_OFFSETS
         if self.mode in FUSION:
             acc_range = FUSION_ACC_RANGE_G * sea.G
             gyr_range = FUSION_GYR_RANGE_DPS

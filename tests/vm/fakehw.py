@@ -99,8 +99,8 @@ class Link:
 class BNO055Bus:
     """An I2C bus with a minimal BNO055 at 0x28 (FACTS A1): chip id, OPR_MODE (outputs zero
     in CONFIG), offsets and axis map writable in CONFIG only, RST_SYS, a fixed sample pattern
-    in fusion modes, CALIB_STAT; `nack` transfers fail with OSError(ENODEV) (after a reset:
-    `boot_nacks`). The host emulator's register model (host_emulator/bno055/) is the full
+    in the other modes, CALIB_STAT; `nack` transfers fail with OSError(ENODEV) (after a
+    reset: `boot_nacks`). The host emulator's register model (host_emulator/bno055/) is the full
     chip; this one also runs in the MicroPython VM. Reads allocate nothing."""
 
     def __init__(self, nack=0, boot_nacks=3):
@@ -159,6 +159,8 @@ class BNO055Bus:
         r[0x14] = g & 0xFF
         r[0x15] = (g >> 8) & 0xFF
         r[0x28] = 40  # LIA x: 0.40 m/s²
+        r[0x0C] = 0xD4  # ACC z: 0x03D4 = 980 LSB = 9.80 m/s² (gravity, the board level)
+        r[0x0D] = 0x03
         r[0x0E] = 0x20  # MAG x: 0x0320 = 800 LSB = 50 µT
         r[0x0F] = 0x03
         r[0x35] = self.calib
@@ -166,7 +168,7 @@ class BNO055Bus:
 
     def readfrom_mem_into(self, addr, reg, buf):
         self._check(addr)
-        if reg == 0x0E:
+        if reg == 0x08:  # the driver's burst starts at ACC_DATA
             self._fill()
         r = self.regs
         n = len(buf)

@@ -47,6 +47,7 @@ configured = [reg for reg, data in bus.writes]
 offsets_written = [list(data) for reg, data in bus.writes if reg == 0x55]
 imu_msgs = topics("stewart/imu")
 first = json.loads(imu_msgs[0])
+first_raw = json.loads(topics("stewart/imu/raw")[0])
 n_before = len(imu_msgs)
 stamps = [json.loads(p)["header"]["stamp"] for p in imu_msgs]
 gaps = [int((stamps[i + 1] - stamps[i]) * 1000 + 0.5) for i in range(len(stamps) - 1)]
@@ -97,6 +98,12 @@ vclock.emit(
         "faulted": faulted,
         "published_before_fault": n_before,
         "imu_messages": len(seqs),
+        "raw_messages": len(topics("stewart/imu/raw")),
+        "first_raw": {
+            "orientation_covariance": first_raw["orientation_covariance"][0],
+            "angular_velocity": [r5(first_raw["angular_velocity"][k]) for k in "xyz"],
+            "linear_acceleration": [r5(first_raw["linear_acceleration"][k]) for k in "xyz"],
+        },
         "mag_messages": len(topics("stewart/mag")),
         "calibration_messages": len(topics("stewart/imu/calibration")),
         "seq_increasing": all(seqs[i] < seqs[i + 1] for i in range(len(seqs) - 1)),

@@ -25,8 +25,9 @@ FRACTION = {"type": "number", "exclusiveMinimum": 0, "maximum": 1}
 INT16 = {"type": "integer", "minimum": -32768, "maximum": 32767}
 GAIN = {"type": "number", "minimum": 0, "maximum": 1e6}  # firmware/motor/node.py's bounds
 LOOP = {"p": GAIN, "i": GAIN, "d": GAIN, "i_clamp": GAIN}
-# BNO055 fusion modes (datasheet BST-BNO055-DS000 table 3-5; firmware/imu/bno055.py MODES).
-BNO055_MODES = ["IMU", "COMPASS", "M4G", "NDOF_FMC_OFF", "NDOF"]
+# BNO055 modes the IMU board runs (datasheet BST-BNO055-DS000 table 3-5; firmware/imu/bno055.py
+# MODES): the fusion modes, and AMG (raw sensors, for the controller's own attitude estimate)
+BNO055_MODES = ["AMG", "IMU", "COMPASS", "M4G", "NDOF_FMC_OFF", "NDOF"]
 # Where the defaults of each board section live: (section, name in firmware/<kind>/defaults.py,
 # or None for a section the kind has but leaves empty); firmware/<kind>/board.py's BOARD.
 SECTIONS = {
