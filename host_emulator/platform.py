@@ -151,7 +151,9 @@ class Truth:
     def sample(self, now_us):
         if not self.recording or now_us < self._next_us:
             return
-        self._next_us = now_us + self.every_us
+        # on a fixed grid: the hook runs up to a lockstep event late, which must not add up
+        late = now_us - self._next_us
+        self._next_us = (self._next_us if late < self.every_us else now_us) + self.every_us
         lengths = [L_ZERO + a.x / 1000.0 for a in self.actuators]
         row, self._pose = ground_truth(self.sea, now_us / 1e6, lengths, self._pose)
         row["leg_speed"] = max([abs(a.v) for a in self.actuators])

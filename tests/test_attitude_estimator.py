@@ -105,10 +105,10 @@ def test_holds_through_an_imu_gap():
 def test_follows_a_180_degree_turn_with_the_speed_published(direction):
     """The boat turns through 180° at 6 °/s at 2 m/s (0.21 m/s² sideways: a 1.2° lean for
     an uncorrected filter) on the sine sea, its speed on stewart/speed: the tilt stays
-    within 0.15° throughout, and the heading follows the turn within 1° (besides what the
-    gyro's vertical bias, 0.05 °/s, which no accelerometer sees, adds over the 55 s)."""
+    within 0.15° throughout, and the heading follows the turn within 1° (the gyro biased
+    about x and y only: a vertical bias, which no accelerometer sees, adds its drift)."""
     source = sea.SineSea(turn=sea.Turn(20.0, direction))
-    imu = RawImu(source, speed=2.0)
+    imu = RawImu(source, speed=2.0, bias=(BIAS[0], BIAS[1], 0.0))
     est = AttitudeEstimator({"lever_arm": LEVER})
     out = run(est, imu, 0.0, 70.0, speed_topic=True)
     turning = [e for t, e, *_ in out if 20.0 <= t <= 70.0]
@@ -116,8 +116,7 @@ def test_follows_a_180_degree_turn_with_the_speed_published(direction):
     start, end = out[int(15 / DT)], out[-1]
     turned = math.degrees(heading_of(end[3]) - heading_of(start[3]))
     truth = math.degrees(end[2].yaw - start[2].yaw)
-    drift = math.degrees(BIAS[2]) * (end[0] - start[0])
-    assert abs((turned - truth - drift + 180) % 360 - 180) < 1.0
+    assert abs((turned - truth + 180) % 360 - 180) < 1.0
 
 
 def test_without_a_speed_it_leans_less_than_a_plain_complementary_filter():

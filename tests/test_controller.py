@@ -328,7 +328,7 @@ def test_cli_arguments():
 class Platform:
     """Three motor boards, the IMU board and the controller on the virtual clock."""
 
-    def __init__(self, config=None, motion=None, positions_mm=(3.0, 5.0), **actuator):
+    def __init__(self, config=None, motion=None, positions_mm=(3.0, 5.0), imu=None, **actuator):
         self.ls = Lockstep()
         self.messages = []
         self.motors = [
@@ -337,7 +337,8 @@ class Platform:
             )
             for n, legs in C.DEFAULT_BOARDS
         ]
-        self.imu = self.ls.add_imu_board(motion=motion or S.SineSea())
+        imu_cfg = self.ls.imu_config(imu=imu) if imu else None  # imu: board.json's "imu"
+        self.imu = self.ls.add_imu_board(imu_cfg, motion=motion or S.SineSea())
         self.statuses = []
         self.backlog = None
         cfg = dict(config or {})

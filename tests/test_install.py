@@ -1,5 +1,5 @@
 """The package installs into a fresh virtual environment with only the rig host's dependencies
-(requirements.txt: no Node, no numpy, no amqtt, no pytest) and works from another directory:
+(requirements.txt: no Node, no amqtt, no pytest; numpy for imufusion) and works from another directory:
 the firmware and the Mosquitto template travel inside it (setup.py: tools/rig/bundle/).
 
 Slow: a fresh venv, pip from the package index (about a minute)."""
@@ -17,7 +17,7 @@ import pytest
 from tools.rig import version
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-DEVELOPER_ONLY = ("amqtt", "numpy", "matplotlib", "pytest", "hypothesis", "micropython-esp32-stubs")
+DEVELOPER_ONLY = ("amqtt", "matplotlib", "pytest", "hypothesis", "micropython-esp32-stubs")
 pytestmark = pytest.mark.timeout(900)
 
 

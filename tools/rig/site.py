@@ -14,7 +14,7 @@ Site file:
     {"rig": "thesis-rig",
      "broker": {"host": "192.168.1.10", "port": 1883, "prefix": "stewart"},
      "wifi": {"ssid": "stewart-rig"},
-     "controller": {"user": "host"},
+     "controller": {"user": "host", "attitude": "own", "lever_arm_m": [0, 0, 0.5]},
      "motor": {"gains": {...}, "motion": {...}},       # every motor board of this rig
      "imu": {"imu": {...}},                            # every IMU board
      "boards": [{"node": "motor1", "kind": "motor", "legs": [1, 2], "port": "/dev/ttyUSB0",
@@ -137,6 +137,8 @@ class Site:
         self.prefix = self.broker["prefix"]
         self.wifi_ssid = raw.get("wifi", {}).get("ssid")
         self.controller_user = raw.get("controller", {}).get("user", "host")
+        self.attitude = raw.get("controller", {}).get("attitude")  # None: the controller's
+        self.lever_arm_m = raw.get("controller", {}).get("lever_arm_m")
         self.boards = []
         for b in raw["boards"]:
             kind_part = raw.get(b["kind"], {})

@@ -239,7 +239,19 @@ def site_schema():
             "controller": {
                 "type": "object",
                 "additionalProperties": False,
-                "properties": {"user": NAME, "_comment": COMMENT},
+                "properties": {
+                    "user": NAME,
+                    # the attitude the controller compensates (docs/ATTITUDE.md), and where
+                    # the IMU sits from the boat's centre of rotation (body frame, m)
+                    "attitude": {"enum": ["chip", "own"]},
+                    "lever_arm_m": {
+                        "type": "array",
+                        "items": {"type": "number", "minimum": -50, "maximum": 50},
+                        "minItems": 3,
+                        "maxItems": 3,
+                    },
+                    "_comment": COMMENT,
+                },
             },
             "motor": kind_schema("motor"),
             "imu": kind_schema("imu"),

@@ -20,7 +20,9 @@ correction. Around it, what a boat needs and Fusion does not have:
     `turn_rate_deg_s`, and the bias is not learned: the lean builds up over 1/turn_gain s
     instead of 1/gain.
 After a gap in the samples (longer than `gap_s`), Fusion re-enters its start-up ramp from
-the last attitude (heading and bias kept): the tilt re-converges within its 3 s.
+the last attitude (heading and bias kept): the tilt re-converges within its 3 s. After each
+start-up, `settle_s` of higher gains (`settle_gain`, `settle_bias_gain`) learn the bias
+quickly before the steady gains take over.
 
 Units: gyro rad/s, accelerometer m/s² (specific force, gravity included: +g up at rest),
 quaternions (w, x, y, z) body -> world (z up), as on the wire.
@@ -47,6 +49,11 @@ DEFAULTS = {
     "rejection_deg": 10.0,  # Fusion's acceleration rejection: a residual beyond this is ignored
     "rejection_timeout_s": 5.0,  # ... for at most this long
     "lever_arm": (0.0, 0.0, 0.0),  # m, body frame: the IMU from the boat's centre of rotation
+    # after Fusion's start-up (and after a gap): higher gains for settle_s, for the bias to
+    # be learned within seconds (τ ≈ 2/K: 1.3 s) rather than the steady loop's 4 s
+    "settle_s": 10.0,
+    "settle_gain": 1.5,
+    "settle_bias_gain": 0.5625,  # 1/s²: ζ = 1 with settle_gain
     "turn_gain": 0.01,  # Fusion's gain while turning with no speed known (100 s)
     "turn_rate_deg_s": 1.5,  # |heading rate| (low-passed) that counts as turning
     "turn_tau_s": 1.0,  # s: that low-pass
@@ -118,7 +125,11 @@ class AttitudeEstimator:
                 magnetic_rejection=0.0,
                 rejection_timeout=c["rejection_timeout_s"],
             )
-            for k, gain in (("straight", c["gain"]), ("turn", c["turn_gain"]))
+            for k, gain in (
+                ("straight", c["gain"]),
+                ("settle", c["settle_gain"]),
+                ("turn", c["turn_gain"]),
+            )
         }
         self.ahrs = imufusion.Ahrs()
         self._regime = "straight"
@@ -127,6 +138,7 @@ class AttitudeEstimator:
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.samples = 0
         self.restarts = 0  # start-up ramps after a gap
+        self._settle_left = c["settle_s"]  # s of the settling gains still to go
         self.turning = False
         self.heading_rate = 0.0  # rad/s, low-passed
         self._speed = None  # (stamp, vx, vy): the boat's velocity in its heading's frame
@@ -164,6 +176,7 @@ class AttitudeEstimator:
             self.ahrs.set_quaternion(np.array(q, dtype=float))
             self._heading = heading_of(q)
         del self._history[:]
+        self._settle_left = self.cfg["settle_s"]
         self.restarts += 1
 
     def update(self, gyro, accel, stamp=None):
@@ -185,7 +198,7 @@ class AttitudeEstimator:
         f = self._compensated(w, accel, dt, stamp)
         t = self._turn(w, dt, stamp)
         f = (f[0] - t[0], f[1] - t[1], f[2] - t[2])
-        self._steer(stamp)
+        self._steer(stamp, dt)
         # the rate over the interval since the last sample: the mean of its two ends (the
         # sample's own rate alone puts the estimate dt/2 ahead: 0.06° at the thesis sea's 12°/s)
         m = w if prev is None else tuple(0.5 * (w[i] + prev[i]) for i in range(3))
@@ -255,18 +268,27 @@ class AttitudeEstimator:
         tx, ty = ax - rate * vy, ay + rate * vx
         return _body_from_world(q, (ch * tx - sh * ty, sh * tx + ch * ty, 0.0))
 
-    def _steer(self, stamp):
-        """The conservative gain while turning with no speed known."""
+    def _steer(self, stamp, dt):
+        """The gain: the conservative one while turning with no speed known, else the
+        settling one for settle_s after Fusion's start-up, else the steady one."""
         turning = abs(self.heading_rate) > self.cfg["turn_rate_deg_s"] * DEG
         self.turning = turning
-        regime = "turn" if turning and not self.speed_known(stamp) else "straight"
+        if turning and not self.speed_known(stamp):
+            regime = "turn"
+        elif self._settle_left > 0:
+            regime = "settle"
+            if not self.ahrs.get_flags().startup:
+                self._settle_left -= dt
+        else:
+            regime = "straight"
         if regime != self._regime:
             self._regime = regime
             self.ahrs.set_settings(self._settings[regime])
 
     def _learn_bias(self, f, dt):
         """The bias integral: the accelerometer residual Fusion corrects the gyro with, its
-        sign such that a bias b settles at b (PI: the residual e ≈ -b/K)."""
+        sign such that a bias b settles at b (PI: the residual e ≈ -b/K). The bias starts at 0:
+    the board's gyro offsets (calibration) are off already; this learns what is left."""
         if (
             self._regime == "turn"  # the lean would be learned as a bias
             or self.ahrs.get_flags().startup
@@ -278,9 +300,17 @@ class AttitudeEstimator:
             return
         g = self.ahrs.get_gravity()  # the world's up in the body frame (unit), NWU
         e = _cross((f[0] / n, f[1] / n, f[2] / n), (float(g[0]), float(g[1]), float(g[2])))
-        k = self.cfg["bias_gain"] * dt
+        k = self.cfg["settle_bias_gain" if self._regime == "settle" else "bias_gain"] * dt
         lim = self.cfg["bias_limit_deg_s"] * DEG
-        self.bias = tuple(max(-lim, min(lim, self.bias[i] - k * e[i])) for i in range(3))
+        # x and y only: the body z bias is seen only through the boat's tilt (2° of sea:
+        # 3.5 % of it), so learning it takes in noise; its yaw drift is the heading
+        # follower's (law.py), the tilt does not depend on it
+        b = self.bias
+        self.bias = (
+            max(-lim, min(lim, b[0] - k * e[0])),
+            max(-lim, min(lim, b[1] - k * e[1])),
+            b[2],
+        )
 
     def tilt_deg(self, q_true):
         """The tilt error (degrees) of the estimate against q_true: the angle between their

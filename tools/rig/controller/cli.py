@@ -85,6 +85,20 @@ def build_parser():
         help="motor boards (default: the site's, else motor1:1,2 motor2:3,4 motor3:5,6)",
     )
     ap.add_argument("--imu", help="the IMU board's node (default: the site's, else imu)")
+    ap.add_argument(
+        "--attitude",
+        choices=["chip", "own"],
+        help="the attitude compensated: chip (stewart/imu, the BNO055's fusion) or own "
+        "(stewart/imu/raw through the project's estimate; the IMU board in AMG mode) "
+        "(default: the site's, else chip)",
+    )
+    ap.add_argument(
+        "--lever-arm",
+        type=parse_vector,
+        metavar="X,Y,Z",
+        help="the IMU from the boat's centre of rotation, body frame, m "
+        "(default: the site's, else 0,0,0)",
+    )
     ap.add_argument("--no-predict", action="store_true", help="no attitude prediction")
     ap.add_argument(
         "--no-predict-accel",
@@ -166,6 +180,17 @@ def build_parser():
     return ap
 
 
+def parse_vector(text):
+    """ "x,y,z" -> three floats."""
+    try:
+        v = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        v = ()
+    if len(v) != 3:
+        raise argparse.ArgumentTypeError("three numbers x,y,z (m), not %r" % text)
+    return v
+
+
 def configured_speed(site=None):
     """The speed (mm/s) the motor boards are configured with: the slowest of the site's
     motion.v_max_mm_s (per board), else the firmware's default (firmware/motor/defaults.py)."""
@@ -225,6 +250,10 @@ def config_from_args(args, environ=None):
         if imus:
             cfg["imu"] = imus[0]
         user = user or s.controller_user
+        if s.attitude:
+            cfg["attitude"] = s.attitude
+        if s.lever_arm_m:
+            cfg["lever_arm"] = tuple(s.lever_arm_m)
         if password is None:
             try:
                 password = s.mqtt_password(user)
@@ -248,6 +277,10 @@ def config_from_args(args, environ=None):
             raise ConfigError("--boards: %s" % e) from None
     if args.imu:
         cfg["imu"] = args.imu
+    if args.attitude:
+        cfg["attitude"] = args.attitude
+    if args.lever_arm:
+        cfg["lever_arm"] = args.lever_arm
     if broker is None:
         raise ConfigError("--broker HOST:PORT (or --site) is needed")
     return cfg, broker, user, password

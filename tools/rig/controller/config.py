@@ -9,6 +9,11 @@ DEFAULTS = {
     "prefix": "stewart",
     "boards": DEFAULT_BOARDS,  # [(node, legs)], [{"node", "legs"}] or {node: legs}
     "imu": "imu",  # the IMU board's node name
+    # the attitude (sources.py, docs/ATTITUDE.md): "chip" (stewart/imu, the BNO055's fusion) or
+    # "own" (stewart/imu/raw through attitude.py: the IMU board in AMG mode)
+    "attitude": "chip",
+    "lever_arm": (0.0, 0.0, 0.0),  # m, body frame: the IMU from the boat's centre of rotation
+    "estimator": {},  # attitude.DEFAULTS overrides
     # control law
     "reference": "level",  # "level" | "first" | "drive" (see the module docstring)
     "centre": "platform",  # "platform" | "base"

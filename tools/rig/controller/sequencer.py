@@ -47,6 +47,8 @@ import math
 from tools.geometry import kinematics as K
 from tools.rig.controller.config import DEFAULTS, boards_from
 from tools.rig.controller.law import ControlLaw
+from tools.rig.controller.sources import TOPICS as ATTITUDE_TOPICS
+from tools.rig.controller.sources import AttitudeSources
 from tools.rig.controller.speeds import learned_speeds, leg_speed_budgets
 from tools.rig.controller.states import State
 from tools.rig.controller.status import Rates, status_of
@@ -105,6 +107,8 @@ class PlatformController:
         self.log = log or logging.getLogger("controller").info
         self.prefix = c["prefix"]
         self.law = ControlLaw(c)
+        self.attitude = AttitudeSources(c)  # stewart/imu or stewart/imu/raw drives the law
+        self._estimates = 0  # stewart/controller/attitude messages published
         self.motors = [_Board(n, legs) for n, legs in boards_from(c["boards"])]
         self.imu = _Board(c["imu"], kind="imu")
         self.boards = {b.node: b for b in self.motors + [self.imu]}
@@ -210,14 +214,13 @@ class PlatformController:
             elif kind == "V_Controller_State":
                 self.v_state[leg] = _Received(now, payload)
             return
-        if sub != "imu" and not sub.startswith("node/"):
-            return  # stewart/mag, stewart/imu/..., the controller's own: not needed
+        if sub not in ATTITUDE_TOPICS and not sub.startswith("node/"):
+            return  # stewart/mag, stewart/imu/calibration, ...: not needed
         body = _parse(payload)
         if body is None:
             return
-        if sub == "imu":
-            self.rates.count("imu")
-            self._on_imu(body, now)
+        if sub in ATTITUDE_TOPICS:
+            self._on_attitude(sub, body, now)
         elif sub.startswith("node/"):
             parts = sub.split("/")
             b = self.boards.get(parts[1]) if len(parts) == 3 else None
@@ -520,22 +523,25 @@ class PlatformController:
         self.law.start(K.lengths_from_pulses(self.last_sent[0]), ramp_s=self.cfg["resume_ramp_s"])
         self.log("controller: IMU data again after %.2f s: resuming" % gap)
 
-    def _on_imu(self, body, now):
+    def _on_attitude(self, sub, body, now):
+        """stewart/imu, stewart/imu/raw or stewart/speed (sources.py): the one that drives
+        the law (`attitude`) makes the set points; the estimate is published with every raw
+        sample, whichever drives."""
+        self.rates.count(sub)
         try:
-            o = body["orientation"]
-            q = K.quat_normalize(K.quat_from_msg(o))
-            w = body.get("angular_velocity") or {}
-            omega = (float(w.get("x", 0.0)), float(w.get("y", 0.0)), float(w.get("z", 0.0)))
-            a = body.get("linear_acceleration") or {}
-            acc = (float(a.get("x", 0.0)), float(a.get("y", 0.0)), float(a.get("z", 0.0)))
-            stamp = (body.get("header") or {}).get("stamp")
-            stamp = float(stamp) if isinstance(stamp, (int, float)) else None
-        except (KeyError, TypeError, ValueError):
+            sample = self.attitude.on_message(sub, body)
+        except ValueError:
             self.rates.count("bad_imu")
             return
-        if not all(math.isfinite(x) for x in q + omega + acc):
-            self.rates.count("bad_imu")
-            return
+        if sub == "imu/raw":
+            self._estimates += 1
+            msg = self.attitude.estimate_message(self._estimates)
+            self.publish(self.prefix + "/controller/attitude", msg)
+        if sample is not None:
+            self._on_imu(sample, now)
+
+    def _on_imu(self, sample, now):
+        q, omega, acc, stamp = sample.q, sample.omega, sample.acc, sample.stamp
         self.last_imu_t = now
         self.last_q = q
         self.heartbeats.heard(self.imu.node, now)
