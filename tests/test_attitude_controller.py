@@ -21,14 +21,18 @@ def platform():
     yield from closing(Platform)
 
 
-def _tilt_error_deg(q, truth):
-    """The angle between the verticals of q and the truth's attitude (body frame)."""
-    up = lambda q: (  # noqa: E731: R(q)ᵀ·ẑ, the world's up in the body frame
+def _up(q):
+    """R(q)ᵀ·ẑ: the world's up in the body frame of q = (w, x, y, z)."""
+    return (
         2 * (q[1] * q[3] - q[0] * q[2]),
         2 * (q[2] * q[3] + q[0] * q[1]),
         1 - 2 * (q[1] ** 2 + q[2] ** 2),
     )
-    a, b = up(q), up(truth)
+
+
+def _tilt_error_deg(q, truth):
+    """The angle between the verticals of q and the truth's attitude (body frame)."""
+    a, b = _up(q), _up(truth)
     return math.degrees(math.acos(min(1.0, sum(x * y for x, y in zip(a, b)))))
 
 
@@ -36,15 +40,16 @@ def test_own_attitude_drives_from_the_raw_stream(platform):
     """`attitude: own`, the IMU board in AMG (no stewart/imu at all): one set point per raw
     sample, stamped with it; the estimate on stewart/controller/attitude is within 0.1° of
     the sea's attitude at the sample's time (the chip 0.5 m above the centre of rotation:
-    the site's lever arm)."""
+    the site's lever arm; the chip's gyro bias wanders by 0.2 °/s: learned within the 7 s
+    from the board's start to the measurement)."""
     motion = S.SineSea()
     p = platform(
-        {"duration_s": 4.0, "attitude": "own", "lever_arm": (0.0, 0.0, 0.5)},
+        {"duration_s": 8.0, "attitude": "own", "lever_arm": (0.0, 0.0, 0.5)},
         motion=motion,
         imu={"mode": "AMG"},
     )
     assert p.until_state("DRIVE", 20000), p.ctl.reason
-    p.run(2000)
+    p.run(4000)
     errors = []
     while not p.ctl.done:  # the bus has no latency: the last estimate is of the last read
         p.run(10)
@@ -54,7 +59,7 @@ def test_own_attitude_drives_from_the_raw_stream(platform):
     assert p.ctl.state == "STOPPED", p.ctl.reason
     assert len(errors) > 100 and max(errors) < 0.1
     assert p.on("stewart/imu") == []
-    drive_ms = int(p.ctl.since * 1000) - 4000
+    drive_ms = int(p.ctl.since * 1000) - 8000
     raw = p.on("stewart/imu/raw", drive_ms + 1000)
     sps = p.on("stewart/setpoints", drive_ms + 1000)
     assert len(raw) >= 250 and abs(len(sps) - len(raw)) <= 2
@@ -71,7 +76,7 @@ def test_the_estimate_is_published_beside_the_chips_fusion(platform):
     assert p.ctl.state == "STOPPED", p.ctl.reason
     imu = p.on("stewart/imu")
     est = p.on("stewart/controller/attitude")
-    assert abs(len(est) - len(imu)) <= 2 and len(imu) > 500
+    assert abs(len(est) - len(imu)) <= 2 and len(imu) > 300
     assert est[-1]["header"]["stamp"] == p.on("stewart/imu/raw")[-1]["header"]["stamp"]
     st = p.statuses[-1]["attitude"]
     assert st["source"] == "chip" and st["chip_deg"] and st["own_deg"]

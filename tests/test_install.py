@@ -1,5 +1,6 @@
 """The package installs into a fresh virtual environment with only the rig host's dependencies
-(requirements.txt: no Node, no amqtt, no pytest; numpy for imufusion) and works from another directory:
+(requirements.txt: no Node, no amqtt, no pytest; numpy for imufusion) and works from another
+directory:
 the firmware and the Mosquitto template travel inside it (setup.py: tools/rig/bundle/).
 
 Slow: a fresh venv, pip from the package index (about a minute)."""

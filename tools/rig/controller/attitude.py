@@ -20,14 +20,13 @@ correction. Around it, what a boat needs and Fusion does not have:
     `turn_rate_deg_s`, and the bias is not learned: the lean builds up over 1/turn_gain s
     instead of 1/gain.
 After a gap in the samples (longer than `gap_s`), Fusion re-enters its start-up ramp from
-the last attitude (heading and bias kept): the tilt re-converges within its 3 s. After each
-start-up, `settle_s` of higher gains (`settle_gain`, `settle_bias_gain`) learn the bias
-quickly before the steady gains take over.
+the last attitude (heading and bias kept): the tilt re-converges within its 3 s.
 
 Units: gyro rad/s, accelerometer m/s² (specific force, gravity included: +g up at rest),
 quaternions (w, x, y, z) body -> world (z up), as on the wire.
 """
 
+import collections
 import math
 
 import imufusion
@@ -39,24 +38,26 @@ LAG = 2  # samples: the accelerometer compensated is this old (see _compensated)
 STARTUP_S = 3.0  # Fusion's start-up ramp (FusionAhrs.c STARTUP_PERIOD): gain 10 -> K
 
 DEFAULTS = {
-    # Fusion's gain K: the accelerometer's time constant 1/K s. With the lever arm taken off,
-    # what is left at the wave frequency is noise, and the bias loop wants speed: in
-    # bench/attitude.py's seas K 0.3 / 0.5 / 0.8 left 0.021 / 0.025 / 0.035° rms without a
-    # bias, 0.107 / 0.029 / 0.036° with 0.1-0.17 °/s of it (30 s after the start)
-    "gain": 0.5,
-    "bias_gain": 0.0625,  # 1/s²: the bias integral (PI, ζ = K / (2·√bias_gain) = 1: 4 s)
+    # Fusion's gain K (the accelerometer's time constant 1/K s) and the bias integral's
+    # (1/s²; PI with ζ = K / (2·√bias_gain) = 0.7). With the lever arm taken off, what the
+    # accelerometer leaves at the wave frequency is small, and the bias loop has to follow
+    # the BNO055 model's wandering bias (up to 0.3 °/s over minutes: a ramp leaves a tilt
+    # error of ramp / bias_gain). Tilt error rms on the chip model in AMG (0.5 m lever arm,
+    # seeds 0/1/2, sine and irregular, 20-60 s): K 0.5 ζ 1: 0.166/0.029/0.021°; K 1 ζ 0.7:
+    # 0.026/0.015/0.015°; K 1.5 ζ 0.7: 0.019/0.016/0.017°; K 2: 0.021/0.019/0.021°; K 3:
+    # 0.037/0.035/0.037°.
+    "gain": 1.5,
+    "bias_gain": 1.15,
     "bias_limit_deg_s": 2.0,  # the bias estimate is clamped to this (the BNO055's gyro ZRO)
     "rejection_deg": 10.0,  # Fusion's acceleration rejection: a residual beyond this is ignored
     "rejection_timeout_s": 5.0,  # ... for at most this long
     "lever_arm": (0.0, 0.0, 0.0),  # m, body frame: the IMU from the boat's centre of rotation
-    # after Fusion's start-up (and after a gap): higher gains for settle_s, for the bias to
-    # be learned within seconds (τ ≈ 2/K: 1.3 s) rather than the steady loop's 4 s
-    "settle_s": 10.0,
-    "settle_gain": 1.5,
-    "settle_bias_gain": 0.5625,  # 1/s²: ζ = 1 with settle_gain
     "turn_gain": 0.01,  # Fusion's gain while turning with no speed known (100 s)
     "turn_rate_deg_s": 1.5,  # |heading rate| (low-passed) that counts as turning
     "turn_tau_s": 1.0,  # s: that low-pass
+    # s: entering a turn with no speed known, the bias goes back to what it was this long
+    # before (the lean of the turn's first second, before the low-pass saw it, is no bias)
+    "turn_rewind_s": 3.0,
     "speed_timeout_s": 2.0,  # s: a speed older than this is not used
     "gap_s": 0.1,  # s: samples further apart than this restart the tilt (start-up ramp)
     "nominal_dt": 0.01,  # s: the sample period when stamps are missing or doubtful
@@ -87,20 +88,6 @@ def _world_from_body(q, v):
     )
 
 
-def _advanced(q, w, dt):
-    """q turned on by the body rate w (rad/s) for dt (first order, normalised)."""
-    hx, hy, hz = 0.5 * dt * w[0], 0.5 * dt * w[1], 0.5 * dt * w[2]
-    a, b, c, d = q
-    a, b, c, d = (
-        a - b * hx - c * hy - d * hz,
-        b + a * hx + c * hz - d * hy,
-        c + a * hy - b * hz + d * hx,
-        d + a * hz + b * hy - c * hx,
-    )
-    n = math.sqrt(a * a + b * b + c * c + d * d)
-    return (a / n, b / n, c / n, d / n)
-
-
 def heading_of(q):
     """The yaw (rad) of q: the world direction of its body x, projected on the horizontal."""
     w, x, y, z = q
@@ -125,11 +112,7 @@ class AttitudeEstimator:
                 magnetic_rejection=0.0,
                 rejection_timeout=c["rejection_timeout_s"],
             )
-            for k, gain in (
-                ("straight", c["gain"]),
-                ("settle", c["settle_gain"]),
-                ("turn", c["turn_gain"]),
-            )
+            for k, gain in (("straight", c["gain"]), ("turn", c["turn_gain"]))
         }
         self.ahrs = imufusion.Ahrs()
         self._regime = "straight"
@@ -138,13 +121,16 @@ class AttitudeEstimator:
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.samples = 0
         self.restarts = 0  # start-up ramps after a gap
-        self._settle_left = c["settle_s"]  # s of the settling gains still to go
         self.turning = False
         self.heading_rate = 0.0  # rad/s, low-passed
         self._speed = None  # (stamp, vx, vy): the boat's velocity in its heading's frame
         self._speed_prev = None
         self._speed_dot = (0.0, 0.0)
-        self._history = []  # the last 2·LAG + 1 samples: (gyro less bias, accelerometer, q)
+        # the last 2·LAG + 1 samples: (gyro less bias, accelerometer, the estimate before it)
+        self._history = []
+        self._bias_past = collections.deque(
+            maxlen=max(1, round(c["turn_rewind_s"] / c["nominal_dt"]))
+        )
         self._last_stamp = None
         self._heading = 0.0  # rad: put back on Fusion's output during its start-up
 
@@ -176,7 +162,6 @@ class AttitudeEstimator:
             self.ahrs.set_quaternion(np.array(q, dtype=float))
             self._heading = heading_of(q)
         del self._history[:]
-        self._settle_left = self.cfg["settle_s"]
         self.restarts += 1
 
     def update(self, gyro, accel, stamp=None):
@@ -198,7 +183,7 @@ class AttitudeEstimator:
         f = self._compensated(w, accel, dt, stamp)
         t = self._turn(w, dt, stamp)
         f = (f[0] - t[0], f[1] - t[1], f[2] - t[2])
-        self._steer(stamp, dt)
+        self._steer(stamp)
         # the rate over the interval since the last sample: the mean of its two ends (the
         # sample's own rate alone puts the estimate dt/2 ahead: 0.06° at the thesis sea's 12°/s)
         m = w if prev is None else tuple(0.5 * (w[i] + prev[i]) for i in range(3))
@@ -228,7 +213,7 @@ class AttitudeEstimator:
         accelerometer of that sample is the one compensated, then turned into the body
         frame of now by the estimate's own rotation since (exact to the gyro's accuracy)."""
         hist = self._history
-        hist.append((w, accel, self.q))
+        hist.append((w, accel, self.q))  # self.q: the estimate as of the previous sample
         if len(hist) > 2 * LAG + 1:
             del hist[0]
         if len(hist) < 2 * LAG + 1:
@@ -236,7 +221,8 @@ class AttitudeEstimator:
         r = self.lever_arm
         w4, w3, w1, w0 = hist[0][0], hist[1][0], hist[3][0], hist[4][0]
         alpha = tuple((w0[i] + 2 * w1[i] - 2 * w3[i] - w4[i]) / (8 * dt) for i in range(3))
-        wc, fc, qc = hist[LAG]
+        wc, fc, _ = hist[LAG]
+        qc = hist[LAG + 1][2]  # the estimate at that sample's time (stored with the next)
         tangential = _cross(alpha, r)
         centripetal = _cross(wc, _cross(wc, r))
         f = (
@@ -244,10 +230,9 @@ class AttitudeEstimator:
             fc[1] - tangential[1] - centripetal[1],
             fc[2] - tangential[2] - centripetal[2],
         )
-        # into the body frame of now: the world from then, the body of now (the estimate
-        # advanced by this sample's rate)
-        now = _advanced(self.q, w, dt)
-        return _body_from_world(now, _world_from_body(qc, f))
+        # into the frame Fusion compares it in: its gravity is that of its attitude before
+        # this sample's update (FusionAhrsUpdate: HalfGravity, then the integration)
+        return _body_from_world(self.q, _world_from_body(qc, f))
 
     def _turn(self, w, dt, stamp):
         """The boat's own horizontal acceleration in the turn (body frame; zero without a
@@ -268,27 +253,21 @@ class AttitudeEstimator:
         tx, ty = ax - rate * vy, ay + rate * vx
         return _body_from_world(q, (ch * tx - sh * ty, sh * tx + ch * ty, 0.0))
 
-    def _steer(self, stamp, dt):
-        """The gain: the conservative one while turning with no speed known, else the
-        settling one for settle_s after Fusion's start-up, else the steady one."""
+    def _steer(self, stamp):
+        """The conservative gain while turning with no speed known."""
         turning = abs(self.heading_rate) > self.cfg["turn_rate_deg_s"] * DEG
         self.turning = turning
-        if turning and not self.speed_known(stamp):
-            regime = "turn"
-        elif self._settle_left > 0:
-            regime = "settle"
-            if not self.ahrs.get_flags().startup:
-                self._settle_left -= dt
-        else:
-            regime = "straight"
+        regime = "turn" if turning and not self.speed_known(stamp) else "straight"
         if regime != self._regime:
             self._regime = regime
             self.ahrs.set_settings(self._settings[regime])
+            if regime == "turn" and self._bias_past:
+                self.bias = self._bias_past[0]
 
     def _learn_bias(self, f, dt):
         """The bias integral: the accelerometer residual Fusion corrects the gyro with, its
-        sign such that a bias b settles at b (PI: the residual e ≈ -b/K). The bias starts at 0:
-    the board's gyro offsets (calibration) are off already; this learns what is left."""
+            sign such that a bias b settles at b (PI: the residual e ≈ -b/K). The bias starts at 0:
+        the board's gyro offsets (calibration) are off already; this learns what is left."""
         if (
             self._regime == "turn"  # the lean would be learned as a bias
             or self.ahrs.get_flags().startup
@@ -300,7 +279,8 @@ class AttitudeEstimator:
             return
         g = self.ahrs.get_gravity()  # the world's up in the body frame (unit), NWU
         e = _cross((f[0] / n, f[1] / n, f[2] / n), (float(g[0]), float(g[1]), float(g[2])))
-        k = self.cfg["settle_bias_gain" if self._regime == "settle" else "bias_gain"] * dt
+        self._bias_past.append(self.bias)
+        k = self.cfg["bias_gain"] * dt
         lim = self.cfg["bias_limit_deg_s"] * DEG
         # x and y only: the body z bias is seen only through the boat's tilt (2° of sea:
         # 3.5 % of it), so learning it takes in noise; its yaw drift is the heading
