@@ -120,7 +120,8 @@ def test_cli_and_site_choose_the_attitude(tmp_path):
     with pytest.raises(SystemExit):
         C.build_parser().parse_args(["--lever-arm", "0,0"])
     site = json.loads(open("site/thesis-rig.json").read())
-    site["controller"].update(attitude="own", lever_arm_m=[0, 0, 0.7])
+    site["controller"]["attitude"] = "own"
+    site["boat"] = {"imu_lever_arm_m": [0, 0, 0.7]}
     path = tmp_path / "rig.json"
     path.write_text(json.dumps(site))
     (tmp_path / "rig.secrets.json").write_text(
@@ -132,4 +133,4 @@ def test_cli_and_site_choose_the_attitude(tmp_path):
         )
     )
     cfg = C.config_from_args(C.build_parser().parse_args(["--site", str(path)]), environ={})[0]
-    assert cfg["attitude"] == "own" and cfg["lever_arm"] == (0, 0, 0.7)
+    assert cfg["attitude"] == "own" and cfg["lever_arm"] == (0.0, 0.0, 0.7)

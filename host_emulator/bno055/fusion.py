@@ -7,12 +7,16 @@ in COMPASS), on the chip-frame data after the written offsets:
 - gyro integration (modes with the gyroscope), less the fusion's own bias estimate;
 - the slow-motion threshold: while the rate (its norm) stays below `still_dps` for
   `still_hold_s`, the gyro is ignored and the fused rate reads zero (the output "frozen");
-  the fusion then takes what the gyro reads as its bias (time constant `tau_bias_s`);
+  if the accelerometer is still too (within `still_acc_ms2` of its running mean for a
+  second), the fusion takes what the gyro reads for its bias (time constant `tau_bias_s`):
+  a slow steady rotation is calibrated away;
 - the accelerometer's tilt correction with time constant `tau_acc_s`: the estimate's vertical
   is pulled towards the measured specific force, so it leans under a sustained horizontal
   acceleration (by atan(a/g) in the long run);
 - the magnetometer's heading correction (modes with the magnetometer), `tau_mag_s`, about the
   vertical only;
+- what the corrections keep adding is taken for gyro bias (`tau_bias_track_s`: an integral
+  term, so a constant bias leaves no lasting tilt);
 - the outputs (orientation, fused rate, gravity) are those of `delay_ms` earlier.
 No gyroscope (COMPASS, M4G): the attitude is the accelerometer's and magnetometer's, through
 the same corrections. The filter starts at the mode's start from the first sample: tilt from
@@ -34,12 +38,15 @@ from host_emulator import sea
 from host_emulator.bno055.registers import COMPASS, IMU, M4G, MODE_SENSORS, NDOF, NDOF_FMC_OFF
 
 ALGO_HZ = {IMU: 100, COMPASS: 20, M4G: 50, NDOF_FMC_OFF: 100, NDOF: 100}  # DS Table 3-14
+ACC_STILL_S = 1.0  # the accelerometer counts as still after this long near its mean (FACTS A7)
 
 # parameter: (low, high, "lin" | "log"), drawn per seed; sources and reasons: FACTS A7
 SPREAD = {
     "still_dps": (2.0, 5.0, "lin"),
     "still_hold_s": (0.0, 5.0, "lin"),
     "tau_bias_s": (1.0, 10.0, "log"),
+    "still_acc_ms2": (0.05, 0.5, "log"),
+    "tau_bias_track_s": (20.0, 200.0, "log"),
     "tau_acc_s": (0.5, 8.0, "log"),
     "tau_mag_s": (2.0, 30.0, "log"),
     "delay_ms": (5.0, 40.0, "lin"),
@@ -158,6 +165,9 @@ class Fusion:
         self._k_acc = 1.0 / params["tau_acc_s"]
         self._k_mag = 1.0 / params["tau_mag_s"]
         self._k_bias = self.dt / params["tau_bias_s"]
+        self._k_track = self.dt / params["tau_bias_track_s"]
+        self._acc_mean = None  # the accelerometer's running mean (still or not)
+        self.acc_still_s = 0.0  # how long it has stayed near that mean
 
     def advance(self, t_us, raw_at):
         """Run every algorithm step up to t_us; raw_at(t) -> (acc, mag, gyr, ...), chip
@@ -181,20 +191,37 @@ class Fusion:
 
     def _step(self, t, acc, mag, gyr):
         mag = mag if self.use_mag else None
-        rate = (0.0, 0.0, 0.0)
+        rate = self._gyro(gyr, self._acc_still(acc)) if self.use_gyro else (0.0, 0.0, 0.0)
         if self.q is None:
             self.q = initial_quat(acc, mag)
         else:
-            if self.use_gyro:
-                rate = self._gyro(gyr)
-            self.q = _rotate(self.q, self._corrected(rate, acc, mag), self.dt)
+            p = self._history[-1].rate  # the step covers (t − dt, t]: its mean rate
+            mean = ((p[0] + rate[0]) / 2, (p[1] + rate[1]) / 2, (p[2] + rate[2]) / 2)
+            self.q = _rotate(self.q, self._corrected(mean, acc, mag), self.dt)
         h = self._history
         h.append(Snapshot(t, self.q, rate, acc, self.frozen))
         if len(h) > self._keep:
             del h[0]
 
-    def _gyro(self, gyr):
-        """The fused rate (rad/s): the gyro less the bias estimate, or zero while frozen."""
+    def _acc_still(self, acc):
+        """Whether the accelerometer has stayed within still_acc_ms2 of its running mean
+        (time constant ACC_STILL_S) for ACC_STILL_S."""
+        m = self._acc_mean
+        if m is None:
+            self._acc_mean = acc
+            return False
+        k = self.dt / ACC_STILL_S
+        self._acc_mean = m = tuple(a + (b - a) * k for a, b in zip(m, acc))
+        d = (acc[0] - m[0], acc[1] - m[1], acc[2] - m[2])
+        if math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2]) < self.p["still_acc_ms2"]:
+            self.acc_still_s += self.dt
+        else:
+            self.acc_still_s = 0.0
+        return self.acc_still_s >= ACC_STILL_S
+
+    def _gyro(self, gyr, acc_still):
+        """The fused rate (rad/s): the gyro less the bias estimate, or zero while frozen;
+        frozen with a still accelerometer, the fusion takes what the gyro reads for bias."""
         b = self.bias
         w = (gyr[0] - b[0], gyr[1] - b[1], gyr[2] - b[2])
         if math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2]) < self._still:
@@ -204,6 +231,8 @@ class Fusion:
         self.frozen = self.still_s > 0 and self.still_s >= self.p["still_hold_s"]
         if not self.frozen:
             return w
+        if not acc_still:
+            return (0.0, 0.0, 0.0)
         k = self._k_bias  # still, as the fusion believes: what the gyro reads is its bias
         self.bias = (
             b[0] + (gyr[0] - b[0]) * k,
@@ -216,15 +245,18 @@ class Fusion:
         """rate + the accelerometer's and magnetometer's corrections (chip frame, rad/s)."""
         m = sea.matrix_from_quat(self.q)
         up = m[2]  # the world's vertical in chip axes
-        wx, wy, wz = rate
+        cx = cy = cz = 0.0
         an = _norm(acc)
         if an is not None:
             e = sea.cross(an, up)  # turns the estimated vertical towards the measured one
             k = self._k_acc
-            wx, wy, wz = wx + k * e[0], wy + k * e[1], wz + k * e[2]
+            cx, cy, cz = k * e[0], k * e[1], k * e[2]
         if mag is not None:
             north_x = m[0][0] * mag[0] + m[0][1] * mag[1] + m[0][2] * mag[2]
             west_y = m[1][0] * mag[0] + m[1][1] * mag[1] + m[1][2] * mag[2]
             k = -self._k_mag * math.atan2(west_y, north_x)  # about the vertical only
-            wx, wy, wz = wx + k * up[0], wy + k * up[1], wz + k * up[2]
-        return (wx, wy, wz)
+            cx, cy, cz = cx + k * up[0], cy + k * up[1], cz + k * up[2]
+        if self.use_gyro:  # what the corrections keep adding is taken for gyro bias
+            k, b = self._k_track, self.bias
+            self.bias = (b[0] - k * cx, b[1] - k * cy, b[2] - k * cz)
+        return (rate[0] + cx, rate[1] + cy, rate[2] + cz)

@@ -241,12 +241,18 @@ def site_schema():
                 "additionalProperties": False,
                 "properties": {
                     "user": NAME,
-                    # the attitude the controller compensates (docs/ATTITUDE.md), and where
-                    # the IMU sits from the boat's centre of rotation (body frame, m)
+                    # the attitude the controller compensates (docs/ATTITUDE.md)
                     "attitude": {"enum": ["chip", "own"]},
-                    "lever_arm_m": {
+                    "_comment": COMMENT,
+                },
+            },
+            "boat": {
+                "type": "object",
+                "additionalProperties": False,
+                "properties": {
+                    "imu_lever_arm_m": {
                         "type": "array",
-                        "items": {"type": "number", "minimum": -50, "maximum": 50},
+                        "items": {"type": "number", "minimum": -20, "maximum": 20},
                         "minItems": 3,
                         "maxItems": 3,
                     },

@@ -96,8 +96,8 @@ def build_parser():
         "--lever-arm",
         type=parse_vector,
         metavar="X,Y,Z",
-        help="the IMU from the boat's centre of rotation, body frame, m "
-        "(default: the site's, else 0,0,0)",
+        help="the IMU from the boat's centre of rotation, body frame, m, for the own "
+        "estimate (default: the site's boat.imu_lever_arm_m, else 0,0,0)",
     )
     ap.add_argument("--no-predict", action="store_true", help="no attitude prediction")
     ap.add_argument(
@@ -252,8 +252,7 @@ def config_from_args(args, environ=None):
         user = user or s.controller_user
         if s.attitude:
             cfg["attitude"] = s.attitude
-        if s.lever_arm_m:
-            cfg["lever_arm"] = tuple(s.lever_arm_m)
+        cfg["lever_arm"] = s.imu_lever_arm_m  # boat.imu_lever_arm_m (SPEC §9.5)
         if password is None:
             try:
                 password = s.mqtt_password(user)
