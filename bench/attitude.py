@@ -18,12 +18,16 @@ first `--settle` seconds (the filters' start): roll and pitch together (rms and 
 and yaw (rms and peak, degrees; relative modes: against the yaw at the start).
 
 Estimates (ESTIMATORS, name -> Estimator): "chip", the chip's own fusion (its quaternion,
-QUA). Another estimate is a function estimate(samples, lever_arm_m, speed) -> [(roll,
-pitch, yaw), ...] (rad, one per sample; samples: host_emulator.bno055.stream.Sample, what the
-IMU board reads of the chip; lever_arm_m: the site's; speed: the boat's speed through the
-water at t, speed(t) -> m/s, as a speed topic would give it, or None on a pontoon) with the
-operating mode it needs the chip in: `ESTIMATORS["own"] = Estimator(f, mode=...)`, or
-`--estimator own=package.module:function[@MODE]`.
+QUA, in NDOF); "own", the project's estimate (tools/rig/controller/attitude.py, as the
+controller runs it with `attitude: own`) from the chip in AMG (rates no fusion holds at
+zero, FACTS A8), the thesis' offsets taken off as the IMU board does (AMG's data are
+uncompensated, DS 3.6), the lever arm and, underway, the boat's speed. Another estimate is
+a function estimate(samples, lever_arm_m, speed) -> [(roll, pitch, yaw), ...] (rad, one per
+sample; samples: host_emulator.bno055.stream.Sample, what the IMU board reads of the chip;
+lever_arm_m: the site's; speed: the boat's speed through the water at t, speed(t) -> m/s,
+as a speed topic would give it, or None on a pontoon) with the operating mode it needs the
+chip in: `ESTIMATORS["name"] = Estimator(f, mode=...)`, or
+`--estimator name=package.module:function[@MODE]`.
 """
 
 import argparse
@@ -62,7 +66,33 @@ def chip_attitude(samples, lever_arm_m=None, speed=None):
     return [S.euler_from_quat(s.q) for s in samples]
 
 
-ESTIMATORS = {"chip": Estimator(chip_attitude)}
+def own_attitude(samples, lever_arm_m=None, speed=None):
+    """The project's estimate (AttitudeEstimator with its defaults, the site's lever arm),
+    fed what the IMU board publishes on stewart/imu/raw: the samples less the offsets the
+    board takes off in AMG (the thesis' offsets, placement P1), and the speed a GNSS bridge
+    would publish on stewart/speed (10 Hz)."""
+    from tools.rig.controller.attitude import AttitudeEstimator
+
+    acc_off = [v / registers.ACC_LSB_PER_MS2 for v in registers.THESIS_ACC_OFFSETS]
+    gyr_off = [math.radians(v / registers.GYR_LSB_PER_DPS) for v in registers.THESIS_GYR_OFFSETS]
+    est = AttitudeEstimator({"lever_arm": lever_arm_m or (0.0, 0.0, 0.0)})
+    out = []
+    next_speed = None
+    for s in samples:
+        if speed is not None and (next_speed is None or s.t >= next_speed):
+            est.set_speed(s.t, speed(s.t))
+            next_speed = s.t + SPEED_PERIOD_S
+        q = est.update(
+            tuple(s.gyr[i] - gyr_off[i] for i in range(3)),
+            tuple(s.acc[i] - acc_off[i] for i in range(3)),
+            s.t,
+        )
+        out.append(S.euler_from_quat(q))
+    return out
+
+
+SPEED_PERIOD_S = 0.1  # a GNSS receiver's 10 Hz
+ESTIMATORS = {"chip": Estimator(chip_attitude), "own": Estimator(own_attitude, mode=registers.AMG)}
 
 
 def _wrap(a):
