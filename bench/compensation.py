@@ -56,6 +56,10 @@ CONFIGS = {
     "this project": {"controller": {}, "motor_gains": None},
 }
 SEAS = ("sine", "irregular")
+# the attitude sources' rows: these seas (the pontoon's and a boat's: swell, underway with a
+# 90° turn at 6°/s, its speed on stewart/speed), realistic actuators at 72.1 mm/s, 20 ms
+ATTITUDE_SEAS = ("sine", "irregular", "swell", "underway")
+ATTITUDES = ("chip", "own")
 V_MAX = (72.1, 112.0)
 LATENCY_MS = (0, 20, 100)
 SEED = 1
@@ -67,12 +71,17 @@ def one_run(args):
     config, sea_name, v_max, latency_ms, seconds = args[:5]
     actuators, nominal = args[5:7] if len(args) > 5 else ("ideal", v_max)
     imu = args[7] if len(args) > 7 else {}  # Platform's imu, lever_arm_m
+    attitude = args[8] if len(args) > 8 else "chip"  # the controller's attitude source
     from host_emulator.platform import Platform
     from host_emulator.run import make_sea
     from tools.rig.controller import PlatformController
 
     c = CONFIGS[config]
     cfg = dict(c["controller"], v_max=(v_max or nominal) / 1000.0)
+    board_imu = {}
+    if attitude == "own":  # the board in AMG, the controller's estimate with the lever arm
+        cfg.update(attitude="own", lever_arm=imu.get("lever_arm_m", LEVER_ARM_M))
+        board_imu["imu_mode"] = "AMG"
     with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
         t0 = time.perf_counter()
         p = Platform(
@@ -85,6 +94,7 @@ def one_run(args):
             actuators=actuators,
             nominal_mm_s=nominal,
             **imu,
+            **board_imu,
         )
     try:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -104,6 +114,7 @@ def one_run(args):
     r["count_error"] = max(abs(x[4]) for x in r["learned"])
     r.update(
         config=config,
+        attitude=attitude,
         sea=sea_name,
         v_max=nominal,
         latency_ms=latency_ms,
@@ -161,6 +172,12 @@ def main(argv=None):
         )
         for s in SEAS
     ]
+    runs += [
+        ("this project", s, 72.1, 20, args.seconds, "realistic", 72.1, imu, att)
+        for s in ATTITUDE_SEAS
+        for att in ATTITUDES
+        if s not in SEAS or att == "own"  # the chip on the pontoon seas: the rows above
+    ]
     print(
         "# .venv/bin/python bench/compensation.py%s"
         % (" " + " ".join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else "")
@@ -178,8 +195,9 @@ def main(argv=None):
         )
     )
     print()
-    head = "%-12s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %6s" % (
+    head = "%-12s %-4s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %6s" % (
         "config",
+        "att",
         "sea",
         "actuators",
         "board",
@@ -201,10 +219,11 @@ def main(argv=None):
         rows = list(pool.map(one_run, runs))
     for r in rows:
         print(
-            "%-12s %-9s %-15s %6s %7d | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | "
+            "%-12s %-4s %-9s %-15s %6s %7d | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | "
             "%7.1f %7.1f | %7.2f | %5.1f×"
             % (
                 r["config"],
+                r["attitude"],
                 r["sea"],
                 r["actuators"],
                 "%.1f" % r["board_v_max"] if r["board_v_max"] else "dflt",
@@ -227,6 +246,10 @@ def main(argv=None):
     print(
         "ratio: 1 - rms(platform tilt)/rms(boat tilt); leg v: peak leg speed used, mm/s; "
         "lat: IMU sample read -> PWM update, ms;"
+    )
+    print(
+        "att: the attitude the controller compensates: chip (stewart/imu, the BNO055's "
+        "fusion, NDOF), own (the project's estimate from stewart/imu/raw, the board in AMG)"
     )
     print(
         "speed: virtual s per wall s of the whole run (boot, homing, parking, compensation), "

@@ -24,6 +24,7 @@ from that sample (matched by the set point's `stamp`, the IMU header stamp).
 Runs in lockstep (virtual clock, in-process bus, deterministic, faster than real time).
 """
 
+import json
 import heapq
 import math
 import random
@@ -214,6 +215,8 @@ class Platform:
         nominal_mm_s=DATASHEET_MM_S,
         imu="chip",
         lever_arm_m=LEVER_ARM_M,
+        imu_mode="NDOF",
+        speed_hz=10.0,
     ):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute.
@@ -228,7 +231,10 @@ class Platform:
         imu: the BNO055 model's fusion, "chip" (its own fusion of its sensors, a seeded
         spread from `seed`: host_emulator/bno055/fusion.py) or "ideal" (the truth plus
         noise: the comparison case); lever_arm_m: where it sits from the boat's centre of
-        rotation (boat frame, m)."""
+        rotation (boat frame, m); imu_mode: the IMU board's imu.mode (AMG for the
+        controller's own estimate). A sea with a speed (host_emulator/underway.py) has it
+        published on stewart/speed at speed_hz (geometry_msgs/TwistStamped, SPEC §9.2), as
+        a GNSS bridge would (0: not published)."""
         self.sea = sea
         # the actuators move in 5 ms steps (the lag's exact solution; edges at their exact
         # times, turns inside a step included); boards sleep as main.py
@@ -264,7 +270,7 @@ class Platform:
             # control ticks do not line up with each other or with the IMU's samples
         # stewart/mag with every 10th sample: nothing here uses it (the boards' default: all)
         self.imu_board = ls.add_imu_board(
-            ls.imu_config(imu={"mag_every": mag_every}),
+            ls.imu_config(imu={"mag_every": mag_every, "mode": imu_mode}),
             motion=sea,
             seed=seed,
             fusion=imu,
@@ -277,6 +283,9 @@ class Platform:
         )
         ls.host.subscribe("stewart/#", self.controller.on_message)
         self._poll_us = 0
+        has_speed = speed_hz and hasattr(sea, "speed_at")
+        self._speed_every_us = int(1e6 / speed_hz) if has_speed else None
+        self._speed_us = 0
         ls.hooks.append(_Hook(self._step, self._next_us))
         self._instrument()
 
@@ -288,7 +297,24 @@ class Platform:
         if now_us >= self._poll_us:  # its messages come as they arrive; poll() is timeouts
             self._poll_us = now_us + CONTROLLER_POLL_US
             self.controller.poll()
+        if self._speed_every_us is not None and now_us >= self._speed_us:
+            self._speed_us = now_us + self._speed_every_us
+            self._publish_speed(now_us)
         self.truth.sample(now_us)
+
+    def _publish_speed(self, now_us):
+        """stewart/speed: the boat's speed along its heading (no current: through the water
+        = over ground), stamped with the host's time."""
+        t = now_us / 1e6
+        v, _ = self.sea.speed_at(t)
+        body = {
+            "header": {"stamp": round(t, 3), "frame_id": "base_link"},
+            "twist": {
+                "linear": {"x": round(v, 3), "y": 0.0, "z": 0.0},
+                "angular": {"x": 0.0, "y": 0.0, "z": 0.0},
+            },
+        }
+        self.ls.host.publish("stewart/speed", json.dumps(body))
 
     def _next_us(self):
         """When _step must run next: the controller's poll, a held message, a truth sample."""
@@ -298,6 +324,8 @@ class Platform:
             t = held[0][0]
         if self.truth.recording and self.truth._next_us < t:
             t = self.truth._next_us
+        if self._speed_every_us is not None and self._speed_us < t:
+            t = self._speed_us
         return t
 
     # -- latency: IMU sample -> PWM update --------------------------------------------------------

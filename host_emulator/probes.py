@@ -45,19 +45,19 @@ def _search_stamp(msg):
 
 def probe_imu(node, clock, sink):
     sample = node.sample
-    publish_imu = node.publish_imu
+    publish_raw = node.publish_raw  # with every sample, in every mode (beside stewart/imu)
     read_us = [0]
 
     def timed_sample(now):
         read_us[0] = clock.now_us()
         sample(now)
 
-    def timed_publish_imu(stamp):
+    def timed_publish_raw(stamp):
         sink("sample", round(stamp, 3), read_us[0])
-        publish_imu(stamp)
+        publish_raw(stamp)
 
     node.sample = timed_sample
-    node.publish_imu = timed_publish_imu
+    node.publish_raw = timed_publish_raw
 
 
 def probe_motor(node, clock, sink):
