@@ -222,9 +222,10 @@ def test_imu_board(clients):
             "stewart/imu/offsets",
             "stewart/node/imu/status",
             "stewart/imu",
+            "stewart/imu/raw",
         ],
     )
-    assert {"stewart/imu", "stewart/mag", "stewart/imu/calibration"} <= set(got)
+    assert {"stewart/imu", "stewart/imu/raw", "stewart/mag", "stewart/imu/calibration"} <= set(got)
     assert not {
         "stewart/M1/P_Controller_State",
         "stewart/setpoints",

@@ -41,6 +41,9 @@ EXPECTED = {
     "stewart/setpoints": "stewart/Setpoints",
     "stewart/controller/status": "stewart/ControllerStatus",
     "/attitude": "stewart/Attitude",
+    "stewart/imu/raw": "sensor_msgs/Imu",
+    "stewart/controller/attitude": "stewart/AttitudeEstimate",
+    "/attitude/estimate": "stewart/AttitudeEstimateDeg",
     "/platform/pose": "stewart/PlatformPose",
     "/tf": "foxglove.FrameTransforms",
     "/scene": "foxglove.SceneUpdate",
@@ -154,6 +157,11 @@ def test_counts_follow_the_published_rates(run):
     in_drive = [m for m in msgs["stewart/imu"] if m[0] >= sp[0][0]]
     assert len(sp) == pytest.approx(len(in_drive), rel=0.02)
     assert len(msgs["/attitude"]) == len(msgs["stewart/imu"])
+    # the controller's own estimate beside the chip's fusion, one per raw sample
+    assert len(msgs["stewart/controller/attitude"]) == len(msgs["stewart/imu/raw"])
+    assert len(msgs["/attitude/estimate"]) == len(msgs["stewart/controller/attitude"])
+    last = json.loads(msgs["/attitude/estimate"][-1][2])
+    assert last["chip"] and 0 <= last["difference_deg"] < 5
     assert len(msgs["/tf"]) == len(msgs["stewart/imu"]) + len(msgs["/platform/pose"])
     assert imu == pytest.approx(100.0, rel=0.02)
 

@@ -4,7 +4,7 @@ PINS = {
     "i2c": 0,  # hardware I2C (FACTS A6: SoftI2C on the ESP32 times out on the BNO055's stretching)
     "scl": 22,  # the ESP32 Arduino Wire pins the thesis used
     "sda": 21,
-    "freq": 400000,  # the BNO055's maximum (DS Table 4-8); one burst of 48 bytes takes ~1.1 ms
+    "freq": 400000,  # the BNO055's maximum (DS Table 4-8); one burst of 54 bytes takes ~1.3 ms
     "timeout_us": 50000,  # the port clamps it to the peripheral's maximum, ~13 ms (FACTS A6)
     "address": 0x28,
 }

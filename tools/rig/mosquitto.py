@@ -41,7 +41,13 @@ def board_topics(site, board):
             sub += [m + "P_Controller_Setting", m + "V_Controller_Setting"]
         return pub, sub
     return (
-        ["%s/imu" % p, "%s/mag" % p, "%s/imu/calibration" % p, "%s/imu/offsets" % p],
+        [
+            "%s/imu" % p,
+            "%s/imu/raw" % p,
+            "%s/mag" % p,
+            "%s/imu/calibration" % p,
+            "%s/imu/offsets" % p,
+        ],
         ["%s/cmd" % p],
     )
 

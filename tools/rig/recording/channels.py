@@ -17,6 +17,10 @@ Derived channels (derived.py's `Derived.on_message`), computed from what arrives
   tilt (the platform's: the angle of its z axis from the vertical). The pose here is the FK of
   the legs carried forward to the sample's arrival by their `process_value_dot` (a leg's state
   is up to one state period old; at the sea's 12°/s that is worth ~0.5° if left out).
+- `/attitude/estimate` (JSON, one per `stewart/controller/attitude`): the controller's own
+  attitude estimate (docs/ATTITUDE.md) as roll, pitch, yaw and tilt, beside the chip's last
+  fusion (`/attitude`'s boat) and the angle between the two verticals, so a recording has
+  both sources whichever the controller compensated.
 - `/tf` (foxglove.FrameTransforms): world → boat (the IMU's attitude) and boat → base (identity:
   the IMU is mounted aligned with the base, as the controller assumes) with every IMU sample;
   base → platform (the FK pose) and base → leg1…leg6 (at the base joint, z along the leg) with
@@ -85,6 +89,20 @@ IMU = _obj(
     ("header", "orientation"),
 )
 MAG = _obj({"header": HEADER, "magnetic_field": XYZ}, ("header", "magnetic_field"))
+TWIST = _obj(  # geometry_msgs/TwistStamped: stewart/speed (SPEC §9.2)
+    {"header": HEADER, "twist": _obj({"linear": XYZ, "angular": XYZ}, ("linear",))},
+    ("twist",),
+)
+ESTIMATE = _obj(  # geometry_msgs/QuaternionStamped and the estimate's own fields
+    {
+        "header": HEADER,
+        "quaternion": _obj({"x": NUM, "y": NUM, "z": NUM, "w": NUM}, "xyzw"),
+        "gyro_bias": XYZ,
+        "turning": BOOL,
+        "speed_known": BOOL,
+    },
+    ("header", "quaternion"),
+)
 CONTROLLER_STATE = _obj(
     {  # the thesis' P/V_Controller_State (firmware/motor: one per leg and loop)
         "header": HEADER,
@@ -142,6 +160,9 @@ INVALID = _obj({"topic": STR, "payload": STR}, ("topic", "payload"))
 # (the topic below the prefix: exact, or a "*" segment), schema name, schema
 MQTT_SCHEMAS = (
     ("imu", "sensor_msgs/Imu", IMU),
+    ("imu/raw", "sensor_msgs/Imu", IMU),
+    ("speed", "geometry_msgs/TwistStamped", TWIST),
+    ("controller/attitude", "stewart/AttitudeEstimate", ESTIMATE),
     ("mag", "sensor_msgs/MagneticField", MAG),
     ("imu/calibration", "stewart/ImuCalibration", CALIBRATION),
     ("imu/offsets", "stewart/ImuOffsets", ANY),
@@ -165,6 +186,7 @@ CONTROLLER_OUTPUTS = (
     "cmd",
     "node/*/cmd",
     "controller/status",
+    "controller/attitude",
     "M*/P_Controller_Setting",
     "M*/V_Controller_Setting",
 )
@@ -240,6 +262,20 @@ ATTITUDE = json_spec(
             "platform": _obj({"roll": NUM, "pitch": NUM, "tilt": NUM}),
             "residual_tilt_deg": NUM,
         }
+    ),
+)
+ESTIMATE_RPY = _obj({"roll": NUM, "pitch": NUM, "yaw": NUM, "tilt": NUM})
+OWN_ATTITUDE = json_spec(
+    "/attitude/estimate",
+    "stewart/AttitudeEstimateDeg",
+    _obj(
+        {
+            "stamp": {"type": ["number", "null"]},
+            "own": ESTIMATE_RPY,
+            "chip": ESTIMATE_RPY,
+            "difference_deg": NUM,
+        },
+        ("own",),
     ),
 )
 TRUTH = json_spec(

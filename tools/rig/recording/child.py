@@ -14,7 +14,7 @@ from tools.rig.recording import channels as C
 from tools.rig.recording.record import open_recorder
 
 NICE = 10  # below the controller's priority: on a busy host the control path goes first
-SPECS = {s.topic: s for s in (C.POLL, C.TRUTH, C.INVALID_SPEC, C.POSE, C.ATTITUDE)}
+SPECS = {s.topic: s for s in (C.POLL, C.TRUTH, C.INVALID_SPEC, C.POSE, C.ATTITUDE, C.OWN_ATTITUDE)}
 
 
 def serve(stream):

@@ -1,6 +1,6 @@
 """The derived channels of a recording (channels.py's module text): the platform's pose from
 its legs (forward kinematics), the boat's and the platform's attitudes, and Foxglove's
-transforms and scene, computed from the messages as they arrive. numpy and foxglove-sdk: only
+transforms and scene, computed from the messages as they arrive. foxglove-sdk (and numpy): only
 the recorder's process imports this (the controller's process does not).
 """
 
@@ -12,6 +12,7 @@ from foxglove import messages as fm
 from tools.geometry import kinematics as K
 from tools.rig.recording.channels import (
     ATTITUDE,
+    OWN_ATTITUDE,
     POSE,
     Spec,
     quat_from_matrix,
@@ -54,6 +55,8 @@ class Derived:
     def on_message(self, sub, body, t_ns):
         if sub == "imu":
             return self._imu(body, t_ns)
+        if sub == "controller/attitude":
+            return self._estimate(body)
         if sub.startswith("M") and sub.endswith("/P_Controller_State"):
             try:
                 leg = int(sub[1 : sub.index("/")])
@@ -138,6 +141,27 @@ class Derived:
         if self.foxglove:
             out.append((self.TF, self._boat_tf(q, t_ns), None))
         return out
+
+    def _estimate(self, body):
+        """/attitude/estimate: the controller's estimate, beside the chip's last fusion."""
+        try:
+            q = K.quat_normalize(K.quat_from_msg(body["quaternion"]))
+        except (KeyError, TypeError, ValueError):
+            return ()
+        own = K.quat_to_matrix(q)
+        r, p, y = rpy_deg(own)
+        d = {
+            "stamp": (body.get("header") or {}).get("stamp"),
+            "own": {"roll": r, "pitch": p, "yaw": y, "tilt": tilt_deg(own)},
+        }
+        chip = self.boat
+        if chip is not None:
+            r, p, y = rpy_deg(chip)
+            d["chip"] = {"roll": r, "pitch": p, "yaw": y, "tilt": tilt_deg(chip)}
+            # the verticals in the body frame: the rotations' third rows
+            dot = sum(own[6 + k] * chip[6 + k] for k in range(3))
+            d["difference_deg"] = float(np.degrees(np.arccos(min(1.0, max(-1.0, dot)))))
+        return [(OWN_ATTITUDE, json.dumps(d).encode(), None)]
 
     def _pose_at(self, t_ns):
         """The pose of the legs carried forward to t_ns by their speeds (None before the first
