@@ -4,6 +4,10 @@
 
 One concept per module:
     config.py     every configuration key with its default; the boards' legs
+    sources.py    where the attitude comes from: the chip's fusion (stewart/imu) or the
+                  own estimate (stewart/imu/raw, stewart/speed), both reported
+    attitude.py   the own estimate (AttitudeEstimator: imufusion, the bias learned on the
+                  move, the lever arm and the turn taken off; docs/ATTITUDE.md)
     law.py        the control law: reference and heading follower, prediction, clamp,
                   compensating pose, feed-forward, heave, ramp, the limiter (ControlLaw)
     states.py     the sequence's states (State)

@@ -11,8 +11,9 @@ correction. Around it, what a boat needs and Fusion does not have:
     before the gyro enters Fusion;
   - the lever arm: an IMU at r (body frame, m, from the boat's centre of rotation) feels
     α×r + ω×(ω×r) on top of the boat's own acceleration (0.6 m/s² at 0.5 m on the thesis
-    sea: the apparent vertical swings by 3.7°); α from gyro differences, low-passed over
-    `alpha_tau_s`; both are taken off the accelerometer before Fusion sees it;
+    sea: the apparent vertical swings by 3.7°); α from a smoothing differentiator of the
+    gyro centred LAG samples back, so that sample's accelerometer is the one compensated
+    and then turned into Fusion's frame (_compensated); taken off before Fusion sees it;
   - the turn: a boat turning at ψ' with velocity v (the horizontal frame of its heading,
     from a speed topic, SPEC §9.2 stewart/speed) accelerates by ψ'·ẑ×v (6 °/s at 2 m/s:
     0.21 m/s², a 1.2° lean) plus the change of v; taken off too. Without a fresh speed, the
@@ -35,7 +36,6 @@ import numpy as np
 G = 9.80665  # m/s² per g: Fusion takes the accelerometer in g
 DEG = math.pi / 180.0
 LAG = 2  # samples: the accelerometer compensated is this old (see _compensated)
-STARTUP_S = 3.0  # Fusion's start-up ramp (FusionAhrs.c STARTUP_PERIOD): gain 10 -> K
 
 DEFAULTS = {
     # Fusion's gain K (the accelerometer's time constant 1/K s) and the bias integral's
@@ -43,12 +43,13 @@ DEFAULTS = {
     # accelerometer leaves at the wave frequency is small, and the bias loop has to follow
     # the BNO055 model's wandering bias (up to 0.3 °/s over minutes: a ramp leaves a tilt
     # error of ramp / bias_gain). Tilt error rms on the chip model in AMG (0.5 m lever arm,
-    # seeds 0/1/2, sine and irregular, 20-60 s): K 0.5 ζ 1: 0.166/0.029/0.021°; K 1 ζ 0.7:
+    # chip seeds 0/1/2, the sine sea, 20-60 s): K 0.5 ζ 1: 0.166/0.029/0.021°; K 1 ζ 0.7:
     # 0.026/0.015/0.015°; K 1.5 ζ 0.7: 0.019/0.016/0.017°; K 2: 0.021/0.019/0.021°; K 3:
     # 0.037/0.035/0.037°.
     "gain": 1.5,
     "bias_gain": 1.15,
-    "bias_limit_deg_s": 2.0,  # the bias estimate is clamped to this (the BNO055's gyro ZRO)
+    "bias_limit_deg_s": 2.0,  # the bias estimate is clamped to this (a residual after the
+    # calibration's offsets; the emulated chip's wanders by up to 0.3 °/s, FACTS A7)
     "rejection_deg": 10.0,  # Fusion's acceleration rejection: a residual beyond this is ignored
     "rejection_timeout_s": 5.0,  # ... for at most this long
     "lever_arm": (0.0, 0.0, 0.0),  # m, body frame: the IMU from the boat's centre of rotation
@@ -124,7 +125,6 @@ class AttitudeEstimator:
         self.turning = False
         self.heading_rate = 0.0  # rad/s, low-passed
         self._speed = None  # (stamp, vx, vy): the boat's velocity in its heading's frame
-        self._speed_prev = None
         self._speed_dot = (0.0, 0.0)
         # the last 2·LAG + 1 samples: (gyro less bias, accelerometer, the estimate before it)
         self._history = []
