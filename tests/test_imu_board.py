@@ -247,6 +247,22 @@ def test_placement_remap(rig):
     assert _euler_spec(_last_imu(r2)["orientation"]) != pytest.approx((6, -3, 20), abs=1)
 
 
+def test_amg_takes_the_offsets_off_in_the_boats_frame(rig):
+    """AMG on a chip that sits rotated (P5): the offsets, which the chip holds in its own
+    axes, come off the remapped data through the same remap (bno055.output_offsets): the
+    raw accelerometer reads the boat-frame specific force (the thesis offsets are 0.13 to
+    0.29 m/s² on each axis: a wrong map shows), the gyro reads zero at rest."""
+    motion = sea.Still(6, -3, 20)
+    chip = {"placement": "P5", "noise": 0.0, "fusion_params": {"wander_dps": 1e-9}}
+    r = rig(motion, imu={"placement": "P5", "mode": "AMG"}, **chip).start()
+    r.run(200)
+    last = r.on("stewart/imu/raw")[-1]
+    f = motion.state(0.0).specific_force_at(r.chip.lever_arm)
+    for k, axis in enumerate("xyz"):
+        assert last["linear_acceleration"][axis] == pytest.approx(f[k], abs=0.011), axis
+        assert abs(last["angular_velocity"][axis]) < 1.1e-3, axis  # 1 LSB
+
+
 def test_100_hz_stamps_and_seq(rig):
     r = rig(sea.IrregularSea(seed=3)).start()
     t0 = r.ls.now_ms
