@@ -111,6 +111,16 @@ def test_sources_feed_only_the_chosen_one_and_refuse_bad_messages():
         AttitudeSources(dict(C.DEFAULTS, attitude="both"))
 
 
+def test_a_board_mode_that_does_not_suit_the_source_is_named_once():
+    own = AttitudeSources(dict(C.DEFAULTS, attitude="own"))
+    assert own.mode_mismatch("AMG") is None and own.mode_mismatch(None) is None
+    assert "set its imu.mode to AMG" in own.mode_mismatch("NDOF")
+    assert own.mode_mismatch("NDOF") is None  # once
+    chip = AttitudeSources(dict(C.DEFAULTS))
+    assert chip.mode_mismatch("NDOF") is None
+    assert "no stewart/imu" in chip.mode_mismatch("AMG")
+
+
 def test_cli_and_site_choose_the_attitude(tmp_path):
     args = C.build_parser().parse_args(
         ["--broker", "h:1", "--attitude", "own", "--lever-arm", "0,0.1,0.5"]

@@ -234,6 +234,10 @@ class PlatformController:
 
     def _on_status(self, b, st):
         b.status = st
+        if b.kind == "imu":
+            warning = self.attitude.mode_mismatch(st.get("mode"))
+            if warning:
+                self.log("controller: " + warning)
         if b.kind == "motor":
             self._update_speed_budget()
         if b.kind == "motor" and self.state == State.HOMING and st.get("state") == "START":
@@ -373,7 +377,7 @@ class PlatformController:
                     % (
                         ("%s not online" % ", ".join(missing))
                         if missing
-                        else "no IMU data on %s/imu" % self.prefix
+                        else "no IMU data on %s/%s" % (self.prefix, self.attitude.topic)
                     )
                 )
         elif st == State.GAINS:

@@ -52,6 +52,8 @@ class AttitudeSources:
         if cfg["attitude"] not in SOURCES:
             raise ValueError("attitude: chip or own")
         self.source = cfg["attitude"]
+        self.topic = "imu" if self.source == "chip" else "imu/raw"  # below the prefix
+        self._warned_mode = None
         est = dict(cfg.get("estimator") or {})
         est["lever_arm"] = tuple(float(x) for x in cfg["lever_arm"])
         self.estimator = AttitudeEstimator(est)
@@ -104,6 +106,23 @@ class AttitudeSources:
         if self.raw_stamp is not None:
             self.estimator.set_speed(self.raw_stamp, v[0], v[1])
         return None
+
+    def mode_mismatch(self, mode):
+        """A warning (once per mode) when the IMU board's mode does not suit the source:
+        own wants AMG (a fusion mode's rates are held at zero under slow motion, FACTS A8),
+        chip a fusion mode (AMG publishes no stewart/imu); None when it does."""
+        if mode is None or mode == self._warned_mode:
+            return None
+        fits = (mode == "AMG") == (self.source == "own")
+        if fits:
+            return None
+        self._warned_mode = mode
+        if self.source == "own":
+            return (
+                "attitude own, but the IMU board runs %s: its rates are the fusion's, held at "
+                "zero under slow motion (FACTS A8); set its imu.mode to AMG" % mode
+            )
+        return "attitude chip, but the IMU board runs AMG: no stewart/imu (use --attitude own)"
 
     # -- what the controller publishes and reports ----------------------------------------------
     def estimate_message(self, seq):
