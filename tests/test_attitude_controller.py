@@ -44,7 +44,7 @@ def test_own_attitude_drives_from_the_raw_stream(platform):
     from the board's start to the measurement)."""
     motion = S.SineSea()
     p = platform(
-        {"duration_s": 8.0, "attitude": "own", "lever_arm": (0.0, 0.0, 0.5)},
+        {"duration_s": 8.0, "attitude": "own", "lever_arm": (0.0, 0.0, 0.5), "attitude_every": 1},
         motion=motion,
         imu={"mode": "AMG"},
     )
@@ -70,14 +70,16 @@ def test_own_attitude_drives_from_the_raw_stream(platform):
 
 def test_the_estimate_is_published_beside_the_chips_fusion(platform):
     """`attitude: chip` (the default): stewart/imu drives; the estimate from the raw stream
-    (NDOF's rates, as the chip reports them) is published beside it, sample for sample."""
+    (NDOF's rates, as the chip reports them) is published beside it, with every 5th sample
+    (attitude_every), stamped with it."""
     p = platform({"duration_s": 2.0})
     p.run(20000, lambda: p.ctl.done)
     assert p.ctl.state == "STOPPED", p.ctl.reason
-    imu = p.on("stewart/imu")
+    imu, raw = p.on("stewart/imu"), p.on("stewart/imu/raw")
     est = p.on("stewart/controller/attitude")
-    assert abs(len(est) - len(imu)) <= 2 and len(imu) > 300
-    assert est[-1]["header"]["stamp"] == p.on("stewart/imu/raw")[-1]["header"]["stamp"]
+    assert len(raw) == len(imu) > 300 and abs(len(est) - len(raw) / 5) <= 1
+    stamps = {m["header"]["stamp"] for m in raw}
+    assert all(m["header"]["stamp"] in stamps for m in est)
     st = p.statuses[-1]["attitude"]
     assert st["source"] == "chip" and st["chip_deg"] and st["own_deg"]
 

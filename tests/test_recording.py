@@ -157,8 +157,10 @@ def test_counts_follow_the_published_rates(run):
     in_drive = [m for m in msgs["stewart/imu"] if m[0] >= sp[0][0]]
     assert len(sp) == pytest.approx(len(in_drive), rel=0.02)
     assert len(msgs["/attitude"]) == len(msgs["stewart/imu"])
-    # the controller's own estimate beside the chip's fusion, one per raw sample
-    assert len(msgs["stewart/controller/attitude"]) == len(msgs["stewart/imu/raw"])
+    # the controller's own estimate beside the chip's fusion, one per 5 raw samples
+    assert len(msgs["stewart/controller/attitude"]) == pytest.approx(
+        len(msgs["stewart/imu/raw"]) / 5, abs=1
+    )
     assert len(msgs["/attitude/estimate"]) == len(msgs["stewart/controller/attitude"])
     last = json.loads(msgs["/attitude/estimate"][-1][2])
     assert last["chip"] and 0 <= last["difference_deg"] < 5

@@ -14,6 +14,9 @@ DEFAULTS = {
     "attitude": "chip",
     "lever_arm": (0.0, 0.0, 0.0),  # m, body frame: the IMU from the boat's centre of rotation
     "estimator": {},  # attitude.DEFAULTS overrides
+    # stewart/controller/attitude with every n-th raw sample (5: 20 Hz, the broker's load;
+    # the estimate itself runs on every sample)
+    "attitude_every": 5,
     # control law
     "reference": "level",  # "level" | "first" | "drive" (see the module docstring)
     "centre": "platform",  # "platform" | "base"

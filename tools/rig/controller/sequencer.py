@@ -108,7 +108,7 @@ class PlatformController:
         self.prefix = c["prefix"]
         self.law = ControlLaw(c)
         self.attitude = AttitudeSources(c)  # stewart/imu or stewart/imu/raw drives the law
-        self._estimates = 0  # stewart/controller/attitude messages published
+        self._raw_samples = 0  # stewart/imu/raw samples seen (the estimate's seq)
         self.motors = [_Board(n, legs) for n, legs in boards_from(c["boards"])]
         self.imu = _Board(c["imu"], kind="imu")
         self.boards = {b.node: b for b in self.motors + [self.imu]}
@@ -529,8 +529,8 @@ class PlatformController:
 
     def _on_attitude(self, sub, body, now):
         """stewart/imu, stewart/imu/raw or stewart/speed (sources.py): the one that drives
-        the law (`attitude`) makes the set points; the estimate is published with every raw
-        sample, whichever drives."""
+        the law (`attitude`) makes the set points; the estimate is published with every
+        `attitude_every`-th raw sample, whichever drives."""
         self.rates.count(sub)
         try:
             sample = self.attitude.on_message(sub, body)
@@ -538,9 +538,10 @@ class PlatformController:
             self.rates.count("bad_imu")
             return
         if sub == "imu/raw":
-            self._estimates += 1
-            msg = self.attitude.estimate_message(self._estimates)
-            self.publish(self.prefix + "/controller/attitude", msg)
+            self._raw_samples += 1
+            if self._raw_samples % self.cfg["attitude_every"] == 0:
+                msg = self.attitude.estimate_message(self._raw_samples)
+                self.publish(self.prefix + "/controller/attitude", msg)
         if sample is not None:
             self._on_imu(sample, now)
 
