@@ -14,7 +14,7 @@ Site file:
     {"rig": "thesis-rig",
      "broker": {"host": "192.168.1.10", "port": 1883, "prefix": "stewart"},
      "wifi": {"ssid": "stewart-rig"},
-     "controller": {"user": "host"},
+     "controller": {"user": "host", "attitude": "own"},  # the attitude compensated
      "boat": {"imu_lever_arm_m": [0.0, 0.0, 0.5]},     # the IMU from the centre of rotation
      "motor": {"gains": {...}, "motion": {...}},       # every motor board of this rig
      "imu": {"imu": {...}},                            # every IMU board
@@ -139,6 +139,7 @@ class Site:
         self.prefix = self.broker["prefix"]
         self.wifi_ssid = raw.get("wifi", {}).get("ssid")
         self.controller_user = raw.get("controller", {}).get("user", "host")
+        self.attitude = raw.get("controller", {}).get("attitude")  # None: the controller's
         # where the IMU sits from the boat's centre of rotation (boat frame, m; SPEC §9.5)
         self.imu_lever_arm_m = tuple(
             float(v) for v in raw.get("boat", {}).get("imu_lever_arm_m", IMU_LEVER_ARM_M)
