@@ -106,10 +106,10 @@ def test_sources_feed_only_the_chosen_one_and_refuse_bad_messages():
         own.on_message("imu/raw", {"angular_velocity": 5})
     assert own.on_message("speed", {"twist": {"linear": {"x": 2.0, "y": 0.1}}}) is None
     assert own.speed == (2.0, 0.1) and own.estimator.speed_known(1.0)
-    chip = AttitudeSources(dict(C.DEFAULTS))
+    chip = AttitudeSources(dict(C.DEFAULTS, attitude="chip"))
     assert chip.on_message("imu/raw", _raw(1.0)) is None and chip.own_q is not None
     assert chip.on_message("imu", chip_msg).q == (1.0, 0.0, 0.0, 0.0)
-    with pytest.raises(ValueError, match="chip or own"):
+    with pytest.raises(ValueError, match="auto, chip or own"):
         AttitudeSources(dict(C.DEFAULTS, attitude="both"))
 
 
@@ -118,9 +118,22 @@ def test_a_board_mode_that_does_not_suit_the_source_is_named_once():
     assert own.mode_mismatch("AMG") is None and own.mode_mismatch(None) is None
     assert "set its imu.mode to AMG" in own.mode_mismatch("NDOF")
     assert own.mode_mismatch("NDOF") is None  # once
-    chip = AttitudeSources(dict(C.DEFAULTS))
+    chip = AttitudeSources(dict(C.DEFAULTS, attitude="chip"))
     assert chip.mode_mismatch("NDOF") is None
     assert "no stewart/imu" in chip.mode_mismatch("AMG")
+
+
+def test_auto_follows_the_imu_boards_mode():
+    # the default: the source the board's reported mode gives (raw rates only in AMG)
+    auto = AttitudeSources(dict(C.DEFAULTS))
+    assert auto.requested == "auto" and auto.source == "chip" and auto.topic == "imu"
+    assert auto.on_imu_mode(None) is None
+    assert "own" in auto.on_imu_mode("AMG")
+    assert (auto.source, auto.topic) == ("own", "imu/raw")
+    assert auto.on_imu_mode("AMG") is None  # said once
+    assert auto.on_message("imu/raw", _raw(1.0)) is not None  # the raw stream drives now
+    assert "chip" in auto.on_imu_mode("NDOF") and auto.source == "chip"
+    assert auto.status()["requested"] == "auto"
 
 
 def test_cli_and_site_choose_the_attitude(tmp_path):

@@ -243,7 +243,7 @@ def site_schema():
                 "properties": {
                     "user": NAME,
                     # the attitude the controller compensates (docs/ATTITUDE.md)
-                    "attitude": {"enum": ["chip", "own"]},
+                    "attitude": {"enum": ["auto", "chip", "own"]},
                     "_comment": COMMENT,
                 },
             },

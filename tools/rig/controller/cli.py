@@ -87,10 +87,10 @@ def build_parser():
     ap.add_argument("--imu", help="the IMU board's node (default: the site's, else imu)")
     ap.add_argument(
         "--attitude",
-        choices=["chip", "own"],
-        help="the attitude compensated: chip (stewart/imu, the BNO055's fusion) or own "
-        "(stewart/imu/raw through the project's estimate; the IMU board in AMG mode) "
-        "(default: the site's, else chip)",
+        choices=["auto", "chip", "own"],
+        help="the attitude compensated: chip (stewart/imu, the BNO055's fusion), own "
+        "(stewart/imu/raw through the project's estimate; the IMU board in AMG mode) or "
+        "auto: own when the IMU board runs AMG, else chip (default: the site's, else auto)",
     )
     ap.add_argument(
         "--lever-arm",

@@ -9,9 +9,10 @@ DEFAULTS = {
     "prefix": "stewart",
     "boards": DEFAULT_BOARDS,  # [(node, legs)], [{"node", "legs"}] or {node: legs}
     "imu": "imu",  # the IMU board's node name
-    # the attitude (sources.py, docs/ATTITUDE.md): "chip" (stewart/imu, the BNO055's fusion) or
-    # "own" (stewart/imu/raw through attitude.py: the IMU board in AMG mode)
-    "attitude": "chip",
+    # the attitude (sources.py, docs/ATTITUDE.md): "chip" (stewart/imu, the BNO055's fusion),
+    # "own" (stewart/imu/raw through attitude.py: the IMU board in AMG mode), or "auto": own
+    # when the IMU board reports AMG, else chip
+    "attitude": "auto",
     "lever_arm": (0.0, 0.0, 0.0),  # m, body frame: the IMU from the boat's centre of rotation
     "estimator": {},  # attitude.DEFAULTS overrides
     # stewart/controller/attitude with every n-th raw sample (5: 20 Hz, the broker's load;

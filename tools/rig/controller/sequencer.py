@@ -235,7 +235,7 @@ class PlatformController:
     def _on_status(self, b, st):
         b.status = st
         if b.kind == "imu":
-            warning = self.attitude.mode_mismatch(st.get("mode"))
+            warning = self.attitude.on_imu_mode(st.get("mode"))
             if warning:
                 self.log("controller: " + warning)
         if b.kind == "motor":

@@ -1,4 +1,6 @@
 """Where the control law's attitude comes from (`attitude`, docs/ATTITUDE.md):
+    "auto"  (the default) whichever the IMU board's mode gives: "own" when it reports AMG
+            (raw rates: the estimate needs them), "chip" in a fusion mode;
     "chip"  stewart/imu: the BNO055's own fusion (its quaternion and fused rates), as before;
     "own"   stewart/imu/raw: this project's estimate (attitude.py) from the raw gyroscope and
             accelerometer (the IMU board in AMG mode: rates a fusion mode holds at zero under
@@ -17,7 +19,7 @@ import math
 from tools.geometry import kinematics as K
 from tools.rig.controller.attitude import AttitudeEstimator, heading_of
 
-SOURCES = ("chip", "own")
+SOURCES = ("auto", "chip", "own")
 TOPICS = ("imu", "imu/raw", "speed")  # under the prefix
 G = 9.80665
 
@@ -50,9 +52,9 @@ def _finite(*vectors):
 class AttitudeSources:
     def __init__(self, cfg):
         if cfg["attitude"] not in SOURCES:
-            raise ValueError("attitude: chip or own")
-        self.source = cfg["attitude"]
-        self.topic = "imu" if self.source == "chip" else "imu/raw"  # below the prefix
+            raise ValueError("attitude: auto, chip or own")
+        self.requested = cfg["attitude"]
+        self._use("chip" if self.requested == "auto" else self.requested)
         self._warned_mode = None
         est = dict(cfg.get("estimator") or {})
         est["lever_arm"] = tuple(float(x) for x in cfg["lever_arm"])
@@ -107,6 +109,25 @@ class AttitudeSources:
             self.estimator.set_speed(self.raw_stamp, v[0], v[1])
         return None
 
+    def _use(self, source):
+        self.source = source
+        self.topic = "imu" if source == "chip" else "imu/raw"  # below the prefix
+
+    def on_imu_mode(self, mode):
+        """The IMU board reported its mode: with "auto" the source follows it (a line to log
+        when it changed), else a warning when the mode does not suit the source (once per
+        mode); None when there is nothing to say."""
+        if self.requested != "auto":
+            return self.mode_mismatch(mode)
+        if mode is None:
+            return None
+        source = "own" if mode == "AMG" else "chip"
+        if source == self.source and self._warned_mode is not None:
+            return None
+        self._warned_mode = mode
+        self._use(source)
+        return "attitude auto: %s (the IMU board runs %s)" % (source, mode)
+
     def mode_mismatch(self, mode):
         """A warning (once per mode) when the IMU board's mode does not suit the source:
         own wants AMG (a fusion mode's rates are held at zero under slow motion, FACTS A8),
@@ -152,6 +173,7 @@ class AttitudeSources:
         est = self.estimator
         return {
             "source": self.source,
+            "requested": self.requested,
             "chip_deg": rpy(self.chip_q),
             "own_deg": rpy(self.own_q),
             "gyro_bias_deg_s": [round(math.degrees(v), 4) for v in est.bias],
