@@ -1,0 +1,146 @@
+"""The host's half of an update's wire format (docs/UPDATES.md, SPEC §9.2): the signed
+manifest of an image and its chunks. The board's half is firmware/common/update.py.
+
+    files = ota.image_files(stage)            # {path: bytes}: what an update may change
+    text = ota.manifest_text("motor1", "motor", "0.3.0+gabc", files, trial_ms=60000)
+    begin = ota.begin_message(key, text)      # {"op": "begin", "manifest": text, "hmac": hex}
+    for payload in ota.chunks(index, files[path]): ...
+"""
+
+import hashlib
+import hmac
+import json
+import pathlib
+import struct
+
+CHUNK_MAX = 1024  # firmware/common/update.py CHUNK_MAX
+CHUNK_HEADER = "<HI"
+TRIAL_MS = 60000  # a new image must report healthy within this, or the board goes back
+# Files an update never carries: the stable loader (replaced only over USB), the board's
+# configuration (the site's, `stewart deploy`), and the image's own manifest.
+FIXED = ("main.py", "loader.py", "board.json", "manifest.json")
+KEY_BYTES = 32
+
+
+def image_files(stage):
+    """{path on the board: bytes} of a built image's updatable files (common/, <kind>/)."""
+    stage = pathlib.Path(stage)
+    out = {}
+    for p in sorted(stage.rglob("*")):
+        rel = p.relative_to(stage).as_posix()
+        if p.is_file() and "/" in rel and rel not in FIXED:
+            out[rel] = p.read_bytes()
+    return out
+
+
+def manifest_text(node, kind, version, files, trial_ms=TRIAL_MS):
+    """The manifest (the exact text that is signed): node, kind, version, trial_ms and
+    [path, size, sha256] per file, in path order."""
+    entries = [[p, len(d), hashlib.sha256(d).hexdigest()] for p, d in sorted(files.items())]
+    return json.dumps(
+        {"node": node, "kind": kind, "version": version, "trial_ms": trial_ms, "files": entries},
+        separators=(",", ":"),
+    )
+
+
+def signature(key, text):
+    return hmac.new(key, text.encode(), hashlib.sha256).hexdigest()
+
+
+def begin_message(key, text):
+    return {"op": "begin", "manifest": text, "hmac": signature(key, text)}
+
+
+def manifest_paths(text):
+    return [e[0] for e in json.loads(text)["files"]]
+
+
+def chunk(index, offset, data):
+    return struct.pack(CHUNK_HEADER, index, offset) + bytes(data)
+
+
+def chunks(index, data, size=CHUNK_MAX):
+    """The chunks of one file, in order: (offset, payload)."""
+    return [(o, chunk(index, o, data[o : o + size])) for o in range(0, len(data), size)]
+
+
+def stored_manifest(text, key=None):
+    """The manifest.json an image carries: the manifest and its signature ("" unsigned: a
+    deploy without a key; the board only uses it to know its own files)."""
+    return json.dumps({"manifest": text, "hmac": signature(key, text) if key else ""}) + "\n"
+
+
+def parse_key(text):
+    """A site key from its hex text; ValueError unless it is KEY_BYTES bytes."""
+    key = bytes.fromhex(text.strip())
+    if len(key) != KEY_BYTES:
+        raise ValueError("an update key is %d bytes (%d hex digits)" % (KEY_BYTES, 2 * KEY_BYTES))
+    return key
+
+
+class Sender:
+    """Which chunks go out next, from the board's acknowledgements (go-back-N over offsets).
+
+    `files` are the image's files in manifest order (bytes each). on_state(d) takes a
+    `receiving` report ({"file", "offset", "need"}) and returns the payloads to send: the
+    window after the acknowledged position, or, the first time an acknowledgement does not
+    move (a chunk lost, repeated or early), the window again from there. timeout() resends
+    the window when the board has said nothing for a while."""
+
+    def __init__(self, files, window=4):
+        self.files = files
+        self.window = window
+        self.seq = None  # [(index, offset, payload)] of the files the board needs
+        self.acked = 0  # index into seq of the first chunk not acknowledged
+        self.sent = 0  # index into seq of the first chunk never sent
+        self.bytes_sent = 0
+        self.chunks_sent = 0
+        self._repeat_answered = False
+
+    def _plan(self, need):
+        self.seq = [(k, o, p) for k in need for o, p in chunks(k, self.files[k])]
+
+    def position(self, file, offset):
+        for n, (k, o, _) in enumerate(self.seq):
+            if (k, o) >= (file, offset):
+                return n
+        return len(self.seq)
+
+    @property
+    def done(self):
+        return self.seq is not None and self.acked >= len(self.seq)
+
+    def on_state(self, d):
+        if d.get("state") != "receiving":
+            return []
+        if self.seq is None:
+            self._plan(d.get("need", []))
+        at = self.position(d["file"], d["offset"])
+        if at > self.acked:
+            self.acked = at
+            self._repeat_answered = False
+        elif self._repeat_answered or self.sent <= self.acked:
+            return self._more()
+        else:  # the board is behind what was sent: go back once
+            self._repeat_answered = True
+            self.sent = self.acked
+        return self._more()
+
+    def _more(self):
+        out = []
+        while self.sent < len(self.seq) and self.sent < self.acked + self.window:
+            out.append(self.seq[self.sent][2])
+            self.sent += 1
+        self.chunks_sent += len(out)
+        self.bytes_sent += sum(len(p) for p in out)
+        return out
+
+    def timeout(self):
+        if self.seq is None:
+            return []
+        self.sent = self.acked
+        return self._more()
+
+    @property
+    def total_bytes(self):
+        return sum(len(p) - 6 for _, _, p in self.seq or [])
