@@ -14,6 +14,8 @@ to inputs (drives off), the firmware's modules are forgotten and main.py runs ag
 import argparse
 import atexit
 import importlib
+import importlib.abc
+import importlib.machinery
 import json
 import os
 import pathlib
@@ -94,9 +96,11 @@ def boot(flash, hw, max_boots=None, on_node=None):
     boots = 0
     while True:
         boots += 1
+        path = list(sys.path)  # the loader puts the image it boots first (firmware/loader.py)
         sys.path.insert(0, str(flash))
-        if on_node is not None:
-            _wrap_build(on_node)
+        hook = _BuildHook(on_node) if on_node is not None else None
+        if hook is not None:
+            sys.meta_path.insert(0, hook)
         try:
             with hw.active():
                 runpy.run_path("main.py", run_name="__main__")
@@ -107,23 +111,43 @@ def boot(flash, hw, max_boots=None, on_node=None):
             if max_boots is not None and boots >= max_boots:
                 return 1
         finally:
-            sys.path.remove(str(flash))
+            sys.path[:] = path
+            if hook is not None:
+                sys.meta_path.remove(hook)
             forget_firmware_modules()
 
 
-def _wrap_build(on_node):
-    kind = json.loads(pathlib.Path("board.json").read_text()).get("kind", "motor")
-    # the firmware's board module, imported from the flash (on sys.path) into the installed
-    # runtime, as main.py's `from <kind> import board` will find it
-    module = importlib.import_module(kind + ".board")
-    build = module.build
+class _BuildHook(importlib.abc.MetaPathFinder):
+    """Wraps build() of the board module the firmware imports, from whichever image the
+    loader put first on sys.path, so that on_node(node) sees the node it builds."""
 
-    def build_and_tell(raw):
-        node = build(raw)
-        on_node(node)
-        return node
+    def __init__(self, on_node):
+        self.on_node = on_node
+        self.name = json.loads(pathlib.Path("board.json").read_text()).get("kind", "motor")
+        self.name += ".board"
 
-    module.build = build_and_tell
+    def find_spec(self, fullname, path, target=None):
+        if fullname != self.name:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        if spec is None or spec.loader is None:
+            return spec
+        run_module = spec.loader.exec_module
+        on_node = self.on_node
+
+        def exec_module(module):
+            run_module(module)
+            build = module.build
+
+            def build_and_tell(raw):
+                node = build(raw)
+                on_node(node)
+                return node
+
+            module.build = build_and_tell
+
+        spec.loader.exec_module = exec_module
+        return spec
 
 
 class EventLog:

@@ -131,11 +131,11 @@ def test_stewart_runs_from_another_directory(installed):
         for pkg in ("common", kind):
             for src in (REPO / "firmware" / pkg).rglob("*.py"):
                 rel = "%s/%s" % (pkg, src.relative_to(REPO / "firmware" / pkg).as_posix())
-                if rel in ("common/version.py", "%s/main.py" % kind):  # stamped; at the top
+                if rel == "common/version.py":  # stamped
                     continue
                 assert (stage / rel).read_bytes() == src.read_bytes(), rel
-        entry = REPO / "firmware" / kind / "main.py"
-        assert (stage / "main.py").read_bytes() == entry.read_bytes()
+        for name in ("main.py", "loader.py"):  # the stable loader, at the top
+            assert (stage / name).read_bytes() == (REPO / "firmware" / name).read_bytes()
         assert re.search(
             r"VERSION = '%s'" % re.escape(version.describe()),
             (stage / "common" / "version.py").read_text(),

@@ -5,7 +5,7 @@ import functools
 import pathlib
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-FIRMWARE_PACKAGES = {"common", "motor", "imu"}
+FIRMWARE_PACKAGES = {"common", "motor", "imu", "loader"}  # loader: the stable loader module
 # What an ESP32 build of MicroPython has (built in or frozen) that the firmware may import.
 MICROPYTHON_MODULES = {
     "array",
@@ -32,7 +32,7 @@ MICROPYTHON_MODULES = {
 }
 # host_emulator's own layers, bottom up (docs/ARCHITECTURE.md): imports only go down.
 EMULATOR_LAYERS = [
-    {"clock", "probes"},
+    {"clock", "probes", "flashfs"},
     {"i2c", "world", "network", "bus", "actuator", "sea"},
     {"board", "bno055"},
     {"mptime", "micropython", "native"},

@@ -8,6 +8,7 @@ from time import ticks_add, ticks_diff, ticks_ms
 from common.clock import Uptime
 from common.log import log
 from common import wire
+from common.update import Updater
 from common.version import VERSION
 
 _ERROR_GAP_MS = 200  # errors closer than this are counted, not each published
@@ -15,6 +16,7 @@ _ERROR_GAP_MS = 200  # errors closer than this are counted, not each published
 # Every board kind's commands: one arriving on the broadcast topic that this kind does not
 # have is meant for the other kind and ignored; an unknown one is an error.
 ALL_COMMANDS = ("home", "idle", "drive", "stop", "tune", "reset", "calibrate")
+UPDATE_BLOCKS = ("drive", "tune")  # refused while an update is staged (docs/UPDATES.md)
 
 
 class Node:
@@ -26,6 +28,7 @@ class Node:
         own = self.prefix + "/node/" + self.name
         self.topic_status = own + "/status"
         self.topic_error = own + "/error"
+        self.topic_update = own + "/update/state"
         self.link = link
         self.fault = None  # why the board cannot do its job, or None
         now = ticks_ms()
@@ -46,6 +49,9 @@ class Node:
         link.will = (self.topic_status, json.dumps({"online": False, "node": self.name}))
         self.handle(self.prefix + "/cmd", self._on_cmd)
         self.handle(own + "/cmd", self._on_cmd)
+        self.updater = Updater(self)  # firmware updates (common/update.py, SPEC §9.2)
+        self.handle(own + "/update/cmd", self._on_update_cmd)
+        self.handle(own + "/update/chunk", self.updater.on_chunk)
 
     def handle(self, topic, handler, newest_only=False):
         """Subscribe to `topic`; handler(msg) raises ValueError for what it refuses.
@@ -64,6 +70,10 @@ class Node:
 
     def state_name(self):
         raise NotImplementedError
+
+    def update_refused(self):
+        """None when the board's state allows an update to begin or switch, else why not."""
+        return None
 
     # The loop guard's call (common/guard.py; a soft timer, while the loop is held): a node
     # whose board moves something defines standstill() to command it to stop; None: the
@@ -112,11 +122,22 @@ class Node:
             if self._topic == self._broadcast and name in ALL_COMMANDS:
                 return  # another kind's command
             raise ValueError("unknown cmd %r (one of %s)" % (name, ", ".join(self._command_names)))
-        why = handler(d)
+        if name in UPDATE_BLOCKS and self.updater.busy():
+            why = "an update is being staged: wait for it or abort it"
+        else:
+            why = handler(d)
         if why is not None:
             self.report("cmd", "%s refused: %s" % (name, why), force=True)
 
+    def _on_update_cmd(self, msg):
+        self.updater.on_cmd(wire.decode(msg))
+
     # -- publishing -------------------------------------------------------------------------
+    def publish_update(self, d, retain=False):
+        """The update's state (common/update.py) on stewart/node/<node>/update/state."""
+        d["node"] = self.name
+        d["running"] = VERSION
+        self.link.publish(self.topic_update, json.dumps(d), retain)
     def report(self, what, reason, force=False):
         """An error on the wire and in the log; bursts are counted, not each sent: the
         count goes out with the next report, or on its own once the gap has passed."""
@@ -149,6 +170,10 @@ class Node:
         )
 
     def _after_link_poll(self, now):
+        try:
+            self.updater.step(now, self.link.connected)
+        except Exception as e:  # a flash error: the update ends, the board goes on
+            self.updater.fail("internal error: %r" % (e,))
         if (
             self.errors_suppressed
             and self.link.connected
@@ -162,6 +187,7 @@ class Node:
 
     def _on_link_up(self):
         self.publish_status()
+        self.updater.on_link_up()
         link = self.link
         if link.faults > self._link_faults and link.last_error is not None:
             self._send_error(

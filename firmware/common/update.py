@@ -285,7 +285,7 @@ class Updater:
         t = self._files[index][0]
         n = len(msg) - HEADER_LEN
         if n == 0 or n > CHUNK_MAX or offset + n > t.size:
-            self._fail("chunk of %d bytes at %s:%d does not fit" % (n, t.path, offset))
+            self.fail("chunk of %d bytes at %s:%d does not fit" % (n, t.path, offset))
             return
         self._queue.append((index, msg[HEADER_LEN:]))
         self._want = self._next_wanted(index, offset + n)
@@ -415,7 +415,7 @@ class Updater:
     def _finish(self, t):
         why = t.finish()
         if why is not None:
-            self._fail(why)
+            self.fail(why)
             return False
         return True
 
@@ -432,7 +432,7 @@ class Updater:
         self._publish()
 
     # -- ending -----------------------------------------------------------------------------
-    def _fail(self, why):
+    def fail(self, why):
         self._stop(why)
         self.node.report("update", why, force=True)
         self._publish()

@@ -409,6 +409,11 @@ class MotorNode(Node):
                     ch.apply(0)
 
     # -- publishing ------------------------------------------------------------------------
+    def update_refused(self):
+        if self.state in (DRIVE, TUNE):
+            return "the board is in %s: stop it first" % STATE_NAMES[self.state]
+        return None
+
     def state_name(self):
         return STATE_NAMES[self.state]
 

@@ -1,9 +1,12 @@
 """A board's filesystem image (SPEC §9.1): what goes on the flash of one board.
 
-    main.py          the kind's entry point (firmware/<kind>/main.py)
+    main.py          the entry point: the stable loader's call (firmware/main.py)
+    loader.py        the stable loader (firmware/loader.py): picks the image that boots
+                     (this one, or one an update staged in a/ or b/: docs/UPDATES.md)
     board.json       the board's configuration
+    manifest.json    the image's files with their sizes and sha256 (tools/rig/ota.py)
     common/          firmware/common
-    <kind>/          firmware/<kind>
+    <kind>/          firmware/<kind>, with its entry point <kind>/main.py
     common/version.py  VERSION: the release and git commit of the tools that built the image
                      (tools/rig/version.py; firmware/common/version.py's "dev" where no image
                      was built: the lockstep emulator); every board reports it in its status
@@ -20,7 +23,7 @@ import subprocess
 
 import mpy_cross  # PyPI mpy-cross, pinned in requirements.txt: the package holds the binary
 
-from tools.rig import version
+from tools.rig import ota, version
 
 PACKAGE = pathlib.Path(__file__).resolve().parent
 REPO = PACKAGE.parents[1]  # a checkout's root (site-packages when installed)
@@ -31,6 +34,7 @@ DATA = REPO if (REPO / "firmware" / "common").is_dir() else BUNDLE
 FIRMWARE = DATA / "firmware"
 EMULATOR = REPO / "host_emulator"
 VERSION_FILE = "common/version.py"
+STABLE = ("main.py", "loader.py")  # at the top of the flash; an update never changes them
 KINDS = ("motor", "imu")
 
 # Top-level names that must never be files on a board: from v1.21 a machine.py/time.py/...
@@ -135,12 +139,10 @@ def firmware_files(kind):
     """(source path, path on the board) of every firmware file for `kind`."""
     if kind not in KINDS:
         raise ValueError("unknown board kind %r (one of %s)" % (kind, ", ".join(KINDS)))
-    entry = FIRMWARE / kind / "main.py"
-    files = [(entry, "main.py")]  # at the top only: the board runs /main.py
+    files = [(FIRMWARE / name, name) for name in STABLE]  # at the top: the board runs /main.py
     for pkg in ("common", kind):
         for src in sorted((FIRMWARE / pkg).rglob("*.py")):
-            if src != entry:
-                files.append((src, "%s/%s" % (pkg, src.relative_to(FIRMWARE / pkg).as_posix())))
+            files.append((src, "%s/%s" % (pkg, src.relative_to(FIRMWARE / pkg).as_posix())))
     return files
 
 
@@ -152,15 +154,17 @@ def version_module(text):
     )
 
 
-def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=None):
+def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=None, key=None):
     """Write the image for a board of `kind` with configuration `board_json` (a dict).
     With `mpy`, every module but main.py is precompiled to .mpy (mpy-cross, bytecode for
     MicroPython v1.22+; `march` only matters for @native/@viper code). common/version.py
-    holds `version_text` (default: version.describe(), the release and git commit)."""
+    holds `version_text` (default: version.describe(), the release and git commit).
+    manifest.json lists the image's files (signed with the site's update `key` if given)."""
     dest = pathlib.Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     stamped = dest / ".version.py"
-    stamped.write_text(version_module(version_text or version.describe()))
+    version_text = version_text or version.describe()
+    stamped.write_text(version_module(version_text))
     files = [
         (stamped if rel == VERSION_FILE else src, rel)
         for src, rel in check_files(firmware_files(kind))
@@ -177,6 +181,10 @@ def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=Non
         shutil.copyfile(src, target)
     stamped.unlink()
     (dest / "board.json").write_text(json.dumps(board_json, indent=2) + "\n")
+    text = ota.manifest_text(
+        board_json.get("node", ""), kind, version_text, ota.image_files(dest)
+    )
+    (dest / "manifest.json").write_text(ota.stored_manifest(text, key))
     return dest
 
 
