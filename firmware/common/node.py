@@ -138,6 +138,7 @@ class Node:
         d["node"] = self.name
         d["running"] = VERSION
         self.link.publish(self.topic_update, json.dumps(d), retain)
+
     def report(self, what, reason, force=False):
         """An error on the wire and in the log; bursts are counted, not each sent: the
         count goes out with the next report, or on its own once the gap has passed."""

@@ -181,9 +181,7 @@ def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=Non
         shutil.copyfile(src, target)
     stamped.unlink()
     (dest / "board.json").write_text(json.dumps(board_json, indent=2) + "\n")
-    text = ota.manifest_text(
-        board_json.get("node", ""), kind, version_text, ota.image_files(dest)
-    )
+    text = ota.manifest_text(board_json.get("node", ""), kind, version_text, ota.image_files(dest))
     (dest / "manifest.json").write_text(ota.stored_manifest(text, key))
     return dest
 
