@@ -23,6 +23,7 @@ ROLLBACK = "rollback.json"
 TRIAL_BOOTS = 2  # boots a trial image gets (one power cut during a trial is forgiven)
 TRIAL_TIMER = 1  # ESP32 hardware timer 1 (the loop guard has timer 0)
 SLOTS = ("a", "b")
+_S_IFDIR = 0x4000  # os.stat()[0]: a directory
 
 
 class Files:
@@ -54,8 +55,9 @@ class Files:
 
     def listdir(self, rel):
         """[(name, is_dir)] of a directory; [] if it does not exist."""
-        try:
-            return [(e[0], e[1] == 0x4000) for e in os.ilistdir(self.path(rel))]
+        d = self.path(rel)
+        try:  # listdir and stat: MicroPython's and CPython's os have both (ilistdir: not CPython)
+            return [(n, os.stat(d + "/" + n)[0] & _S_IFDIR != 0) for n in os.listdir(d)]
         except OSError:
             return []
 

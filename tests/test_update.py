@@ -97,25 +97,33 @@ def stage(u, node, files=V2, version="v2", key=KEY, perturb=None, steps=20000):
     text = text_of(files, version)
     seen = len(node.updates)
     u.on_cmd(ota.begin_message(key, text))
-    ordered = [files[p] for p in ota.manifest_paths(text)]
-    sender = ota.Sender(ordered)
+    senders = (ota.manifest_sender(text), ota.files_sender(text, files))
+    sender = senders[1]
     quiet = 0
     for now in range(steps):
         out = []
         for d in node.updates[seen:]:
-            out += sender.on_state(d)
+            for s in senders:
+                out += s.on_state(d)
             quiet = 0
         seen = len(node.updates)
         if u.state in ("staged", "idle"):
             return sender
         quiet += 1
         if quiet > 50:
-            out += sender.timeout()
+            out += senders[0 if u.state == "manifest" else 1].timeout()
             quiet = 0
         for p in perturb(out) if perturb else out:
             u.on_chunk(p)
         u.step(now, True)
     raise AssertionError("not staged after %d steps: %s" % (steps, u.state))
+
+
+def offer(u, key, text):
+    """begin and the manifest's chunks, in order."""
+    u.on_cmd(ota.begin_message(key, text))
+    for _, payload in ota.chunks(ota.MANIFEST_INDEX, text.encode()):
+        u.on_chunk(payload)
 
 
 def image_in(flash, slot):
@@ -165,7 +173,7 @@ def test_update_stages_only_what_differs_switches_on_trial_and_confirms():
     sender = stage(u, node)
     assert u.state == "staged", node.reports
     # only the changed and the new file went over the wire; the rest was copied on the board
-    need = node.updates[1]["need"]
+    need = next(d["need"] for d in node.updates if d["state"] == "receiving")
     assert [ota.manifest_paths(text_of(V2, "v2"))[k] for k in need] == [
         "motor/new.py",
         "motor/node.py",
@@ -225,7 +233,7 @@ def test_a_wrong_key_is_refused_and_nothing_changes():
     before = dict(flash.files)
     node, u = updater(flash)
     with pytest.raises(ValueError, match="does not verify"):
-        u.on_cmd(ota.begin_message(b"\x01" * 32, text_of(V2, "v2")))
+        offer(u, b"\x01" * 32, text_of(V2, "v2"))
     assert node.updates[-1]["state"] == "idle" and "does not verify" in node.updates[-1]["error"]
     assert flash.files == before and flash.steps == 0
 
@@ -234,10 +242,10 @@ def test_a_manifest_for_another_board_or_with_a_bad_path_is_refused():
     flash = factory()
     node, u = updater(flash)
     with pytest.raises(ValueError, match="not motor1"):
-        u.on_cmd(ota.begin_message(KEY, ota.manifest_text("motor2", "motor", "v2", V2)))
+        offer(u, KEY, ota.manifest_text("motor2", "motor", "v2", V2))
     bad = dict(V2, **{"main.py": b"x"})
     with pytest.raises(ValueError, match="not a firmware module"):
-        u.on_cmd(ota.begin_message(KEY, text_of(bad, "v2")))
+        offer(u, KEY, text_of(bad, "v2"))
     assert flash.steps == 0
 
 
@@ -252,10 +260,9 @@ def test_a_truncated_image_is_not_staged_and_cannot_be_committed():
     flash = factory()
     node, u = updater(flash)
     text = text_of(V2, "v2")
-    u.on_cmd(ota.begin_message(KEY, text))
-    paths = ota.manifest_paths(text)
-    short = [V2[p][:-100] if p == "motor/node.py" else V2[p] for p in paths]
-    sender = ota.Sender(short)
+    offer(u, KEY, text)
+    short = {p: V2[p][:-100] if p == "motor/node.py" else V2[p] for p in V2}
+    sender = ota.files_sender(text, short)
     seen = 0
     for now in range(3000):
         out = []
@@ -275,8 +282,8 @@ def test_a_corrupt_chunk_fails_its_file_sha256():
     flash = factory()
     node, u = updater(flash)
 
-    def corrupt(out):
-        return [p[:-1] + bytes([p[-1] ^ 1]) for p in out]
+    def corrupt(out):  # the files' chunks (the manifest's would fail its HMAC)
+        return [p if p[:2] == b"\xff\xff" else p[:-1] + bytes([p[-1] ^ 1]) for p in out]
 
     stage(u, node, perturb=corrupt)
     assert u.state == "idle" and "sha256 differs" in node.reports[-1][1]

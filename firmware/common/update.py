@@ -18,7 +18,7 @@ from common.log import log
 from time import ticks_diff
 
 KEY_FILE = "update.key"  # the site's key, hex; put there by `stewart deploy`, never in an image
-MANIFEST = "manifest.json"  # in each image: {"manifest": the signed text, "hmac": hex}
+MANIFEST_FILE = "manifest.json"  # in each image: {"manifest": the signed text, "hmac": hex}
 CHUNK_MAX = 1024  # data bytes per chunk (+ 6 header bytes: under the link's 2048-byte packet)
 CHUNK_HEADER = "<HI"  # the manifest's file index, the offset in that file
 HEADER_LEN = 6
@@ -29,7 +29,11 @@ SWITCH_MS = 300  # from the switch to the reset: the reply goes out first
 MAX_FILE = 262144  # bytes: no firmware file is near this
 FREE_MARGIN = 16384  # bytes the flash keeps free beyond a staged image
 
+MANIFEST_INDEX = 0xFFFF  # the chunks' file index of the manifest itself
+MANIFEST_MAX = 8192  # bytes of manifest text (held in RAM until it verifies)
+
 IDLE = "idle"
+OFFERED = "manifest"  # receiving the manifest
 CLEARING = "clearing"  # removing what the other image directory held
 RECEIVING = "receiving"
 STAGED = "staged"
@@ -225,28 +229,53 @@ class Updater:
         key = read_key(self.fs)
         if key is None:
             self._refuse("no update key on the board (stewart deploy puts it there)")
-        text = d.get("manifest")
+        size = d.get("size")
         mac = d.get("hmac")
-        if not isinstance(text, str) or not isinstance(mac, str):
-            self._refuse("begin needs manifest (text) and hmac (hex)")
+        if not isinstance(size, int) or not 0 < size <= MANIFEST_MAX or not isinstance(mac, str):
+            self._refuse("begin needs size (1..%d bytes of manifest) and hmac (hex)" % MANIFEST_MAX)
         try:
             mac = unhexlify(mac)
         except ValueError:
             mac = b""
-        if not sign.equal(sign.hmac_sha256(key, text.encode()), mac):
+        self._stop(None)
+        self._key = key
+        self._mac = mac
+        self._hmac_hex = d["hmac"]
+        self._text = bytearray()
+        self._text_size = size
+        self.state = OFFERED
+        self._publish()
+
+    def _manifest_chunk(self, index, offset, data):
+        """The manifest arrives in chunks too (it is over the link's packet limit)."""
+        if index != MANIFEST_INDEX or offset != len(self._text):
+            self._ack()
+            return
+        if len(data) == 0 or offset + len(data) > self._text_size:
+            self.fail("manifest chunk at %d does not fit its %d bytes" % (offset, self._text_size))
+            return
+        self._text.extend(data)
+        if len(self._text) < self._text_size:
+            self._ack()
+            return
+        text = bytes(self._text).decode()
+        self._text = bytearray()
+        self._accept(text)
+
+    def _accept(self, text):
+        if not sign.equal(sign.hmac_sha256(self._key, text.encode()), self._mac):
             self._refuse("manifest does not verify under the site key")
         try:
             m = json.loads(text)
             files = check_manifest(m, self.node.name, self.node.kind)
         except ValueError as e:
             self._refuse("manifest refused: %s" % e)
-        self._stop(None)
         self._free_space(sum(f[1] for f in files))
         running = self.running_slot()
         self.slot = "b" if running == "a" else "a"
         self.version = m["version"]
         self._trial_ms = m["trial_ms"]
-        self._signed = {"manifest": text, "hmac": d["hmac"]}
+        self._signed = {"manifest": text, "hmac": self._hmac_hex}
         have = self._running_files(running)
         self._files = []
         for path, size, digest in files:
@@ -266,7 +295,7 @@ class Updater:
             self._refuse("not enough flash: %d bytes free, %d needed" % (free, need + FREE_MARGIN))
 
     def _running_files(self, slot):
-        d = loader.read_json(self.fs, join(slot, MANIFEST))
+        d = loader.read_json(self.fs, join(slot, MANIFEST_FILE))
         try:
             m = json.loads(d["manifest"]) if d else {}
             return {p: unhexlify(s) for p, _, s in m.get("files", [])}
@@ -275,9 +304,12 @@ class Updater:
 
     def on_chunk(self, msg):
         """A chunk: queued if it is the next one wanted, else only acknowledged again."""
-        if self.state != RECEIVING or len(msg) < HEADER_LEN:
+        if self.state not in (OFFERED, RECEIVING) or len(msg) < HEADER_LEN:
             return
         index, offset = struct.unpack(CHUNK_HEADER, msg[:HEADER_LEN])
+        if self.state == OFFERED:
+            self._manifest_chunk(index, offset, msg[HEADER_LEN:])
+            return
         want = self._want
         if want is None or (index, offset) != want or len(self._queue) >= QUEUE:
             self._ack()  # lost, repeated or early: the host goes on from the acknowledged offset
@@ -426,7 +458,7 @@ class Updater:
             f[1] is not None for f in self._files[self._copy :]
         ):
             return
-        loader.write_json(self.fs, join(self.slot, MANIFEST), self._signed)
+        loader.write_json(self.fs, join(self.slot, MANIFEST_FILE), self._signed)
         self.state = STAGED
         log("update", "%s staged in %s/" % (self.version, self.slot))
         self._publish()
@@ -457,6 +489,9 @@ class Updater:
         d = {"state": self.state, "version": self.version, "slot": self.slot}
         if self.error is not None and self.state == IDLE:
             d["error"] = self.error
+        if self.state == OFFERED:
+            d["file"], d["offset"] = MANIFEST_INDEX, len(self._text)
+            d["need"] = [MANIFEST_INDEX]
         if self.state == RECEIVING:
             w = self._written_position()
             d["file"], d["offset"] = w

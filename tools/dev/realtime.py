@@ -76,7 +76,15 @@ class BoardProcess:
     console line, from a reader thread. start_mm / v_max: a motor board's actuators."""
 
     def __init__(
-        self, board_json, start_mm=(0.0, 0.0), v_max=None, echo=None, python=None, extra_args=()
+        self,
+        board_json,
+        start_mm=(0.0, 0.0),
+        v_max=None,
+        echo=None,
+        python=None,
+        extra_args=(),
+        key=None,
+        version_text=None,
     ):
         self.board_json = board_json
         self.echo = echo
@@ -85,7 +93,8 @@ class BoardProcess:
         self._interrupted = False
         self.workdir = pathlib.Path(tempfile.mkdtemp(prefix="board-%s-" % board_json["node"]))
         kind = board_json.get("kind", "motor")
-        image.build(kind, board_json, self.workdir / "flash")
+        self.flash = self.workdir / "flash"  # key, version_text: tools.rig.image.build's
+        image.build(kind, board_json, self.flash, key=key, version_text=version_text)
         args = [
             python or sys.executable,
             "-u",

@@ -5,6 +5,7 @@
     stewart flash PORT|NODE IMAGE.bin     MicroPython onto a board (esptool; v1.22+ checked)
     stewart site check|board-json|mosquitto SITE ...
     stewart deploy [NODE ...]             the firmware and board.json onto the boards
+    stewart update [NODE ...]             the firmware over the broker, signed, with rollback
     stewart monitor [NODE ...]            the boards' serial consoles
     stewart cmd NODE|all home|idle|drive|stop|tune|reset|calibrate
     stewart jog LEG PULSES                one leg, from a homed board in IDLE
@@ -33,6 +34,7 @@ DELEGATED = {
         "the platform controller: wait for the boards, home, park, compensate",
     ),
     "deploy": (("tools.rig.deploy",), "put the firmware and board.json on the boards"),
+    "update": (("tools.rig.update",), "update the boards' firmware over the broker"),
     "monitor": (("tools.rig.monitor",), "watch the boards' serial consoles"),
     "record": (("tools.rig.recording.record",), "record the rig's topics to a file"),
     "replay": (("tools.rig.recording.replay",), "play a recording back onto a broker"),

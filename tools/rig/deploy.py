@@ -43,6 +43,7 @@ import serial  # pyserial, pinned in requirements.txt
 from tools.rig import image, serial_ports, site as sitemod
 
 MIN_MICROPYTHON = (1, 22)
+POINTERS = ("image.json", "trial.json")  # firmware/loader.py: which image boots
 WDT_GUARD_MS = 3600 * 1000
 SURVEY = (
     """\
@@ -140,7 +141,10 @@ class BoardDeploy:
     def build(self, workdir, masked=False):
         board_json = self.site.board_json(self.board.node, masked=masked)
         self.stage = pathlib.Path(workdir) / self.board.node
-        image.build(self.board.kind, board_json, self.stage, mpy=self.mpy, march=self.march)
+        key = None if masked else self.site.update_key(required=False)
+        image.build(
+            self.board.kind, board_json, self.stage, mpy=self.mpy, march=self.march, key=key
+        )
         self.files = image.listing(self.stage)
         return self.files
 
@@ -160,6 +164,9 @@ class BoardDeploy:
 
         if "main.py" in on_board:
             cmd("fs", "rm", ":main.py")
+        for p in POINTERS:  # an image an update put in a/ or b/ no longer boots
+            if p in on_board:
+                cmd("fs", "rm", ":" + p)
         dirs = sorted(
             {"/".join(p.split("/")[:i]) for p in self.files for i in range(1, p.count("/") + 1)}
         )

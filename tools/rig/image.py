@@ -34,6 +34,7 @@ DATA = REPO if (REPO / "firmware" / "common").is_dir() else BUNDLE
 FIRMWARE = DATA / "firmware"
 EMULATOR = REPO / "host_emulator"
 VERSION_FILE = "common/version.py"
+KEY_FILE = "update.key"  # firmware/common/update.py KEY_FILE
 STABLE = ("main.py", "loader.py")  # at the top of the flash; an update never changes them
 KINDS = ("motor", "imu")
 
@@ -159,7 +160,8 @@ def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=Non
     With `mpy`, every module but main.py is precompiled to .mpy (mpy-cross, bytecode for
     MicroPython v1.22+; `march` only matters for @native/@viper code). common/version.py
     holds `version_text` (default: version.describe(), the release and git commit).
-    manifest.json lists the image's files (signed with the site's update `key` if given)."""
+    manifest.json lists the image's files, signed with the site's update `key` if given, which
+    then also goes into update.key (the board checks updates with it)."""
     dest = pathlib.Path(dest)
     dest.mkdir(parents=True, exist_ok=True)
     stamped = dest / ".version.py"
@@ -183,6 +185,8 @@ def build(kind, board_json, dest, mpy=False, march="xtensawin", version_text=Non
     (dest / "board.json").write_text(json.dumps(board_json, indent=2) + "\n")
     text = ota.manifest_text(board_json.get("node", ""), kind, version_text, ota.image_files(dest))
     (dest / "manifest.json").write_text(ota.stored_manifest(text, key))
+    if key is not None:  # the site's update key: on the board, never in an update's image
+        (dest / KEY_FILE).write_text(key.hex() + "\n")
     return dest
 
 

@@ -15,11 +15,12 @@ import struct
 
 CHUNK_MAX = 1024  # firmware/common/update.py CHUNK_MAX
 CHUNK_HEADER = "<HI"
+MANIFEST_INDEX = 0xFFFF  # firmware/common/update.py MANIFEST_INDEX
 TRIAL_MS = 60000  # a new image must report healthy within this, or the board goes back
-# Files an update never carries: the stable loader (replaced only over USB), the board's
-# configuration (the site's, `stewart deploy`), and the image's own manifest.
-FIXED = ("main.py", "loader.py", "board.json", "manifest.json")
 KEY_BYTES = 32
+# An update carries only the modules (common/, <kind>/): never the stable loader (main.py,
+# loader.py: replaced over USB only), board.json (the site's: deploy), update.key or data files.
+PACKAGES = ("common", "motor", "imu")
 
 
 def image_files(stage):
@@ -28,7 +29,7 @@ def image_files(stage):
     out = {}
     for p in sorted(stage.rglob("*")):
         rel = p.relative_to(stage).as_posix()
-        if p.is_file() and "/" in rel and rel not in FIXED:
+        if p.is_file() and rel.split("/")[0] in PACKAGES:
             out[rel] = p.read_bytes()
     return out
 
@@ -48,7 +49,17 @@ def signature(key, text):
 
 
 def begin_message(key, text):
-    return {"op": "begin", "manifest": text, "hmac": signature(key, text)}
+    """The update's first message; the manifest text follows in chunks (manifest_sender)."""
+    return {"op": "begin", "size": len(text.encode()), "hmac": signature(key, text)}
+
+
+def manifest_sender(text):
+    return Sender({MANIFEST_INDEX: text.encode()}, state="manifest")
+
+
+def files_sender(text, files):
+    """The Sender of an image's files {path: bytes}, indexed in the manifest's order."""
+    return Sender({k: files[p] for k, p in enumerate(manifest_paths(text))})
 
 
 def manifest_paths(text):
@@ -81,14 +92,16 @@ def parse_key(text):
 class Sender:
     """Which chunks go out next, from the board's acknowledgements (go-back-N over offsets).
 
-    `files` are the image's files in manifest order (bytes each). on_state(d) takes a
-    `receiving` report ({"file", "offset", "need"}) and returns the payloads to send: the
+    `files` are {index: bytes} (the image's files by manifest index, or the manifest itself).
+    on_state(d) takes a report in `state` ({"file", "offset", "need"}) and returns the
+    payloads to send: the
     window after the acknowledged position, or, the first time an acknowledgement does not
     move (a chunk lost, repeated or early), the window again from there. timeout() resends
     the window when the board has said nothing for a while."""
 
-    def __init__(self, files, window=4):
+    def __init__(self, files, window=4, state="receiving"):
         self.files = files
+        self.state = state
         self.window = window
         self.seq = None  # [(index, offset, payload)] of the files the board needs
         self.acked = 0  # index into seq of the first chunk not acknowledged
@@ -111,7 +124,7 @@ class Sender:
         return self.seq is not None and self.acked >= len(self.seq)
 
     def on_state(self, d):
-        if d.get("state") != "receiving":
+        if d.get("state") != self.state:
             return []
         if self.seq is None:
             self._plan(d.get("need", []))

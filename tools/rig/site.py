@@ -32,7 +32,7 @@ import json
 import os
 import pathlib
 
-from tools.rig import image, site_schema
+from tools.rig import image, ota, site_schema
 
 PLACEHOLDER = "CHANGE-ME"
 MASK = "***"
@@ -250,6 +250,18 @@ class Site:
                 w.get("password"), 'WiFi password ("wifi": {"password": "..."})'
             ),
         }
+
+    def update_key(self, required=True):
+        """The site's update key (bytes) from the secrets file's "update_key" (64 hex digits;
+        docs/UPDATES.md); absent: SiteError, or None when not `required` (deploy)."""
+        value = self.secrets().get("update_key")
+        if value is None and not required:
+            return None
+        what = 'update key ("update_key": 64 hex digits, e.g. from secrets.token_hex(32))'
+        try:
+            return ota.parse_key(self._secret(value, what))
+        except ValueError as e:
+            raise SiteError("%s: %s: %s" % (self.secrets_path, what, e)) from None
 
     def check_secrets(self):
         """Every secret the rig needs, present and not the template's (SiteError if not)."""

@@ -1,0 +1,115 @@
+"""`stewart update`'s engine (tools/rig/update.py) against a real Mosquitto and four emulated
+boards in real time (`python -m host_emulator.run`: main.py, the stable loader, reboots that
+read the flash again): the whole platform updated and confirmed, an image that crashes at
+import rolled back, an update in DRIVE refused (and done with --stop)."""
+
+import json
+import time
+
+import pytest
+
+from tools.dev import brokers
+from tools.dev.realtime import BoardProcess, board_config, imu_config
+from tools.rig import ota, update
+
+KEY = bytes(range(100, 132))
+MOTORS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
+TRIAL_MS = 20000
+
+
+@pytest.fixture(scope="module")
+def broker():
+    if brokers.find_mosquitto() is None:
+        pytest.skip("mosquitto is not installed")
+    b = brokers.start_mosquitto()
+    yield b
+    b.stop()
+
+
+@pytest.fixture(scope="module")
+def rig(broker):
+    boards = {}
+    try:
+        for node, legs in MOTORS:
+            cfg = board_config(broker.host, broker.port, node=node, legs=legs)
+            boards[node] = BoardProcess(cfg, key=KEY, version_text="v1")
+        cfg = imu_config(broker.host, broker.port)
+        boards["imu"] = BoardProcess(cfg, key=KEY, version_text="v1")
+        link = update.Broker(broker.host, broker.port, "stewart")
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and len(link.status) < 4:
+            time.sleep(0.1)
+        assert len(link.status) == 4, {n: b.console(20) for n, b in boards.items()}
+        yield boards, link
+    finally:
+        for b in boards.values():
+            b.close()
+
+
+def plan(board, version, change=None):
+    """The board's image as the update would send it: v1's files with the version (and
+    `change` {path: bytes}) replaced."""
+    files = ota.image_files(board.flash)
+    files["common/version.py"] = ("VERSION = %r\n" % version).encode()
+    files.update(change or {})
+    kind = board.board_json["kind"]
+    text = ota.manifest_text(board.board_json["node"], kind, version, files, TRIAL_MS)
+    return update.Plan(board.board_json["node"], kind, files, text, KEY)
+
+
+def wait_status(link, node, pred, timeout=30):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if pred(link.status.get(node, {})):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.timeout(300)
+def test_all_four_boards_update_and_confirm_then_a_crashing_image_rolls_back(rig):
+    boards, link = rig
+    plans = [plan(b, "v2") for b in boards.values()]
+    results = update.run(link, plans, out=print, timeout_s=120)
+    assert all(ok for ok, _ in results.values()), results
+    for p in plans:  # only common/version.py differed: one file sent per board
+        assert p.sender.chunks_sent >= 1 and p.sender.bytes_sent < 200
+        assert wait_status(link, p.node, lambda s: s.get("version") == "v2")
+    for node, _ in MOTORS:  # rebooted: unhomed, in START
+        s = link.status[node]
+        assert s["state"] == "START" and s["homed"] is False
+    assert (boards["motor1"].flash / "image.json").exists()
+
+    # an image whose motor node fails at import: the board goes back to v2 and says why
+    crash = {"motor/node.py": b"raise ImportError('a broken image')\n"}
+    results = update.run(link, [plan(boards["motor2"], "v3", crash)], out=print, timeout_s=120)
+    ok, text = results["motor2"]
+    assert not ok and "rolled back" in text and "a broken image" in text
+    assert wait_status(link, "motor2", lambda s: s.get("version") == "v2" and s.get("online"))
+
+
+@pytest.mark.timeout(300)
+def test_an_update_in_drive_is_refused_and_done_with_stop(rig):
+    boards, link = rig
+    node = "motor3"
+    link.cmd(node, "home")
+    assert wait_status(link, node, lambda s: s.get("state") == "IDLE", 60)
+    link.cmd(node, "drive")
+    assert wait_status(link, node, lambda s: s.get("state") == "DRIVE")
+    with pytest.raises(update.UpdateError, match="DRIVE"):
+        update.run(link, [plan(boards[node], "v4")], out=print)
+    # the board itself refuses too, whatever the host believes
+    p = plan(boards[node], "v4")
+    link.send(node, "cmd", p.begin, qos=1)
+    deadline = time.monotonic() + 10
+    refused = None
+    while time.monotonic() < deadline and refused is None:
+        n, d, _ = link.inbox.get(timeout=10)
+        if n == node and "DRIVE" in (d.get("error") or ""):
+            refused = d
+    assert refused is not None and refused["state"] == "idle"
+    results = update.run(link, [plan(boards[node], "v4")], out=print, stop=True, timeout_s=120)
+    assert results[node][0], results
+    assert wait_status(link, node, lambda s: s.get("version") == "v4")
+    assert link.status[node]["homed"] is False  # home again before it drives
+    assert json.loads((boards[node].flash / "image.json").read_text())["slot"] in ("a", "b")
