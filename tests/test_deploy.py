@@ -18,7 +18,11 @@ from host_emulator.serial_board import SerialBoardProcess
 from tools.rig import deploy, image, site
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-SECRETS = {"wifi": {"password": "emulated"}, "mqtt": {"motor1": "motor1-pw", "host": "host-pw"}}
+SECRETS = {
+    "wifi": {"password": "emulated"},
+    "mqtt": {"motor1": "motor1-pw", "host": "host-pw"},
+    "update_key": "5a" * 32,  # docs/UPDATES.md: deploy puts it on the board as update.key
+}
 TIMEOUT = 15.0  # guards only
 
 
@@ -114,6 +118,7 @@ def flash_matches_image(flash, site_path):
             s.board_json("motor1"),
             flash.parent / "expected",
             version_text=stamped.group(1),
+            key=s.update_key(required=False),
         )
     )
     have = image.listing(flash)
@@ -168,6 +173,7 @@ def test_deploy_boots_the_board_and_it_joins_the_broker(tmp_path, broker, board)
     (flash / "machine.py").write_text("# a stale emulator stand-in: shadows the built-in\n")
     (flash / "common" / "old.py").write_text("# a module the firmware no longer has\n")
     (flash / "calibration.json").write_text("{}")  # data the user keeps
+    (flash / "image.json").write_text('{"slot": "a"}')  # an update's image: no longer boots
     b = board()
     site_path = make_site(tmp_path, b.url, broker.port)
     r = run("tools.rig.deploy", "--site", str(site_path))
@@ -176,6 +182,8 @@ def test_deploy_boots_the_board_and_it_joins_the_broker(tmp_path, broker, board)
     assert "removed common/old.py machine.py" in r.stdout
     assert flash_matches_image(flash, site_path)
     assert not (flash / "machine.py").exists() and (flash / "calibration.json").exists()
+    assert (flash / "update.key").read_text().strip() == SECRETS["update_key"]
+    assert not (flash / "image.json").exists()
     status = retained_status(broker, "motor1")
     assert status and status["online"] is True and status["node"] == "motor1", status
 

@@ -247,3 +247,33 @@ def test_controller_reads_and_writes_everything(clients):
     host.publish("stewart/setpoints", b"{}")
     m2.wait(lambda: "stewart/setpoints" in m2.topics(), "set points at motor2")
     assert m2.topics() == ["stewart/node/motor2/cmd", "stewart/setpoints"]
+
+
+def test_only_the_controller_writes_a_boards_update_topics(clients):
+    """docs/UPDATES.md: a board reads its own update/cmd and update/chunk and writes its own
+    update/state; no board (itself included) may write another's or its own commands."""
+    host = clients("host")
+    assert host.subscribe("stewart/#") == 0
+    m1, m2 = clients("motor1"), clients("motor2")
+    got = delivered(
+        m2,
+        host,
+        denied=[
+            "stewart/node/motor1/update/cmd",
+            "stewart/node/motor1/update/chunk",
+            "stewart/node/motor2/update/cmd",
+            "stewart/node/motor1/update/state",
+        ],
+        allowed=["stewart/node/motor2/update/state"],
+    )
+    for t in got:
+        assert "/update/cmd" not in t and "/update/chunk" not in t and "motor1" not in t
+    got = reads(
+        m1,
+        host,
+        denied=["stewart/node/motor2/update/cmd", "stewart/node/motor2/update/chunk"],
+        allowed=["stewart/node/motor1/update/cmd", "stewart/node/motor1/update/chunk"],
+    )
+    assert "stewart/node/motor1/update/cmd" in got and "stewart/node/motor1/update/chunk" in got
+    assert "stewart/node/motor2/update/cmd" not in got
+    assert "stewart/node/motor2/update/chunk" not in got
