@@ -407,3 +407,28 @@ def print_table(rows):
             shown = slot or '""'
             print("%-8s %-60s boots %-2s %s, reports %s" % (phase, what, shown, version, state))
             last = key
+
+
+# -- in the MicroPython VM ---------------------------------------------------------------------
+def test_the_update_runs_in_the_micropython_vm_with_bounded_writes_and_heap():
+    """tests/vm/scn_update.py in the genuine VM (tools/dev/mpvm.py) on its own filesystem:
+    staged and switched, one write of at most a chunk per step, HMAC as CPython's."""
+    import pathlib
+
+    from tools.dev import mpvm
+
+    repo = pathlib.Path(__file__).resolve().parent.parent
+    out = mpvm.run(
+        (repo / "tests" / "vm" / "scn_update.py").read_text(),
+        paths={"/lib": "firmware", "/vm": "tests/vm"},
+        timeout=60,
+    )
+    r = json.loads([ln for ln in out.splitlines() if ln.startswith("{")][0])
+    assert r["impl"] == "micropython" and r["reports"] == []
+    assert r["state"] == "switching" and all(r["staged"].values()) and len(r["staged"]) == 4
+    assert r["pointer"]["slot"] == "a" and r["pointer"]["boots"] == 0
+    assert 0 < r["worst_write"] <= 1024  # update.CHUNK_MAX: one bounded write per poll
+    assert r["heap_max"] < 48 * 1024  # the staging's heap beyond what it started with
+    vectors = [(b"", b""), (b"key", b"The quick brown fox jumps over the lazy dog")]
+    vectors.append((b"k" * 100, b"x" * 300))
+    assert r["hmac"] == [cpython_hmac.new(k, m, hashlib.sha256).hexdigest() for k, m in vectors]

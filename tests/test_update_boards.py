@@ -52,9 +52,8 @@ def plan(board, version, change=None):
     files = ota.image_files(board.flash)
     files["common/version.py"] = ("VERSION = %r\n" % version).encode()
     files.update(change or {})
-    kind = board.board_json["kind"]
-    text = ota.manifest_text(board.board_json["node"], kind, version, files, TRIAL_MS)
-    return update.Plan(board.board_json["node"], kind, files, text, KEY)
+    cfg = board.board_json
+    return update.plan_for(cfg["node"], cfg["kind"], files, version, KEY, TRIAL_MS)
 
 
 def wait_status(link, node, pred, timeout=30):

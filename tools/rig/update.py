@@ -62,6 +62,11 @@ class Plan:
         return acked, s.total_bytes
 
 
+def plan_for(node, kind, files, version, key, trial_ms=ota.TRIAL_MS):
+    """The Plan that puts `files` {path: bytes} on `node` as `version`."""
+    return Plan(node, kind, files, ota.manifest_text(node, kind, version, files, trial_ms), key)
+
+
 def build_plans(site, boards, key, workdir, mpy=False, trial_ms=ota.TRIAL_MS, version_text=None):
     plans = []
     for b in boards:
@@ -72,9 +77,9 @@ def build_plans(site, boards, key, workdir, mpy=False, trial_ms=ota.TRIAL_MS, ve
             mpy=mpy,
             version_text=version_text,
         )
-        files = ota.image_files(stage)
-        text = ota.manifest_text(b.node, b.kind, _version_of(stage), files, trial_ms)
-        plans.append(Plan(b.node, b.kind, files, text, key))
+        plans.append(
+            plan_for(b.node, b.kind, ota.image_files(stage), _version_of(stage), key, trial_ms)
+        )
     return plans
 
 
