@@ -9,8 +9,9 @@ The boards are the firmware in the real-time emulator (`python -m host_emulator.
 process each, v1 images with a site key) on a Mosquitto on 127.0.0.1. The loop's period is
 read from the boards' P_Controller_State stamps (board uptime, one every second 10 ms tick):
 the largest gap between two of a leg's stamps from the begin until the board switches
-(nominal 20 ms). The emulator's flash is the host's disk: the time of a flash write on an
-ESP32 is not modelled, so the gap shows the firmware's own work per poll, not the chip's.
+(nominal 20 ms; the first row: the same boards for 3 s without an update). The emulator's
+flash is the host's disk: the time of a flash write on an ESP32 is not modelled, so the gap
+shows the firmware's own work per poll, not the chip's.
 """
 
 import argparse
@@ -118,6 +119,12 @@ def main(argv=None):
         print(
             "%-10s %-10s %5s %8s %9s %9s %9s %9s"
             % ("boards", "image", "", "files", "bytes", "staged s", "total s", "worst ms")
+        )
+        t0 = time.monotonic()
+        time.sleep(3.0)
+        print(
+            "%-10s %-10s %5s %8s %9s %9s %9s %9.0f"
+            % ("no update", "(3 s)", "", "", "", "", "", stamps.worst_gap_ms(t0, time.monotonic()))
         )
         n = 1
         for full in (False, True) if not args.quick else (False,):

@@ -242,6 +242,10 @@ def _on_state(broker, p, d, now, out):
             p.done_s = now - p.started
             p.result = (True, "%s confirmed" % p.version)
             out("%s: %s running, confirmed" % (p.node, p.version))
+        elif state == "running" and d.get("running") != p.version:
+            p.state = "failed"
+            p.result = (False, "came back on %s: the switch did not happen" % d.get("running"))
+            out("%s: FAILED: back on %s without switching" % (p.node, d.get("running")))
         elif state == "rolled_back":
             why = (d.get("rolled_back") or {}).get("why")
             p.state = "failed"
