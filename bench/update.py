@@ -26,11 +26,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import paho.mqtt.client as paho
 
 from tools.dev import brokers
-from tools.dev.realtime import BoardProcess, board_config, imu_config
+from tools.dev.realtime import platform_boards
 from tools.rig import ota, update
 
 KEY = os.urandom(32)
-MOTORS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 
 
 class Stamps:
@@ -106,11 +105,7 @@ def main(argv=None):
     broker = brokers.start_mosquitto()
     boards = {}
     try:
-        for node, legs in MOTORS:
-            cfg = board_config(broker.host, broker.port, node=node, legs=legs)
-            boards[node] = BoardProcess(cfg, key=KEY, version_text="v1")
-        cfg = imu_config(broker.host, broker.port)
-        boards["imu"] = BoardProcess(cfg, key=KEY, version_text="v1")
+        boards = platform_boards(broker.host, broker.port, key=KEY, version_text="v1")
         link = update.Broker(broker.host, broker.port, "stewart")
         stamps = Stamps(broker)
         deadline = time.monotonic() + 60

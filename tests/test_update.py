@@ -126,6 +126,16 @@ def offer(u, key, text):
         u.on_chunk(payload)
 
 
+def switched(flash):
+    """Staged, committed, and the board's reset after the switch."""
+    node, u = updater(flash)
+    stage(u, node)
+    u.on_cmd({"op": "commit"})
+    with pytest.raises(Reset):
+        for now in range(0, 1000, 10):
+            u.step(now, True)
+
+
 def image_in(flash, slot):
     """The firmware files of image `slot` ("" the top), without its manifest."""
     if slot:
@@ -182,12 +192,7 @@ def test_update_stages_only_what_differs_switches_on_trial_and_confirms():
         2 + 2
     )
     assert boot(flash) == ("", False, "v1")  # staged, not switched: v1 still boots
-    node, u = updater(flash)
-    stage(u, node)
-    u.on_cmd({"op": "commit"})
-    with pytest.raises(Reset):
-        for now in range(0, 1000, 10):
-            u.step(now, True)
+    switched(flash)
     assert boot(flash) == ("a", True, "v2")
     node, u = updater(flash)
     u.on_link_up()
@@ -305,20 +310,11 @@ def test_refused_in_drive_and_no_commit_once_the_board_drives():
     assert boot(flash) == ("", False, "v1")
 
 
-def _switched(flash):
-    node, u = updater(flash)
-    stage(u, node)
-    u.on_cmd({"op": "commit"})
-    with pytest.raises(Reset):
-        for now in range(0, 1000, 10):
-            u.step(now, True)
-
-
 def test_a_trial_that_never_reports_healthy_rolls_back_and_says_why():
     import loader
 
     flash = factory()
-    _switched(flash)
+    switched(flash)
     for _ in range(loader.TRIAL_BOOTS):
         assert boot(flash) == ("a", True, "v2")  # resets before it is healthy
     assert boot(flash) == ("", False, "v1")
@@ -335,7 +331,7 @@ def test_a_trial_image_that_fails_goes_back_on_the_next_boot():
     import loader
 
     flash = factory()
-    _switched(flash)
+    switched(flash)
     assert boot(flash) == ("a", True, "v2")
     loader.end_trial(flash, "the image stopped: ImportError('no module named x')")
     assert boot(flash) == ("", False, "v1")
@@ -355,7 +351,7 @@ def life(flash):
     with pytest.raises(Reset):
         for now in range(0, 1000, 10):
             u.step(now, True)
-    boot(flash)
+    boot(flash)  # (the steps of staging and switch counted apart: not switched())
     node, u = updater(flash)
     u.on_link_up()
     healthy(u)
@@ -432,3 +428,10 @@ def test_the_update_runs_in_the_micropython_vm_with_bounded_writes_and_heap():
     vectors = [(b"", b""), (b"key", b"The quick brown fox jumps over the lazy dog")]
     vectors.append((b"k" * 100, b"x" * 300))
     assert r["hmac"] == [cpython_hmac.new(k, m, hashlib.sha256).hexdigest() for k, m in vectors]
+
+
+def test_update_micropython_itself_is_not_supported_and_says_so(capsys):
+    from tools.rig import update
+
+    assert update.main(["--micropython", "firmware.bin", "--site", "site/thesis-rig.json"]) == 2
+    assert "docs/UPDATES.md" in capsys.readouterr().err

@@ -9,11 +9,10 @@ import time
 import pytest
 
 from tools.dev import brokers
-from tools.dev.realtime import BoardProcess, board_config, imu_config
+from tools.dev.realtime import MOTOR_BOARDS, platform_boards
 from tools.rig import ota, update
 
 KEY = bytes(range(100, 132))
-MOTORS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 TRIAL_MS = 20000
 
 
@@ -28,13 +27,8 @@ def broker():
 
 @pytest.fixture(scope="module")
 def rig(broker):
-    boards = {}
+    boards = platform_boards(broker.host, broker.port, key=KEY, version_text="v1")
     try:
-        for node, legs in MOTORS:
-            cfg = board_config(broker.host, broker.port, node=node, legs=legs)
-            boards[node] = BoardProcess(cfg, key=KEY, version_text="v1")
-        cfg = imu_config(broker.host, broker.port)
-        boards["imu"] = BoardProcess(cfg, key=KEY, version_text="v1")
         link = update.Broker(broker.host, broker.port, "stewart")
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and len(link.status) < 4:
@@ -74,7 +68,7 @@ def test_all_four_boards_update_and_confirm_then_a_crashing_image_rolls_back(rig
     for p in plans:  # only common/version.py differed: one file sent per board
         assert p.sender.chunks_sent >= 1 and p.sender.bytes_sent < 200
         assert wait_status(link, p.node, lambda s: s.get("version") == "v2")
-    for node, _ in MOTORS:  # rebooted: unhomed, in START
+    for node, _ in MOTOR_BOARDS:  # rebooted: unhomed, in START
         s = link.status[node]
         assert s["state"] == "START" and s["homed"] is False
     assert (boards["motor1"].flash / "image.json").exists()

@@ -69,6 +69,24 @@ def imu_config(host, port, node="imu", prefix="stewart", **extra):
 
 # --- the board ------------------------------------------------------------------------------
 
+MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
+
+
+def platform_boards(host, port, **kwargs):
+    """The rig's four boards, three motor boards and the IMU board, each a BoardProcess
+    (`kwargs`: BoardProcess's, e.g. key, version_text) on the broker at host:port;
+    {node: BoardProcess}. Closes what it started if one fails to start."""
+    boards = {}
+    try:
+        for node, legs in MOTOR_BOARDS:
+            boards[node] = BoardProcess(board_config(host, port, node=node, legs=legs), **kwargs)
+        boards["imu"] = BoardProcess(imu_config(host, port), **kwargs)
+    except BaseException:
+        for b in boards.values():
+            b.close()
+        raise
+    return boards
+
 
 class BoardProcess:
     """`python -m host_emulator.run --kind <board.json's kind>` on a board.json (dict), in its
