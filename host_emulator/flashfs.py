@@ -179,3 +179,82 @@ class Flash:
         """{path under `top`: bytes} of the committed files."""
         pre = top + "/" if top else ""
         return {p[len(pre) :]: d for p, d in self.files.items() if p.startswith(pre)}
+
+
+class CuttingFiles:
+    """The firmware's flash access (an object with loader.Files' methods: the board's own
+    filesystem, the process' working directory) with a power cut: the change `at` (a step
+    number, or the first step whose description starts with that text, as Flash.log words
+    them) raises PowerCut before it happens. Files are written unbuffered, so what a cut
+    leaves on the disk is what the firmware had written. One counter may serve several
+    boots (`cut` is spent once)."""
+
+    def __init__(self, at):
+        self.at = at
+        self.steps = 0
+        self.cut = None  # the step's description, once cut
+        self.fs = None  # set by wrap()
+
+    def wrap(self, fs):
+        self.fs = fs
+        return self
+
+    def step(self, what):
+        if self.cut is not None:
+            return
+        self.steps += 1
+        at = self.at
+        if (isinstance(at, int) and self.steps == at) or (
+            isinstance(at, str) and what.startswith(at)
+        ):
+            self.cut = what
+            raise PowerCut("power cut at update step %d: %s" % (self.steps, what))
+
+    def open(self, rel, mode="rb"):
+        if "w" not in mode:
+            return self.fs.open(rel, mode)
+        self.step("open %s" % rel)
+        return _CutWriter(self, open(self.fs.path(rel), mode, buffering=0), rel)
+
+    def rename(self, a, b):
+        self.step("rename %s -> %s" % (a, b))
+        self.fs.rename(a, b)
+
+    def remove(self, rel):
+        self.step("remove %s" % rel)
+        self.fs.remove(rel)
+
+    def mkdir(self, rel):
+        self.step("mkdir %s" % rel)
+        self.fs.mkdir(rel)
+
+    def rmdir(self, rel):
+        self.step("rmdir %s" % rel)
+        self.fs.rmdir(rel)
+
+    def __getattr__(self, name):  # path, listdir, exists, free: no change
+        return getattr(self.fs, name)
+
+
+class _CutWriter:
+    def __init__(self, files, f, rel):
+        self.files, self.f, self.rel = files, f, rel
+
+    def write(self, data):
+        self.files.step("write %s (%d B)" % (self.rel, len(data)))
+        return self.f.write(data)
+
+    def close(self):
+        if not self.f.closed:
+            self.files.step("close %s" % self.rel)
+            self.f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if exc[0] is not None and issubclass(exc[0], PowerCut):
+            self.f.close()  # the process "dies": nothing more is written
+        else:
+            self.close()
+        return False

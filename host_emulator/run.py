@@ -24,7 +24,7 @@ import sys
 import time as _host_time
 
 from host_emulator import board as emulated
-from host_emulator import clock, probes, runtime, sea
+from host_emulator import clock, flashfs, probes, runtime, sea
 from host_emulator.actuator import motor_board_actuators
 from host_emulator.bno055 import BNO055
 
@@ -105,7 +105,7 @@ def boot(flash, hw, max_boots=None, on_node=None):
             with hw.active():
                 runpy.run_path("main.py", run_name="__main__")
             return 0
-        except emulated.BoardReset as e:
+        except (emulated.BoardReset, flashfs.PowerCut) as e:
             print("emulator: %s reset (%s), rebooting" % (hw.name, e), flush=True)
             hw.hard_reset()
             if max_boots is not None and boots >= max_boots:
@@ -148,6 +148,18 @@ class _BuildHook(importlib.abc.MetaPathFinder):
 
         spec.loader.exec_module = exec_module
         return spec
+
+
+def _cutting(cutter, then=None):
+    """on_node: the node's updater writes the flash through `cutter` (every boot; the cut
+    happens once)."""
+
+    def on_node(node):
+        node.updater.fs = cutter.wrap(node.updater.fs)
+        if then is not None:
+            then(node)
+
+    return on_node
 
 
 class EventLog:
@@ -202,6 +214,13 @@ def main(argv=None):
     )
     ap.add_argument("--probe", help="write IMU-sample / PWM-update events here (JSON lines)")
     ap.add_argument("--trace", help="motor board: write the actuator positions here every 10 ms")
+    ap.add_argument(
+        "--power-cut-at",
+        metavar="STEP",
+        help="cut the power at this flash step of an update (a number, or the start of the "
+        "step's text, e.g. 'rename trial.json.tmp'), once; then boot again "
+        "(host_emulator/flashfs.py CuttingFiles)",
+    )
     args = ap.parse_args(argv)
 
     flash = pathlib.Path(args.flash)
@@ -232,6 +251,9 @@ def main(argv=None):
         def on_node(node):
             probe(node, real, log)
 
+    if args.power_cut_at:
+        at = int(args.power_cut_at) if args.power_cut_at.isdigit() else args.power_cut_at
+        on_node = _cutting(flashfs.CuttingFiles(at), on_node)
     if args.trace and args.kind == "motor":
         trace = EventLog(args.trace)
         world.add_device(probes.ActuatorTrace(models, 10, lambda t, xs: trace(t, xs)))

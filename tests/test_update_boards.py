@@ -9,7 +9,7 @@ import time
 import pytest
 
 from tools.dev import brokers
-from tools.dev.realtime import MOTOR_BOARDS, platform_boards
+from tools.dev.realtime import MOTOR_BOARDS, BoardProcess, board_config, platform_boards
 from tools.rig import ota, update
 
 KEY = bytes(range(100, 132))
@@ -106,3 +106,34 @@ def test_an_update_in_drive_is_refused_and_done_with_stop(rig):
     assert wait_status(link, node, lambda s: s.get("version") == "v4")
     assert link.status[node]["homed"] is False  # home again before it drives
     assert json.loads((boards[node].flash / "image.json").read_text())["slot"] in ("a", "b")
+
+
+@pytest.mark.timeout(300)
+@pytest.mark.parametrize(
+    "cut, first",
+    [
+        ("open a/", "rebooted during the update"),  # staging: a staged file begun
+        ("rename trial.json.tmp", "did not happen"),  # the switch itself
+        ("rename image.json.tmp", "v5 confirmed"),  # the trial's confirmation
+    ],
+)
+def test_a_power_cut_during_an_update_leaves_a_board_that_boots_and_updates(broker, cut, first):
+    """host_emulator.run --power-cut-at: the power goes at that flash step, once; the board
+    boots one complete image, says so, and the next update (if one is needed) succeeds."""
+    cfg = board_config(broker.host, broker.port, node="cut", legs=(1, 2))
+    board = BoardProcess(cfg, key=KEY, version_text="v1", extra_args=["--power-cut-at", cut])
+    link = update.Broker(broker.host, broker.port, "stewart")
+    try:
+        assert wait_status(link, "cut", lambda s: s.get("online") and s.get("version") == "v1")
+        results = update.run(link, [plan(board, "v5")], out=print, timeout_s=120)
+        ok, text = results["cut"]
+        assert first in text, (text, board.console(40))
+        assert any("power cut at update step" in ln for ln in board.lines())
+        if not ok:
+            assert wait_status(link, "cut", lambda s: s.get("version") == "v1" and s["online"])
+            results = update.run(link, [plan(board, "v5")], out=print, timeout_s=120)
+            assert results["cut"][0], results
+        assert wait_status(link, "cut", lambda s: s.get("version") == "v5")
+    finally:
+        link.close()
+        board.close()

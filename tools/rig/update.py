@@ -29,6 +29,7 @@ BEGIN_RETRY_S = 2.0
 RESEND_S = 0.3  # no acknowledgement for this long while receiving: the window again
 STOP_TIMEOUT_S = 30.0
 REFUSING = ("DRIVE", "TUNE")
+BOOTED = ("running", "trial", "rolled_back")  # update/state after a boot (firmware: boot_report)
 
 
 class UpdateError(Exception):
@@ -121,6 +122,13 @@ class Broker:
         else:
             self.inbox.put((parts[-3], body, msg.retain))
 
+    def drain(self):
+        while True:
+            try:
+                self.inbox.get_nowait()
+            except queue.Empty:
+                return
+
     def send(self, node, what, payload, qos=0):
         topic = "%s/node/%s/update/%s" % (self.prefix, node, what)
         if isinstance(payload, dict):
@@ -163,6 +171,7 @@ def bring_to_idle(broker, plans, stop, out):
 def run(broker, plans, out=print, stop=False, timeout_s=300.0, progress=None):
     """Update every plan's board; returns {node: (ok, text)}."""
     time.sleep(0.3)  # the retained statuses
+    broker.drain()  # reports from before this update
     bring_to_idle(broker, plans, stop, out)
     by_node = {p.node: p for p in plans}
     for p in plans:
@@ -212,6 +221,12 @@ def _on_state(broker, p, d, now, out):
     p.heard = now
     state = d.get("state")
     if p.state in ("begin", "manifest", "receiving", "staged"):
+        if state in BOOTED:  # a boot's report: the board reset in the middle (power?)
+            p.state = "failed"
+            why = "the board rebooted during the update; it runs %s" % d.get("running")
+            p.result = (False, why)
+            out("%s: FAILED: rebooted during the update" % p.node)
+            return
         if d.get("error") and state == "idle":
             p.state = "failed"
             p.result = (False, d["error"])
