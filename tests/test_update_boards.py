@@ -137,3 +137,45 @@ def test_a_power_cut_during_an_update_leaves_a_board_that_boots_and_updates(brok
     finally:
         link.close()
         board.close()
+
+
+@pytest.mark.timeout(300)
+def test_stewart_update_through_a_sites_broker_and_acl(tmp_path, capsys):
+    """The command as a user runs it: the site file, its secrets (the controller's password,
+    update_key), Mosquitto with the site's password file and ACL, a board deployed with the
+    site's board.json and key."""
+    from tools.rig import site as sitemod
+    from tools.rig import version
+
+    secrets = {
+        "wifi": {"password": "emulated"},
+        "mqtt": {"motor1": "m1-pw", "host": "host-pw"},
+        "update_key": KEY.hex(),
+    }
+    (tmp_path / "ota.secrets.json").write_text(json.dumps(secrets))
+
+    def site_file(port):
+        raw = {
+            "rig": "ota",
+            "broker": {"host": "127.0.0.1", "port": port},
+            "wifi": {"ssid": "emulated-ap"},
+            "boards": [{"node": "motor1", "kind": "motor", "legs": [1, 2], "port": "/dev/null"}],
+        }
+        (tmp_path / "ota.json").write_text(json.dumps(raw))
+        return sitemod.load(tmp_path / "ota.json")
+
+    b = brokers.start_site_broker(site_file(1), tmp_path / "mosquitto")
+    s = site_file(b.port)
+    board = BoardProcess(s.board_json("motor1"), key=s.update_key(), version_text="v1")
+    link = update.Broker(b.host, b.port, "stewart", "host", "host-pw")
+    try:
+        assert wait_status(link, "motor1", lambda st: st.get("version") == "v1"), board.console()
+        rc = update.main(["--site", str(tmp_path / "ota.json"), "--trial-s", "20"])
+        out = capsys.readouterr().out
+        assert rc == 0, out + board.console(40)
+        assert "motor1   OK" in out and "home them before they drive" in out
+        assert wait_status(link, "motor1", lambda st: st.get("version") == version.describe())
+    finally:
+        link.close()
+        board.close()
+        b.stop()
