@@ -7,15 +7,15 @@
 # makes at most one flash write of at most CHUNK_MAX bytes (or one removal while clearing
 # the old image). Nothing that runs changes before the switch: a refused manifest, a chunk
 # that does not verify, a power cut while staging leave the running image as it was.
-from binascii import hexlify, unhexlify
+from binascii import unhexlify
 from hashlib import sha256
 import json
 import struct
+from time import ticks_diff
 
 import loader
 from common import sign
 from common.log import log
-from time import ticks_diff
 
 KEY_FILE = "update.key"  # the site's key, hex; put there by `stewart deploy`, never in an image
 MANIFEST_FILE = "manifest.json"  # in each image: {"manifest": the signed text, "hmac": hex}
@@ -161,6 +161,7 @@ class Updater:
         self._files = []
         self._queue = []
         self._source = None  # the running image's file being copied
+        self._text = bytearray()  # the manifest as it arrives
         self._healthy_ms = None
         self._switch_ms = None
         self.boot_checks()
@@ -483,6 +484,7 @@ class Updater:
 
     # -- reports ----------------------------------------------------------------------------
     def _ack(self):
+        """The acknowledgement (the position written up to) is the state report."""
         self._publish()
 
     def _publish(self):
@@ -505,7 +507,3 @@ class Updater:
             if source is None and t.done < t.size:
                 return (k, t.done)
         return (len(self._files), 0)
-
-
-def hexdigest(data):
-    return hexlify(sha256(data).digest()).decode()
