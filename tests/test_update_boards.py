@@ -72,6 +72,8 @@ def test_all_four_boards_update_and_confirm_then_a_crashing_image_rolls_back(rig
         s = link.status[node]
         assert s["state"] == "START" and s["homed"] is False
     assert (boards["motor1"].flash / "image.json").exists()
+    again = update.run(link, [plan(b, "v2") for b in boards.values()], out=print)
+    assert all(r == (True, "already runs v2") for r in again.values()), again
 
     # an image whose motor node fails at import: the board goes back to v2 and says why
     crash = {"motor/node.py": b"raise ImportError('a broken image')\n"}

@@ -1,12 +1,13 @@
 """Firmware updates over the broker (docs/UPDATES.md).
 
-    stewart update [BOARD ...] [--site SITE] [--mpy] [--stop] [--trial-s S]
+    stewart update [BOARD ...] [--site SITE] [--mpy] [--stop] [--trial-s S] [--force]
 
 For each board named (all of the site's by default): build its image as deploy does (same
 layout, same version string, --mpy), send a manifest signed with the site's update key
 (the secrets file's `update_key`; `stewart deploy` put it on the board), then only the files
 the board does not already have (it compares the manifest's sha256 with its own image's),
-in chunks acknowledged by offset. Once every board has staged its image, each switches to
+in chunks acknowledged by offset (a board that already runs the version is left alone
+unless --force). Once every board has staged its image, each switches to
 it and reboots on trial; the command waits until each reports its new version confirmed, or
 that it rolled back and why. A board in DRIVE or TUNE refuses an update: `--stop` first
 stops it and parks it in IDLE (confirmed); after an update every motor board boots unhomed
@@ -168,11 +169,24 @@ def bring_to_idle(broker, plans, stop, out):
     raise UpdateError("%s did not reach IDLE within %.0f s" % (", ".join(busy), STOP_TIMEOUT_S))
 
 
-def run(broker, plans, out=print, stop=False, timeout_s=300.0, progress=None):
-    """Update every plan's board; returns {node: (ok, text)}."""
+def run(broker, plans, out=print, stop=False, timeout_s=300.0, progress=None, force=False):
+    """Update every plan's board (unless it already runs the plan's version and not
+    `force`); returns {node: (ok, text)}."""
     time.sleep(0.3)  # the retained statuses
     broker.drain()  # reports from before this update
-    bring_to_idle(broker, plans, stop, out)
+    for p in plans:
+        if not force and broker.status.get(p.node, {}).get("version") == p.version:
+            p.state = "done"
+            p.result = (True, "already runs %s" % p.version)
+            out("%s: already runs %s" % (p.node, p.version))
+    todo = [p for p in plans if p.state != "done"]
+    if todo:
+        bring_to_idle(broker, todo, stop, out)
+        _update(broker, todo, out, stop, timeout_s, progress)
+    return {p.node: p.result for p in plans}
+
+
+def _update(broker, plans, out, stop, timeout_s, progress):
     by_node = {p.node: p for p in plans}
     for p in plans:
         broker.send(p.node, "cmd", p.begin, qos=1)
@@ -214,7 +228,6 @@ def run(broker, plans, out=print, stop=False, timeout_s=300.0, progress=None):
     for q in plans:
         if q.result is None:
             q.result = (False, "no answer within %.0f s (state %s)" % (timeout_s, q.state))
-    return {q.node: q.result for q in plans}
 
 
 def _on_state(broker, p, d, now, out):
@@ -303,6 +316,7 @@ def main(argv=None):
         help="seconds a new image has to report healthy before the board goes back",
     )
     ap.add_argument("--timeout-s", type=float, default=300.0, help="give up after this long")
+    ap.add_argument("--force", action="store_true", help="also boards that run this version")
     ap.add_argument(
         "--micropython",
         metavar="FILE",
@@ -339,6 +353,7 @@ def main(argv=None):
                 stop=args.stop,
                 timeout_s=args.timeout_s,
                 progress=progress_printer(),
+                force=args.force,
             )
         except UpdateError as e:
             print("update: %s" % e, file=sys.stderr)
