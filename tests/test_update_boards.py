@@ -181,3 +181,48 @@ def test_stewart_update_through_a_sites_broker_and_acl(tmp_path, capsys):
         link.close()
         board.close()
         b.stop()
+
+
+class Perturbing:
+    """The update's broker session with a link that loses the 3rd chunk, repeats the 5th,
+    and swaps the 7th and 8th."""
+
+    def __init__(self, broker):
+        self.broker = broker
+        self.chunks = 0
+        self.held = None
+
+    def __getattr__(self, name):
+        return getattr(self.broker, name)
+
+    def send(self, node, what, payload, qos=0):
+        if what != "chunk":
+            return self.broker.send(node, what, payload, qos)
+        self.chunks += 1
+        n = self.chunks
+        if n == 3:
+            return None  # lost
+        if n == 7:
+            self.held = payload  # goes out after the 8th
+            return None
+        self.broker.send(node, what, payload, qos)
+        if n == 5:
+            self.broker.send(node, what, payload, qos)  # repeated
+        if n == 8:
+            self.broker.send(node, what, self.held, qos)
+        return None
+
+
+@pytest.mark.timeout(300)
+def test_chunks_lost_repeated_and_reordered_over_mosquitto(rig):
+    boards, link = rig
+    files = ota.image_files(boards["motor1"].flash)
+    full = {p: d + b"\n# v6\n" for p, d in files.items() if p != "common/version.py"}
+    wire = Perturbing(link)
+    p = plan(boards["motor1"], "v6", full)
+    results = update.run(wire, [p], out=print, timeout_s=120)
+    assert results["motor1"][0], (results, boards["motor1"].console(60))
+    chunks = len(p.sender.seq)
+    assert chunks > 150  # every module sent (a full image)
+    assert chunks < p.sender.chunks_sent < 1.2 * chunks  # the gaps made up, not much again
+    assert wait_status(link, "motor1", lambda s: s.get("version") == "v6")

@@ -250,7 +250,7 @@ class Updater:
     def _manifest_chunk(self, index, offset, data):
         """The manifest arrives in chunks too (it is over the link's packet limit)."""
         if index != MANIFEST_INDEX or offset != len(self._text):
-            self._ack()
+            self._ack(offset > len(self._text))
             return
         if len(data) == 0 or offset + len(data) > self._text_size:
             self.fail("manifest chunk at %d does not fit its %d bytes" % (offset, self._text_size))
@@ -312,8 +312,11 @@ class Updater:
             self._manifest_chunk(index, offset, msg[HEADER_LEN:])
             return
         want = self._want
-        if want is None or (index, offset) != want or len(self._queue) >= QUEUE:
-            self._ack()  # lost, repeated or early: the host goes on from the acknowledged offset
+        if want is None or (index, offset) < want:
+            self._ack()  # repeated: the host learns where the board is
+            return
+        if (index, offset) != want or len(self._queue) >= QUEUE:
+            self._ack(True)  # one was lost (or the queue is full): the host goes back
             return
         t = self._files[index][0]
         n = len(msg) - HEADER_LEN
@@ -483,12 +486,15 @@ class Updater:
         self.error = why
 
     # -- reports ----------------------------------------------------------------------------
-    def _ack(self):
-        """The acknowledgement (the position written up to) is the state report."""
-        self._publish()
+    def _ack(self, gap=False):
+        """The acknowledgement (the position written up to) is the state report; `gap`: a
+        chunk came that is not the next one (the one before it was lost)."""
+        self._publish(gap)
 
-    def _publish(self):
+    def _publish(self, gap=False):
         d = {"state": self.state, "version": self.version, "slot": self.slot}
+        if gap:
+            d["gap"] = True
         if self.error is not None and self.state == IDLE:
             d["error"] = self.error
         if self.state == OFFERED:

@@ -93,11 +93,10 @@ class Sender:
     """Which chunks go out next, from the board's acknowledgements (go-back-N over offsets).
 
     `files` are {index: bytes} (the image's files by manifest index, or the manifest itself).
-    on_state(d) takes a report in `state` ({"file", "offset", "need"}) and returns the
-    payloads to send: the
-    window after the acknowledged position, or, the first time an acknowledgement does not
-    move (a chunk lost, repeated or early), the window again from there. timeout() resends
-    the window when the board has said nothing for a while."""
+    on_state(d) takes a report in `state` ({"file", "offset", "need", "gap"}) and returns
+    the payloads to send: the window after the acknowledged position, or, the first time
+    the board reports a gap at a position (the chunk after it was lost), the window again
+    from there. timeout() resends the window when the board has said nothing for a while."""
 
     def __init__(self, files, window=4, state="receiving"):
         self.files = files
@@ -108,7 +107,7 @@ class Sender:
         self.sent = 0  # index into seq of the first chunk never sent
         self.bytes_sent = 0
         self.chunks_sent = 0
-        self._repeat_answered = False
+        self._went_back = None  # the acknowledged position last gone back to
 
     def _plan(self, need):
         self.seq = [(k, o, p) for k in need for o, p in chunks(k, self.files[k])]
@@ -131,12 +130,9 @@ class Sender:
         at = self.position(d["file"], d["offset"])
         if at > self.acked:
             self.acked = at
-            self._repeat_answered = False
-        elif self._repeat_answered or self.sent <= self.acked:
-            return self._more()
-        else:  # the board is behind what was sent: go back once
-            self._repeat_answered = True
-            self.sent = self.acked
+        if d.get("gap") and self._went_back != self.acked and self.sent > self.acked:
+            self._went_back = self.acked  # once per position: the rest of the window is
+            self.sent = self.acked  # behind the lost chunk and says so too
         return self._more()
 
     def _more(self):
