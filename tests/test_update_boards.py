@@ -40,14 +40,14 @@ def rig(broker):
             b.close()
 
 
-def plan(board, version, change=None):
+def plan(board, version, change=None, trial_ms=TRIAL_MS):
     """The board's image as the update would send it: v1's files with the version (and
     `change` {path: bytes}) replaced."""
     files = ota.image_files(board.flash)
     files["common/version.py"] = ("VERSION = %r\n" % version).encode()
     files.update(change or {})
     cfg = board.board_json
-    return update.plan_for(cfg["node"], cfg["kind"], files, version, KEY, TRIAL_MS)
+    return update.plan_for(cfg["node"], cfg["kind"], files, version, KEY, trial_ms)
 
 
 def wait_status(link, node, pred, timeout=30):
@@ -226,3 +226,24 @@ def test_chunks_lost_repeated_and_reordered_over_mosquitto(rig):
     assert chunks > 150  # every module sent (a full image)
     assert chunks < p.sender.chunks_sent < 1.2 * chunks  # the gaps made up, not much again
     assert wait_status(link, "motor1", lambda s: s.get("version") == "v6")
+
+
+@pytest.mark.timeout(300)
+def test_an_image_that_never_reaches_the_broker_is_rolled_back_by_the_loaders_timer(rig):
+    """The trial image runs its loop but never connects: the loader's one-shot timer ends
+    the trial after trial_ms, and the board comes back on its image and says why."""
+    boards, link = rig
+    board = boards["motor1"]
+    before = link.status["motor1"]["version"]
+    source = (board.flash / "common" / "link.py").read_text()
+    if (board.flash / "image.json").exists():  # the running image's own copy
+        slot = json.loads((board.flash / "image.json").read_text())["slot"]
+        source = (board.flash / slot / "common" / "link.py").read_text()
+    head = "    def _connect(self, now_ms):\n"
+    assert head in source
+    deaf = source.replace(head, head + "        return  # never connects\n")
+    p = plan(board, "v7", {"common/link.py": deaf.encode()}, trial_ms=5000)
+    results = update.run(link, [p], out=print, timeout_s=120)
+    ok, text = results["motor1"]
+    assert not ok and "no healthy report within 5000 ms" in text, (text, board.console(30))
+    assert wait_status(link, "motor1", lambda s: s.get("version") == before and s["online"])
