@@ -310,6 +310,20 @@ def test_refused_in_drive_and_no_commit_once_the_board_drives():
     assert boot(flash) == ("", False, "v1")
 
 
+def test_once_switched_neither_a_new_update_nor_an_abort_can_undo_the_switch():
+    flash = factory()
+    node, u = updater(flash)
+    stage(u, node)
+    u.on_cmd({"op": "commit"})
+    for op in ({"op": "abort"}, ota.begin_message(KEY, text_of(V2, "v3"))):
+        with pytest.raises(ValueError, match="resetting"):
+            u.on_cmd(op)
+    assert u.state == "switching" and image_in(flash, "a") == V2
+    with pytest.raises(Reset):
+        for now in range(0, 1000, 10):
+            u.step(now, True)
+
+
 def test_a_trial_that_never_reports_healthy_rolls_back_and_says_why():
     import loader
 

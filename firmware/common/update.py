@@ -204,6 +204,8 @@ class Updater:
     # -- messages ---------------------------------------------------------------------------
     def on_cmd(self, d):
         op = d.get("op")
+        if self.state == SWITCHING and op in ("begin", "abort"):
+            raise ValueError("switched to %s: the board is resetting" % self.version)
         if op == "begin":
             self._begin(d)
         elif op == "commit":
