@@ -449,3 +449,27 @@ def test_update_micropython_itself_is_not_supported_and_says_so(capsys):
 
     assert update.main(["--micropython", "firmware.bin", "--site", "site/thesis-rig.json"]) == 2
     assert "docs/UPDATES.md" in capsys.readouterr().err
+
+
+def test_progress_is_a_bar_on_a_terminal_and_lines_otherwise():
+    import io
+
+    from tools.rig import update
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+
+    p = update.plan_for("motor1", "motor", V2, "v2", KEY)
+    p.state = "receiving"
+    p.sender.on_state({"state": "receiving", "file": 0, "offset": 0, "need": [3, 4]})
+    lines, bar = io.StringIO(), Tty()
+    show_lines, show_bar = update.progress_printer(lines), update.progress_printer(bar)
+    for k in range(len(p.sender.seq) + 1):
+        p.sender.acked = k
+        show_lines([p])
+        show_bar([p])
+    out = lines.getvalue().splitlines()
+    assert out[0].startswith("motor1: 0% of") and out[-1].startswith("motor1: 100% of")
+    assert len(out) <= 5  # a line per quarter, not per chunk
+    assert "\n" not in bar.getvalue() and bar.getvalue().endswith("motor1 100%")
