@@ -4,7 +4,7 @@
 #
 # Images: "" is the one deploy put at the top of the flash, "a" and "b" are the directories
 # updates are staged into. Two small files, each replaced only by a rename (atomic on
-# LittleFS v2, the ESP32 port's filesystem: FACTS B4), say which one boots:
+# LittleFS v2, the ESP32 port's filesystem: FACTS B5), say which one boots:
 #   image.json  {"slot": S}: the confirmed image (absent: "")
 #   trial.json  {"slot": S, "boots": n, "trial_ms": T, "why": ...}: an image switched to and
 #               not yet confirmed healthy. Booting it counts a boot; a boot that finds

@@ -2,7 +2,7 @@
 
 `Flash` has the methods of the firmware's `loader.Files` (open, rename, remove, mkdir, rmdir,
 listdir, exists, free) over an in-memory tree, with LittleFS v2's guarantees and no more
-(FACTS B4): a rename, a removal, a mkdir is one atomic step; what is written into a file
+(FACTS B5): a rename, a removal, a mkdir is one atomic step; what is written into a file
 becomes visible at its close, all of it or none. It is harsher where LittleFS would be kinder:
 opening an existing file for writing truncates it at once (LittleFS keeps the old content until
 the close), so a cut in the middle of rewriting a file in place loses it.

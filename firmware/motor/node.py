@@ -13,7 +13,6 @@ from common.clock import Every
 from common.log import log
 from common.node import Node
 from motor import tune
-from motor.estimator import STALL_TRAVEL_MP
 from motor.drive import command_of_duty
 from motor.learned_file import LearnedFile
 from motor.units import FULL, MILLI, speed_from_mm_s, speed_from_pulses_s, speed_to_m_s
@@ -78,7 +77,7 @@ class MotorNode(Node):
         self.command("tune", self._cmd_tune)
         self.command("reset", self._cmd_reset)
         link.on_down = self._on_link_down
-        link.before_block = self._before_block
+        link.before_block = self._before_connect
         self._drives(False)
         log("motor", "%s boots in START, legs %s" % (self.name, [c.motor for c in channels]))
 
@@ -96,8 +95,7 @@ class MotorNode(Node):
                 self.publish_status()
             elif self._notice_every.due(now) and self._changed(self._published_speeds):
                 self.publish_status()
-        if self.wdt is not None:
-            self.wdt.feed()
+        self._feed()
         return self._tick.wait_ms(ticks_ms())
 
     def shutdown(self):
@@ -132,12 +130,7 @@ class MotorNode(Node):
         for ch in chs:
             if ch.stalled:
                 self._fail(
-                    "stall",
-                    "M%d driven with no hall edge for %d ms"
-                    % (
-                        ch.motor,
-                        ch.stall_ms if ch.est.travel_mp < STALL_TRAVEL_MP else ch._driven_ms,
-                    ),
+                    "stall", "M%d driven with no hall edge for %d ms" % (ch.motor, ch.driven_ms)
                 )
                 return
         if self.halted is not None:
@@ -217,6 +210,8 @@ class MotorNode(Node):
         """ERROR: drives disabled at once; only reset leaves it (SPEC §3)."""
         self._drives(False)
         self.homing = False
+        for ch in self.channels:
+            ch.homing = False
         self.fault = fault
         log("motor", "ERROR %s: %s" % (fault, detail))
         self._enter(ERROR)
@@ -265,9 +260,10 @@ class MotorNode(Node):
             return "in ERROR: send reset first"
         if self.state == TUNE:
             return "tuning: send stop first"
-        self._drives(True)
+        self._drives(True)  # (every channel's stall watch starts afresh: Channel.enable)
         for ch in self.channels:
             ch.homing = True
+            ch.est.faults_since_home = 0  # a new homing run: its own edge faults only
         self._rehoming = self.homed or self._rehoming
         self.homing = True
         self.homed = False
@@ -401,6 +397,16 @@ class MotorNode(Node):
             self._halt("loop_held")  # motion resumes only on a new drive command
         Node.on_loop_held(self, held_ms)
 
+    def _before_connect(self):
+        # The connect attempt may block up to ~1 s (docs/WIFI.md): legs still, and the
+        # watchdog's whole timeout for it.
+        self._before_block()
+        self._feed()
+
+    def _feed(self):
+        if self.wdt is not None:
+            self.wdt.feed()
+
     def _before_block(self):
         # The link is about to make a call that may block (connect): no leg may keep moving.
         if self.state != ERROR:
@@ -428,7 +434,7 @@ class MotorNode(Node):
                 "v_out_mm_s": ch.est.v_out / 10,
                 "v_in_mm_s": ch.est.v_in / 10,
                 "lag_ms": ch.est.lag16 / 16,
-                "hall_duty": ch.est.high_mp / 1000,
+                "hall_duty": ch.est.grid.high_mp / 1000,
                 "drift_pulses": None if drift is None else drift / MILLI,
                 "edge_faults": ch.est.edge_faults,
             }
@@ -476,11 +482,13 @@ class MotorNode(Node):
         speeds = {}
         for ch in self.channels:
             speeds[ch.motor] = (ch.est.v_out / 10, ch.est.v_in / 10, ch.est.lag16 / 16)
+        self._feed()  # a flash write may erase sectors: up to ~1 s (docs/WIFI.md)
         try:
             self._learned.save(speeds)
             self._saved_speeds = self._speeds()
         except OSError as e:
             self.report("learned", "cannot write %s: %s" % (self._learned.path, e))
+        self._feed()
 
     def publish_state(self):
         if not self.link.connected:

@@ -62,6 +62,7 @@ RANGES = {  # "kind.section.key[.key]": schema keywords added to the default's t
     "motor.motion.state_hz": {"minimum": 1, "maximum": 100},
     "motor.motion.status_ms": {"minimum": 100},
     "motor.motion.wdt_ms": {"minimum": 0},
+    "motor.motion.slew_ms": {"minimum": 0},
     "imu.pins.i2c": {"type": ["integer", "string"], "enum": [0, 1, "soft"]},
     "imu.pins.scl": GPIO_OUT,
     "imu.pins.sda": GPIO_OUT,
@@ -239,6 +240,19 @@ def site_schema():
                 "type": "object",
                 "additionalProperties": False,
                 "properties": {"user": NAME, "_comment": COMMENT},
+            },
+            "boat": {
+                "type": "object",
+                "additionalProperties": False,
+                "properties": {
+                    "imu_lever_arm_m": {
+                        "type": "array",
+                        "items": {"type": "number", "minimum": -20, "maximum": 20},
+                        "minItems": 3,
+                        "maxItems": 3,
+                    },
+                    "_comment": COMMENT,
+                },
             },
             "motor": kind_schema("motor"),
             "imu": kind_schema("imu"),
