@@ -16,6 +16,8 @@ the firmware's modules are forgotten and main.py runs again.
 import argparse
 import atexit
 import importlib
+import importlib.abc
+import importlib.machinery
 import json
 import os
 import pathlib
@@ -24,7 +26,7 @@ import sys
 import time as _host_time
 
 from host_emulator import board as emulated
-from host_emulator import clock, network, probes, runtime, sea, underway
+from host_emulator import clock, flashfs, network, probes, runtime, sea, underway
 from host_emulator.actuator import motor_board_actuators
 from host_emulator.bno055 import BNO055, LEVER_ARM_M
 
@@ -132,36 +134,70 @@ def boot(flash, hw, max_boots=None, on_node=None):
     boots = 0
     while True:
         boots += 1
+        path = list(sys.path)  # the loader puts the image it boots first (firmware/loader.py)
         sys.path.insert(0, str(flash))
-        if on_node is not None:
-            _wrap_build(on_node)
+        hook = _BuildHook(on_node) if on_node is not None else None
+        if hook is not None:
+            sys.meta_path.insert(0, hook)
         try:
             with hw.active():
                 runpy.run_path("main.py", run_name="__main__")
             return 0
-        except emulated.BoardReset as e:
+        except (emulated.BoardReset, flashfs.PowerCut) as e:
             print("emulator: %s reset (%s), rebooting" % (hw.name, e), flush=True)
             hw.hard_reset()
             if max_boots is not None and boots >= max_boots:
                 return 1
         finally:
-            sys.path.remove(str(flash))
+            sys.path[:] = path
+            if hook is not None:
+                sys.meta_path.remove(hook)
             forget_firmware_modules()
 
 
-def _wrap_build(on_node):
-    kind = json.loads(pathlib.Path("board.json").read_text()).get("kind", "motor")
-    # the firmware's board module, imported from the flash (on sys.path) into the installed
-    # runtime, as main.py's `from <kind> import board` will find it
-    module = importlib.import_module(kind + ".board")
-    build = module.build
+class _BuildHook(importlib.abc.MetaPathFinder):
+    """Wraps build() of the board module the firmware imports, from whichever image the
+    loader put first on sys.path, so that on_node(node) sees the node it builds."""
 
-    def build_and_tell(raw):
-        node = build(raw)
-        on_node(node)
-        return node
+    def __init__(self, on_node):
+        self.on_node = on_node
+        self.name = json.loads(pathlib.Path("board.json").read_text()).get("kind", "motor")
+        self.name += ".board"
 
-    module.build = build_and_tell
+    def find_spec(self, fullname, path, target=None):
+        if fullname != self.name:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        if spec is None or spec.loader is None:
+            return spec
+        run_module = spec.loader.exec_module
+        on_node = self.on_node
+
+        def exec_module(module):
+            run_module(module)
+            build = module.build
+
+            def build_and_tell(raw):
+                node = build(raw)
+                on_node(node)
+                return node
+
+            module.build = build_and_tell
+
+        spec.loader.exec_module = exec_module
+        return spec
+
+
+def _cutting(cutter, then=None):
+    """on_node: the node's updater writes the flash through `cutter` (every boot; the cut
+    happens once)."""
+
+    def on_node(node):
+        node.updater.fs = cutter.wrap(node.updater.fs)
+        if then is not None:
+            then(node)
+
+    return on_node
 
 
 class EventLog:
@@ -231,6 +267,13 @@ def main(argv=None):
     )
     ap.add_argument("--probe", help="write IMU-sample / PWM-update events here (JSON lines)")
     ap.add_argument("--trace", help="motor board: write the actuator positions here every 10 ms")
+    ap.add_argument(
+        "--power-cut-at",
+        metavar="STEP",
+        help="cut the power at this flash step of an update (a number, or the start of the "
+        "step's text, e.g. 'rename trial.json.tmp'), once; then boot again "
+        "(host_emulator/flashfs.py CuttingFiles)",
+    )
     args = ap.parse_args(argv)
 
     flash = pathlib.Path(args.flash)
@@ -265,6 +308,9 @@ def main(argv=None):
         def on_node(node):
             probe(node, real, log)
 
+    if args.power_cut_at:
+        at = int(args.power_cut_at) if args.power_cut_at.isdigit() else args.power_cut_at
+        on_node = _cutting(flashfs.CuttingFiles(at), on_node)
     if args.trace and args.kind == "motor":
         trace = EventLog(args.trace)
         world.add_device(probes.ActuatorTrace(models, 10, lambda t, xs: trace(t, xs)))
