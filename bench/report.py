@@ -268,6 +268,12 @@ BENCHES = [
         "(a connect attempt, writing learned.json), in the emulator",
     ),
     Bench(
+        "update",
+        "firmware updates over the broker: the time for one board and for all four, the bytes "
+        "sent, the motor boards' worst loop period while they stage",
+        quick=["--quick"],
+    ),
+    Bench(
         "lockstep_speed",
         "the lockstep emulator's speed, this tree against %s" % REFERENCE_COMMIT,
         quick=["--seconds", "1", "--rounds", "1"],

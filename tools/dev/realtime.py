@@ -69,6 +69,24 @@ def imu_config(host, port, node="imu", prefix="stewart", **extra):
 
 # --- the board ------------------------------------------------------------------------------
 
+MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
+
+
+def platform_boards(host, port, **kwargs):
+    """The rig's four boards, three motor boards and the IMU board, each a BoardProcess
+    (`kwargs`: BoardProcess's, e.g. key, version_text) on the broker at host:port;
+    {node: BoardProcess}. Closes what it started if one fails to start."""
+    boards = {}
+    try:
+        for node, legs in MOTOR_BOARDS:
+            boards[node] = BoardProcess(board_config(host, port, node=node, legs=legs), **kwargs)
+        boards["imu"] = BoardProcess(imu_config(host, port), **kwargs)
+    except BaseException:
+        for b in boards.values():
+            b.close()
+        raise
+    return boards
+
 
 class BoardProcess:
     """`python -m host_emulator.run --kind <board.json's kind>` on a board.json (dict), in its
@@ -76,7 +94,15 @@ class BoardProcess:
     console line, from a reader thread. start_mm / v_max: a motor board's actuators."""
 
     def __init__(
-        self, board_json, start_mm=(0.0, 0.0), v_max=None, echo=None, python=None, extra_args=()
+        self,
+        board_json,
+        start_mm=(0.0, 0.0),
+        v_max=None,
+        echo=None,
+        python=None,
+        extra_args=(),
+        key=None,
+        version_text=None,
     ):
         self.board_json = board_json
         self.echo = echo
@@ -85,7 +111,8 @@ class BoardProcess:
         self._interrupted = False
         self.workdir = pathlib.Path(tempfile.mkdtemp(prefix="board-%s-" % board_json["node"]))
         kind = board_json.get("kind", "motor")
-        image.build(kind, board_json, self.workdir / "flash")
+        self.flash = self.workdir / "flash"  # key, version_text: tools.rig.image.build's
+        image.build(kind, board_json, self.flash, key=key, version_text=version_text)
         args = [
             python or sys.executable,
             "-u",

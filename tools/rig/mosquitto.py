@@ -41,7 +41,13 @@ def board_topics(site, board):
             sub += [m + "P_Controller_Setting", m + "V_Controller_Setting"]
         return pub, sub
     return (
-        ["%s/imu" % p, "%s/mag" % p, "%s/imu/calibration" % p, "%s/imu/offsets" % p],
+        [
+            "%s/imu" % p,
+            "%s/imu/raw" % p,
+            "%s/mag" % p,
+            "%s/imu/calibration" % p,
+            "%s/imu/offsets" % p,
+        ],
         ["%s/cmd" % p],
     )
 
@@ -67,6 +73,11 @@ def acl_text(site):
         "pattern write %s/node/%%u/status" % p,
         "pattern write %s/node/%%u/error" % p,
         "pattern read %s/node/%%u/cmd" % p,
+        "# Firmware updates (docs/UPDATES.md): a board reports on its own update/state and",
+        "# reads its own update/cmd and update/chunk, which only the controller may write.",
+        "pattern write %s/node/%%u/update/state" % p,
+        "pattern read %s/node/%%u/update/cmd" % p,
+        "pattern read %s/node/%%u/update/chunk" % p,
         "",
         "# The platform controller (stewart run) and operators' tools: everything.",
         "user %s" % site.controller_user,

@@ -14,7 +14,7 @@ Site file:
     {"rig": "thesis-rig",
      "broker": {"host": "192.168.1.10", "port": 1883, "prefix": "stewart"},
      "wifi": {"ssid": "stewart-rig"},
-     "controller": {"user": "host"},
+     "controller": {"user": "host", "attitude": "own"},  # the attitude compensated
      "boat": {"imu_lever_arm_m": [0.0, 0.0, 0.5]},     # the IMU from the centre of rotation
      "motor": {"gains": {...}, "motion": {...}},       # every motor board of this rig
      "imu": {"imu": {...}},                            # every IMU board
@@ -33,7 +33,7 @@ import json
 import os
 import pathlib
 
-from tools.rig import image, site_schema
+from tools.rig import image, ota, site_schema
 
 PLACEHOLDER = "CHANGE-ME"
 IMU_LEVER_ARM_M = (0.0, 0.0, 0.5)  # boat.imu_lever_arm_m when the site does not say (SPEC §9.5)
@@ -139,6 +139,7 @@ class Site:
         self.prefix = self.broker["prefix"]
         self.wifi_ssid = raw.get("wifi", {}).get("ssid")
         self.controller_user = raw.get("controller", {}).get("user", "host")
+        self.attitude = raw.get("controller", {}).get("attitude")  # None: the controller's
         # where the IMU sits from the boat's centre of rotation (boat frame, m; SPEC §9.5)
         self.imu_lever_arm_m = tuple(
             float(v) for v in raw.get("boat", {}).get("imu_lever_arm_m", IMU_LEVER_ARM_M)
@@ -256,6 +257,18 @@ class Site:
                 w.get("password"), 'WiFi password ("wifi": {"password": "..."})'
             ),
         }
+
+    def update_key(self, required=True):
+        """The site's update key (bytes) from the secrets file's "update_key" (64 hex digits;
+        docs/UPDATES.md); absent: SiteError, or None when not `required` (deploy)."""
+        value = self.secrets().get("update_key")
+        if value is None and not required:
+            return None
+        what = 'update key ("update_key": 64 hex digits, e.g. from secrets.token_hex(32))'
+        try:
+            return ota.parse_key(self._secret(value, what))
+        except ValueError as e:
+            raise SiteError("%s: %s: %s" % (self.secrets_path, what, e)) from None
 
     def check_secrets(self):
         """Every secret the rig needs, present and not the template's (SiteError if not)."""
