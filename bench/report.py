@@ -82,31 +82,31 @@ def _find(pattern, text, group=1, flags=re.M):
 
 
 def _compensation(out):
-    ratios = {}
+    ratios = {}  # (attitude source or "", sea) -> ratio
     for line in out.splitlines():
         cols = [c.strip() for c in line.split("|")]
         head = cols[0].split()
-        # "this project sine realistic 72.1 72.1 20": the defaults, the realistic spread
-        if (
-            len(cols) > 4
-            and head[:2] == ["this", "project"]
-            and head[3:7]
-            == [
-                "realistic",
-                "72.1",
-                "72.1",
-                "20",
-            ]
-        ):
-            ratios[head[2]] = cols[3]
+        if len(cols) < 5 or head[:2] != ["this", "project"]:
+            continue
+        att = head[2] if head[2] in ("chip", "own") else ""
+        rest = head[3:] if att else head[2:]
+        # "sine realistic 72.1 72.1 20": the defaults, the realistic spread at 72.1, 20 ms
+        if rest[1:] == ["realistic", "72.1", "72.1", "20"]:
+            ratios[(att, rest[0])] = cols[3]
+    value = "; ".join(
+        "%s%s / %s" % (att + ": " if att else "", ratios[(att, "sine")], ratios[(att, "irregular")])
+        for att in ("own", "chip", "")
+        if (att, "sine") in ratios and (att, "irregular") in ratios
+    )
     rt = re.search(r"^ratio ([\d.-]+) .*latency p50 ([\d.]+) ms p99 ([\d.]+) ms", out, re.M)
     imu = re.search(r"IMU: (.*?), at ([\d.,-]+) m", out)
     rows = [
         (
             "compensation ratio, actuators spread around 72.1 mm/s, 20 ms end to end%s (sine / "
-            "irregular sea)"
-            % ("; IMU: %s, %s m from the centre of rotation" % imu.groups() if imu else ""),
-            "%s / %s" % (ratios.get("sine"), ratios.get("irregular")) if ratios else None,
+            "irregular sea; own: the controller's own estimate from the raw stream, chip: the "
+            "chip's fusion)"
+            % (", the IMU at %s m from the centre of rotation" % imu.group(2) if imu else ""),
+            value or None,
         )
     ]
     if rt:
