@@ -283,7 +283,7 @@ def run_one(fault, after_s):
                 for k, a in enumerate(actuators)
                 if not SOFT[0] - 0.5 <= a.position_pulses <= SOFT[1] + 0.5
             ]
-            holding = p.controller.holding_since is not None
+            holding = p.controller.holding
             if not acted and (holding or p.controller.state == "ABORTED"):
                 acted.append((now_us - t0) / 1000)
             trace.append((now_us, still, out, holding))

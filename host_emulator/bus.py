@@ -275,6 +275,9 @@ class Bus:
     - `published`, `delivered`: message counters (PUBLISHes received incl. wills; copies delivered).
     - `on_publish(msg) -> bool`: called for every PUBLISH before routing; return True to hold
       the message and route it later with `bus.deliver(msg)` (e.g. to model link latency).
+    - `on_route(session, msg) -> bool`: called for every session a routed message goes to;
+      return True to hold that copy and hand it over later with `session._offer(msg)` (a
+      link per subscriber: host_emulator/wifi_bus.py).
     - `on_block(session)`: called when an emulated client blocks (`wait_msg`) on an empty
       inbox; it should advance the world until something arrives. Unset, that is a deadlock.
     - `users`: None (anonymous allowed) or {user: password}; other logins get CONNACK 5.
@@ -284,6 +287,7 @@ class Bus:
         self.name = name
         self.users = users
         self.on_publish = None
+        self.on_route = None
         self.on_block = None
         self.published = 0
         self.delivered = 0
@@ -430,8 +434,10 @@ class Bus:
             else:
                 self._retained.pop(msg.topic, None)  # zero bytes deletes it [MQTT-3.3.1-10/11]
         # Forwarded to current subscribers with RETAIN 0 (even the deleting one) [MQTT-3.3.1-9/12].
+        route = self.on_route
         for s in list(self._clients.values()):
-            s._offer(msg)
+            if route is None or not route(s, msg):
+                s._offer(msg)
         self._run_callbacks()
 
     def retained(self):

@@ -12,10 +12,13 @@ forward kinematics (tools/geometry/kinematics.py, Newton from the last pose) giv
 on the base, and the boat's rotation times that gives its attitude in the world. Tilt is the
 angle between a body's z axis and the world's vertical.
 
-Links: every message that crosses a WiFi hop (published by a board, or sent by the host to
-the boards) is held for `hop_ms` (+ uniform jitter up to `jitter_ms`); with probability
-`loss` a message is lost on the air and TCP resends it after `rto_ms`, holding back the
-sender's later messages (TCP keeps order). End-to-end IMU → host → motor board is two hops.
+Links: `wifi` a profile of host_emulator/wifi.py ("lab", "boat", "bad": each board a
+station with its own air, a long-tailed latency, bursts of loss that TCP resends late, the
+odd gap; host_emulator/wifi_bus.py, docs/WIFI_PROFILES.md); else the fixed hop: every
+message that crosses a WiFi hop (published by a board, or sent by the host to the boards) is
+held for `hop_ms` (+ uniform jitter up to `jitter_ms`); with probability `loss` a message is
+lost on the air and TCP resends it after `rto_ms`, holding back the sender's later messages
+(TCP keeps order). End-to-end IMU → host → motor board is two hops.
 
 Latency, IMU sample to PWM update: the time from the IMU node's read of the sample (the
 chip's burst) to the first control tick of a motor board after it took in a set point made
@@ -31,6 +34,7 @@ import random
 from host_emulator import probes
 from host_emulator.actuator import DATASHEET_MM_S, REALISTIC, ideal, spread
 from host_emulator.lockstep import Lockstep
+from host_emulator.wifi_bus import WifiBus
 from tools.geometry import kinematics as K
 
 STAGGER = 1
@@ -98,6 +102,9 @@ class LinkModel:
         held = self._held
         while held and held[0][0] <= now_us:
             self.bus.deliver(heapq.heappop(held)[2])
+
+    def next_us(self):
+        return self._held[0][0] if self._held else None
 
 
 def _rpy_deg(r):
@@ -203,6 +210,7 @@ class Platform:
         jitter_ms=0.0,
         loss=0.0,
         seed=0,
+        wifi=None,
         motor_gains=None,
         start_mm=None,
         state_hz=20,
@@ -218,12 +226,16 @@ class Platform:
         (host_emulator.actuator.spread), independent of it: "realistic" (a seeded spread
         around nominal_mm_s, the datasheet's 72.1 by default, `seed`), "ideal" (all at
         nominal_mm_s with lag_ms: today's equality), or a
-        list of six keyword dicts."""
+        list of six keyword dicts. wifi: a WiFi profile (its name or dict, host_emulator/wifi.py;
+        seeded by `seed`) instead of the fixed hop_ms / jitter_ms / loss."""
         self.sea = sea
         # the actuators move in 5 ms steps (the lag's exact solution; edges at their exact
         # times, turns inside a step included); boards sleep as main.py
         self.ls = ls = Lockstep(step_us=STEP_US, sleep=True)
-        self.link = LinkModel(ls.bus, hop_ms, jitter_ms, loss, seed=seed)
+        if wifi is None:
+            self.link = LinkModel(ls.bus, hop_ms, jitter_ms, loss, seed=seed)
+        else:
+            self.link = WifiBus(ls.bus, wifi, seed=seed)
         rng = random.Random(seed)
         if actuators == "realistic":
             k = nominal_mm_s / DATASHEET_MM_S
@@ -279,9 +291,9 @@ class Platform:
     def _next_us(self):
         """When _step must run next: the controller's poll, a held message, a truth sample."""
         t = self._poll_us
-        held = self.link._held
-        if held and held[0][0] < t:
-            t = held[0][0]
+        held = self.link.next_us()
+        if held is not None and held < t:
+            t = held
         if self.truth.recording and self.truth._next_us < t:
             t = self.truth._next_us
         return t

@@ -322,6 +322,9 @@ def test_cli_arguments():
     assert cfg["centre"] == "base" and cfg["duration_s"] == 5.0
     assert cfg["boards"] == [("a", (1, 2, 3)), ("b", (4, 5, 6))]
     assert C.build_parser().parse_args(["--lead-ms", "auto"]).lead_ms == "auto"
+    assert cfg["ride_through_s"] == C.DEFAULTS["ride_through_s"]
+    off = C.build_parser().parse_args(["--broker", "h:1", "--ride-through", "0"])
+    assert C.config_from_args(off, {})[0]["ride_through_s"] == 0.0
 
 
 # -- sequencing in lockstep ------------------------------------------------------------------
@@ -517,7 +520,9 @@ def _leg_states_from(p, legs):
 @pytest.mark.parametrize("fault", ["power loss", "wifi partition"])
 def test_a_board_that_goes_silent_stops_every_board_within_the_bound(platform, fault):
     """No last will (power lost: the broker keeps the session until the keepalive runs out,
-    15 s; a WiFi partition: 1.5 s late): the P_Controller_State stream is the heartbeat."""
+    15 s; a WiFi partition: 1.5 s late): the P_Controller_State stream is the heartbeat. The
+    other boards are stopped within heartbeat_s; a board still silent after the ride-through
+    bound aborts the run."""
     p = platform()
     assert p.until_state("DRIVE")
     p.run(1500)
@@ -526,8 +531,8 @@ def test_a_board_that_goes_silent_stops_every_board_within_the_bound(platform, f
         p.ls.boards.remove(gone)
     else:  # nothing it sends reaches the broker
         p.ls.bus.on_publish = lambda msg: msg.sender == "motor3"
-    assert p.run(1000, lambda: p.ctl.done)
-    assert p.ctl.state == "ABORTED" and "motor3" in p.ctl.reason and "silent" in p.ctl.reason
+    assert p.run(1000, lambda: p.ctl.gap is not None)
+    assert p.ctl.state == "DRIVE" and p.ctl.holding and "motor3" in p.ctl.gap.causes
     last = max(_leg_states_from(p, (5, 6)))
     bound_ms = C.DEFAULTS["heartbeat_s"] * 1000
     assert bound_ms <= 200
@@ -545,6 +550,120 @@ def test_a_board_that_goes_silent_stops_every_board_within_the_bound(platform, f
     )
     assert len(stopped) == 2, stopped
     assert max(stopped.values()) - last <= bound_ms + 5  # + a poll and a tick
+    assert p.run(3000, lambda: p.ctl.done)
+    assert p.ctl.state == "ABORTED" and "motor3" in p.ctl.reason and "silent" in p.ctl.reason
+    ride_ms = C.DEFAULTS["ride_through_s"] * 1000
+    assert abs(p.ls.now_ms - last - ride_ms) <= 15
+
+
+def _cut_off(p, board):
+    """`board`'s WiFi gone both ways, TCP's way: what it sends and what is sent to it waits,
+    in order, and arrives when the link is back; returns heal()."""
+    name = board.node.name
+    session = p.ls.bus.clients()[name]
+    up, down = [], []
+    p.ls.bus.on_publish = lambda msg: msg.sender == name and not up.append(msg)
+    session._offer = down.append
+
+    def heal():
+        p.ls.bus.on_publish = None
+        del session._offer
+        for msg in up:
+            p.ls.bus.deliver(msg)
+        for msg in down:
+            session._offer(msg)
+
+    return heal
+
+
+def _gap(p, ms, during=None):
+    """motor3 cut off for `ms`; during(t_ms) is called every ms meanwhile."""
+    heal = _cut_off(p, p.motors[2])
+    t0 = p.ls.now_ms
+    while p.ls.now_ms - t0 < ms and not p.ctl.done:
+        p.run(1)
+        if during is not None:
+            during(p.ls.now_ms - t0)
+    heal()
+    return t0
+
+
+def test_a_one_second_board_gap_is_ridden_through(platform):
+    """A WiFi gap of 1 s on one motor board: every leg is held still (the others stopped by
+    the controller, the cut-off board by its own link timeout), then every board is driven
+    again and compensation resumes with a ramp from where the legs stand; the status, the
+    error topic and the hold's summary say what was held and for how long."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)  # past the ramp
+    t0 = _gap(p, 1000)
+    assert p.ctl.state == "DRIVE", p.ctl.reason
+    assert all(b.node.halted == "stop" for b in p.motors[:2])
+    assert p.motors[2].node.halted == "link_timeout"  # its own rule: nothing came for it
+    held = p.statuses[-1]["hold"]
+    assert held["boards"] == ["motor3"] and held["why"] == "motor3 silent"
+    assert p.run(1500, lambda: p.ctl.gap is None), p.ctl.reason
+    assert p.ctl.state == "DRIVE" and p.ctl.board_gaps == 1
+    assert p.ctl.last_hold["ended"] == "resumed" and 1.0 <= p.ctl.last_hold["held_s"] <= 1.6
+    resumed = p.ls.now_ms
+    p.run(2000)
+    assert p.ctl.state == "DRIVE", p.ctl.reason
+    assert all(b.state == "DRIVE" and b.node.halted is None for b in p.motors)
+    late = p.on("stewart/setpoints", resumed + 1000)
+    assert len(late) > 90 and all(any(v != 0.0 for v in m["set_point_dot"]) for m in late)
+    true = [a.position_pulses for b in p.motors for a in b.actuators]
+    assert max(abs(a - b) for a, b in zip(late[-1]["set_point"], true)) < 3.0
+    events = p.on("stewart/controller/error", t0)
+    assert [e["about"] for e in events] == ["hold", "hold"]
+    assert "motor3" in events[0]["error"] and events[1]["hold"]["held_s"] >= 1.0
+    st = json.loads(p.ls.bus.retained()["stewart/controller/status"])
+    assert st["board_gaps"] == 1 and st["last_hold"]["boards"] == ["motor3"]
+
+
+def test_a_three_second_board_gap_aborts(platform):
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)
+    t0 = _gap(p, 3000)
+    assert p.ctl.state == "ABORTED" and "motor3" in p.ctl.reason
+    assert "ride-through" in p.ctl.reason
+    ride_ms = C.DEFAULTS["ride_through_s"] * 1000
+    aborted = [m for m in p.on("stewart/controller/error", t0) if m["about"] == "abort"]
+    assert aborted and aborted[0]["hold"]["ended"] == "aborted"
+    assert ride_ms <= aborted[0]["hold"]["held_s"] * 1000 <= ride_ms + 20
+
+
+def test_a_board_in_error_during_a_gap_aborts(platform):
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)
+
+    def fail_motor1(t_ms):
+        if t_ms == 400 and p.motors[0].state != "ERROR":
+            p.motors[0].node._fail("stall", "test: a fault while the others are held")
+
+    _gap(p, 1000, fail_motor1)
+    assert p.ctl.state == "ABORTED" and "motor1 in ERROR" in p.ctl.reason
+
+
+def test_a_board_that_rebooted_aborts(platform):
+    """A board whose uptime went back rebooted: its count is gone, whatever it says."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(1500)
+    st = json.loads(p.ls.bus.retained()["stewart/node/motor2/status"])
+    p.ls.host.publish("stewart/node/motor2/status", dict(st, uptime_ms=5), retain=True)
+    assert p.ctl.state == "ABORTED" and "motor2 rebooted" in p.ctl.reason
+
+
+def test_without_the_ride_through_a_silent_board_aborts(platform):
+    p = platform({"ride_through_s": 0})
+    assert p.until_state("DRIVE")
+    p.run(1500)
+    p.ls.boards.remove(p.motors[2])
+    t0 = p.ls.now_ms
+    assert p.run(1000, lambda: p.ctl.done)
+    assert "motor3 silent" in p.ctl.reason and p.ls.now_ms - t0 <= 250
 
 
 def test_a_healthy_platform_stays_well_inside_the_bounds(platform):
@@ -600,7 +719,7 @@ def test_a_controller_held_itself_does_not_blame_the_boards(platform):
     assert p.ctl.state == "DRIVE", p.ctl.reason
     assert p.ctl.status()["worst_silence_ms"]["controller"] >= 300
     p.ls.boards.remove(p.motors[0])
-    assert p.run(500, lambda: p.ctl.done) and "motor1" in p.ctl.reason
+    assert p.run(500, lambda: p.ctl.gap is not None) and "motor1" in p.ctl.gap.causes
 
 
 def test_a_controller_always_slow_still_judges(platform):
@@ -610,10 +729,10 @@ def test_a_controller_always_slow_still_judges(platform):
     p.run(1500)
     p.ls.boards.remove(p.motors[0])
     t0 = p.ls.now_ms
-    while not p.ctl.done and p.ls.now_ms - t0 < 1000:
+    while p.ctl.gap is None and p.ls.now_ms - t0 < 1000:
         p.ls.run(60)
         p.ctl.poll()
-    assert p.ctl.state == "ABORTED" and "motor1" in p.ctl.reason
+    assert p.ctl.gap is not None and "motor1" in p.ctl.gap.causes
     assert p.ls.now_ms - t0 <= 200 + 2 * 60
 
 

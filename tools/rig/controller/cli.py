@@ -161,6 +161,15 @@ def build_parser():
         metavar="S",
         help="how long homing may take, s (default %g)" % DEFAULTS["home_s"],
     )
+    ap.add_argument(
+        "--ride-through",
+        type=float,
+        default=DEFAULTS["ride_through_s"],
+        metavar="S",
+        help="a motor board silent (a WiFi gap) holds every leg still and the run resumes "
+        "when it is back; silent longer than this aborts, s; 0: abort at once "
+        "(default %g)" % DEFAULTS["ride_through_s"],
+    )
     ap.add_argument("--quiet", action="store_true", help="no status line per second")
     add_live_arguments(ap)  # --record FILE, --foxglove [HOST:PORT]
     return ap
@@ -204,6 +213,7 @@ def config_from_args(args, environ=None):
         "heading_tau_s": args.heading_tau or None,
         "v_cap": None if args.v_max is None else args.v_max / 1000.0,
         "duration_s": args.seconds,
+        "ride_through_s": args.ride_through,
     }
     if args.v_max is not None and not args.v_max > 0:
         raise ConfigError("--v-max must be a speed in mm/s, not %g" % args.v_max)

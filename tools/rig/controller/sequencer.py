@@ -11,23 +11,26 @@ Sequencing (one state machine for the whole platform):
     DRIVE        {"cmd": "drive"} to each motor board; then one stewart/setpoints per
                  stewart/imu message: {"stamp", "set_point": [6 pulses], "set_point_dot"}
     STOPPED      a clean stop (duration reached, stop()): {"cmd": "stop"} to every motor board
-    ABORTED      any board ERROR or offline (its last will), a motor board leaving DRIVE or
-                 silent, a step timeout, no IMU data: {"cmd": "stop"} to every motor board;
-                 `reason` says why.
-The watch in DRIVE (SPEC §9.3; watch.py). Each motor board's P_Controller_State stream is its
-heartbeat (50 Hz by default, ≥ 20 Hz): silent for more than `heartbeat_s` (0.2 s) -> abort, so
-a board that loses power or its WiFi (no last will for 15 s, or 1.5 s late) stops every board
-within 0.2 s. The IMU stream (100 Hz): silent for more than `imu_hold_s` (0.2 s) -> hold: each
-leg's last reported position is its set point, sent every `hold_every_s` with set_point_dot
-0 (the legs stand still, the boards stay in DRIVE: their 500 ms link_timeout is not
-reached). The IMU back within `imu_abort_s` (2 s; a BNO055 reset takes 1.1-1.35 s until it
-streams again) -> resume: the law ramps from the held set point to the compensating pose
-over `resume_ramp_s` (0.5 s). Silent
+    ABORTED      any board ERROR, offline (its last will) or rebooted, a motor board leaving
+                 DRIVE, halting, or silent past the ride-through, a step timeout, no IMU
+                 data: {"cmd": "stop"} to every motor board; `reason` says why.
+The watch in DRIVE (SPEC §9.3; watch.py; the holds: holds.py). Each motor board's
+P_Controller_State stream is its heartbeat (50 Hz by default, ≥ 20 Hz): silent for more than
+`heartbeat_s` (0.2 s), or the board halted by its own link rule, is a gap in the boards'
+streams (a WiFi hiccup, or a board that lost power: no last will for 15 s, or 1.5 s late):
+every motor board is stopped at once and, once every stream is fresh again, driven again and
+ramped in from where the legs stand; a gap longer than `ride_through_s` (2 s) aborts. The IMU
+stream (100 Hz): silent for more than `imu_hold_s` (0.2 s) -> hold: each leg's last reported
+position is its set point, sent every `hold_every_s` with set_point_dot 0 (the legs stand
+still, the boards stay in DRIVE: their link_timeout is not reached). The IMU back within
+`imu_abort_s` (2 s; a BNO055 reset takes 1.1-1.35 s until it streams again) -> resume: the law
+ramps from the held set point to the compensating pose over `resume_ramp_s` (0.5 s). Silent
 for longer -> abort ("no IMU data"): a dead IMU is not driven blind. The controller's own poll
-loop is watched as well: after it was held itself for more than heartbeat_s / 4 (a busy host),
-it lets the messages that arrived meanwhile in before it judges a silence. The status reports
-the longest silence of each stream in DRIVE (worst_silence_ms, "controller": its own loop)
-and the gaps held (imu_gaps).
+loop is watched as well: after it was held itself for more than heartbeat_s / 4 (a busy
+host), it lets the messages that arrived meanwhile in before it judges a silence. The status
+reports the longest silence of each stream in DRIVE (worst_silence_ms, "controller": its own
+loop), the IMU gaps held (imu_gaps) and the board gaps ridden through (board_gaps, last_hold,
+and `hold` while one lasts); every hold is reported on <prefix>/controller/error as well.
 
 Core use (no threads, no I/O; the CLI and the tests wrap it):
     ctl = PlatformController(publish, now, config)   # publish(topic, payload_str, retain)
@@ -46,6 +49,7 @@ import math
 
 from tools.geometry import kinematics as K
 from tools.rig.controller.config import DEFAULTS, boards_from
+from tools.rig.controller import holds
 from tools.rig.controller.law import ControlLaw
 from tools.rig.controller.speeds import learned_speeds, leg_speed_budgets
 from tools.rig.controller.states import State
@@ -90,6 +94,8 @@ class _Board:
         self.seen_start = False  # went through START after our home command
         self.homed_at = None
         self.in_drive = False  # reported DRIVE since our drive command
+        self.uptime_ms = None  # the last uptime it reported
+        self.rebooted = False  # its uptime went back
 
 
 class PlatformController:
@@ -123,6 +129,9 @@ class PlatformController:
         self.holding_since = None  # DRIVE: host time the IMU hold began, while it holds
         self._held = None  # the set point held while the IMU is silent
         self.imu_gaps = 0  # IMU gaps bridged by a hold (DRIVE)
+        self.gap = None  # DRIVE: the gap in the motor boards' streams being ridden through
+        self.board_gaps = 0  # board gaps ridden through (DRIVE)
+        self.last_hold = None  # the last hold's summary: boards, why, held_s, how it ended
         self.heartbeats = Heartbeats()
         self._let_in = False  # the last poll skipped its verdict after a stall of its own
         self.rates = Rates(now())
@@ -151,6 +160,18 @@ class PlatformController:
 
     def command(self, board, cmd):
         self.publish("%s/node/%s/cmd" % (self.prefix, board.node), {"cmd": cmd})
+
+    def event(self, about, text, **fields):
+        """What the controller did about a fault, on <prefix>/controller/error and the log."""
+        body = {"node": SELF, "about": about, "error": text, "state": str(self.state)}
+        body.update(fields)
+        self.publish(self.prefix + "/controller/error", body)
+        self.log("controller: " + text)
+
+    @property
+    def holding(self):
+        """The legs are held still: an IMU gap or a gap in the boards' streams."""
+        return self.holding_since is not None or self.gap is not None
 
     @property
     def done(self):
@@ -182,7 +203,10 @@ class PlatformController:
             return
         for b in self.motors:
             self.command(b, "stop")
+        if self.gap is not None:
+            self.last_hold = dict(self.gap.summary(self.now()), ended="aborted")
         self._enter(State.ABORTED, reason)
+        self.event("abort", reason, **({"hold": self.last_hold} if self.gap else {}))
 
     # -- inputs ----------------------------------------------------------------------------
     def on_message(self, topic, payload):
@@ -231,6 +255,13 @@ class PlatformController:
 
     def _on_status(self, b, st):
         b.status = st
+        up = st.get("uptime_ms")
+        if isinstance(up, (int, float)) and not isinstance(up, bool):
+            if b.uptime_ms is not None and up < b.uptime_ms and self.state != State.WAIT_BOARDS:
+                b.rebooted = True
+            b.uptime_ms = up
+        if self.gap is not None and b.kind == "motor":
+            self.gap.on_status(b.node, st, self.now())
         if b.kind == "motor":
             self._update_speed_budget()
         if b.kind == "motor" and self.state == State.HOMING and st.get("state") == "START":
@@ -281,6 +312,8 @@ class PlatformController:
             st = b.status or {}
             if st.get("online") is False:
                 return self.abort("%s went offline (its last will)" % b.node)
+            if b.rebooted and self.state in (State.PARKING, State.DRIVE):
+                return self.abort("%s rebooted (its uptime went back)" % b.node)
             if b.kind != "motor":
                 continue
             if st.get("state") == "ERROR":
@@ -290,10 +323,11 @@ class PlatformController:
             if self.state == State.DRIVE:
                 if st.get("state") == "DRIVE":
                     b.in_drive = True
-                    if st.get("halted"):
-                        return self.abort(
-                            "%s stopped its legs in DRIVE: %s" % (b.node, st["halted"])
-                        )
+                    halted = st.get("halted")
+                    if halted and self.gap is None:
+                        if halted not in holds.HALTED_BY_LINK or not holds.rides_through(self.cfg):
+                            return self.abort("%s stopped its legs in DRIVE: %s" % (b.node, halted))
+                        holds.begin_gap(self, b, "halted: " + halted, self.now())
                 elif b.in_drive:
                     return self.abort("%s left DRIVE: state %s" % (b.node, st.get("state")))
 
@@ -477,48 +511,21 @@ class PlatformController:
         for b in self.motors:
             silent = self.heartbeats.silent(b.node, now)
             if silent > c["heartbeat_s"]:
-                return self.abort(
-                    "%s silent for %.2f s in DRIVE: no P_Controller_State "
-                    "(power lost, WiFi, hung?)" % (b.node, silent)
-                )
+                if not holds.rides_through(c):
+                    return self.abort(
+                        "%s silent for %.2f s in DRIVE: no P_Controller_State "
+                        "(power lost, WiFi, hung?)" % (b.node, silent)
+                    )
+                if self.gap is None:
+                    holds.begin_gap(self, b, "silent", now - silent)
+                self.gap.add(b.node, "silent")
+        if self.gap is not None:
+            return holds.gap_poll(self, now)
         silent = self.heartbeats.silent(self.imu.node, now)
         if silent > c["imu_abort_s"]:
             return self.abort("no IMU data for %.2f s in DRIVE" % silent)
         if silent > c["imu_hold_s"] and self.last_sent is not None:
-            if self.holding_since is None:
-                self.holding_since = now - silent
-                self.imu_gaps += 1
-                self._held = self._where_the_legs_stand()
-                self.log("controller: no IMU data for %.2f s: holding the legs still" % silent)
-            if self._last_hold is None or now - self._last_hold >= c["hold_every_s"]:
-                self._last_hold = now
-                self._send_setpoints(self._held, [0.0] * 6, now, now)
-                self.rates.count("hold")
-
-    def _where_the_legs_stand(self):
-        """The set point to hold: each leg's last reported position (its P_Controller_State
-        process_value), within the soft range; the last set point where none came. Not the
-        last set point itself: without new set points each board's target ran on with the
-        set point's speed (_FOLLOW_MS, channel.py) and the leg stood past it, so holding the
-        last set point drove every leg back by up to 2 pulses (40 mm/s, 300 ms to still)."""
-        held = []
-        for leg in range(1, 7):
-            sp = self.last_sent[0][leg - 1]
-            st = self.p_state.get(leg)
-            pv = st[1].get("process_value") if st is not None else None
-            if isinstance(pv, (int, float)) and math.isfinite(pv):
-                sp = min(max(float(pv), K.SOFT_MIN), K.SOFT_MAX)
-            held.append(sp)
-        return held
-
-    def _resume(self, now):
-        """The IMU is back after a hold: ramp from the held set point to the compensating
-        pose over resume_ramp_s."""
-        gap = now - self.holding_since
-        self.holding_since = None
-        self._last_hold = None
-        self.law.start(K.lengths_from_pulses(self.last_sent[0]), ramp_s=self.cfg["resume_ramp_s"])
-        self.log("controller: IMU data again after %.2f s: resuming" % gap)
+            holds.hold_for_imu(self, now, silent)
 
     def _on_imu(self, body, now):
         try:
@@ -543,8 +550,10 @@ class PlatformController:
             if self.law.q_ref is None and self.cfg["reference"] != "drive":
                 self.law.q_ref = self.law.reference_from(q)
             return
+        if self.gap is not None:
+            return  # the boards are held; the law starts again from where the legs stand
         if self.holding_since is not None:
-            self._resume(now)
+            holds.resume_after_imu(self, now)
         cmd = self.law.step(q, omega, acc, stamp if stamp is not None else now)
         self.last_cmd = cmd
         dot = cmd.set_point_dot if self.cfg["feed_forward"] else None

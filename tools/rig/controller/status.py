@@ -58,13 +58,21 @@ def status_of(ctl, now):
         "hold_hz": round(rates.get("hold", 0.0), 1),
         "limited_hz": round(rates.get("limited", 0.0), 1),
         "imu_gaps": ctl.imu_gaps,
-        "holding": ctl.holding_since is not None,
+        "holding": ctl.holding,
+        "board_gaps": ctl.board_gaps,
+        "last_hold": ctl.last_hold,
         "worst_silence_ms": ctl.heartbeats.worst_ms(),
         "speed_budget_mm_s": [round(v * 1000, 1) for v in L.speed_budget(ctl.law.v_max)],
         "leg_speed_budget_mm_s": [
             [round(o * 1000, 1), round(i * 1000, 1)] for o, i in zip(*L.leg_budgets(ctl.law.v_max))
         ],
     }
+    if ctl.gap is not None:
+        d["hold"] = dict(
+            ctl.gap.summary(now),
+            phase="stopped" if ctl.gap.drive_at is None else "driving again",
+            confirmed=sorted(ctl.gap.confirmed),
+        )
     q = ctl.last_q
     if q is not None:
         r, p, y = K.quat_to_rpy(q)
@@ -132,6 +140,11 @@ def format_status(d):
             "longest silence in DRIVE "
             + " ".join("%s %.0f ms" % kv for kv in d["worst_silence_ms"].items())
         )
+    h = d.get("hold")
+    if h:
+        out.append("HELD %.2f s (%s, %s)" % (h["held_s"], h["why"], h["phase"]))
     if d.get("imu_gaps"):
         out.append("IMU gaps held %d" % d["imu_gaps"])
+    if d.get("board_gaps"):
+        out.append("board gaps ridden through %d" % d["board_gaps"])
     return " | ".join(out)

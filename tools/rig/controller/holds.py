@@ -1,0 +1,213 @@
+"""The controller's holds in DRIVE (SPEC §9.3 rule 7): the legs stand still through a gap in
+a stream, and the run resumes on its own once the stream is back.
+
+An IMU gap: the IMU stream silent for more than `imu_hold_s` (0.2 s). Each leg's last
+reported position is its set point, sent with zero speed every `hold_every_s` (the boards stay
+in DRIVE: their link timeout is not reached); the IMU back within `imu_abort_s` (2 s), the law
+ramps from the held set point to the compensating pose over `resume_ramp_s` (0.5 s).
+
+A gap in the motor boards' streams (a WiFi hiccup), the ride-through. It begins when a motor
+board's P_Controller_State stream has been silent for more than `heartbeat_s` (0.2 s), or a
+board reports that its own link stopped its legs (`halted` "link_timeout" or "link_lost",
+SPEC §9.3 rule 2: its downlink fell silent). Then:
+    hold     {"cmd": "stop"} to every motor board: each one stands still by that stop or by
+             its own link timeout, whichever reaches it first; no set points go out
+    rearm    once every motor board's stream and the IMU's are fresh again, {"cmd": "drive"}
+             to every motor board (a board leaves a link-timeout halt only on a new drive),
+             again every `rearm_every_s` to one that has not confirmed it, and the legs'
+             reported positions as the set point (zero speed) every `hold_every_s`, so that
+             no board times out while the others confirm
+    resume   every board confirmed (a status in DRIVE, not halted, after it was seen halted
+             in this gap: its statuses come in order, so that one was sent after our drive)
+             and reported its legs since: the control law ramps from where the legs stand to
+             the compensating pose over `resume_ramp_s` (the IMU hold's ramp)
+    abort    the gap lasted more than `ride_through_s` (2 s) from the first board's last
+             heartbeat; a board in ERROR, offline, rebooted (its uptime went back) or no
+             longer homed aborts at once, in a gap as ever (sequencer.py's checks)
+`ride_through_s` at or below `heartbeat_s` turns the ride-through off: a silent board aborts.
+Each gap is reported on <prefix>/controller/error (when it began: which boards and why; when
+it ended: how long every leg was held) and in the status (`hold`, `board_gaps`,
+`last_hold`).
+"""
+
+import math
+
+from tools.geometry import kinematics as K
+
+HALTED_BY_LINK = ("link_timeout", "link_lost")  # a board's own link rule stopped its legs
+
+
+class BoardGap:
+    """One gap: from the first board's silence until every board drives again."""
+
+    def __init__(self, since, began):
+        self.since = since  # host time of the first silent board's last heartbeat
+        self.began = began  # host time the controller began to hold
+        self.causes = {}  # node -> why (its first cause in this gap)
+        self.halted_seen = set()  # boards seen halted in this gap (our stop, their timeout)
+        self.confirmed = {}  # node -> host time its status showed the drive taken
+        self.drive_at = None  # host time the first drive went out (all fresh), or None
+        self.last_drive = {}  # node -> host time of its last drive command
+        self.held = None  # the set point held after the drive went out
+        self.last_hold = None
+
+    def add(self, node, why):
+        self.causes.setdefault(node, why)
+
+    def text(self):
+        return ", ".join("%s %s" % kv for kv in sorted(self.causes.items()))
+
+    def on_status(self, node, st, now):
+        """A motor board's status in this gap: a halt un-confirms it; DRIVE and not halted
+        after a halt seen confirms our drive."""
+        if st.get("halted"):
+            self.halted_seen.add(node)
+            self.confirmed.pop(node, None)
+        elif st.get("state") == "DRIVE" and node in self.halted_seen and self.drive_at is not None:
+            self.confirmed.setdefault(node, now)
+
+    def summary(self, now):
+        return {
+            "boards": sorted(self.causes),
+            "why": self.text(),
+            "held_s": round(now - self.since, 3),
+        }
+
+
+def where_the_legs_stand(ctl):
+    """The set point to hold: each leg's last reported position (its P_Controller_State
+    process_value), within the soft range; the last set point where none came. Not the
+    last set point itself: without new set points each board's target ran on with the
+    set point's speed (_FOLLOW_MS, channel.py) and the leg stood past it, so holding the
+    last set point drove every leg back by up to 2 pulses (40 mm/s, 300 ms to still)."""
+    held = []
+    for leg in range(1, 7):
+        sp = ctl.last_sent[0][leg - 1]
+        st = ctl.p_state.get(leg)
+        pv = st[1].get("process_value") if st is not None else None
+        if isinstance(pv, (int, float)) and math.isfinite(pv):
+            sp = min(max(float(pv), K.SOFT_MIN), K.SOFT_MAX)
+        held.append(sp)
+    return held
+
+
+def _send_held(ctl, held, now, last):
+    """The held set point (zero speed), if `hold_every_s` has passed since `last`; returns
+    when it was last sent."""
+    if last is None or now - last >= ctl.cfg["hold_every_s"]:
+        ctl._send_setpoints(held, [0.0] * 6, now, now)
+        ctl.rates.count("hold")
+        return now
+    return last
+
+
+# -- the IMU hold --------------------------------------------------------------------------------
+def hold_for_imu(ctl, now, silent):
+    """The IMU silent for `silent` s (past imu_hold_s): hold the legs where they stand."""
+    if ctl.holding_since is None:
+        ctl.holding_since = now - silent
+        ctl.imu_gaps += 1
+        ctl._held = where_the_legs_stand(ctl)
+        ctl.log("controller: no IMU data for %.2f s: holding the legs still" % silent)
+    ctl._last_hold = _send_held(ctl, ctl._held, now, ctl._last_hold)
+
+
+def resume_after_imu(ctl, now):
+    """The IMU is back after a hold: ramp from the held set point to the compensating pose
+    over resume_ramp_s."""
+    gap = now - ctl.holding_since
+    ctl.holding_since = None
+    ctl._last_hold = None
+    ctl.law.start(K.lengths_from_pulses(ctl.last_sent[0]), ramp_s=ctl.cfg["resume_ramp_s"])
+    ctl.log("controller: IMU data again after %.2f s: resuming" % gap)
+
+
+# -- the ride-through ------------------------------------------------------------------------------
+def rides_through(cfg):
+    return cfg["ride_through_s"] > cfg["heartbeat_s"]
+
+
+def begin_gap(ctl, b, why, since):
+    """Motor board `b` is silent (since host time `since`) or halted by its link: hold every
+    leg still, every motor board stopped."""
+    now = ctl.now()
+    g = ctl.gap = BoardGap(min(since, now), now)
+    g.add(b.node, why)
+    if b.status and b.status.get("halted"):
+        g.halted_seen.add(b.node)
+    ctl.holding_since = None  # an IMU hold gives way: the boards are stopped
+    ctl._last_hold = None
+    for m in ctl.motors:
+        ctl.command(m, "stop")
+    ctl.event(
+        "hold",
+        "%s %s: every leg held still (stopped), resuming when every board is back" % (b.node, why),
+        boards=[b.node],
+    )
+    ctl.report()
+
+
+def gap_poll(ctl, now):
+    """In a gap: abort past the bound; drive again once every stream is fresh; resume once
+    every board took it."""
+    c = ctl.cfg
+    g = ctl.gap
+    beats = ctl.heartbeats
+    if now - g.since > c["ride_through_s"]:
+        return ctl.abort(
+            "%s for %.2f s in DRIVE, past the ride-through (%g s): "
+            "no P_Controller_State (power lost, WiFi, hung?)"
+            % (g.text(), now - g.since, c["ride_through_s"])
+        )
+    imu_silent = beats.silent(ctl.imu.node, now)
+    if imu_silent > c["imu_abort_s"]:
+        return ctl.abort("no IMU data for %.2f s in DRIVE" % imu_silent)
+    fresh = imu_silent <= c["imu_hold_s"] and all(
+        beats.silent(b.node, now) <= c["heartbeat_s"] for b in ctl.motors
+    )
+    if g.drive_at is None:
+        if not fresh:
+            return None
+        g.drive_at = now
+        g.held = where_the_legs_stand(ctl)
+    for b in ctl.motors:
+        if (
+            b.node not in g.confirmed
+            and now - g.last_drive.get(b.node, -math.inf) >= c["rearm_every_s"]
+        ):
+            g.last_drive[b.node] = now
+            ctl.command(b, "drive")
+    g.last_hold = _send_held(ctl, g.held, now, g.last_hold)  # no board times out meanwhile
+    if fresh and _confirmed(ctl, g):
+        _resume_from_gap(ctl, now)
+    return None
+
+
+def _confirmed(ctl, g):
+    """Every motor board took the drive and reported each of its legs since."""
+    for b in ctl.motors:
+        t = g.confirmed.get(b.node)
+        if t is None:
+            return False
+        for leg in b.legs:
+            e = ctl.p_state.get(leg)
+            if e is None or e[0] < t:
+                return False
+    return True
+
+
+def _resume_from_gap(ctl, now):
+    g = ctl.gap
+    stood = where_the_legs_stand(ctl)
+    ctl.gap = None
+    ctl.board_gaps += 1
+    ctl.last_hold = dict(g.summary(now), ended="resumed")
+    ctl.law.start(K.lengths_from_pulses(stood), ramp_s=ctl.cfg["resume_ramp_s"])
+    ctl.last_sent = (stood, now)
+    ctl.event(
+        "hold",
+        "%s: every board back after %.2f s held still: resuming with a %g s ramp"
+        % (g.text(), now - g.since, ctl.cfg["resume_ramp_s"]),
+        hold=ctl.last_hold,
+    )
+    ctl.report()
