@@ -1,6 +1,6 @@
 """How still the platform stays: the whole emulated platform, figures printed, not asserted.
 
-    .venv/bin/python bench/compensation.py [--seconds 20] [--quick]
+    .venv/bin/python bench/compensation.py [--seconds 20] [--quick] [--wifi boat]
 
 Side by side in one run, in the lockstep emulator (host_emulator/platform.py: three motor
 boards and the IMU board running their firmware, the platform controller, ground truth by
@@ -13,11 +13,16 @@ forward kinematics of the actuator models), for every combination of
                     JONSWAP sum of the same 12°/s peak rate (host_emulator/sea.py)
     actuators       identical ("ideal", as the board.json says): 72.1 mm/s (datasheet) and
                     112 mm/s (measured), 1.27 mm per hall pulse
-    latency         end to end 0, 20 and 100 ms (two WiFi hops, IMU -> host -> motor board)
-and, this project's defaults at 20 ms on both seas, actuators that differ from board.json and
-from each other (host_emulator.actuator.spread, seed 1): "realistic" around 72.1 mm/s (board.json
-72.1), the same around the full-load 57.5 mm/s, and datasheet actuators (72.1, ideal) with the
-firmware at its defaults (board.json without v_max_mm_s: 112). `cnt err` is the largest
+    latency         end to end 0, 20 and 100 ms, fixed (two WiFi hops, IMU -> host -> motor
+                    board, each held half of it)
+and, this project's defaults on both seas over each WiFi profile (host_emulator/wifi.py,
+docs/WIFI_PROFILES.md: lab, boat, bad; every board a station of its own, seed 1) with
+"realistic" actuators around 72.1 mm/s, and over `--wifi` (boat by default) actuators that
+differ from board.json and from each other (host_emulator.actuator.spread, seed 1): "realistic"
+around 72.1 mm/s (board.json 72.1), the same around the full-load 57.5 mm/s, and datasheet
+actuators (72.1, ideal) with the firmware at its defaults (board.json without v_max_mm_s: 112).
+`holds` counts the gaps the controller held the legs still through in the measured window
+(board gaps ridden through + IMU gaps; "!" if the run aborted). `cnt err` is the largest
 |count - true position| over the six legs at the end (pulses); the learned speeds against the
 emulated ones are listed below the table.
 it prints the rms and peak residual tilt of the platform in the world, the compensation ratio
@@ -42,6 +47,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from host_emulator import wifi  # noqa: E402
+
 CONFIGS = {
     "thesis-like": {
         "controller": {"predict": False, "feed_forward": False, "gains": None},
@@ -55,10 +62,23 @@ LATENCY_MS = (0, 20, 100)
 SEED = 1
 
 
+def link_of(link):
+    """Platform keyword arguments of a run's link: a fixed end-to-end latency in ms (two
+    hops of half of it) or a WiFi profile's name."""
+    if isinstance(link, str):
+        return {"wifi": link}
+    return {"hop_ms": link / 2}
+
+
+def link_text(link):
+    return link if isinstance(link, str) else "%g ms" % link
+
+
 def one_run(args):
-    """One configuration in lockstep; returns its row (a dict). v_max: board.json's (None:
-    the firmware's default); actuators: "ideal" (all at nominal) or "realistic" (around it)."""
-    config, sea_name, v_max, latency_ms, seconds = args[:5]
+    """One configuration in lockstep; returns its row (a dict). link: the end-to-end fixed
+    latency (ms) or a WiFi profile (link_of). v_max: board.json's (None: the firmware's
+    default); actuators: "ideal" (all at nominal) or "realistic" (around it)."""
+    config, sea_name, v_max, link, seconds = args[:5]
     actuators, nominal = args[5:] if len(args) > 5 else ("ideal", v_max)
     from host_emulator.platform import Platform
     from host_emulator.run import make_sea
@@ -72,8 +92,8 @@ def one_run(args):
             make_sea(sea_name, SEED),
             lambda pub, now: PlatformController(pub, now, cfg),
             v_max_mm_s=v_max,
-            hop_ms=latency_ms / 2,
             seed=SEED,
+            **link_of(link),
             motor_gains=c["motor_gains"],
             actuators=actuators,
             nominal_mm_s=nominal,
@@ -83,8 +103,10 @@ def one_run(args):
             p.start()
             v0 = p.ls.clock.now_us()
             t1 = time.perf_counter()
+            holds0 = p.controller.board_gaps + p.controller.imu_gaps
             p.measure(seconds)
             t2 = time.perf_counter()
+            holds = p.controller.board_gaps + p.controller.imu_gaps - holds0
             wall = t2 - t0
             virtual = p.ls.clock.now_us() / 1e6
             drive_virtual = (p.ls.clock.now_us() - v0) / 1e6
@@ -98,7 +120,8 @@ def one_run(args):
         config=config,
         sea=sea_name,
         v_max=nominal,
-        latency_ms=latency_ms,
+        link=link,
+        holds=holds,
         speed=virtual / wall,
         drive_speed=drive_virtual / (t2 - t1),
     )
@@ -123,6 +146,12 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=20.0, help="measured compensation per run")
     ap.add_argument("--quick", action="store_true", help="72.1 mm/s and 20 ms only")
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
+    ap.add_argument(
+        "--wifi",
+        default=wifi.DEFAULT,
+        choices=wifi.NAMES,
+        help="the WiFi profile of the spread runs (default %s)" % wifi.DEFAULT,
+    )
     ap.add_argument("--no-realtime", action="store_true", help="skip the Mosquitto run")
     args = ap.parse_args(argv)
     v_maxes = (72.1,) if args.quick else V_MAX
@@ -135,9 +164,13 @@ def main(argv=None):
         for c in CONFIGS
     ]
     runs += [
-        ("this project", s, board, 20, args.seconds, act, nominal)
+        ("this project", s, 72.1, profile, args.seconds, "realistic", 72.1)
+        for profile in wifi.NAMES
+        for s in SEAS
+    ]
+    runs += [
+        ("this project", s, board, args.wifi, args.seconds, act, nominal)
         for board, act, nominal in (
-            (72.1, "realistic", 72.1),
             (72.1, "realistic", 57.5),
             (None, "ideal", 72.1),
         )
@@ -152,22 +185,26 @@ def main(argv=None):
         % (args.seconds, SEED)
     )
     print()
-    head = "%-12s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %6s" % (
-        "config",
-        "sea",
-        "actuators",
-        "board",
-        "lat ms",
-        "boat rms",
-        "boat pk",
-        "plat rms",
-        "plat pk",
-        "ratio",
-        "leg v",
-        "lat p50",
-        "lat p99",
-        "cnt err",
-        "speed",
+    head = (
+        "%-12s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %5s | %6s"
+        % (
+            "config",
+            "sea",
+            "actuators",
+            "board",
+            "link",
+            "boat rms",
+            "boat pk",
+            "plat rms",
+            "plat pk",
+            "ratio",
+            "leg v",
+            "lat p50",
+            "lat p99",
+            "cnt err",
+            "holds",
+            "speed",
+        )
     )
     print(head)
     print("-" * len(head))
@@ -175,14 +212,14 @@ def main(argv=None):
         rows = list(pool.map(one_run, runs))
     for r in rows:
         print(
-            "%-12s %-9s %-15s %6s %7d | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | "
-            "%7.1f %7.1f | %7.2f | %5.1f×"
+            "%-12s %-9s %-15s %6s %7s | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | "
+            "%7.1f %7.1f | %7.2f | %5s | %5.1f×"
             % (
                 r["config"],
                 r["sea"],
                 r["actuators"],
                 "%.1f" % r["board_v_max"] if r["board_v_max"] else "dflt",
-                r["latency_ms"],
+                link_text(r["link"]),
                 r["boat_tilt_rms_deg"],
                 r["boat_tilt_peak_deg"],
                 r["platform_tilt_rms_deg"],
@@ -192,6 +229,7 @@ def main(argv=None):
                 r["latency_p50_ms"],
                 r["latency_p99_ms"],
                 r["count_error"],
+                "%d%s" % (r["holds"], "" if r["controller_state"] == "DRIVE" else "!"),
                 r["speed"],
             )
         )
@@ -201,6 +239,10 @@ def main(argv=None):
     print(
         "ratio: 1 - rms(platform tilt)/rms(boat tilt); leg v: peak leg speed used, mm/s; "
         "lat: IMU sample read -> PWM update, ms;"
+    )
+    print(
+        "link: end to end, fixed (ms) or a WiFi profile (docs/WIFI_PROFILES.md); holds: "
+        "gaps held still in the window (! aborted)"
     )
     print(
         "speed: virtual s per wall s of the whole run (boot, homing, parking, compensation), "

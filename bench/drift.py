@@ -1,17 +1,21 @@
 """An hour at sea: does the boards' count drift? The whole platform, figures printed, not asserted.
 
-    .venv/bin/python bench/drift.py [--minutes 60] [--every 5] [--ideal]
+    .venv/bin/python bench/drift.py [--minutes 60] [--every 5] [--ideal] [--wifi boat|lab|bad|fixed]
 
 The whole emulated platform in lockstep (host_emulator/platform.py: three motor boards and
 the IMU board running their firmware, the platform controller, ground truth by forward
 kinematics of the actuator models) compensating the irregular sea (seeded JONSWAP sum,
 host_emulator/sea.py) for `--minutes` of simulated time after boot, homing, parking and 2 s
-of settling: this project's defaults, board.json 72.1 mm/s (the datasheet), 20 ms end to end
-(two 10 ms WiFi hops), seed 1. The actuators differ from board.json and from each other
-(host_emulator.actuator.REALISTIC, seed 1); `--ideal`: six identical actuators as board.json
-says (72.1 mm/s, 30 ms lag), for comparison. `--minutes 2 --every 1` is the quick check.
+of settling: this project's defaults, board.json 72.1 mm/s (the datasheet), the links a WiFi
+profile (`--wifi`, boat by default: host_emulator/wifi.py, docs/WIFI_PROFILES.md; `fixed`: two
+10 ms hops, 20 ms end to end, as before the profiles), seed 1. The actuators differ from
+board.json and from each other (host_emulator.actuator.REALISTIC, seed 1); `--ideal`: six
+identical actuators as board.json says (72.1 mm/s, 30 ms lag), for comparison. `--minutes 2
+--every 1` is the quick check.
 
-Every `--every` minutes it prints, for the segment just ended: the compensation ratio
+Every `--every` minutes it prints, for the segment just ended: the gaps the controller held
+the legs still through (board gaps ridden through + IMU gaps; the run must not abort on a gap
+under 2 s), the compensation ratio
 1 - rms(platform tilt)/rms(boat tilt) and the platform's rms tilt; the largest |position
 estimate - true position| of any leg, sampled every second of the segment (pulses); and per leg
 at the segment's end that error (the board's position estimate, `position_mp`: the count
@@ -41,6 +45,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from host_emulator import wifi  # noqa: E402
 from host_emulator.platform import Platform  # noqa: E402
 from host_emulator.run import make_sea  # noqa: E402
 from tools.rig.controller import PlatformController  # noqa: E402
@@ -64,15 +69,16 @@ def position_errors(p):
     return [ch.position_mp / 1000 - a.position_pulses for _, a, ch in leg_channels(p)]
 
 
-def build(ideal):
+def build(ideal, link=wifi.DEFAULT):
     cfg = {"v_max": BOARD_MM_S / 1000.0}
+    links = {"hop_ms": HOP_MS} if link == "fixed" else {"wifi": link}
     with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
         return Platform(
             make_sea("irregular", SEED),
             lambda pub, now: PlatformController(pub, now, cfg),
             v_max_mm_s=BOARD_MM_S,
-            hop_ms=HOP_MS,
             seed=SEED,
+            **links,
             actuators="ideal" if ideal else "realistic",
             nominal_mm_s=BOARD_MM_S,
         )
@@ -81,6 +87,7 @@ def build(ideal):
 def segment(p, seconds):
     """Compensate for `seconds`; the segment's figures (a dict)."""
     p.truth.rows = []  # the report is over this segment only
+    holds0 = p.controller.board_gaps + p.controller.imu_gaps
     p.latency.ms = []
     worst = 0.0
     end_us = p.ls.clock.now_us() + int(seconds * 1e6)
@@ -95,6 +102,7 @@ def segment(p, seconds):
     r["lag_ms"] = [ch.est.lag16 / 16 for _, _, ch in legs]
     r["speeds"] = [(ch.est.v_out / 10, ch.est.v_in / 10) for _, _, ch in legs]
     r["board_states"] = [b.state for b in p.motor_boards]
+    r["holds"] = p.controller.board_gaps + p.controller.imu_gaps - holds0
     return r
 
 
@@ -129,16 +137,27 @@ def main(argv=None):
     ap.add_argument("--minutes", type=float, default=60.0, help="simulated compensation")
     ap.add_argument("--every", type=float, default=5.0, help="minutes per printed segment")
     ap.add_argument("--ideal", action="store_true", help="identical actuators, as board.json says")
+    ap.add_argument(
+        "--wifi",
+        default=wifi.DEFAULT,
+        choices=list(wifi.NAMES) + ["fixed"],
+        help="the links: a WiFi profile, or fixed 10 ms hops (default %s)" % wifi.DEFAULT,
+    )
     args = ap.parse_args(argv)
     argv_text = " ".join(argv if argv is not None else sys.argv[1:])
     print("# .venv/bin/python bench/drift.py" + (" " + argv_text if argv_text else ""))
     print(
-        "# lockstep emulator, whole platform, irregular sea, board.json %.1f mm/s, %d ms end "
-        "to end, seed %d, %s actuators"
-        % (BOARD_MM_S, 2 * HOP_MS, SEED, "ideal" if args.ideal else "realistic")
+        "# lockstep emulator, whole platform, irregular sea, board.json %.1f mm/s, %s, seed %d, "
+        "%s actuators"
+        % (
+            BOARD_MM_S,
+            "%d ms end to end" % (2 * HOP_MS) if args.wifi == "fixed" else "WiFi " + args.wifi,
+            SEED,
+            "ideal" if args.ideal else "realistic",
+        )
     )
     t0 = time.perf_counter()
-    p = build(args.ideal)
+    p = build(args.ideal, args.wifi)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
@@ -148,8 +167,9 @@ def main(argv=None):
         emulated_lag = [a.lag_s * 1000 for _, a, _ in legs]
         emulated_speed = [(a.v_max_mm_s, a.v_max_mm_s * a.retract_ratio) for _, a, _ in legs]
         print()
-        head = "%6s | %6s %8s | %7s | %-47s | %s" % (
+        head = "%6s | %5s | %6s %8s | %7s | %-47s | %s" % (
             "min",
+            "holds",
             "ratio",
             "plat rms",
             "max err",
@@ -168,9 +188,10 @@ def main(argv=None):
             r["minute"] = done
             rows.append(r)
             print(
-                "%6g | %6.3f %7.3f° | %7.2f | %-47s | %s%s"
+                "%6g | %5d | %6.3f %7.3f° | %7.2f | %-47s | %s%s"
                 % (
                     done,
+                    r["holds"],
                     r["ratio"],
                     r["platform_tilt_rms_deg"],
                     r["worst_error"],

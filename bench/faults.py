@@ -2,7 +2,10 @@
 (three motor boards, the IMU board, the controller: host_emulator/platform.py) while it
 compensates, and what followed.
 
-    .venv/bin/python bench/faults.py [--after 3]
+    .venv/bin/python bench/faults.py [--after 3] [--wifi lab boat bad] [--only NAME]
+
+Over each WiFi profile (host_emulator/wifi.py, docs/WIFI_PROFILES.md; every board a station
+of its own, seed 1; "none": no added latency at all), one table each.
 
 Columns: the fault, how it is injected, what is expected, then observed over `--after`
 seconds: ms until every judged leg is still (under 1 mm/s and staying so; a hung board's own
@@ -10,10 +13,11 @@ legs are not judged: nothing but its watchdog stops them; "-" if they keep movin
 compensation goes on; "held A-B": still from A ms while the controller holds, until it
 resumes at B), legs past the soft range (0 ... 354 pulses, true positions), who reported the
 fault (each board's error reports on stewart/node/+/error, with the ms of the first; the
-controller's abort reason or the IMU gaps it held, with the ms it acted at), the boards'
-states at the end (/stop: halted by the controller's stop), and whether the run survived
-(no exception escaped a board). "Still" means under 1 mm/s: a stopped ESCON's speed decays
-with its lag (the emulated actuators' spread, 30-50 ms), 150-200 ms from full speed.
+controller's abort reason or the gaps it held the legs still through, IMU or boards, with the
+ms it acted at), the boards' states at the end (/stop: halted by the controller's stop), and
+whether the run survived (no exception escaped a board). "Still" means under 1 mm/s: a
+stopped ESCON's speed decays with its lag (the emulated actuators' spread, 30-50 ms),
+150-200 ms from full speed. A row whose run resumed after a hold reads "held A-B".
 """
 
 import argparse
@@ -26,6 +30,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+from host_emulator import wifi
 from host_emulator.platform import Platform
 from host_emulator.sea import SineSea
 from tools.rig.controller import PlatformController
@@ -133,11 +138,14 @@ def wifi_partition(p):
     name = p.motor_boards[2].node.name
     session = p.ls.bus.clients()[name]
     session._offer = lambda msg: None  # nothing reaches it ...
-    p.ls.bus.on_publish = lambda msg: msg.sender == name  # ... nothing it sends gets out
+    air = p.ls.bus.on_publish  # (the WiFi profile's uplinks, or None)
+    p.ls.bus.on_publish = lambda msg: msg.sender == name or bool(air and air(msg))  # ... nor out
+    healed = []
 
     def heal(now_us):
-        if now_us >= p.fault_us + 2_000_000 and p.ls.bus.on_publish is not None:
-            p.ls.bus.on_publish = None
+        if now_us >= p.fault_us + 2_000_000 and not healed:
+            healed.append(now_us)
+            p.ls.bus.on_publish = air
             del session._offer
 
     p.ls.hooks.append(heal)
@@ -164,20 +172,22 @@ FAULTS = [
     Fault(
         "motor board reboot",
         "motor3 resets (drives off), its will 1 s later",
-        "stop to the others <= 200 ms (heartbeat_s), still <= 500 ms",
+        "stop to the others <= 200 ms (heartbeat_s: a gap held), still <= 500 ms; abort at "
+        "the will",
         motor_board_reboot,
     ),
     Fault(
         "power loss",
         "motor3 gone (drives off), no will",
-        "stop to the others <= 200 ms (heartbeat_s), still <= 500 ms",
+        "stop to the others <= 200 ms (heartbeat_s: a gap held), still <= 500 ms; abort at "
+        "2 s (ride_through_s)",
         power_loss,
     ),
     Fault(
         "WiFi partition 2 s",
         "motor3 cut off both ways for 2 s",
-        "stop to the others <= 200 ms; motor3 stops itself at link_timeout_ms (500) + "
-        "lag: over 500 ms within the contract",
+        "stop to the others <= 200 ms; motor3 stops itself at link_timeout_ms + lag; "
+        "abort at 2 s (ride_through_s: the gap is not over)",
         wifi_partition,
     ),
     Fault(
@@ -204,7 +214,7 @@ FAULTS = [
         "motor board hang",
         "motor2's loop stops (a native call that never returns)",
         "stop to the others <= 200 ms, M1 M2 M5 M6 still <= 500 ms; M3 M4 (motor2's) "
-        "only by its watchdog (wdt_ms 5 s): not judged",
+        "only by its watchdog (wdt_ms 5 s): not judged; abort at 2 s (ride_through_s)",
         motor_board_hang,
         judge=(0, 1, 4, 5),
     ),
@@ -240,24 +250,33 @@ FAULTS = [
 
 def _reporters(errors, ctl, gaps0, acted_ms):
     """Who reported the fault: the boards' error topics (node x count, the first one's ms
-    after the fault) and the controller (its abort reason, or the IMU gaps it held, with
-    the ms it acted at)."""
+    after the fault) and the controller (its abort reason, or the gaps it held, with the ms
+    it acted at). gaps0: (IMU gaps, board gaps) before the fault."""
     by = {}
     for node, t in errors:
         n, first = by.get(node, (0, t))
         by[node] = (n + 1, first)
     out = ["%s x%d @%.0f" % (node, n, t) for node, (n, t) in sorted(by.items())]
     at = "" if acted_ms is None else " @%.0f" % acted_ms
+    held = []
+    if ctl.imu_gaps > gaps0[0]:
+        held.append("%d IMU gap held" % (ctl.imu_gaps - gaps0[0]))
+    if ctl.board_gaps > gaps0[1]:
+        held.append(
+            "%d board gap ridden through (%.2f s)"
+            % (ctl.board_gaps - gaps0[1], ctl.last_hold["held_s"])
+        )
     if ctl.state == "ABORTED":
-        out.append("ctl%s: %s" % (at, ctl.reason.split(":")[0].split(" (")[0]))
-    elif ctl.imu_gaps > gaps0:
-        out.append("ctl%s: %d IMU gap held" % (at, ctl.imu_gaps - gaps0))
+        held.append(ctl.reason.split(":")[0].split(" (")[0])
+    if held:
+        out.append("ctl%s: %s" % (at, "; ".join(held)))
     return ", ".join(out) or "none"
 
 
-def run_one(fault, after_s):
+def run_one(fault, after_s, link=None):
+    """One fault over `link` (a WiFi profile's name, or None: no added latency): its row."""
     with contextlib.redirect_stdout(io.StringIO()):
-        p = Platform(SineSea(), lambda pub, now: PlatformController(pub, now), seed=SEED)
+        p = Platform(SineSea(), lambda pub, now: PlatformController(pub, now), seed=SEED, wifi=link)
     try:
         errors = []
         p.fault_us = 0
@@ -273,7 +292,7 @@ def run_one(fault, after_s):
         p.fault_us = t0 = p.ls.clock.now_us()
         acted = []  # ms after the fault at which the controller aborted or began to hold
         n_errors = len(errors)
-        gaps0 = p.controller.imu_gaps
+        gaps0 = (p.controller.imu_gaps, p.controller.board_gaps)
         trace = []  # (t_us, judged legs still, out of range, controller holding)
 
         def watch(now_us):
@@ -297,7 +316,8 @@ def run_one(fault, after_s):
             except Exception as e:
                 survived = "no: %r" % e
         out = sorted({k for _, _, o, _ in trace for k in o})
-        if fault.ends:
+        resumed = p.controller.state == "DRIVE" and any(h for _, _, _, h in trace)
+        if fault.ends and not resumed:
             still_ms = None
             for t, still, _, _ in trace:  # the first moment from which the legs stay still
                 if not still:
@@ -305,7 +325,7 @@ def run_one(fault, after_s):
                 elif still_ms is None:
                     still_ms = (t - t0) / 1000
             observed = "-" if still_ms is None else "%.0f" % still_ms
-        else:  # still while the controller holds, if it held
+        else:  # still while the controller holds, if it held (and resumed)
             held = [(t, s) for t, s, _, h in trace if h]
             observed = "-"
             if held:
@@ -341,26 +361,37 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--after", type=float, default=3.0, help="seconds observed after a fault")
     ap.add_argument("--only", help="run only the faults whose name contains this")
+    ap.add_argument(
+        "--wifi",
+        nargs="+",
+        default=list(wifi.NAMES),
+        choices=list(wifi.NAMES) + ["none"],
+        help="the WiFi profiles, one table each (default: %s)" % " ".join(wifi.NAMES),
+    )
     args = ap.parse_args()
     print(
         "# .venv/bin/python bench/faults.py%s"
         % (" " + " ".join(sys.argv[1:]) if sys.argv[1:] else "")
     )
-    print(
-        "# lockstep, sine sea, seed %d; fault injected after 2 s of compensation, observed "
-        "%g s" % (SEED, args.after)
-    )
-    head = (
-        "| fault | how | expected | still ms | legs out | reported by | states after | survived |"
-    )
-    print(head)
-    print("|---|---|---|---|---|---|---|---|")
     t0 = time.perf_counter()
-    for f in FAULTS:
-        if args.only and args.only not in f.name:
-            continue
-        print("| %s | %s | %s | %s | %d | %s | %s | %s |" % run_one(f, args.after))
-        sys.stdout.flush()
+    for link in args.wifi:
+        print()
+        print(
+            "# lockstep, sine sea, seed %d, WiFi %s; fault injected after 2 s of compensation, "
+            "observed %g s" % (SEED, link, args.after)
+        )
+        head = (
+            "| fault | how | expected | still ms | legs out | reported by | states after "
+            "| survived |"
+        )
+        print(head)
+        print("|---|---|---|---|---|---|---|---|")
+        for f in FAULTS:
+            if args.only and args.only not in f.name:
+                continue
+            row = run_one(f, args.after, None if link == "none" else link)
+            print("| %s | %s | %s | %s | %d | %s | %s | %s |" % row)
+            sys.stdout.flush()
     print("# %.0f s" % (time.perf_counter() - t0))
 
 

@@ -42,7 +42,8 @@ from host_emulator.actuator import ideal as ideal_actuators, spread
 from host_emulator.run import make_sea
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
-from tools.dev.hop import Hop
+from host_emulator import wifi as wifi_profiles
+from tools.dev.hop import relay_for
 from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
 from tools.rig import controller as C
 from tools.rig.controller import DEFAULTS, parse_broker, parse_lead
@@ -94,6 +95,7 @@ def run_realtime(
     v_max=72.1,
     hop_ms=0,
     controller_config=None,
+    wifi=None,
     echo=None,
     *,
     settle_s=2.0,
@@ -115,7 +117,9 @@ def run_realtime(
     spread around the datasheet's 72.1 mm/s, independent of board.json). v_max: the boards'
     motion.v_max_mm_s and the controller's limit; ideal: the actuators all at v_max instead
     (today's equality, for comparison). hop_ms: held at the controller per message
-    each way (an emulated WiFi hop). controller_config: overrides tools.rig.controller.DEFAULTS.
+    each way (an emulated WiFi hop, fixed); else wifi: a WiFi profile's name (tools/dev/hop.py's
+    WifiHop, docs/WIFI_PROFILES.md; None: no added latency). controller_config: overrides
+    tools.rig.controller.DEFAULTS.
     echo(prefix, line): progress, status and console lines (None: silent). verbose: every
     console line (else only state changes, errors and the like). light_telemetry: the motor
     boards' state_hz 20 and the IMU's mag_every 10 (for a broker that cannot keep up).
@@ -148,6 +152,7 @@ def run_realtime(
             "seed": seed,
             "v_max_mm_s": v_max,
             "hop_ms": hop_ms,
+            "wifi": None if hop_ms else wifi,
         },
     )
     try:
@@ -278,7 +283,7 @@ def run_realtime(
             broker_host,
             broker_port,
             now=now,
-            relay=Hop(hop_ms / 1000.0, time.monotonic) if hop_ms else None,
+            relay=relay_for(hop_ms, wifi, time.monotonic, seed),
             on_poll=on_poll,
             stats=stats,
             out=lambda line: echo("controller", line),
@@ -436,11 +441,18 @@ def build_parser():
         "trip); default: the controller's (%s)" % _lead_text(None),
     )
     ap.add_argument(
+        "--wifi",
+        default=wifi_profiles.DEFAULT,
+        choices=list(wifi_profiles.NAMES) + ["none"],
+        help="the emulated WiFi between the boards and the controller: a profile "
+        "(docs/WIFI_PROFILES.md) or none (default %s)" % wifi_profiles.DEFAULT,
+    )
+    ap.add_argument(
         "--hop-ms",
         type=float,
         default=0.0,
-        help="hold every message at the controller this long each way (an "
-        "emulated WiFi hop: IMU -> controller -> motor board is two)",
+        help="instead of --wifi, hold every message at the controller this long each way "
+        "(a fixed WiFi hop: IMU -> controller -> motor board is two)",
     )
     ap.add_argument(
         "--settle",
@@ -520,6 +532,7 @@ def main(argv=None):
             seed=args.seed,
             v_max=args.v_max,
             hop_ms=args.hop_ms,
+            wifi=None if args.wifi == "none" else args.wifi,
             controller_config=controller_config,
             echo=say,
             settle_s=args.settle,
@@ -537,7 +550,11 @@ def main(argv=None):
                 " (seed %d)" % args.seed if args.sea == "irregular" else "",
                 fig["seconds"],
                 "amqtt" if broker else "%s:%d" % (host, port),
-                ", hops %g ms" % args.hop_ms if args.hop_ms else "",
+                ", hops %g ms" % args.hop_ms
+                if args.hop_ms
+                else ", WiFi %s" % args.wifi
+                if args.wifi != "none"
+                else "",
                 _lead_text(args.lead_ms),
                 args.v_max,
                 fig["ratio"],

@@ -25,9 +25,9 @@ SPEC §9.3 rule 2: its downlink fell silent). Then:
              heartbeat; a board in ERROR, offline, rebooted (its uptime went back) or no
              longer homed aborts at once, in a gap as ever (sequencer.py's checks)
 `ride_through_s` at or below `heartbeat_s` turns the ride-through off: a silent board aborts.
-Each gap is reported on <prefix>/controller/error (when it began: which boards and why; when
-it ended: how long every leg was held) and in the status (`hold`, `board_gaps`,
-`last_hold`).
+Each hold, IMU or boards, is reported on <prefix>/controller/error (when it began: which
+stream and why; when it ended: `hold` {boards, why, held_s, ended}: how long every leg was
+held); a board gap also in the status (`hold` while it lasts, `board_gaps`, `last_hold`).
 """
 
 import math
@@ -108,7 +108,11 @@ def hold_for_imu(ctl, now, silent):
         ctl.holding_since = now - silent
         ctl.imu_gaps += 1
         ctl._held = where_the_legs_stand(ctl)
-        ctl.log("controller: no IMU data for %.2f s: holding the legs still" % silent)
+        ctl.event(
+            "hold",
+            "no IMU data for %.2f s: every leg held still where it stands" % silent,
+            boards=[ctl.imu.node],
+        )
     ctl._last_hold = _send_held(ctl, ctl._held, now, ctl._last_hold)
 
 
@@ -119,7 +123,9 @@ def resume_after_imu(ctl, now):
     ctl.holding_since = None
     ctl._last_hold = None
     ctl.law.start(K.lengths_from_pulses(ctl.last_sent[0]), ramp_s=ctl.cfg["resume_ramp_s"])
-    ctl.log("controller: IMU data again after %.2f s: resuming" % gap)
+    node = ctl.imu.node
+    hold = {"boards": [node], "why": node + " silent", "held_s": round(gap, 3), "ended": "resumed"}
+    ctl.event("hold", "IMU data again after %.2f s: resuming" % gap, hold=hold)
 
 
 # -- the ride-through ------------------------------------------------------------------------------

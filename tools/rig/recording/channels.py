@@ -124,6 +124,7 @@ NODE_STATUS = _obj(
 ERROR = _obj({"error": STR})
 CALIBRATION = _obj({"sys": INT, "gyro": INT, "accel": INT, "mag": INT})
 RPY = _obj({"roll": NUM, "pitch": NUM, "yaw": NUM})
+HOLD = _obj({"boards": {"type": "array", "items": STR}, "why": STR, "held_s": NUM, "ended": STR})
 CONTROLLER_STATUS = _obj(
     {
         "state": STR,
@@ -133,8 +134,17 @@ CONTROLLER_STATUS = _obj(
         "lead_ms": NUM,
         "rtt_ms": {"type": ["number", "null"]},
         "set_point": SIX,
+        "holding": BOOL,
+        "hold": HOLD,  # while a gap in the boards' streams is ridden through
+        "board_gaps": INT,
+        "imu_gaps": INT,
+        "last_hold": {"anyOf": [HOLD, {"type": "null"}]},
     },
     ("state",),
+)
+# what the controller did about a fault: a hold began or ended, an abort (controller/holds.py)
+CONTROLLER_ERROR = _obj(
+    {"node": STR, "about": STR, "error": STR, "state": STR, "hold": HOLD}, ("about", "error")
 )
 ANY = {"type": "object"}
 INVALID = _obj({"topic": STR, "payload": STR}, ("topic", "payload"))
@@ -156,6 +166,7 @@ MQTT_SCHEMAS = (
     ("node/*/status", "stewart/NodeStatus", NODE_STATUS),
     ("node/*/error", "stewart/Error", ERROR),
     ("controller/status", "stewart/ControllerStatus", CONTROLLER_STATUS),
+    ("controller/error", "stewart/ControllerError", CONTROLLER_ERROR),
 )
 
 # What the controller publishes (tools/rig/controller.py); a recording made inside the
@@ -165,6 +176,7 @@ CONTROLLER_OUTPUTS = (
     "cmd",
     "node/*/cmd",
     "controller/status",
+    "controller/error",
     "M*/P_Controller_Setting",
     "M*/V_Controller_Setting",
 )

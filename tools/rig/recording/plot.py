@@ -9,7 +9,9 @@ what real hardware can know); the residual tilt; each leg's set point against it
 and lead (stewart/controller/status) and, from a `record` beside the controller, the time
 from an IMU sample's arrival to its set points' (host and broker). An emulated run's
 recording also carries the ground truth (/truth: the actuator models through forward
-kinematics, the boat from the sea): the plot shows it beside the FK of the counts.
+kinematics, the boat from the sea): the plot shows it beside the FK of the counts. The spans
+the controller held the legs still (a gap in a stream, ridden through or not: its holds on
+stewart/controller/error) are shaded in every panel.
 
 `plot_tilt(rows, path, title)` is the figure of ground-truth rows that ./demo writes
 (tools/dev/platform_figures.py uses it).
@@ -62,6 +64,7 @@ class Series:
         self.position = {leg: [] for leg in range(1, 7)}  # (t, process_value)
         self.status = []  # (t, rtt_ms, lead_ms)
         self.host_latency = []  # (t, ms): IMU message in -> set points out
+        self.holds = []  # (start, end) the controller held the legs still
         self.t0 = None
 
 
@@ -111,6 +114,10 @@ def read_series(paths, prefix="stewart"):
             elif sub == "controller/status":
                 d = json.loads(data)
                 s.status.append((t, d.get("rtt_ms"), d.get("lead_ms")))
+            elif sub == "controller/error":
+                held = (json.loads(data).get("hold") or {}).get("held_s")
+                if isinstance(held, (int, float)):  # a hold's end: it began held_s before
+                    s.holds.append((t - held, t))
     if s.t0 is None:
         s.t0 = first or 0.0
     return s
@@ -198,6 +205,14 @@ def plot_recording(paths, out, title=None):
     d.legend(loc="upper right", fontsize="small")
     for ax in (a, b, c, d):
         ax.grid(True, alpha=0.3)
+        for k, (start, end) in enumerate(s.holds):
+            ax.axvspan(
+                start - t0,
+                end - t0,
+                color="tab:red",
+                alpha=0.12,
+                label="held still (a gap)" if k == 0 and ax is a else None,
+            )
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     return out
