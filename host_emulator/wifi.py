@@ -84,8 +84,8 @@ OVERHEAD_BYTES = 44  # TCP/IP headers and MQTT's fixed header, per message
 
 
 def profile(name_or_dict):
-    """The profile dict of a name in PROFILES (or a dict of the same keys, completed from
-    lab's zeros where a key is missing)."""
+    """The profile dict of a name in PROFILES, or of a dict of the same keys (completed from
+    the fixed delay's zeros where a key is missing)."""
     if isinstance(name_or_dict, dict):
         p = dict(fixed(0.0))
         p.update(name_or_dict)
