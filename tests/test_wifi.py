@@ -6,7 +6,6 @@ import random
 
 import pytest
 
-from host_emulator import clock as emu_clock
 from host_emulator import wifi as W
 from host_emulator.bus import Bus
 from host_emulator.wifi_bus import WifiBus
@@ -105,15 +104,7 @@ def test_a_gap_on_linux_backs_off_from_200_ms():
     assert 3 * rto <= late <= 3 * rto + 20  # resent at rto (lost again), then 2 rto later
 
 
-@pytest.fixture
-def virtual_clock():
-    before = emu_clock.get()
-    c = emu_clock.use(emu_clock.VirtualClock())
-    yield c
-    emu_clock.use(before)
-
-
-def test_on_the_bus_each_board_is_a_station_and_the_host_is_wired(virtual_clock):
+def test_on_the_bus_each_board_is_a_station_and_the_host_is_wired(vclock):
     bus = Bus()
     link = WifiBus(bus, W.fixed(5.0), seed=1)
     host_seen = []
@@ -127,7 +118,7 @@ def test_on_the_bus_each_board_is_a_station_and_the_host_is_wired(virtual_clock)
     assert host_seen == ["stewart/setpoints"] and not a.inbox  # wired; on motor1's downlink
     due = link.next_us()
     assert due == 5000
-    virtual_clock.advance_to(due)
+    vclock.advance_to(due)
     link.pump(due)
     assert host_seen == ["stewart/setpoints", "stewart/M1/P_Controller_State"]
     assert [t for t, _ in a.inbox] == [b"stewart/setpoints"]
