@@ -122,12 +122,14 @@ class _Process:
         self.rate = rate_per_s
         self.lo_us, self.hi_us = dur_ms[0] * 1000.0, dur_ms[1] * 1000.0
         self.rng = rng
-        self.next_us = self._after(0.0)
+        self.next_us = None  # drawn from the first time asked about on
 
     def _after(self, t_us):
         return t_us + self.rng.expovariate(self.rate) * 1e6 if self.rate > 0 else math.inf
 
     def until(self, horizon_us, out):
+        if self.next_us is None:
+            self.next_us = self._after(horizon_us)
         while self.next_us <= horizon_us:
             start = self.next_us
             end = start + self.rng.uniform(self.lo_us, self.hi_us)
