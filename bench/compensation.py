@@ -22,7 +22,8 @@ differ from board.json and from each other (host_emulator.actuator.spread, seed 
 around 72.1 mm/s (board.json 72.1), the same around the full-load 57.5 mm/s, and datasheet
 actuators (72.1, ideal) with the firmware at its defaults (board.json without v_max_mm_s: 112).
 `holds` counts the gaps the controller held the legs still through in the measured window
-(board gaps ridden through + IMU gaps; "!" if the run aborted). `cnt err` is the largest
+(board gaps ridden through + IMU gaps; "!" if the run aborted), `ratio*` is the ratio outside
+them (each hold from its start to the end of the ramp after it). `cnt err` is the largest
 |count - true position| over the six legs at the end (pulses); the learned speeds against the
 emulated ones are listed below the table.
 it prints the rms and peak residual tilt of the platform in the world, the compensation ratio
@@ -37,6 +38,7 @@ for the latency p50/p99 through a real broker.
 import argparse
 import contextlib
 import io
+import json
 import math
 import pathlib
 import sys
@@ -48,6 +50,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from host_emulator import wifi  # noqa: E402
+from host_emulator.platform import figures  # noqa: E402
+from tools.rig.controller import DEFAULTS  # noqa: E402
 
 CONFIGS = {
     "thesis-like": {
@@ -74,6 +78,15 @@ def link_text(link):
     return link if isinstance(link, str) else "%g ms" % link
 
 
+def outside_holds(rows, holds, cfg):
+    """The ratio over the ground-truth rows outside the holds (from each hold's start to the
+    end of the ramp after it): how well the platform compensates while it does."""
+    ramp = cfg.get("resume_ramp_s", DEFAULTS["resume_ramp_s"])
+    spans = [(end - held, end + ramp) for end, held in holds if isinstance(held, (int, float))]
+    kept = [r for r in rows if not any(a <= r["t"] <= b for a, b in spans)]
+    return figures(kept)["ratio"] if kept else float("nan")
+
+
 def one_run(args):
     """One configuration in lockstep; returns its row (a dict). link: the end-to-end fixed
     latency (ms) or a WiFi profile (link_of). v_max: board.json's (None: the firmware's
@@ -98,6 +111,13 @@ def one_run(args):
             actuators=actuators,
             nominal_mm_s=nominal,
         )
+    holds = []  # (end s, held s) of each hold the controller reported
+    p.ls.host.subscribe(
+        "stewart/controller/error",
+        lambda topic, payload: holds.append(
+            (p.ls.clock.now_us() / 1e6, (json.loads(payload).get("hold") or {}).get("held_s"))
+        ),
+    )
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
@@ -106,12 +126,18 @@ def one_run(args):
             holds0 = p.controller.board_gaps + p.controller.imu_gaps
             p.measure(seconds)
             t2 = time.perf_counter()
-            holds = p.controller.board_gaps + p.controller.imu_gaps - holds0
+            ctl = p.controller
+            n_holds = ctl.board_gaps + ctl.imu_gaps - holds0 + (1 if ctl.holding else 0)
+            if ctl.holding:  # one still going at the end: from its start on
+                since = ctl.gap.since if ctl.gap is not None else ctl.holding_since
+                now = p.ls.clock.now_us() / 1e6
+                holds.append((now + 1e9, now + 1e9 - since))
             wall = t2 - t0
             virtual = p.ls.clock.now_us() / 1e6
             drive_virtual = (p.ls.clock.now_us() - v0) / 1e6
         r = p.report()
         r["learned"] = p.learned()
+        r["ratio_outside_holds"] = outside_holds(p.truth.rows, holds, cfg)
     finally:
         p.close()
     r.update(actuators="%s %.1f" % (actuators, nominal), board_v_max=v_max)
@@ -121,7 +147,7 @@ def one_run(args):
         sea=sea_name,
         v_max=nominal,
         link=link,
-        holds=holds,
+        holds=n_holds,
         speed=virtual / wall,
         drive_speed=drive_virtual / (t2 - t1),
     )
@@ -186,7 +212,8 @@ def main(argv=None):
     )
     print()
     head = (
-        "%-12s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %5s | %6s"
+        "%-12s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %5s | %6s "
+        "| %6s"
         % (
             "config",
             "sea",
@@ -203,6 +230,7 @@ def main(argv=None):
             "lat p99",
             "cnt err",
             "holds",
+            "ratio*",
             "speed",
         )
     )
@@ -213,7 +241,7 @@ def main(argv=None):
     for r in rows:
         print(
             "%-12s %-9s %-15s %6s %7s | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | "
-            "%7.1f %7.1f | %7.2f | %5s | %5.1f×"
+            "%7.1f %7.1f | %7.2f | %5s | %6.3f | %5.1f×"
             % (
                 r["config"],
                 r["sea"],
@@ -230,6 +258,7 @@ def main(argv=None):
                 r["latency_p99_ms"],
                 r["count_error"],
                 "%d%s" % (r["holds"], "" if r["controller_state"] == "DRIVE" else "!"),
+                r["ratio_outside_holds"],
                 r["speed"],
             )
         )
@@ -242,7 +271,7 @@ def main(argv=None):
     )
     print(
         "link: end to end, fixed (ms) or a WiFi profile (docs/WIFI_PROFILES.md); holds: "
-        "gaps held still in the window (! aborted)"
+        "gaps held still in the window (! aborted); ratio*: outside the holds and their ramps"
     )
     print(
         "speed: virtual s per wall s of the whole run (boot, homing, parking, compensation), "
