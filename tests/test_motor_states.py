@@ -6,6 +6,7 @@ import random
 import pytest
 
 from support import Rig
+from tools.rig.site import firmware_sections
 
 
 @pytest.fixture
@@ -252,3 +253,26 @@ def test_tune_recovers_the_actuator_lag():
             assert rig.park()
         finally:
             rig.close()
+
+
+def test_a_stream_that_stops_mid_motion_leaves_the_legs_standing_not_pushed(rig):
+    """A WiFi gap mid-motion: the set points stop while the legs move with feed-forward. The
+    target moves on for the follow window (50 ms), then stands: nothing of the last set
+    point's speed may still drive a leg. Pushed by a stale feed-forward against its own
+    position loop, a leg stood pulses past its target at a command above stall_speed without
+    a hall edge, and its board went to ERROR (stall) before its link timeout (bench/drift.py
+    on the boat profile)."""
+    driving(rig)
+    t0 = rig.ls.now_ms
+    dot = {1: 40.0, 2: -30.0}  # pulses/s: leg 1 out, leg 2 in
+    for k in range(150):
+        s = k * 0.01
+        rig.setpoints({1: 120 + dot[1] * s, 2: 130 + dot[2] * s}, dot=dot, stamp=s)
+        rig.run(10)
+    # the last set point, moved on for the follow window
+    stands = [120 + dot[1] * (1.49 + 0.05), 130 + dot[2] * (1.49 + 0.05)]
+    # until just before the link timeout (firmware/motor/defaults.py)
+    rig.run(firmware_sections("motor")["motion"]["link_timeout_ms"] - 20)
+    assert rig.node.halted is None and rig.state == "DRIVE", rig.errors(t0)
+    where = [a.position_pulses for a in rig.board.actuators]
+    assert max(abs(a - b) for a, b in zip(where, stands)) < 1.0, (where, stands)
