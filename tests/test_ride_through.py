@@ -1,0 +1,125 @@
+"""The controller's ride-through of a gap in the motor boards' streams (SPEC §9.3 rule 7;
+tools/rig/controller/holds.py), against the emulated boards in lockstep."""
+
+import json
+
+import pytest
+
+from support import closing
+from test_controller import Platform
+from tools.rig import controller as C
+
+
+@pytest.fixture
+def platform():
+    yield from closing(Platform)
+
+
+def _cut_off(p, board):
+    """`board`'s WiFi gone both ways, TCP's way: what it sends and what is sent to it waits,
+    in order, and arrives when the link is back; returns heal()."""
+    name = board.node.name
+    session = p.ls.bus.clients()[name]
+    up, down = [], []
+    p.ls.bus.on_publish = lambda msg: msg.sender == name and not up.append(msg)
+    session._offer = down.append
+
+    def heal():
+        p.ls.bus.on_publish = None
+        del session._offer
+        for msg in up:
+            p.ls.bus.deliver(msg)
+        for msg in down:
+            session._offer(msg)
+
+    return heal
+
+
+def _gap(p, ms, during=None):
+    """motor3 cut off for `ms`; during(t_ms) is called every ms meanwhile."""
+    heal = _cut_off(p, p.motors[2])
+    t0 = p.ls.now_ms
+    while p.ls.now_ms - t0 < ms and not p.ctl.done:
+        p.run(1)
+        if during is not None:
+            during(p.ls.now_ms - t0)
+    heal()
+    return t0
+
+
+def test_a_one_second_board_gap_is_ridden_through(platform):
+    """A WiFi gap of 1 s on one motor board: every leg is held still (the others stopped by
+    the controller, the cut-off board by its own link timeout), then every board is driven
+    again and compensation resumes with a ramp from where the legs stand; the status, the
+    error topic and the hold's summary say what was held and for how long."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)  # past the ramp
+    t0 = _gap(p, 1000)
+    assert p.ctl.state == "DRIVE", p.ctl.reason
+    assert all(b.node.halted == "stop" for b in p.motors[:2])
+    assert p.motors[2].node.halted == "link_timeout"  # its own rule: nothing came for it
+    held = p.statuses[-1]["hold"]
+    assert held["boards"] == ["motor3"] and held["why"] == "motor3 silent"
+    assert p.run(1500, lambda: p.ctl.gap is None), p.ctl.reason
+    assert p.ctl.state == "DRIVE" and p.ctl.board_gaps == 1
+    assert p.ctl.last_hold["ended"] == "resumed" and 1.0 <= p.ctl.last_hold["held_s"] <= 1.6
+    resumed = p.ls.now_ms
+    p.run(2000)
+    assert p.ctl.state == "DRIVE", p.ctl.reason
+    assert all(b.state == "DRIVE" and b.node.halted is None for b in p.motors)
+    late = p.on("stewart/setpoints", resumed + 1000)
+    assert len(late) > 90 and all(any(v != 0.0 for v in m["set_point_dot"]) for m in late)
+    true = [a.position_pulses for b in p.motors for a in b.actuators]
+    assert max(abs(a - b) for a, b in zip(late[-1]["set_point"], true)) < 3.0
+    events = p.on("stewart/controller/error", t0)
+    assert [e["about"] for e in events] == ["hold", "hold"]
+    assert "motor3" in events[0]["error"] and events[1]["hold"]["held_s"] >= 1.0
+    st = json.loads(p.ls.bus.retained()["stewart/controller/status"])
+    assert st["board_gaps"] == 1 and st["last_hold"]["boards"] == ["motor3"]
+
+
+def test_a_three_second_board_gap_aborts(platform):
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)
+    t0 = _gap(p, 3000)
+    assert p.ctl.state == "ABORTED" and "motor3" in p.ctl.reason
+    assert "ride-through" in p.ctl.reason
+    ride_ms = C.DEFAULTS["ride_through_s"] * 1000
+    aborted = [m for m in p.on("stewart/controller/error", t0) if m["about"] == "abort"]
+    assert aborted and aborted[0]["hold"]["ended"] == "aborted"
+    assert ride_ms <= aborted[0]["hold"]["held_s"] * 1000 <= ride_ms + 20
+
+
+def test_a_board_in_error_during_a_gap_aborts(platform):
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)
+
+    def fail_motor1(t_ms):
+        if t_ms == 400 and p.motors[0].state != "ERROR":
+            p.motors[0].node._fail("stall", "test: a fault while the others are held")
+
+    _gap(p, 1000, fail_motor1)
+    assert p.ctl.state == "ABORTED" and "motor1 in ERROR" in p.ctl.reason
+
+
+def test_a_board_that_rebooted_aborts(platform):
+    """A board whose uptime went back rebooted: its count is gone, whatever it says."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(1500)
+    st = json.loads(p.ls.bus.retained()["stewart/node/motor2/status"])
+    p.ls.host.publish("stewart/node/motor2/status", dict(st, uptime_ms=5), retain=True)
+    assert p.ctl.state == "ABORTED" and "motor2 rebooted" in p.ctl.reason
+
+
+def test_without_the_ride_through_a_silent_board_aborts(platform):
+    p = platform({"ride_through_s": 0})
+    assert p.until_state("DRIVE")
+    p.run(1500)
+    p.ls.boards.remove(p.motors[2])
+    t0 = p.ls.now_ms
+    assert p.run(1000, lambda: p.ctl.done)
+    assert "motor3 silent" in p.ctl.reason and p.ls.now_ms - t0 <= 250
