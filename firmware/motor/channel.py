@@ -127,22 +127,17 @@ class Channel:
     def position_step(self):
         """Position loop: speed set point from the position error (+ feed-forward). Between
         set points (one late, two in one tick) the target moves on with its speed, for
-        _FOLLOW_MS at most; then it stands and the feed-forward and its lead are dropped (kept,
-        they pushed the leg past the target against the loop: pulses off, and a command
-        above stall_speed with no hall edge, a false stall)."""
+        _FOLLOW_MS at most."""
         ta = self.position_pid.ta_ms
         if self._follow_ms < 0:
             self._follow_ms = _FOLLOW_MS
-        elif self._follow_ms > 0:
+        elif self._follow_ms > 0 and self.feed_forward:
             self._follow_ms -= ta
-            if self.feed_forward:
-                d = self.feed_forward * ta * 1000
-                t = self.target_mp + (d // SPEED_US_PER_MP if d >= 0 else -(-d // SPEED_US_PER_MP))
-                lo = self.soft_min * MILLI
-                hi = self.soft_max * MILLI
-                self.target_mp = lo if t < lo else (hi if t > hi else t)
-            if self._follow_ms <= 0:  # no set point since: the target stands, and nothing of
-                self.feed_forward = self.lead = 0  # the last one's speed pushes the leg on
+            d = self.feed_forward * ta * 1000
+            t = self.target_mp + (d // SPEED_US_PER_MP if d >= 0 else -(-d // SPEED_US_PER_MP))
+            lo = self.soft_min * MILLI
+            hi = self.soft_max * MILLI
+            self.target_mp = lo if t < lo else (hi if t > hi else t)
         v = self.position_pid.update(self.target_mp - self.position_mp) + self.feed_forward
         if v > 0:
             lim = self.est.v_out
