@@ -260,7 +260,7 @@ def test_tune_recovers_the_actuator_lag():
     reason="known: after the follow window the channel keeps the last set point's "
     "feed-forward and lead (firmware/motor/channel.py position_step); dropping them there "
     "fixes this test and the false stalls, but in bench/drift.py on the boat profile it "
-    "left motor1's counts 1-2 pulses off within 15 minutes: not merged, see the branch wifi",
+    "left motor1's counts 1-2 pulses off within 15 minutes (tried in 8f20427, reverted)",
 )
 def test_a_stream_that_stops_mid_motion_leaves_the_legs_standing_not_pushed(rig):
     """A WiFi gap mid-motion: the set points stop while the legs move with feed-forward. The
