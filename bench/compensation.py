@@ -15,15 +15,18 @@ forward kinematics of the actuator models), for every combination of
                     112 mm/s (measured), 1.27 mm per hall pulse
     latency         end to end 0, 20 and 100 ms, fixed (two WiFi hops, IMU -> host -> motor
                     board, each held half of it)
-and, this project's defaults on both seas over each WiFi profile (host_emulator/wifi.py,
-docs/WIFI_PROFILES.md: lab, boat, bad; every board a station of its own, seed 1) with
-"realistic" actuators around 72.1 mm/s, and over `--wifi` (boat by default) actuators that
-differ from board.json and from each other (host_emulator.actuator.spread, seed 1): "realistic"
-around 72.1 mm/s (board.json 72.1), the same around the full-load 57.5 mm/s, and datasheet
-actuators (72.1, ideal) with the firmware at its defaults (board.json without v_max_mm_s: 112).
-`holds` counts the gaps the controller held the legs still through in the measured window
-(board gaps ridden through + IMU gaps; "!" if the run aborted), `ratio*` is the ratio outside
-them (each hold from its start to the end of the ramp after it). `cnt err` is the largest
+the IMU the BNO055 model with its own fusion of its sensors 0.5 m above the boat's centre
+of rotation (--ideal-imu: its fused orientation the truth plus noise, as before;
+--lever-arm), and, this project's defaults on both seas over each WiFi profile
+(host_emulator/wifi.py, docs/WIFI_PROFILES.md: lab, boat, bad; every board a station of its
+own, seed 1) with "realistic" actuators around 72.1 mm/s, and over `--wifi` (boat by default)
+actuators that differ from board.json and from each other (host_emulator.actuator.spread,
+seed 1): "realistic" around 72.1 mm/s (board.json 72.1), the same around the full-load
+57.5 mm/s, and datasheet actuators (72.1, ideal) with the firmware at its defaults
+(board.json without v_max_mm_s: 112). `holds` counts the gaps the controller held the legs
+still through in the measured window (board gaps ridden through + IMU gaps; "!" if the run
+aborted), `ratio*` is the ratio outside them (each hold from its start to the end of the
+ramp after it). `cnt err` is the largest
 |count - true position| over the six legs at the end (pulses); the learned speeds against the
 emulated ones are listed below the table.
 it prints the rms and peak residual tilt of the platform in the world, the compensation ratio
@@ -52,6 +55,8 @@ if str(ROOT) not in sys.path:
 from host_emulator import wifi  # noqa: E402
 from host_emulator.platform import figures  # noqa: E402
 from tools.rig.controller import DEFAULTS  # noqa: E402
+from host_emulator.bno055 import LEVER_ARM_M  # noqa: E402  (after the path)
+from host_emulator.run import add_imu_arguments  # noqa: E402
 
 CONFIGS = {
     "thesis-like": {
@@ -61,6 +66,10 @@ CONFIGS = {
     "this project": {"controller": {}, "motor_gains": None},
 }
 SEAS = ("sine", "irregular")
+# the attitude sources' rows: these seas (the pontoon's and a boat's: swell, underway with a
+# 90° turn at 6°/s, its speed on stewart/speed), realistic actuators at 72.1 mm/s, 20 ms
+ATTITUDE_SEAS = ("sine", "irregular", "swell", "underway")
+ATTITUDES = ("chip", "own")
 V_MAX = (72.1, 112.0)
 LATENCY_MS = (0, 20, 100)
 SEED = 1
@@ -92,13 +101,19 @@ def one_run(args):
     latency (ms) or a WiFi profile (link_of). v_max: board.json's (None: the firmware's
     default); actuators: "ideal" (all at nominal) or "realistic" (around it)."""
     config, sea_name, v_max, link, seconds = args[:5]
-    actuators, nominal = args[5:] if len(args) > 5 else ("ideal", v_max)
+    actuators, nominal = args[5:7] if len(args) > 5 else ("ideal", v_max)
+    imu = args[7] if len(args) > 7 else {}  # Platform's imu, lever_arm_m
+    attitude = args[8] if len(args) > 8 else "chip"  # the controller's attitude source
     from host_emulator.platform import Platform
     from host_emulator.run import make_sea
     from tools.rig.controller import PlatformController
 
     c = CONFIGS[config]
     cfg = dict(c["controller"], v_max=(v_max or nominal) / 1000.0)
+    board_imu = {}
+    if attitude == "own":  # the board in AMG, the controller's estimate with the lever arm
+        cfg.update(attitude="own", lever_arm=imu.get("lever_arm_m", LEVER_ARM_M))
+        board_imu["imu_mode"] = "AMG"
     with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
         t0 = time.perf_counter()
         p = Platform(
@@ -110,6 +125,8 @@ def one_run(args):
             motor_gains=c["motor_gains"],
             actuators=actuators,
             nominal_mm_s=nominal,
+            **imu,
+            **board_imu,
         )
     holds = []  # (end s, held s) of each hold the controller reported
     p.ls.host.subscribe(
@@ -144,6 +161,7 @@ def one_run(args):
     r["count_error"] = max(abs(x[4]) for x in r["learned"])
     r.update(
         config=config,
+        attitude=attitude,
         sea=sea_name,
         v_max=nominal,
         link=link,
@@ -154,7 +172,7 @@ def one_run(args):
     return r
 
 
-def realtime_row(seconds):
+def realtime_row(seconds, imu):
     from tools.dev import brokers
     from tools.dev.demo import run_realtime
 
@@ -162,7 +180,15 @@ def realtime_row(seconds):
         return None
     broker = brokers.start_mosquitto()
     try:
-        return run_realtime(broker.host, broker.port, seconds, sea="sine", seed=SEED)
+        return run_realtime(
+            broker.host,
+            broker.port,
+            seconds,
+            sea="sine",
+            seed=SEED,
+            ideal_imu=imu.get("imu") == "ideal",
+            lever_arm_m=imu.get("lever_arm_m", LEVER_ARM_M),
+        )
     finally:
         broker.stop()
 
@@ -179,43 +205,60 @@ def main(argv=None):
         help="the WiFi profile of the spread runs (default %s)" % wifi.DEFAULT,
     )
     ap.add_argument("--no-realtime", action="store_true", help="skip the Mosquitto run")
+    add_imu_arguments(ap)
     args = ap.parse_args(argv)
+    imu = {"imu": "ideal" if args.ideal_imu else "chip", "lever_arm_m": args.lever_arm}
     v_maxes = (72.1,) if args.quick else V_MAX
     latencies = (20,) if args.quick else LATENCY_MS
     runs = [
-        (c, s, v, lat, args.seconds)
+        (c, s, v, lat, args.seconds, "ideal", v, imu)
         for v in v_maxes
         for lat in latencies
         for s in SEAS
         for c in CONFIGS
     ]
     runs += [
-        ("this project", s, 72.1, profile, args.seconds, "realistic", 72.1)
+        ("this project", s, 72.1, profile, args.seconds, "realistic", 72.1, imu)
         for profile in wifi.NAMES
         for s in SEAS
     ]
     runs += [
-        ("this project", s, board, args.wifi, args.seconds, act, nominal)
+        ("this project", s, board, args.wifi, args.seconds, act, nominal, imu)
         for board, act, nominal in (
             (72.1, "realistic", 57.5),
             (None, "ideal", 72.1),
         )
         for s in SEAS
     ]
+    runs += [
+        ("this project", s, 72.1, 20, args.seconds, "realistic", 72.1, imu, att)
+        for s in ATTITUDE_SEAS
+        for att in ATTITUDES
+        if s not in SEAS or att == "own"  # the chip on the pontoon seas: the rows above
+    ]
     print(
         "# .venv/bin/python bench/compensation.py%s"
         % (" " + " ".join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else "")
     )
     print(
-        "# lockstep emulator, %g s measured per run after 2 s of settling, seed %d"
-        % (args.seconds, SEED)
+        "# lockstep emulator, %g s measured per run after 2 s of settling, seed %d; IMU: %s, "
+        "at %s m from the boat's centre of rotation"
+        % (
+            args.seconds,
+            SEED,
+            "the truth plus noise (--ideal-imu)"
+            if args.ideal_imu
+            else "the BNO055 model's own fusion (seeded spread)",
+            ",".join("%g" % v for v in args.lever_arm),
+        )
     )
     print()
     head = (
-        "%-12s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %5s | %6s "
-        "| %6s"
+        "%-12s %-4s %-9s %-15s %6s %7s | %9s %9s | %9s %9s | %6s | %7s | %7s %7s | %7s | %5s "
+        "| %6s | %6s"
         % (
             "config",
+            "att",
             "sea",
             "actuators",
             "board",
@@ -240,10 +283,11 @@ def main(argv=None):
         rows = list(pool.map(one_run, runs))
     for r in rows:
         print(
-            "%-12s %-9s %-15s %6s %7s | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | "
+            "%-12s %-4s %-9s %-15s %6s %7s | %8.3f° %8.3f° | %8.3f° %8.3f° | %6.3f | %7.1f | "
             "%7.1f %7.1f | %7.2f | %5s | %6.3f | %5.1f×"
             % (
                 r["config"],
+                r["attitude"],
                 r["sea"],
                 r["actuators"],
                 "%.1f" % r["board_v_max"] if r["board_v_max"] else "dflt",
@@ -274,6 +318,10 @@ def main(argv=None):
         "gaps held still in the window (! aborted); ratio*: outside the holds and their ramps"
     )
     print(
+        "att: the attitude the controller compensates: chip (stewart/imu, the BNO055's "
+        "fusion, NDOF), own (the project's estimate from stewart/imu/raw, the board in AMG)"
+    )
+    print(
         "speed: virtual s per wall s of the whole run (boot, homing, parking, compensation), "
         "%d runs on %d processes" % (len(rows), args.jobs)
     )
@@ -301,7 +349,7 @@ def main(argv=None):
         "lockstep emulator, whole platform, %d runs side by side: %.1f× real time (mean; "
         "min %.1f×)" % (args.jobs, sum(speeds) / len(speeds), min(speeds))
     )
-    solo = one_run(("this project", "sine", 72.1, 20, args.seconds))
+    solo = one_run(("this project", "sine", 72.1, 20, args.seconds, "ideal", 72.1, imu))
     print(
         "lockstep emulator, whole platform, one run alone (this project, sine, 72.1 mm/s, "
         "20 ms): %.1f× real time while compensating, %.1f× over the whole run"
@@ -314,7 +362,7 @@ def main(argv=None):
         "# real time over Mosquitto: four board processes, the controller over paho, "
         "this project's defaults, sine sea, 72.1 mm/s, no added latency, %g s" % args.seconds
     )
-    r = realtime_row(args.seconds)
+    r = realtime_row(args.seconds, imu)
     if r is None:
         print("mosquitto is not installed: skipped")
         return 0

@@ -3,7 +3,13 @@ faster than real time, talking over an in-process bus with MQTT's semantics.
 
 Every millisecond of virtual time the world moves (actuators, hall edges, IRQs), then each
 board's node polls once, as its main loop would. The firmware is the very same code that
-main.py runs; only the loop around it is the harness's.
+main.py runs; only the loop around it is the harness's. A board whose watchdog bites is reset
+(its pins released, host_emulator.board) and stays down: lockstep does not reboot it.
+
+A board's board.json may have a "wifi" section (`board_config(wifi={"ssid": "x"})`, or
+`Lockstep(wifi=...)` for every board it configures): its firmware then brings the emulated
+WLAN up (host_emulator.network) and its radio's power save holds what the bus sends it
+(modem sleep, docs/WIFI.md).
 """
 
 import copy
@@ -59,11 +65,13 @@ class ImuBoard(Board):
 
 
 class Lockstep:
-    def __init__(self, step_us=500, ticks_offset_ms=0, sleep=False):
+    def __init__(self, step_us=500, ticks_offset_ms=0, sleep=False, wifi=None):
         """sleep=True: a board polls again only when the sleep its poll() asked for is over,
         as main.py's `time.sleep_ms(node.poll())` (faster; messages wait for the next poll
-        as on the board); False: every board polls every millisecond."""
+        as on the board); False: every board polls every millisecond. wifi: the "wifi"
+        section of every board.json board_config() and imu_config() make (None: none)."""
         self.sleep = sleep
+        self.wifi = wifi
         self.clock = clock.VirtualClock()
         self.world = runtime.install(self.clock, step_us, ticks_offset_ms)
         if str(FIRMWARE) not in sys.path:
@@ -94,6 +102,8 @@ class Lockstep:
             "legs": list(legs),
             "mqtt": {"host": BUS_HOST, "port": BUS_PORT},
         }
+        if self.wifi is not None:
+            cfg["wifi"] = dict(self.wifi)
         cfg.update(copy.deepcopy(sections))
         motion = cfg.setdefault("motion", {})
         motion.setdefault("learned_file", self.flash_path(node + "-learned.json"))
@@ -120,6 +130,8 @@ class Lockstep:
 
     def imu_config(self, node="imu", **sections):
         cfg = {"node": node, "kind": "imu", "mqtt": {"host": BUS_HOST, "port": BUS_PORT}}
+        if self.wifi is not None:
+            cfg["wifi"] = dict(self.wifi)
         cfg.update(copy.deepcopy(sections))
         imu = cfg.setdefault("imu", {})
         imu.setdefault("offsets_file", self.flash_path(node + "-calibration.json"))
@@ -140,6 +152,19 @@ class Lockstep:
         b = ImuBoard(hw, node, model, cfg)
         self.boards.append(b)
         return b
+
+    def reboot(self, board):
+        """A reset (machine.reset(), a watchdog bite): the board's hardware as a reset leaves
+        it (pins floating: the drives' enable falls), then its firmware boots again from its
+        board.json; its devices stay where they are, its session is taken over on connect."""
+        if isinstance(board, MotorBoard):
+            from motor import board as kind
+        else:
+            from imu import board as kind
+        board.hw.hard_reset()
+        with board.hw.active():
+            board.node = kind.build(board.config)
+        board.wake_us = 0
 
     @property
     def now_ms(self):
@@ -181,11 +206,13 @@ class Lockstep:
             for hook in hooks:
                 hook(now)
             for b in boards:
-                if sleep and now < b.wake_us:
-                    continue
+                if sleep and now < b.wake_us or b.hw.reset_cause is not None:
+                    continue  # (a board its watchdog reset stays down: no reboot here)
                 prev = make_active(b.hw)  # (b.hw.active() without its object)
                 try:
                     wait_ms = b.node.poll()
+                except emulated.BoardReset:
+                    continue  # it was reset inside its poll (its watchdog bit a native call)
                 finally:
                     make_active(prev)
                 b.wake_us = now + (wait_ms if wait_ms and wait_ms > 0 else 0) * 1000

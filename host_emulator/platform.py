@@ -27,12 +27,14 @@ from that sample (matched by the set point's `stamp`, the IMU header stamp).
 Runs in lockstep (virtual clock, in-process bus, deterministic, faster than real time).
 """
 
+import json
 import heapq
 import math
 import random
 
 from host_emulator import probes
 from host_emulator.actuator import DATASHEET_MM_S, REALISTIC, ideal, spread
+from host_emulator.bno055 import LEVER_ARM_M
 from host_emulator.lockstep import Lockstep
 from host_emulator.wifi_bus import WifiBus
 from tools.geometry import kinematics as K
@@ -158,7 +160,9 @@ class Truth:
     def sample(self, now_us):
         if not self.recording or now_us < self._next_us:
             return
-        self._next_us = now_us + self.every_us
+        # on a fixed grid: the hook runs up to a lockstep event late, which must not add up
+        late = now_us - self._next_us
+        self._next_us = (self._next_us if late < self.every_us else now_us) + self.every_us
         lengths = [L_ZERO + a.x / 1000.0 for a in self.actuators]
         row, self._pose = ground_truth(self.sea, now_us / 1e6, lengths, self._pose)
         row["leg_speed"] = max([abs(a.v) for a in self.actuators])
@@ -217,6 +221,10 @@ class Platform:
         mag_every=10,
         actuators="realistic",
         nominal_mm_s=DATASHEET_MM_S,
+        imu="chip",
+        lever_arm_m=LEVER_ARM_M,
+        imu_mode="NDOF",
+        speed_hz=10.0,
     ):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute.
@@ -227,7 +235,15 @@ class Platform:
         around nominal_mm_s, the datasheet's 72.1 by default, `seed`), "ideal" (all at
         nominal_mm_s with lag_ms: today's equality), or a
         list of six keyword dicts. wifi: a WiFi profile (its name or dict, host_emulator/wifi.py;
-        seeded by `seed`) instead of the fixed hop_ms / jitter_ms / loss."""
+        seeded by `seed`) instead of the fixed hop_ms / jitter_ms / loss.
+
+        imu: the BNO055 model's fusion, "chip" (its own fusion of its sensors, a seeded
+        spread from `seed`: host_emulator/bno055/fusion.py) or "ideal" (the truth plus
+        noise: the comparison case); lever_arm_m: where it sits from the boat's centre of
+        rotation (boat frame, m); imu_mode: the IMU board's imu.mode (AMG for the
+        controller's own estimate). A sea with a speed (host_emulator/underway.py) has it
+        published on stewart/speed at speed_hz (geometry_msgs/TwistStamped, SPEC §9.2), as
+        a GNSS bridge would (0: not published)."""
         self.sea = sea
         # the actuators move in 5 ms steps (the lag's exact solution; edges at their exact
         # times, turns inside a step included); boards sleep as main.py
@@ -266,7 +282,11 @@ class Platform:
             # control ticks do not line up with each other or with the IMU's samples
         # stewart/mag with every 10th sample: nothing here uses it (the boards' default: all)
         self.imu_board = ls.add_imu_board(
-            ls.imu_config(imu={"mag_every": mag_every}), motion=sea, seed=seed
+            ls.imu_config(imu={"mag_every": mag_every, "mode": imu_mode}),
+            motion=sea,
+            seed=seed,
+            fusion=imu,
+            lever_arm_m=lever_arm_m,
         )
         self.truth = Truth(sea, actuators)
         self.controller = controller_factory(
@@ -275,6 +295,9 @@ class Platform:
         )
         ls.host.subscribe("stewart/#", self.controller.on_message)
         self._poll_us = 0
+        has_speed = speed_hz and hasattr(sea, "speed_at")
+        self._speed_every_us = int(1e6 / speed_hz) if has_speed else None
+        self._speed_us = 0
         ls.hooks.append(_Hook(self._step, self._next_us))
         self._instrument()
 
@@ -286,7 +309,24 @@ class Platform:
         if now_us >= self._poll_us:  # its messages come as they arrive; poll() is timeouts
             self._poll_us = now_us + CONTROLLER_POLL_US
             self.controller.poll()
+        if self._speed_every_us is not None and now_us >= self._speed_us:
+            self._speed_us = now_us + self._speed_every_us
+            self._publish_speed(now_us)
         self.truth.sample(now_us)
+
+    def _publish_speed(self, now_us):
+        """stewart/speed: the boat's speed along its heading (no current: through the water
+        = over ground), stamped with the host's time."""
+        t = now_us / 1e6
+        v, _ = self.sea.speed_at(t)
+        body = {
+            "header": {"stamp": round(t, 3), "frame_id": "base_link"},
+            "twist": {
+                "linear": {"x": round(v, 3), "y": 0.0, "z": 0.0},
+                "angular": {"x": 0.0, "y": 0.0, "z": 0.0},
+            },
+        }
+        self.ls.host.publish("stewart/speed", json.dumps(body))
 
     def _next_us(self):
         """When _step must run next: the controller's poll, a held message, a truth sample."""
@@ -296,6 +336,8 @@ class Platform:
             t = held
         if self.truth.recording and self.truth._next_us < t:
             t = self.truth._next_us
+        if self._speed_every_us is not None and self._speed_us < t:
+            t = self._speed_us
         return t
 
     # -- latency: IMU sample -> PWM update --------------------------------------------------------

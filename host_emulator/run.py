@@ -1,19 +1,23 @@
 """Run a board's firmware in the emulator, in real time, one board per process.
 
     python -m host_emulator.run --kind motor --flash DIR [actuator options]
-    python -m host_emulator.run --kind imu --flash DIR [--sea sine|irregular|still]
+    python -m host_emulator.run --kind imu --flash DIR [--sea NAME] [--ideal-imu]
+                                [--lever-arm X,Y,Z]
 
 The board's image (main.py, board.json, common/, <kind>/) is laid out in a flash directory
 (tools/rig/image.py, as `deploy` puts it on a real board); the process changes into it and runs
 main.py unmodified against the emulated machine, network and umqtt modules, a real broker
 and the hardware models: a motor board's two actuators, or an IMU board's BNO055 on the
-emulated sea. machine.reset() and a watchdog bite reboot the board: pins go back
-to inputs (drives off), the firmware's modules are forgotten and main.py runs again.
+emulated sea (its own fusion, 0.5 m above the boat's centre of rotation unless told).
+machine.reset() and a watchdog bite reboot the board: pins go back to inputs (drives off),
+the firmware's modules are forgotten and main.py runs again.
 """
 
 import argparse
 import atexit
 import importlib
+import importlib.abc
+import importlib.machinery
 import json
 import os
 import pathlib
@@ -22,19 +26,52 @@ import sys
 import time as _host_time
 
 from host_emulator import board as emulated
-from host_emulator import clock, probes, runtime, sea
+from host_emulator import clock, flashfs, network, probes, runtime, sea, underway
 from host_emulator.actuator import motor_board_actuators
-from host_emulator.bno055 import BNO055
+from host_emulator.bno055 import BNO055, LEVER_ARM_M
+
+
+# the seas by name (--sea): the pontoon's (sine: the thesis profile, irregular, still), the
+# swell of the thesis' requirement and the boat underway (sea.py, underway.py)
+SEAS = {
+    "sine": lambda seed: sea.SineSea(),
+    "irregular": lambda seed: sea.IrregularSea(seed=seed),
+    "still": lambda seed: sea.Still(),
+    "swell": lambda seed: sea.swell(seed),
+    "underway": lambda seed: underway.underway(),
+}
 
 
 def make_sea(name="sine", seed=1):
-    if name == "irregular":
-        return sea.IrregularSea(seed=seed)
-    if name == "sine":
-        return sea.SineSea()
-    if name == "still":
-        return sea.Still()
-    raise ValueError("unknown sea %r (sine, irregular, still)" % name)
+    if name not in SEAS:
+        raise ValueError("unknown sea %r (%s)" % (name, ", ".join(SEAS)))
+    return SEAS[name](seed)
+
+
+def parse_vector(text):
+    """ "x,y,z" -> (x, y, z) floats (a lever arm, m)."""
+    v = tuple(float(x) for x in text.split(","))
+    if len(v) != 3:
+        raise argparse.ArgumentTypeError("three numbers, x,y,z: %r" % text)
+    return v
+
+
+def add_imu_arguments(ap, prefix=""):
+    """--ideal-imu and --lever-arm (the BNO055 model's fusion and mounting point), as the
+    emulator's entry points share them; `prefix` starts their help."""
+    ap.add_argument(
+        "--ideal-imu",
+        action="store_true",
+        help=prefix + "the BNO055 model's fused orientation is the truth plus noise (the "
+        "comparison case) instead of its own fusion of its sensors",
+    )
+    ap.add_argument(
+        "--lever-arm",
+        type=parse_vector,
+        default=LEVER_ARM_M,
+        metavar="X,Y,Z",
+        help=prefix + "the IMU from the boat's centre of rotation, boat frame (x forward, z up), m",
+    )
 
 
 def forget_firmware_modules():
@@ -68,10 +105,13 @@ def attach_models(
     sea="sine",
     seed=1,
     actuators=None,
+    fusion="chip",
+    lever_arm_m=LEVER_ARM_M,
 ):
     """The hardware a board of `kind` is wired to, on the pins its firmware will use: a motor
     board's two actuators (v_max, lag_ms for both, or `actuators`: a keyword dict each,
-    host_emulator.actuator.spread), or an IMU board's BNO055 moved by the sea. Returns the
+    host_emulator.actuator.spread), or an IMU board's BNO055 moved by the sea (its fusion
+    "chip" or "ideal", its lever arm from the boat's centre of rotation). Returns the
     models."""
     pins = board_pins(flash, kind, board_json)
     if kind == "motor":
@@ -81,7 +121,7 @@ def attach_models(
         for a in models:
             world.add_device(a)
         return models
-    chip = BNO055(make_sea(sea, seed))
+    chip = BNO055(make_sea(sea, seed), seed=seed, fusion=fusion, lever_arm_m=lever_arm_m)
     hw.i2c_bus(pins["scl"], pins["sda"]).attach(pins["address"], chip)
     return [chip]
 
@@ -94,36 +134,70 @@ def boot(flash, hw, max_boots=None, on_node=None):
     boots = 0
     while True:
         boots += 1
+        path = list(sys.path)  # the loader puts the image it boots first (firmware/loader.py)
         sys.path.insert(0, str(flash))
-        if on_node is not None:
-            _wrap_build(on_node)
+        hook = _BuildHook(on_node) if on_node is not None else None
+        if hook is not None:
+            sys.meta_path.insert(0, hook)
         try:
             with hw.active():
                 runpy.run_path("main.py", run_name="__main__")
             return 0
-        except emulated.BoardReset as e:
+        except (emulated.BoardReset, flashfs.PowerCut) as e:
             print("emulator: %s reset (%s), rebooting" % (hw.name, e), flush=True)
             hw.hard_reset()
             if max_boots is not None and boots >= max_boots:
                 return 1
         finally:
-            sys.path.remove(str(flash))
+            sys.path[:] = path
+            if hook is not None:
+                sys.meta_path.remove(hook)
             forget_firmware_modules()
 
 
-def _wrap_build(on_node):
-    kind = json.loads(pathlib.Path("board.json").read_text()).get("kind", "motor")
-    # the firmware's board module, imported from the flash (on sys.path) into the installed
-    # runtime, as main.py's `from <kind> import board` will find it
-    module = importlib.import_module(kind + ".board")
-    build = module.build
+class _BuildHook(importlib.abc.MetaPathFinder):
+    """Wraps build() of the board module the firmware imports, from whichever image the
+    loader put first on sys.path, so that on_node(node) sees the node it builds."""
 
-    def build_and_tell(raw):
-        node = build(raw)
-        on_node(node)
-        return node
+    def __init__(self, on_node):
+        self.on_node = on_node
+        self.name = json.loads(pathlib.Path("board.json").read_text()).get("kind", "motor")
+        self.name += ".board"
 
-    module.build = build_and_tell
+    def find_spec(self, fullname, path, target=None):
+        if fullname != self.name:
+            return None
+        spec = importlib.machinery.PathFinder.find_spec(fullname, path)
+        if spec is None or spec.loader is None:
+            return spec
+        run_module = spec.loader.exec_module
+        on_node = self.on_node
+
+        def exec_module(module):
+            run_module(module)
+            build = module.build
+
+            def build_and_tell(raw):
+                node = build(raw)
+                on_node(node)
+                return node
+
+            module.build = build_and_tell
+
+        spec.loader.exec_module = exec_module
+        return spec
+
+
+def _cutting(cutter, then=None):
+    """on_node: the node's updater writes the flash through `cutter` (every boot; the cut
+    happens once)."""
+
+    def on_node(node):
+        node.updater.fs = cutter.wrap(node.updater.fs)
+        if then is not None:
+            then(node)
+
+    return on_node
 
 
 class EventLog:
@@ -166,23 +240,47 @@ def main(argv=None):
     ap.add_argument(
         "--sea",
         default="sine",
-        choices=["sine", "irregular", "still"],
+        choices=list(SEAS),
         help="IMU board: the boat's motion",
     )
-    ap.add_argument("--seed", type=int, default=1, help="IMU board: the irregular sea's seed")
+    ap.add_argument(
+        "--seed", type=int, default=1, help="IMU board: the irregular sea's and the chip's seed"
+    )
+    add_imu_arguments(ap, "IMU board: ")
     ap.add_argument(
         "--epoch-ns",
         type=int,
         help="emulator time 0 as a time.monotonic_ns() reading, shared by the "
         "processes of one platform (and the sea's time)",
     )
+    ap.add_argument(
+        "--dtim-period",
+        type=int,
+        default=network.environment.dtim_period,
+        help="the emulated AP's DTIM period, in beacons of 102.4 ms (docs/WIFI.md)",
+    )
+    ap.add_argument(
+        "--ignore-pm",
+        action="store_true",
+        help="the board ignores the firmware's WLAN.config(pm=...): modem sleep stays on, "
+        "as with a firmware that never turns it off (docs/WIFI.md)",
+    )
     ap.add_argument("--probe", help="write IMU-sample / PWM-update events here (JSON lines)")
     ap.add_argument("--trace", help="motor board: write the actuator positions here every 10 ms")
+    ap.add_argument(
+        "--power-cut-at",
+        metavar="STEP",
+        help="cut the power at this flash step of an update (a number, or the start of the "
+        "step's text, e.g. 'rename trial.json.tmp'), once; then boot again "
+        "(host_emulator/flashfs.py CuttingFiles)",
+    )
     args = ap.parse_args(argv)
 
     flash = pathlib.Path(args.flash)
     board_json = json.loads((flash / "board.json").read_text())
 
+    network.environment.dtim_period = args.dtim_period
+    network.environment.ignore_pm = args.ignore_pm
     real = clock.RealClock(args.epoch_ns)
     world = runtime.install(real)
     hw = world.add_board(emulated.EmulatedBoard(board_json["node"]))
@@ -199,6 +297,8 @@ def main(argv=None):
         sea=args.sea,
         seed=args.seed,
         actuators=args.actuators,
+        fusion="ideal" if args.ideal_imu else "chip",
+        lever_arm_m=args.lever_arm,
     )
     on_node = None
     if args.probe:
@@ -208,6 +308,9 @@ def main(argv=None):
         def on_node(node):
             probe(node, real, log)
 
+    if args.power_cut_at:
+        at = int(args.power_cut_at) if args.power_cut_at.isdigit() else args.power_cut_at
+        on_node = _cutting(flashfs.CuttingFiles(at), on_node)
     if args.trace and args.kind == "motor":
         trace = EventLog(args.trace)
         world.add_device(probes.ActuatorTrace(models, 10, lambda t, xs: trace(t, xs)))

@@ -9,6 +9,7 @@ import pytest
 
 from host_emulator import board, clock, machine, mptime, runtime, sea
 from host_emulator import bno055 as B
+from support import IDEAL_IMU
 
 SCL, SDA = 22, 21
 ADDR = B.ADDRESS
@@ -75,6 +76,9 @@ def rig():
     runtime.restore(before)
 
 
+IDEAL = IDEAL_IMU  # the fused outputs the truth, the accelerometer at the centre of rotation
+
+
 def _errno(exc):
     return exc.value.args[0]
 
@@ -117,7 +121,7 @@ def test_outputs_read_zero_in_config(rig):
 
 # -- modes and their timing --------------------------------------------------------------------
 def test_mode_switch_takes_effect_after_its_time_and_counts_early_access(rig):
-    r = rig(sea.SineSea(), booted=True, noise=0)
+    r = rig(sea.SineSea(), booted=True, noise=0, **IDEAL)
     r.wr(B.OPR_MODE, B.NDOF)
     assert r.u8(B.OPR_MODE) == B.CONFIG  # polling OPR_MODE is allowed
     assert r.chip.too_fast == 0
@@ -243,7 +247,7 @@ def test_placement_with_its_remap_gives_the_body_frame(rig, placement):
     src = sea.SineSea(
         roll_deg=15, pitch_deg=-25, omega=1.5, yaw_deg=30, heave_acc=2.0, heave_omega=1.0
     )
-    r = rig(src, booted=True, noise=0, placement=placement)
+    r = rig(src, booted=True, noise=0, **IDEAL, placement=placement)
     cfg, sign = B.PLACEMENTS[placement]
     r.wr(B.AXIS_MAP_CONFIG, cfg)
     r.wr(B.AXIS_MAP_SIGN, sign)
@@ -285,7 +289,9 @@ def test_a_rotated_chip_without_its_remap_is_not_in_the_body_frame(rig):
 # -- scales and units --------------------------------------------------------------------------
 def test_units_selected_by_unit_sel(rig):
     src = sea.Still(roll_deg=10, pitch_deg=-20, yaw_deg=-40)
-    r = rig(src, booted=True, noise=0, gyro_bias_dps=(1.5, -2.0, 3.0), acc_bias_ms2=(0, 0, 0))
+    r = rig(
+        src, booted=True, noise=0, **IDEAL, gyro_bias_dps=(1.5, -2.0, 3.0), acc_bias_ms2=(0, 0, 0)
+    )
     s = src.state(0)
     r.mode(B.NDOF)
     acc = r.vec(B.ACC_DATA)
@@ -350,7 +356,7 @@ def test_quaternion_norm_on_an_irregular_sea(rig):
 
 def test_relative_heading_in_imu_mode(rig):
     src = sea.Still(yaw_deg=30)
-    r = rig(src, booted=True, noise=0)
+    r = rig(src, booted=True, noise=0, **IDEAL)
     r.mode(B.NDOF)
     assert r.vec(B.EUL_DATA)[0] == (360 - 30) * 16
     r.mode(B.CONFIG)
@@ -396,7 +402,7 @@ def test_gyro_calibrates_at_rest_but_the_accel_not_on_a_boat(rig):
 
 
 def test_good_offsets_start_high_and_give_unbiased_data(rig):
-    r = rig(sea.SineSea(), booted=True, noise=0)
+    r = rig(sea.SineSea(), booted=True, noise=0, **IDEAL)
     r.i2c.writeto_mem(ADDR, B.ACC_OFFSET, THESIS_OFFSETS)
     r.mode(B.NDOF)
     assert r.chip.calibration() == (2, 2, 2, 2)

@@ -331,7 +331,7 @@ def test_cli_arguments():
 class Platform:
     """Three motor boards, the IMU board and the controller on the virtual clock."""
 
-    def __init__(self, config=None, motion=None, positions_mm=(3.0, 5.0), **actuator):
+    def __init__(self, config=None, motion=None, positions_mm=(3.0, 5.0), imu=None, **actuator):
         self.ls = Lockstep()
         self.messages = []
         self.motors = [
@@ -340,7 +340,8 @@ class Platform:
             )
             for n, legs in C.DEFAULT_BOARDS
         ]
-        self.imu = self.ls.add_imu_board(motion=motion or S.SineSea())
+        imu_cfg = self.ls.imu_config(imu=imu) if imu else None  # imu: board.json's "imu"
+        self.imu = self.ls.add_imu_board(imu_cfg, motion=motion or S.SineSea())
         self.statuses = []
         self.backlog = None
         cfg = dict(config or {})
@@ -594,20 +595,21 @@ def test_a_bno055_reset_is_held_and_resumed(platform):
 
 
 def test_a_controller_held_itself_does_not_blame_the_boards(platform):
-    """A busy host holds the controller's loop for 300 ms: what the boards sent meanwhile is
-    let in first; no board is taken for silent (a board that is silent still is)."""
+    """A busy host holds the controller's loop for 250 ms (inside the boards' 300 ms link
+    timeout): what the boards sent meanwhile is let in first; no board is taken for silent
+    (a board that is silent still is)."""
     p = platform()
     assert p.until_state("DRIVE")
     p.run(1500)
     p.backlog = []
-    p.ls.run(300)  # the controller neither polls nor receives for 300 ms
+    p.ls.run(250)  # the controller neither polls nor receives for 250 ms
     backlog, p.backlog = p.backlog, None
     p.ctl.poll()  # its loop may run before its network thread hands over the backlog
     for topic, payload in backlog:
         p.ctl.on_message(topic, payload)
     p.run(500)
     assert p.ctl.state == "DRIVE", p.ctl.reason
-    assert p.ctl.status()["worst_silence_ms"]["controller"] >= 300
+    assert p.ctl.status()["worst_silence_ms"]["controller"] >= 250
     p.ls.boards.remove(p.motors[0])
     assert p.run(500, lambda: p.ctl.gap is not None) and "motor1" in p.ctl.gap.causes
 
@@ -794,7 +796,8 @@ def test_the_platform_follows_a_turn_with_the_compensation_unchanged():
                 hop_ms=10,
                 seed=3,
                 actuators="ideal",
-            )  # the heading, not the actuators' spread
+                imu="ideal",
+            )  # the heading, not the actuators' spread nor the chip's own fusion
             try:
                 p.ls.hooks.append(lambda now_us: cmds.append(made[0].last_cmd))
                 p.start()

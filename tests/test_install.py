@@ -1,5 +1,6 @@
 """The package installs into a fresh virtual environment with only the rig host's dependencies
-(requirements.txt: no Node, no numpy, no amqtt, no pytest) and works from another directory:
+(requirements.txt: no Node, no amqtt, no pytest; numpy for imufusion) and works from another
+directory:
 the firmware and the Mosquitto template travel inside it (setup.py: tools/rig/bundle/).
 
 Slow: a fresh venv, pip from the package index (about a minute)."""
@@ -17,7 +18,7 @@ import pytest
 from tools.rig import version
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-DEVELOPER_ONLY = ("amqtt", "numpy", "matplotlib", "pytest", "hypothesis", "micropython-esp32-stubs")
+DEVELOPER_ONLY = ("amqtt", "matplotlib", "pytest", "hypothesis", "micropython-esp32-stubs")
 pytestmark = pytest.mark.timeout(900)
 
 
@@ -131,11 +132,11 @@ def test_stewart_runs_from_another_directory(installed):
         for pkg in ("common", kind):
             for src in (REPO / "firmware" / pkg).rglob("*.py"):
                 rel = "%s/%s" % (pkg, src.relative_to(REPO / "firmware" / pkg).as_posix())
-                if rel in ("common/version.py", "%s/main.py" % kind):  # stamped; at the top
+                if rel == "common/version.py":  # stamped
                     continue
                 assert (stage / rel).read_bytes() == src.read_bytes(), rel
-        entry = REPO / "firmware" / kind / "main.py"
-        assert (stage / "main.py").read_bytes() == entry.read_bytes()
+        for name in ("main.py", "loader.py"):  # the stable loader, at the top
+            assert (stage / name).read_bytes() == (REPO / "firmware" / name).read_bytes()
         assert re.search(
             r"VERSION = '%s'" % re.escape(version.describe()),
             (stage / "common" / "version.py").read_text(),

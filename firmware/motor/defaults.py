@@ -31,6 +31,9 @@ MOTION = {
     # only where learning starts: the board learns each actuator's speed per direction from
     # the hall (motor/estimator.py) and keeps it in learned_file
     "lag_ms": 30,  # ESCON + motor speed lag; signs the hall edges after a reversal
+    "slew_ms": 30,  # a reversal: the speed loop's command the other way rises from
+    # standstill by full scale in this long at most, while the leg still moves the old way
+    # (the ESCON's 30 ms lag; FACTS H); 0 = no limit
     "brake_ms": 240,  # soft range: the speed towards its edge is at most room / brake_ms
     # (no overshoot while brake_ms >= 4 x the actuator's true lag: lags up to 60 ms)
     "edge_fault_limit": 8,  # hall edges contradicting the model since homing: more is a fault
@@ -42,12 +45,14 @@ MOTION = {
     "home_timeout_ms": 60000,
     "stall_ms": 300,  # driven with no hall edge this long: end stop (START) or fault
     "stall_speed": 0.1,  # "driven" means commanded at least this fraction of full speed
-    "link_timeout_ms": 500,  # DRIVE: no valid set point this long -> standstill
+    "link_timeout_ms": 300,  # DRIVE: no valid set point this long -> standstill (SPEC §9.3)
     "debounce_ms": 2,  # the thesis' 5 ms would drop edges above 127 mm/s with both edges
     "tune_duty": 90,  # TUNE step height, % duty (10 … 90)
     "tune_ms": 1000,  # TUNE step length, at most
     "tune_margin": 20,  # pulses kept from soft_max during TUNE
     "state_hz": 50,  # P/V_Controller_State rate, each
     "status_ms": 5000,  # retained status refresh
-    "wdt_ms": 5000,  # machine.WDT timeout; 0 = no watchdog
+    "wdt_ms": 1200,  # machine.WDT timeout; 0 = no watchdog. Over the longest blocking
+    # call (a connect attempt, ~1.0 s on the port), short enough that a hung board's legs
+    # stand still within 1.5 s (docs/WIFI.md)
 }

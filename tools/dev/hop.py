@@ -104,3 +104,33 @@ def relay_for(hop_ms, link, clock, seed=0):
     if hop_ms:
         return Hop(hop_ms / 1000.0, clock)
     return WifiHop(link, clock, seed) if link else None
+
+
+def add_link_arguments(ap):
+    """--wifi PROFILE (default boat) and --hop-ms MS (a fixed hop instead) of ./demo."""
+    ap.add_argument(
+        "--wifi",
+        default=wifi.DEFAULT,
+        choices=list(wifi.NAMES) + ["none"],
+        help="the emulated WiFi between the boards and the controller: a profile "
+        "(docs/WIFI_PROFILES.md) or none (default %s)" % wifi.DEFAULT,
+    )
+    ap.add_argument(
+        "--hop-ms",
+        type=float,
+        default=0.0,
+        help="instead of --wifi, hold every message at the controller this long each way "
+        "(a fixed WiFi hop: IMU -> controller -> motor board is two)",
+    )
+
+
+def wifi_of(args):
+    """The profile --wifi names, or None."""
+    return None if args.wifi == "none" else args.wifi
+
+
+def link_text(args):
+    """The link for a title: ", hops 10 ms", ", WiFi boat" or ""."""
+    if args.hop_ms:
+        return ", hops %g ms" % args.hop_ms
+    return ", WiFi %s" % args.wifi if wifi_of(args) else ""

@@ -25,8 +25,9 @@ FRACTION = {"type": "number", "exclusiveMinimum": 0, "maximum": 1}
 INT16 = {"type": "integer", "minimum": -32768, "maximum": 32767}
 GAIN = {"type": "number", "minimum": 0, "maximum": 1e6}  # firmware/motor/node.py's bounds
 LOOP = {"p": GAIN, "i": GAIN, "d": GAIN, "i_clamp": GAIN}
-# BNO055 fusion modes (datasheet BST-BNO055-DS000 table 3-5; firmware/imu/bno055.py MODES).
-BNO055_MODES = ["IMU", "COMPASS", "M4G", "NDOF_FMC_OFF", "NDOF"]
+# BNO055 modes the IMU board runs (datasheet BST-BNO055-DS000 table 3-5; firmware/imu/bno055.py
+# MODES): the fusion modes, and AMG (raw sensors, for the controller's own attitude estimate)
+BNO055_MODES = ["AMG", "IMU", "COMPASS", "M4G", "NDOF_FMC_OFF", "NDOF"]
 # Where the defaults of each board section live: (section, name in firmware/<kind>/defaults.py,
 # or None for a section the kind has but leaves empty); firmware/<kind>/board.py's BOARD.
 SECTIONS = {
@@ -62,6 +63,7 @@ RANGES = {  # "kind.section.key[.key]": schema keywords added to the default's t
     "motor.motion.state_hz": {"minimum": 1, "maximum": 100},
     "motor.motion.status_ms": {"minimum": 100},
     "motor.motion.wdt_ms": {"minimum": 0},
+    "motor.motion.slew_ms": {"minimum": 0},
     "imu.pins.i2c": {"type": ["integer", "string"], "enum": [0, 1, "soft"]},
     "imu.pins.scl": GPIO_OUT,
     "imu.pins.sda": GPIO_OUT,
@@ -238,7 +240,25 @@ def site_schema():
             "controller": {
                 "type": "object",
                 "additionalProperties": False,
-                "properties": {"user": NAME, "_comment": COMMENT},
+                "properties": {
+                    "user": NAME,
+                    # the attitude the controller compensates (docs/ATTITUDE.md)
+                    "attitude": {"enum": ["auto", "chip", "own"]},
+                    "_comment": COMMENT,
+                },
+            },
+            "boat": {
+                "type": "object",
+                "additionalProperties": False,
+                "properties": {
+                    "imu_lever_arm_m": {
+                        "type": "array",
+                        "items": {"type": "number", "minimum": -20, "maximum": 20},
+                        "minItems": 3,
+                        "maxItems": 3,
+                    },
+                    "_comment": COMMENT,
+                },
             },
             "motor": kind_schema("motor"),
             "imu": kind_schema("imu"),
