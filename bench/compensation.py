@@ -19,14 +19,15 @@ the IMU the BNO055 model with its own fusion of its sensors 0.5 m above the boat
 of rotation (--ideal-imu: its fused orientation the truth plus noise, as before;
 --lever-arm), and, this project's defaults on both seas over each WiFi profile
 (host_emulator/wifi.py, docs/WIFI_PROFILES.md: lab, boat, bad; every board a station of its
-own, seed 1) with "realistic" actuators around 72.1 mm/s, and over `--wifi` (boat by default)
-actuators that differ from board.json and from each other (host_emulator.actuator.spread,
-seed 1): "realistic" around 72.1 mm/s (board.json 72.1), the same around the full-load
-57.5 mm/s, and datasheet actuators (72.1, ideal) with the firmware at its defaults
-(board.json without v_max_mm_s: 112). `holds` counts the gaps the controller held the legs
-still through in the measured window (board gaps ridden through + IMU gaps; "!" if the run
-aborted), `ratio*` is the ratio outside them (each hold from its start to the end of the
-ramp after it). `cnt err` is the largest
+own, seed 1) with "realistic" actuators around 72.1 mm/s and the controller's own attitude
+(the board in AMG: the chip's fusion would hide the link's effect), and over `--wifi` (boat
+by default) actuators that differ from board.json and from each other
+(host_emulator.actuator.spread, seed 1): "realistic" around 72.1 mm/s (board.json 72.1), the
+same around the full-load 57.5 mm/s, and datasheet actuators (72.1, ideal) with the firmware
+at its defaults (board.json without v_max_mm_s: 112). `holds` counts the gaps the controller
+held the legs still through in the measured window (board gaps ridden through + IMU gaps;
+"!" if the run aborted), `ratio*` is the ratio outside them (each hold from its start to the
+end of the ramp after it). `cnt err` is the largest
 |count - true position| over the six legs at the end (pulses); the learned speeds against the
 emulated ones are listed below the table.
 it prints the rms and peak residual tilt of the platform in the world, the compensation ratio
@@ -218,7 +219,7 @@ def main(argv=None):
         for c in CONFIGS
     ]
     runs += [
-        ("this project", s, 72.1, profile, args.seconds, "realistic", 72.1, imu)
+        ("this project", s, 72.1, profile, args.seconds, "realistic", 72.1, imu, "own")
         for profile in wifi.NAMES
         for s in SEAS
     ]
