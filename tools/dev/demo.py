@@ -108,6 +108,7 @@ def run_realtime(
     ideal=False,
     ideal_imu=False,
     lever_arm_m=LEVER_ARM_M,
+    attitude="own",
 ):
     """Run the emulated platform in real time on the broker at broker_host:broker_port:
     three motor boards and the IMU board (one process each, shared epoch), the platform
@@ -121,7 +122,9 @@ def run_realtime(
     motion.v_max_mm_s and the controller's limit; ideal: the actuators all at v_max instead
     (today's equality, for comparison). ideal_imu: the BNO055 model's fused orientation
     is the truth plus noise instead of its own fusion of its sensors (for comparison);
-    lever_arm_m: the chip from the boat's centre of rotation (boat frame, m). hop_ms: held
+    lever_arm_m: the chip from the boat's centre of rotation (boat frame, m). attitude: "own"
+    (the IMU board in AMG, the controller's own estimate with that lever arm: the product's
+    choice, docs/ATTITUDE.md) or "chip" (NDOF, the chip's fusion: the thesis'). hop_ms: held
     at the controller per message each way (an emulated WiFi hop, fixed); else wifi: a WiFi
     profile's name (tools/dev/hop.py's WifiHop, docs/WIFI_PROFILES.md; None: no added
     latency). controller_config: overrides tools.rig.controller.DEFAULTS. echo(prefix,
@@ -159,6 +162,7 @@ def run_realtime(
             "hop_ms": hop_ms,
             "wifi": None if hop_ms else wifi,
             "imu_fusion": "ideal" if ideal_imu else "chip",
+            "attitude": attitude,
             "imu_lever_arm_m": list(lever_arm_m),
         },
     )
@@ -166,7 +170,7 @@ def run_realtime(
         epoch = time.monotonic_ns()
         rng = random.Random(seed)
         motion = {"v_max_mm_s": v_max}
-        imu_section = {}
+        imu_section = {"mode": "AMG"} if attitude == "own" else {}
         if light_telemetry:
             motion["state_hz"] = 20
             imu_section["mag_every"] = 10
@@ -259,6 +263,8 @@ def run_realtime(
             "imu": IMU_NODE,
             "v_max": v_max / 1000.0,
             "duration_s": seconds,
+            "attitude": attitude,
+            "lever_arm": tuple(lever_arm_m),  # the site's boat.imu_lever_arm_m on a rig
         }
         cfg.update(controller_config or {})
         stats = {}
@@ -426,6 +432,14 @@ def build_parser():
     )
     add_imu_arguments(ap)
     ap.add_argument(
+        "--attitude",
+        choices=("own", "chip"),
+        default="own",
+        help="the attitude compensated: own (the IMU board in AMG, the controller's estimate "
+        "from its raw gyroscope and accelerometer, the lever arm taken off; default) or chip "
+        "(NDOF: the BNO055's own fusion, as the thesis)",
+    )
+    ap.add_argument(
         "--seed",
         type=int,
         default=1,
@@ -544,6 +558,7 @@ def main(argv=None):
             ideal=args.ideal,
             ideal_imu=args.ideal_imu,
             lever_arm_m=args.lever_arm,
+            attitude=args.attitude,
         )
         title = (
             "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: "
