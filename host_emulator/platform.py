@@ -30,14 +30,18 @@ import random
 
 from host_emulator import probes
 from host_emulator.actuator import DATASHEET_MM_S, REALISTIC, ideal, spread
+from host_emulator.build import Build
 from host_emulator.lockstep import Lockstep
+from host_emulator.mounted import Mounted, PlatformPose, TopPlate
 from tools.geometry import kinematics as K
 
 STAGGER = 1
 STEP_US = 5000  # the world's step (host_emulator.runtime.World)
 CONTROLLER_POLL_US = 5000  # how often the controller's poll() runs (sequencing, timeouts)
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
-L_ZERO = 0.88  # m: leg length at 0 pulses (the retracted end stop, SPEC §5)
+L_ZERO = 0.88  # m: leg length at 0 pulses (the retracted end stop, SPEC §5), as designed
+TOP_IMU_NODE = "imu2"  # the top plate's IMU board, on topics of its own (board.json imu)
+TOP_IMU_TOPICS = {"topic": TOP_IMU_NODE, "mag_topic": TOP_IMU_NODE + "/mag"}
 
 
 def tilt_deg(r):
@@ -108,13 +112,15 @@ def _rpy_deg(r):
     )
 
 
-def ground_truth(sea, t_s, lengths, guess):
+def ground_truth(sea, t_s, lengths, guess, build=None):
     """The boat and the platform in the world at t_s (s) from the six leg lengths (m):
     (row, pose). The pose on the base by forward kinematics from `guess` (the last pose;
-    kept when Newton does not converge: fk_ok False); the platform in the world = the boat's
+    kept when Newton does not converge: fk_ok False) on the joints as built (`build`, a
+    host_emulator.build.Build; None: the design's); the platform in the world = the boat's
     rotation (from the sea) × the pose's. Row: t, boat_roll, boat_pitch, boat_tilt,
     plat_roll, plat_pitch, plat_tilt (°), fk_ok."""
-    new, (_, _, ok) = K.forward(lengths, guess, tol=1e-9)
+    joints = None if build is None else build.joints
+    new, (_, _, ok) = K.forward(lengths, guess, tol=1e-9, joints=joints)
     pose = new if ok else guess
     boat = _mat9(sea.state(t_s).matrix())
     plat = K.mat_mul(boat, K.rot_xyz(pose[3], pose[4], pose[5]))
@@ -139,9 +145,10 @@ class Truth:
     """The platform's real attitude (ground_truth rows), sampled every `every_ms`, with the
     largest actuator speed (leg_speed, mm/s)."""
 
-    def __init__(self, sea, actuators, every_ms=20):
+    def __init__(self, sea, actuators, every_ms=20, build=None):
         self.sea = sea
         self.actuators = actuators  # legs 1..6 in order
+        self.build = build or Build.designed()
         self.every_us = every_ms * 1000
         self._next_us = 0
         self._pose = K.HOME
@@ -152,8 +159,8 @@ class Truth:
         if not self.recording or now_us < self._next_us:
             return
         self._next_us = now_us + self.every_us
-        lengths = [L_ZERO + a.x / 1000.0 for a in self.actuators]
-        row, self._pose = ground_truth(self.sea, now_us / 1e6, lengths, self._pose)
+        lengths = self.build.lengths([a.x for a in self.actuators])
+        row, self._pose = ground_truth(self.sea, now_us / 1e6, lengths, self._pose, self.build)
         row["leg_speed"] = max([abs(a.v) for a in self.actuators])
         self.rows.append(row)
 
@@ -209,6 +216,8 @@ class Platform:
         mag_every=10,
         actuators="realistic",
         nominal_mm_s=DATASHEET_MM_S,
+        build="drawn",
+        top_imu=False,
     ):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute.
@@ -218,8 +227,14 @@ class Platform:
         (host_emulator.actuator.spread), independent of it: "realistic" (a seeded spread
         around nominal_mm_s, the datasheet's 72.1 by default, `seed`), "ideal" (all at
         nominal_mm_s with lag_ms: today's equality), or a
-        list of six keyword dicts."""
+        list of six keyword dicts.
+
+        build: the platform as built (host_emulator.build): "drawn" (seeded build errors,
+        `seed`), "designed" (exactly the controller's geometry) or a Build. top_imu: a second
+        IMU board (node TOP_IMU_NODE, topic <prefix>/TOP_IMU_NODE) on the top plate, its
+        BNO055 model moved by the boat times the as-built pose, with its own mounting."""
         self.sea = sea
+        self.build = Build.choose(build, seed)
         # the actuators move in 5 ms steps (the lag's exact solution; edges at their exact
         # times, turns inside a step included); boards sleep as main.py
         self.ls = ls = Lockstep(step_us=STEP_US, sleep=True)
@@ -254,9 +269,19 @@ class Platform:
             # control ticks do not line up with each other or with the IMU's samples
         # stewart/mag with every 10th sample: nothing here uses it (the boards' default: all)
         self.imu_board = ls.add_imu_board(
-            ls.imu_config(imu={"mag_every": mag_every}), motion=sea, seed=seed
+            ls.imu_config(imu={"mag_every": mag_every}),
+            motion=Mounted(sea, self.build.base_imu),
+            seed=seed,
         )
-        self.truth = Truth(sea, actuators)
+        self.top_imu_board = None
+        if top_imu:
+            self.pose_now = PlatformPose(self.build, actuators)
+            self.top_imu_board = ls.add_imu_board(
+                ls.imu_config(node=TOP_IMU_NODE, imu=dict(TOP_IMU_TOPICS, mag_every=mag_every)),
+                motion=TopPlate(sea, self.pose_now, self.build.top_imu),
+                seed=seed + 1000,  # its own noise
+            )
+        self.truth = Truth(sea, actuators, build=self.build)
         self.controller = controller_factory(
             lambda topic, payload, retain=False: ls.host.publish(topic, payload, retain),
             lambda: ls.clock.now_us() / 1e6,

@@ -25,6 +25,9 @@ from host_emulator import board as emulated
 from host_emulator import clock, probes, runtime, sea
 from host_emulator.actuator import motor_board_actuators
 from host_emulator.bno055 import BNO055
+from host_emulator import shared_legs
+from host_emulator.build import Build
+from host_emulator.mounted import Mounted, TopPlate
 
 
 def make_sea(name="sine", seed=1):
@@ -68,11 +71,17 @@ def attach_models(
     sea="sine",
     seed=1,
     actuators=None,
+    build=None,
+    legs_file=None,
 ):
     """The hardware a board of `kind` is wired to, on the pins its firmware will use: a motor
     board's two actuators (v_max, lag_ms for both, or `actuators`: a keyword dict each,
-    host_emulator.actuator.spread), or an IMU board's BNO055 moved by the sea. Returns the
-    models."""
+    host_emulator.actuator.spread), or an IMU board's BNO055 moved by the sea, mounted as
+    `build` says (host_emulator.build.Build; None: as designed). legs_file: the platform's
+    shared actuator extensions (host_emulator.shared_legs): a motor board writes its legs
+    there; an IMU board reading it sits on the top plate (its pose: the build's forward
+    kinematics of them). Returns the models."""
+    build = build or Build.designed()
     pins = board_pins(flash, kind, board_json)
     if kind == "motor":
         models = motor_board_actuators(
@@ -80,8 +89,18 @@ def attach_models(
         )
         for a in models:
             world.add_device(a)
+        if legs_file:
+            legs = board_json.get("legs", (1, 2))
+            shared = shared_legs.SharedLegs(legs_file)
+            world.add_device(shared_legs.LegsWriter(shared, legs, models))
         return models
-    chip = BNO055(make_sea(sea, seed))
+    boat = make_sea(sea, seed)
+    if legs_file:
+        pose = shared_legs.LegsPose(build, shared_legs.SharedLegs(legs_file))
+        motion = TopPlate(boat, pose, build.top_imu)
+    else:
+        motion = Mounted(boat, build.base_imu)
+    chip = BNO055(motion, seed=1 if legs_file else 0)  # a top IMU: noise of its own
     hw.i2c_bus(pins["scl"], pins["sda"]).attach(pins["address"], chip)
     return [chip]
 
@@ -171,6 +190,18 @@ def main(argv=None):
     )
     ap.add_argument("--seed", type=int, default=1, help="IMU board: the irregular sea's seed")
     ap.add_argument(
+        "--build",
+        type=json.loads,
+        metavar="JSON",
+        help="the platform as built (host_emulator.build.Build.as_dict): the IMU's mounting, "
+        "a top IMU's geometry; default: as designed",
+    )
+    ap.add_argument(
+        "--legs-file",
+        help="the platform's shared actuator extensions (host_emulator.shared_legs): a motor "
+        "board writes its legs' there; an IMU board given it sits on the top plate",
+    )
+    ap.add_argument(
         "--epoch-ns",
         type=int,
         help="emulator time 0 as a time.monotonic_ns() reading, shared by the "
@@ -199,6 +230,8 @@ def main(argv=None):
         sea=args.sea,
         seed=args.seed,
         actuators=args.actuators,
+        build=Build.from_dict(args.build) if args.build else None,
+        legs_file=args.legs_file,
     )
     on_node = None
     if args.probe:

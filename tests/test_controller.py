@@ -785,7 +785,8 @@ def test_the_platform_follows_a_turn_with_the_compensation_unchanged():
                 hop_ms=10,
                 seed=3,
                 actuators="ideal",
-            )  # the heading, not the actuators' spread
+                build="designed",
+            )  # the heading, not the actuators' spread nor the build
             try:
                 p.ls.hooks.append(lambda now_us: cmds.append(made[0].last_cmd))
                 p.start()

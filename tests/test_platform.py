@@ -15,6 +15,7 @@ from tools.rig.controller import PlatformController
 
 
 def _platform(motion, config=None, **kw):
+    kw.setdefault("build", "designed")  # these judge the control, not the build
     with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
         return Platform(motion, lambda pub, now: PlatformController(pub, now, config or {}), **kw)
 

@@ -14,7 +14,14 @@ REPO = pathlib.Path(__file__).resolve().parent.parent
 THESIS = REPO / "site" / "thesis-rig.json"
 SECRETS = {
     "wifi": {"password": "wifi-secret"},
-    "mqtt": {"motor1": "p1", "motor2": "p2", "motor3": "p3", "imu": "pi", "host": "ph"},
+    "mqtt": {
+        "motor1": "p1",
+        "motor2": "p2",
+        "motor3": "p3",
+        "imu": "pi",
+        "imu2": "pt",
+        "host": "ph",
+    },
 }
 
 
@@ -43,8 +50,13 @@ def test_thesis_rig_boards(thesis):
         ("motor2", "motor", [3, 4]),
         ("motor3", "motor", [5, 6]),
         ("imu", "imu", None),
+        ("imu2", "imu", None),
     ]
-    assert len({b.port for b in thesis.boards}) == 4
+    assert [(b.node, b.mount, b.optional) for b in thesis.boards if b.kind == "imu"] == [
+        ("imu", "base", False),
+        ("imu2", "top", True),
+    ]
+    assert len({b.port for b in thesis.boards}) == 5
     assert thesis.controller_user == "host"
     assert [b.node for b in thesis.select(["imu", "motor1"])] == ["motor1", "imu"]
     assert thesis.select([]) == thesis.select(["all"]) == thesis.boards
@@ -279,6 +291,20 @@ def test_acl_lists_each_boards_topics(thesis):
     imu = acl.split("user imu\n")[1].splitlines()
     assert "topic write stewart/imu" in imu and "topic read stewart/cmd" in imu
     assert "pattern write stewart/node/%u/status" in acl
+
+
+def test_the_top_imu_has_topics_of_its_own(thesis, tmp_path):
+    j = thesis.board_json("imu2")
+    assert j["imu"]["topic"] == "imu2" and j["imu"]["mag_topic"] == "imu2/mag"
+    assert "topic" not in thesis.board_json("imu").get("imu", {})  # the base's: the defaults
+    assert thesis.imu_board("top").node == "imu2" and thesis.imu_board("base").node == "imu"
+    block = mosquitto.acl_text(thesis).split("user imu2\n")[1].split("\n\n")[0].splitlines()
+    assert "topic write stewart/imu2" in block and "topic write stewart/imu2/mag" in block
+    assert not any(ln.endswith("stewart/imu") or ln.endswith("stewart/mag") for ln in block)
+    raw = thesis_raw()
+    raw["boards"].append(dict(raw["boards"][-1], node="imu3", port="/dev/ttyUSB9"))
+    with pytest.raises(site.SiteError, match="a second IMU board on the top"):
+        site.load(write_site(tmp_path, raw))
 
 
 def test_mosquitto_conf(tmp_path, thesis):

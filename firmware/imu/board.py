@@ -43,6 +43,10 @@ def settings(raw):
         raise ValueError("board.json: imu.rate_hz must divide 1000 (100, 50, ...)")
     if not isinstance(m["mag_every"], int) or m["mag_every"] < 1:
         raise ValueError("board.json: imu.mag_every must be 1 or more")
+    for key in ("topic", "mag_topic"):
+        t = m[key]
+        if not t or "#" in t or "+" in t or t[0] == "/" or t[-1] == "/":
+            raise ValueError("board.json: imu.%s %r is not an MQTT topic level path" % (key, t))
     if c["pins"]["i2c"] not in (0, 1, "soft"):
         raise ValueError('board.json: pins.i2c must be 0 or 1 (hardware) or "soft"')
     return c

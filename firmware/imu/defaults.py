@@ -24,6 +24,8 @@ IMU = {
     "placement": "P1",  # "P0".."P7" (DS p.25) or [AXIS_MAP_CONFIG, AXIS_MAP_SIGN]; P1: as shipped
     "offsets": THESIS_OFFSETS,  # written at every start unless a calibrate command stored others
     "offsets_file": "calibration.json",  # where calibrate stores the chip's offsets
+    "topic": "imu",  # <prefix>/<topic> (and .../calibration, .../offsets); a top IMU: its node
+    "mag_topic": "mag",  # <prefix>/<mag_topic>; a top IMU: "<node>/mag"
     "rate_hz": 100,  # stewart/imu (the BNO055's fusion rate)
     "mag_every": 1,  # stewart/mag with every n-th sample
     "calibration_ms": 1000,  # stewart/imu/calibration

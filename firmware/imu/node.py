@@ -3,6 +3,8 @@
 #   stewart/mag              sensor_msgs/MagneticField (tesla)
 #   stewart/imu/calibration  CALIB_STAT, 1 Hz
 #   stewart/imu/offsets      retained: the offsets a calibrate command read from the chip
+# (board.json imu.topic and imu.mag_topic: "imu" and "mag" by default; a second IMU board,
+# on the top plate, publishes under its own, e.g. stewart/imu2, stewart/imu2/mag, ...)
 #
 # States: START (the chip is being configured), RUN, FAULT (an I2C failure or a chip that
 # lost its configuration: re-initialised after a back-off that doubles), CALIBRATE (reading
@@ -76,11 +78,13 @@ class ImuNode(Node):
         self._job = None  # a chip generator being stepped, and what to do when it ends
         self._job_done = None
         self._job_ms = now
-        p = self.prefix
-        self.topic_imu = p + "/imu"
-        self.topic_mag = p + "/mag"
-        self.topic_calibration = p + "/imu/calibration"
-        self.topic_offsets = p + "/imu/offsets"
+        # imu.topic / imu.mag_topic (SPEC §9.2): "imu" / "mag" for the base's IMU board, the
+        # node's own name for a second one (the top plate's imu2: stewart/imu2, imu2/mag)
+        p = self.prefix + "/"
+        self.topic_imu = p + c["topic"]
+        self.topic_mag = p + c["mag_topic"]
+        self.topic_calibration = self.topic_imu + "/calibration"
+        self.topic_offsets = self.topic_imu + "/offsets"
         self.command("calibrate", self._cmd_calibrate)
         self.command("reset", self._cmd_reset)
         log(

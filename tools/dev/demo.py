@@ -39,6 +39,9 @@ import threading
 import time
 
 from host_emulator.actuator import ideal as ideal_actuators, spread
+from host_emulator import shared_legs
+from host_emulator.build import Build
+from host_emulator.platform import TOP_IMU_NODE, TOP_IMU_TOPICS
 from host_emulator.run import make_sea
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
@@ -103,6 +106,8 @@ def run_realtime(
     record=None,
     foxglove=None,
     ideal=False,
+    build="drawn",
+    top_imu=False,
 ):
     """Run the emulated platform in real time on the broker at broker_host:broker_port:
     three motor boards and the IMU board (one process each, shared epoch), the platform
@@ -114,8 +119,12 @@ def run_realtime(
     start positions and their own parameters (host_emulator.actuator.spread: a realistic
     spread around the datasheet's 72.1 mm/s, independent of board.json). v_max: the boards'
     motion.v_max_mm_s and the controller's limit; ideal: the actuators all at v_max instead
-    (today's equality, for comparison). hop_ms: held at the controller per message
-    each way (an emulated WiFi hop). controller_config: overrides tools.rig.controller.DEFAULTS.
+    (today's equality, for comparison). build: the platform as built (host_emulator.build:
+    "drawn" seeded build errors from `seed`, "designed", or a Build): the IMU's mounting and
+    the ground truth's geometry; the controller knows only the design. top_imu: a second IMU
+    board (imu2) on the top plate, the controller measuring the residual with it. hop_ms:
+    held at the controller per message each way (an emulated WiFi hop). controller_config: overrides
+    tools.rig.controller.DEFAULTS.
     echo(prefix, line): progress, status and console lines (None: silent). verbose: every
     console line (else only state changes, errors and the like). light_telemetry: the motor
     boards' state_hz 20 and the IMU's mag_every 10 (for a broker that cannot keep up).
@@ -160,6 +169,14 @@ def run_realtime(
             imu_section["mag_every"] = 10
         files = {}
         params = ideal_actuators(6, v_max) if ideal else spread(seed, 6)
+        built = Build.choose(build, seed)
+        for line in built.describe():
+            echo("demo", line)
+        legs_args = ()
+        if top_imu:
+            legs_file = os.path.join(workdir, "legs.bin")
+            shared_legs.create(legs_file)
+            legs_args = ("--legs-file", legs_file)
         for node, legs in MOTOR_BOARDS:
             start = (round(rng.uniform(10, 60), 1), round(rng.uniform(10, 60), 1))
             own = params[legs[0] - 1 : legs[1]]
@@ -201,40 +218,53 @@ def run_realtime(
                             files[node][1],
                             "--actuators",
                             json.dumps(own),
-                        ),
+                        )
+                        + legs_args,
                     ),
                 )
             )
-        files[IMU_NODE] = (os.path.join(workdir, "imu.probe.jsonl"), None)
-        echo(
-            "demo",
-            "starting %s (BNO055 model on the %s sea%s)"
-            % (IMU_NODE, sea, ", seed %d" % seed if sea == "irregular" else ""),
-        )
-        icfg = imu_config(
-            broker_host, broker_port, node=IMU_NODE, **({"imu": imu_section} if imu_section else {})
-        )
-        boards.append(
-            (
-                IMU_NODE,
-                (),
-                None,
-                BoardProcess(
-                    icfg,
-                    echo=_board_echo(echo, IMU_NODE, verbose, console_errors),
-                    extra_args=(
-                        "--sea",
-                        sea,
-                        "--seed",
-                        str(seed),
-                        "--epoch-ns",
-                        str(epoch),
-                        "--probe",
-                        files[IMU_NODE][0],
-                    ),
+        imus = [(IMU_NODE, imu_section, ())]
+        if top_imu:  # on the top plate: the legs' true extensions shared (shared_legs)
+            imus.append((TOP_IMU_NODE, dict(imu_section, **TOP_IMU_TOPICS), legs_args))
+        for node, section, extra in imus:
+            files[node] = (os.path.join(workdir, node + ".probe.jsonl"), None)
+            echo(
+                "demo",
+                "starting %s (BNO055 model on the %s sea%s, on the %s)"
+                % (
+                    node,
+                    sea,
+                    ", seed %d" % seed if sea == "irregular" else "",
+                    "top plate" if extra else "base",
                 ),
             )
-        )
+            icfg = imu_config(
+                broker_host, broker_port, node=node, **({"imu": section} if section else {})
+            )
+            boards.append(
+                (
+                    node,
+                    (),
+                    None,
+                    BoardProcess(
+                        icfg,
+                        echo=_board_echo(echo, node, verbose, console_errors),
+                        extra_args=(
+                            "--sea",
+                            sea,
+                            "--seed",
+                            str(seed),
+                            "--build",
+                            json.dumps(built.as_dict()),
+                            "--epoch-ns",
+                            str(epoch),
+                            "--probe",
+                            files[node][0],
+                        )
+                        + extra,
+                    ),
+                )
+            )
 
         def now():
             return (time.monotonic_ns() - epoch) / 1e9  # emulator time: the boards' and sea's
@@ -242,6 +272,7 @@ def run_realtime(
         cfg = {
             "boards": MOTOR_BOARDS,
             "imu": IMU_NODE,
+            "top_imu": TOP_IMU_NODE if top_imu else None,
             "v_max": v_max / 1000.0,
             "duration_s": seconds,
         }
@@ -262,6 +293,8 @@ def run_realtime(
             )
             return held[0]
 
+        measured, measured_n = [], [0]  # the top IMU's tilt (t, °) in the window
+
         def on_poll(ctl):
             for node, _, _, b in boards:
                 if not b.alive():
@@ -272,6 +305,12 @@ def run_realtime(
                 if "first" not in window and mark[0] >= ctl.drive_t0 + settle_s:
                     window["first"] = mark
                 window["last"] = mark
+                res = ctl.residual
+                if "first" in window and res is not None and res.samples != measured_n[0]:
+                    measured_n[0] = res.samples
+                    d = res.report(res.last_t)
+                    if d["measured"]:
+                        measured.append((res.last_t, d["tilt_deg"]))
 
         code = C.run_with_paho(
             recording.wrap(make),
@@ -315,7 +354,7 @@ def run_realtime(
         for node, _, _, _ in boards:
             events += F.read_jsonl(files[node][0])
         s = make_sea(sea, seed)
-        rows = F.truth_rows(s, traces, t0, t1)
+        rows = F.truth_rows(s, traces, t0, t1, build=built)
         if not rows:
             raise DemoFailed(
                 "no ground truth between %.2f and %.2f s: the traces are empty "
@@ -328,6 +367,8 @@ def run_realtime(
             )
         recording.truth(rows)
         fig = F.figures(rows, F.latency_ms(events, t0, t1))
+        if top_imu:
+            fig.update(F.residual_figures(measured, rows))
         span = window["last"][0] - window["first"][0]
         rec = window["last"][1] - window["first"][1]
         sent = window["last"][2] - window["first"][2]
@@ -347,6 +388,7 @@ def run_realtime(
                 "hop_ms": hop_ms,
                 "rows": rows,
                 "actuators": params,
+                "build": built.as_dict(),
             }
         )
         return fig
@@ -411,7 +453,7 @@ def build_parser():
         "--seed",
         type=int,
         default=1,
-        help="the irregular sea's seed and the actuators' start positions'",
+        help="the irregular sea's seed, the actuators' start positions and the build errors",
     )
     ap.add_argument(
         "--v-max",
@@ -426,6 +468,18 @@ def build_parser():
         "--ideal",
         action="store_true",
         help="identical actuators, all at --v-max (the comparison case)",
+    )
+    ap.add_argument(
+        "--as-designed",
+        action="store_true",
+        help="build the platform exactly as designed (else: seeded build errors from --seed, "
+        "host_emulator.build: joints, leg lengths at the end stop, the IMU's mounting)",
+    )
+    ap.add_argument(
+        "--top-imu",
+        action="store_true",
+        help="a second IMU board (imu2) on the top plate: the controller measures the "
+        "residual with it (docs/CALIBRATION.md)",
     )
     ap.add_argument(
         "--lead-ms",
@@ -528,6 +582,8 @@ def main(argv=None):
             record=args.record,
             foxglove=args.foxglove,
             ideal=args.ideal,
+            build="designed" if args.as_designed else "drawn",
+            top_imu=args.top_imu,
         )
         title = (
             "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: "

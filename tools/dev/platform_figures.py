@@ -4,7 +4,8 @@ The boards (`python -m host_emulator.run ... --epoch-ns E`) share one time base:
 time 0 is the time.monotonic_ns() reading E, and the sea is read at that same time. Files:
 
 - motor board `--trace FILE`: JSON lines [t_us, [x_mm_A, x_mm_B]] every 10 ms, the actuators'
-  extensions (leg length = 0.88 m + x/1000);
+  extensions (leg length = the leg's length at its end stop as built + x/1000;
+  host_emulator.build);
 - IMU board `--probe FILE`: ["sample", stamp, t_us] (the read of the sample published with
   header.stamp = stamp); motor board `--probe FILE`: ["pwm", stamp, t_us] (the control tick
   that wrote the PWM after taking in the set point with that stamp).
@@ -27,7 +28,8 @@ import math
 
 
 from host_emulator import probes
-from host_emulator.platform import L_ZERO, figures, ground_truth
+from host_emulator.build import Build
+from host_emulator.platform import figures, ground_truth
 from tools.geometry import kinematics as K
 from tools.rig.recording.plot import plot_tilt as plot  # the rig's plot (a recording's too)
 
@@ -63,9 +65,10 @@ def _interp(ts, xs, t):
     return [x0 + a * (x1 - x0) for x0, x1 in zip(xs[i - 1], xs[i])]
 
 
-def truth_rows(sea, traces, t0_s, t1_s, every_s=0.01):
+def truth_rows(sea, traces, t0_s, t1_s, every_s=0.01, build=None):
     """Ground truth on a grid t0_s, t0_s + every_s, ... ≤ t1_s (emulator seconds) where all
-    traces have data. traces: {(leg_a, leg_b): [[t_us, [x_a, x_b]], ...]} covering legs 1..6.
+    traces have data. traces: {(leg_a, leg_b): [[t_us, [x_a, x_b]], ...]} covering legs 1..6;
+    build: the platform as built (host_emulator.build.Build; None: as designed).
     Rows: dicts t, boat_roll, boat_pitch, boat_tilt, plat_roll, plat_pitch, plat_tilt (°),
     leg_speed (mm/s: the largest |dx/dt| of the six legs over the grid step), fk_ok."""
     series = []  # (legs, ts_s, xs)
@@ -75,6 +78,7 @@ def truth_rows(sea, traces, t0_s, t1_s, every_s=0.01):
     got = sorted(leg for legs, _, _ in series for leg in legs)
     if got != [1, 2, 3, 4, 5, 6]:
         raise ValueError("the traces must cover legs 1..6 once each, got %s" % got)
+    build = build or Build.designed()
     pose = K.HOME
     out = []
     prev = None  # (t, x_mm[6])
@@ -91,7 +95,7 @@ def truth_rows(sea, traces, t0_s, t1_s, every_s=0.01):
         if any(xi is None for xi in x):
             prev = None
             continue
-        row, pose = ground_truth(sea, t, [L_ZERO + xi / 1000.0 for xi in x], pose)
+        row, pose = ground_truth(sea, t, build.lengths(x), pose, build)
         speed = 0.0
         if prev is not None and t > prev[0]:
             speed = max(abs(a - b) for a, b in zip(x, prev[1])) / (t - prev[0])
@@ -118,6 +122,28 @@ def latency_ms(events, t0_s=None, t1_s=None):
     return pairs.ms
 
 
+def residual_figures(measured, rows):
+    """The residual measured (the top IMU's tilt of the top plate: (t s, °) pairs, the
+    controller's residual.py) against the true one (ground-truth rows, nearest in time):
+    their means and the rms of their difference (°)."""
+    ts = [r["t"] for r in rows]
+    pairs = []
+    for t, tilt in measured:
+        i = bisect.bisect_left(ts, t)
+        if 0 < i < len(ts) or (i == 0 and ts and ts[0] == t):
+            j = i if i < len(ts) and abs(ts[i] - t) < abs(ts[i - 1] - t) else i - 1
+            pairs.append((tilt, rows[j]["plat_tilt"]))
+    if not pairs:
+        return {"measured_samples": 0}
+    n = len(pairs)
+    return {
+        "measured_samples": n,
+        "measured_tilt_mean_deg": sum(m for m, _ in pairs) / n,
+        "true_tilt_mean_deg": sum(t for _, t in pairs) / n,
+        "measured_error_rms_deg": math.sqrt(sum((m - t) ** 2 for m, t in pairs) / n),
+    }
+
+
 def format_figures(f):
     """The figures as summary lines (each starts with "summary:")."""
     lines = [
@@ -136,6 +162,17 @@ def format_figures(f):
         "summary: latency IMU sample -> PWM update p50 %.1f ms  p99 %.1f ms  (%d pairs)"
         % (f["latency_p50_ms"], f["latency_p99_ms"], f["latency_samples"]),
     ]
+    if f.get("measured_samples"):
+        lines.append(
+            "summary: top plate tilt measured (top IMU) mean %.3f°, true mean %.3f°, "
+            "their difference rms %.3f° (%d samples)"
+            % (
+                f["measured_tilt_mean_deg"],
+                f["true_tilt_mean_deg"],
+                f["measured_error_rms_deg"],
+                f["measured_samples"],
+            )
+        )
     if "messages_per_s" in f:
         lines.append(
             "summary: messages %.0f/s through the broker at the controller "

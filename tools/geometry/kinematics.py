@@ -243,14 +243,16 @@ def leg_vectors(q):
     return out
 
 
-def leg_lengths(q):
-    """Six leg lengths ||t + R·p_i - b_i|| (m) for the pose q."""
+def leg_lengths(q, joints=None):
+    """Six leg lengths ||t + R·p_i - b_i|| (m) for the pose q (joints: (b, p), six base and
+    six platform joints of another build; None: the design's B, P)."""
+    b_j, p_j = (B, P) if joints is None else joints
     r = rot_xyz(q[3], q[4], q[5])
     x, y, z = q[0], q[1], q[2]
     out = []
     for i in range(6):
-        px, py, pz = P[i]
-        bx, by, bz = B[i]
+        px, py, pz = p_j[i]
+        bx, by, bz = b_j[i]
         lx = x + r[0] * px + r[1] * py + r[2] * pz - bx
         ly = y + r[3] * px + r[4] * py + r[5] * pz - by
         lz = z + r[6] * px + r[7] * py + r[8] * pz - bz
@@ -276,10 +278,12 @@ def in_soft_range(lengths, margin=0.0):
 
 
 # -- Jacobian, speeds, forces --------------------------------------------------------------
-def _rows(q, euler):
+def _rows(q, euler, joints=None):
     """(lengths, rows). rows[i] = [e_i, c_i] with c_i = R p_i × e_i (the inverse Jacobian of
     eq. 3.14); with euler=True the rotational part is w.r.t. (phi, theta, psi) instead of
-    omega: c_i·E, E's columns x, Rx(phi)·y, Rx(phi)Ry(theta)·z (omega = E·angle rates)."""
+    omega: c_i·E, E's columns x, Rx(phi)·y, Rx(phi)Ry(theta)·z (omega = E·angle rates).
+    joints: (b, p) of another build (None: the design's)."""
+    b_j, p_j = (B, P) if joints is None else joints
     phi = q[3]
     theta = q[4]
     r = rot_xyz(phi, theta, q[5])
@@ -293,8 +297,8 @@ def _rows(q, euler):
     lengths = []
     rows = []
     for i in range(6):
-        px, py, pz = P[i]
-        bx, by, bz = B[i]
+        px, py, pz = p_j[i]
+        bx, by, bz = b_j[i]
         rx = r[0] * px + r[1] * py + r[2] * pz
         ry = r[3] * px + r[4] * py + r[5] * pz
         rz = r[6] * px + r[7] * py + r[8] * pz
@@ -436,9 +440,10 @@ def leg_forces(q, wrench):
 
 
 # -- forward kinematics --------------------------------------------------------------------
-def forward(lengths, guess=HOME, tol=None, max_iter=30):
+def forward(lengths, guess=HOME, tol=None, max_iter=30, joints=None):
     """Pose (x, y, z, phi, theta, psi) with the given leg lengths, by Newton's method from
-    `guess` (the last pose: the solution nearest to it is found; FK has up to 40).
+    `guess` (the last pose: the solution nearest to it is found; FK has up to 40); joints:
+    (b, p) of another build (None: the design's).
 
     Returns (pose, (iterations, residual, converged)): iterations = Newton steps taken,
     residual = max |length error| (m) at the returned pose, converged = residual <= tol.
@@ -449,7 +454,7 @@ def forward(lengths, guess=HOME, tol=None, max_iter=30):
     q = list(guess)
     it = 0
     while True:
-        ls, rows = _rows(q, True)
+        ls, rows = _rows(q, True, joints)
         res = 0.0
         for i in range(6):
             d = lengths[i] - ls[i]

@@ -85,6 +85,10 @@ class RigLink:
             )
         return self
 
+    def imu_topic(self, node, part):
+        """<prefix>/<the IMU board's topic>/<part> (a top IMU's are its own; site.py)."""
+        return "%s/%s/%s" % (self.prefix, self.site.imu_topics(self.site.board(node))[0], part)
+
     def _on_subscribe(self, client, userdata, mid, reason_codes, properties):
         with self.cond:
             self._subscribed = True  # from here on a board's new message reaches us live
@@ -100,8 +104,12 @@ class RigLink:
                     (self.prefix + "/node/+/status", 1),
                     (self.prefix + "/node/+/error", 1),
                     (self.prefix + "/+/P_Controller_State", 0),
-                    (self.prefix + "/imu/calibration", 0),
-                    (self.prefix + "/imu/offsets", 1),
+                ]
+                + [
+                    (self.imu_topic(b.node, part), qos)
+                    for b in self.site.boards
+                    if b.kind == "imu"
+                    for part, qos in (("calibration", 0), ("offsets", 1))
                 ]
             )
 
@@ -253,7 +261,7 @@ def command(link, node, name, extra, out=print, timeout=3.0):
         if link.error_since(n, t0) is not None:
             return True
         fresh = link.since("%s/node/%s/status" % (link.prefix, n), t0)
-        if name == "calibrate" and link.since("%s/imu/offsets" % link.prefix, t0):
+        if name == "calibrate" and link.since(link.imu_topic(n, "offsets"), t0):
             return True  # the answer to calibrate is its offsets (the status may not change)
         return fresh is not None and fresh != before[n]
 
@@ -386,7 +394,7 @@ def calibrate_imu(link, node=None, force=False, out=print, timeout=600.0, live=N
     if not imus:
         raise BringupError("%s has no IMU board" % link.site.path)
     node = node or imus[0]
-    topic = "%s/imu/calibration" % link.prefix
+    topic = link.imu_topic(node, "calibration")
     live = sys.stdout.isatty() if live is None else live
     deadline = time.monotonic() + timeout
     last = None
@@ -425,7 +433,7 @@ def calibrate_imu(link, node=None, force=False, out=print, timeout=600.0, live=N
             return 1
         time.sleep(0.05)
     t0 = time.monotonic()
-    offsets_topic = "%s/imu/offsets" % link.prefix
+    offsets_topic = link.imu_topic(node, "offsets")
     extra = {"force": True} if force else {}
     link.cmd("calibrate", node, **extra)
     got = link.wait(lambda: link.since(offsets_topic, t0) or link.error_since(node, t0), 10.0)

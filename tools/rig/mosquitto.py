@@ -40,10 +40,9 @@ def board_topics(site, board):
             pub += [m + "P_Controller_State", m + "V_Controller_State", m + "tune"]
             sub += [m + "P_Controller_Setting", m + "V_Controller_Setting"]
         return pub, sub
-    return (
-        ["%s/imu" % p, "%s/mag" % p, "%s/imu/calibration" % p, "%s/imu/offsets" % p],
-        ["%s/cmd" % p],
-    )
+    imu, mag = site.imu_topics(board)  # a top IMU's are its own (site.py)
+    t = "%s/%s" % (p, imu)
+    return ([t, "%s/%s" % (p, mag), t + "/calibration", t + "/offsets"], ["%s/cmd" % p])
 
 
 def _display(path):

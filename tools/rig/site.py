@@ -20,6 +20,12 @@ Site file:
      "boards": [{"node": "motor1", "kind": "motor", "legs": [1, 2], "port": "/dev/ttyUSB0",
                  "pins": {...}}, ...]}                 # and per board
 
+An IMU board sits on the base (`"mount": "base"`, the default: the controller's attitude) or
+on the top plate (`"mount": "top"`: the residual measured, docs/CALIBRATION.md); the top one
+is optional (`"optional"`, default true for it: the platform runs without it) and publishes
+on topics of its own, <prefix>/<node> and <prefix>/<node>/mag (board.json imu.topic,
+imu.mag_topic).
+
 Types and ranges of every key are checked against tools/rig/site_schema.py (JSON Schema, built
 from the firmware's defaults), every problem reported at once. Secrets file:
 {"wifi": {"password": "..."}, "mqtt": {"motor1": "...", ..., "host": "..."}}. Every board logs
@@ -76,7 +82,7 @@ def validate(raw, secrets_name="<rig>.secrets.json"):
         return errors
     controller = raw.get("controller") if isinstance(raw.get("controller"), dict) else {}
     nodes = {controller.get("user", "host"): "the controller"}
-    ports, legs_of = {}, {}
+    ports, legs_of, mounts = {}, {}, {}
     for i, b in enumerate(boards):
         if not isinstance(b, dict) or b.get("kind") not in image.KINDS:
             continue  # the site schema has said why
@@ -93,6 +99,14 @@ def validate(raw, secrets_name="<rig>.secrets.json"):
             if port in ports:
                 errors.append("%s: port %s is also board %s's" % (where, port, ports[port]))
             ports.setdefault(port, node)
+        if b["kind"] == "imu":
+            mount = b.get("mount", "base")
+            if mount in mounts:
+                errors.append(
+                    "%s: a second IMU board on the %s (also %s): one on the base, one on top"
+                    % (where, mount, mounts[mount])
+                )
+            mounts.setdefault(mount, node)
         legs = b.get("legs")
         if b["kind"] == "imu" and legs is not None:
             errors.append('%s: an imu board drives no legs (remove "legs")' % where)
@@ -105,12 +119,14 @@ def validate(raw, secrets_name="<rig>.secrets.json"):
 
 
 class Board:
-    def __init__(self, node, kind, legs, port, sections):
+    def __init__(self, node, kind, legs, port, sections, mount=None, optional=False):
         self.node = node
         self.kind = kind
         self.legs = legs
         self.port = port
         self.sections = sections  # {"pins": {...}, "gains": {...}, ...} site + board overrides
+        self.mount = mount  # an IMU board: "base" or "top" (the top plate's: the residual)
+        self.optional = optional  # the platform runs without it (the top IMU)
 
     def __repr__(self):
         return "<Board %s %s %s on %s>" % (self.node, self.kind, self.legs or "", self.port)
@@ -145,6 +161,10 @@ class Site:
                 value = _merge(kind_part.get(name, {}), b.get(name, {}))
                 if value or name in ("pins", "gains"):
                     merged[name] = value
+            mount = b.get("mount", "base") if b["kind"] == "imu" else None
+            if mount == "top":  # its own topics (SPEC §9.2), unless the site names them
+                own = {"topic": b["node"], "mag_topic": b["node"] + "/mag"}
+                merged["imu"] = _merge(own, merged.get("imu", {}))
             self.boards.append(
                 Board(
                     b["node"],
@@ -152,6 +172,8 @@ class Site:
                     list(b["legs"]) if b.get("legs") else None,
                     b["port"],
                     merged,
+                    mount,
+                    bool(b.get("optional", mount == "top")),
                 )
             )
 
@@ -174,6 +196,19 @@ class Site:
 
     def motor_boards(self):
         return [b for b in self.boards if b.kind == "motor"]
+
+    def imu_board(self, mount="base"):
+        """The IMU board on the base (or "top": the top plate's), or None."""
+        for b in self.boards:
+            if b.kind == "imu" and b.mount == mount:
+                return b
+        return None
+
+    def imu_topics(self, board):
+        """(imu, mag) topics of an IMU board, below the prefix (firmware/imu/defaults.py,
+        board.json imu.topic / imu.mag_topic)."""
+        imu = _merge(firmware_sections("imu")["imu"], board.sections.get("imu", {}))
+        return imu["topic"], imu["mag_topic"]
 
     def leg_board(self, leg):
         """The motor board that drives `leg` (1..6)."""

@@ -98,6 +98,7 @@ RANGES = {  # "kind.section.key[.key]": schema keywords added to the default's t
     "imu.imu.wdt_ms": {"minimum": 0},
 }
 
+IMU_MOUNTS = ("base", "top")
 NAME = {"type": "string", "pattern": "^[A-Za-z0-9_-]{1,32}$"}  # an MQTT topic level and user
 COMMENT = {"type": "string"}
 TOPIC_PREFIX = {"type": "string", "pattern": "^[^+#/](?:[^+#]*[^+#/])?$"}
@@ -193,6 +194,11 @@ def board_schema(kind):
             "uniqueItems": True,
         }
         required.append("legs")
+    if kind == "imu":
+        # where the board sits (docs/CALIBRATION.md): on the base (the controller's attitude)
+        # or on the top plate (the residual measured; optional: the platform runs without it)
+        props["mount"] = {"enum": list(IMU_MOUNTS)}
+        props["optional"] = {"type": "boolean"}
     return {
         "type": "object",
         "additionalProperties": False,

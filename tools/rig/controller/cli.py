@@ -221,9 +221,11 @@ def config_from_args(args, environ=None):
             broker = (s.broker["host"], s.broker["port"])
         cfg["prefix"] = s.broker.get("prefix", "stewart")
         cfg["boards"] = [(b.node, b.legs) for b in s.boards if b.kind == "motor"]
-        imus = [b.node for b in s.boards if b.kind == "imu"]
-        if imus:
-            cfg["imu"] = imus[0]
+        base, top = s.imu_board("base"), s.imu_board("top")
+        if base is not None:
+            cfg["imu"] = base.node
+        if top is not None:
+            cfg["top_imu"] = top.node
         user = user or s.controller_user
         if password is None:
             try:

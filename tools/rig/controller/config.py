@@ -9,6 +9,12 @@ DEFAULTS = {
     "prefix": "stewart",
     "boards": DEFAULT_BOARDS,  # [(node, legs)], [{"node", "legs"}] or {node: legs}
     "imu": "imu",  # the IMU board's node name
+    # the top plate's IMU board (optional): its node name, publishing on <prefix>/<node>
+    # (residual.py: the residual measured); None: no top IMU, the residual is not measured
+    "top_imu": None,
+    "residual_tau_s": 5.0,  # s: the measured tilt's mean (a low-pass)
+    "residual_hz": 10.0,  # <prefix>/controller/residual
+    "top_imu_silent_s": 0.5,  # the top IMU silent this long: not measured
     # control law
     "reference": "level",  # "level" | "first" | "drive" (see the module docstring)
     "centre": "platform",  # "platform" | "base"

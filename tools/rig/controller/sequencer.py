@@ -47,6 +47,7 @@ import math
 from tools.geometry import kinematics as K
 from tools.rig.controller.config import DEFAULTS, boards_from
 from tools.rig.controller.law import ControlLaw
+from tools.rig.controller.residual import Residual
 from tools.rig.controller.speeds import learned_speeds, leg_speed_budgets
 from tools.rig.controller.states import State
 from tools.rig.controller.status import Rates, status_of
@@ -108,6 +109,16 @@ class PlatformController:
         self.motors = [_Board(n, legs) for n, legs in boards_from(c["boards"])]
         self.imu = _Board(c["imu"], kind="imu")
         self.boards = {b.node: b for b in self.motors + [self.imu]}
+        self.top = self.residual = None  # the top plate's IMU board: optional, not watched
+        if c["top_imu"]:
+            self.top = self.boards[c["top_imu"]] = _Board(c["top_imu"], kind="top_imu")
+            self.residual = Residual(
+                c["top_imu"],
+                c["top_imu"],
+                c["residual_tau_s"],
+                c["top_imu_silent_s"],
+                1.0 / c["residual_hz"],
+            )
         self.leg_board = {leg: b for b in self.motors for leg in b.legs}
         self.p_state = {}  # leg -> (t, body)
         self.v_state = {}
@@ -210,12 +221,16 @@ class PlatformController:
             elif kind == "V_Controller_State":
                 self.v_state[leg] = _Received(now, payload)
             return
-        if sub != "imu" and not sub.startswith("node/"):
+        top = self.residual is not None and sub == self.residual.topic
+        if sub != "imu" and not top and not sub.startswith("node/"):
             return  # stewart/mag, stewart/imu/..., the controller's own: not needed
         body = _parse(payload)
         if body is None:
             return
-        if sub == "imu":
+        if top:
+            self.rates.count("top_imu")
+            self._on_top_imu(body, now)
+        elif sub == "imu":
             self.rates.count("imu")
             self._on_imu(body, now)
         elif sub.startswith("node/"):
@@ -550,6 +565,17 @@ class PlatformController:
         dot = cmd.set_point_dot if self.cfg["feed_forward"] else None
         self._send_setpoints(cmd.set_point, dot, stamp if stamp is not None else now, now)
         self.rates.count("limited", 1 if cmd.limited.limited else 0)
+
+    def _on_top_imu(self, body, now):
+        r_base = None if self.last_q is None else K.quat_to_matrix(self.last_q)
+        pose = (
+            self.last_cmd.pose if self.last_cmd is not None and self.state == State.DRIVE else None
+        )
+        self.residual.on_sample(body, now, r_base, pose)
+        if self.residual.due(now):
+            d = self.residual.report(now)
+            d["stamp"] = (body.get("header") or {}).get("stamp")
+            self.publish(self.prefix + "/controller/residual", d)
 
     def _send_setpoints(self, sp, dot, stamp, now):
         body = {"stamp": round(stamp, 4), "set_point": [round(x, 4) for x in sp]}

@@ -6,6 +6,7 @@ import collections
 from tools.geometry import kinematics as K
 from tools.geometry import limiter as L
 from tools.rig.controller.law import DEG
+from tools.rig.controller.residual import not_measured
 from tools.rig.controller.states import State
 
 RATE_WINDOW_S = 0.5  # rates are counts over at least this long
@@ -43,7 +44,7 @@ def status_of(ctl, now):
         "in_state_s": round(now - ctl.since, 3),
         "boards": {
             b.node: (b.status or {}).get("state") if (b.status or {}).get("online") else "offline"
-            for b in ctl.motors + [ctl.imu]
+            for b in ctl.motors + [ctl.imu] + ([ctl.top] if ctl.top is not None else [])
         },
         "predict": ctl.cfg["predict"],
         "feed_forward": ctl.cfg["feed_forward"],
@@ -73,6 +74,7 @@ def status_of(ctl, now):
             "pitch": round(p / DEG, 3),
             "yaw": round(y / DEG, 3),
         }
+    d["residual"] = not_measured() if ctl.residual is None else ctl.residual.report(now)
     cmd = ctl.last_cmd
     if cmd is not None and ctl.state in (State.DRIVE, State.STOPPED, State.ABORTED):
         pose = cmd.pose
@@ -119,6 +121,9 @@ def format_status(d):
         )
         out.append("headroom %.1f p (leg %d)" % (d["headroom_min"], d["headroom_leg"]))
         out.append("s %.3f u %.3f" % (d["s"], d["u"]))
+    res = d.get("residual") or {}
+    if res.get("measured"):
+        out.append("top tilt %.3f° (mean %.3f°)" % (res["tilt_deg"], res["mean_tilt_deg"]))
     out.append("imu %.0f/s sp %.0f/s" % (d["imu_hz"], d["setpoints_hz"]))
     if d.get("hold_hz"):
         out.append("HOLD %.0f/s" % d["hold_hz"])

@@ -17,6 +17,9 @@ Derived channels (derived.py's `Derived.on_message`), computed from what arrives
   tilt (the platform's: the angle of its z axis from the vertical). The pose here is the FK of
   the legs carried forward to the sample's arrival by their `process_value_dot` (a leg's state
   is up to one state period old; at the sea's 12°/s that is worth ~0.5° if left out).
+- `/residual/measured` (JSON, with every `stewart/controller/residual`): the top plate's
+  tilt as the top IMU measures it (tools/rig/controller/residual.py), beside `/truth` in an
+  emulated run's recording.
 - `/tf` (foxglove.FrameTransforms): world → boat (the IMU's attitude) and boat → base (identity:
   the IMU is mounted aligned with the base, as the controller assumes) with every IMU sample;
   base → platform (the FK pose) and base → leg1…leg6 (at the base joint, z along the leg) with
@@ -145,6 +148,10 @@ MQTT_SCHEMAS = (
     ("mag", "sensor_msgs/MagneticField", MAG),
     ("imu/calibration", "stewart/ImuCalibration", CALIBRATION),
     ("imu/offsets", "stewart/ImuOffsets", ANY),
+    ("imu*", "sensor_msgs/Imu", IMU),  # a second IMU board (the top plate's imu2)
+    ("imu*/mag", "sensor_msgs/MagneticField", MAG),
+    ("imu*/calibration", "stewart/ImuCalibration", CALIBRATION),
+    ("imu*/offsets", "stewart/ImuOffsets", ANY),
     ("M*/P_Controller_State", "stewart/P_Controller_State", CONTROLLER_STATE),
     ("M*/V_Controller_State", "stewart/V_Controller_State", CONTROLLER_STATE),
     ("M*/P_Controller_Setting", "stewart/P_Controller_Setting", CONTROLLER_SETTING),
@@ -156,6 +163,7 @@ MQTT_SCHEMAS = (
     ("node/*/status", "stewart/NodeStatus", NODE_STATUS),
     ("node/*/error", "stewart/Error", ERROR),
     ("controller/status", "stewart/ControllerStatus", CONTROLLER_STATUS),
+    ("controller/residual", "stewart/ResidualMeasured", ANY),
 )
 
 # What the controller publishes (tools/rig/controller.py); a recording made inside the
@@ -165,6 +173,7 @@ CONTROLLER_OUTPUTS = (
     "cmd",
     "node/*/cmd",
     "controller/status",
+    "controller/residual",
     "M*/P_Controller_Setting",
     "M*/V_Controller_Setting",
 )
@@ -257,6 +266,25 @@ TRUTH = json_spec(
             "leg_speed": NUM,
             "fk_ok": BOOL,
         }
+    ),
+)
+RESIDUAL = json_spec(
+    "/residual/measured",
+    "stewart/ResidualMeasured",
+    _obj(
+        {
+            "stamp": {"type": ["number", "null"]},
+            "measured": BOOL,
+            "node": STR,
+            "tilt_deg": NUM,
+            "roll_deg": NUM,
+            "pitch_deg": NUM,
+            "mean_tilt_deg": NUM,
+            "rel_roll_deg": NUM,
+            "rel_pitch_deg": NUM,
+            "model_disagreement_deg": NUM,
+        },
+        ("measured",),
     ),
 )
 POLL = json_spec("/controller/poll", "stewart/ControllerPoll", _obj({}))

@@ -13,6 +13,7 @@ from tools.geometry import kinematics as K
 from tools.rig.recording.channels import (
     ATTITUDE,
     POSE,
+    RESIDUAL,
     Spec,
     quat_from_matrix,
     quat_z_to,
@@ -54,6 +55,8 @@ class Derived:
     def on_message(self, sub, body, t_ns):
         if sub == "imu":
             return self._imu(body, t_ns)
+        if sub == "controller/residual":
+            return ((RESIDUAL, json.dumps(body).encode(), None),)
         if sub.startswith("M") and sub.endswith("/P_Controller_State"):
             try:
                 leg = int(sub[1 : sub.index("/")])

@@ -4,12 +4,13 @@
 
 Four panels against time (from the first set point, the start of DRIVE): the boat's tilt (from
 the IMU) and the platform's (the boat's rotation × the forward kinematics of the legs' counts:
-what real hardware can know); the residual tilt; each leg's set point against its position
-(stewart/setpoints vs P_Controller_State process_value); the controller's measured round trip
-and lead (stewart/controller/status) and, from a `record` beside the controller, the time
-from an IMU sample's arrival to its set points' (host and broker). An emulated run's
-recording also carries the ground truth (/truth: the actuator models through forward
-kinematics, the boat from the sea): the plot shows it beside the FK of the counts.
+what real hardware can know); the residual tilt (and, with a top IMU, the residual measured:
+/residual/measured, the top plate's tilt as that IMU reads it); each leg's set point against
+its position (stewart/setpoints vs P_Controller_State process_value); the controller's
+measured round trip and lead (stewart/controller/status) and, from a `record` beside the
+controller, the time from an IMU sample's arrival to its set points' (host and broker). An
+emulated run's recording also carries the ground truth (/truth: the actuator models through
+forward kinematics, the boat from the sea): the plot shows it beside the FK of the counts.
 
 `plot_tilt(rows, path, title)` is the figure of ground-truth rows that ./demo writes
 (tools/dev/platform_figures.py uses it).
@@ -58,6 +59,7 @@ class Series:
     def __init__(self):
         self.attitude = []  # (t, boat tilt, platform tilt or None)
         self.truth = []  # (t, boat tilt, platform tilt)
+        self.measured = []  # (t, top plate tilt): the top IMU's (/residual/measured)
         self.setpoints = []  # (t, [6])
         self.position = {leg: [] for leg in range(1, 7)}  # (t, process_value)
         self.status = []  # (t, rtt_ms, lead_ms)
@@ -86,6 +88,10 @@ def read_series(paths, prefix="stewart"):
         elif topic == C.TRUTH.topic:
             d = json.loads(data)
             s.truth.append((t, d["boat_tilt"], d["plat_tilt"]))
+        elif topic == C.RESIDUAL.topic:
+            d = json.loads(data)
+            if d.get("measured") and isinstance(d.get("tilt_deg"), (int, float)):
+                s.measured.append((t, d["tilt_deg"]))
         elif not topic.startswith(prefix):
             continue
         else:
@@ -129,8 +135,8 @@ def plot_recording(paths, out, title=None):
     def drive(rows):  # from the first set point on: before it the legs home (counts relative)
         return [r for r in rows if r[0] >= t0]
 
-    s.attitude, s.truth, s.host_latency, s.status = (
-        drive(x) for x in (s.attitude, s.truth, s.host_latency, s.status)
+    s.attitude, s.truth, s.host_latency, s.status, s.measured = (
+        drive(x) for x in (s.attitude, s.truth, s.host_latency, s.status, s.measured)
     )
     s.position = {leg: drive(x) for leg, x in s.position.items()}
 
@@ -164,6 +170,14 @@ def plot_recording(paths, out, title=None):
             color="black",
             lw=0.8,
             ls="--",
+        )
+    if s.measured:
+        b.plot(
+            tt(s.measured),
+            [r[1] for r in s.measured],
+            label="residual (measured: the top IMU)",
+            color="tab:green",
+            lw=0.8,
         )
     b.set_ylabel("residual tilt (°)")
     b.legend(loc="upper right", fontsize="small")
