@@ -19,7 +19,7 @@ REPO = pathlib.Path(__file__).resolve().parent.parent
 THESIS = REPO / "site" / "thesis-rig.json"
 SECRETS = {
     "wifi": {"password": "w"},
-    "mqtt": {u: "pw-" + u for u in ("motor1", "motor2", "motor3", "imu", "host")},
+    "mqtt": {u: "pw-" + u for u in ("motor1", "motor2", "motor3", "imu", "imu2", "host")},
 }
 
 

@@ -18,7 +18,14 @@ from tools.rig.controller import cli
 REPO = pathlib.Path(__file__).resolve().parent.parent
 SECRETS = {
     "wifi": {"password": "w"},
-    "mqtt": {"motor1": "p1", "motor2": "p2", "motor3": "p3", "imu": "pi", "host": "ph"},
+    "mqtt": {
+        "motor1": "p1",
+        "motor2": "p2",
+        "motor3": "p3",
+        "imu": "pi",
+        "imu2": "pt",
+        "host": "ph",
+    },
 }
 
 

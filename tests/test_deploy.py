@@ -126,7 +126,7 @@ def test_dry_run_prints_the_plan_and_touches_nothing(tmp_path):
         json.dumps(
             {
                 "wifi": {"password": "w"},
-                "mqtt": {u: "x" for u in ("motor1", "motor2", "motor3", "imu", "host")},
+                "mqtt": {u: "x" for u in ("motor1", "motor2", "motor3", "imu", "imu2", "host")},
             }
         )
     )

@@ -9,6 +9,7 @@
     stewart cmd NODE|all home|idle|drive|stop|tune|reset|calibrate
     stewart jog LEG PULSES                one leg, from a homed board in IDLE
     stewart calibrate imu                 CALIB_STAT live until 3/3/3/3, then store the offsets
+    stewart calibrate platform|level      the platform as built (docs/CALIBRATION.md)
     stewart run                           the platform controller
     stewart record|replay|plot            recordings of the rig's topics
     stewart demo                          the whole platform emulated, compensating a sea
@@ -174,6 +175,13 @@ def cmd_jog(args):
 
 
 def cmd_calibrate(args):
+    if args.what in ("platform", "level"):  # docs/CALIBRATION.md
+        site = args.site or os.environ.get(SITE_ENV)
+        if not site:
+            print("calibrate %s: --site SITE (or $%s)" % (args.what, SITE_ENV), file=sys.stderr)
+            return 2
+        calibrate_cli = importlib.import_module("tools.rig.controller.calibrate_cli")
+        return calibrate_cli.run(args.what, site)
     bringup = _rig_module("bringup")
     with _link(args) as link:
         return bringup.calibrate_imu(link, node=args.node, force=args.force, timeout=args.timeout)
@@ -342,12 +350,15 @@ def build_parser():
 
     p = sub.add_parser(
         "calibrate",
-        help="calibrate the IMU: live CALIB_STAT, then store",
-        description="Show the BNO055's CALIB_STAT live until sys, gyro, accel "
+        help="calibrate an IMU (live CALIB_STAT, then store) or the platform as built",
+        description="imu: show the BNO055's CALIB_STAT live until sys, gyro, accel "
         "and mag are 3 each (gyro: still; accel: still on each of 6 faces; mag: "
-        "figure-eights), then have the board store the offsets.",
+        "figure-eights), then have the board store the offsets. platform: the boat still, "
+        "the controller visits poses and fits both IMUs (needs a top IMU); level: jog the "
+        "platform level against a spirit level and confirm. Both write "
+        "site/<rig>.calibration.json (docs/CALIBRATION.md).",
     )
-    p.add_argument("what", choices=["imu"])
+    p.add_argument("what", choices=["imu", "platform", "level"])
     p.add_argument("--node", help="the IMU board (default: the site's)")
     p.add_argument(
         "--force", action="store_true", help="store the offsets now, whatever CALIB_STAT says"

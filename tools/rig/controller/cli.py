@@ -14,6 +14,7 @@ import os
 import sys
 
 from tools.rig import site as site_mod
+from tools.rig.controller import calibration_file
 from tools.rig.controller.config import DEFAULTS, boards_from
 from tools.rig.controller.link import run_with_paho
 from tools.rig.controller.sequencer import PlatformController
@@ -85,6 +86,11 @@ def build_parser():
         help="motor boards (default: the site's, else motor1:1,2 motor2:3,4 motor3:5,6)",
     )
     ap.add_argument("--imu", help="the IMU board's node (default: the site's, else imu)")
+    ap.add_argument(
+        "--no-calibration",
+        action="store_true",
+        help="use the design's geometry, not the site's calibration file (docs/CALIBRATION.md)",
+    )
     ap.add_argument("--no-predict", action="store_true", help="no attitude prediction")
     ap.add_argument(
         "--no-predict-accel",
@@ -220,6 +226,7 @@ def config_from_args(args, environ=None):
         if broker is None:
             broker = (s.broker["host"], s.broker["port"])
         cfg["prefix"] = s.broker.get("prefix", "stewart")
+        cfg["rig"] = s.rig
         cfg["boards"] = [(b.node, b.legs) for b in s.boards if b.kind == "motor"]
         base, top = s.imu_board("base"), s.imu_board("top")
         if base is not None:
@@ -268,10 +275,18 @@ def main(argv=None):
         if not args.quiet or d["state"] in (State.STOPPED, State.ABORTED):
             print("controller | " + format_status(d), flush=True)
 
+    cal, note = None, "design (no site: no calibration)"
+    if args.site and not args.no_calibration:
+        cal, note = calibration_file.load_or_design(
+            calibration_file.path_beside(args.site), cfg.get("rig") or None
+        )
+
     def make(publish, now):
-        return PlatformController(
+        ctl = PlatformController(
             publish, now, cfg, on_status=on_status, log=lambda s: print(s, flush=True)
         )
+        ctl.use_calibration(cal, note)
+        return ctl
 
     auth = None
     if user:

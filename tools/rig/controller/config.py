@@ -15,6 +15,13 @@ DEFAULTS = {
     "residual_tau_s": 5.0,  # s: the measured tilt's mean (a low-pass)
     "residual_hz": 10.0,  # <prefix>/controller/residual
     "top_imu_silent_s": 0.5,  # the top IMU silent this long: not measured
+    # the slow trim (trim.py), in DRIVE with a top IMU
+    "trim": True,
+    "trim_tau_s": 30.0,  # s
+    "trim_rate_deg_s": 0.05,  # the fastest it moves, °/s each axis
+    "trim_limit_deg": 2.0,  # the furthest, ° each axis
+    "trim_disagree_deg": 3.0,  # the top IMU against the model beyond this: frozen
+    "rig": "",  # the rig's name (the site's): a calibration file must be this rig's
     # control law
     "reference": "level",  # "level" | "first" | "drive" (see the module docstring)
     "centre": "platform",  # "platform" | "base"

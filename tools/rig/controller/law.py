@@ -78,6 +78,7 @@ import math
 from tools.geometry import kinematics as K
 from tools.geometry import limiter as L
 from tools.rig.controller.config import DEFAULTS
+from tools.rig.controller.correction import PlateCorrection
 
 DEG = math.pi / 180.0
 INITIAL_LEAD_S = 0.03  # "auto" lead before the first round trip was measured
@@ -170,6 +171,7 @@ class ControlLaw:
         self.heading = self.heading_rate = self.turn_rate = 0.0
         self._heading_from_next = False  # start(): the next sample's heading is the reference
         self.limiter = L.PoseLimiter(self.l_min, self.l_max, self.v_max, lift=c["lift"])
+        self.correction = PlateCorrection()  # the calibration's and the trim's (correction.py)
         self._ramp = None  # (start offset, t0, ramp_s) while ramping in
         self._last_stamp = None
         self._omega_prev = None
@@ -257,6 +259,7 @@ class ControlLaw:
             if clamped[k] != rpy[k]:
                 rates[k] = 0.0
         pose = L.compensating_pose_rpy(clamped[0], clamped[1], clamped[2], heave, self.centre_z)
+        pose = self.correction.apply(pose)
         ang = (-rates[0], -rates[1], -rates[2])
         w = K.euler_rates_to_omega(pose, ang)
         rp = K.rot_xyz(pose[3], pose[4], pose[5])
@@ -264,6 +267,11 @@ class ControlLaw:
         wx = cross(w, rel)
         t_dot = (wx[0] - rp[2] * heave_rate, wx[1] - rp[5] * heave_rate, wx[2] - rp[8] * heave_rate)
         return L.to_offset(pose), (t_dot[0], t_dot[1], t_dot[2]) + ang, clamped
+
+    def pose_command(self, offset, rate, dt):
+        """A pose (offset from HOME, its rate) commanded as it is, through the limiter: a
+        calibration's (calibrate.py)."""
+        return Command(self.limiter.step(offset, rate, dt), (0.0, 0.0, 0.0), 0.0, 0.0, 1.0)
 
     # -- heave -----------------------------------------------------------------------------
     def heave_reset(self):

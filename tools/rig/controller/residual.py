@@ -7,8 +7,11 @@ SPEC §9.2), every one of its samples gives
     from the vertical) and its ZYX roll and pitch;
   - the top plate against the base: R_rel = R_baseᵀ · R_top, R_base = R_imu · M_baseᵀ (the
     base IMU's latest sample, its mounting from the calibration): roll and pitch;
-  - the model's disagreement: the angle between R_rel and the commanded pose's rotation
-    (what the controller believes the legs made; the trim freezes beyond a bound);
+  - the model's disagreement: the angle between the top plate's z axis measured and the one
+    the model expects, R_base · R_pose · ẑ (R_pose the commanded pose's rotation: what the
+    controller believes the legs made); gravity's direction only, no heading (the two chips'
+    headings are their magnetometers': not to be trusted against each other). The trim
+    freezes beyond a bound;
   - the mean tilt: the top plate's roll and pitch through a first-order low-pass
     (`residual_tau_s`), its tilt.
 The controller publishes them on <prefix>/controller/residual at `residual_hz` (the
@@ -30,10 +33,9 @@ def tilt_of(r):
     return math.acos(max(-1.0, min(1.0, r[8])))
 
 
-def angle_between(a, b):
-    """The rotation angle (rad) of aᵀ·b."""
-    d = K.mat_mul(K.transpose(a), b)
-    return math.acos(max(-1.0, min(1.0, 0.5 * (d[0] + d[4] + d[8] - 1.0))))
+def angle_of_axes(a, b):
+    """The angle (rad) between the z axes of rotations a and b (row-major 9-tuples)."""
+    return math.acos(max(-1.0, min(1.0, a[2] * b[2] + a[5] * b[5] + a[8] * b[8])))
 
 
 def imu_matrix(body):
@@ -61,6 +63,7 @@ class Residual:
         self.samples = 0
         self.bad = 0
         self.last_t = None
+        self.last_raw = None  # the top IMU's own R (no mounting taken out)
         self.top = None  # R_top (world)
         self.rel = None  # R_rel (base)
         self.disagreement = None  # rad
@@ -85,6 +88,7 @@ class Residual:
             self.bad += 1
             return
         dt = 0.0 if self.last_t is None else now - self.last_t
+        self.last_raw = r_imu
         self.samples += 1
         self.last_t = now
         top = self.top = K.mat_mul(r_imu, K.transpose(self.top_mounting))
@@ -103,7 +107,8 @@ class Residual:
             base = self.base_rotation(r_base_imu)
             self.rel = K.mat_mul(K.transpose(base), top)
             if pose is not None:
-                self.disagreement = angle_between(K.rot_xyz(pose[3], pose[4], pose[5]), self.rel)
+                model = K.mat_mul(base, K.rot_xyz(pose[3], pose[4], pose[5]))
+                self.disagreement = angle_of_axes(model, top)
 
     def mean_tilt(self):
         """The low-passed tilt (rad) of the top plate, or None."""

@@ -46,10 +46,12 @@ import math
 
 from tools.geometry import kinematics as K
 from tools.rig.controller.config import DEFAULTS, boards_from
+from tools.rig.controller.correction import BaseMounting, PlateCorrection
 from tools.rig.controller.law import ControlLaw
 from tools.rig.controller.residual import Residual
 from tools.rig.controller.speeds import learned_speeds, leg_speed_budgets
 from tools.rig.controller.states import State
+from tools.rig.controller.trim import Trim
 from tools.rig.controller.status import Rates, status_of
 from tools.rig.controller.watch import Heartbeats
 
@@ -119,6 +121,11 @@ class PlatformController:
                 c["top_imu_silent_s"],
                 1.0 / c["residual_hz"],
             )
+        self.trim = None
+        if self.residual is not None and c["trim"]:
+            self.trim = Trim(
+                c["trim_tau_s"], c["trim_rate_deg_s"], c["trim_limit_deg"], c["trim_disagree_deg"]
+            )
         self.leg_board = {leg: b for b in self.motors for leg in b.legs}
         self.p_state = {}  # leg -> (t, body)
         self.v_state = {}
@@ -137,7 +144,16 @@ class PlatformController:
         self.heartbeats = Heartbeats()
         self._let_in = False  # the last poll skipped its verdict after a stall of its own
         self.rates = Rates(now())
-        self.last_q = None  # the last IMU attitude
+        self.last_q = None  # the last IMU attitude (the base's: its mounting taken out)
+        self.last_raw_q = None  # ... as the IMU sent it
+        # the build as calibrated (docs/CALIBRATION.md; None: the design), and a procedure
+        # run in DRIVE instead of the compensation (calibrate.py; None: compensate)
+        self.calibration = None
+        self.calibration_note = "design (no calibration)"
+        self.base_mounting = BaseMounting()
+        self.procedure = None
+        self.procedure_result = None
+        self._procedure_t = None
         self._status_at = None
         # round trip per motor board, through its first leg: (set point, host time) sent,
         # and the recent round trips. Each board's control tick has its own phase, so the
@@ -155,6 +171,24 @@ class PlatformController:
                 self.imu.node,
             )
         )
+
+    def use_calibration(self, cal, note=None):
+        """Use a calibration_file.Calibration from now on (None: the design; `note`: why)."""
+        self.calibration = cal
+        if cal is None:
+            self.calibration_note = note or "design (no calibration)"
+            self.base_mounting = BaseMounting()
+            self.law.correction = PlateCorrection()
+            if self.residual is not None:
+                self.residual.set_mountings(self.base_mounting.m, K.rot_zyx(0.0, 0.0, 0.0))
+        else:
+            self.calibration_note = cal.describe()
+            self.base_mounting = BaseMounting(cal.base_imu)
+            self.law.correction = PlateCorrection(cal.plate)
+            if self.residual is not None:  # a level calibration found the top IMU on the plate
+                top = cal.top_imu if cal.method == "level" and cal.top_imu else (0.0, 0.0, 0.0)
+                self.residual.set_mountings(self.base_mounting.m, K.rot_zyx(*top))
+        self.log("controller: geometry: %s" % self.calibration_note)
 
     # -- outputs ---------------------------------------------------------------------------
     def publish(self, topic, body, retain=False):
@@ -552,6 +586,8 @@ class PlatformController:
             self.rates.count("bad_imu")
             return
         self.last_imu_t = now
+        self.last_raw_q = q
+        q, omega, acc = self.base_mounting.sample(q, omega, acc)
         self.last_q = q
         self.heartbeats.heard(self.imu.node, now)
         if self.state != State.DRIVE:
@@ -560,11 +596,30 @@ class PlatformController:
             return
         if self.holding_since is not None:
             self._resume(now)
+        if self.procedure is not None:
+            return self._procedure_step(stamp, now)
         cmd = self.law.step(q, omega, acc, stamp if stamp is not None else now)
         self.last_cmd = cmd
         dot = cmd.set_point_dot if self.cfg["feed_forward"] else None
         self._send_setpoints(cmd.set_point, dot, stamp if stamp is not None else now, now)
         self.rates.count("limited", 1 if cmd.limited.limited else 0)
+
+    def _procedure_step(self, stamp, now):
+        """A calibration's pose (calibrate.py) through the limiter; its result when done."""
+        t = stamp if stamp is not None else now
+        prev, self._procedure_t = self._procedure_t, t
+        dt = t - prev if prev is not None and 0 < t - prev <= 0.2 else self.cfg["nominal_dt"]
+        got = self.procedure.command(self, t)
+        if got is None:
+            try:
+                self.procedure_result = self.procedure.result(self.cfg.get("rig", ""))
+            except ValueError as e:
+                return self.abort(str(e))
+            return self.stop("calibrate %s done" % self.procedure.name)
+        cmd = self.law.pose_command(got[0], got[1], dt)
+        self.last_cmd = cmd
+        dot = cmd.set_point_dot if self.cfg["feed_forward"] else None
+        self._send_setpoints(cmd.set_point, dot, t, now)
 
     def _on_top_imu(self, body, now):
         r_base = None if self.last_q is None else K.quat_to_matrix(self.last_q)
@@ -572,6 +627,8 @@ class PlatformController:
             self.last_cmd.pose if self.last_cmd is not None and self.state == State.DRIVE else None
         )
         self.residual.on_sample(body, now, r_base, pose)
+        if self.trim is not None and pose is not None and self.procedure is None:
+            self.law.correction.set_trim(*self.trim.update(self.residual, now))
         if self.residual.due(now):
             d = self.residual.report(now)
             d["stamp"] = (body.get("header") or {}).get("stamp")

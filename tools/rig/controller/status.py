@@ -74,7 +74,11 @@ def status_of(ctl, now):
             "pitch": round(p / DEG, 3),
             "yaw": round(y / DEG, 3),
         }
+    d["calibration"] = ctl.calibration_note
+    d["plate_correction"] = ctl.law.correction.degrees()
     d["residual"] = not_measured() if ctl.residual is None else ctl.residual.report(now)
+    if ctl.trim is not None:
+        d["trim"] = ctl.trim.report(ctl.residual, now)
     cmd = ctl.last_cmd
     if cmd is not None and ctl.state in (State.DRIVE, State.STOPPED, State.ABORTED):
         pose = cmd.pose
@@ -124,6 +128,16 @@ def format_status(d):
     res = d.get("residual") or {}
     if res.get("measured"):
         out.append("top tilt %.3f° (mean %.3f°)" % (res["tilt_deg"], res["mean_tilt_deg"]))
+    trim = d.get("trim")
+    if trim:
+        out.append(
+            "trim %s"
+            % (
+                "FROZEN: " + trim["frozen"]
+                if trim["frozen"]
+                else "%+.3f %+.3f°" % (trim["roll_deg"], trim["pitch_deg"])
+            )
+        )
     out.append("imu %.0f/s sp %.0f/s" % (d["imu_hz"], d["setpoints_hz"]))
     if d.get("hold_hz"):
         out.append("HOLD %.0f/s" % d["hold_hz"])

@@ -1,0 +1,400 @@
+"""The platform's calibrations (docs/CALIBRATION.md): `calibrate platform` (both IMUs, the
+boat still) and `calibrate level` (a spirit level, no top IMU needed). Each is a procedure
+the controller runs in DRIVE instead of the compensation (PlatformController.procedure):
+command(ctl, now) gives the pose to command (through the limiter) or None when it is done;
+result() then gives a calibration_file.Calibration and the fit's report.
+
+PlatformCalibration. The controller visits STATIONS (platform poses, XYZ angles about home:
+tilts both ways about both axes, yaws, mixed), moving MOVE_S between them (smoothstep, its
+rate fed forward), settling SETTLE_S, then averaging AVERAGE_S: the base IMU's R_b, the top
+IMU's R_t (their latest samples, at every base sample) and the six legs' counts. With the
+boat still, R_b = B·M_b and R_t = B·R_k·E_k·M_t (B the boat, M_b and M_t the mountings, R_k
+the design's rotation for the counts, E_k the build's error there), so
+    Y_k = R_bᵀ·R_t = M_bᵀ·R_k·N,   N = E·M_t
+when E_k is about constant (within the ±5° the legs reach). Least squares (Gauss-Newton on
+the rotation vectors of M_b and N; residual: the rotation vector of Y_modelᵀ·Y_k, 3 per
+station) gives M_b whole (the stations' axes seen in the base IMU's frame: its yaw too) and
+N. Not separable: E from M_t (one constant rotation: the top plate's tilt from the leg
+offsets and joint errors, and the top IMU's on the plate, are one), the leg offsets and joints
+one by one, heights and positions (no IMU sees them). The controller then takes M_b out of
+every base sample and tilts every commanded pose by the correction C with C·N·ẑ = ẑ: the top
+IMU is held level (and with it what is mounted with it, the sensor head).
+
+LevelCalibration. The operator jogs the platform (jog(droll, dpitch)) until a spirit level on
+the top plate reads level, then confirm(); the controller averages R_b and the counts for
+AVERAGE_S and stores the base IMU's mounting tilt M_b that makes that pose level:
+M_bᵀ·(R_k·ẑ) = R_bᵀ·ẑ, the smallest such rotation (its yaw is not observable: 0). With a top
+IMU it also stores that IMU's mounting tilt on the (level) plate.
+"""
+
+import math
+
+from tools.geometry import kinematics as K
+from tools.rig.controller.calibration_file import Calibration
+
+DEG = math.pi / 180.0
+# platform poses (phi, theta, psi; degrees about home): within the ±5°/±10° the legs reach
+STATIONS_DEG = (
+    (0.0, 0.0, 0.0),
+    (4.0, 0.0, 0.0),
+    (-4.0, 0.0, 0.0),
+    (0.0, 4.0, 0.0),
+    (0.0, -4.0, 0.0),
+    (3.0, 0.0, 8.0),
+    (0.0, 3.0, -8.0),
+    (-3.0, 0.0, -8.0),
+    (0.0, -3.0, 8.0),
+    (2.5, 2.5, 0.0),
+    (-2.5, -2.5, 0.0),
+    (0.0, 0.0, 8.0),
+    (0.0, 0.0, -8.0),
+    (0.0, 0.0, 0.0),
+)
+MOVE_S = 1.2  # between stations (8° in 1.2 s: at most 10°/s, within the legs' speed)
+SETTLE_S = 0.8  # the legs stand, the IMUs' fusion follows
+AVERAGE_S = 2.0
+ITERATIONS = 10
+PARAMETERS = 5  # N's rotation vector, the base's vertical's tilt
+UP = (0.0, 0.0, 1.0)
+
+
+def _unit(v):
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    return (v[0] / n, v[1] / n, v[2] / n)
+
+
+def _move(start, goal, t, move_s):
+    """(offset, rate) t s into a smoothstep move from `start` to `goal` (6-vectors)."""
+    x = min(max(t / move_s, 0.0), 1.0)
+    f, df = x * x * (3 - 2 * x), 6 * x * (1 - x) / move_s
+    return (
+        tuple(start[i] + f * (goal[i] - start[i]) for i in range(6)),
+        tuple(df * (goal[i] - start[i]) for i in range(6)),
+    )
+
+
+def exp_rot(v):
+    """Rotation matrix (row-major 9-tuple) of the rotation vector v (rad)."""
+    a = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if a < 1e-15:
+        return (1.0, -v[2], v[1], v[2], 1.0, -v[0], -v[1], v[0], 1.0)
+    s = math.sin(0.5 * a) / a
+    return K.quat_to_matrix((math.cos(0.5 * a), v[0] * s, v[1] * s, v[2] * s))
+
+
+def log_rot(r):
+    """The rotation vector (rad) of a rotation matrix (row-major 9-tuple; angle < π)."""
+    c = max(-1.0, min(1.0, 0.5 * (r[0] + r[4] + r[8] - 1.0)))
+    a = math.acos(c)
+    v = (r[7] - r[5], r[2] - r[6], r[3] - r[1])
+    k = 0.5 if a < 1e-9 else 0.5 * a / math.sin(a)
+    return (k * v[0], k * v[1], k * v[2])
+
+
+def mean_rotation(total, n):
+    """The rotation nearest the mean of n rotations (`total`: their sum, row-major 9): the
+    mean's quaternion (Shepperd), normalised."""
+    q = K.quat_normalize(_quat_of([v / n for v in total]))
+    return K.quat_to_matrix(q)
+
+
+def _quat_of(r):
+    tr = r[0] + r[4] + r[8]
+    if tr > 0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        return (0.25 * s, (r[7] - r[5]) / s, (r[2] - r[6]) / s, (r[3] - r[1]) / s)
+    if r[0] > r[4] and r[0] > r[8]:
+        s = 2.0 * math.sqrt(1.0 + r[0] - r[4] - r[8])
+        return ((r[7] - r[5]) / s, 0.25 * s, (r[1] + r[3]) / s, (r[2] + r[6]) / s)
+    if r[4] > r[8]:
+        s = 2.0 * math.sqrt(1.0 + r[4] - r[0] - r[8])
+        return ((r[2] - r[6]) / s, (r[1] + r[3]) / s, 0.25 * s, (r[5] + r[7]) / s)
+    s = 2.0 * math.sqrt(1.0 + r[8] - r[0] - r[4])
+    return ((r[3] - r[1]) / s, (r[2] + r[6]) / s, (r[5] + r[7]) / s, 0.25 * s)
+
+
+def level_tilt(v):
+    """(roll, pitch) of C = Rz·Ry·Rx(roll, pitch, 0) with C·v = ẑ (v a unit vector)."""
+    return math.atan2(v[1], v[2]), -math.asin(max(-1.0, min(1.0, v[0])))
+
+
+def tilt_between(u, v):
+    """The smallest rotation taking unit vector u to v (row-major 9-tuple)."""
+    c = (u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0])
+    s = math.sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2])
+    d = u[0] * v[0] + u[1] * v[1] + u[2] * v[2]
+    if s < 1e-15:
+        return exp_rot((0.0, 0.0, 0.0))
+    a = math.atan2(s, d)
+    return exp_rot((c[0] / s * a, c[1] / s * a, c[2] / s * a))
+
+
+def _rpy(r):
+    return K.zyx_from_matrix(r)
+
+
+class _Average:
+    """Sums of rotations and counts over a station's averaging window."""
+
+    def __init__(self):
+        self.n = self.n_top = 0
+        self.base = [0.0] * 9
+        self.top = [0.0] * 9
+        self.counts = [0.0] * 6
+
+    def add(self, r_base, r_top, counts):
+        self.n += 1
+        for k in range(9):
+            self.base[k] += r_base[k]
+        if r_top is not None:
+            self.n_top += 1
+            for k in range(9):
+                self.top[k] += r_top[k]
+        for i in range(6):
+            self.counts[i] += counts[i]
+
+    def pose(self):
+        """The design's pose for the mean counts (forward kinematics)."""
+        pose, (_, _, ok) = K.forward(K.lengths_from_pulses([c / self.n for c in self.counts]))
+        return pose if ok else None
+
+
+def counts_of(ctl):
+    """The six legs' latest process values (pulses), or None."""
+    out = []
+    for leg in range(1, 7):
+        st = ctl.p_state.get(leg)
+        pv = st[1].get("process_value") if st is not None else None
+        if not isinstance(pv, (int, float)):
+            return None
+        out.append(float(pv))
+    return out
+
+
+class PlatformCalibration:
+    """calibrate platform (see the module docstring)."""
+
+    name = "platform"
+
+    def __init__(
+        self, stations_deg=STATIONS_DEG, move_s=MOVE_S, settle_s=SETTLE_S, average_s=AVERAGE_S
+    ):
+        self.stations = [(0.0, 0.0, 0.0) + tuple(a * DEG for a in s) for s in stations_deg]
+        self.move_s, self.settle_s, self.average_s = move_s, settle_s, average_s
+        self.period = move_s + settle_s + average_s
+        self.averages = [_Average() for _ in self.stations]
+        self.t0 = None
+        self.done = False
+        self.duration_s = self.period * len(self.stations)
+
+    def _at(self, t):
+        """(station index, phase, time in phase) at t since the start."""
+        k = int(t // self.period)
+        x = t - k * self.period
+        if x < self.move_s:
+            return k, "move", x
+        if x < self.move_s + self.settle_s:
+            return k, "settle", x - self.move_s
+        return k, "average", x - self.move_s - self.settle_s
+
+    def command(self, ctl, now):
+        """The pose offset and its rate now (None when done); averages what came in."""
+        if self.t0 is None:
+            self.t0, self.start = now, ctl.law.limiter.prev  # from where the legs are parked
+        k, phase, x = self._at(now - self.t0)
+        if k >= len(self.stations):
+            self.done = True
+            return None
+        goal = self.stations[k]
+        if phase == "move":
+            return _move(self.stations[k - 1] if k else self.start, goal, x, self.move_s)
+        if phase == "average":
+            self._sample(ctl, k)
+        return goal, (0.0,) * 6
+
+    def _sample(self, ctl, k):
+        counts = counts_of(ctl)
+        if ctl.last_raw_q is None or counts is None:
+            return
+        top = ctl.residual.last_raw if ctl.residual is not None else None
+        if top is None or not ctl.residual.fresh(ctl.now()):
+            return
+        self.averages[k].add(K.quat_to_matrix(ctl.last_raw_q), top, counts)
+
+    # -- the fit ---------------------------------------------------------------------------
+    def observations(self):
+        """(g_b, [(R_k, g_k)]): the vertical in the base IMU's frame (mean over the stations)
+        and, per station with data, the design's rotation for the counts and the vertical in
+        the top IMU's frame."""
+        obs, gb, n = [], [0.0, 0.0, 0.0], 0
+        for a in self.averages:
+            if a.n == 0:
+                continue
+            pose = a.pose()
+            if pose is None:
+                continue
+            rb, rt = mean_rotation(a.base, a.n), mean_rotation(a.top, a.n_top)
+            for i, v in enumerate(K.mat_vec(K.transpose(rb), UP)):
+                gb[i] += v
+            n += 1
+            obs.append((K.rot_xyz(pose[3], pose[4], pose[5]), K.mat_vec(K.transpose(rt), UP)))
+        return _unit(gb) if n else None, obs
+
+    @staticmethod
+    def residuals(x, obs):
+        """g_k - Nᵀ·R_kᵀ·u per station (x: N's rotation vector, u's tilt (about x, y))."""
+        nt = K.transpose(exp_rot(x[:3]))
+        u = K.mat_vec(exp_rot((x[3], x[4], 0.0)), UP)
+        out = []
+        for rk, gk in obs:
+            m = K.mat_vec(nt, K.mat_vec(K.transpose(rk), u))
+            out.extend((gk[0] - m[0], gk[1] - m[1], gk[2] - m[2]))
+        return out
+
+    def fit(self, obs):
+        """(x, residuals, JᵀJ) of the least squares (Gauss-Newton, numeric Jacobian)."""
+        n = PARAMETERS
+        x = [0.0] * n
+        h = 1e-7
+        jtj = None
+        for _ in range(ITERATIONS):
+            r = self.residuals(x, obs)
+            jac = []
+            for j in range(n):
+                xp = list(x)
+                xp[j] += h
+                rp = self.residuals(xp, obs)
+                jac.append([(rp[i] - r[i]) / h for i in range(len(r))])  # column j
+            jtj = [[sum(a * b for a, b in zip(jac[i], jac[j])) for j in range(n)] for i in range(n)]
+            jtr = [sum(a * b for a, b in zip(jac[i], r)) for i in range(n)]
+            dx = K.solve(jtj, [-v for v in jtr])
+            x = [x[i] + dx[i] for i in range(n)]
+            if max(abs(v) for v in dx) < 1e-12:
+                break
+        return x, self.residuals(x, obs), jtj
+
+    def result(self, rig=""):
+        """(Calibration, report dict); ValueError if too few stations had data."""
+        gb, obs = self.observations()
+        if len(obs) < 4:
+            raise ValueError(
+                "calibrate platform: only %d of %d stations averaged (is the top IMU "
+                "streaming?)" % (len(obs), len(self.stations))
+            )
+        x, r, jtj = self.fit(obs)
+        n, m = PARAMETERS, len(r)
+        ssr = sum(v * v for v in r)
+        sigma2 = ssr / max(m - 2 * len(obs) // 3 - n, 1)  # a unit vector: 2 of its 3 count
+        try:
+            cov = [K.solve(jtj, [1.0 if i == j else 0.0 for i in range(n)]) for j in range(n)]
+            sd = [math.sqrt(max(cov[j][j] * sigma2, 0.0)) / DEG for j in range(n)]
+        except ValueError:
+            sd = [float("inf")] * n
+        eig = K.sym_eigenvalues(jtj)
+        big = eig[-1]
+        weak = [name for name, e in zip(("N", "N", "N", "u", "u"), eig) if e < 1e-6 * big]
+        top = exp_rot(x[:3])
+        u = K.mat_vec(exp_rot((x[3], x[4], 0.0)), UP)
+        mb = tilt_between(gb, u)  # M_b·g_b = u: its tilt (its yaw: unobservable, 0)
+        br, bp, _ = _rpy(mb)
+        plate = level_tilt(K.mat_vec(top, UP))
+        cal = Calibration((br, bp, 0.0), plate, _rpy(top), "platform", rig)
+        report = {
+            "stations": len(obs),
+            "samples": sum(a.n for a in self.averages),
+            "residual_rms_deg": round(math.asin(min(1.0, math.sqrt(ssr / m))) / DEG, 5),
+            "sd_deg": {
+                "top_through_plate_rotvec": [round(v, 5) for v in sd[:3]],
+                "base_vertical": [round(v, 5) for v in sd[3:]],
+            },
+            "condition": round(math.sqrt(big / eig[0]), 1) if eig[0] > 0 else None,
+            "weak": weak,
+            "observable": [
+                "base IMU mounting (roll, pitch)",
+                "top IMU through the top plate (roll, pitch, yaw)",
+            ],
+            "not_observable": [
+                "base IMU mounting yaw (the base does not turn while the boat is still)",
+                "the top IMU's tilt on the plate apart from the plate's own "
+                "(calibrate level separates them)",
+                "the leg offsets and joint errors one by one (only their tilt of the plate)",
+                "heights and positions",
+            ],
+        }
+        cal.fit = report
+        return cal, report
+
+
+class LevelCalibration:
+    """calibrate level (see the module docstring): jog(), confirm(), then it averages."""
+
+    name = "level"
+    JOG_LIMIT = 5.0 * DEG
+
+    def __init__(self, average_s=AVERAGE_S, start=(0.0, 0.0), move_s=MOVE_S):
+        self.average_s = average_s
+        self.move_s = move_s
+        self.roll, self.pitch = start
+        self.t0 = None
+        self.confirmed_at = None
+        self.average = _Average()
+        self.done = False
+
+    def jog(self, droll, dpitch):
+        """Tilt the platform by (droll, dpitch) rad (before confirm())."""
+        if self.confirmed_at is None:
+            lim = self.JOG_LIMIT
+            self.roll = min(max(self.roll + droll, -lim), lim)
+            self.pitch = min(max(self.pitch + dpitch, -lim), lim)
+
+    def confirm(self):
+        self.confirmed_at = -1.0  # from the next command on
+
+    def command(self, ctl, now):
+        if self.t0 is None:
+            self.t0, self.start = now, ctl.law.limiter.prev
+        goal = (0.0, 0.0, 0.0, self.roll, self.pitch, 0.0)
+        if now - self.t0 < self.move_s:  # from where the legs are parked
+            return _move(self.start, goal, now - self.t0, self.move_s)
+        if self.confirmed_at is not None:
+            if self.confirmed_at < 0:
+                self.confirmed_at = now
+            elif now - self.confirmed_at >= self.average_s:
+                self.done = True
+                return None
+            counts = counts_of(ctl)
+            if ctl.last_raw_q is not None and counts is not None:
+                top = None
+                if ctl.residual is not None and ctl.residual.fresh(now):
+                    top = ctl.residual.last_raw
+                self.average.add(K.quat_to_matrix(ctl.last_raw_q), top, counts)
+        return goal, (0.0,) * 6
+
+    def result(self, rig=""):
+        a = self.average
+        pose = a.pose() if a.n else None
+        if pose is None:
+            raise ValueError("calibrate level: nothing averaged (no IMU data or leg states)")
+        rb = mean_rotation(a.base, a.n)
+        rk = K.rot_xyz(pose[3], pose[4], pose[5])
+        zb = K.mat_vec(K.transpose(rb), (0.0, 0.0, 1.0))  # the vertical in the IMU's frame
+        # M_bᵀ·(R_k·ẑ) = zb: M_b the smallest rotation taking zb to R_k·ẑ
+        mb = tilt_between(zb, K.mat_vec(rk, (0.0, 0.0, 1.0)))
+        top = None
+        if a.n_top:
+            base = K.mat_mul(rb, K.transpose(mb))
+            plate = K.mat_mul(base, rk)
+            top = K.mat_mul(K.transpose(plate), mean_rotation(a.top, a.n_top))
+            r, p, _ = _rpy(top)
+            top = (r, p, 0.0)
+        r, p, _ = _rpy(mb)
+        cal = Calibration((r, p, 0.0), (0.0, 0.0), top, "level", rig)
+        report = {
+            "samples": a.n,
+            "pose_deg": [round(v / DEG, 4) for v in pose[3:]],
+            "observable": ["base IMU mounting (roll, pitch)"]
+            + (["top IMU mounting on the plate (roll, pitch)"] if top else []),
+            "not_observable": ["base IMU mounting yaw", "the leg offsets and joints one by one"],
+        }
+        cal.fit = report
+        return cal, report

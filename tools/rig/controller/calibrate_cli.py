@@ -1,0 +1,132 @@
+"""`stewart calibrate platform` and `stewart calibrate level` (docs/CALIBRATION.md): the
+controller over paho with a calibration procedure (calibrate.py) in place of the
+compensation; the result written beside the site (site/<rig>.calibration.json).
+
+    stewart calibrate platform --site site/thesis-rig.json     # the boat still, a top IMU
+    stewart calibrate level --site site/thesis-rig.json        # a spirit level on the plate
+
+calibrate level reads the operator's jogs from the terminal, one per line: `r+0.05` (roll
+by +0.05°), `p-0.1` (pitch), `ok` (the spirit level reads level: average and store), `q`
+(give up, nothing stored).
+"""
+
+import math
+import re
+import sys
+import threading
+
+from tools.rig import site as site_mod
+from tools.rig.controller import calibration_file
+from tools.rig.controller.calibrate import LevelCalibration, PlatformCalibration
+from tools.rig.controller.cli import ConfigError, build_parser, config_from_args
+from tools.rig.controller.link import run_with_paho
+from tools.rig.controller.sequencer import PlatformController
+from tools.rig.controller.status import format_status
+
+JOG = re.compile(r"^\s*([rp])\s*([+-]\s*\d+(?:\.\d*)?)\s*$")
+JOG_HELP = "jog: r+0.05 / p-0.1 (degrees), ok when the spirit level reads level, q to give up"
+
+
+def parse_jog(line):
+    """(droll, dpitch) rad, "ok", "quit" or None (not understood) from an operator's line."""
+    text = line.strip().lower()
+    if text in ("ok", "y", "yes"):
+        return "ok"
+    if text in ("q", "quit"):
+        return "quit"
+    m = JOG.match(text)
+    if not m:
+        return None
+    d = math.radians(float(m.group(2).replace(" ", "")))
+    return (d, 0.0) if m.group(1) == "r" else (0.0, d)
+
+
+def _operator(procedure, ctl_box, lines, out):
+    """Feeds the operator's lines to a LevelCalibration (a reader thread)."""
+    out(JOG_HELP)
+    for line in lines:
+        got = parse_jog(line)
+        if got is None:
+            out("not understood: %r (%s)" % (line.strip(), JOG_HELP))
+        elif got == "quit":
+            if ctl_box:
+                ctl_box[0].stop("calibrate level: given up by the operator")
+            return
+        elif got == "ok":
+            procedure.confirm()
+            out("confirmed: averaging %.0f s" % procedure.average_s)
+            return
+        else:
+            procedure.jog(*got)
+            out(
+                "platform at roll %+.3f° pitch %+.3f°"
+                % tuple(math.degrees(v) for v in (procedure.roll, procedure.pitch))
+            )
+
+
+def run(what, site_path, out=print, lines=None):
+    """Calibrate (`what`: "platform" or "level") the rig of `site_path`; returns the exit
+    code (0: stored)."""
+    args = build_parser().parse_args(["--site", site_path, "--quiet"])
+    try:
+        cfg, (host, port), user, password = config_from_args(args)
+        rig = site_mod.load(site_path).rig
+    except (ConfigError, site_mod.SiteError) as e:
+        out("calibrate %s: %s" % (what, e))
+        return 2
+    if what == "platform" and not cfg.get("top_imu"):
+        out(
+            'calibrate platform needs a top IMU (a board with "mount": "top" in %s); '
+            "without one: stewart calibrate level" % site_path
+        )
+        return 2
+    cfg.update(rig=rig, trim=False)
+    procedure = PlatformCalibration() if what == "platform" else LevelCalibration()
+    box = []
+
+    def make(publish, now):
+        ctl = PlatformController(publish, now, cfg, log=out)
+        ctl.procedure = procedure
+        ctl.on_status = lambda d: d["state"] in ("STOPPED", "ABORTED") and out(format_status(d))
+        box.append(ctl)
+        return ctl
+
+    if what == "level":
+        threading.Thread(
+            target=_operator, args=(procedure, box, lines or sys.stdin, out), daemon=True
+        ).start()
+    else:
+        out(
+            "calibrate platform: %d poses, about %.0f s, the boat still"
+            % (len(procedure.stations), procedure.duration_s)
+        )
+    code = run_with_paho(make, host, port, user, password, prefix=cfg["prefix"])
+    ctl = box[0] if box else None
+    if code != 0 or ctl is None or ctl.procedure_result is None:
+        out("calibrate %s: nothing stored (%s)" % (what, ctl.reason if ctl else "no controller"))
+        return 1
+    cal, report = ctl.procedure_result
+    path = calibration_file.save(cal, calibration_file.path_beside(site_path))
+    for line in describe(cal, report):
+        out(line)
+    out("calibration written to %s: `stewart run` uses it from now on" % path)
+    return 0
+
+
+def describe(cal, report):
+    """Lines for a person: what was found, how well, what could not be seen."""
+    d = cal.as_dict()
+    lines = [
+        "base IMU mounting roll %+.3f pitch %+.3f yaw %+.3f°" % tuple(d["base_imu_deg"]),
+        "plate correction roll %+.3f pitch %+.3f°" % tuple(d["plate_deg"]),
+    ]
+    if d["top_imu_deg"] is not None:
+        lines.append("top IMU roll %+.3f pitch %+.3f yaw %+.3f°" % tuple(d["top_imu_deg"]))
+    if "residual_rms_deg" in report:
+        lines.append(
+            "fit: %d stations, residual %.4f° rms, condition %s"
+            % (report["stations"], report["residual_rms_deg"], report["condition"])
+        )
+    lines.append("observable: " + "; ".join(report["observable"]))
+    lines.append("not observable: " + "; ".join(report["not_observable"]))
+    return lines

@@ -1,0 +1,171 @@
+"""The platform's calibration file: what `stewart calibrate platform|level` found, kept beside
+the site (site/<rig>.calibration.json) and used by the controller from then on
+(docs/CALIBRATION.md).
+
+    {"kind": "stewart-calibration", "version": 1, "rig": "thesis-rig",
+     "method": "platform" | "level", "created": "2026-12-25T03:10:00Z",
+     "base_imu_deg": [roll, pitch, yaw],       # the base IMU's mounting on the base
+     "plate_deg": [roll, pitch],               # the top plate's correction (see below)
+     "top_imu_deg": [roll, pitch, yaw] | null, # the top IMU's mounting, as seen through the plate
+     "fit": {...}}                             # residual, confidence, observability (reported)
+
+Angles in degrees, ZYX (roll, pitch, yaw) mountings as host_emulator.build's. `plate_deg`:
+the constant tilt the controller adds to every commanded pose (the compensating pose's
+rotation times Rz·Ry·Rx of it): what levels the top plate (calibrate level) or the top IMU
+(calibrate platform) when the base is level.
+
+load() checks the file against SCHEMA (jsonschema, as the site's); a missing file gives
+None (the design), a corrupt one, another rig's or another kind's raises CalibrationError
+with a message that says what is wrong: the controller then says so and uses the design.
+"""
+
+import datetime
+import json
+import math
+import pathlib
+
+import jsonschema
+
+KIND = "stewart-calibration"
+VERSION = 1
+LIMIT_DEG = 10.0  # no mounting or correction is this far off: a file saying so is wrong
+
+_ANGLE = {"type": "number", "minimum": -LIMIT_DEG, "maximum": LIMIT_DEG}
+_RPY = {"type": "array", "items": _ANGLE, "minItems": 3, "maxItems": 3}
+SCHEMA = {
+    "type": "object",
+    "required": ["kind", "version", "rig", "method", "created", "base_imu_deg", "plate_deg"],
+    "additionalProperties": False,
+    "properties": {
+        "kind": {"const": KIND},
+        "version": {"const": VERSION},
+        "rig": {"type": "string", "minLength": 1},
+        "method": {"enum": ["platform", "level"]},
+        "created": {"type": "string", "minLength": 1},
+        "base_imu_deg": _RPY,
+        "plate_deg": {"type": "array", "items": _ANGLE, "minItems": 2, "maxItems": 2},
+        "top_imu_deg": {"oneOf": [_RPY, {"type": "null"}]},
+        "fit": {"type": "object"},
+        "_comment": {"type": "string"},
+    },
+}
+DEG = math.pi / 180.0
+
+
+class CalibrationError(ValueError):
+    """The calibration file cannot be used; the message says why."""
+
+
+class Calibration:
+    """A calibration in radians: base_imu (roll, pitch, yaw), plate (roll, pitch), top_imu
+    (roll, pitch, yaw) or None; method, created, rig, fit, path."""
+
+    def __init__(
+        self, base_imu, plate, top_imu=None, method="platform", rig="", created=None, fit=None
+    ):
+        self.base_imu = tuple(base_imu)
+        self.plate = tuple(plate)
+        self.top_imu = None if top_imu is None else tuple(top_imu)
+        self.method = method
+        self.rig = rig
+        self.created = created or datetime.datetime.now(datetime.timezone.utc).strftime(
+            "%Y-%m-%dT%H:%M:%SZ"
+        )
+        self.fit = fit or {}
+        self.path = None
+
+    def as_dict(self):
+        def deg(v):
+            return [round(x / DEG, 5) for x in v]
+
+        return {
+            "kind": KIND,
+            "version": VERSION,
+            "rig": self.rig,
+            "method": self.method,
+            "created": self.created,
+            "base_imu_deg": deg(self.base_imu),
+            "plate_deg": deg(self.plate),
+            "top_imu_deg": None if self.top_imu is None else deg(self.top_imu),
+            "fit": self.fit,
+        }
+
+    @classmethod
+    def from_dict(cls, d):
+        top = d.get("top_imu_deg")
+        return cls(
+            [v * DEG for v in d["base_imu_deg"]],
+            [v * DEG for v in d["plate_deg"]],
+            None if top is None else [v * DEG for v in top],
+            d["method"],
+            d["rig"],
+            d["created"],
+            d.get("fit"),
+        )
+
+    def describe(self):
+        """One line for the status and the log."""
+        return "%s calibration of %s, %s (%s)" % (
+            self.method,
+            self.rig,
+            self.created,
+            self.path or "not saved",
+        )
+
+
+def path_beside(site_path):
+    """site/<rig>.json -> site/<rig>.calibration.json."""
+    p = pathlib.Path(site_path)
+    stem = p.name[: -len(".json")] if p.name.endswith(".json") else p.name
+    return p.with_name(stem + ".calibration.json")
+
+
+def save(cal, path):
+    path = pathlib.Path(path)
+    path.write_text(json.dumps(cal.as_dict(), indent=2) + "\n")
+    cal.path = str(path)
+    return path
+
+
+def load(path, rig=None):
+    """The calibration at `path` (None if there is none); CalibrationError if it is corrupt,
+    not a calibration, or another rig's (`rig`: the site's)."""
+    path = pathlib.Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None
+    except OSError as e:
+        raise CalibrationError("%s cannot be read: %s" % (path, e.strerror or e)) from None
+    try:
+        raw = json.loads(text)
+    except ValueError as e:
+        raise CalibrationError("%s is not valid JSON (%s)" % (path, e)) from None
+    if not isinstance(raw, dict) or raw.get("kind") != KIND:
+        raise CalibrationError('%s is not a calibration file (no "kind": "%s")' % (path, KIND))
+    problems = sorted(
+        jsonschema.Draft202012Validator(SCHEMA).iter_errors(raw), key=lambda e: list(e.path)
+    )
+    if problems:
+        e = problems[0]
+        where = ".".join(str(p) for p in e.absolute_path) or "(top level)"
+        raise CalibrationError("%s: %s: %s" % (path, where, e.message))
+    if rig is not None and raw["rig"] != rig:
+        raise CalibrationError(
+            "%s is the calibration of rig %r, not of %r" % (path, raw["rig"], rig)
+        )
+    cal = Calibration.from_dict(raw)
+    cal.path = str(path)
+    return cal
+
+
+def load_or_design(path, rig=None):
+    """(Calibration or None, a line for the log): a file that cannot be used is refused with
+    its reason, and the design is used."""
+    try:
+        cal = load(path, rig)
+    except CalibrationError as e:
+        return None, "design: calibration refused: %s" % e
+    if cal is None:
+        return None, "design (no calibration at %s)" % path
+    return cal, cal.describe()
