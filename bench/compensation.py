@@ -24,6 +24,10 @@ it prints the rms and peak residual tilt of the platform in the world, the compe
 1 − rms(platform tilt)/rms(boat tilt), the peak leg speed used, the latency p50/p99 from the
 IMU's read of a sample to the PWM update it causes, and how fast the emulator ran.
 
+Then the platform as built (bench/calibration.py, seed 1, realistic actuators, 20 ms, both seas):
+as designed, as built uncalibrated, after `calibrate platform`, after `calibrate level`, with
+the trim only: ratio and mean tilt.
+
 Then, in real time over a real Mosquitto (four board processes, the controller over paho;
 tools/dev/demo.py's run_realtime): this project's defaults on the sine sea with no added latency,
 for the latency p50/p99 through a real broker.
@@ -77,6 +81,7 @@ def one_run(args):
             motor_gains=c["motor_gains"],
             actuators=actuators,
             nominal_mm_s=nominal,
+            build="designed",  # the control as designed; the build's errors: the rows below
         )
     try:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -103,6 +108,18 @@ def one_run(args):
         drive_speed=drive_virtual / (t2 - t1),
     )
     return r
+
+
+def built_rows(seconds, jobs):
+    """bench/calibration.py's cases for SEED on both seas, its table printed."""
+    sys.path.insert(0, str(ROOT / "bench"))
+    import calibration as CAL
+
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        platform, level = pool.map(CAL.calibrate_pair, [(SEED, "platform"), (SEED, "level")])
+        cals = {"calibrate platform": platform[0], "calibrate level": level[0]}
+        runs = [(SEED, s, c, cals.get(c), seconds) for s in SEAS for c in CAL.CASES]
+        CAL.print_table(list(pool.map(CAL.compensate, runs)))
 
 
 def realtime_row(seconds):
@@ -236,6 +253,12 @@ def main(argv=None):
         "20 ms): %.1f× real time while compensating, %.1f× over the whole run"
         % (solo["drive_speed"], solo["speed"])
     )
+    print()
+    print(
+        "# the platform as built (bench/calibration.py), seed %d, %g s per run"
+        % (SEED, args.seconds)
+    )
+    built_rows(args.seconds, args.jobs)
     if args.no_realtime:
         return 0
     print()

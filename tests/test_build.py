@@ -148,3 +148,17 @@ def test_without_a_top_imu_the_residual_is_not_measured():
     _, ctl = _run("designed", False, seconds=0.5)
     d = ctl.status()["residual"]
     assert d == {"measured": False, "why": "no top IMU (config top_imu)"}
+
+
+def test_recordings_carry_the_residual_measured():
+    from tools.rig.recording import channels as C
+    from tools.rig.recording.derived import Derived
+
+    body = {"measured": True, "node": "imu2", "tilt_deg": 0.1, "stamp": 1.0}
+    out = Derived(foxglove=False).on_message("controller/residual", body, 5)
+    assert [(spec.topic, json.loads(data)) for spec, data, _ in out] == [
+        ("/residual/measured", body)
+    ]
+    assert C.is_controller_output("controller/residual")
+    assert C.mqtt_schema("imu2")[0] == "sensor_msgs/Imu"
+    assert C.mqtt_schema("imu2/mag")[0] == "sensor_msgs/MagneticField"

@@ -13,6 +13,12 @@ One concept per module:
     speeds.py     the legs' speed budget from what the boards learned
     watch.py      the heartbeats: when each board's stream was last heard
     status.py     the status dict and its one-line text
+    residual.py   the residual measured: the top plate's tilt from a top IMU
+    correction.py the build as calibrated: the base IMU's mounting, the plate's tilt
+    calibrate.py  calibrate platform / level: the procedures and the fit
+    calibration_file.py  the calibration file beside the site (checked, or refused)
+    calibrate_cli.py     stewart calibrate platform|level
+    trim.py       the slow trim in DRIVE with a top IMU
     link.py       the core over paho-mqtt (run_with_paho)
     cli.py        the command line (python -m tools.rig.controller)
 """

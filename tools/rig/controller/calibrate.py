@@ -31,6 +31,7 @@ import math
 
 from tools.geometry import kinematics as K
 from tools.rig.controller.calibration_file import Calibration
+from tools.rig.recording.channels import quat_from_matrix
 
 DEG = math.pi / 180.0
 # platform poses (phi, theta, psi; degrees about home): within the ±5°/±10° the legs reach
@@ -94,23 +95,7 @@ def log_rot(r):
 def mean_rotation(total, n):
     """The rotation nearest the mean of n rotations (`total`: their sum, row-major 9): the
     mean's quaternion (Shepperd), normalised."""
-    q = K.quat_normalize(_quat_of([v / n for v in total]))
-    return K.quat_to_matrix(q)
-
-
-def _quat_of(r):
-    tr = r[0] + r[4] + r[8]
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        return (0.25 * s, (r[7] - r[5]) / s, (r[2] - r[6]) / s, (r[3] - r[1]) / s)
-    if r[0] > r[4] and r[0] > r[8]:
-        s = 2.0 * math.sqrt(1.0 + r[0] - r[4] - r[8])
-        return ((r[7] - r[5]) / s, 0.25 * s, (r[1] + r[3]) / s, (r[2] + r[6]) / s)
-    if r[4] > r[8]:
-        s = 2.0 * math.sqrt(1.0 + r[4] - r[0] - r[8])
-        return ((r[2] - r[6]) / s, (r[1] + r[3]) / s, 0.25 * s, (r[5] + r[7]) / s)
-    s = 2.0 * math.sqrt(1.0 + r[8] - r[0] - r[4])
-    return ((r[3] - r[1]) / s, (r[2] + r[6]) / s, (r[5] + r[7]) / s, 0.25 * s)
+    return K.quat_to_matrix(quat_from_matrix([v / n for v in total]))
 
 
 def level_tilt(v):

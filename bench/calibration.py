@@ -1,0 +1,331 @@
+"""The platform as built and its calibration: figures printed, not asserted
+(docs/CALIBRATION.md).
+
+    .venv/bin/python bench/calibration.py [--seeds 1 2 3 4 5] [--seconds 20] [--quick]
+
+For each seed, in the lockstep emulator (host_emulator/platform.py, realistic actuators,
+20 ms end to end), the platform built with that seed's errors (host_emulator/build.py):
+  1. `calibrate platform` on a still boat at the dock (1° roll, -0.5° pitch, heading 30°),
+     with the top IMU: the time it takes, its fit, what it recovered against what was drawn;
+  2. `calibrate level`: an operator with a spirit level on the top plate (it reads the plate's
+     tilt in the plate's frame to RESOLUTION_DEG) jogs the platform level and confirms;
+  3. on each sea (sine, irregular), `seconds` of compensation measured after the start:
+     as designed (no build errors), as built uncalibrated, after calibrate platform, after
+     calibrate level, and with the trim only (a top IMU, no calibration; the trim given
+     TRIM_WARMUP_S to settle first): the compensation ratio and the platform's mean tilt
+     from level (ground truth), and the top IMU's own (what is mounted with it).
+"""
+
+import argparse
+import contextlib
+import io
+import math
+import pathlib
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+DEG = math.pi / 180
+DOCK = (1.0, -0.5, 30.0)  # the boat at the dock: roll, pitch, heading (°)
+RESOLUTION_DEG = 0.01  # the spirit level (about 0.2 mm/m)
+TRIM_WARMUP_S = 120.0  # the trim's time constant is 30 s
+SEAS = ("sine", "irregular")
+LATENCY_MS = 20
+CASES = ("as designed", "as built", "calibrate platform", "calibrate level", "trim only")
+
+
+def _platform(build, seed, motion, make, top):
+    from host_emulator.platform import Platform
+
+    with contextlib.redirect_stdout(io.StringIO()):
+        return Platform(motion, make, seed=seed, build=build, top_imu=top, hop_ms=LATENCY_MS / 2)
+
+
+def _controller(holder, cfg, calibration=None, procedure=None):
+    from tools.rig.controller import PlatformController
+
+    def make(pub, now):
+        ctl = PlatformController(pub, now, cfg, log=lambda s: None)
+        ctl.procedure = procedure
+        if calibration is not None:
+            ctl.use_calibration(calibration)
+        holder.append(ctl)
+        return ctl
+
+    return make
+
+
+class SpiritLevel:
+    """The operator of calibrate level: reads the top plate's tilt in its own frame (ground
+    truth, to RESOLUTION_DEG) once a second and jogs the platform against it; confirms when
+    it reads level."""
+
+    def __init__(self, p, procedure):
+        from host_emulator.mounted import PlatformPose
+
+        self.p, self.procedure = p, procedure
+        self.pose = PlatformPose(p.build, [a for b in p.motor_boards for a in b.actuators])
+        self.next_s = 6.0  # after the ramp in
+        self.jogs = 0
+
+    def __call__(self, now_us):
+        from tools.geometry import kinematics as K
+        from tools.rig.controller.calibrate import level_tilt
+
+        t = now_us / 1e6
+        if self.procedure.confirmed_at is not None or t < self.next_s or self.procedure.t0 is None:
+            return
+        self.next_s = t + 1.0
+        pose = self.pose(t)
+        boat = self.p.sea.state(t).matrix()
+        boat9 = boat[0] + boat[1] + boat[2]
+        plate = K.mat_mul(boat9, K.rot_xyz(pose[3], pose[4], pose[5]))
+        roll, pitch = level_tilt(K.mat_vec(K.transpose(plate), (0.0, 0.0, 1.0)))
+        q = RESOLUTION_DEG * DEG
+        read = (round(roll / q) * q, round(pitch / q) * q)
+        if read == (0.0, 0.0):
+            self.procedure.confirm()
+        else:  # tilt against what it reads
+            self.jogs += 1
+            self.procedure.jog(-read[0], -read[1])
+
+    def next_us(self):
+        return int(self.next_s * 1e6)
+
+
+def calibrate(seed, method):
+    """(Calibration, report, virtual seconds the procedure took) for the seed's build."""
+    from host_emulator import sea
+    from host_emulator.build import Build
+    from tools.rig.controller.calibrate import LevelCalibration, PlatformCalibration
+
+    build = Build.draw(seed)
+    holder = []
+    proc = PlatformCalibration() if method == "platform" else LevelCalibration()
+    top = method == "platform"
+    cfg = {"top_imu": "imu2", "trim": False} if top else {}
+    p = _platform(build, seed, sea.Still(*DOCK), _controller(holder, cfg, procedure=proc), top)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            if method == "level":
+                p.ls.hooks.append(SpiritLevel(p, proc))
+            p.start()
+            t0 = p.ls.clock.now_us()
+            p.ls.run(300_000, lambda: holder[0].done)
+            took = (p.ls.clock.now_us() - t0) / 1e6
+    finally:
+        p.close()
+    ctl = holder[0]
+    if ctl.procedure_result is None:  # reported, and its rows left out
+        return None, {"error": "%s: %s" % (ctl.state, ctl.reason)}, took
+    cal, report = ctl.procedure_result
+    return cal, report, took
+
+
+def compensate(args):
+    """One measured run: (seed, sea, case, calibration or None, seconds) -> figures."""
+    seed, sea_name, case, cal, seconds = args
+    from host_emulator.build import Build
+    from host_emulator.run import make_sea
+
+    build = Build.designed() if case == "as designed" else Build.draw(seed)
+    top = case in ("trim only", "calibrate platform")  # the top IMU's tilt: measured too
+    cfg = {"top_imu": "imu2", "trim": case == "trim only"} if top else {}
+    holder = []
+    t0 = time.perf_counter()
+    p = _platform(build, seed, make_sea(sea_name, seed), _controller(holder, cfg, cal), top)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            p.start()
+            p.measure(seconds, settle_s=TRIM_WARMUP_S if case == "trim only" else 2.0)
+        r = p.report()
+        rows = p.truth.rows
+        r["mean_tilt_deg"] = sum(x["plat_tilt"] for x in rows) / len(rows)
+        r["top_tilt_deg"] = _top_imu_mean_tilt(p)
+        if holder and holder[0].trim is not None:
+            r["trim"] = holder[0].trim.report(holder[0].residual, holder[0].now())
+    finally:
+        p.close()
+    r.update(seed=seed, sea=sea_name, case=case, wall_s=time.perf_counter() - t0)
+    return r
+
+
+def _top_imu_mean_tilt(p):
+    """The mean tilt (°) of what sits with the top IMU (its mounting on the plate), truth."""
+    from tools.geometry import kinematics as K
+
+    m = p.build.mounting_matrix("top")
+    tilts = []
+    for r in p.truth.rows:
+        plate = K.mat_mul(K.rot_zyx(r["plat_roll"] * DEG, r["plat_pitch"] * DEG, 0.0), m)
+        tilts.append(math.degrees(math.acos(min(1.0, plate[8]))))
+    return sum(tilts) / len(tilts) if tilts else float("nan")
+
+
+def recovered_lines(seed, build, cal_p, rep_p, took_p, cal_l, rep_l, took_l):
+    d = build.as_dict(3)
+    head = "seed %d: drawn base IMU %+.3f %+.3f %+.3f°, top IMU %+.3f %+.3f %+.3f°, legs %s mm" % (
+        seed,
+        *d["base_imu_deg"],
+        *d["top_imu_deg"],
+        " ".join("%+.2f" % v for v in d["leg_mm"]),
+    )
+    lines = [head]
+    for name, rep in (("platform", rep_p), ("level", rep_l)):
+        if "error" in rep:
+            lines.append("  calibrate %s FAILED: %s" % (name, rep["error"]))
+    p = cal_p.as_dict() if cal_p is not None else None
+    lv = cal_l.as_dict() if cal_l is not None else None
+    return lines + _platform_line(p, rep_p, took_p) + _level_line(lv, d, took_l)
+
+
+def _platform_line(p, rep_p, took_p):
+    if p is None:
+        return []
+    return [
+        "  calibrate platform (%.0f s): base IMU %+.3f %+.3f (yaw not observable), top "
+        "through the plate %+.3f %+.3f %+.3f°, plate correction %+.3f %+.3f°; fit %.4f° rms, "
+        "sd %.3f°, condition %s"
+        % (
+            took_p,
+            p["base_imu_deg"][0],
+            p["base_imu_deg"][1],
+            *p["top_imu_deg"],
+            *p["plate_deg"],
+            rep_p["residual_rms_deg"],
+            max(rep_p["sd_deg"]["base_vertical"]),
+            rep_p["condition"],
+        )
+    ]
+
+
+def _level_line(lv, d, took_l):
+    if lv is None:
+        return []
+    return [
+        "  calibrate level (%.0f s): base IMU %+.3f %+.3f° (error %+.3f %+.3f°)"
+        % (
+            took_l,
+            lv["base_imu_deg"][0],
+            lv["base_imu_deg"][1],
+            lv["base_imu_deg"][0] - d["base_imu_deg"][0],
+            lv["base_imu_deg"][1] - d["base_imu_deg"][1],
+        ),
+    ]
+
+
+def main(argv=None):
+    from host_emulator.build import Build
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    ap.add_argument("--seconds", type=float, default=20.0, help="measured compensation per run")
+    ap.add_argument("--quick", action="store_true", help="seed 1, the sine sea, 10 s")
+    ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
+    args = ap.parse_args(argv)
+    seeds, seas = (args.seeds, SEAS) if not args.quick else ([1], ("sine",))
+    seconds = 10.0 if args.quick else args.seconds
+    print(
+        "# .venv/bin/python bench/calibration.py%s"
+        % (" " + " ".join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else "")
+    )
+    print(
+        "# lockstep emulator, realistic actuators, %d ms end to end, %g s measured per run"
+        % (LATENCY_MS, seconds)
+    )
+    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+        cals = dict(
+            zip(
+                [(s, m) for s in seeds for m in ("platform", "level")],
+                pool.map(calibrate_pair, [(s, m) for s in seeds for m in ("platform", "level")]),
+            )
+        )
+        for s in seeds:
+            for line in recovered_lines(
+                s, Build.draw(s), *cals[(s, "platform")], *cals[(s, "level")]
+            ):
+                print(line)
+        runs = []
+        for s in seeds:
+            for sea_name in seas:
+                for case in CASES:
+                    cal = {
+                        "calibrate platform": cals[(s, "platform")][0],
+                        "calibrate level": cals[(s, "level")][0],
+                    }.get(case)
+                    if case.startswith("calibrate") and cal is None:
+                        continue  # that calibration failed (reported above)
+                    runs.append((s, sea_name, case, cal, seconds))
+        rows = list(pool.map(compensate, runs))
+    print()
+    print_table(rows)
+    return 0
+
+
+def calibrate_pair(a):
+    """calibrate(seed, method) of a (seed, method) pair (ProcessPoolExecutor.map)."""
+    return calibrate(*a)
+
+
+def print_table(rows):
+    head = "%-4s %-9s %-19s | %6s | %10s | %10s | %s" % (
+        "seed",
+        "sea",
+        "case",
+        "ratio",
+        "mean tilt",
+        "top IMU's",
+        "notes",
+    )
+    print(head)
+    print("-" * len(head))
+    for r in rows:
+        note = ""
+        if r.get("trim"):
+            t = r["trim"]
+            note = "trim %+.3f %+.3f°%s" % (
+                t["roll_deg"],
+                t["pitch_deg"],
+                ", frozen: %s" % t["frozen"] if t["frozen"] else "",
+            )
+        if r["controller_state"] != "DRIVE":
+            note += " ! controller %s" % r["controller_state"]
+        print(
+            "%-4d %-9s %-19s | %6.3f | %9.3f° | %9.3f° | %s"
+            % (
+                r["seed"],
+                r["sea"],
+                r["case"],
+                r["ratio"],
+                r["mean_tilt_deg"],
+                r["top_tilt_deg"],
+                note,
+            )
+        )
+    print()
+    print(
+        "ratio: 1 - rms(platform tilt)/rms(boat tilt); mean tilt: the platform's from level "
+        "(ground truth), mean over the run; top IMU's: the same for what is mounted with the "
+        "top IMU (the plate times its mounting)"
+    )
+    for case in CASES:
+        got = [r for r in rows if r["case"] == case]
+        if got:
+            print(
+                "  %-19s ratio %.3f .. %.3f, mean tilt %.3f .. %.3f°"
+                % (
+                    case,
+                    min(r["ratio"] for r in got),
+                    max(r["ratio"] for r in got),
+                    min(r["mean_tilt_deg"] for r in got),
+                    max(r["mean_tilt_deg"] for r in got),
+                )
+            )
+
+
+if __name__ == "__main__":
+    sys.exit(main())
