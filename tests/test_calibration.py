@@ -6,6 +6,7 @@ import contextlib
 import io
 import json
 import math
+import pathlib
 
 import pytest
 
@@ -20,6 +21,7 @@ from tools.rig.controller.calibrate_cli import parse_jog
 from tools.rig.controller.residual import Residual
 from tools.rig.controller.trim import Trim
 
+REPO = pathlib.Path(__file__).resolve().parents[1]
 DEG = math.pi / 180
 DOCK = sea.Still(1.0, -0.5, 30.0)  # the boat still, not level
 QUICK = {"move_s": 1.0, "settle_s": 0.6, "average_s": 1.0}
@@ -198,3 +200,33 @@ def test_the_trim_levels_the_top_imu_in_drive():
         max(r["leg_speed"] for r in p.truth.rows)
         <= max(a["v_max_mm_s"] for a in p.actuator_params) + 0.5
     )
+
+
+def test_calibrate_platform_needs_a_top_imu(tmp_path):
+    from tools.rig.controller import calibrate_cli
+
+    raw = json.loads((REPO / "site" / "thesis-rig.json").read_text())
+    raw["boards"] = [b for b in raw["boards"] if b.get("mount") != "top"]
+    site = tmp_path / "rig.json"
+    site.write_text(json.dumps(raw))
+    users = [b["node"] for b in raw["boards"]] + ["host"]
+    secrets = {"wifi": {"password": "w"}, "mqtt": {u: "pw" for u in users}}
+    (tmp_path / "rig.secrets.json").write_text(json.dumps(secrets))
+    said = []
+    assert calibrate_cli.run("platform", str(site), out=said.append) == 2
+    assert "calibrate platform needs a top IMU" in said[0] and "calibrate level" in said[0]
+
+
+def test_the_demo_compares_the_residual_measured_with_the_truth():
+    from tools.dev.platform_figures import format_figures, residual_figures
+
+    rows = [{"t": 0.01 * k, "plat_tilt": 0.2} for k in range(100)]
+    f = residual_figures([(0.1, 0.25), (0.5, 0.15), (2.0, 9.9)], rows)  # the last: no truth
+    assert f["measured_samples"] == 2
+    assert f["measured_tilt_mean_deg"] == pytest.approx(0.2)
+    assert f["measured_error_rms_deg"] == pytest.approx(0.05)
+    base = {k: 0.0 for k in ("seconds", "boat_tilt_rms_deg", "boat_tilt_peak_deg")}
+    base.update({k: 0.0 for k in ("platform_tilt_rms_deg", "platform_tilt_peak_deg", "ratio")})
+    base.update(peak_leg_speed_mm_s=0.0, latency_p50_ms=0.0, latency_p99_ms=0.0)
+    base.update(latency_samples=0, **f)
+    assert any("measured (top IMU)" in line for line in format_figures(base))
