@@ -32,6 +32,8 @@ if str(ROOT) not in sys.path:
 DEG = math.pi / 180
 DOCK = (1.0, -0.5, 30.0)  # the boat at the dock: roll, pitch, heading (°)
 RESOLUTION_DEG = 0.01  # the spirit level (about 0.2 mm/m)
+ACCEPT_DEG = 0.03  # the operator accepts this: the legs stand at whole pulses (~0.135° each)
+MAX_JOGS = 20  # ... and after this many jogs takes what it has
 TRIM_WARMUP_S = 120.0  # the trim's time constant is 30 s
 SEAS = ("sine", "irregular")
 LATENCY_MS = 20
@@ -62,7 +64,7 @@ def _controller(holder, cfg, calibration=None, procedure=None):
 class SpiritLevel:
     """The operator of calibrate level: reads the top plate's tilt in its own frame (ground
     truth, to RESOLUTION_DEG) once a second and jogs the platform against it; confirms when
-    it reads level."""
+    it reads within ACCEPT_DEG (or after MAX_JOGS jogs)."""
 
     def __init__(self, p, procedure):
         from host_emulator.mounted import PlatformPose
@@ -71,6 +73,7 @@ class SpiritLevel:
         self.pose = PlatformPose(p.build, [a for b in p.motor_boards for a in b.actuators])
         self.next_s = 6.0  # after the ramp in
         self.jogs = 0
+        self.last_read = None
 
     def __call__(self, now_us):
         from tools.geometry import kinematics as K
@@ -87,7 +90,8 @@ class SpiritLevel:
         roll, pitch = level_tilt(K.mat_vec(K.transpose(plate), (0.0, 0.0, 1.0)))
         q = RESOLUTION_DEG * DEG
         read = (round(roll / q) * q, round(pitch / q) * q)
-        if read == (0.0, 0.0):
+        self.last_read = read
+        if math.hypot(*read) <= ACCEPT_DEG * DEG or self.jogs >= MAX_JOGS:
             self.procedure.confirm()
         else:  # tilt against what it reads
             self.jogs += 1
@@ -111,8 +115,9 @@ def calibrate(seed, method):
     p = _platform(build, seed, sea.Still(*DOCK), _controller(holder, cfg, procedure=proc), top)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
-            if method == "level":
-                p.ls.hooks.append(SpiritLevel(p, proc))
+            operator = SpiritLevel(p, proc) if method == "level" else None
+            if operator is not None:
+                p.ls.hooks.append(operator)
             p.start()
             t0 = p.ls.clock.now_us()
             p.ls.run(300_000, lambda: holder[0].done)
@@ -123,6 +128,9 @@ def calibrate(seed, method):
     if ctl.procedure_result is None:  # reported, and its rows left out
         return None, {"error": "%s: %s" % (ctl.state, ctl.reason)}, took
     cal, report = ctl.procedure_result
+    if operator is not None:
+        report["jogs"] = operator.jogs
+        report["last_read_deg"] = [round(math.degrees(v), 3) for v in operator.last_read]
     return cal, report, took
 
 
@@ -180,7 +188,7 @@ def recovered_lines(seed, build, cal_p, rep_p, took_p, cal_l, rep_l, took_l):
             lines.append("  calibrate %s FAILED: %s" % (name, rep["error"]))
     p = cal_p.as_dict() if cal_p is not None else None
     lv = cal_l.as_dict() if cal_l is not None else None
-    return lines + _platform_line(p, rep_p, took_p) + _level_line(lv, d, took_l)
+    return lines + _platform_line(p, rep_p, took_p) + _level_line(lv, rep_l, d, took_l)
 
 
 def _platform_line(p, rep_p, took_p):
@@ -203,13 +211,16 @@ def _platform_line(p, rep_p, took_p):
     ]
 
 
-def _level_line(lv, d, took_l):
+def _level_line(lv, rep_l, d, took_l):
     if lv is None:
         return []
     return [
-        "  calibrate level (%.0f s): base IMU %+.3f %+.3f° (error %+.3f %+.3f°)"
+        "  calibrate level (%.0f s, %d jogs, the spirit level last read %+.2f %+.2f°): base IMU "
+        "%+.3f %+.3f° (against the drawn: %+.3f %+.3f°, the plate's own tilt in it)"
         % (
             took_l,
+            rep_l["jogs"],
+            *rep_l["last_read_deg"],
             lv["base_imu_deg"][0],
             lv["base_imu_deg"][1],
             lv["base_imu_deg"][0] - d["base_imu_deg"][0],
