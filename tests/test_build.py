@@ -162,3 +162,20 @@ def test_recordings_carry_the_residual_measured():
     assert C.is_controller_output("controller/residual")
     assert C.mqtt_schema("imu2")[0] == "sensor_msgs/Imu"
     assert C.mqtt_schema("imu2/mag")[0] == "sensor_msgs/MagneticField"
+
+
+def test_the_legs_are_shared_between_board_processes(tmp_path):
+    from host_emulator import shared_legs
+
+    path = str(tmp_path / "legs.bin")
+    shared_legs.create(path)
+    writer, reader = shared_legs.SharedLegs(path), shared_legs.SharedLegs(path)  # two maps
+    writer.write((3, 4), (12.5, 40.0))
+    assert reader.read() == [0.0, 0.0, 12.5, 40.0, 0.0, 0.0]
+    b = Build.draw(3)
+    x = [(v - K.L_ZERO) * 1000 for v in b.leg_lengths(K.HOME)]  # the legs at home, as built
+    writer.write(range(1, 7), [v - e * 1000 for v, e in zip(x, b.leg_m)])
+    pose = shared_legs.LegsPose(b, reader)(0.0)
+    assert max(abs(pose[k] - K.HOME[k]) for k in range(6)) < 1e-6
+    writer.close()
+    reader.close()

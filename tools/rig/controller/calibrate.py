@@ -9,16 +9,18 @@ tilts both ways about both axes, yaws, mixed), moving MOVE_S between them (smoot
 rate fed forward), settling SETTLE_S, then averaging AVERAGE_S: the base IMU's R_b, the top
 IMU's R_t (their latest samples, at every base sample) and the six legs' counts. With the
 boat still, R_b = B·M_b and R_t = B·R_k·E_k·M_t (B the boat, M_b and M_t the mountings, R_k
-the design's rotation for the counts, E_k the build's error there), so
-    Y_k = R_bᵀ·R_t = M_bᵀ·R_k·N,   N = E·M_t
-when E_k is about constant (within the ±5° the legs reach). Least squares (Gauss-Newton on
-the rotation vectors of M_b and N; residual: the rotation vector of Y_modelᵀ·Y_k, 3 per
-station) gives M_b whole (the stations' axes seen in the base IMU's frame: its yaw too) and
-N. Not separable: E from M_t (one constant rotation: the top plate's tilt from the leg
-offsets and joint errors, and the top IMU's on the plate, are one), the leg offsets and joints
-one by one, heights and positions (no IMU sees them). The controller then takes M_b out of
-every base sample and tilts every commanded pose by the correction C with C·N·ẑ = ẑ: the top
-IMU is held level (and with it what is mounted with it, the sensor head).
+the design's rotation for the counts, E_k the build's error there, about constant within the
+±5° the legs reach: E). Only the verticals are used, g = Rᵀ·ẑ: the chips' headings are their
+magnetometers', which drift apart while the platform yaws. So
+    g_k = Nᵀ·R_kᵀ·u,   N = E·M_t,   u = Bᵀ·ẑ (the vertical in the base's frame),
+and least squares (Gauss-Newton, numeric Jacobian; N's rotation vector and u's tilt, 5
+unknowns, 3 residuals per station) gives N whole and u; the base IMU's vertical g_b = M_bᵀ·u
+then gives M_b's tilt. Not observable: M_b's yaw (the base does not turn while the boat is
+still), E apart from M_t (one constant rotation: the top plate's tilt from the leg offsets
+and joint errors, and the top IMU's on the plate, are one), the leg offsets and joints one
+by one, heights and positions (no IMU sees them). The controller then takes M_b out of every
+base sample and tilts every commanded pose by the correction C with C·N·ẑ = ẑ: the top IMU
+is held level (and with it what is mounted with it, the sensor head).
 
 LevelCalibration. The operator jogs the platform (jog(droll, dpitch)) until a spirit level on
 the top plate reads level, then confirm(); the controller averages R_b and the counts for
