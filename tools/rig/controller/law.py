@@ -2,8 +2,9 @@
 
 At each IMU sample (ControlLaw.step; frames and signs):
   - IMU quaternion q (w, x, y, z): boat body -> world (the BNO055 NDOF output, gravity
-    referenced); angular_velocity ω_b: rad/s in the body frame. The IMU is taken to be
-    mounted aligned with the base (body frame = base frame).
+    referenced); angular_velocity ω_b: rad/s in the body frame. The base's: the sequencer
+    takes the IMU's mounting out first (correction.py, as calibrated; without a
+    calibration the IMU is taken to be mounted aligned with the base).
   - Reference q_ref (`reference`):
       "level" (default): q_ref = the first sample's heading only, Rz(yaw0). Roll and pitch
           are then absolute (against gravity, as the BNO055 measures them) and the platform
