@@ -11,9 +11,11 @@ For each seed, in the lockstep emulator (host_emulator/platform.py, realistic ac
      tilt in the plate's frame to RESOLUTION_DEG) jogs the platform level and confirms;
   3. on each sea (sine, irregular), `seconds` of compensation measured after the start:
      as designed (no build errors), as built uncalibrated, after calibrate platform, after
-     calibrate level, and with the trim only (a top IMU, no calibration; the trim given
-     TRIM_WARMUP_S to settle first): the compensation ratio and the platform's mean tilt
-     from level (ground truth), and the top IMU's own (what is mounted with it).
+     calibrate level, with the trim only (a top IMU, no calibration; the trim given
+     TRIM_WARMUP_S to settle first), and after calibrate level with the trim (which then
+     refers to the plate: the level calibration found the top IMU's tilt on it): the
+     compensation ratio and the platform's mean tilt from level (ground truth), and the top
+     IMU's own (what is mounted with it).
 """
 
 import argparse
@@ -37,7 +39,14 @@ MAX_JOGS = 20  # ... and after this many jogs takes what it has
 TRIM_WARMUP_S = 120.0  # the trim's time constant is 30 s
 SEAS = ("sine", "irregular")
 LATENCY_MS = 20
-CASES = ("as designed", "as built", "calibrate platform", "calibrate level", "trim only")
+CASES = (
+    "as designed",
+    "as built",
+    "calibrate platform",
+    "calibrate level",
+    "trim only",
+    "level + trim",
+)
 
 
 def _platform(build, seed, motion, make, top):
@@ -110,8 +119,8 @@ def calibrate(seed, method):
     build = Build.draw(seed)
     holder = []
     proc = PlatformCalibration() if method == "platform" else LevelCalibration()
-    top = method == "platform"
-    cfg = {"top_imu": "imu2", "trim": False} if top else {}
+    top = True  # level: with a top IMU it also finds that IMU's tilt on the plate
+    cfg = {"top_imu": "imu2", "trim": False}
     p = _platform(build, seed, sea.Still(*DOCK), _controller(holder, cfg, procedure=proc), top)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -141,15 +150,16 @@ def compensate(args):
     from host_emulator.run import make_sea
 
     build = Build.designed() if case == "as designed" else Build.draw(seed)
-    top = case in ("trim only", "calibrate platform")  # the top IMU's tilt: measured too
-    cfg = {"top_imu": "imu2", "trim": case == "trim only"} if top else {}
+    trim = case in ("trim only", "level + trim")
+    top = trim or case == "calibrate platform"
+    cfg = {"top_imu": "imu2", "trim": trim} if top else {}
     holder = []
     t0 = time.perf_counter()
     p = _platform(build, seed, make_sea(sea_name, seed), _controller(holder, cfg, cal), top)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
-            p.measure(seconds, settle_s=TRIM_WARMUP_S if case == "trim only" else 2.0)
+            p.measure(seconds, settle_s=TRIM_WARMUP_S if trim else 2.0)
         r = p.report()
         rows = p.truth.rows
         r["mean_tilt_deg"] = sum(x["plat_tilt"] for x in rows) / len(rows)
@@ -267,8 +277,12 @@ def main(argv=None):
                     cal = {
                         "calibrate platform": cals[(s, "platform")][0],
                         "calibrate level": cals[(s, "level")][0],
+                        "level + trim": cals[(s, "level")][0],
                     }.get(case)
-                    if case.startswith("calibrate") and cal is None:
+                    if (
+                        case in ("calibrate platform", "calibrate level", "level + trim")
+                        and cal is None
+                    ):
                         continue  # that calibration failed (reported above)
                     runs.append((s, sea_name, case, cal, seconds))
         rows = list(pool.map(compensate, runs))

@@ -32,9 +32,9 @@ MICROPYTHON_MODULES = {
 }
 # host_emulator's own layers, bottom up (docs/ARCHITECTURE.md): imports only go down.
 EMULATOR_LAYERS = [
-    {"clock", "probes"},
+    {"clock", "probes", "build", "shared_legs"},
     {"i2c", "world", "network", "bus", "actuator", "sea"},
-    {"board", "bno055"},
+    {"board", "bno055", "mounted"},
     {"mptime", "micropython", "native"},
     {"machine"},
     {"umqtt"},
