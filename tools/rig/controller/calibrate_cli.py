@@ -84,10 +84,13 @@ def run(what, site_path, out=print, lines=None):
     procedure = PlatformCalibration() if what == "platform" else LevelCalibration()
     box = []
 
+    def on_status(d):
+        if d["state"] in ("STOPPED", "ABORTED"):
+            out(format_status(d))
+
     def make(publish, now):
-        ctl = PlatformController(publish, now, cfg, log=out)
+        ctl = PlatformController(publish, now, cfg, on_status=on_status, log=out)
         ctl.procedure = procedure
-        ctl.on_status = lambda d: d["state"] in ("STOPPED", "ABORTED") and out(format_status(d))
         box.append(ctl)
         return ctl
 
