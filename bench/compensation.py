@@ -117,7 +117,11 @@ def built_rows(seconds, jobs):
 
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         platform, level = pool.map(CAL.calibrate_pair, [(SEED, "platform"), (SEED, "level")])
-        cals = {"calibrate platform": platform[0], "calibrate level": level[0]}
+        cals = {
+            "calibrate platform": platform[0],
+            "calibrate level": level[0],
+            "level + trim": level[0],
+        }
         runs = [(SEED, s, c, cals.get(c), seconds) for s in SEAS for c in CAL.CASES]
         CAL.print_table(list(pool.map(CAL.compensate, runs)))
 
