@@ -797,7 +797,8 @@ def test_the_platform_follows_a_turn_with_the_compensation_unchanged():
                 seed=3,
                 actuators="ideal",
                 imu="ideal",
-            )  # the heading, not the actuators' spread nor the chip's own fusion
+                build="designed",
+            )  # the heading, not the actuators' spread, the chip's own fusion nor the build
             try:
                 p.ls.hooks.append(lambda now_us: cmds.append(made[0].last_cmd))
                 p.start()

@@ -32,9 +32,9 @@ MICROPYTHON_MODULES = {
 }
 # host_emulator's own layers, bottom up (docs/ARCHITECTURE.md): imports only go down.
 EMULATOR_LAYERS = [
-    {"clock", "probes", "flashfs", "wifi"},
+    {"clock", "probes", "flashfs", "wifi", "build", "shared_legs"},
     {"i2c", "world", "bus", "actuator", "sea"},
-    {"board", "bno055", "underway", "wifi_bus"},
+    {"board", "bno055", "underway", "wifi_bus", "mounted"},
     {"mptime", "micropython", "native", "network"},
     {"machine"},
     {"umqtt"},

@@ -40,7 +40,10 @@ import threading
 import time
 
 from host_emulator.actuator import ideal as ideal_actuators, spread
+from host_emulator import shared_legs
 from host_emulator.bno055 import LEVER_ARM_M
+from host_emulator.build import Build
+from host_emulator.platform import TOP_IMU_NODE, TOP_IMU_TOPICS
 from host_emulator.run import SEAS, add_imu_arguments, make_sea
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
@@ -109,6 +112,8 @@ def run_realtime(
     ideal_imu=False,
     lever_arm_m=LEVER_ARM_M,
     attitude="own",
+    build="drawn",
+    top_imu=False,
 ):
     """Run the emulated platform in real time on the broker at broker_host:broker_port:
     three motor boards and the IMU board (one process each, shared epoch), the platform
@@ -120,7 +125,11 @@ def run_realtime(
     start positions and their own parameters (host_emulator.actuator.spread: a realistic
     spread around the datasheet's 72.1 mm/s, independent of board.json). v_max: the boards'
     motion.v_max_mm_s and the controller's limit; ideal: the actuators all at v_max instead
-    (today's equality, for comparison). ideal_imu: the BNO055 model's fused orientation
+    (today's equality, for comparison). build: the platform as built (host_emulator.build:
+    "drawn" seeded build errors from `seed`, "designed", or a Build): the IMU's mounting and
+    the ground truth's geometry; the controller knows only the design. top_imu: a second IMU
+    board (imu2, a fusion mode) on the top plate, the controller measuring the residual with
+    it. ideal_imu: the BNO055 model's fused orientation
     is the truth plus noise instead of its own fusion of its sensors (for comparison);
     lever_arm_m: the chip from the boat's centre of rotation (boat frame, m). attitude: "own"
     (the IMU board in AMG, the controller's own estimate with that lever arm: the product's
@@ -176,6 +185,14 @@ def run_realtime(
             imu_section["mag_every"] = 10
         files = {}
         params = ideal_actuators(6, v_max) if ideal else spread(seed, 6)
+        built = Build.choose(build, seed)
+        for line in built.describe():
+            echo("demo", line)
+        legs_args = ()
+        if top_imu:
+            legs_file = os.path.join(workdir, "legs.bin")
+            shared_legs.create(legs_file)
+            legs_args = ("--legs-file", legs_file)
         for node, legs in MOTOR_BOARDS:
             start = (round(rng.uniform(10, 60), 1), round(rng.uniform(10, 60), 1))
             own = params[legs[0] - 1 : legs[1]]
@@ -217,43 +234,58 @@ def run_realtime(
                             files[node][1],
                             "--actuators",
                             json.dumps(own),
-                        ),
+                        )
+                        + legs_args,
                     ),
                 )
             )
-        files[IMU_NODE] = (os.path.join(workdir, "imu.probe.jsonl"), None)
-        echo(
-            "demo",
-            "starting %s (BNO055 model on the %s sea%s)"
-            % (IMU_NODE, sea, ", seed %d" % seed if sea in ("irregular", "swell") else ""),
-        )
-        icfg = imu_config(
-            broker_host, broker_port, node=IMU_NODE, **({"imu": imu_section} if imu_section else {})
-        )
-        boards.append(
-            (
-                IMU_NODE,
-                (),
-                None,
-                BoardProcess(
-                    icfg,
-                    echo=_board_echo(echo, IMU_NODE, verbose, console_errors),
-                    extra_args=(
-                        "--sea",
-                        sea,
-                        "--seed",
-                        str(seed),
-                        "--lever-arm",
-                        ",".join(repr(float(v)) for v in lever_arm_m),
-                        *(("--ideal-imu",) if ideal_imu else ()),
-                        "--epoch-ns",
-                        str(epoch),
-                        "--probe",
-                        files[IMU_NODE][0],
-                    ),
+        imus = [(IMU_NODE, imu_section, ())]
+        if top_imu:  # on the top plate: the legs' true extensions shared (shared_legs); in
+            # a fusion mode (the residual is its orientation)
+            top = {k: v for k, v in imu_section.items() if k != "mode"}
+            imus.append((TOP_IMU_NODE, dict(top, **TOP_IMU_TOPICS), legs_args))
+        for node, section, extra in imus:
+            files[node] = (os.path.join(workdir, node + ".probe.jsonl"), None)
+            echo(
+                "demo",
+                "starting %s (BNO055 model on the %s sea%s, on the %s)"
+                % (
+                    node,
+                    sea,
+                    ", seed %d" % seed if sea in ("irregular", "swell") else "",
+                    "top plate" if extra else "base",
                 ),
             )
-        )
+            icfg = imu_config(
+                broker_host, broker_port, node=node, **({"imu": section} if section else {})
+            )
+            boards.append(
+                (
+                    node,
+                    (),
+                    None,
+                    BoardProcess(
+                        icfg,
+                        echo=_board_echo(echo, node, verbose, console_errors),
+                        extra_args=(
+                            "--sea",
+                            sea,
+                            "--seed",
+                            str(seed),
+                            "--build",
+                            json.dumps(built.as_dict()),
+                            "--lever-arm",
+                            ",".join(repr(float(v)) for v in lever_arm_m),
+                            *(("--ideal-imu",) if ideal_imu else ()),
+                            "--epoch-ns",
+                            str(epoch),
+                            "--probe",
+                            files[node][0],
+                        )
+                        + extra,
+                    ),
+                )
+            )
 
         def now():
             return (time.monotonic_ns() - epoch) / 1e9  # emulator time: the boards' and sea's
@@ -261,6 +293,7 @@ def run_realtime(
         cfg = {
             "boards": MOTOR_BOARDS,
             "imu": IMU_NODE,
+            "top_imu": TOP_IMU_NODE if top_imu else None,
             "v_max": v_max / 1000.0,
             "duration_s": seconds,
             "attitude": attitude,
@@ -283,6 +316,8 @@ def run_realtime(
             )
             return held[0]
 
+        measured, measured_n = [], [0]  # the top IMU's tilt (t, °) in the window
+
         def on_poll(ctl):
             for node, _, _, b in boards:
                 if not b.alive():
@@ -293,6 +328,12 @@ def run_realtime(
                 if "first" not in window and mark[0] >= ctl.drive_t0 + settle_s:
                     window["first"] = mark
                 window["last"] = mark
+                res = ctl.residual
+                if "first" in window and res is not None and res.samples != measured_n[0]:
+                    measured_n[0] = res.samples
+                    d = res.report(res.last_t)
+                    if d["measured"]:
+                        measured.append((res.last_t, d["tilt_deg"]))
 
         code = C.run_with_paho(
             recording.wrap(make),
@@ -336,7 +377,7 @@ def run_realtime(
         for node, _, _, _ in boards:
             events += F.read_jsonl(files[node][0])
         s = make_sea(sea, seed)
-        rows = F.truth_rows(s, traces, t0, t1)
+        rows = F.truth_rows(s, traces, t0, t1, build=built)
         if not rows:
             raise DemoFailed(
                 "no ground truth between %.2f and %.2f s: the traces are empty "
@@ -349,6 +390,8 @@ def run_realtime(
             )
         recording.truth(rows)
         fig = F.figures(rows, F.latency_ms(events, t0, t1))
+        if top_imu:
+            fig.update(F.residual_figures(measured, rows))
         span = window["last"][0] - window["first"][0]
         rec = window["last"][1] - window["first"][1]
         sent = window["last"][2] - window["first"][2]
@@ -368,6 +411,7 @@ def run_realtime(
                 "hop_ms": hop_ms,
                 "rows": rows,
                 "actuators": params,
+                "build": built.as_dict(),
             }
         )
         return fig
@@ -443,8 +487,8 @@ def build_parser():
         "--seed",
         type=int,
         default=1,
-        help="the irregular sea's and the swell's seed, the BNO055 model's and the "
-        "actuators' start positions'",
+        help="the irregular sea's and the swell's seed, the BNO055 model's, the "
+        "actuators' start positions and the build errors",
     )
     ap.add_argument(
         "--v-max",
@@ -459,6 +503,18 @@ def build_parser():
         "--ideal",
         action="store_true",
         help="identical actuators, all at --v-max (the comparison case)",
+    )
+    ap.add_argument(
+        "--as-designed",
+        action="store_true",
+        help="build the platform exactly as designed (else: seeded build errors from --seed, "
+        "host_emulator.build: joints, leg lengths at the end stop, the IMU's mounting)",
+    )
+    ap.add_argument(
+        "--top-imu",
+        action="store_true",
+        help="a second IMU board (imu2) on the top plate: the controller measures the "
+        "residual with it (docs/CALIBRATION.md)",
     )
     ap.add_argument(
         "--lead-ms",
@@ -559,6 +615,8 @@ def main(argv=None):
             ideal_imu=args.ideal_imu,
             lever_arm_m=args.lever_arm,
             attitude=args.attitude,
+            build="designed" if args.as_designed else "drawn",
+            top_imu=args.top_imu,
         )
         title = (
             "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: "

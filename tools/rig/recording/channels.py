@@ -21,6 +21,9 @@ Derived channels (derived.py's `Derived.on_message`), computed from what arrives
   attitude estimate (docs/ATTITUDE.md) as roll, pitch, yaw and tilt, beside the chip's last
   fusion (`/attitude`'s boat) and the angle between the two verticals, so a recording has
   both sources whichever the controller compensated.
+- `/residual/measured` (JSON, with every `stewart/controller/residual`): the top plate's
+  tilt as the top IMU measures it (tools/rig/controller/residual.py), beside `/truth` in an
+  emulated run's recording.
 - `/tf` (foxglove.FrameTransforms): world → boat (the IMU's attitude) and boat → base (identity:
   the IMU is mounted aligned with the base, as the controller assumes) with every IMU sample;
   base → platform (the FK pose) and base → leg1…leg6 (at the base joint, z along the leg) with
@@ -176,6 +179,10 @@ MQTT_SCHEMAS = (
     ("mag", "sensor_msgs/MagneticField", MAG),
     ("imu/calibration", "stewart/ImuCalibration", CALIBRATION),
     ("imu/offsets", "stewart/ImuOffsets", ANY),
+    ("imu*", "sensor_msgs/Imu", IMU),  # a second IMU board (the top plate's imu2)
+    ("imu*/mag", "sensor_msgs/MagneticField", MAG),
+    ("imu*/calibration", "stewart/ImuCalibration", CALIBRATION),
+    ("imu*/offsets", "stewart/ImuOffsets", ANY),
     ("M*/P_Controller_State", "stewart/P_Controller_State", CONTROLLER_STATE),
     ("M*/V_Controller_State", "stewart/V_Controller_State", CONTROLLER_STATE),
     ("M*/P_Controller_Setting", "stewart/P_Controller_Setting", CONTROLLER_SETTING),
@@ -188,6 +195,7 @@ MQTT_SCHEMAS = (
     ("node/*/error", "stewart/Error", ERROR),
     ("controller/status", "stewart/ControllerStatus", CONTROLLER_STATUS),
     ("controller/error", "stewart/ControllerError", CONTROLLER_ERROR),
+    ("controller/residual", "stewart/ResidualMeasured", ANY),
 )
 
 # What the controller publishes (tools/rig/controller.py); a recording made inside the
@@ -199,6 +207,7 @@ CONTROLLER_OUTPUTS = (
     "controller/status",
     "controller/error",
     "controller/attitude",
+    "controller/residual",
     "M*/P_Controller_Setting",
     "M*/V_Controller_Setting",
 )
@@ -305,6 +314,25 @@ TRUTH = json_spec(
             "leg_speed": NUM,
             "fk_ok": BOOL,
         }
+    ),
+)
+RESIDUAL = json_spec(
+    "/residual/measured",
+    "stewart/ResidualMeasured",
+    _obj(
+        {
+            "stamp": {"type": ["number", "null"]},
+            "measured": BOOL,
+            "node": STR,
+            "tilt_deg": NUM,
+            "roll_deg": NUM,
+            "pitch_deg": NUM,
+            "mean_tilt_deg": NUM,
+            "rel_roll_deg": NUM,
+            "rel_pitch_deg": NUM,
+            "model_disagreement_deg": NUM,
+        },
+        ("measured",),
     ),
 )
 POLL = json_spec("/controller/poll", "stewart/ControllerPoll", _obj({}))

@@ -14,6 +14,7 @@ from tools.rig.recording.channels import (
     ATTITUDE,
     OWN_ATTITUDE,
     POSE,
+    RESIDUAL,
     Spec,
     quat_from_matrix,
     quat_z_to,
@@ -57,6 +58,8 @@ class Derived:
             return self._imu(body, t_ns)
         if sub == "controller/attitude":
             return self._estimate(body)
+        if sub == "controller/residual":
+            return ((RESIDUAL, json.dumps(body).encode(), None),)
         if sub.startswith("M") and sub.endswith("/P_Controller_State"):
             try:
                 leg = int(sub[1 : sub.index("/")])
