@@ -12,10 +12,13 @@ forward kinematics (tools/geometry/kinematics.py, Newton from the last pose) giv
 on the base, and the boat's rotation times that gives its attitude in the world. Tilt is the
 angle between a body's z axis and the world's vertical.
 
-Links: every message that crosses a WiFi hop (published by a board, or sent by the host to
-the boards) is held for `hop_ms` (+ uniform jitter up to `jitter_ms`); with probability
-`loss` a message is lost on the air and TCP resends it after `rto_ms`, holding back the
-sender's later messages (TCP keeps order). End-to-end IMU → host → motor board is two hops.
+Links: `wifi` a profile of host_emulator/wifi.py ("lab", "boat", "bad": each board a
+station with its own air, a long-tailed latency, bursts of loss that TCP resends late, the
+odd gap; host_emulator/wifi_bus.py, docs/WIFI_PROFILES.md); else the fixed hop: every
+message that crosses a WiFi hop (published by a board, or sent by the host to the boards) is
+held for `hop_ms` (+ uniform jitter up to `jitter_ms`); with probability `loss` a message is
+lost on the air and TCP resends it after `rto_ms`, holding back the sender's later messages
+(TCP keeps order). End-to-end IMU → host → motor board is two hops.
 
 Latency, IMU sample to PWM update: the time from the IMU node's read of the sample (the
 chip's burst) to the first control tick of a motor board after it took in a set point made
@@ -32,14 +35,19 @@ import random
 from host_emulator import probes
 from host_emulator.actuator import DATASHEET_MM_S, REALISTIC, ideal, spread
 from host_emulator.bno055 import LEVER_ARM_M
+from host_emulator.build import Build
 from host_emulator.lockstep import Lockstep
+from host_emulator.mounted import Mounted, PlatformPose, TopPlate
+from host_emulator.wifi_bus import WifiBus
 from tools.geometry import kinematics as K
 
 STAGGER = 1
 STEP_US = 5000  # the world's step (host_emulator.runtime.World)
 CONTROLLER_POLL_US = 5000  # how often the controller's poll() runs (sequencing, timeouts)
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
-L_ZERO = 0.88  # m: leg length at 0 pulses (the retracted end stop, SPEC §5)
+L_ZERO = 0.88  # m: leg length at 0 pulses (the retracted end stop, SPEC §5), as designed
+TOP_IMU_NODE = "imu2"  # the top plate's IMU board, on topics of its own (board.json imu)
+TOP_IMU_TOPICS = {"topic": TOP_IMU_NODE, "mag_topic": TOP_IMU_NODE + "/mag"}
 
 
 def tilt_deg(r):
@@ -101,6 +109,9 @@ class LinkModel:
         while held and held[0][0] <= now_us:
             self.bus.deliver(heapq.heappop(held)[2])
 
+    def next_us(self):
+        return self._held[0][0] if self._held else None
+
 
 def _rpy_deg(r):
     """ZYX roll and pitch (degrees) of a row-major rotation matrix (9-tuple)."""
@@ -110,13 +121,15 @@ def _rpy_deg(r):
     )
 
 
-def ground_truth(sea, t_s, lengths, guess):
+def ground_truth(sea, t_s, lengths, guess, build=None):
     """The boat and the platform in the world at t_s (s) from the six leg lengths (m):
     (row, pose). The pose on the base by forward kinematics from `guess` (the last pose;
-    kept when Newton does not converge: fk_ok False); the platform in the world = the boat's
+    kept when Newton does not converge: fk_ok False) on the joints as built (`build`, a
+    host_emulator.build.Build; None: the design's); the platform in the world = the boat's
     rotation (from the sea) × the pose's. Row: t, boat_roll, boat_pitch, boat_tilt,
     plat_roll, plat_pitch, plat_tilt (°), fk_ok."""
-    new, (_, _, ok) = K.forward(lengths, guess, tol=1e-9)
+    joints = None if build is None else build.joints
+    new, (_, _, ok) = K.forward(lengths, guess, tol=1e-9, joints=joints)
     pose = new if ok else guess
     boat = _mat9(sea.state(t_s).matrix())
     plat = K.mat_mul(boat, K.rot_xyz(pose[3], pose[4], pose[5]))
@@ -141,9 +154,10 @@ class Truth:
     """The platform's real attitude (ground_truth rows), sampled every `every_ms`, with the
     largest actuator speed (leg_speed, mm/s)."""
 
-    def __init__(self, sea, actuators, every_ms=20):
+    def __init__(self, sea, actuators, every_ms=20, build=None):
         self.sea = sea
         self.actuators = actuators  # legs 1..6 in order
+        self.build = build or Build.designed()
         self.every_us = every_ms * 1000
         self._next_us = 0
         self._pose = K.HOME
@@ -156,8 +170,8 @@ class Truth:
         # on a fixed grid: the hook runs up to a lockstep event late, which must not add up
         late = now_us - self._next_us
         self._next_us = (self._next_us if late < self.every_us else now_us) + self.every_us
-        lengths = [L_ZERO + a.x / 1000.0 for a in self.actuators]
-        row, self._pose = ground_truth(self.sea, now_us / 1e6, lengths, self._pose)
+        lengths = self.build.lengths([a.x for a in self.actuators])
+        row, self._pose = ground_truth(self.sea, now_us / 1e6, lengths, self._pose, self.build)
         row["leg_speed"] = max([abs(a.v) for a in self.actuators])
         self.rows.append(row)
 
@@ -207,6 +221,7 @@ class Platform:
         jitter_ms=0.0,
         loss=0.0,
         seed=0,
+        wifi=None,
         motor_gains=None,
         start_mm=None,
         state_hz=20,
@@ -217,6 +232,8 @@ class Platform:
         lever_arm_m=LEVER_ARM_M,
         imu_mode="NDOF",
         speed_hz=10.0,
+        build="drawn",
+        top_imu=False,
     ):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute.
@@ -226,7 +243,8 @@ class Platform:
         (host_emulator.actuator.spread), independent of it: "realistic" (a seeded spread
         around nominal_mm_s, the datasheet's 72.1 by default, `seed`), "ideal" (all at
         nominal_mm_s with lag_ms: today's equality), or a
-        list of six keyword dicts.
+        list of six keyword dicts. wifi: a WiFi profile (its name or dict, host_emulator/wifi.py;
+        seeded by `seed`) instead of the fixed hop_ms / jitter_ms / loss.
 
         imu: the BNO055 model's fusion, "chip" (its own fusion of its sensors, a seeded
         spread from `seed`: host_emulator/bno055/fusion.py) or "ideal" (the truth plus
@@ -234,12 +252,20 @@ class Platform:
         rotation (boat frame, m); imu_mode: the IMU board's imu.mode (AMG for the
         controller's own estimate). A sea with a speed (host_emulator/underway.py) has it
         published on stewart/speed at speed_hz (geometry_msgs/TwistStamped, SPEC §9.2), as
-        a GNSS bridge would (0: not published)."""
+        a GNSS bridge would (0: not published).
+        build: the platform as built (host_emulator.build): "drawn" (seeded build errors,
+        `seed`), "designed" (exactly the controller's geometry) or a Build. top_imu: a second
+        IMU board (node TOP_IMU_NODE, topic <prefix>/TOP_IMU_NODE) on the top plate, its
+        BNO055 model moved by the boat times the as-built pose, with its own mounting."""
         self.sea = sea
+        self.build = Build.choose(build, seed)
         # the actuators move in 5 ms steps (the lag's exact solution; edges at their exact
         # times, turns inside a step included); boards sleep as main.py
         self.ls = ls = Lockstep(step_us=STEP_US, sleep=True)
-        self.link = LinkModel(ls.bus, hop_ms, jitter_ms, loss, seed=seed)
+        if wifi is None:
+            self.link = LinkModel(ls.bus, hop_ms, jitter_ms, loss, seed=seed)
+        else:
+            self.link = WifiBus(ls.bus, wifi, seed=seed)
         rng = random.Random(seed)
         if actuators == "realistic":
             k = nominal_mm_s / DATASHEET_MM_S
@@ -271,12 +297,21 @@ class Platform:
         # stewart/mag with every 10th sample: nothing here uses it (the boards' default: all)
         self.imu_board = ls.add_imu_board(
             ls.imu_config(imu={"mag_every": mag_every, "mode": imu_mode}),
-            motion=sea,
+            motion=Mounted(sea, self.build.base_imu),
             seed=seed,
             fusion=imu,
             lever_arm_m=lever_arm_m,
         )
-        self.truth = Truth(sea, actuators)
+        self.top_imu_board = None
+        if top_imu:
+            self.pose_now = PlatformPose(self.build, actuators)
+            self.top_imu_board = ls.add_imu_board(
+                ls.imu_config(node=TOP_IMU_NODE, imu=dict(TOP_IMU_TOPICS, mag_every=mag_every)),
+                motion=TopPlate(sea, self.pose_now, self.build.top_imu),
+                seed=seed + 1000,  # its own noise (and fusion: a chip of its own)
+                fusion=imu,
+            )
+        self.truth = Truth(sea, actuators, build=self.build)
         self.controller = controller_factory(
             lambda topic, payload, retain=False: ls.host.publish(topic, payload, retain),
             lambda: ls.clock.now_us() / 1e6,
@@ -319,9 +354,9 @@ class Platform:
     def _next_us(self):
         """When _step must run next: the controller's poll, a held message, a truth sample."""
         t = self._poll_us
-        held = self.link._held
-        if held and held[0][0] < t:
-            t = held[0][0]
+        held = self.link.next_us()
+        if held is not None and held < t:
+            t = held
         if self.truth.recording and self.truth._next_us < t:
             t = self.truth._next_us
         if self._speed_every_us is not None and self._speed_us < t:

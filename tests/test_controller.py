@@ -322,6 +322,9 @@ def test_cli_arguments():
     assert cfg["centre"] == "base" and cfg["duration_s"] == 5.0
     assert cfg["boards"] == [("a", (1, 2, 3)), ("b", (4, 5, 6))]
     assert C.build_parser().parse_args(["--lead-ms", "auto"]).lead_ms == "auto"
+    assert cfg["ride_through_s"] == C.DEFAULTS["ride_through_s"]
+    off = C.build_parser().parse_args(["--broker", "h:1", "--ride-through", "0"])
+    assert C.config_from_args(off, {})[0]["ride_through_s"] == 0.0
 
 
 # -- sequencing in lockstep ------------------------------------------------------------------
@@ -518,7 +521,9 @@ def _leg_states_from(p, legs):
 @pytest.mark.parametrize("fault", ["power loss", "wifi partition"])
 def test_a_board_that_goes_silent_stops_every_board_within_the_bound(platform, fault):
     """No last will (power lost: the broker keeps the session until the keepalive runs out,
-    15 s; a WiFi partition: 1.5 s late): the P_Controller_State stream is the heartbeat."""
+    15 s; a WiFi partition: 1.5 s late): the P_Controller_State stream is the heartbeat. The
+    other boards are stopped within heartbeat_s; a board still silent after the ride-through
+    bound aborts the run."""
     p = platform()
     assert p.until_state("DRIVE")
     p.run(1500)
@@ -527,8 +532,8 @@ def test_a_board_that_goes_silent_stops_every_board_within_the_bound(platform, f
         p.ls.boards.remove(gone)
     else:  # nothing it sends reaches the broker
         p.ls.bus.on_publish = lambda msg: msg.sender == "motor3"
-    assert p.run(1000, lambda: p.ctl.done)
-    assert p.ctl.state == "ABORTED" and "motor3" in p.ctl.reason and "silent" in p.ctl.reason
+    assert p.run(1000, lambda: p.ctl.gap is not None)
+    assert p.ctl.state == "DRIVE" and p.ctl.holding and "motor3" in p.ctl.gap.causes
     last = max(_leg_states_from(p, (5, 6)))
     bound_ms = C.DEFAULTS["heartbeat_s"] * 1000
     assert bound_ms <= 200
@@ -546,6 +551,10 @@ def test_a_board_that_goes_silent_stops_every_board_within_the_bound(platform, f
     )
     assert len(stopped) == 2, stopped
     assert max(stopped.values()) - last <= bound_ms + 5  # + a poll and a tick
+    assert p.run(3000, lambda: p.ctl.done)
+    assert p.ctl.state == "ABORTED" and "motor3" in p.ctl.reason and "silent" in p.ctl.reason
+    ride_ms = C.DEFAULTS["ride_through_s"] * 1000
+    assert abs(p.ls.now_ms - last - ride_ms) <= 15
 
 
 def test_a_healthy_platform_stays_well_inside_the_bounds(platform):
@@ -602,7 +611,7 @@ def test_a_controller_held_itself_does_not_blame_the_boards(platform):
     assert p.ctl.state == "DRIVE", p.ctl.reason
     assert p.ctl.status()["worst_silence_ms"]["controller"] >= 250
     p.ls.boards.remove(p.motors[0])
-    assert p.run(500, lambda: p.ctl.done) and "motor1" in p.ctl.reason
+    assert p.run(500, lambda: p.ctl.gap is not None) and "motor1" in p.ctl.gap.causes
 
 
 def test_a_controller_always_slow_still_judges(platform):
@@ -612,10 +621,10 @@ def test_a_controller_always_slow_still_judges(platform):
     p.run(1500)
     p.ls.boards.remove(p.motors[0])
     t0 = p.ls.now_ms
-    while not p.ctl.done and p.ls.now_ms - t0 < 1000:
+    while p.ctl.gap is None and p.ls.now_ms - t0 < 1000:
         p.ls.run(60)
         p.ctl.poll()
-    assert p.ctl.state == "ABORTED" and "motor1" in p.ctl.reason
+    assert p.ctl.gap is not None and "motor1" in p.ctl.gap.causes
     assert p.ls.now_ms - t0 <= 200 + 2 * 60
 
 
@@ -788,7 +797,8 @@ def test_the_platform_follows_a_turn_with_the_compensation_unchanged():
                 seed=3,
                 actuators="ideal",
                 imu="ideal",
-            )  # the heading, not the actuators' spread nor the chip's own fusion
+                build="designed",
+            )  # the heading, not the actuators' spread, the chip's own fusion nor the build
             try:
                 p.ls.hooks.append(lambda now_us: cmds.append(made[0].last_cmd))
                 p.start()

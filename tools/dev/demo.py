@@ -40,12 +40,15 @@ import tempfile
 import time
 
 from host_emulator.actuator import ideal as ideal_actuators, spread
+from host_emulator import shared_legs
 from host_emulator.bno055 import LEVER_ARM_M
+from host_emulator.build import Build
+from host_emulator.platform import TOP_IMU_NODE, TOP_IMU_TOPICS
 from host_emulator.run import SEAS, add_imu_arguments, make_sea
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
 from tools.dev.console import BUDGET_EVERY_S, BUDGET_STEP_MM_S, Console, board_echo, say
-from tools.dev.hop import Hop
+from tools.dev.hop import add_link_arguments, link_text, relay_for, wifi_of
 from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
 from tools.rig import controller as C
 from tools.rig.controller import DEFAULTS, parse_broker, parse_lead
@@ -69,6 +72,7 @@ def run_realtime(
     v_max=72.1,
     hop_ms=0,
     controller_config=None,
+    wifi=None,
     echo=None,
     *,
     settle_s=2.0,
@@ -80,6 +84,9 @@ def run_realtime(
     ideal=False,
     ideal_imu=False,
     lever_arm_m=LEVER_ARM_M,
+    attitude="own",
+    build="drawn",
+    top_imu=False,
 ):
     """Run the emulated platform in real time on the broker at broker_host:broker_port:
     three motor boards and the IMU board (one process each, shared epoch), the platform
@@ -91,13 +98,20 @@ def run_realtime(
     start positions and their own parameters (host_emulator.actuator.spread: a realistic
     spread around the datasheet's 72.1 mm/s, independent of board.json). v_max: the boards'
     motion.v_max_mm_s and the controller's limit; ideal: the actuators all at v_max instead
-    (today's equality, for comparison). ideal_imu: the BNO055 model's fused orientation
+    (today's equality, for comparison). build: the platform as built (host_emulator.build:
+    "drawn" seeded build errors from `seed`, "designed", or a Build): the IMU's mounting and
+    the ground truth's geometry; the controller knows only the design. top_imu: a second IMU
+    board (imu2, a fusion mode) on the top plate, the controller measuring the residual with
+    it. ideal_imu: the BNO055 model's fused orientation
     is the truth plus noise instead of its own fusion of its sensors (for comparison);
-    lever_arm_m: the chip from the boat's centre of rotation (boat frame, m). hop_ms: held
-    at the controller per message each way (an emulated WiFi hop). controller_config:
-    overrides tools.rig.controller.DEFAULTS. echo(prefix, line): progress, status and
-    console lines (None: silent). verbose: every console line (else only state changes,
-    errors and the like). light_telemetry: the motor
+    lever_arm_m: the chip from the boat's centre of rotation (boat frame, m). attitude: "own"
+    (the IMU board in AMG, the controller's own estimate with that lever arm: the product's
+    choice, docs/ATTITUDE.md) or "chip" (NDOF, the chip's fusion: the thesis'). hop_ms: held
+    at the controller per message each way (an emulated WiFi hop, fixed); else wifi: a WiFi
+    profile's name (tools/dev/hop.py's WifiHop, docs/WIFI_PROFILES.md; None: no added
+    latency). controller_config: overrides tools.rig.controller.DEFAULTS. echo(prefix,
+    line): progress, status and console lines (None: silent). verbose: every console line
+    (else only state changes, errors and the like). light_telemetry: the motor
     boards' state_hz 20 and the IMU's mag_every 10 (for a broker that cannot keep up).
     keep_dir: write the probe and trace files there (kept) instead of a temporary directory.
     record: an MCAP file for the run (tools.rig.recording: every message, derived channels,
@@ -128,7 +142,9 @@ def run_realtime(
             "seed": seed,
             "v_max_mm_s": v_max,
             "hop_ms": hop_ms,
+            "wifi": None if hop_ms else wifi,
             "imu_fusion": "ideal" if ideal_imu else "chip",
+            "attitude": attitude,
             "imu_lever_arm_m": list(lever_arm_m),
         },
     )
@@ -136,12 +152,20 @@ def run_realtime(
         epoch = time.monotonic_ns()
         rng = random.Random(seed)
         motion = {"v_max_mm_s": v_max}
-        imu_section = {}
+        imu_section = {"mode": "AMG"} if attitude == "own" else {}
         if light_telemetry:
             motion["state_hz"] = 20
             imu_section["mag_every"] = 10
         files = {}
         params = ideal_actuators(6, v_max) if ideal else spread(seed, 6)
+        built = Build.choose(build, seed)
+        for line in built.describe():
+            echo("demo", line)
+        legs_args = ()
+        if top_imu:
+            legs_file = os.path.join(workdir, "legs.bin")
+            shared_legs.create(legs_file)
+            legs_args = ("--legs-file", legs_file)
         for node, legs in MOTOR_BOARDS:
             start = (round(rng.uniform(10, 60), 1), round(rng.uniform(10, 60), 1))
             own = params[legs[0] - 1 : legs[1]]
@@ -183,43 +207,58 @@ def run_realtime(
                             files[node][1],
                             "--actuators",
                             json.dumps(own),
-                        ),
+                        )
+                        + legs_args,
                     ),
                 )
             )
-        files[IMU_NODE] = (os.path.join(workdir, "imu.probe.jsonl"), None)
-        echo(
-            "demo",
-            "starting %s (BNO055 model on the %s sea%s)"
-            % (IMU_NODE, sea, ", seed %d" % seed if sea in ("irregular", "swell") else ""),
-        )
-        icfg = imu_config(
-            broker_host, broker_port, node=IMU_NODE, **({"imu": imu_section} if imu_section else {})
-        )
-        boards.append(
-            (
-                IMU_NODE,
-                (),
-                None,
-                BoardProcess(
-                    icfg,
-                    echo=board_echo(echo, IMU_NODE, verbose, console_errors),
-                    extra_args=(
-                        "--sea",
-                        sea,
-                        "--seed",
-                        str(seed),
-                        "--lever-arm",
-                        ",".join(repr(float(v)) for v in lever_arm_m),
-                        *(("--ideal-imu",) if ideal_imu else ()),
-                        "--epoch-ns",
-                        str(epoch),
-                        "--probe",
-                        files[IMU_NODE][0],
-                    ),
+        imus = [(IMU_NODE, imu_section, ())]
+        if top_imu:  # on the top plate: the legs' true extensions shared (shared_legs); in
+            # a fusion mode (the residual is its orientation)
+            top = {k: v for k, v in imu_section.items() if k != "mode"}
+            imus.append((TOP_IMU_NODE, dict(top, **TOP_IMU_TOPICS), legs_args))
+        for node, section, extra in imus:
+            files[node] = (os.path.join(workdir, node + ".probe.jsonl"), None)
+            echo(
+                "demo",
+                "starting %s (BNO055 model on the %s sea%s, on the %s)"
+                % (
+                    node,
+                    sea,
+                    ", seed %d" % seed if sea in ("irregular", "swell") else "",
+                    "top plate" if extra else "base",
                 ),
             )
-        )
+            icfg = imu_config(
+                broker_host, broker_port, node=node, **({"imu": section} if section else {})
+            )
+            boards.append(
+                (
+                    node,
+                    (),
+                    None,
+                    BoardProcess(
+                        icfg,
+                        echo=board_echo(echo, node, verbose, console_errors),
+                        extra_args=(
+                            "--sea",
+                            sea,
+                            "--seed",
+                            str(seed),
+                            "--build",
+                            json.dumps(built.as_dict()),
+                            "--lever-arm",
+                            ",".join(repr(float(v)) for v in lever_arm_m),
+                            *(("--ideal-imu",) if ideal_imu else ()),
+                            "--epoch-ns",
+                            str(epoch),
+                            "--probe",
+                            files[node][0],
+                        )
+                        + extra,
+                    ),
+                )
+            )
 
         def now():
             return (time.monotonic_ns() - epoch) / 1e9  # emulator time: the boards' and sea's
@@ -227,8 +266,11 @@ def run_realtime(
         cfg = {
             "boards": MOTOR_BOARDS,
             "imu": IMU_NODE,
+            "top_imu": TOP_IMU_NODE if top_imu else None,
             "v_max": v_max / 1000.0,
             "duration_s": seconds,
+            "attitude": attitude,
+            "lever_arm": tuple(lever_arm_m),  # the site's boat.imu_lever_arm_m on a rig
         }
         cfg.update(controller_config or {})
         stats = {}
@@ -247,6 +289,8 @@ def run_realtime(
             )
             return held[0]
 
+        measured, measured_n = [], [0]  # the top IMU's tilt (t, °) in the window
+
         def on_poll(ctl):
             for node, _, _, b in boards:
                 if not b.alive():
@@ -257,13 +301,19 @@ def run_realtime(
                 if "first" not in window and mark[0] >= ctl.drive_t0 + settle_s:
                     window["first"] = mark
                 window["last"] = mark
+                res = ctl.residual
+                if "first" in window and res is not None and res.samples != measured_n[0]:
+                    measured_n[0] = res.samples
+                    d = res.report(res.last_t)
+                    if d["measured"]:
+                        measured.append((res.last_t, d["tilt_deg"]))
 
         code = C.run_with_paho(
             recording.wrap(make),
             broker_host,
             broker_port,
             now=now,
-            relay=Hop(hop_ms / 1000.0, time.monotonic) if hop_ms else None,
+            relay=relay_for(hop_ms, wifi, time.monotonic, seed),
             on_poll=on_poll,
             stats=stats,
             out=lambda line: echo("controller", line),
@@ -300,7 +350,7 @@ def run_realtime(
         for node, _, _, _ in boards:
             events += F.read_jsonl(files[node][0])
         s = make_sea(sea, seed)
-        rows = F.truth_rows(s, traces, t0, t1)
+        rows = F.truth_rows(s, traces, t0, t1, build=built)
         if not rows:
             raise DemoFailed(
                 "no ground truth between %.2f and %.2f s: the traces are empty "
@@ -313,6 +363,8 @@ def run_realtime(
             )
         recording.truth(rows)
         fig = F.figures(rows, F.latency_ms(events, t0, t1))
+        if top_imu:
+            fig.update(F.residual_figures(measured, rows))
         span = window["last"][0] - window["first"][0]
         rec = window["last"][1] - window["first"][1]
         sent = window["last"][2] - window["first"][2]
@@ -332,6 +384,7 @@ def run_realtime(
                 "hop_ms": hop_ms,
                 "rows": rows,
                 "actuators": params,
+                "build": built.as_dict(),
             }
         )
         return fig
@@ -392,11 +445,19 @@ def build_parser():
     )
     add_imu_arguments(ap)
     ap.add_argument(
+        "--attitude",
+        choices=("own", "chip"),
+        default="own",
+        help="the attitude compensated: own (the IMU board in AMG, the controller's estimate "
+        "from its raw gyroscope and accelerometer, the lever arm taken off; default) or chip "
+        "(NDOF: the BNO055's own fusion, as the thesis)",
+    )
+    ap.add_argument(
         "--seed",
         type=int,
         default=1,
-        help="the irregular sea's and the swell's seed, the BNO055 model's and the "
-        "actuators' start positions'",
+        help="the irregular sea's and the swell's seed, the BNO055 model's, the "
+        "actuators' start positions and the build errors",
     )
     ap.add_argument(
         "--v-max",
@@ -413,6 +474,18 @@ def build_parser():
         help="identical actuators, all at --v-max (the comparison case)",
     )
     ap.add_argument(
+        "--as-designed",
+        action="store_true",
+        help="build the platform exactly as designed (else: seeded build errors from --seed, "
+        "host_emulator.build: joints, leg lengths at the end stop, the IMU's mounting)",
+    )
+    ap.add_argument(
+        "--top-imu",
+        action="store_true",
+        help="a second IMU board (imu2) on the top plate: the controller measures the "
+        "residual with it (docs/CALIBRATION.md)",
+    )
+    ap.add_argument(
         "--lead-ms",
         type=parse_lead,
         default=None,
@@ -420,13 +493,7 @@ def build_parser():
         help="the controller's prediction lead, ms, or auto (the measured round "
         "trip); default: the controller's (%s)" % _lead_text(None),
     )
-    ap.add_argument(
-        "--hop-ms",
-        type=float,
-        default=0.0,
-        help="hold every message at the controller this long each way (an "
-        "emulated WiFi hop: IMU -> controller -> motor board is two)",
-    )
+    add_link_arguments(ap)  # --wifi PROFILE, --hop-ms MS
     ap.add_argument(
         "--settle",
         type=float,
@@ -509,6 +576,7 @@ def main(argv=None):
                 seed=args.seed,
                 v_max=args.v_max,
                 hop_ms=args.hop_ms,
+                wifi=wifi_of(args),
                 controller_config=controller_config,
                 echo=console,
                 settle_s=args.settle,
@@ -519,6 +587,9 @@ def main(argv=None):
                 ideal=args.ideal,
                 ideal_imu=args.ideal_imu,
                 lever_arm_m=args.lever_arm,
+                attitude=args.attitude,
+                build="designed" if args.as_designed else "drawn",
+                top_imu=args.top_imu,
             )
         finally:
             console.flush()
@@ -530,7 +601,7 @@ def main(argv=None):
                 " (seed %d)" % args.seed if args.sea in ("irregular", "swell") else "",
                 fig["seconds"],
                 "amqtt" if broker else "%s:%d" % (host, port),
-                ", hops %g ms" % args.hop_ms if args.hop_ms else "",
+                link_text(args),
                 _lead_text(args.lead_ms),
                 args.v_max,
                 fig["ratio"],

@@ -11,23 +11,26 @@ Sequencing (one state machine for the whole platform):
     DRIVE        {"cmd": "drive"} to each motor board; then one stewart/setpoints per
                  stewart/imu message: {"stamp", "set_point": [6 pulses], "set_point_dot"}
     STOPPED      a clean stop (duration reached, stop()): {"cmd": "stop"} to every motor board
-    ABORTED      any board ERROR or offline (its last will), a motor board leaving DRIVE or
-                 silent, a step timeout, no IMU data: {"cmd": "stop"} to every motor board;
-                 `reason` says why.
-The watch in DRIVE (SPEC §9.3; watch.py). Each motor board's P_Controller_State stream is its
-heartbeat (50 Hz by default, ≥ 20 Hz): silent for more than `heartbeat_s` (0.2 s) -> abort, so
-a board that loses power or its WiFi (no last will for 15 s, or 1.5 s late) stops every board
-within 0.2 s. The IMU stream (100 Hz): silent for more than `imu_hold_s` (0.2 s) -> hold: each
-leg's last reported position is its set point, sent every `hold_every_s` with set_point_dot
-0 (the legs stand still, the boards stay in DRIVE: their 300 ms link_timeout is not
-reached). The IMU back within `imu_abort_s` (2 s; a BNO055 reset takes 1.1-1.35 s until it
-streams again) -> resume: the law ramps from the held set point to the compensating pose
-over `resume_ramp_s` (0.5 s). Silent
+    ABORTED      any board ERROR, offline (its last will) or rebooted, a motor board leaving
+                 DRIVE, halting, or silent past the ride-through, a step timeout, no IMU
+                 data: {"cmd": "stop"} to every motor board; `reason` says why.
+The watch in DRIVE (SPEC §9.3; watch.py; the holds: holds.py). Each motor board's
+P_Controller_State stream is its heartbeat (50 Hz by default, ≥ 20 Hz): silent for more than
+`heartbeat_s` (0.2 s), or the board halted by its own link rule, is a gap in the boards'
+streams (a WiFi hiccup, or a board that lost power: no last will for 15 s, or 1.5 s late):
+every motor board is stopped at once and, once every stream is fresh again, driven again and
+ramped in from where the legs stand; a gap longer than `ride_through_s` (2 s) aborts. The IMU
+stream (100 Hz): silent for more than `imu_hold_s` (0.2 s) -> hold: each leg's last reported
+position is its set point, sent every `hold_every_s` with set_point_dot 0 (the legs stand
+still, the boards stay in DRIVE: their 300 ms link_timeout is not reached). The IMU back within
+`imu_abort_s` (2 s; a BNO055 reset takes 1.1-1.35 s until it streams again) -> resume: the law
+ramps from the held set point to the compensating pose over `resume_ramp_s` (0.5 s). Silent
 for longer -> abort ("no IMU data"): a dead IMU is not driven blind. The controller's own poll
-loop is watched as well: after it was held itself for more than heartbeat_s / 4 (a busy host),
-it lets the messages that arrived meanwhile in before it judges a silence. The status reports
-the longest silence of each stream in DRIVE (worst_silence_ms, "controller": its own loop)
-and the gaps held (imu_gaps).
+loop is watched as well: after it was held itself for more than heartbeat_s / 4 (a busy
+host), it lets the messages that arrived meanwhile in before it judges a silence. The status
+reports the longest silence of each stream in DRIVE (worst_silence_ms, "controller": its own
+loop), the IMU gaps held (imu_gaps) and the board gaps ridden through (board_gaps, last_hold,
+and `hold` while one lasts); every hold is reported on <prefix>/controller/error as well.
 
 Core use (no threads, no I/O; the CLI and the tests wrap it):
     ctl = PlatformController(publish, now, config)   # publish(topic, payload_str, retain)
@@ -42,15 +45,18 @@ import collections
 import copy
 import json
 import logging
-import math
 
 from tools.geometry import kinematics as K
 from tools.rig.controller.config import DEFAULTS, boards_from
+from tools.rig.controller import holds
+from tools.rig.controller.correction import BaseMounting, PlateCorrection
 from tools.rig.controller.law import ControlLaw
+from tools.rig.controller.residual import Residual
 from tools.rig.controller.sources import TOPICS as ATTITUDE_TOPICS
 from tools.rig.controller.sources import AttitudeSources
 from tools.rig.controller.speeds import learned_speeds, leg_speed_budgets
 from tools.rig.controller.states import State
+from tools.rig.controller.trim import Trim
 from tools.rig.controller.status import Rates, status_of
 from tools.rig.controller.watch import Heartbeats
 
@@ -92,6 +98,8 @@ class _Board:
         self.seen_start = False  # went through START after our home command
         self.homed_at = None
         self.in_drive = False  # reported DRIVE since our drive command
+        self.uptime_ms = None  # the last uptime it reported
+        self.rebooted = False  # its uptime went back
 
 
 class PlatformController:
@@ -112,6 +120,21 @@ class PlatformController:
         self.motors = [_Board(n, legs) for n, legs in boards_from(c["boards"])]
         self.imu = _Board(c["imu"], kind="imu")
         self.boards = {b.node: b for b in self.motors + [self.imu]}
+        self.top = self.residual = None  # the top plate's IMU board: optional, not watched
+        if c["top_imu"]:
+            self.top = self.boards[c["top_imu"]] = _Board(c["top_imu"], kind="top_imu")
+            self.residual = Residual(
+                c["top_imu"],
+                c["top_imu"],
+                c["residual_tau_s"],
+                c["top_imu_silent_s"],
+                1.0 / c["residual_hz"],
+            )
+        self.trim = None
+        if self.residual is not None and c["trim"]:
+            self.trim = Trim(
+                c["trim_tau_s"], c["trim_rate_deg_s"], c["trim_limit_deg"], c["trim_disagree_deg"]
+            )
         self.leg_board = {leg: b for b in self.motors for leg in b.legs}
         self.p_state = {}  # leg -> (t, body)
         self.v_state = {}
@@ -127,10 +150,22 @@ class PlatformController:
         self.holding_since = None  # DRIVE: host time the IMU hold began, while it holds
         self._held = None  # the set point held while the IMU is silent
         self.imu_gaps = 0  # IMU gaps bridged by a hold (DRIVE)
+        self.gap = None  # DRIVE: the gap in the motor boards' streams being ridden through
+        self.board_gaps = 0  # board gaps ridden through (DRIVE)
+        self.last_hold = None  # the last hold's summary: boards, why, held_s, how it ended
         self.heartbeats = Heartbeats()
         self._let_in = False  # the last poll skipped its verdict after a stall of its own
         self.rates = Rates(now())
-        self.last_q = None  # the last IMU attitude
+        self.last_q = None  # the last IMU attitude (the base's: its mounting taken out)
+        self.last_raw_q = None  # ... as the IMU sent it
+        # the build as calibrated (docs/CALIBRATION.md; None: the design), and a procedure
+        # run in DRIVE instead of the compensation (calibrate.py; None: compensate)
+        self.calibration = None
+        self.calibration_note = "design (no calibration)"
+        self.base_mounting = BaseMounting()
+        self.procedure = None
+        self.procedure_result = None
+        self._procedure_t = None
         self._status_at = None
         # round trip per motor board, through its first leg: (set point, host time) sent,
         # and the recent round trips. Each board's control tick has its own phase, so the
@@ -149,12 +184,42 @@ class PlatformController:
             )
         )
 
+    def use_calibration(self, cal, note=None):
+        """Use a calibration_file.Calibration from now on (None: the design; `note`: why)."""
+        self.calibration = cal
+        if cal is None:
+            self.calibration_note = note or "design (no calibration)"
+            self.base_mounting = BaseMounting()
+            self.law.correction = PlateCorrection()
+            if self.residual is not None:
+                self.residual.set_mountings(self.base_mounting.m, K.rot_zyx(0.0, 0.0, 0.0))
+        else:
+            self.calibration_note = cal.describe()
+            self.base_mounting = BaseMounting(cal.base_imu)
+            self.law.correction = PlateCorrection(cal.plate)
+            if self.residual is not None:  # a level calibration found the top IMU on the plate
+                top = cal.top_imu if cal.method == "level" and cal.top_imu else (0.0, 0.0, 0.0)
+                self.residual.set_mountings(self.base_mounting.m, K.rot_zyx(*top))
+        self.log("controller: geometry: %s" % self.calibration_note)
+
     # -- outputs ---------------------------------------------------------------------------
     def publish(self, topic, body, retain=False):
         self._publish(topic, body if isinstance(body, str) else json.dumps(body), retain)
 
     def command(self, board, cmd):
         self.publish("%s/node/%s/cmd" % (self.prefix, board.node), {"cmd": cmd})
+
+    def event(self, about, text, **fields):
+        """What the controller did about a fault, on <prefix>/controller/error and the log."""
+        body = {"node": SELF, "about": about, "error": text, "state": str(self.state)}
+        body.update(fields)
+        self.publish(self.prefix + "/controller/error", body)
+        self.log("controller: " + text)
+
+    @property
+    def holding(self):
+        """The legs are held still: an IMU gap or a gap in the boards' streams."""
+        return self.holding_since is not None or self.gap is not None
 
     @property
     def done(self):
@@ -186,7 +251,10 @@ class PlatformController:
             return
         for b in self.motors:
             self.command(b, "stop")
+        if self.gap is not None:
+            self.last_hold = dict(self.gap.summary(self.now()), ended="aborted")
         self._enter(State.ABORTED, reason)
+        self.event("abort", reason, **({"hold": self.last_hold} if self.gap else {}))
 
     # -- inputs ----------------------------------------------------------------------------
     def on_message(self, topic, payload):
@@ -214,12 +282,16 @@ class PlatformController:
             elif kind == "V_Controller_State":
                 self.v_state[leg] = _Received(now, payload)
             return
-        if sub not in ATTITUDE_TOPICS and not sub.startswith("node/"):
-            return  # stewart/mag, stewart/imu/calibration, ...: not needed
+        top = self.residual is not None and sub == self.residual.topic
+        if sub not in ATTITUDE_TOPICS and not top and not sub.startswith("node/"):
+            return  # stewart/mag, stewart/imu/calibration, the controller's own: not needed
         body = _parse(payload)
         if body is None:
             return
-        if sub in ATTITUDE_TOPICS:
+        if top:
+            self.rates.count("top_imu")
+            self._on_top_imu(body, now)
+        elif sub in ATTITUDE_TOPICS:
             self._on_attitude(sub, body, now)
         elif sub.startswith("node/"):
             parts = sub.split("/")
@@ -234,6 +306,13 @@ class PlatformController:
 
     def _on_status(self, b, st):
         b.status = st
+        up = st.get("uptime_ms")
+        if isinstance(up, (int, float)) and not isinstance(up, bool):
+            if b.uptime_ms is not None and up < b.uptime_ms and self.state != State.WAIT_BOARDS:
+                b.rebooted = True
+            b.uptime_ms = up
+        if self.gap is not None and b.kind == "motor":
+            self.gap.on_status(b.node, st, self.now())
         if b.kind == "imu":
             warning = self.attitude.on_imu_mode(st.get("mode"))
             if warning:
@@ -288,6 +367,8 @@ class PlatformController:
             st = b.status or {}
             if st.get("online") is False:
                 return self.abort("%s went offline (its last will)" % b.node)
+            if b.rebooted and self.state in (State.PARKING, State.DRIVE):
+                return self.abort("%s rebooted (its uptime went back)" % b.node)
             if b.kind != "motor":
                 continue
             if st.get("state") == "ERROR":
@@ -297,10 +378,11 @@ class PlatformController:
             if self.state == State.DRIVE:
                 if st.get("state") == "DRIVE":
                     b.in_drive = True
-                    if st.get("halted"):
-                        return self.abort(
-                            "%s stopped its legs in DRIVE: %s" % (b.node, st["halted"])
-                        )
+                    halted = st.get("halted")
+                    if halted and self.gap is None:
+                        if halted not in holds.HALTED_BY_LINK or not holds.rides_through(self.cfg):
+                            return self.abort("%s stopped its legs in DRIVE: %s" % (b.node, halted))
+                        holds.begin_gap(self, b, "halted: " + halted, self.now())
                 elif b.in_drive:
                     return self.abort("%s left DRIVE: state %s" % (b.node, st.get("state")))
 
@@ -484,48 +566,21 @@ class PlatformController:
         for b in self.motors:
             silent = self.heartbeats.silent(b.node, now)
             if silent > c["heartbeat_s"]:
-                return self.abort(
-                    "%s silent for %.2f s in DRIVE: no P_Controller_State "
-                    "(power lost, WiFi, hung?)" % (b.node, silent)
-                )
+                if not holds.rides_through(c):
+                    return self.abort(
+                        "%s silent for %.2f s in DRIVE: no P_Controller_State "
+                        "(power lost, WiFi, hung?)" % (b.node, silent)
+                    )
+                if self.gap is None:
+                    holds.begin_gap(self, b, "silent", now - silent)
+                self.gap.add(b.node, "silent")
+        if self.gap is not None:
+            return holds.gap_poll(self, now)
         silent = self.heartbeats.silent(self.imu.node, now)
         if silent > c["imu_abort_s"]:
             return self.abort("no IMU data for %.2f s in DRIVE" % silent)
         if silent > c["imu_hold_s"] and self.last_sent is not None:
-            if self.holding_since is None:
-                self.holding_since = now - silent
-                self.imu_gaps += 1
-                self._held = self._where_the_legs_stand()
-                self.log("controller: no IMU data for %.2f s: holding the legs still" % silent)
-            if self._last_hold is None or now - self._last_hold >= c["hold_every_s"]:
-                self._last_hold = now
-                self._send_setpoints(self._held, [0.0] * 6, now, now)
-                self.rates.count("hold")
-
-    def _where_the_legs_stand(self):
-        """The set point to hold: each leg's last reported position (its P_Controller_State
-        process_value), within the soft range; the last set point where none came. Not the
-        last set point itself: without new set points each board's target ran on with the
-        set point's speed (_FOLLOW_MS, channel.py) and the leg stood past it, so holding the
-        last set point drove every leg back by up to 2 pulses (40 mm/s, 300 ms to still)."""
-        held = []
-        for leg in range(1, 7):
-            sp = self.last_sent[0][leg - 1]
-            st = self.p_state.get(leg)
-            pv = st[1].get("process_value") if st is not None else None
-            if isinstance(pv, (int, float)) and math.isfinite(pv):
-                sp = min(max(float(pv), K.SOFT_MIN), K.SOFT_MAX)
-            held.append(sp)
-        return held
-
-    def _resume(self, now):
-        """The IMU is back after a hold: ramp from the held set point to the compensating
-        pose over resume_ramp_s."""
-        gap = now - self.holding_since
-        self.holding_since = None
-        self._last_hold = None
-        self.law.start(K.lengths_from_pulses(self.last_sent[0]), ramp_s=self.cfg["resume_ramp_s"])
-        self.log("controller: IMU data again after %.2f s: resuming" % gap)
+            holds.hold_for_imu(self, now, silent)
 
     def _on_attitude(self, sub, body, now):
         """stewart/imu, stewart/imu/raw or stewart/speed (sources.py): the one that drives
@@ -548,19 +603,55 @@ class PlatformController:
     def _on_imu(self, sample, now):
         q, omega, acc, stamp = sample.q, sample.omega, sample.acc, sample.stamp
         self.last_imu_t = now
+        self.last_raw_q = q
+        q, omega, acc = self.base_mounting.sample(q, omega, acc)
         self.last_q = q
         self.heartbeats.heard(self.imu.node, now)
         if self.state != State.DRIVE:
             if self.law.q_ref is None and self.cfg["reference"] != "drive":
                 self.law.q_ref = self.law.reference_from(q)
             return
+        if self.gap is not None:
+            return  # the boards are held; the law starts again from where the legs stand
         if self.holding_since is not None:
-            self._resume(now)
+            holds.resume_after_imu(self, now)
+        if self.procedure is not None:
+            return self._procedure_step(stamp, now)
         cmd = self.law.step(q, omega, acc, stamp if stamp is not None else now)
         self.last_cmd = cmd
         dot = cmd.set_point_dot if self.cfg["feed_forward"] else None
         self._send_setpoints(cmd.set_point, dot, stamp if stamp is not None else now, now)
         self.rates.count("limited", 1 if cmd.limited.limited else 0)
+
+    def _procedure_step(self, stamp, now):
+        """A calibration's pose (calibrate.py) through the limiter; its result when done."""
+        t = stamp if stamp is not None else now
+        prev, self._procedure_t = self._procedure_t, t
+        dt = t - prev if prev is not None and 0 < t - prev <= 0.2 else self.cfg["nominal_dt"]
+        got = self.procedure.command(self, t)
+        if got is None:
+            try:
+                self.procedure_result = self.procedure.result(self.cfg.get("rig", ""))
+            except ValueError as e:
+                return self.abort(str(e))
+            return self.stop("calibrate %s done" % self.procedure.name)
+        cmd = self.law.pose_command(got[0], got[1], dt)
+        self.last_cmd = cmd
+        dot = cmd.set_point_dot if self.cfg["feed_forward"] else None
+        self._send_setpoints(cmd.set_point, dot, t, now)
+
+    def _on_top_imu(self, body, now):
+        r_base = None if self.last_q is None else K.quat_to_matrix(self.last_q)
+        pose = (
+            self.last_cmd.pose if self.last_cmd is not None and self.state == State.DRIVE else None
+        )
+        self.residual.on_sample(body, now, r_base, pose)
+        if self.trim is not None and pose is not None and self.procedure is None:
+            self.law.correction.set_trim(*self.trim.update(self.residual, now))
+        if self.residual.due(now):
+            d = self.residual.report(now)
+            d["stamp"] = (body.get("header") or {}).get("stamp")
+            self.publish(self.prefix + "/controller/residual", d)
 
     def _send_setpoints(self, sp, dot, stamp, now):
         body = {"stamp": round(stamp, 4), "set_point": [round(x, 4) for x in sp]}

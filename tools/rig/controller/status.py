@@ -6,6 +6,7 @@ import collections
 from tools.geometry import kinematics as K
 from tools.geometry import limiter as L
 from tools.rig.controller.law import DEG
+from tools.rig.controller.residual import not_measured
 from tools.rig.controller.states import State
 
 RATE_WINDOW_S = 0.5  # rates are counts over at least this long
@@ -43,7 +44,7 @@ def status_of(ctl, now):
         "in_state_s": round(now - ctl.since, 3),
         "boards": {
             b.node: (b.status or {}).get("state") if (b.status or {}).get("online") else "offline"
-            for b in ctl.motors + [ctl.imu]
+            for b in ctl.motors + [ctl.imu] + ([ctl.top] if ctl.top is not None else [])
         },
         "predict": ctl.cfg["predict"],
         "feed_forward": ctl.cfg["feed_forward"],
@@ -59,13 +60,21 @@ def status_of(ctl, now):
         "hold_hz": round(rates.get("hold", 0.0), 1),
         "limited_hz": round(rates.get("limited", 0.0), 1),
         "imu_gaps": ctl.imu_gaps,
-        "holding": ctl.holding_since is not None,
+        "holding": ctl.holding,
+        "board_gaps": ctl.board_gaps,
+        "last_hold": ctl.last_hold,
         "worst_silence_ms": ctl.heartbeats.worst_ms(),
         "speed_budget_mm_s": [round(v * 1000, 1) for v in L.speed_budget(ctl.law.v_max)],
         "leg_speed_budget_mm_s": [
             [round(o * 1000, 1), round(i * 1000, 1)] for o, i in zip(*L.leg_budgets(ctl.law.v_max))
         ],
     }
+    if ctl.gap is not None:
+        d["hold"] = dict(
+            ctl.gap.summary(now),
+            phase="stopped" if ctl.gap.drive_at is None else "driving again",
+            confirmed=sorted(ctl.gap.confirmed),
+        )
     q = ctl.last_q
     if q is not None:
         r, p, y = K.quat_to_rpy(q)
@@ -74,6 +83,11 @@ def status_of(ctl, now):
             "pitch": round(p / DEG, 3),
             "yaw": round(y / DEG, 3),
         }
+    d["calibration"] = ctl.calibration_note
+    d["plate_correction"] = ctl.law.correction.degrees()
+    d["residual"] = not_measured() if ctl.residual is None else ctl.residual.report(now)
+    if ctl.trim is not None:
+        d["trim"] = ctl.trim.report(ctl.residual, now)
     cmd = ctl.last_cmd
     if cmd is not None and ctl.state in (State.DRIVE, State.STOPPED, State.ABORTED):
         pose = cmd.pose
@@ -120,6 +134,19 @@ def format_status(d):
         )
         out.append("headroom %.1f p (leg %d)" % (d["headroom_min"], d["headroom_leg"]))
         out.append("s %.3f u %.3f" % (d["s"], d["u"]))
+    res = d.get("residual") or {}
+    if res.get("measured"):
+        out.append("top tilt %.3f° (mean %.3f°)" % (res["tilt_deg"], res["mean_tilt_deg"]))
+    trim = d.get("trim")
+    if trim:
+        out.append(
+            "trim %s"
+            % (
+                "FROZEN: " + trim["frozen"]
+                if trim["frozen"]
+                else "%+.3f %+.3f°" % (trim["roll_deg"], trim["pitch_deg"])
+            )
+        )
     out.append("imu %.0f/s sp %.0f/s" % (d["imu_hz"], d["setpoints_hz"]))
     if d.get("hold_hz"):
         out.append("HOLD %.0f/s" % d["hold_hz"])
@@ -133,6 +160,11 @@ def format_status(d):
             "longest silence in DRIVE "
             + " ".join("%s %.0f ms" % kv for kv in d["worst_silence_ms"].items())
         )
+    h = d.get("hold")
+    if h:
+        out.append("HELD %.2f s (%s, %s)" % (h["held_s"], h["why"], h["phase"]))
     if d.get("imu_gaps"):
         out.append("IMU gaps held %d" % d["imu_gaps"])
+    if d.get("board_gaps"):
+        out.append("board gaps ridden through %d" % d["board_gaps"])
     return " | ".join(out)

@@ -21,6 +21,9 @@ Derived channels (derived.py's `Derived.on_message`), computed from what arrives
   attitude estimate (docs/ATTITUDE.md) as roll, pitch, yaw and tilt, beside the chip's last
   fusion (`/attitude`'s boat) and the angle between the two verticals, so a recording has
   both sources whichever the controller compensated.
+- `/residual/measured` (JSON, with every `stewart/controller/residual`): the top plate's
+  tilt as the top IMU measures it (tools/rig/controller/residual.py), beside `/truth` in an
+  emulated run's recording.
 - `/tf` (foxglove.FrameTransforms): world → boat (the IMU's attitude) and boat → base (identity:
   the IMU is mounted aligned with the base, as the controller assumes) with every IMU sample;
   base → platform (the FK pose) and base → leg1…leg6 (at the base joint, z along the leg) with
@@ -142,6 +145,7 @@ NODE_STATUS = _obj(
 ERROR = _obj({"error": STR})
 CALIBRATION = _obj({"sys": INT, "gyro": INT, "accel": INT, "mag": INT})
 RPY = _obj({"roll": NUM, "pitch": NUM, "yaw": NUM})
+HOLD = _obj({"boards": {"type": "array", "items": STR}, "why": STR, "held_s": NUM, "ended": STR})
 CONTROLLER_STATUS = _obj(
     {
         "state": STR,
@@ -151,8 +155,17 @@ CONTROLLER_STATUS = _obj(
         "lead_ms": NUM,
         "rtt_ms": {"type": ["number", "null"]},
         "set_point": SIX,
+        "holding": BOOL,
+        "hold": HOLD,  # while a gap in the boards' streams is ridden through
+        "board_gaps": INT,
+        "imu_gaps": INT,
+        "last_hold": {"anyOf": [HOLD, {"type": "null"}]},
     },
     ("state",),
+)
+# what the controller did about a fault: a hold began or ended, an abort (controller/holds.py)
+CONTROLLER_ERROR = _obj(
+    {"node": STR, "about": STR, "error": STR, "state": STR, "hold": HOLD}, ("about", "error")
 )
 ANY = {"type": "object"}
 INVALID = _obj({"topic": STR, "payload": STR}, ("topic", "payload"))
@@ -166,6 +179,10 @@ MQTT_SCHEMAS = (
     ("mag", "sensor_msgs/MagneticField", MAG),
     ("imu/calibration", "stewart/ImuCalibration", CALIBRATION),
     ("imu/offsets", "stewart/ImuOffsets", ANY),
+    ("imu*", "sensor_msgs/Imu", IMU),  # a second IMU board (the top plate's imu2)
+    ("imu*/mag", "sensor_msgs/MagneticField", MAG),
+    ("imu*/calibration", "stewart/ImuCalibration", CALIBRATION),
+    ("imu*/offsets", "stewart/ImuOffsets", ANY),
     ("M*/P_Controller_State", "stewart/P_Controller_State", CONTROLLER_STATE),
     ("M*/V_Controller_State", "stewart/V_Controller_State", CONTROLLER_STATE),
     ("M*/P_Controller_Setting", "stewart/P_Controller_Setting", CONTROLLER_SETTING),
@@ -177,6 +194,8 @@ MQTT_SCHEMAS = (
     ("node/*/status", "stewart/NodeStatus", NODE_STATUS),
     ("node/*/error", "stewart/Error", ERROR),
     ("controller/status", "stewart/ControllerStatus", CONTROLLER_STATUS),
+    ("controller/error", "stewart/ControllerError", CONTROLLER_ERROR),
+    ("controller/residual", "stewart/ResidualMeasured", ANY),
 )
 
 # What the controller publishes (tools/rig/controller.py); a recording made inside the
@@ -186,7 +205,9 @@ CONTROLLER_OUTPUTS = (
     "cmd",
     "node/*/cmd",
     "controller/status",
+    "controller/error",
     "controller/attitude",
+    "controller/residual",
     "M*/P_Controller_Setting",
     "M*/V_Controller_Setting",
 )
@@ -293,6 +314,25 @@ TRUTH = json_spec(
             "leg_speed": NUM,
             "fk_ok": BOOL,
         }
+    ),
+)
+RESIDUAL = json_spec(
+    "/residual/measured",
+    "stewart/ResidualMeasured",
+    _obj(
+        {
+            "stamp": {"type": ["number", "null"]},
+            "measured": BOOL,
+            "node": STR,
+            "tilt_deg": NUM,
+            "roll_deg": NUM,
+            "pitch_deg": NUM,
+            "mean_tilt_deg": NUM,
+            "rel_roll_deg": NUM,
+            "rel_pitch_deg": NUM,
+            "model_disagreement_deg": NUM,
+        },
+        ("measured",),
     ),
 )
 POLL = json_spec("/controller/poll", "stewart/ControllerPoll", _obj({}))

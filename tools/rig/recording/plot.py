@@ -4,12 +4,15 @@
 
 Four panels against time (from the first set point, the start of DRIVE): the boat's tilt (from
 the IMU) and the platform's (the boat's rotation × the forward kinematics of the legs' counts:
-what real hardware can know); the residual tilt; each leg's set point against its position
-(stewart/setpoints vs P_Controller_State process_value); the controller's measured round trip
-and lead (stewart/controller/status) and, from a `record` beside the controller, the time
-from an IMU sample's arrival to its set points' (host and broker). An emulated run's
-recording also carries the ground truth (/truth: the actuator models through forward
-kinematics, the boat from the sea): the plot shows it beside the FK of the counts.
+what real hardware can know); the residual tilt (and, with a top IMU, the residual measured:
+/residual/measured, the top plate's tilt as that IMU reads it); each leg's set point against
+its position (stewart/setpoints vs P_Controller_State process_value); the controller's
+measured round trip and lead (stewart/controller/status) and, from a `record` beside the
+controller, the time from an IMU sample's arrival to its set points' (host and broker). An
+emulated run's recording also carries the ground truth (/truth: the actuator models through
+forward kinematics, the boat from the sea): the plot shows it beside the FK of the counts.
+The spans the controller held the legs still (a gap in a stream, ridden through or not: its
+holds on stewart/controller/error) are shaded in every panel.
 
 `plot_tilt(rows, path, title)` is the figure of ground-truth rows that ./demo writes
 (tools/dev/platform_figures.py uses it).
@@ -58,10 +61,12 @@ class Series:
     def __init__(self):
         self.attitude = []  # (t, boat tilt, platform tilt or None)
         self.truth = []  # (t, boat tilt, platform tilt)
+        self.measured = []  # (t, top plate tilt): the top IMU's (/residual/measured)
         self.setpoints = []  # (t, [6])
         self.position = {leg: [] for leg in range(1, 7)}  # (t, process_value)
         self.status = []  # (t, rtt_ms, lead_ms)
         self.host_latency = []  # (t, ms): IMU message in -> set points out
+        self.holds = []  # (start, end) the controller held the legs still
         self.t0 = None
 
 
@@ -86,6 +91,10 @@ def read_series(paths, prefix="stewart"):
         elif topic == C.TRUTH.topic:
             d = json.loads(data)
             s.truth.append((t, d["boat_tilt"], d["plat_tilt"]))
+        elif topic == C.RESIDUAL.topic:
+            d = json.loads(data)
+            if d.get("measured") and isinstance(d.get("tilt_deg"), (int, float)):
+                s.measured.append((t, d["tilt_deg"]))
         elif not topic.startswith(prefix):
             continue
         else:
@@ -111,6 +120,10 @@ def read_series(paths, prefix="stewart"):
             elif sub == "controller/status":
                 d = json.loads(data)
                 s.status.append((t, d.get("rtt_ms"), d.get("lead_ms")))
+            elif sub == "controller/error":
+                held = (json.loads(data).get("hold") or {}).get("held_s")
+                if isinstance(held, (int, float)):  # a hold's end: it began held_s before
+                    s.holds.append((t - held, t))
     if s.t0 is None:
         s.t0 = first or 0.0
     return s
@@ -129,8 +142,8 @@ def plot_recording(paths, out, title=None):
     def drive(rows):  # from the first set point on: before it the legs home (counts relative)
         return [r for r in rows if r[0] >= t0]
 
-    s.attitude, s.truth, s.host_latency, s.status = (
-        drive(x) for x in (s.attitude, s.truth, s.host_latency, s.status)
+    s.attitude, s.truth, s.host_latency, s.status, s.measured = (
+        drive(x) for x in (s.attitude, s.truth, s.host_latency, s.status, s.measured)
     )
     s.position = {leg: drive(x) for leg, x in s.position.items()}
 
@@ -165,6 +178,14 @@ def plot_recording(paths, out, title=None):
             lw=0.8,
             ls="--",
         )
+    if s.measured:
+        b.plot(
+            tt(s.measured),
+            [r[1] for r in s.measured],
+            label="residual (measured: the top IMU)",
+            color="tab:green",
+            lw=0.8,
+        )
     b.set_ylabel("residual tilt (°)")
     b.legend(loc="upper right", fontsize="small")
     colours = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown"]
@@ -198,6 +219,14 @@ def plot_recording(paths, out, title=None):
     d.legend(loc="upper right", fontsize="small")
     for ax in (a, b, c, d):
         ax.grid(True, alpha=0.3)
+        for k, (start, end) in enumerate(s.holds):
+            ax.axvspan(
+                start - t0,
+                end - t0,
+                color="tab:red",
+                alpha=0.12,
+                label="held still (a gap)" if k == 0 and ax is a else None,
+            )
     fig.tight_layout()
     fig.savefig(out, dpi=100)
     return out
