@@ -9,9 +9,11 @@ its own process on one shared clock (`python -m host_emulator.run --epoch-ns`): 
 1, 2), motor2 (3, 4), motor3 (5, 6), their actuators at seeded random positions, and the IMU
 board, its BNO055 model moved by the emulated --sea (its own fusion of its sensors, 0.5 m
 above the boat's centre of rotation; --ideal-imu, --lever-arm). Then the platform controller
-(tools/rig/controller.py, in this process) does what the host does: waits for the boards, homes
+(tools/rig/controller/, in this process) does what the host does: waits for the boards, homes
 them, parks the six legs and drives them against the boat's motion for --seconds, then
-stops. It prints its status every second and the boards' console lines ("motor1 | ...").
+stops. It prints its status every second, state changes and errors (the boards' lines as
+"motor1 | ..."), and the legs' speed budget when it has changed (tools/dev/console.py);
+--verbose prints every line.
 
 At the end it prints the figures, from ground truth (the boards' actuator traces, forward
 kinematics, the same sea at the same emulator time; tools/dev/platform_figures.py) over the
@@ -31,12 +33,10 @@ import argparse
 import json
 import os
 import random
-import re
 import shutil
 import socket
 import sys
 import tempfile
-import threading
 import time
 
 from host_emulator.actuator import ideal as ideal_actuators, spread
@@ -47,47 +47,20 @@ from host_emulator.platform import TOP_IMU_NODE, TOP_IMU_TOPICS
 from host_emulator.run import SEAS, add_imu_arguments, make_sea
 from tools.dev import platform_figures as F
 from tools.dev.brokers import start_embedded
+from tools.dev.console import BUDGET_EVERY_S, BUDGET_STEP_MM_S, Console, board_echo, say
 from tools.dev.hop import add_link_arguments, link_text, relay_for, wifi_of
 from tools.dev.realtime import BoardProcess, StepTimeout, board_config, imu_config
 from tools.rig import controller as C
 from tools.rig.controller import DEFAULTS, parse_broker, parse_lead
+from tools.rig.helptext import RawDefaultsHelpFormatter
 from tools.rig.recording.tap import RunRecording, parse_hostport
 
 MOTOR_BOARDS = (("motor1", (1, 2)), ("motor2", (3, 4)), ("motor3", (5, 6)))
 IMU_NODE = "imu"
 
-_print_lock = threading.Lock()
-
-
-def say(prefix, text):
-    with _print_lock:
-        print("%-10s | %s" % (prefix, text), flush=True)
-
 
 class DemoFailed(Exception):
     pass
-
-
-# Board console lines shown without --verbose: state changes, errors, boots, faults.
-_INTERESTING = re.compile(
-    r"->|error|fault|boots|reset|refused|lost|traceback|exception|"
-    r"configured|timeout|halt|stop|watchdog|connected",
-    re.IGNORECASE,
-)
-
-
-def _board_echo(echo, node, verbose, errors):
-    def f(line):
-        # the firmware's log lines are "<ms> <tag> <text>" (common/log.py): its errors carry
-        # the tag "error" or "fatal"; a "link" line is the link retrying (a broker's hiccup)
-        parts = line.split(None, 2)
-        tag = parts[1] if len(parts) > 1 and parts[0].isdigit() else None
-        if tag in ("error", "fatal") or "Traceback" in line:
-            errors.append((node, line))
-        if verbose or _INTERESTING.search(line):
-            echo(node, line)
-
-    return f
 
 
 def run_realtime(
@@ -224,7 +197,7 @@ def run_realtime(
                         cfg,
                         start_mm=start,
                         v_max=v_max,
-                        echo=_board_echo(echo, node, verbose, console_errors),
+                        echo=board_echo(echo, node, verbose, console_errors),
                         extra_args=(
                             "--epoch-ns",
                             str(epoch),
@@ -266,7 +239,7 @@ def run_realtime(
                     None,
                     BoardProcess(
                         icfg,
-                        echo=_board_echo(echo, node, verbose, console_errors),
+                        echo=board_echo(echo, node, verbose, console_errors),
                         extra_args=(
                             "--sea",
                             sea,
@@ -443,19 +416,15 @@ def _lead_text(lead_s):
     return "auto" if lead_s == "auto" else "%g ms" % (1000 * float(lead_s))
 
 
-class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
-    pass
-
-
 def build_parser():
     ap = argparse.ArgumentParser(
-        prog="demo",
+        prog="stewart demo",
         description=__doc__.split("\n\n", 1)[1],
         epilog="Examples:\n  ./demo\n  ./demo --seconds 60 --sea irregular --seed 3\n"
         "  ./demo --broker 127.0.0.1:1883     (e.g. a local mosquitto)\n"
         "  ./demo --hop-ms 20 --lead-ms 50    (WiFi-like links)\n"
         "  .venv/bin/python -m tools.dev.demo --seconds 5 --plot /tmp/run.png",
-        formatter_class=_HelpFormatter,
+        formatter_class=RawDefaultsHelpFormatter,
     )
     ap.add_argument(
         "--seconds", type=float, default=30.0, help="how long the platform compensates (DRIVE), s"
@@ -560,7 +529,9 @@ def build_parser():
     ap.add_argument(
         "--verbose",
         action="store_true",
-        help="every console line of the boards (else: state changes, errors)",
+        help="every console line (else: the status each second, state changes, errors, and "
+        "the legs' speed budget when a leg's moved by over %g mm/s, at most every %g s)"
+        % (BUDGET_STEP_MM_S, BUDGET_EVERY_S),
     )
     return ap
 
@@ -595,29 +566,33 @@ def main(argv=None):
                 "light telemetry: motor boards' P/V_Controller_State at 20 Hz, "
                 "stewart/mag every 10th IMU sample",
             )
-        fig = run_realtime(
-            host,
-            port,
-            args.seconds,
-            sea=args.sea,
-            seed=args.seed,
-            v_max=args.v_max,
-            hop_ms=args.hop_ms,
-            wifi=wifi_of(args),
-            controller_config=controller_config,
-            echo=say,
-            settle_s=args.settle,
-            verbose=args.verbose,
-            light_telemetry=args.light_telemetry,
-            record=args.record,
-            foxglove=args.foxglove,
-            ideal=args.ideal,
-            ideal_imu=args.ideal_imu,
-            lever_arm_m=args.lever_arm,
-            attitude=args.attitude,
-            build="designed" if args.as_designed else "drawn",
-            top_imu=args.top_imu,
-        )
+        console = Console(say, verbose=args.verbose)
+        try:
+            fig = run_realtime(
+                host,
+                port,
+                args.seconds,
+                sea=args.sea,
+                seed=args.seed,
+                v_max=args.v_max,
+                hop_ms=args.hop_ms,
+                wifi=wifi_of(args),
+                controller_config=controller_config,
+                echo=console,
+                settle_s=args.settle,
+                verbose=args.verbose,
+                light_telemetry=args.light_telemetry,
+                record=args.record,
+                foxglove=args.foxglove,
+                ideal=args.ideal,
+                ideal_imu=args.ideal_imu,
+                lever_arm_m=args.lever_arm,
+                attitude=args.attitude,
+                build="designed" if args.as_designed else "drawn",
+                top_imu=args.top_imu,
+            )
+        finally:
+            console.flush()
         title = (
             "%s sea%s, %.0f s of compensation, %s broker%s, lead %s, legs %g mm/s: "
             "ratio %.2f"
