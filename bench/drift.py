@@ -46,6 +46,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from host_emulator import wifi  # noqa: E402
+from host_emulator.bno055 import LEVER_ARM_M  # noqa: E402
 from host_emulator.platform import Platform  # noqa: E402
 from host_emulator.run import make_sea  # noqa: E402
 from tools.rig.controller import PlatformController  # noqa: E402
@@ -70,7 +71,9 @@ def position_errors(p):
 
 
 def build(ideal, link=wifi.DEFAULT):
-    cfg = {"v_max": BOARD_MM_S / 1000.0}
+    # the attitude a rig compensates: the IMU board in AMG, the controller's own estimate
+    # with the IMU's lever arm (docs/ATTITUDE.md)
+    cfg = {"v_max": BOARD_MM_S / 1000.0, "attitude": "own", "lever_arm": LEVER_ARM_M}
     links = {"hop_ms": HOP_MS} if link == "fixed" else {"wifi": link}
     with contextlib.redirect_stdout(io.StringIO()):  # the boards' consoles
         return Platform(
@@ -81,6 +84,7 @@ def build(ideal, link=wifi.DEFAULT):
             **links,
             actuators="ideal" if ideal else "realistic",
             nominal_mm_s=BOARD_MM_S,
+            imu_mode="AMG",
         )
 
 

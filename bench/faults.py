@@ -31,11 +31,14 @@ import time
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from host_emulator import wifi
+from host_emulator.bno055 import LEVER_ARM_M
 from host_emulator.platform import Platform
 from host_emulator.sea import SineSea
 from tools.rig.controller import PlatformController
 
 SEED = 1
+# the attitude a rig compensates: the IMU board in AMG, the own estimate (docs/ATTITUDE.md)
+OWN = {"attitude": "own", "lever_arm": LEVER_ARM_M}
 STILL_MM_S = 1.0
 SOFT = (0, 354)
 
@@ -288,7 +291,13 @@ def _reporters(errors, ctl, gaps0, acted_ms):
 def run_one(fault, after_s, link=None):
     """One fault over `link` (a WiFi profile's name, or None: no added latency): its row."""
     with contextlib.redirect_stdout(io.StringIO()):
-        p = Platform(SineSea(), lambda pub, now: PlatformController(pub, now), seed=SEED, wifi=link)
+        p = Platform(
+            SineSea(),
+            lambda pub, now: PlatformController(pub, now, OWN),
+            seed=SEED,
+            wifi=link,
+            imu_mode="AMG",
+        )
     try:
         errors = []
         p.fault_us = 0

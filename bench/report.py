@@ -263,6 +263,13 @@ BENCHES = [
         quick=["--quick"],
     ),
     Bench(
+        "calibration",
+        "the platform as built: ratio and mean tilt as designed, as built, after calibrate "
+        "platform, after calibrate level, with the trim; recovered against drawn errors",
+        full=["--seconds", "10"],
+        quick=["--quick"],
+    ),
+    Bench(
         "blocking",
         "what a motor board's watchdog must outlast: the firmware's longest blocking calls "
         "(a connect attempt, writing learned.json), in the emulator",
