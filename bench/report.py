@@ -281,12 +281,6 @@ BENCHES = [
         quick=["--quick"],
     ),
     Bench(
-        "calibration",
-        "the platform as built and its calibration: `calibrate platform` and `calibrate level` "
-        "on seeded build errors, then the compensation",
-        quick=["--quick"],
-    ),
-    Bench(
         "lockstep_speed",
         "the lockstep emulator's speed, this tree against %s" % REFERENCE_COMMIT,
         quick=["--seconds", "1", "--rounds", "1"],
