@@ -81,5 +81,15 @@ def test_demo_runs_the_platform_and_prints_the_figures(tmp_path):
         summary = make_reader(f).get_summary()
     counts = summary.statistics.channel_message_counts
     topics = {c.topic: counts.get(c.id, 0) for c in summary.channels.values()}
-    for topic in ("stewart/imu", "stewart/setpoints", "/platform/pose", "/tf", "/scene", "/truth"):
+    # the demo's IMU board runs AMG (the controller's own estimate): its raw stream, and the
+    # estimate the controller publishes
+    for topic in (
+        "stewart/imu/raw",
+        "stewart/controller/attitude",
+        "stewart/setpoints",
+        "/platform/pose",
+        "/tf",
+        "/scene",
+        "/truth",
+    ):
         assert topics.get(topic, 0) > 0, (topic, topics)
