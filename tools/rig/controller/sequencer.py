@@ -48,17 +48,14 @@ import logging
 
 from tools.geometry import kinematics as K
 from tools.rig.controller.config import DEFAULTS, boards_from
-from tools.rig.controller import holds
-from tools.rig.controller.correction import BaseMounting, PlateCorrection
+from tools.rig.controller import holds, plate
 from tools.rig.controller.law import ControlLaw
-from tools.rig.controller.residual import Residual
 from tools.rig.controller.sources import TOPICS as ATTITUDE_TOPICS
 from tools.rig.controller.sources import AttitudeSources
 from tools.rig.controller.speeds import learned_speeds, leg_speed_budgets
 from tools.rig.controller.states import State
-from tools.rig.controller.trim import Trim
 from tools.rig.controller.status import Rates, status_of
-from tools.rig.controller.watch import Heartbeats
+from tools.rig.controller.watch import Heartbeats, RoundTrips
 
 
 SELF = "controller"  # the controller's own poll loop, among the watched streams
@@ -120,21 +117,10 @@ class PlatformController:
         self.motors = [_Board(n, legs) for n, legs in boards_from(c["boards"])]
         self.imu = _Board(c["imu"], kind="imu")
         self.boards = {b.node: b for b in self.motors + [self.imu]}
-        self.top = self.residual = None  # the top plate's IMU board: optional, not watched
+        self.top = None  # the top plate's IMU board: optional, not watched
         if c["top_imu"]:
             self.top = self.boards[c["top_imu"]] = _Board(c["top_imu"], kind="top_imu")
-            self.residual = Residual(
-                c["top_imu"],
-                c["top_imu"],
-                c["residual_tau_s"],
-                c["top_imu_silent_s"],
-                1.0 / c["residual_hz"],
-            )
-        self.trim = None
-        if self.residual is not None and c["trim"]:
-            self.trim = Trim(
-                c["trim_tau_s"], c["trim_rate_deg_s"], c["trim_limit_deg"], c["trim_disagree_deg"]
-            )
+        plate.attach_top_imu(self, c)  # self.residual, self.trim (None without a top IMU)
         self.leg_board = {leg: b for b in self.motors for leg in b.legs}
         self.p_state = {}  # leg -> (t, body)
         self.v_state = {}
@@ -162,17 +148,12 @@ class PlatformController:
         # run in DRIVE instead of the compensation (calibrate.py; None: compensate)
         self.calibration = None
         self.calibration_note = "design (no calibration)"
-        self.base_mounting = BaseMounting()
+        self.base_mounting = plate.BaseMounting()
         self.procedure = None
         self.procedure_result = None
         self._procedure_t = None
         self._status_at = None
-        # round trip per motor board, through its first leg: (set point, host time) sent,
-        # and the recent round trips. Each board's control tick has its own phase, so the
-        # lead uses the mean over the boards of each one's shortest round trip.
-        self._rtt_legs = {b.legs[0]: b.node for b in self.motors}
-        self._sent = {leg: collections.deque(maxlen=64) for leg in self._rtt_legs}
-        self._rtt = {leg: collections.deque(maxlen=50) for leg in self._rtt_legs}
+        self.round_trips = RoundTrips([b.legs[0] for b in self.motors])  # the lead's
         self._update_speed_budget()
         self.log(
             "controller: waiting for %s and %s"
@@ -186,21 +167,7 @@ class PlatformController:
 
     def use_calibration(self, cal, note=None):
         """Use a calibration_file.Calibration from now on (None: the design; `note`: why)."""
-        self.calibration = cal
-        if cal is None:
-            self.calibration_note = note or "design (no calibration)"
-            self.base_mounting = BaseMounting()
-            self.law.correction = PlateCorrection()
-            if self.residual is not None:
-                self.residual.set_mountings(self.base_mounting.m, K.rot_zyx(0.0, 0.0, 0.0))
-        else:
-            self.calibration_note = cal.describe()
-            self.base_mounting = BaseMounting(cal.base_imu)
-            self.law.correction = PlateCorrection(cal.plate)
-            if self.residual is not None:  # a level calibration found the top IMU on the plate
-                top = cal.top_imu if cal.method == "level" and cal.top_imu else (0.0, 0.0, 0.0)
-                self.residual.set_mountings(self.base_mounting.m, K.rot_zyx(*top))
-        self.log("controller: geometry: %s" % self.calibration_note)
+        plate.use_calibration(self, cal, note)
 
     # -- outputs ---------------------------------------------------------------------------
     def publish(self, topic, body, retain=False):
@@ -277,8 +244,12 @@ class PlatformController:
                 b = self.leg_board.get(leg)
                 if b is not None:
                     self.heartbeats.heard(b.node, now)
-                if leg in self._rtt_legs and self.state == State.DRIVE:
-                    self._round_trip(leg, st[1].get("set_point"), now)
+                if self.state == State.DRIVE and self.round_trips.echoed(
+                    leg, st[1].get("set_point"), now
+                ):
+                    rtt = self.rtt()
+                    if self.cfg["lead_s"] == "auto" and rtt is not None:
+                        self.law.lead = min(0.3, rtt + self.cfg["lead_extra_s"])
             elif kind == "V_Controller_State":
                 self.v_state[leg] = _Received(now, payload)
             return
@@ -290,7 +261,7 @@ class PlatformController:
             return
         if top:
             self.rates.count("top_imu")
-            self._on_top_imu(body, now)
+            plate.on_top_imu(self, body, now)
         elif sub in ATTITUDE_TOPICS:
             self._on_attitude(sub, body, now)
         elif sub.startswith("node/"):
@@ -333,30 +304,10 @@ class PlatformController:
                 % (" ".join("%.1f/%.1f" % (o * 1000, i * 1000) for o, i in budget), len(learned))
             )
 
-    def _round_trip(self, leg, sp, now):
-        """The board echoes its target in P_Controller_State: the time since we sent that
-        value (only if exactly one recent set point matches it)."""
-        if not isinstance(sp, (int, float)):
-            return
-        sent = self._sent[leg]
-        hits = [k for k, (x, _) in enumerate(sent) if abs(x - sp) < 0.0011]
-        if len(hits) != 1:
-            return
-        k = hits[0]
-        self._rtt[leg].append(now - sent[k][1])
-        for _ in range(k + 1):
-            sent.popleft()
-        rtt = self.rtt()
-        if self.cfg["lead_s"] == "auto" and rtt is not None:
-            self.law.lead = min(0.3, rtt + self.cfg["lead_extra_s"])
-
     def rtt(self):
         """The mean over the motor boards of each one's shortest recent round trip (s), or
         None before every board has one."""
-        mins = [min(r) for r in self._rtt.values() if r]
-        if len(mins) < len(self._rtt):
-            return None
-        return sum(mins) / len(mins)
+        return self.round_trips.mean_of_shortest()
 
     # -- checks ----------------------------------------------------------------------------
     def _check_boards(self):
@@ -616,42 +567,12 @@ class PlatformController:
         if self.holding_since is not None:
             holds.resume_after_imu(self, now)
         if self.procedure is not None:
-            return self._procedure_step(stamp, now)
+            return plate.procedure_step(self, stamp, now)
         cmd = self.law.step(q, omega, acc, stamp if stamp is not None else now)
         self.last_cmd = cmd
         dot = cmd.set_point_dot if self.cfg["feed_forward"] else None
         self._send_setpoints(cmd.set_point, dot, stamp if stamp is not None else now, now)
         self.rates.count("limited", 1 if cmd.limited.limited else 0)
-
-    def _procedure_step(self, stamp, now):
-        """A calibration's pose (calibrate.py) through the limiter; its result when done."""
-        t = stamp if stamp is not None else now
-        prev, self._procedure_t = self._procedure_t, t
-        dt = t - prev if prev is not None and 0 < t - prev <= 0.2 else self.cfg["nominal_dt"]
-        got = self.procedure.command(self, t)
-        if got is None:
-            try:
-                self.procedure_result = self.procedure.result(self.cfg.get("rig", ""))
-            except ValueError as e:
-                return self.abort(str(e))
-            return self.stop("calibrate %s done" % self.procedure.name)
-        cmd = self.law.pose_command(got[0], got[1], dt)
-        self.last_cmd = cmd
-        dot = cmd.set_point_dot if self.cfg["feed_forward"] else None
-        self._send_setpoints(cmd.set_point, dot, t, now)
-
-    def _on_top_imu(self, body, now):
-        r_base = None if self.last_q is None else K.quat_to_matrix(self.last_q)
-        pose = (
-            self.last_cmd.pose if self.last_cmd is not None and self.state == State.DRIVE else None
-        )
-        self.residual.on_sample(body, now, r_base, pose)
-        if self.trim is not None and pose is not None and self.procedure is None:
-            self.law.correction.set_trim(*self.trim.update(self.residual, now))
-        if self.residual.due(now):
-            d = self.residual.report(now)
-            d["stamp"] = (body.get("header") or {}).get("stamp")
-            self.publish(self.prefix + "/controller/residual", d)
 
     def _send_setpoints(self, sp, dot, stamp, now):
         body = {"stamp": round(stamp, 4), "set_point": [round(x, 4) for x in sp]}
@@ -659,8 +580,7 @@ class PlatformController:
             body["set_point_dot"] = [round(x, 3) for x in dot]
         self.publish(self.prefix + "/setpoints", body)
         self.last_sent = (list(sp), now)
-        for leg, q in self._sent.items():
-            q.append((body["set_point"][leg - 1], now))
+        self.round_trips.sent(body["set_point"], now)
         self.rates.count("setpoints")
 
     # -- status ----------------------------------------------------------------------------
