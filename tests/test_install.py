@@ -76,7 +76,7 @@ def installed(tmp_path_factory):
     shutil.copyfile(REPO / "site" / "thesis-rig.json", elsewhere / "site" / "thesis-rig.json")
     secrets = {
         "wifi": {"password": "w"},
-        "mqtt": {u: "pw" for u in ("motor1", "motor2", "motor3", "imu", "host")},
+        "mqtt": {u: "pw" for u in ("motor1", "motor2", "motor3", "imu", "imu2", "host")},
     }
     (elsewhere / "site" / "thesis-rig.secrets.json").write_text(json.dumps(secrets))
     return venv / "bin", elsewhere
