@@ -25,11 +25,12 @@ def _rows(m9):
 
 class SensorState(S.MotionState):
     """A MotionState of a sensor's frame: its attitude R (3×3 rows), its own angular
-    velocity (rad/s, its frame), the boat's acceleration and heave."""
+    velocity and acceleration (rad/s, rad/s², its frame: what a lever arm's acceleration
+    α×r + ω×(ω×r) is made of), the boat's acceleration and heave."""
 
-    __slots__ = ()
+    __slots__ = ("_alpha",)
 
-    def __init__(self, base, r, omega):
+    def __init__(self, base, r, omega, alpha):
         roll, pitch, yaw = K.zyx_from_matrix(r[0] + r[1] + r[2])
         S.MotionState.__init__(
             self,
@@ -42,7 +43,12 @@ class SensorState(S.MotionState):
             heave_rate=base.heave_rate,
         )
         self.omega_body = tuple(omega)
+        self._alpha = tuple(alpha)
         self._matrix = r
+
+    @property
+    def alpha_body(self):
+        return self._alpha
 
 
 class Mounted(S.MotionSource):
@@ -56,7 +62,8 @@ class Mounted(S.MotionSource):
     def state(self, t_s):
         s = self.source.state(t_s)
         r = S.mat_mul(s.matrix(), self.m)
-        return SensorState(s, r, S.mat_vec(self.mt, s.omega_body))
+        mt = self.mt
+        return SensorState(s, r, S.mat_vec(mt, s.omega_body), S.mat_vec(mt, s.alpha_body))
 
 
 class TopPlate(S.MotionSource):
@@ -90,7 +97,10 @@ class TopPlate(S.MotionSource):
         w_boat = S.mat_vec(S.transpose(rp), s.omega_body)
         w = tuple(w_boat[k] + w_rel[k] for k in range(3))
         r = S.mat_mul(S.mat_mul(s.matrix(), rp), self.m)
-        return SensorState(s, r, S.mat_vec(self.mt, w))
+        # (the platform's own angular acceleration against the base is left out, as its
+        # linear one: it is small beside the boat's at the wave frequency)
+        a_boat = S.mat_vec(S.transpose(rp), s.alpha_body)
+        return SensorState(s, r, S.mat_vec(self.mt, w), S.mat_vec(self.mt, a_boat))
 
 
 class PlatformPose:

@@ -179,3 +179,16 @@ def test_the_legs_are_shared_between_board_processes(tmp_path):
     assert max(abs(pose[k] - K.HOME[k]) for k in range(6)) < 1e-6
     writer.close()
     reader.close()
+
+
+def test_a_mounted_imu_feels_the_lever_arms_acceleration():
+    # the base IMU's motion source (host_emulator/mounted.py) keeps the boat's angular
+    # acceleration: a sensor 0.5 m up feels α×r + ω×(ω×r), as on the bare sea (square mount)
+    boat = sea.SineSea()
+    mounted = Mounted(boat, (0.0, 0.0, 0.0))
+    r = (0.0, 0.0, 0.5)
+    for t in (0.1, 0.37, 0.8, 1.3):
+        want = boat.state(t).specific_force_at(r)
+        got = mounted.state(t).specific_force_at(r)
+        assert got == pytest.approx(want, abs=1e-9)
+        assert abs(boat.state(t).alpha_body[0]) + abs(boat.state(t).alpha_body[1]) > 0.01
