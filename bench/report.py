@@ -91,7 +91,7 @@ def _compensation(out):
         att = head[2] if head[2] in ("chip", "own") else ""
         rest = head[3:] if att else head[2:]
         # "sine realistic 72.1 72.1 20": the defaults, the realistic spread at 72.1, 20 ms
-        if rest[1:] == ["realistic", "72.1", "72.1", "20"]:
+        if rest[1:5] == ["realistic", "72.1", "72.1", "20"] and rest[5:] in ([], ["ms"]):
             ratios[(att, rest[0])] = cols[3]
     value = "; ".join(
         "%s%s / %s" % (att + ": " if att else "", ratios[(att, "sine")], ratios[(att, "irregular")])
@@ -146,7 +146,9 @@ def _faults(out):
 
 
 def _drift(out):
-    segs = re.findall(r"^\s*([\d.]+) \|\s+([\d.-]+)\s+[\d.]+° \|\s+([\d.]+) \|", out, re.M)
+    segs = re.findall(  # minute | (holds |) ratio plat rms | max err |
+        r"^\s*([\d.]+) \|(?:\s+\d+ \|)?\s+([\d.-]+)\s+[\d.]+° \|\s+([\d.]+) \|", out, re.M
+    )
     if not segs:
         return [("drift", None)]
     ratios = [float(r) for _, r, _ in segs]
