@@ -31,6 +31,8 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from host_emulator.bno055 import LEVER_ARM_M  # noqa: E402
+
 DEG = math.pi / 180
 DOCK = (1.0, -0.5, 30.0)  # the boat at the dock: roll, pitch, heading (°)
 RESOLUTION_DEG = 0.01  # the spirit level (about 0.2 mm/m)
@@ -49,11 +51,19 @@ CASES = (
 )
 
 
-def _platform(build, seed, motion, make, top):
+def _platform(build, seed, motion, make, top, imu_mode="NDOF"):
     from host_emulator.platform import Platform
 
     with contextlib.redirect_stdout(io.StringIO()):
-        return Platform(motion, make, seed=seed, build=build, top_imu=top, hop_ms=LATENCY_MS / 2)
+        return Platform(
+            motion,
+            make,
+            seed=seed,
+            build=build,
+            top_imu=top,
+            hop_ms=LATENCY_MS / 2,
+            imu_mode=imu_mode,
+        )
 
 
 def _controller(holder, cfg, calibration=None, procedure=None):
@@ -153,9 +163,13 @@ def compensate(args):
     trim = case in ("trim only", "level + trim")
     top = trim or case == "calibrate platform"
     cfg = {"top_imu": "imu2", "trim": trim} if top else {}
+    # compensating the attitude a rig compensates: the base IMU board in AMG, the controller's
+    # own estimate with the lever arm (docs/ATTITUDE.md); the calibrations ran in NDOF
+    cfg.update(attitude="own", lever_arm=LEVER_ARM_M)
     holder = []
     t0 = time.perf_counter()
-    p = _platform(build, seed, make_sea(sea_name, seed), _controller(holder, cfg, cal), top)
+    motion = make_sea(sea_name, seed)
+    p = _platform(build, seed, motion, _controller(holder, cfg, cal), top, imu_mode="AMG")
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
