@@ -40,6 +40,21 @@ def recorder(messages, now_ms):
     return record
 
 
+# The secrets file of site/thesis-rig.json's users, as the site, broker and controller tests
+# write it (a password per board and the controller's user)
+THESIS_SECRETS = {
+    "wifi": {"password": "wifi-secret"},
+    "mqtt": {
+        "motor1": "p1",
+        "motor2": "p2",
+        "motor3": "p3",
+        "imu": "pi",
+        "imu2": "pt",
+        "host": "ph",
+    },
+}
+
+
 class Rig:
     """A lockstep emulator with one motor board and a host client on the bus."""
 

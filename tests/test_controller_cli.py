@@ -11,22 +11,13 @@ import sys
 
 import pytest
 
+from support import THESIS_SECRETS
 from tools.dev import brokers
 from tools.rig import controller as C
 from tools.rig.controller import cli
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-SECRETS = {
-    "wifi": {"password": "w"},
-    "mqtt": {
-        "motor1": "p1",
-        "motor2": "p2",
-        "motor3": "p3",
-        "imu": "pi",
-        "imu2": "pt",
-        "host": "ph",
-    },
-}
+SECRETS = THESIS_SECRETS
 
 
 @pytest.fixture

@@ -9,21 +9,12 @@ import uuid
 
 import pytest
 
+from support import THESIS_SECRETS
 from tools.dev import brokers
 from tools.rig import site
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
-SECRETS = {
-    "wifi": {"password": "w"},
-    "mqtt": {
-        "motor1": "p1",
-        "motor2": "p2",
-        "motor3": "p3",
-        "imu": "pi",
-        "imu2": "pt",
-        "host": "ph",
-    },
-}
+SECRETS = THESIS_SECRETS
 TIMEOUT = 10.0  # a guard, not a measurement
 
 

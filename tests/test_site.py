@@ -8,21 +8,12 @@ import subprocess
 
 import pytest
 
+from support import THESIS_SECRETS
 from tools.rig import cli, mosquitto, site, site_schema
 
 REPO = pathlib.Path(__file__).resolve().parent.parent
 THESIS = REPO / "site" / "thesis-rig.json"
-SECRETS = {
-    "wifi": {"password": "wifi-secret"},
-    "mqtt": {
-        "motor1": "p1",
-        "motor2": "p2",
-        "motor3": "p3",
-        "imu": "pi",
-        "imu2": "pt",
-        "host": "ph",
-    },
-}
+SECRETS = THESIS_SECRETS
 
 
 def write_site(tmp_path, raw, secrets=SECRETS, name="rig"):
