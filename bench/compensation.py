@@ -152,7 +152,7 @@ def one_run(args):
             ctl = p.controller
             n_holds = ctl.board_gaps + ctl.imu_gaps - holds0 + (1 if ctl.holding else 0)
             if ctl.holding:  # one still going at the end: from its start on
-                since = ctl.gap.since if ctl.gap is not None else ctl.holding_since
+                since = ctl.gap.since
                 now = p.ls.clock.now_us() / 1e6
                 holds.append((now + 1e9, now + 1e9 - since))
             wall = t2 - t0

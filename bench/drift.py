@@ -1,6 +1,7 @@
 """An hour at sea: does the boards' count drift? The whole platform, figures printed, not asserted.
 
     .venv/bin/python bench/drift.py [--minutes 60] [--every 5] [--ideal] [--wifi boat|lab|bad|fixed]
+                                    [--build designed|drawn]
 
 The whole emulated platform in lockstep (host_emulator/platform.py: three motor boards and
 the IMU board running their firmware, the platform controller, ground truth by forward
@@ -8,7 +9,10 @@ kinematics of the actuator models) compensating the irregular sea (seeded JONSWA
 host_emulator/sea.py) for `--minutes` of simulated time after boot, homing, parking and 2 s
 of settling: this project's defaults, board.json 72.1 mm/s (the datasheet), the links a WiFi
 profile (`--wifi`, boat by default: host_emulator/wifi.py, docs/WIFI_PROFILES.md; `fixed`: two
-10 ms hops, 20 ms end to end, as before the profiles), seed 1. The actuators differ from
+10 ms hops, 20 ms end to end, as before the profiles), seed 1; the configuration a rig runs at
+sea (bench/compensation.py's rows): the IMU board in AMG, the controller's own
+attitude with the IMU's lever arm, the platform as designed (`--build drawn`: as built with
+the seed's build errors, uncalibrated: bench/calibration.py's "as built" case). The actuators differ from
 board.json and from each other (host_emulator.actuator.REALISTIC, seed 1); `--ideal`: six
 identical actuators as board.json says (72.1 mm/s, 30 ms lag), for comparison. `--minutes 2
 --every 1` is the quick check.
@@ -70,7 +74,7 @@ def position_errors(p):
     return [ch.position_mp / 1000 - a.position_pulses for _, a, ch in leg_channels(p)]
 
 
-def build(ideal, link=wifi.DEFAULT):
+def build(ideal, link=wifi.DEFAULT, as_built="designed"):
     # the attitude a rig compensates: the IMU board in AMG, the controller's own estimate
     # with the IMU's lever arm (docs/ATTITUDE.md)
     cfg = {"v_max": BOARD_MM_S / 1000.0, "attitude": "own", "lever_arm": LEVER_ARM_M}
@@ -85,6 +89,7 @@ def build(ideal, link=wifi.DEFAULT):
             actuators="ideal" if ideal else "realistic",
             nominal_mm_s=BOARD_MM_S,
             imu_mode="AMG",
+            build=as_built,
         )
 
 
@@ -147,21 +152,28 @@ def main(argv=None):
         choices=list(wifi.NAMES) + ["fixed"],
         help="the links: a WiFi profile, or fixed 10 ms hops (default %s)" % wifi.DEFAULT,
     )
+    ap.add_argument(
+        "--build",
+        default="designed",
+        choices=("designed", "drawn"),
+        help="the platform as designed (default) or as built, uncalibrated (drawn)",
+    )
     args = ap.parse_args(argv)
     argv_text = " ".join(argv if argv is not None else sys.argv[1:])
     print("# .venv/bin/python bench/drift.py" + (" " + argv_text if argv_text else ""))
     print(
         "# lockstep emulator, whole platform, irregular sea, board.json %.1f mm/s, %s, seed %d, "
-        "%s actuators"
+        "%s actuators, the platform %s; the IMU in AMG, the controller's own attitude"
         % (
             BOARD_MM_S,
             "%d ms end to end" % (2 * HOP_MS) if args.wifi == "fixed" else "WiFi " + args.wifi,
             SEED,
             "ideal" if args.ideal else "realistic",
+            "as designed" if args.build == "designed" else "as built (uncalibrated)",
         )
     )
     t0 = time.perf_counter()
-    p = build(args.ideal, args.wifi)
+    p = build(args.ideal, args.wifi, args.build)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()

@@ -462,34 +462,28 @@ def test_the_imu_going_silent_holds_then_aborts(platform):
     p.ls.boards.remove(p.imu)  # the IMU board stops (connected, silent)
     t0 = p.ls.now_ms
     p.run(600)
-    held = p.on("stewart/setpoints", t0 + 250)
-    assert held and all(
-        m["set_point"] == held[0]["set_point"] and m["set_point_dot"] == [0.0] * 6 for m in held
-    )
-    assert p.ctl.state == "DRIVE" and all(b.node.halted is None for b in p.motors)
+    assert p.ctl.state == "DRIVE" and p.ctl.holding and "imu" in p.ctl.gap.causes
+    assert all(b.node.halted == "stop" for b in p.motors)
     assert p.run(1000, lambda: p.ctl.done)
     assert p.ctl.state == "ABORTED" and "no IMU data" in p.ctl.reason
 
 
-def test_an_imu_gap_holds_the_legs_where_they_stand(platform):
-    """Without set points each board's target ran on with the last set point's speed and the
-    legs stood past it: the hold takes each leg's last reported position, not the last set
-    point (which drove every leg back by up to 2 pulses, 300 ms until still)."""
+def test_an_imu_hang_leaves_every_leg_still_at_once(platform):
+    """The IMU silent past imu_hold_s: every board is stopped, every leg still within 100 ms
+    of the hold (the old hold sent each leg's last reported position as its set point: the
+    legs, moving at speed, ran past it and came back: still 190 ms after the hold here,
+    1.1-1.6 s on the emulated WiFi, bench/faults.py)."""
     p = platform()
     assert p.until_state("DRIVE")
     p.run(2500)
+    legs = [a for b in p.motors for a in b.actuators]
     p.ls.boards.remove(p.imu)
     t0 = p.ls.now_ms
-    last = p.on("stewart/setpoints")[-1]["set_point"]
-    assert p.run(1000, lambda: p.ctl.holding_since is not None)
-    stood = [
-        p.on("stewart/M%d/P_Controller_State" % leg)[-1]["process_value"] for leg in range(1, 7)
-    ]
-    p.run(100)
-    held = p.on("stewart/setpoints", t0 + 1)
-    assert held and all(m["set_point_dot"] == [0.0] * 6 for m in held)
-    assert held[0]["set_point"] == pytest.approx(stood, abs=1e-3)
-    assert max(abs(a - b) for a, b in zip(held[0]["set_point"], last)) > 0.5
+    moving = []  # the last ms any leg moved at 1 mm/s or more
+    p.run(1500, lambda: any(abs(a.v) >= 1.0 for a in legs) and moving.append(p.ls.now_ms))
+    assert p.ctl.state == "DRIVE" and p.ctl.holding
+    assert moving and max(moving) - t0 <= C.DEFAULTS["imu_hold_s"] * 1000 + 100
+    assert all(abs(a.v) < 1.0 for a in legs)
 
 
 def test_homing_timeout(platform):

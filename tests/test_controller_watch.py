@@ -45,7 +45,7 @@ def test_a_board_that_goes_silent_stops_every_board_within_the_bound(platform, f
     assert p.ctl.state == "DRIVE" and p.ctl.holding and "motor3" in p.ctl.gap.causes
     last = max(_leg_states_from(p, (5, 6)))
     bound_ms = C.DEFAULTS["heartbeat_s"] * 1000
-    assert bound_ms <= 200
+    assert bound_ms <= 250  # + the legs' run-down (~200 ms): still within 500 ms
     stopped = {}  # the other boards: when their legs were stopped (halted "stop")
     p.run(
         int(bound_ms) + 50,
@@ -79,21 +79,20 @@ def test_a_healthy_platform_stays_well_inside_the_bounds(platform):
 
 def test_a_bno055_reset_is_held_and_resumed(platform):
     """The chip resets in DRIVE (1.1-1.35 s until it streams again, past the old 1.0 s limit):
-    the legs are held still where they stand, then the run resumes with a short ramp."""
+    every board is stopped (the legs still at once), then driven again and ramped in."""
     p = platform()
     assert p.until_state("DRIVE")
     p.run(2500)  # past the ramp
     p.imu.chip.reset()
     t0 = p.ls.now_ms
-    assert p.run(3000, lambda: p.ctl.holding_since is not None)
-    held_at = p.ls.now_ms
-    assert p.run(3000, lambda: p.ctl.holding_since is None)
+    assert p.run(3000, lambda: p.ctl.gap is not None)
+    assert "imu" in p.ctl.gap.causes and p.ctl.imu_gaps == 1
+    p.run(100)
+    assert all(b.node.halted == "stop" for b in p.motors)  # held: stopped
+    assert not p.on("stewart/setpoints", p.ls.now_ms - 50)  # nothing to compensate with
+    assert p.run(3000, lambda: p.ctl.gap is None)
     back = p.ls.now_ms
-    assert 1000 <= back - t0 <= 1500 and p.ctl.state == "DRIVE" and p.ctl.imu_gaps == 1
-    # while held: one set point, no feed-forward; the boards stayed in DRIVE
-    held = [m for m in p.on("stewart/setpoints", held_at) if m["set_point_dot"] == [0.0] * 6]
-    assert len(held) > 10 and all(m["set_point"] == held[0]["set_point"] for m in held)
-    assert all(b.node.halted is None for b in p.motors)
+    assert 1000 <= back - t0 <= 1600 and p.ctl.state == "DRIVE" and p.ctl.board_gaps == 0
     p.run(2000)
     assert p.ctl.state == "DRIVE" and all(
         b.node.halted is None and b.state == "DRIVE" for b in p.motors
@@ -134,7 +133,7 @@ def test_a_controller_always_slow_still_judges(platform):
         p.ls.run(60)
         p.ctl.poll()
     assert p.ctl.gap is not None and "motor1" in p.ctl.gap.causes
-    assert p.ls.now_ms - t0 <= 200 + 2 * 60
+    assert p.ls.now_ms - t0 <= C.DEFAULTS["heartbeat_s"] * 1000 + 2 * 60
 
 
 def test_the_imu_silent_past_the_hold_aborts(platform):

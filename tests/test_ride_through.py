@@ -122,4 +122,30 @@ def test_without_the_ride_through_a_silent_board_aborts(platform):
     p.ls.boards.remove(p.motors[2])
     t0 = p.ls.now_ms
     assert p.run(1000, lambda: p.ctl.done)
-    assert "motor3 silent" in p.ctl.reason and p.ls.now_ms - t0 <= 250
+    assert "motor3 silent" in p.ctl.reason
+    assert p.ls.now_ms - t0 <= C.DEFAULTS["heartbeat_s"] * 1000 + 50
+
+
+def test_a_spike_on_a_boards_uplink_costs_no_hold(platform):
+    """A WiFi spike (docs/WIFI_PROFILES.md: 50-200 ms, the air busy, and a frame's latency)
+    holds what motor3 sends for 220 ms, then lets it through in order: its stream silent for
+    220 ms and up to a state period, inside heartbeat_s. Nothing is held, nobody stopped:
+    the set points went on."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)  # past the ramp
+    name = p.motors[2].node.name
+    late = []
+    p.ls.bus.on_publish = lambda msg: msg.sender == name and not late.append(msg)
+    t0 = p.ls.now_ms
+    p.run(220)
+    p.ls.bus.on_publish = None
+    for msg in late:
+        p.ls.bus.deliver(msg)
+    p.run(500)
+    assert p.ctl.status()["worst_silence_ms"]["motor3"] > 200  # the old bound was passed
+    assert p.ctl.state == "DRIVE" and p.ctl.board_gaps == 0 and p.ctl.gap is None
+    assert not [m for m in p.on("stewart/controller/error", t0) if m["about"] == "hold"]
+    assert all(b.node.halted is None for b in p.motors)
+    during = p.on("stewart/setpoints", t0)
+    assert len(during) > 60 and all(any(v != 0.0 for v in m["set_point_dot"]) for m in during)

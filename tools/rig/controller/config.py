@@ -69,12 +69,12 @@ DEFAULTS = {
     "park_s": 30.0,
     "drive_s": 3.0,  # every motor board to report DRIVE after the drive command
     # the watch in DRIVE (SPEC §9.3; README "The controller watches its boards")
-    "heartbeat_s": 0.2,  # a motor board's P_Controller_State silent this long: hold ...
+    "heartbeat_s": 0.25,  # a motor board's P_Controller_State silent this long: hold ...
     "ride_through_s": 2.0,  # ... and, the gap not over, this long: abort (holds.py)
     "rearm_every_s": 0.25,  # in a gap, drive re-sent this often to a board not confirming it
     "imu_hold_s": 0.2,  # the IMU silent this long: hold the legs still ...
     "imu_abort_s": 2.0,  # ... and this long: abort (a BNO055 reset takes 1.1-1.35 s)
-    "resume_ramp_s": 0.5,  # the IMU back within imu_abort_s: ramp in again over this
+    "resume_ramp_s": 0.25,  # a hold over: ramp in again over this
     "hold_every_s": 0.05,  # the held set point re-sent this often (the boards' link_timeout)
     "duration_s": None,  # stop cleanly after this long in DRIVE (None: run until stopped)
     "status_s": 1.0,

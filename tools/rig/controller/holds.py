@@ -1,33 +1,38 @@
-"""The controller's holds in DRIVE (SPEC §9.3 rule 7): the legs stand still through a gap in
-a stream, and the run resumes on its own once the stream is back.
+"""The controller's holds in DRIVE (SPEC §9.3 rule 7): every leg stands still through a gap in
+a stream, and the run resumes on its own once every stream is back.
 
-An IMU gap: the IMU stream silent for more than `imu_hold_s` (0.2 s). Each leg's last
-reported position is its set point, sent with zero speed every `hold_every_s` (the boards stay
-in DRIVE: their link timeout is not reached); the IMU back within `imu_abort_s` (2 s), the law
-ramps from the held set point to the compensating pose over `resume_ramp_s` (0.5 s).
+Below the bounds nothing is held: a board's stream silent for up to `heartbeat_s` (0.25 s)
+or the IMU's for up to `imu_hold_s` (0.2 s) is a WiFi spike (the boat profile's 50-200 ms,
+docs/WIFI_PROFILES.md), and the set points keep going out. A board whose uplink is late but
+whose downlink flows follows them; one whose downlink lapsed past its `link_timeout_ms`
+(300) stops its own legs (SPEC §9.3 rule 2) and reports it when it is heard again. A hold
+(a stop of every leg) costs up to twice the boat's tilt while it lasts, the rearm and the
+ramp: it is kept for what a spike is not.
 
-A gap in the motor boards' streams (a WiFi hiccup), the ride-through. It begins when a motor
-board's P_Controller_State stream has been silent for more than `heartbeat_s` (0.2 s), or a
-board reports that its own link stopped its legs (`halted` "link_timeout" or "link_lost",
-SPEC §9.3 rule 2: its downlink fell silent). Then:
-    hold     {"cmd": "stop"} to every motor board: each one stands still by that stop or by
-             its own link timeout, whichever reaches it first; no set points go out
+A gap begins when a motor board's P_Controller_State stream has been silent for more than
+`heartbeat_s`, a board reports that its own link stopped its legs (`halted` "link_timeout"
+or "link_lost": its downlink fell silent), or the IMU stream has been silent for more than
+`imu_hold_s` (the controller has nothing to compensate with). Then:
+    hold     {"cmd": "stop"} to every motor board: each one stands still at once (its drives
+             ramp down over slew_ms, the ESCON's lag); no set points go out
     rearm    once every motor board's stream and the IMU's are fresh again, {"cmd": "drive"}
-             to every motor board (a board leaves a link-timeout halt only on a new drive),
-             again every `rearm_every_s` to one that has not confirmed it, and the legs'
-             reported positions as the set point (zero speed) every `hold_every_s`, so that
-             no board times out while the others confirm
+             to every motor board (a board leaves a halt only on a new drive), again every
+             `rearm_every_s` to one that has not confirmed it, and the legs' reported
+             positions as the set point (zero speed) every `hold_every_s`, so that no board
+             times out while the others confirm
     resume   every board confirmed (a status in DRIVE, not halted, after it was seen halted
              in this gap: its statuses come in order, so that one was sent after our drive)
              and reported its legs since: the control law ramps from where the legs stand to
-             the compensating pose over `resume_ramp_s` (the IMU hold's ramp)
-    abort    the gap lasted more than `ride_through_s` (2 s) from the first board's last
-             heartbeat; a board in ERROR, offline, rebooted (its uptime went back) or no
-             longer homed aborts at once, in a gap as ever (sequencer.py's checks)
-`ride_through_s` at or below `heartbeat_s` turns the ride-through off: a silent board aborts.
-Each hold, IMU or boards, is reported on <prefix>/controller/error (when it began: which
-stream and why; when it ended: `hold` {boards, why, held_s, ended}: how long every leg was
-held); a board gap also in the status (`hold` while it lasts, `board_gaps`, `last_hold`).
+             the compensating pose over `resume_ramp_s` (0.3 s)
+    abort    a motor board's part of the gap lasted more than `ride_through_s` (2 s) from its
+             first silent board's last heartbeat, or the IMU silent for more than
+             `imu_abort_s` (2 s); a board in ERROR, offline, rebooted (its uptime went back)
+             or no longer homed aborts at once, in a gap as ever (sequencer.py's checks)
+`ride_through_s` at or below `heartbeat_s` turns the boards' ride-through off: a silent
+board aborts (an IMU gap is still held up to imu_abort_s).
+Each hold is reported on <prefix>/controller/error (when it began: which stream and why;
+when it ended: `hold` {boards, why, held_s, ended}: how long every leg was held) and in the
+status (`hold` while it lasts, `imu_gaps`, `board_gaps`, `last_hold`).
 """
 
 import math
@@ -38,11 +43,12 @@ HALTED_BY_LINK = ("link_timeout", "link_lost")  # a board's own link rule stoppe
 
 
 class BoardGap:
-    """One gap: from the first board's silence until every board drives again."""
+    """One gap: from the first stream's silence until every board drives again."""
 
     def __init__(self, since, began):
-        self.since = since  # host time of the first silent board's last heartbeat
+        self.since = since  # host time of the first silent stream's last message
         self.began = began  # host time the controller began to hold
+        self.board_since = None  # ... of the first silent (or halted) motor board's
         self.causes = {}  # node -> why (its first cause in this gap)
         self.halted_seen = set()  # boards seen halted in this gap (our stop, their timeout)
         self.confirmed = {}  # node -> host time its status showed the drive taken
@@ -51,8 +57,11 @@ class BoardGap:
         self.held = None  # the set point held after the drive went out
         self.last_hold = None
 
-    def add(self, node, why):
+    def add(self, node, why, since, motor=True):
+        """Stream `node` silent (or halted) since host time `since`: a cause of this gap."""
         self.causes.setdefault(node, why)
+        if motor and self.board_since is None:
+            self.board_since = since
 
     def text(self):
         return ", ".join("%s %s" % kv for kv in sorted(self.causes.items()))
@@ -101,48 +110,27 @@ def _send_held(ctl, held, now, last):
     return last
 
 
-# -- the IMU hold --------------------------------------------------------------------------------
-def hold_for_imu(ctl, now, silent):
-    """The IMU silent for `silent` s (past imu_hold_s): hold the legs where they stand."""
-    if ctl.holding_since is None:
-        ctl.holding_since = now - silent
-        ctl.imu_gaps += 1
-        ctl._held = where_the_legs_stand(ctl)
-        ctl.event(
-            "hold",
-            "no IMU data for %.2f s: every leg held still where it stands" % silent,
-            boards=[ctl.imu.node],
-        )
-    ctl._last_hold = _send_held(ctl, ctl._held, now, ctl._last_hold)
-
-
-def resume_after_imu(ctl, now):
-    """The IMU is back after a hold: ramp from the held set point to the compensating pose
-    over resume_ramp_s."""
-    gap = now - ctl.holding_since
-    ctl.holding_since = None
-    ctl._last_hold = None
-    ctl.law.start(K.lengths_from_pulses(ctl.last_sent[0]), ramp_s=ctl.cfg["resume_ramp_s"])
-    node = ctl.imu.node
-    hold = {"boards": [node], "why": node + " silent", "held_s": round(gap, 3), "ended": "resumed"}
-    ctl.event("hold", "IMU data again after %.2f s: resuming" % gap, hold=hold)
-
-
-# -- the ride-through ------------------------------------------------------------------------------
+# -- the gap ----------------------------------------------------------------------------------
 def rides_through(cfg):
     return cfg["ride_through_s"] > cfg["heartbeat_s"]
 
 
 def begin_gap(ctl, b, why, since):
-    """Motor board `b` is silent (since host time `since`) or halted by its link: hold every
-    leg still, every motor board stopped."""
+    """Board `b`'s stream is silent (since host time `since`), or a motor board halted by
+    its link: hold every leg still, every motor board stopped. In a gap already, `b` joins
+    its causes."""
     now = ctl.now()
+    motor = b.kind == "motor"
+    g = ctl.gap
+    if g is not None:
+        g.add(b.node, why, min(since, now), motor)
+        return
     g = ctl.gap = BoardGap(min(since, now), now)
-    g.add(b.node, why)
+    g.add(b.node, why, g.since, motor)
     if b.status and b.status.get("halted"):
         g.halted_seen.add(b.node)
-    ctl.holding_since = None  # an IMU hold gives way: the boards are stopped
-    ctl._last_hold = None
+    if not motor:
+        ctl.imu_gaps += 1
     for m in ctl.motors:
         ctl.command(m, "stop")
     ctl.event(
@@ -159,11 +147,11 @@ def gap_poll(ctl, now):
     c = ctl.cfg
     g = ctl.gap
     beats = ctl.heartbeats
-    if now - g.since > c["ride_through_s"]:
+    if g.board_since is not None and now - g.board_since > c["ride_through_s"]:
         return ctl.abort(
             "%s for %.2f s in DRIVE, past the ride-through (%g s): "
             "no P_Controller_State (power lost, WiFi, hung?)"
-            % (g.text(), now - g.since, c["ride_through_s"])
+            % (g.text(), now - g.board_since, c["ride_through_s"])
         )
     imu_silent = beats.silent(ctl.imu.node, now)
     if imu_silent > c["imu_abort_s"]:
@@ -206,7 +194,8 @@ def _resume_from_gap(ctl, now):
     g = ctl.gap
     stood = where_the_legs_stand(ctl)
     ctl.gap = None
-    ctl.board_gaps += 1
+    if g.board_since is not None:
+        ctl.board_gaps += 1
     ctl.last_hold = dict(g.summary(now), ended="resumed")
     ctl.law.start(K.lengths_from_pulses(stood), ramp_s=ctl.cfg["resume_ramp_s"])
     ctl.last_sent = (stood, now)

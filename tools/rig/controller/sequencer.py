@@ -132,11 +132,8 @@ class PlatformController:
         self.last_imu_t = None  # host time of the last IMU sample
         self.last_cmd = None
         self.last_sent = None  # (set_point, host time) of the last set point message
-        self._last_hold = None
-        self.holding_since = None  # DRIVE: host time the IMU hold began, while it holds
-        self._held = None  # the set point held while the IMU is silent
-        self.imu_gaps = 0  # IMU gaps bridged by a hold (DRIVE)
-        self.gap = None  # DRIVE: the gap in the motor boards' streams being ridden through
+        self.imu_gaps = 0  # IMU gaps held (DRIVE)
+        self.gap = None  # DRIVE: the gap in the streams being ridden through (holds.py)
         self.board_gaps = 0  # board gaps ridden through (DRIVE)
         self.last_hold = None  # the last hold's summary: boards, why, held_s, how it ended
         self.heartbeats = Heartbeats()
@@ -185,8 +182,8 @@ class PlatformController:
 
     @property
     def holding(self):
-        """The legs are held still: an IMU gap or a gap in the boards' streams."""
-        return self.holding_since is not None or self.gap is not None
+        """The legs are held still: a gap in the IMU's or the boards' streams."""
+        return self.gap is not None
 
     @property
     def done(self):
@@ -485,8 +482,6 @@ class PlatformController:
         self.law.start(K.lengths_from_pulses(pv))
         self.last_cmd = None
         self.last_sent = (pv, now)
-        self._last_hold = None
-        self.holding_since = None
         self.drive_t0 = now
         self.heartbeats.arm(now)
         for b in self.motors:
@@ -522,16 +517,12 @@ class PlatformController:
                         "%s silent for %.2f s in DRIVE: no P_Controller_State "
                         "(power lost, WiFi, hung?)" % (b.node, silent)
                     )
-                if self.gap is None:
-                    holds.begin_gap(self, b, "silent", now - silent)
-                self.gap.add(b.node, "silent")
+                holds.begin_gap(self, b, "silent", now - silent)
+        silent = self.heartbeats.silent(self.imu.node, now)
+        if silent > c["imu_hold_s"]:
+            holds.begin_gap(self, self.imu, "silent", now - silent)
         if self.gap is not None:
             return holds.gap_poll(self, now)
-        silent = self.heartbeats.silent(self.imu.node, now)
-        if silent > c["imu_abort_s"]:
-            return self.abort("no IMU data for %.2f s in DRIVE" % silent)
-        if silent > c["imu_hold_s"] and self.last_sent is not None:
-            holds.hold_for_imu(self, now, silent)
 
     def _on_attitude(self, sub, body, now):
         """stewart/imu, stewart/imu/raw or stewart/speed (sources.py): the one that drives
@@ -564,8 +555,6 @@ class PlatformController:
             return
         if self.gap is not None:
             return  # the boards are held; the law starts again from where the legs stand
-        if self.holding_since is not None:
-            holds.resume_after_imu(self, now)
         if self.procedure is not None:
             return plate.procedure_step(self, stamp, now)
         cmd = self.law.step(q, omega, acc, stamp if stamp is not None else now)
