@@ -9,10 +9,10 @@ kinematics of the actuator models) compensating the irregular sea (seeded JONSWA
 host_emulator/sea.py) for `--minutes` of simulated time after boot, homing, parking and 2 s
 of settling: this project's defaults, board.json 72.1 mm/s (the datasheet), the links a WiFi
 profile (`--wifi`, boat by default: host_emulator/wifi.py, docs/WIFI_PROFILES.md; `fixed`: two
-10 ms hops, 20 ms end to end, as before the profiles), seed 1; the configuration a rig runs at
-sea (bench/compensation.py's rows): the IMU board in AMG, the controller's own
-attitude with the IMU's lever arm, the platform as designed (`--build drawn`: as built with
-the seed's build errors, uncalibrated: bench/calibration.py's "as built" case). The actuators differ from
+10 ms hops, 20 ms end to end, as before the profiles), seed 1; the configuration a rig runs
+at sea (bench/compensation.py's rows): the IMU board in AMG, the controller's own attitude
+with the IMU's lever arm, the platform as designed (`--build drawn`: as built with the seed's
+build errors, uncalibrated: bench/calibration.py's "as built" case). The actuators differ from
 board.json and from each other (host_emulator.actuator.REALISTIC, seed 1); `--ideal`: six
 identical actuators as board.json says (72.1 mm/s, 30 ms lag), for comparison. `--minutes 2
 --every 1` is the quick check.

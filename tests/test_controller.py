@@ -152,6 +152,26 @@ def test_prediction_with_angular_acceleration_tracks_a_sine_sea():
     assert errs[True] < 0.02 * D
 
 
+def test_a_silent_imu_is_predicted_on_and_a_late_sample_further():
+    """law.bridge(ahead) predicts the last sample `ahead` s further than the lead; a sample
+    that came `ahead` s late is predicted as far (step's ahead): for a constant body rate
+    both are the attitude at the time the set point is for (test above)."""
+    w, lead, ahead = (0.3, -0.2, 0.1), 0.03, 0.12
+    q0 = K.quat_from_rpy(1 * D, -1 * D, 0.0)
+    q_at = lambda t: C.predict(q0, w, t)  # noqa: E731
+    a = law(predict=True, lead_s=lead, predict_accel=False)
+    b = law(predict=False)
+    late = law(predict=True, lead_s=lead, predict_accel=False)
+    for lw in (a, b, late):
+        lw.q_ref = (1.0, 0.0, 0.0, 0.0)
+    assert a.bridge(ahead, 0.01) is None  # nothing to predict on yet
+    a.step(q_at(0.0), w, stamp=0.0)
+    bridged = a.bridge(ahead, 0.01)
+    truth = b.step(q_at(lead + ahead), w, stamp=0.0)
+    assert bridged.rpy == pytest.approx(truth.rpy, abs=1e-9)
+    assert late.step(q_at(0.0), w, stamp=0.0, ahead=ahead).rpy == pytest.approx(truth.rpy, abs=1e-9)
+
+
 def test_platform_rate_is_minus_the_boat_rate():
     """ω_p (base frame) = -ω_b: the pose's angle rates mapped to ω are -ω_b."""
     lw = law(predict=False)
@@ -460,7 +480,6 @@ def test_the_imu_going_silent_holds_then_aborts(platform):
     assert p.until_state("DRIVE")
     p.run(2500)  # past the ramp
     p.ls.boards.remove(p.imu)  # the IMU board stops (connected, silent)
-    t0 = p.ls.now_ms
     p.run(600)
     assert p.ctl.state == "DRIVE" and p.ctl.holding and "imu" in p.ctl.gap.causes
     assert all(b.node.halted == "stop" for b in p.motors)

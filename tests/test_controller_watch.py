@@ -102,6 +102,33 @@ def test_a_bno055_reset_is_held_and_resumed(platform):
     assert not [m for m in p.messages if m[1].endswith("/error") and m[0] >= t0 and "motor" in m[1]]
 
 
+def test_an_imu_spike_is_bridged_by_the_prediction(platform):
+    """A WiFi spike on the IMU's station (50-200 ms: its samples wait, then come at once):
+    inside imu_hold_s nothing is held; the set points go on, predicted on from the last
+    sample (before: none went out, and each board's target stood after 50 ms), and the
+    backlog's samples, predicted by how late they came, do not take the legs back."""
+    p = platform()
+    assert p.until_state("DRIVE")
+    p.run(2500)  # past the ramp
+    late = []
+    p.ls.bus.on_publish = lambda msg: msg.sender == "imu" and not late.append(msg)
+    t0 = p.ls.now_ms
+    p.run(150)
+    p.ls.bus.on_publish = None
+    t1 = p.ls.now_ms
+    for msg in late:
+        p.ls.bus.deliver(msg)
+    p.run(300)
+    assert p.ctl.state == "DRIVE" and p.ctl.gap is None and p.ctl.imu_gaps == 0
+    sent = [(t, json.loads(m)) for t, tp, m in p.messages if tp == "stewart/setpoints"]
+    bridged = [m for t, m in sent if t0 + C.DEFAULTS["imu_late_s"] * 1000 + 10 <= t < t1]
+    assert len(bridged) >= 8
+    assert len({tuple(m["set_point"]) for m in bridged}) == len(bridged)  # moving on
+    # the backlog: its set points stay within a tick's travel of the last bridged one's
+    first = [m for t, m in sent if t >= t1][0]["set_point"]
+    assert max(abs(a - b) for a, b in zip(first, bridged[-1]["set_point"])) < 1.0
+
+
 def test_a_controller_held_itself_does_not_blame_the_boards(platform):
     """A busy host holds the controller's loop for 250 ms (inside the boards' 300 ms link
     timeout): what the boards sent meanwhile is let in first; no board is taken for silent

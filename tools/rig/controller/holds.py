@@ -110,6 +110,50 @@ def _send_held(ctl, held, now, last):
     return last
 
 
+# -- below the IMU's bound: predicted on --------------------------------------------------------
+class Lateness:
+    """How much later than usual an IMU sample comes: its host arrival less its stamp,
+    against the least of that seen (the clocks' offset and the quickest hop; let creep up
+    by CREEP so that the clocks' drift does not accumulate); under `imu_late_s` none."""
+
+    CREEP = 1e-4  # s per s: a crystal's 100 ppm
+
+    def __init__(self):
+        self.offset = None  # least (arrival - stamp) seen, s
+        self.at = None  # host time of the last update
+
+    def ahead(self, stamp, now, cfg):
+        if stamp is None:
+            return 0.0
+        d = now - stamp
+        if self.offset is None or d < self.offset:
+            self.offset = d
+        else:
+            self.offset += self.CREEP * (now - self.at)
+        self.at = now
+        late = d - self.offset
+        return min(late, cfg["imu_hold_s"]) if late > cfg["imu_late_s"] else 0.0
+
+
+def bridge_imu_silence(ctl, now, silent):
+    """The IMU silent past `imu_late_s` but not past `imu_hold_s` (a WiFi spike on its
+    station): a set point every `nominal_dt` from the last sample predicted on by the
+    silence (law.bridge), so that the legs move on instead of standing at the last one."""
+    c = ctl.cfg
+    if not c["imu_bridge"] or silent <= c["imu_late_s"] or ctl.last_sent is None:
+        return
+    dt = now - ctl.last_sent[1]
+    if dt < c["nominal_dt"]:
+        return
+    cmd = ctl.law.bridge(silent, dt)
+    if cmd is None:
+        return
+    ctl.last_cmd = cmd
+    dot = cmd.set_point_dot if c["feed_forward"] else None
+    ctl._send_setpoints(cmd.set_point, dot, now, now)
+    ctl.rates.count("bridged")
+
+
 # -- the gap ----------------------------------------------------------------------------------
 def rides_through(cfg):
     return cfg["ride_through_s"] > cfg["heartbeat_s"]

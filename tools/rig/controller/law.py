@@ -30,6 +30,10 @@ At each IMU sample (ControlLaw.step; frames and signs):
     on); exact for a constant body rate. The feed-forward then uses the predicted rate
     ω_b + α·T: with the current rate instead, set_point_dot disagrees with the predicted set
     points' own rate by α·T, and the boards' tracking error doubled in the emulator.
+    A sample that comes late (a WiFi spike on the IMU's station, then the backlog at once) is
+    predicted `ahead` s further (step's `ahead`: how much later than usual it came), and
+    while the IMU is silent the last sample is predicted on (`bridge`): the set points keep
+    going out from the prediction instead of the legs standing still at the last one.
     `lead_s = "auto"` (default): the mean over the motor boards of each one's shortest
     round trip host -> board -> host (set points echoed in P_Controller_State: host ->
     board + the wait for the board's control tick + board -> host ≈ IMU -> host -> board
@@ -177,6 +181,7 @@ class ControlLaw:
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
+        self._last = None  # the last sample's (q, ω_b, α, heave, heave rate): bridge()
         self.heave_reset()
 
     def set_speed_budget(self, v_max):
@@ -236,6 +241,7 @@ class ControlLaw:
         self._last_stamp = None
         self._omega_prev = None
         self._alpha_est = (0.0, 0.0, 0.0)
+        self._last = None
         self.heave_reset()
 
     # -- the pose the boat asks for ------------------------------------------------------
@@ -331,9 +337,10 @@ class ControlLaw:
         return self._alpha_est
 
     # -- one sample ------------------------------------------------------------------------
-    def step(self, q, omega_body, acc_body=(0.0, 0.0, 0.0), stamp=None):
+    def step(self, q, omega_body, acc_body=(0.0, 0.0, 0.0), stamp=None, ahead=0.0):
         """The command for one IMU sample: q (w, x, y, z), ω_b (rad/s, body), linear
-        acceleration (m/s², body, gravity removed), stamp (s; the sample's time)."""
+        acceleration (m/s², body, gravity removed), stamp (s; the sample's time); `ahead`
+        (s): predicted this much further than the lead (the sample came that late)."""
         c = self.cfg
         q = K.quat_normalize(q)
         if self.q_ref is None:
@@ -350,7 +357,21 @@ class ControlLaw:
         if c["heave"]:
             h, hd = self._heave(q, acc_body, omega_body, dt)
         alpha = self._alpha(omega_body, dt)
-        lead = self.lead if c["predict"] else 0.0
+        self._last = (q, omega_body, alpha, h, hd)
+        return self._command(q, omega_body, alpha, h, hd, ahead, stamp, dt)
+
+    def bridge(self, ahead, dt):
+        """The command of the last sample predicted `ahead` s further than the lead (the IMU
+        silent that long), `dt` s after the last command; None before a sample, while
+        ramping in or without prediction."""
+        if self._last is None or self._ramp is not None or not self.cfg["predict"]:
+            return None
+        q, omega_body, alpha, h, hd = self._last
+        return self._command(q, omega_body, alpha, h, hd, ahead, None, dt)
+
+    def _command(self, q, omega_body, alpha, h, hd, ahead, stamp, dt):
+        c = self.cfg
+        lead = (self.lead + ahead) if c["predict"] else 0.0
         qp, wp = q, omega_body
         if lead:
             qp = predict(q, omega_body, lead, alpha)

@@ -133,6 +133,7 @@ class PlatformController:
         self.last_cmd = None
         self.last_sent = None  # (set_point, host time) of the last set point message
         self.imu_gaps = 0  # IMU gaps held (DRIVE)
+        self.imu_late = holds.Lateness()  # how late each IMU sample comes (holds.py)
         self.gap = None  # DRIVE: the gap in the streams being ridden through (holds.py)
         self.board_gaps = 0  # board gaps ridden through (DRIVE)
         self.last_hold = None  # the last hold's summary: boards, why, held_s, how it ended
@@ -523,6 +524,8 @@ class PlatformController:
             holds.begin_gap(self, self.imu, "silent", now - silent)
         if self.gap is not None:
             return holds.gap_poll(self, now)
+        if self.procedure is None:
+            holds.bridge_imu_silence(self, now, silent)
 
     def _on_attitude(self, sub, body, now):
         """stewart/imu, stewart/imu/raw or stewart/speed (sources.py): the one that drives
@@ -557,7 +560,8 @@ class PlatformController:
             return  # the boards are held; the law starts again from where the legs stand
         if self.procedure is not None:
             return plate.procedure_step(self, stamp, now)
-        cmd = self.law.step(q, omega, acc, stamp if stamp is not None else now)
+        ahead = self.imu_late.ahead(stamp, now, self.cfg)
+        cmd = self.law.step(q, omega, acc, stamp if stamp is not None else now, ahead)
         self.last_cmd = cmd
         dot = cmd.set_point_dot if self.cfg["feed_forward"] else None
         self._send_setpoints(cmd.set_point, dot, stamp if stamp is not None else now, now)

@@ -58,6 +58,7 @@ def status_of(ctl, now):
         "attitude": ctl.attitude.status(),
         "setpoints_hz": round(rates.get("setpoints", 0.0), 1),
         "hold_hz": round(rates.get("hold", 0.0), 1),
+        "bridged_hz": round(rates.get("bridged", 0.0), 1),
         "limited_hz": round(rates.get("limited", 0.0), 1),
         "imu_gaps": ctl.imu_gaps,
         "holding": ctl.holding,
@@ -150,6 +151,8 @@ def format_status(d):
     out.append("imu %.0f/s sp %.0f/s" % (d["imu_hz"], d["setpoints_hz"]))
     if d.get("hold_hz"):
         out.append("HOLD %.0f/s" % d["hold_hz"])
+    if d.get("bridged_hz"):
+        out.append("bridged %.0f/s" % d["bridged_hz"])
     if d.get("rtt_ms") is not None:
         out.append("rtt %.0f ms" % d["rtt_ms"])
     out.append("lead %.0f ms" % d["lead_ms"])
