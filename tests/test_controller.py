@@ -488,20 +488,21 @@ def test_the_imu_going_silent_holds_then_aborts(platform):
 
 
 def test_an_imu_hang_leaves_every_leg_still_at_once(platform):
-    """The IMU silent past imu_hold_s: every board is stopped, every leg still within 100 ms
-    of the hold (the old hold sent each leg's last reported position as its set point: the
-    legs, moving at speed, ran past it and came back: still 190 ms after the hold here,
-    1.1-1.6 s on the emulated WiFi, bench/faults.py)."""
+    """The IMU silent past imu_hold_s: every board is stopped, every leg still within 160 ms
+    of the hold (the drives' slew and the ESCON's lag; the old hold sent each leg's last
+    reported position as its set point: the legs, moving at speed, ran past it and came
+    back, still 193 ms after the hold here, 1.1-1.6 s on the emulated WiFi, bench/faults.py)."""
     p = platform()
     assert p.until_state("DRIVE")
     p.run(2500)
     legs = [a for b in p.motors for a in b.actuators]
     p.ls.boards.remove(p.imu)
+    assert p.run(1000, lambda: p.ctl.holding)
     t0 = p.ls.now_ms
     moving = []  # the last ms any leg moved at 1 mm/s or more
-    p.run(1500, lambda: any(abs(a.v) >= 1.0 for a in legs) and moving.append(p.ls.now_ms))
+    p.run(1000, lambda: any(abs(a.v) >= 1.0 for a in legs) and moving.append(p.ls.now_ms))
     assert p.ctl.state == "DRIVE" and p.ctl.holding
-    assert moving and max(moving) - t0 <= C.DEFAULTS["imu_hold_s"] * 1000 + 100
+    assert moving and max(moving) - t0 <= 160
     assert all(abs(a.v) < 1.0 for a in legs)
 
 
