@@ -15,27 +15,26 @@ Sequencing (one state machine for the whole platform):
                  DRIVE, halting, or silent past the ride-through, a step timeout, no IMU
                  data: {"cmd": "stop"} to every motor board; `reason` says why.
 The watch in DRIVE (SPEC §9.3; watch.py; the holds: holds.py). Each motor board's
-P_Controller_State stream is its heartbeat (50 Hz by default, ≥ 20 Hz): silent for more than
-`heartbeat_s` (0.2 s), or the board halted by its own link rule, is a gap in the boards'
-streams (a WiFi hiccup, or a board that lost power: no last will for 15 s, or 1.5 s late):
-every motor board is stopped at once and, once every stream is fresh again, driven again and
-ramped in from where the legs stand; a gap longer than `ride_through_s` (2 s) aborts. The IMU
-stream (100 Hz): silent for more than `imu_hold_s` (0.2 s) -> hold: each leg's last reported
-position is its set point, sent every `hold_every_s` with set_point_dot 0 (the legs stand
-still, the boards stay in DRIVE: their 300 ms link_timeout is not reached). The IMU back within
-`imu_abort_s` (2 s; a BNO055 reset takes 1.1-1.35 s until it streams again) -> resume: the law
-ramps from the held set point to the compensating pose over `resume_ramp_s` (0.5 s). Silent
-for longer -> abort ("no IMU data"): a dead IMU is not driven blind. The controller's own poll
-loop is watched as well: after it was held itself for more than heartbeat_s / 4 (a busy
-host), it lets the messages that arrived meanwhile in before it judges a silence. The status
-reports the longest silence of each stream in DRIVE (worst_silence_ms, "controller": its own
-loop), the IMU gaps held (imu_gaps) and the board gaps ridden through (board_gaps, last_hold,
-and `hold` while one lasts); every hold is reported on <prefix>/controller/error as well.
+P_Controller_State stream is its heartbeat (50 Hz by default, ≥ 20 Hz), the IMU stream
+(100 Hz) the IMU board's. Below the bounds nothing is held: the set points go on, and
+through an IMU silence past `imu_late_s` (30 ms) they are predicted on from the last sample
+(a WiFi spike). A motor board silent for more than `heartbeat_s` (0.25 s), a board halted by
+its own link rule, or the IMU silent for more than `imu_hold_s` (0.2 s) is a gap: every
+motor board is stopped at once and, once every stream is fresh again, driven again and
+ramped in from where the legs stand over `resume_ramp_s` (0.25 s); a motor board's gap
+longer than `ride_through_s` (2 s) or the IMU silent past `imu_abort_s` (2 s; a BNO055
+reset takes 1.1-1.35 s until it streams again) aborts: a dead IMU is not driven blind.
+The controller's own poll loop is watched as well: after it was held itself for more than
+heartbeat_s / 4 (a busy host), it lets the messages that arrived meanwhile in before it
+judges a silence. The status reports the longest silence of each stream in DRIVE
+(worst_silence_ms, "controller": its own loop), the IMU gaps held (imu_gaps) and the board
+gaps ridden through (board_gaps, last_hold, and `hold` while one lasts); every hold is
+reported on <prefix>/controller/error as well.
 
 Core use (no threads, no I/O; the CLI and the tests wrap it):
     ctl = PlatformController(publish, now, config)   # publish(topic, payload_str, retain)
     ... ctl.on_message(topic, payload_bytes) for everything under <prefix>/#
-    ... ctl.poll() periodically (every few ms): timeouts, IMU hold, status
+    ... ctl.poll() periodically (every few ms): timeouts, the holds, the bridge, status
     ctl.state, ctl.reason, ctl.done, ctl.exit_code, ctl.status(), ctl.stop(), ctl.abort(why)
 Status: a dict every `status_s` (and on every state change) to on_status(d) and, retained,
 on <prefix>/controller/status; format_status(d) is the one-line text the CLI prints.
@@ -381,7 +380,7 @@ class PlatformController:
 
     # -- the sequence ----------------------------------------------------------------------
     def poll(self):
-        """Advance the sequence: timeouts, IMU hold in DRIVE, the periodic status."""
+        """Advance the sequence: timeouts, the holds in DRIVE, the periodic status."""
         now = self.now()
         c = self.cfg
         st = self.state
