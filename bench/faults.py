@@ -175,21 +175,21 @@ FAULTS = [
     Fault(
         "motor board reboot",
         "motor3 resets (drives off), its will 1 s later",
-        "stop to the others <= 200 ms (heartbeat_s: a gap held), still <= 500 ms; abort at "
+        "stop to the others <= 250 ms (heartbeat_s: a gap held), still <= 500 ms; abort at "
         "the will",
         motor_board_reboot,
     ),
     Fault(
         "power loss",
         "motor3 gone (drives off), no will",
-        "stop to the others <= 200 ms (heartbeat_s: a gap held), still <= 500 ms; abort at "
+        "stop to the others <= 250 ms (heartbeat_s: a gap held), still <= 500 ms; abort at "
         "2 s (ride_through_s)",
         power_loss,
     ),
     Fault(
         "WiFi partition 2 s",
         "motor3 cut off both ways for 2 s",
-        "stop to the others <= 200 ms; motor3 stops itself at link_timeout_ms (300) + "
+        "stop to the others <= 250 ms; motor3 stops itself at link_timeout_ms (300) + "
         "lag: still <= 500 ms; abort at 2 s (ride_through_s: the gap is not over)",
         wifi_partition,
     ),
@@ -202,13 +202,13 @@ FAULTS = [
     Fault(
         "IMU hang",
         "the IMU board's loop stops",
-        "held still from 200 ms (imu_hold_s), still <= 500 ms; abort at 2 s (imu_abort_s)",
+        "every board stopped at 200 ms (imu_hold_s), still <= 500 ms; abort at 2 s (imu_abort_s)",
         imu_hang,
     ),
     Fault(
         "IMU chip reset",
         "BNO055 reset (1.1-1.35 s silent)",
-        "held still after 200 ms, resumes; no abort",
+        "every board stopped at 200 ms (imu_hold_s), driven again, resumes; no abort",
         imu_chip_reset,
         ends=False,
     ),
@@ -216,7 +216,7 @@ FAULTS = [
     Fault(
         "motor board hang",
         "motor2's loop stops (a native call that never returns)",
-        "stop to the others <= 200 ms, M1 M2 M5 M6 still <= 500 ms; M3 M4 (motor2's, "
+        "stop to the others <= 250 ms, M1 M2 M5 M6 still <= 500 ms; M3 M4 (motor2's, "
         "own) only by its watchdog (wdt_ms 1.2 s): still <= 1.5 s; abort at 2 s "
         "(ride_through_s)",
         motor_board_hang,
