@@ -119,19 +119,49 @@ def _compensation(out):
     return rows
 
 
+HUNG_TARGET_MS = 1500  # the hung motor board's own legs: its watchdog (wdt_ms 1.2 s) + lag
+TARGET_PROFILES = ("lab", "boat")  # issue 21: the targets hold on these; `bad` as measured
+
+
+def _fault_rows(out):
+    """{profile: [row cells]} of bench/faults.py's tables (each under a '# ... WiFi NAME' line)."""
+    tables, profile = {}, None
+    for line in out.splitlines():
+        m = re.match(r"^# .*WiFi (\w+)", line)
+        if m:
+            profile = m.group(1)
+        elif line.startswith("| "):
+            cells = [c.strip() for c in line.split("|")[1:-1]]
+            if cells and cells[0] != "fault" and not set(cells[0]) <= set("-"):
+                tables.setdefault(profile, []).append(cells)
+    return tables
+
+
+def _late(cells):
+    """'name N ms' if this row's legs were not still within their target, else None."""
+    still = cells[3]
+    if still.isdigit():
+        return "%s %s ms" % (cells[0], still) if int(still) > STILL_TARGET_MS else None
+    m = re.match(r"^(\d+) / (\d+)$", still)  # a hung board: the others / its own legs
+    if m and (int(m.group(1)) > STILL_TARGET_MS or int(m.group(2)) > HUNG_TARGET_MS):
+        return "%s %s ms" % (cells[0], still)
+    return None
+
+
 def _faults(out):
-    rows = [line.split("|")[1:-1] for line in out.splitlines() if line.startswith("| ")]
-    rows = [[c.strip() for c in r] for r in rows if r and r[0].strip() != "fault"]
+    tables = _fault_rows(out)
+    rows = [r for rows in tables.values() for r in rows]
     if not rows:
         return [("fault campaign", None)]
     survived = sum(1 for r in rows if r[7] == "yes")
     out_of_range = sum(int(r[4]) for r in rows if r[4].isdigit())
-    judged = [(r[0], int(r[3])) for r in rows if r[3].isdigit()]
-    late = ["%s %d ms" % (name, ms) for name, ms in judged if ms > STILL_TARGET_MS]
+    judged = [r for p in TARGET_PROFILES for r in tables.get(p, []) if r[3][:1].isdigit()]
+    late = [x for x in map(_late, judged) if x]
     return [
         (
-            "fault campaign: runs survived; legs past the soft range; legs still within %d ms"
-            % STILL_TARGET_MS,
+            "fault campaign: runs survived; legs past the soft range; legs still within %d ms "
+            "(a hung board's own within %.1f s), WiFi %s"
+            % (STILL_TARGET_MS, HUNG_TARGET_MS / 1000, " and ".join(TARGET_PROFILES)),
             "%d of %d; %d; %d of %d rows%s"
             % (
                 survived,
@@ -228,17 +258,18 @@ BENCHES = [
         "faults",
         "the fault campaign on the whole platform",
         quick=["--after", "1.5"],
-        notes="Targets: every leg still within 500 ms of a fault that ends compensation, none "
-        "past the soft range, no fault unreported. A controller crash and a motor board's side "
-        "of a WiFi partition are noticed by the boards only at their set-point timeout "
+        notes="Targets: every leg still within 500 ms of a fault that ends compensation, none past "
+        "the soft range, no fault unreported. A controller crash and a motor board's side of "
+        "a WiFi partition are noticed by the boards only at their set-point timeout "
         "(`link_timeout_ms`, SPEC §9.3), so their legs are still at that timeout + the "
-        "ESCON's lag. A hung motor board (its loop stops "
-        "with the last duty on its drives) is stopped only by its own watchdog (`wdt_ms`, "
-        "5 s): its legs are not judged. A motor board reboot and a power loss look alike to "
-        "the controller (the stream stops; the will comes 1 s later, or not for 15 s): both "
-        "are caught by its heartbeat watch. The columns are explained in the script's "
-        'docstring; "/stop": halted by the controller, "/link_timeout" or '
-        '"/link_lost": halted by the board itself.',
+        "ESCON's lag. A hung motor board (its loop stops with the last duty on its drives) is"
+        " stopped only by its own watchdog (`wdt_ms`, 1.2 s): its own legs are judged against"
+        " 1.5 s. The targets hold on the `lab` and `boat` WiFi profiles; the `bad` rows are "
+        "printed as measured. A motor board reboot and a power loss look alike to the "
+        "controller (the stream stops; the will comes 1 s later, or not for 15 s): both are "
+        "caught by its heartbeat watch. The columns are explained in the script's docstring; "
+        '"/stop": halted by the controller, "/link_timeout" or "/link_lost": halted by the '
+        "board itself.",
         headline=_faults,
     ),
     Bench(
