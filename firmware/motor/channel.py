@@ -12,7 +12,10 @@ from motor.units import FULL, MILLI, SPEED_US_PER_MP, speed_from_mm_s
 # (0.01 % per 0.1 mm/s). i_clamp is in the output unit: pulses/s -> 0.1 mm/s, % -> 0.01 %.
 _GAIN_SCALE = {"position": (0.0127, 12.7), "velocity": (0.01, 100.0)}
 
-_HOLD_BAND_MP = const(200)  # |target - position| below this: on target, hold still
+# a standing target (no speed fed forward): |target - position| below this is on target,
+# hold still (no limit cycle inside a half pitch). A moving one is followed to the milli-pulse:
+# the band would leave the leg up to 0.2 pulse behind it (0.03° of platform tilt, SPEC §3)
+_HOLD_BAND_MP = const(200)
 _FOLLOW_MS = const(50)  # a set point's target moves on with its speed for this long at most
 STALL_TRAVEL_MP = const(3000)  # driven one way, modelled three pitches on, no edge: stalled
 _BRAKE_MARGIN_MP = const(1500)  # braking aims this far inside the soft range: the
@@ -40,9 +43,7 @@ class Channel:
         self.tick_ms = 1000 // gains["velocity_hz"]
         self.position_every = gains["velocity_hz"] // gains["position_hz"]
         # the position loop's output is clamped by the learned speed of its direction later
-        self.position_pid = PID(
-            2 * v_max, self.tick_ms * self.position_every, dead_band=_HOLD_BAND_MP - 1
-        )
+        self.position_pid = PID(2 * v_max, self.tick_ms * self.position_every)
         self.speed_pid = PID(
             FULL, self.tick_ms, dead_band=speed_from_mm_s(gains["dead_band"] * 1000)
         )
@@ -163,7 +164,10 @@ class Channel:
             # hold band pulls it back: a limit cycle inside one half pitch, no edge)
             self.feed_forward = 0
             self.lead = 0
-        v = self.position_pid.update(self.target_mp - self.position_mp) + self.feed_forward
+        e = self.target_mp - self.position_mp
+        if not self.feed_forward and -_HOLD_BAND_MP < e < _HOLD_BAND_MP:
+            e = 0  # a standing target, reached: hold still
+        v = self.position_pid.update(e) + self.feed_forward
         if v > 0:
             lim = self.est.v_out
             self.speed_set = lim if v > lim else v
