@@ -99,3 +99,28 @@ def test_link_model_holds_in_order_and_resends_lost_ones(vclock):
     first_lost_delay = min(t for t, _ in got)
     assert first_lost_delay >= 10_000  # at least one hop
     assert max(t for t, _ in got) >= 200_000  # a resend took an RTO
+
+
+def test_the_auto_lead_reaches_from_the_chips_sample_to_the_pwm_update(platforms):
+    # the prediction's lead is the time from the sample to the PWM update it causes: the age
+    # of the BNO055's outputs when the board reads them, then the read, two hops and the
+    # board's tick. The round trip to the boards sees only the hops and the tick (the lead
+    # was 5 ms short: 0.02-0.03 of compensation ratio, law.py)
+    p = _platform(sea.SineSea(), v_max_mm_s=72.1, hop_ms=10, seed=3)
+    platforms.append(p)
+    board, clock, ages = p.imu_board, p.ls.clock, []
+    read = board.node.sample
+
+    def timed_read(now):
+        t = clock.now_us()
+        read(now)
+        ages.append((t - board.chip.sample_us) / 1000)
+
+    board.node.sample = timed_read
+    with contextlib.redirect_stdout(io.StringIO()):
+        p.start()
+        p.measure(3)
+    r = p.report()
+    ages.sort()
+    sample_to_pwm_ms = ages[len(ages) // 2] + r["latency_p50_ms"]
+    assert p.controller.law.lead * 1000 == pytest.approx(sample_to_pwm_ms, abs=2.0)

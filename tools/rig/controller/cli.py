@@ -123,7 +123,7 @@ def build_parser():
         type=parse_lead,
         default="auto",
         metavar="MS|auto",
-        help="prediction lead in ms, or auto: the measured round trip (default auto)",
+        help="prediction lead in ms, or auto: the measured round trip + 5 ms (default auto)",
     )
     ap.add_argument(
         "--centre",

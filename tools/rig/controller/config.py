@@ -36,7 +36,10 @@ DEFAULTS = {
     "centre": "platform",  # "platform" | "base"
     "predict": True,
     "lead_s": "auto",  # seconds, or "auto"
-    "lead_extra_s": 0.0,  # auto: added to the measured round trip (s)
+    # auto: added to the measured round trip (s): the IMU's part of the path it does not
+    # see, the age of the BNO055's outputs when the board reads them (updated every 10 ms on
+    # the chip's own clock: 0-10 ms, 5 on average; law.py)
+    "lead_extra_s": 0.005,
     "predict_accel": True,  # prediction also uses the angular acceleration (gyro differences)
     "alpha_tau_s": 0.01,  # its low-pass time constant (s)
     "feed_forward": True,

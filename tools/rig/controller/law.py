@@ -33,11 +33,17 @@ At each IMU sample (ControlLaw.step; frames and signs):
     `lead_s = "auto"` (default): the mean over the motor boards of each one's shortest
     round trip host -> board -> host (set points echoed in P_Controller_State: host ->
     board + the wait for the board's control tick + board -> host ≈ IMU -> host -> board
-    + the tick wait) + `lead_extra_s` (0); INITIAL_LEAD_S until every board has one. The
-    ESCON's 30 ms speed lag is not in it: the motor boards compensate it themselves
-    (motor/channel.py: the command leads by lag · d(set_point_dot)/dt). In the emulated
-    platform with 20 ms end to end, auto gives 23–26 ms (the measured IMU -> PWM latency
-    is 26.5 ms p50), and a lead 5 ms too long costs about 0.03 of compensation ratio.
+    + the tick wait) + `lead_extra_s` (5 ms); INITIAL_LEAD_S until every board has one.
+    The round trip does not see the IMU's part of the path: the BNO055 updates its outputs
+    every 10 ms on its own clock, so the board reads data 0–10 ms old (5 ms on average, the
+    chip's and the board's clocks drifting apart), and the burst read itself (about 1 ms):
+    that is `lead_extra_s`. The ESCON's 30 ms speed lag is not in it: the motor boards
+    compensate it themselves (motor/channel.py: the command leads by lag · d(set_point_dot)
+    /dt). In the emulated platform with 20 ms end to end (bench/compensation.py, seed 1) the
+    round trip is 24.2 ms, the IMU -> PWM latency 25.9 ms p50 and the data 3.5 ms old at the
+    read; with the own estimate, leads of 20.2 / 24.2 / 28.2 / 30.2 / 32.2 / 35.2 ms give
+    the irregular sea 0.948 / 0.969 / 0.977 / 0.972 / 0.964 / 0.948 of ratio and the sine
+    0.949 / 0.974 / 0.990 / 0.984 / 0.973 / 0.954: a lead a few ms off costs 0.01–0.03.
   - Boat rotation since the reference q_rel = q_ref⁻¹ ⊗ q_p -> ZYX roll/pitch/yaw, clamped
     to ±5°, ±5°, ±10° (tools.geometry.limiter), heave h (below), then
     tools.geometry.limiter.compensating_pose_rpy: platform R = Rb^T, XYZ angles
