@@ -176,17 +176,27 @@ def _faults(out):
 
 
 def _drift(out):
-    segs = re.findall(  # minute | (holds |) ratio plat rms | max err |
-        r"^\s*([\d.]+) \|(?:\s+\d+ \|)?\s+([\d.-]+)\s+[\d.]+° \|\s+([\d.]+) \|", out, re.M
+    segs = re.findall(  # minute | holds | ratio plat rms | max err |
+        r"^\s*([\d.]+) \|\s+(\d+) \|\s+([\d.-]+)\s+[\d.]+° \|\s+([\d.]+) \|", out, re.M
     )
     if not segs:
         return [("drift", None)]
-    ratios = [float(r) for _, r, _ in segs]
+    ratios = [float(r) for _, _, r, _ in segs]
+    wifi = re.search(r"WiFi (\w+)", out)
+    aborted = any("! controller" in line for line in out.splitlines())
     return [
         (
-            "%s min at sea: compensation ratio per segment, largest |estimate − truth|"
-            % segs[-1][0],
-            "%.3f–%.3f, %.2f pulse" % (min(ratios), max(ratios), max(float(e) for *_, e in segs)),
+            "%s min at sea%s: compensation ratio per segment; gaps held; aborted; "
+            "largest |estimate − truth|"
+            % (segs[-1][0], " (WiFi %s)" % wifi.group(1) if wifi else ""),
+            "%.3f–%.3f; %d; %s; %.2f pulse"
+            % (
+                min(ratios),
+                max(ratios),
+                sum(int(h) for _, h, _, _ in segs),
+                "yes" if aborted else "no",
+                max(float(e) for *_, e in segs),
+            ),
         )
     ]
 
