@@ -175,9 +175,7 @@ def compensate(args):
             p.start()
             p.measure(seconds, settle_s=TRIM_WARMUP_S if trim else 2.0)
         r = p.report()
-        rows = p.truth.rows
-        r["mean_tilt_deg"] = sum(x["plat_tilt"] for x in rows) / len(rows)
-        r["top_tilt_deg"] = _top_imu_mean_tilt(p)
+        r.update(frame_figures(p.truth.rows, p.build.mounting_matrix("top")))
         if holder and holder[0].trim is not None:
             r["trim"] = holder[0].trim.report(holder[0].residual, holder[0].now())
     finally:
@@ -186,16 +184,32 @@ def compensate(args):
     return r
 
 
-def _top_imu_mean_tilt(p):
-    """The mean tilt (°) of what sits with the top IMU (its mounting on the plate), truth."""
+def _z_axis(roll_deg, pitch_deg, mounting=None):
+    """The z axis, in the heading's frame, of a frame at ZYX (roll, pitch) (degrees) times
+    `mounting` (row-major 9-tuple; None: the frame itself)."""
     from tools.geometry import kinematics as K
 
-    m = p.build.mounting_matrix("top")
-    tilts = []
-    for r in p.truth.rows:
-        plate = K.mat_mul(K.rot_zyx(r["plat_roll"] * DEG, r["plat_pitch"] * DEG, 0.0), m)
-        tilts.append(math.degrees(math.acos(min(1.0, plate[8]))))
-    return sum(tilts) / len(tilts) if tilts else float("nan")
+    r = K.rot_zyx(roll_deg * DEG, pitch_deg * DEG, 0.0)
+    if mounting is not None:
+        r = K.mat_mul(r, mounting)
+    return (r[2], r[5], r[8])
+
+
+def frame_figures(rows, top_mounting):
+    """Per frame, the plate's and the top IMU's (the plate times its mounting): the ratio
+    1 - rms(tilt)/rms(boat tilt) and the static tilt, the tilt of the mean z axis over the
+    run (what the frame stands off level on average; °). The plate's ratio is
+    platform.figures'."""
+    out = {}
+    boat = math.sqrt(sum(x["boat_tilt"] ** 2 for x in rows) / len(rows))
+    for name, m in (("plate", None), ("top", top_mounting)):
+        zs = [_z_axis(x["plat_roll"], x["plat_pitch"], m) for x in rows]
+        tilts = [math.acos(min(1.0, z[2])) / DEG for z in zs]
+        mean = [sum(z[k] for z in zs) / len(zs) for k in range(3)]
+        out[name + "_ratio"] = 1 - math.sqrt(sum(t * t for t in tilts) / len(tilts)) / boat
+        out[name + "_static_deg"] = math.atan2(math.hypot(mean[0], mean[1]), mean[2]) / DEG
+        out[name + "_mean_abs_deg"] = sum(tilts) / len(tilts)
+    return out
 
 
 def recovered_lines(seed, build, cal_p, rep_p, took_p, cal_l, rep_l, took_l):
@@ -311,17 +325,20 @@ def calibrate_pair(a):
 
 
 def print_table(rows):
-    head = "%-4s %-9s %-19s | %6s | %10s | %10s | %s" % (
+    head = "%-4s %-9s %-19s | %-16s | %-16s | %s" % ("", "", "", "plate", "top IMU's frame", "")
+    cols = "%-4s %-9s %-19s | %6s %9s | %6s %9s | %s" % (
         "seed",
         "sea",
         "case",
         "ratio",
-        "mean tilt",
-        "top IMU's",
+        "static",
+        "ratio",
+        "static",
         "notes",
     )
     print(head)
-    print("-" * len(head))
+    print(cols)
+    print("-" * len(cols))
     for r in rows:
         note = ""
         if r.get("trim"):
@@ -334,36 +351,43 @@ def print_table(rows):
         if r["controller_state"] != "DRIVE":
             note += " ! controller %s" % r["controller_state"]
         print(
-            "%-4d %-9s %-19s | %6.3f | %9.3f° | %9.3f° | %s"
+            "%-4d %-9s %-19s | %6.3f %8.3f° | %6.3f %8.3f° | %s"
             % (
                 r["seed"],
                 r["sea"],
                 r["case"],
-                r["ratio"],
-                r["mean_tilt_deg"],
-                r["top_tilt_deg"],
+                r["plate_ratio"],
+                r["plate_static_deg"],
+                r["top_ratio"],
+                r["top_static_deg"],
                 note,
             )
         )
     print()
     print(
-        "ratio: 1 - rms(platform tilt)/rms(boat tilt); mean tilt: the platform's from level "
-        "(ground truth), mean over the run; top IMU's: the same for what is mounted with the "
-        "top IMU (the plate times its mounting)"
+        "ratio: 1 - rms(tilt)/rms(boat tilt); static: the tilt of the mean z axis over the run "
+        "(what the frame stands off level on average), ground truth; plate: the top plate, "
+        "the sensor head's mounting face; top IMU's frame: the plate times the top IMU "
+        "board's mounting (docs/CALIBRATION.md: which one must be level)"
     )
     for case in CASES:
         got = [r for r in rows if r["case"] == case]
         if got:
             print(
-                "  %-19s ratio %.3f .. %.3f, mean tilt %.3f .. %.3f°"
+                "  %-19s plate ratio %.3f .. %.3f, static %.3f .. %.3f°; top IMU's ratio "
+                "%.3f .. %.3f, static %.3f .. %.3f°"
                 % (
                     case,
-                    min(r["ratio"] for r in got),
-                    max(r["ratio"] for r in got),
-                    min(r["mean_tilt_deg"] for r in got),
-                    max(r["mean_tilt_deg"] for r in got),
+                    *_span(got, "plate_ratio"),
+                    *_span(got, "plate_static_deg"),
+                    *_span(got, "top_ratio"),
+                    *_span(got, "top_static_deg"),
                 )
             )
+
+
+def _span(rows, key):
+    return min(r[key] for r in rows), max(r[key] for r in rows)
 
 
 if __name__ == "__main__":
