@@ -46,9 +46,16 @@ CASES = (
     "as built",
     "calibrate platform",
     "calibrate level",
+    "level, platform",
     "trim only",
     "level + trim",
 )
+CALIBRATED = {  # case -> the calibration it runs with
+    "calibrate platform": "platform",
+    "calibrate level": "level",
+    "level, platform": "level, platform",
+    "level + trim": "level",
+}
 
 
 def _platform(build, seed, motion, make, top, imu_mode="NDOF"):
@@ -120,15 +127,19 @@ class SpiritLevel:
         return int(self.next_s * 1e6)
 
 
-def calibrate(seed, method):
-    """(Calibration, report, virtual seconds the procedure took) for the seed's build."""
+def calibrate(seed, method, top_on_plate=None):
+    """(Calibration, report, virtual seconds the procedure took) for the seed's build;
+    top_on_plate: the top IMU's mounting on the plate calibrate platform is told (a level
+    calibration's)."""
     from host_emulator import sea
     from host_emulator.build import Build
     from tools.rig.controller.calibrate import LevelCalibration, PlatformCalibration
 
     build = Build.draw(seed)
     holder = []
-    proc = PlatformCalibration() if method == "platform" else LevelCalibration()
+    proc = LevelCalibration()
+    if method == "platform":
+        proc = PlatformCalibration(top_on_plate=top_on_plate)
     top = True  # level: with a top IMU it also finds that IMU's tilt on the plate
     cfg = {"top_imu": "imu2", "trim": False}
     p = _platform(build, seed, sea.Still(*DOCK), _controller(holder, cfg, procedure=proc), top)
@@ -161,7 +172,7 @@ def compensate(args):
 
     build = Build.designed() if case == "as designed" else Build.draw(seed)
     trim = case in ("trim only", "level + trim")
-    top = trim or case == "calibrate platform"
+    top = trim or case in ("calibrate platform", "level, platform")
     cfg = {"top_imu": "imu2", "trim": trim} if top else {}
     # compensating the attitude a rig compensates: the base IMU board in AMG, the controller's
     # own estimate with the lever arm (docs/ATTITUDE.md); the calibrations ran in NDOF
@@ -212,7 +223,14 @@ def frame_figures(rows, top_mounting):
     return out
 
 
-def recovered_lines(seed, build, cal_p, rep_p, took_p, cal_l, rep_l, took_l):
+def recovered_lines(seed, build, cals, key=None):
+    """Lines: the drawn errors, what each calibration of `cals` ({(key, method): (cal,
+    report, took)}) found against them."""
+    key = seed if key is None else key
+    none = (None, {}, 0.0)
+    cal_p, rep_p, took_p = cals.get((key, "platform"), none)
+    cal_l, rep_l, took_l = cals.get((key, "level"), none)
+    cal_t, rep_t, took_t = cals.get((key, "level, platform"), none)
     d = build.as_dict(3)
     head = "seed %d: drawn base IMU %+.3f %+.3f %+.3f°, top IMU %+.3f %+.3f %+.3f°, legs %s mm" % (
         seed,
@@ -221,50 +239,94 @@ def recovered_lines(seed, build, cal_p, rep_p, took_p, cal_l, rep_l, took_l):
         " ".join("%+.2f" % v for v in d["leg_mm"]),
     )
     lines = [head]
-    for name, rep in (("platform", rep_p), ("level", rep_l)):
+    for name, rep in (("platform", rep_p), ("level", rep_l), ("level, platform", rep_t)):
         if "error" in rep:
             lines.append("  calibrate %s FAILED: %s" % (name, rep["error"]))
-    p = cal_p.as_dict() if cal_p is not None else None
-    lv = cal_l.as_dict() if cal_l is not None else None
-    return lines + _platform_line(p, rep_p, took_p) + _level_line(lv, rep_l, d, took_l)
-
-
-def _platform_line(p, rep_p, took_p):
-    if p is None:
-        return []
-    return [
-        "  calibrate platform (%.0f s): base IMU %+.3f %+.3f (yaw not observable), top "
-        "through the plate %+.3f %+.3f %+.3f°, plate correction %+.3f %+.3f°; fit %.4f° rms, "
-        "sd %.3f°, condition %s"
-        % (
-            took_p,
-            p["base_imu_deg"][0],
-            p["base_imu_deg"][1],
-            *p["top_imu_deg"],
-            *p["plate_deg"],
-            rep_p["residual_rms_deg"],
-            max(rep_p["sd_deg"]["base_vertical"]),
-            rep_p["condition"],
+    lines += _platform_lines(build, cal_p, rep_p, took_p)
+    lines += _level_lines(build, cal_l, rep_l, took_l)
+    if cal_t is not None:
+        lines.append(
+            "  calibrate platform told the top IMU's mounting (%.0f s, fit %.4f° rms): plate "
+            "correction %+.3f %+.3f° (levels the plate)"
+            % (took_t, rep_t["residual_rms_deg"], *[math.degrees(v) for v in cal_t.plate])
         )
-    ]
+    return lines
 
 
-def _level_line(lv, rep_l, d, took_l):
-    if lv is None:
+def top_through_plate(build):
+    """N = E·M_top at home, the truth calibrate platform fits: the plate's own rotation off
+    the design's at home (the build's joints and legs) times the top IMU's mounting."""
+    from tools.geometry import kinematics as K
+
+    x_mm = [(v - K.L_ZERO) * 1000 for v in K.leg_lengths(K.HOME)]
+    real, _ = build.forward(build.lengths(x_mm), K.HOME)
+    e = K.mat_mul(K.transpose(K.rot_xyz(*K.HOME[3:])), K.rot_xyz(*real[3:]))
+    return K.mat_mul(e, build.mounting_matrix("top"))
+
+
+def _axis_angle_deg(a, b):
+    """The angle (°) between the z axes of two rotations (row-major 9-tuples)."""
+    c = a[2] * b[2] + a[5] * b[5] + a[8] * b[8]
+    return math.degrees(math.acos(min(1.0, c)))
+
+
+def _platform_lines(build, cal, rep, took):
+    from tools.geometry import kinematics as K
+
+    if cal is None:
         return []
+    n_true, n_found = top_through_plate(build), K.rot_zyx(*cal.top_imu)
+    sd = rep["separation_sd"]
+    drawn = [math.degrees(v) for v in build.base_imu[:2]]
+    found = [math.degrees(v) for v in cal.base_imu[:2]]
     return [
-        "  calibrate level (%.0f s, %d jogs, the spirit level last read %+.2f %+.2f°): base IMU "
-        "%+.3f %+.3f° (against the drawn: %+.3f %+.3f°, the plate's own tilt in it)"
+        "  calibrate platform (%.0f s, fit %.4f° rms): the top IMU through the plate (what it "
+        "levels) %+.3f %+.3f %+.3f°, its z axis %.3f° from the truth's, its yaw %+.3f° off"
         % (
-            took_l,
-            rep_l["jogs"],
-            *rep_l["last_read_deg"],
-            lv["base_imu_deg"][0],
-            lv["base_imu_deg"][1],
-            lv["base_imu_deg"][0] - d["base_imu_deg"][0],
-            lv["base_imu_deg"][1] - d["base_imu_deg"][1],
+            took,
+            rep["residual_rms_deg"],
+            *[math.degrees(v) for v in cal.top_imu],
+            _axis_angle_deg(n_true, n_found),
+            math.degrees(K.zyx_from_matrix(n_found)[2] - K.zyx_from_matrix(n_true)[2]),
+        ),
+        "    not told apart: the base IMU %+.3f %+.3f° (drawn %+.3f %+.3f°; sd %.2f°), the top "
+        "IMU on the plate (sd %.2f°), the leg offsets (sd %.2f mm against the build's %.2f)"
+        % (
+            *found,
+            *drawn,
+            max(sd["base_vertical_deg"]),
+            max(sd["top_imu_on_plate_deg"]),
+            max(sd["leg_offsets_mm"]),
+            sd["leg_prior_mm"],
         ),
     ]
+
+
+def _level_lines(build, cal, rep, took):
+    from tools.geometry import kinematics as K
+
+    if cal is None:
+        return []
+    d = [math.degrees(v) for v in build.base_imu[:2]]
+    found = [math.degrees(v) for v in cal.base_imu[:2]]
+    line = (
+        "  calibrate level (%.0f s, %d jogs, the spirit level last read %+.2f %+.2f°): base IMU "
+        "%+.3f %+.3f° (against the drawn: %+.3f %+.3f°, the plate's own tilt in it)"
+        % (took, rep["jogs"], *rep["last_read_deg"], *found, found[0] - d[0], found[1] - d[1])
+    )
+    lines = [line]
+    if cal.top_imu is not None:
+        m_true, m_found = build.mounting_matrix("top"), K.rot_zyx(*cal.top_imu)
+        lines.append(
+            "    the top IMU on the plate %+.3f %+.3f° (drawn %+.3f %+.3f %+.3f°): the plate's "
+            "z axis in its frame %.3f° from the drawn's"
+            % (
+                *[math.degrees(v) for v in cal.top_imu[:2]],
+                *[math.degrees(v) for v in build.top_imu],
+                _axis_angle_deg(K.transpose(m_true), K.transpose(m_found)),
+            )
+        )
+    return lines
 
 
 def main(argv=None):
@@ -287,31 +349,25 @@ def main(argv=None):
         % (LATENCY_MS, seconds)
     )
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
-        cals = dict(
-            zip(
-                [(s, m) for s in seeds for m in ("platform", "level")],
-                pool.map(calibrate_pair, [(s, m) for s in seeds for m in ("platform", "level")]),
-            )
-        )
+        pairs = [(s, m) for s in seeds for m in ("platform", "level")]
+        cals = dict(zip(pairs, pool.map(calibrate_pair, pairs)))
+        # calibrate platform told the top IMU's mounting on the plate by calibrate level
+        told = [(s, "platform", cals[(s, "level")][0]) for s in seeds]
+        told = [(s, m, c.top_imu) for s, m, c in told if c is not None and c.top_imu]
+        for (s, _, _), got in zip(told, pool.map(calibrate_pair, told)):
+            cals[(s, "level, platform")] = got
         for s in seeds:
-            for line in recovered_lines(
-                s, Build.draw(s), *cals[(s, "platform")], *cals[(s, "level")]
-            ):
+            for line in recovered_lines(s, Build.draw(s), cals, s):
                 print(line)
         runs = []
         for s in seeds:
             for sea_name in seas:
                 for case in CASES:
-                    cal = {
-                        "calibrate platform": cals[(s, "platform")][0],
-                        "calibrate level": cals[(s, "level")][0],
-                        "level + trim": cals[(s, "level")][0],
-                    }.get(case)
-                    if (
-                        case in ("calibrate platform", "calibrate level", "level + trim")
-                        and cal is None
-                    ):
-                        continue  # that calibration failed (reported above)
+                    cal = None
+                    if case in CALIBRATED:
+                        cal = cals.get((s, CALIBRATED[case]), (None,))[0]
+                        if cal is None:
+                            continue  # that calibration failed (reported above)
                     runs.append((s, sea_name, case, cal, seconds))
         rows = list(pool.map(compensate, runs))
     print()
@@ -320,7 +376,7 @@ def main(argv=None):
 
 
 def calibrate_pair(a):
-    """calibrate(seed, method) of a (seed, method) pair (ProcessPoolExecutor.map)."""
+    """calibrate(seed, method[, top_on_plate]) of a tuple (ProcessPoolExecutor.map)."""
     return calibrate(*a)
 
 

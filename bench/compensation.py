@@ -185,11 +185,11 @@ def built_rows(seconds, jobs):
 
     with ProcessPoolExecutor(max_workers=jobs) as pool:
         platform, level = pool.map(CAL.calibrate_pair, [(SEED, "platform"), (SEED, "level")])
-        cals = {
-            "calibrate platform": platform[0],
-            "calibrate level": level[0],
-            "level + trim": level[0],
-        }
+        told = (None,)
+        if level[0] is not None and level[0].top_imu:
+            told = CAL.calibrate(SEED, "platform", level[0].top_imu)
+        by = {"platform": platform[0], "level": level[0], "level, platform": told[0]}
+        cals = {case: by[method] for case, method in CAL.CALIBRATED.items()}
         runs = [(SEED, s, c, cals.get(c), seconds) for s in SEAS for c in CAL.CASES]
         CAL.print_table(list(pool.map(CAL.compensate, runs)))
 

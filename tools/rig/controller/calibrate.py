@@ -33,7 +33,7 @@ import math
 
 from tools.geometry import kinematics as K
 from tools.rig.controller.calibration_file import Calibration
-from tools.rig.recording.channels import quat_from_matrix
+from tools.rig.controller.observability import exp_rot, separation_sd
 
 DEG = math.pi / 180.0
 # platform poses (phi, theta, psi; degrees about home): within the ±5°/±10° the legs reach
@@ -76,15 +76,6 @@ def _move(start, goal, t, move_s):
     )
 
 
-def exp_rot(v):
-    """Rotation matrix (row-major 9-tuple) of the rotation vector v (rad)."""
-    a = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    if a < 1e-15:
-        return (1.0, -v[2], v[1], v[2], 1.0, -v[0], -v[1], v[0], 1.0)
-    s = math.sin(0.5 * a) / a
-    return K.quat_to_matrix((math.cos(0.5 * a), v[0] * s, v[1] * s, v[2] * s))
-
-
 def log_rot(r):
     """The rotation vector (rad) of a rotation matrix (row-major 9-tuple; angle < π)."""
     c = max(-1.0, min(1.0, 0.5 * (r[0] + r[4] + r[8] - 1.0)))
@@ -92,12 +83,6 @@ def log_rot(r):
     v = (r[7] - r[5], r[2] - r[6], r[3] - r[1])
     k = 0.5 if a < 1e-9 else 0.5 * a / math.sin(a)
     return (k * v[0], k * v[1], k * v[2])
-
-
-def mean_rotation(total, n):
-    """The rotation nearest the mean of n rotations (`total`: their sum, row-major 9): the
-    mean's quaternion (Shepperd), normalised."""
-    return K.quat_to_matrix(quat_from_matrix([v / n for v in total]))
 
 
 def level_tilt(v):
@@ -121,29 +106,46 @@ def _rpy(r):
 
 
 class _Average:
-    """Sums of rotations and counts over a station's averaging window."""
+    """Sums of the two IMUs' specific forces and the legs' counts over a station's averaging
+    window: at rest the specific force is gravity's reaction, the vertical (up) in the
+    chip's frame, whatever its fusion makes of it."""
 
     def __init__(self):
         self.n = self.n_top = 0
-        self.base = [0.0] * 9
-        self.top = [0.0] * 9
+        self.base = [0.0] * 3
+        self.top = [0.0] * 3
         self.counts = [0.0] * 6
 
-    def add(self, r_base, r_top, counts):
+    def add(self, f_base, f_top, counts):
         self.n += 1
-        for k in range(9):
-            self.base[k] += r_base[k]
-        if r_top is not None:
+        for k in range(3):
+            self.base[k] += f_base[k]
+        if f_top is not None:
             self.n_top += 1
-            for k in range(9):
-                self.top[k] += r_top[k]
+            for k in range(3):
+                self.top[k] += f_top[k]
         for i in range(6):
             self.counts[i] += counts[i]
+
+    def verticals(self):
+        """The vertical (unit, up) in the base IMU's and the top IMU's frame (None: no
+        samples)."""
+        return _unit(self.base), _unit(self.top) if self.n_top else None
 
     def pose(self):
         """The design's pose for the mean counts (forward kinematics)."""
         pose, (_, _, ok) = K.forward(K.lengths_from_pulses([c / self.n for c in self.counts]))
         return pose if ok else None
+
+
+def base_force(ctl):
+    """The base IMU's latest specific force (stewart/imu/raw), or None (none yet, or the IMU
+    silent)."""
+    f = ctl.attitude.force
+    t = ctl.last_imu_t
+    if f is None or t is None or ctl.now() - t > ctl.cfg["top_imu_silent_s"]:
+        return None
+    return f
 
 
 def counts_of(ctl):
@@ -164,8 +166,16 @@ class PlatformCalibration:
     name = "platform"
 
     def __init__(
-        self, stations_deg=STATIONS_DEG, move_s=MOVE_S, settle_s=SETTLE_S, average_s=AVERAGE_S
+        self,
+        stations_deg=STATIONS_DEG,
+        move_s=MOVE_S,
+        settle_s=SETTLE_S,
+        average_s=AVERAGE_S,
+        top_on_plate=None,
     ):
+        # the top IMU's mounting on the plate (ZYX rad), if a level calibration found it: the
+        # plate's own tilt is then N·M_tᵀ, and the correction levels the plate
+        self.top_on_plate = None if top_on_plate is None else tuple(top_on_plate)
         self.stations = [(0.0, 0.0, 0.0) + tuple(a * DEG for a in s) for s in stations_deg]
         self.move_s, self.settle_s, self.average_s = move_s, settle_s, average_s
         self.period = move_s + settle_s + average_s
@@ -200,13 +210,13 @@ class PlatformCalibration:
         return goal, (0.0,) * 6
 
     def _sample(self, ctl, k):
-        counts = counts_of(ctl)
-        if ctl.last_raw_q is None or counts is None:
+        counts, base = counts_of(ctl), base_force(ctl)
+        if base is None or counts is None:
             return
-        top = ctl.residual.last_raw if ctl.residual is not None else None
-        if top is None or not ctl.residual.fresh(ctl.now()):
+        res = ctl.residual
+        if res is None or not res.force_fresh(ctl.now()):
             return
-        self.averages[k].add(K.quat_to_matrix(ctl.last_raw_q), top, counts)
+        self.averages[k].add(base, res.force, counts)
 
     # -- the fit ---------------------------------------------------------------------------
     def observations(self):
@@ -214,17 +224,19 @@ class PlatformCalibration:
         and, per station with data, the design's rotation for the counts and the vertical in
         the top IMU's frame."""
         obs, gb, n = [], [0.0, 0.0, 0.0], 0
+        self.poses = []
         for a in self.averages:
             if a.n == 0:
                 continue
             pose = a.pose()
             if pose is None:
                 continue
-            rb, rt = mean_rotation(a.base, a.n), mean_rotation(a.top, a.n_top)
-            for i, v in enumerate(K.mat_vec(K.transpose(rb), UP)):
+            vb, vt = a.verticals()
+            for i, v in enumerate(vb):
                 gb[i] += v
             n += 1
-            obs.append((K.rot_xyz(pose[3], pose[4], pose[5]), K.mat_vec(K.transpose(rt), UP)))
+            self.poses.append(pose)
+            obs.append((K.rot_xyz(pose[3], pose[4], pose[5]), vt))
         return _unit(gb) if n else None, obs
 
     @staticmethod
@@ -284,8 +296,16 @@ class PlatformCalibration:
         u = K.mat_vec(exp_rot((x[3], x[4], 0.0)), UP)
         mb = tilt_between(gb, u)  # M_b·g_b = u: its tilt (its yaw: unobservable, 0)
         br, bp, _ = _rpy(mb)
-        plate = level_tilt(K.mat_vec(top, UP))
-        cal = Calibration((br, bp, 0.0), plate, _rpy(top), "platform", rig)
+        if self.top_on_plate is None:  # level the top IMU: C·N·ẑ = ẑ
+            plate = level_tilt(K.mat_vec(top, UP))
+            cal = Calibration((br, bp, 0.0), plate, _rpy(top), "platform", rig)
+        else:  # level the plate: its z axis is N·(M_tᵀ·ẑ)
+            w = K.mat_vec(K.transpose(K.rot_zyx(*self.top_on_plate)), UP)
+            plate = level_tilt(_unit(K.mat_vec(top, w)))
+            cal = Calibration((br, bp, 0.0), plate, self.top_on_plate, "platform", rig)
+            cal.levels = "plate"
+        noise = math.sqrt(ssr / max(m - len(obs), 1))  # per component (2 of each 3 count)
+        apart = separation_sd(self.poses, noise)
         report = {
             "stations": len(obs),
             "samples": sum(a.n for a in self.averages),
@@ -302,11 +322,16 @@ class PlatformCalibration:
             ],
             "not_observable": [
                 "base IMU mounting yaw (the base does not turn while the boat is still)",
-                "the top IMU's tilt on the plate apart from the plate's own "
-                "(calibrate level separates them)",
-                "the leg offsets and joint errors one by one (only their tilt of the plate)",
-                "heights and positions",
+                "the top IMU's tilt on the plate apart from the plate's own: sd %.2f° "
+                "(calibrate level separates them)" % max(apart["top_imu_on_plate_deg"]),
+                "the leg offsets one by one: sd %.2f mm, no better than the build's spread "
+                "(only their tilt of the plate, one with the base IMU's)"
+                % max(apart["leg_offsets_mm"]),
+                "the joint errors, heights and positions",
             ],
+            "separation_sd": apart,
+            "top_through_plate_deg": [round(v / DEG, 5) for v in _rpy(top)],
+            "levels": cal.levels,
         }
         cal.fit = report
         return cal, report
@@ -349,12 +374,11 @@ class LevelCalibration:
             elif now - self.confirmed_at >= self.average_s:
                 self.done = True
                 return None
-            counts = counts_of(ctl)
-            if ctl.last_raw_q is not None and counts is not None:
-                top = None
-                if ctl.residual is not None and ctl.residual.fresh(now):
-                    top = ctl.residual.last_raw
-                self.average.add(K.quat_to_matrix(ctl.last_raw_q), top, counts)
+            counts, base = counts_of(ctl), base_force(ctl)
+            if base is not None and counts is not None:
+                res = ctl.residual
+                top = res.force if res is not None and res.force_fresh(now) else None
+                self.average.add(base, top, counts)
         return goal, (0.0,) * 6
 
     def result(self, rig=""):
@@ -362,18 +386,13 @@ class LevelCalibration:
         pose = a.pose() if a.n else None
         if pose is None:
             raise ValueError("calibrate level: nothing averaged (no IMU data or leg states)")
-        rb = mean_rotation(a.base, a.n)
         rk = K.rot_xyz(pose[3], pose[4], pose[5])
-        zb = K.mat_vec(K.transpose(rb), (0.0, 0.0, 1.0))  # the vertical in the IMU's frame
+        zb, zt = a.verticals()  # the vertical in each IMU's frame
         # M_bᵀ·(R_k·ẑ) = zb: M_b the smallest rotation taking zb to R_k·ẑ
         mb = tilt_between(zb, K.mat_vec(rk, (0.0, 0.0, 1.0)))
         top = None
-        if a.n_top:
-            base = K.mat_mul(rb, K.transpose(mb))
-            plate = K.mat_mul(base, rk)
-            top = K.mat_mul(K.transpose(plate), mean_rotation(a.top, a.n_top))
-            r, p, _ = _rpy(top)
-            top = (r, p, 0.0)
+        if zt is not None:  # the plate is level: its z axis, in the top IMU's frame, is zt
+            top = level_tilt(zt) + (0.0,)  # M_t with M_tᵀ·ẑ = zt (its yaw: not observable)
         r, p, _ = _rpy(mb)
         cal = Calibration((r, p, 0.0), (0.0, 0.0), top, "level", rig)
         report = {

@@ -81,7 +81,9 @@ def run(what, site_path, out=print, lines=None):
         )
         return 2
     cfg.update(rig=rig, trim=False)
-    procedure = PlatformCalibration() if what == "platform" else LevelCalibration()
+    procedure = LevelCalibration()
+    if what == "platform":
+        procedure = PlatformCalibration(top_on_plate=_top_on_plate(site_path, rig, out))
     box = []
 
     def on_status(d):
@@ -116,6 +118,23 @@ def run(what, site_path, out=print, lines=None):
     return 0
 
 
+def _top_on_plate(site_path, rig, out):
+    """The top IMU's mounting on the plate from the calibration in use (a level one found
+    it), or None: calibrate platform then levels the plate, else the top IMU."""
+    cal, _ = calibration_file.load_or_design(calibration_file.path_beside(site_path), rig)
+    if cal is None or cal.levels != "plate" or cal.top_imu is None:
+        out(
+            "calibrate platform: the top IMU's mounting on the plate is not known: it levels "
+            "the top IMU (calibrate level first, with the top IMU, to level the plate)"
+        )
+        return None
+    out(
+        "calibrate platform: the top IMU's mounting on the plate from %s: it levels the plate"
+        % cal.describe()
+    )
+    return cal.top_imu
+
+
 def describe(cal, report):
     """Lines for a person: what was found, how well, what could not be seen."""
     d = cal.as_dict()
@@ -124,7 +143,14 @@ def describe(cal, report):
         "plate correction roll %+.3f pitch %+.3f°" % tuple(d["plate_deg"]),
     ]
     if d["top_imu_deg"] is not None:
-        lines.append("top IMU roll %+.3f pitch %+.3f yaw %+.3f°" % tuple(d["top_imu_deg"]))
+        lines.append(
+            "top IMU %s roll %+.3f pitch %+.3f yaw %+.3f°"
+            % (
+                ("on the plate" if cal.levels == "plate" else "through the plate"),
+                *d["top_imu_deg"],
+            )
+        )
+    lines.append("levels the %s" % ("plate" if cal.levels == "plate" else "top IMU"))
     if "residual_rms_deg" in report:
         lines.append(
             "fit: %d stations, residual %.4f° rms, condition %s"

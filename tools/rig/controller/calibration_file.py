@@ -6,13 +6,18 @@ the site (site/<rig>.calibration.json) and used by the controller from then on
      "method": "platform" | "level", "created": "2026-12-25T03:10:00Z",
      "base_imu_deg": [roll, pitch, yaw],       # the base IMU's mounting on the base
      "plate_deg": [roll, pitch],               # the top plate's correction (see below)
-     "top_imu_deg": [roll, pitch, yaw] | null, # the top IMU's mounting, as seen through the plate
+     "top_imu_deg": [roll, pitch, yaw] | null, # the top IMU's mounting (see `levels`)
+     "levels": "plate" | "top_imu",            # what plate_deg levels
      "fit": {...}}                             # residual, confidence, observability (reported)
 
 Angles in degrees, ZYX (roll, pitch, yaw) mountings as host_emulator.build's. `plate_deg`:
 the constant tilt the controller adds to every commanded pose (the compensating pose's
-rotation times Rz·Ry·Rx of it): what levels the top plate (calibrate level) or the top IMU
-(calibrate platform) when the base is level.
+rotation times Rz·Ry·Rx of it): what levels, when the base is level, the top plate
+(`levels` "plate": calibrate level, or calibrate platform told the top IMU's mounting on the
+plate by a level calibration; `top_imu_deg` is then that mounting, which the residual and the
+trim take out) or the top IMU's own frame (`levels` "top_imu": calibrate platform alone;
+`top_imu_deg` is then the top IMU as seen through the plate, the plate's own tilt in it).
+Without `levels` (older files): "plate" for a level calibration, "top_imu" for a platform one.
 
 load() checks the file against SCHEMA (jsonschema, as the site's); a missing file gives
 None (the design), a corrupt one, another rig's or another kind's raises CalibrationError
@@ -45,6 +50,7 @@ SCHEMA = {
         "base_imu_deg": _RPY,
         "plate_deg": {"type": "array", "items": _ANGLE, "minItems": 2, "maxItems": 2},
         "top_imu_deg": {"oneOf": [_RPY, {"type": "null"}]},
+        "levels": {"enum": ["plate", "top_imu"]},
         "fit": {"type": "object"},
         "_comment": {"type": "string"},
     },
@@ -61,8 +67,17 @@ class Calibration:
     (roll, pitch, yaw) or None; method, created, rig, fit, path."""
 
     def __init__(
-        self, base_imu, plate, top_imu=None, method="platform", rig="", created=None, fit=None
+        self,
+        base_imu,
+        plate,
+        top_imu=None,
+        method="platform",
+        rig="",
+        created=None,
+        fit=None,
+        levels=None,
     ):
+        self.levels = levels or ("plate" if method == "level" else "top_imu")
         self.base_imu = tuple(base_imu)
         self.plate = tuple(plate)
         self.top_imu = None if top_imu is None else tuple(top_imu)
@@ -87,6 +102,7 @@ class Calibration:
             "base_imu_deg": deg(self.base_imu),
             "plate_deg": deg(self.plate),
             "top_imu_deg": None if self.top_imu is None else deg(self.top_imu),
+            "levels": self.levels,
             "fit": self.fit,
         }
 
@@ -101,15 +117,17 @@ class Calibration:
             d["rig"],
             d["created"],
             d.get("fit"),
+            d.get("levels"),
         )
 
     def describe(self):
         """One line for the status and the log."""
-        return "%s calibration of %s, %s (%s)" % (
+        return "%s calibration of %s, %s (%s), levels the %s" % (
             self.method,
             self.rig,
             self.created,
             self.path or "not saved",
+            "plate" if self.levels == "plate" else "top IMU",
         )
 
 

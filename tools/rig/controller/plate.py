@@ -43,8 +43,8 @@ def use_calibration(ctl, cal, note=None):
         ctl.calibration_note = cal.describe()
         ctl.base_mounting = BaseMounting(cal.base_imu)
         ctl.law.correction = PlateCorrection(cal.plate)
-        if ctl.residual is not None:  # a level calibration found the top IMU on the plate
-            top = cal.top_imu if cal.method == "level" and cal.top_imu else (0.0, 0.0, 0.0)
+        if ctl.residual is not None:  # the top IMU's mounting on the plate, if known
+            top = cal.top_imu if cal.levels == "plate" and cal.top_imu else (0.0, 0.0, 0.0)
             ctl.residual.set_mountings(ctl.base_mounting.m, K.rot_zyx(*top))
     ctl.log("controller: geometry: %s" % ctl.calibration_note)
 

@@ -69,6 +69,8 @@ class Residual:
         self.disagreement = None  # rad
         self.mean = None  # (roll, pitch) rad, low-passed
         self._published = None
+        self.force = None  # <topic>/raw's last specific force (m/s², its frame), and when
+        self.force_t = None
 
     def set_mountings(self, base, top):
         self.base_mounting, self.top_mounting = tuple(base), tuple(top)
@@ -79,6 +81,22 @@ class Residual:
 
     def fresh(self, now):
         return self.last_t is not None and now - self.last_t <= self.silent_s
+
+    def on_raw(self, body, now):
+        """One <topic>/raw sample: its specific force (calibrate.py's vertical)."""
+        try:
+            f = body["linear_acceleration"]
+            f = (float(f["x"]), float(f["y"]), float(f["z"]))
+        except (KeyError, TypeError, ValueError):
+            self.bad += 1
+            return
+        if not all(math.isfinite(v) for v in f):
+            self.bad += 1
+            return
+        self.force, self.force_t = f, now
+
+    def force_fresh(self, now):
+        return self.force_t is not None and now - self.force_t <= self.silent_s
 
     def on_sample(self, body, now, r_base_imu, pose):
         """One top IMU sample; r_base_imu: the base IMU's latest R (None: none yet); pose: the

@@ -254,7 +254,8 @@ class PlatformController:
                 self.v_state[leg] = _Received(now, payload)
             return
         top = self.residual is not None and sub == self.residual.topic
-        if sub not in ATTITUDE_TOPICS and not top and not sub.startswith("node/"):
+        top_raw = self.residual is not None and sub == self.residual.topic + "/raw"
+        if sub not in ATTITUDE_TOPICS and not (top or top_raw) and not sub.startswith("node/"):
             return  # stewart/mag, stewart/imu/calibration, the controller's own: not needed
         body = _parse(payload)
         if body is None:
@@ -262,6 +263,8 @@ class PlatformController:
         if top:
             self.rates.count("top_imu")
             plate.on_top_imu(self, body, now)
+        elif top_raw:
+            self.residual.on_raw(body, now)
         elif sub in ATTITUDE_TOPICS:
             self._on_attitude(sub, body, now)
         elif sub.startswith("node/"):

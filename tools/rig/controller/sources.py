@@ -62,6 +62,7 @@ class AttitudeSources:
         self.chip_q = None  # the chip's last quaternion
         self.own_q = None  # the estimate's last
         self.raw_stamp = None
+        self.force = None  # stewart/imu/raw's last specific force (m/s², the chip's frame)
         self.speed = None  # (vx, vy) last published
 
     def on_message(self, sub, body):
@@ -89,6 +90,7 @@ class AttitudeSources:
         f = _xyz(body, "linear_acceleration")
         _finite(gyro, f)
         stamp = _stamp(body)
+        self.force = f  # the specific force (m/s², the chip's frame): calibrate.py's vertical
         est = self.estimator
         q = est.update(gyro, f, stamp)
         self.own_q = q

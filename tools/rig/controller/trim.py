@@ -23,6 +23,9 @@ from tools.rig.controller.calibrate import level_tilt
 
 DEG = math.pi / 180.0
 UP = (0.0, 0.0, 1.0)
+# the specific force's low-pass: this fraction of the trim's time constant (30 s: 5 s), short
+# beside the loop's, long beside the waves' (a sample at sea is metres per s² off gravity's)
+FORCE_TAU_SHARE = 1.0 / 6.0
 
 
 class Trim:
@@ -35,6 +38,7 @@ class Trim:
         self.frozen = "not started"
         self.updates = 0
         self._t = None
+        self._force = None  # the top IMU's specific force, low-passed
 
     def update(self, residual, now):
         """One step on the top IMU's latest measurement; returns (roll, pitch) (rad)."""
@@ -53,12 +57,30 @@ class Trim:
         if prev is None or not 0.0 < now - prev <= residual.silent_s:
             return self.roll, self.pitch
         dt = now - prev
-        tilt = level_tilt(K.mat_vec(K.transpose(residual.top), UP))
+        tilt = level_tilt(self.vertical(residual, now, dt))
         step = self.rate * dt
         self.roll = self._next(self.roll, -tilt[0], dt, step)
         self.pitch = self._next(self.pitch, -tilt[1], dt, step)
         self.updates += 1
         return self.roll, self.pitch
+
+    def vertical(self, residual, now, dt):
+        """The vertical in the top plate's frame: the top IMU's specific force (its raw
+        stream) low-passed (FORCE_TAU_SHARE), through its mounting: on average gravity's
+        reaction alone, whatever the chip's fusion makes of a platform held nearly still;
+        without the raw stream, the fused orientation's."""
+        f, m = residual.force, self._force
+        if not residual.force_fresh(now) or not any(f):
+            self._force = None
+            return K.mat_vec(K.transpose(residual.top), UP)
+        if m is None:
+            m = f
+        else:
+            k = dt / (self.tau_s * FORCE_TAU_SHARE + dt)
+            m = (m[0] + k * (f[0] - m[0]), m[1] + k * (f[1] - m[1]), m[2] + k * (f[2] - m[2]))
+        self._force = m
+        n = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
+        return K.mat_vec(residual.top_mounting, (m[0] / n, m[1] / n, m[2] / n))
 
     def _next(self, value, error, dt, step):
         d = max(-step, min(step, error * dt / self.tau_s))
