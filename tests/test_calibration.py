@@ -17,6 +17,7 @@ from tools.geometry import kinematics as K
 from tools.rig.controller import PlatformController
 from tools.rig.controller import calibration_file as CF
 from tools.rig.controller.calibrate import LevelCalibration, PlatformCalibration
+from tools.rig.controller.calibrate import level_tilt as calibrate_level_tilt
 from tools.rig.controller.calibrate_cli import parse_jog
 from tools.rig.controller.residual import Residual
 from tools.rig.controller.trim import Trim
@@ -27,7 +28,9 @@ DOCK = sea.Still(1.0, -0.5, 30.0)  # the boat still, not level
 QUICK = {"move_s": 1.0, "settle_s": 0.6, "average_s": 1.0}
 
 
-def _run(build, procedure=None, calibration=None, motion=DOCK, seconds=3.0, top=True, **cfg):
+def _run(
+    build, procedure=None, calibration=None, motion=DOCK, seconds=3.0, top=True, imu="ideal", **cfg
+):
     held = []
 
     def make(pub, now):
@@ -40,9 +43,9 @@ def _run(build, procedure=None, calibration=None, motion=DOCK, seconds=3.0, top=
         return ctl
 
     with contextlib.redirect_stdout(io.StringIO()):
-        # the IMUs' fused orientation the truth plus noise: these judge the fit with QUICK's
-        # short dwell, shorter than the chip's own fusion takes to settle after a move
-        p = Platform(motion, make, seed=1, build=build, top_imu=top, imu="ideal")
+        # the IMUs' fused orientation the truth plus noise ("ideal"), unless told: the
+        # calibrations average the raw specific force, the trim low-passes it
+        p = Platform(motion, make, seed=1, build=build, top_imu=top, imu=imu)
         try:
             p.start()
             if procedure is not None:
@@ -232,3 +235,104 @@ def test_the_demo_compares_the_residual_measured_with_the_truth():
     base.update(peak_leg_speed_mm_s=0.0, latency_p50_ms=0.0, latency_p99_ms=0.0)
     base.update(latency_samples=0, **f)
     assert any("measured (top IMU)" in line for line in format_figures(base))
+
+
+# -- what must be level: the plate or the top IMU's frame -------------------------------------
+def _plate_static_deg(p):
+    """The plate's static tilt (the tilt of its mean z axis), ground truth."""
+    return _BENCH.frame_figures(p.truth.rows, None)["plate_static_deg"]
+
+
+def _load_bench():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "bench_calibration", REPO / "bench" / "calibration.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+_BENCH = _load_bench()
+
+
+def test_the_static_tilt_is_the_tilt_of_the_mean_not_the_mean_tilt():
+    # a plate wobbling 1° each way about a static 0.1° off level in roll: it stands 0.1° off
+    # on average, though its tilt's magnitude averages about 0.64°
+    rows = []
+    for k in range(1000):
+        a = 2 * math.pi * k / 100
+        roll, pitch = 0.1 + math.cos(a), math.sin(a)
+        rows.append({"plat_roll": roll, "plat_pitch": pitch, "boat_tilt": 2.0})
+    f = _BENCH.frame_figures(rows, K.rot_zyx(0.0, 0.5 * DEG, 0.0))
+    assert f["plate_static_deg"] == pytest.approx(0.1, abs=0.002)
+    assert f["plate_mean_abs_deg"] > 0.6
+    assert f["top_static_deg"] == pytest.approx(math.hypot(0.1, 0.5), abs=0.005)
+
+
+def test_calibrate_level_finds_the_top_imus_mounting_on_the_plate_on_the_chip():
+    # the chip's own fusion and a short dwell: the calibration averages the accelerometers
+    b = Build(top_imu=(0.6 * DEG, -0.4 * DEG, 20.0 * DEG), seed="level")
+    level = LevelCalibration(average_s=1.0)
+    level.jog(-1.0 * DEG, 0.5 * DEG)  # the dock's Rx(1°)·Ry(-0.5°) undone: the plate level
+    level.confirm()
+    _, ctl = _run(b, level, imu="chip")
+    cal, _ = ctl.procedure_result
+    found = K.rot_zyx(*cal.top_imu)
+    m = b.mounting_matrix("top")  # the plate's z axis in the top IMU's frame: row 3
+    error = math.acos(min(1.0, sum(found[6 + k] * m[6 + k] for k in range(3))))
+    assert error < 0.05 * DEG, error / DEG
+    assert cal.levels == "plate"
+
+
+def test_calibrate_platform_told_the_top_imus_mounting_levels_the_plate():
+    b = Build.draw(2)  # the top IMU 0.5°, 0.77° off on the plate
+    m = b.mounting_matrix("top")
+    told = calibrate_level_tilt((m[6], m[7], m[8])) + (0.0,)  # as calibrate level stores it
+    _, ctl = _run(b, PlatformCalibration(top_on_plate=told, **QUICK))
+    cal, report = ctl.procedure_result
+    assert cal.levels == "plate" and cal.top_imu == told
+    _, alone = _run(b, PlatformCalibration(**QUICK))
+    plate_cal, top_cal = cal, alone.procedure_result[0]
+    assert top_cal.levels == "top_imu"
+    on_plate, _ = _run(b, calibration=plate_cal, trim=False)
+    on_top, _ = _run(b, calibration=top_cal, trim=False)
+    assert _plate_static_deg(on_plate) < 0.05
+    assert _plate_static_deg(on_top) > 0.5  # it levelled the top IMU, the plate 0.9° off
+
+
+def test_calibrate_platform_says_what_it_cannot_tell_apart():
+    _, ctl = _run(Build.draw(1), PlatformCalibration(**QUICK))
+    _, report = ctl.procedure_result
+    sd = report["separation_sd"]
+    # the leg offsets' tilt at the yawed stations looks like the top IMU turning with the
+    # plate: neither is told apart to the targets (0.05°, 0.2 mm)
+    assert min(sd["top_imu_on_plate_deg"]) > 0.1
+    assert min(sd["leg_offsets_mm"]) > 0.5 * sd["leg_prior_mm"]
+    assert any("the top IMU's tilt on the plate" in w for w in report["not_observable"])
+
+
+def test_the_trim_levels_what_the_accelerometer_says_not_the_fusion():
+    res, trim = Residual("imu2", "imu2"), Trim(tau_s=2.0, rate_deg_s=1.0)
+    base = K.quat_to_matrix(K.quat_from_rpy(0.0, 0.0, 0.0))
+    g = 9.80665
+    t = 0.0
+    for _ in range(300):  # 3 s: the fusion says level, the accelerometer 0.5° of roll
+        f = {"x": 0.0, "y": g * math.sin(0.5 * DEG), "z": g * math.cos(0.5 * DEG)}
+        res.on_raw({"linear_acceleration": f}, t)
+        res.on_sample(_imu(0.0, 0.0), t, base, K.HOME)
+        trim.update(res, t)
+        t += 0.01
+    assert trim.roll < -0.2 * DEG and abs(trim.pitch) < 0.01 * DEG
+
+
+def test_a_calibration_file_says_what_it_levels(tmp_path):
+    cal = _cal()
+    cal.levels = "plate"
+    got = CF.load(CF.save(cal, tmp_path / "rig.calibration.json"), "rig")
+    assert got.levels == "plate" and got.describe().endswith("levels the plate")
+    d = _cal().as_dict()
+    del d["levels"]  # a file from before `levels`: a platform calibration levelled the top IMU
+    (tmp_path / "old.json").write_text(json.dumps(d))
+    assert CF.load(tmp_path / "old.json", "rig").levels == "top_imu"

@@ -4,29 +4,33 @@ the controller runs in DRIVE instead of the compensation (PlatformController.pro
 command(ctl, now) gives the pose to command (through the limiter) or None when it is done;
 result() then gives a calibration_file.Calibration and the fit's report.
 
+Both average, at rest, each IMU's specific force (its raw stream, stewart/imu/raw and
+<top>/raw: gravity's reaction, the vertical up in the chip's frame) and the six legs' counts;
+the chips' fused orientations are not used (their fusion wanders by a tenth of a degree over
+a minute, and their headings are their magnetometers'). A residual accelerometer offset is
+one with the mounting: what is found is the effective mounting.
+
 PlatformCalibration. The controller visits STATIONS (platform poses, XYZ angles about home:
 tilts both ways about both axes, yaws, mixed), moving MOVE_S between them (smoothstep, its
-rate fed forward), settling SETTLE_S, then averaging AVERAGE_S: the base IMU's R_b, the top
-IMU's R_t (their latest samples, at every base sample) and the six legs' counts. With the
-boat still, R_b = B·M_b and R_t = B·R_k·E_k·M_t (B the boat, M_b and M_t the mountings, R_k
-the design's rotation for the counts, E_k the build's error there, about constant within the
-±5° the legs reach: E). Only the verticals are used, g = Rᵀ·ẑ: the chips' headings are their
-magnetometers', which drift apart while the platform yaws. So
-    g_k = Nᵀ·R_kᵀ·u,   N = E·M_t,   u = Bᵀ·ẑ (the vertical in the base's frame),
-and least squares (Gauss-Newton, numeric Jacobian; N's rotation vector and u's tilt, 5
-unknowns, 3 residuals per station) gives N whole and u; the base IMU's vertical g_b = M_bᵀ·u
-then gives M_b's tilt. Not observable: M_b's yaw (the base does not turn while the boat is
-still), E apart from M_t (one constant rotation: the top plate's tilt from the leg offsets
-and joint errors, and the top IMU's on the plate, are one), the leg offsets and joints one
-by one, heights and positions (no IMU sees them). The controller then takes M_b out of every
-base sample and tilts every commanded pose by the correction C with C·N·ẑ = ẑ: the top IMU
-is held level (and with it what is mounted with it, the sensor head).
+rate fed forward), settling SETTLE_S, then averaging AVERAGE_S. With the boat still the base
+IMU's vertical is g_b = M_bᵀ·u and the top IMU's g_k = Nᵀ·R_kᵀ·u (u = Bᵀ·ẑ the vertical in
+the base's frame, B the boat, M_b and M_t the mountings, R_k the design's rotation for the
+counts, E the build's error there, about constant within the ±5° the legs reach, N = E·M_t).
+Least squares (Gauss-Newton, numeric Jacobian; N's rotation vector and u's tilt, 5 unknowns,
+3 residuals per station) gives N whole and u; g_b then gives M_b's tilt. What it levels: the
+top IMU (C·N·ẑ = ẑ), or, told the top IMU's mounting on the plate by a level calibration
+(`top_on_plate`), the plate (C·N·M_tᵀ·ẑ = ẑ). Not observable: M_b's yaw (the base does not
+turn while the boat is still); E apart from M_t, and the leg offsets and joints one by one
+(observability.py: the stations' Fisher information, reported); heights and positions (no
+IMU sees them); M_b apart from the plate's own tilt, to better than a tenth of a degree
+(only their sum matters: it levels what is levelled). The controller then takes M_b out of
+every base sample and tilts every commanded pose by C.
 
 LevelCalibration. The operator jogs the platform (jog(droll, dpitch)) until a spirit level on
-the top plate reads level, then confirm(); the controller averages R_b and the counts for
-AVERAGE_S and stores the base IMU's mounting tilt M_b that makes that pose level:
-M_bᵀ·(R_k·ẑ) = R_bᵀ·ẑ, the smallest such rotation (its yaw is not observable: 0). With a top
-IMU it also stores that IMU's mounting tilt on the (level) plate.
+the top plate reads level, then confirm(); the controller averages AVERAGE_S and stores the
+base IMU's mounting tilt M_b that makes that pose level: M_bᵀ·(R_k·ẑ) = g_b, the smallest
+such rotation (its yaw is not observable: 0). With a top IMU it also stores that IMU's
+mounting on the (level) plate: M_t with M_tᵀ·ẑ = g_t (its yaw: not observable).
 """
 
 import math
@@ -317,9 +321,15 @@ class PlatformCalibration:
             "condition": round(math.sqrt(big / eig[0]), 1) if eig[0] > 0 else None,
             "weak": weak,
             "observable": [
-                "base IMU mounting (roll, pitch)",
+                "base IMU mounting (roll, pitch), with the plate's own tilt (sd %.2f° apart)"
+                % max(apart["base_vertical_deg"]),
                 "top IMU through the top plate (roll, pitch, yaw)",
-            ],
+            ]
+            + (
+                ["levels the plate (the top IMU's mounting on it told)"]
+                if self.top_on_plate
+                else []
+            ),
             "not_observable": [
                 "base IMU mounting yaw (the base does not turn while the boat is still)",
                 "the top IMU's tilt on the plate apart from the plate's own: sd %.2f° "

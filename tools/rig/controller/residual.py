@@ -14,8 +14,10 @@ SPEC §9.2), every one of its samples gives
     freezes beyond a bound;
   - the mean tilt: the top plate's roll and pitch through a first-order low-pass
     (`residual_tau_s`), its tilt.
-The controller publishes them on <prefix>/controller/residual at `residual_hz` (the
-recordings' /residual/measured) and in its status ("residual"). Without a top IMU, or with it
+Its raw stream (<topic>/raw) gives the specific force (on_raw): the vertical the
+calibrations and the trim use. The controller publishes them on
+<prefix>/controller/residual at `residual_hz` (the recordings' /residual/measured) and in
+its status ("residual"). Without a top IMU, or with it
 silent for more than `top_imu_silent_s`, the status says the residual is not measured, and
 why.
 """

@@ -3,9 +3,12 @@ the mean tilt the top IMU measures: what the calibration missed, the base deflec
 a load, a mounting that moved.
 
 At every top IMU sample (residual.py's measurement, its mounting taken out as calibrated):
-the vertical in the top plate's frame g = R_topᵀ·ẑ gives its tilt (calibrate.level_tilt(g):
-the (roll, pitch) of the plate's own rotation, to first order); the trim integrates it, less,
-with time constant `trim_tau_s`
+the vertical in the top plate's frame, g = M_t·f (f: the top IMU's specific force from its
+raw stream, low-passed over a sixth of `trim_tau_s`: at sea each sample is metres per s² off
+gravity's, their mean is not; the chip's fused orientation lags and leans on a platform held
+nearly still; without the raw stream g = R_topᵀ·ẑ, the fused orientation's), gives its tilt
+(calibrate.level_tilt(g): the (roll, pitch) of the plate's own rotation, to first order); the
+trim integrates it, less, with time constant `trim_tau_s`
 (30 s: the waves' residual, a few seconds each way, averages out), at most
 `trim_rate_deg_s` (0.05°/s) and `trim_limit_deg` (2°) in each axis, and adds it to the
 commanded pose's plate correction (correction.py). The limiter limits the corrected pose as
