@@ -266,8 +266,9 @@ BENCHES = [
     ),
     Bench(
         "calibration",
-        "the platform as built: ratio and mean tilt as designed, as built, after calibrate "
-        "platform, after calibrate level, with the trim; recovered against drawn errors",
+        "the platform as built: ratio and static tilt of the plate and of the top IMU's "
+        "frame as designed, as built, after calibrate platform, calibrate level, both, with "
+        "the trim; recovered against drawn errors, and what cannot be told apart",
         full=["--seconds", "10"],
         quick=["--quick"],
     ),
