@@ -14,8 +14,10 @@ SPEC §9.2), every one of its samples gives
     freezes beyond a bound;
   - the mean tilt: the top plate's roll and pitch through a first-order low-pass
     (`residual_tau_s`), its tilt.
-The controller publishes them on <prefix>/controller/residual at `residual_hz` (the
-recordings' /residual/measured) and in its status ("residual"). Without a top IMU, or with it
+Its raw stream (<topic>/raw) gives the specific force (on_raw): the vertical the
+calibrations and the trim use. The controller publishes them on
+<prefix>/controller/residual at `residual_hz` (the recordings' /residual/measured) and in
+its status ("residual"). Without a top IMU, or with it
 silent for more than `top_imu_silent_s`, the status says the residual is not measured, and
 why.
 """
@@ -69,6 +71,8 @@ class Residual:
         self.disagreement = None  # rad
         self.mean = None  # (roll, pitch) rad, low-passed
         self._published = None
+        self.force = None  # <topic>/raw's last specific force (m/s², its frame), and when
+        self.force_t = None
 
     def set_mountings(self, base, top):
         self.base_mounting, self.top_mounting = tuple(base), tuple(top)
@@ -79,6 +83,22 @@ class Residual:
 
     def fresh(self, now):
         return self.last_t is not None and now - self.last_t <= self.silent_s
+
+    def on_raw(self, body, now):
+        """One <topic>/raw sample: its specific force (calibrate.py's vertical)."""
+        try:
+            f = body["linear_acceleration"]
+            f = (float(f["x"]), float(f["y"]), float(f["z"]))
+        except (KeyError, TypeError, ValueError):
+            self.bad += 1
+            return
+        if not all(math.isfinite(v) for v in f):
+            self.bad += 1
+            return
+        self.force, self.force_t = f, now
+
+    def force_fresh(self, now):
+        return self.force_t is not None and now - self.force_t <= self.silent_s
 
     def on_sample(self, body, now, r_base_imu, pose):
         """One top IMU sample; r_base_imu: the base IMU's latest R (None: none yet); pose: the
