@@ -227,6 +227,12 @@ def main(argv=None):
         help="the WiFi profile of the spread runs (default %s)" % wifi.DEFAULT,
     )
     ap.add_argument("--no-realtime", action="store_true", help="skip the Mosquitto run")
+    ap.add_argument(
+        "--profiles-only",
+        action="store_true",
+        help="only the rows per WiFi profile (own attitude, realistic 72.1): no solo run, no "
+        "calibration table, no Mosquitto run",
+    )
     add_imu_arguments(ap)
     args = ap.parse_args(argv)
     imu = {"imu": "ideal" if args.ideal_imu else "chip", "lever_arm_m": args.lever_arm}
@@ -239,11 +245,12 @@ def main(argv=None):
         for s in SEAS
         for c in CONFIGS
     ]
-    runs += [
+    profile_runs = [
         ("this project", s, 72.1, profile, args.seconds, "realistic", 72.1, imu, "own")
         for profile in wifi.NAMES
         for s in SEAS
     ]
+    runs += profile_runs
     runs += [
         ("this project", s, board, args.wifi, args.seconds, act, nominal, imu)
         for board, act, nominal in (
@@ -258,6 +265,9 @@ def main(argv=None):
         for att in ATTITUDES
         if s not in SEAS or att == "own"  # the chip on the pontoon seas: the rows above
     ]
+    if args.profiles_only:
+        runs = profile_runs
+        args.no_realtime = True
     print(
         "# .venv/bin/python bench/compensation.py%s"
         % (" " + " ".join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else "")
@@ -371,6 +381,8 @@ def main(argv=None):
         "lockstep emulator, whole platform, %d runs side by side: %.1f× real time (mean; "
         "min %.1f×)" % (args.jobs, sum(speeds) / len(speeds), min(speeds))
     )
+    if args.profiles_only:
+        return 0
     solo = one_run(("this project", "sine", 72.1, 20, args.seconds, "ideal", 72.1, imu))
     print(
         "lockstep emulator, whole platform, one run alone (this project, sine, 72.1 mm/s, "

@@ -237,6 +237,50 @@ def test_state_messages_at_50_hz_each(rig):
         assert len(rig.on(topic, t + 1)) == 50
 
 
+def test_a_stale_downlink_in_drive_quiets_the_state_stream_until_the_next_set_point(rig):
+    """In DRIVE with no set point or command for more than a state period (a WiFi gap, the
+    controller holding), the board publishes one channel's P_Controller_State at a time, the
+    channels in turn, at quiet_state_hz and no V_Controller_State, so that a gap does
+    not fill lwIP's window (motor/node.py); the next set point brings the full rate back at
+    once, and it stays while the set points flow."""
+    motion = firmware_sections("motor")["motion"]
+    driving(rig)
+    p_topics = ("stewart/M1/P_Controller_State", "stewart/M2/P_Controller_State")
+    v_topics = ("stewart/M1/V_Controller_State", "stewart/M2/V_Controller_State")
+    t = rig.ls.now_ms
+    rig.run(1000)  # nothing from the host: quiet from one state period on
+    assert rig.status()["halted"] == "link_timeout"  # (the quiet stream outlives the halt)
+    since = t + 1000 // motion["state_hz"] + 5
+    assert all(rig.on(v, since) == [] for v in v_topics)
+    each = 1000 // motion["quiet_state_hz"] * len(p_topics)  # ms between one channel's states
+    for topic in p_topics:
+        n = len(rig.on(topic, since))
+        assert (1000 - (since - t)) // each <= n <= (1000 - (since - t)) // each + 1
+    quiet = sorted(
+        (m["header"]["seq"], m["header"]["frame_id"]) for p in p_topics for m in rig.on(p, since)
+    )
+    assert all(a[1] != b[1] for a, b in zip(quiet, quiet[1:]))  # in turn
+    t = rig.ls.now_ms
+    rig.setpoints({1: 150, 2: 150})
+    rig.run(rig.node.channels[0].tick_ms + 2)
+    assert all(len(rig.on(topic, t)) == 1 for topic in p_topics + v_topics)  # at the next tick
+    for _ in range(20):
+        rig.setpoints({1: 150, 2: 150})
+        rig.run(10)
+    for topic in p_topics + v_topics:
+        assert len(rig.on(topic, t)) >= 200 * motion["state_hz"] // 1000
+
+
+def test_outside_drive_the_state_stream_keeps_its_rate_without_set_points(rig):
+    """IDLE has no set points: homing, parking and a tune are watched at state_hz."""
+    rig.home()
+    rig.park()
+    t = rig.ls.now_ms
+    rig.run(1000)
+    hz = firmware_sections("motor")["motion"]["state_hz"]
+    assert len(rig.on("stewart/M2/V_Controller_State", t + 1)) == hz
+
+
 def test_tune_recovers_the_actuator_lag():
     for lag in (30.0, 60.0):
         rig = Rig(lag_ms=lag)

@@ -5,6 +5,8 @@ import json
 
 import pytest
 
+from host_emulator import wifi as W
+from host_emulator.wifi_bus import WifiBus
 from support import closing
 from test_controller import Platform
 from tools.rig import controller as C
@@ -149,3 +151,28 @@ def test_a_spike_on_a_boards_uplink_costs_no_hold(platform):
     assert all(b.node.halted is None for b in p.motors)
     during = p.on("stewart/setpoints", t0)
     assert len(during) > 60 and all(any(v != 0.0 for v in m["set_point_dot"]) for m in during)
+
+
+def test_a_450_ms_wifi_gap_on_one_board_is_repaired_by_fast_retransmit_and_held_briefly(
+    platform,
+):
+    """A 450 ms two-way loss on motor3's air, over TCP as the WiFi model has it (lwIP's
+    4380-byte window and coarse timer on the uplink, host_emulator/wifi.py): with its
+    downlink stale the board's state stream goes quiet (motor/node.py), so its window keeps
+    room for the segments that earn the duplicate ACKs once the air is back, the loss is
+    resent by fast retransmit instead of lwIP's timer (1.0-1.5 s), and every leg is held
+    for little more than the gap."""
+    p = platform()
+    link = WifiBus(p.ls.bus, W.profile({"base_ms": 2.0}), seed=1)  # no episodes of its own
+    p.ls.hooks.append(link.pump)
+    assert p.until_state("DRIVE")
+    p.run(2500)  # past the ramp
+    start_us = p.ls.clock.now_us() + 5000
+    link._channel("motor3")._episodes = [(start_us, start_us + 450_000, W.LOSS)]
+    assert p.run(3000, lambda: p.ctl.last_hold is not None), p.ctl.reason
+    up = link._up["motor3"]
+    assert up.losses == 1 and up.fast == 1  # the old stream filled the window: the timer
+    assert p.ctl.last_hold["ended"] == "resumed" and p.ctl.last_hold["boards"] == ["motor3"]
+    assert p.ctl.last_hold["held_s"] < 0.7  # the timer's resend came 1.0-1.5 s after the loss
+    p.run(1000)
+    assert p.ctl.state == "DRIVE" and all(b.node.halted is None for b in p.motors)

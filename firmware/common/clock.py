@@ -17,6 +17,10 @@ class Every:
             self._next = ticks_add(now_ms, self.period_ms)
         return True
 
+    def at(self, next_ms):
+        """The next period is due at next_ms (the grid moves there)."""
+        self._next = next_ms
+
     def wait_ms(self, now_ms):
         """Milliseconds until the next period is due (0 when it is due now)."""
         d = ticks_diff(self._next, now_ms)

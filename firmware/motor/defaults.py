@@ -51,6 +51,9 @@ MOTION = {
     "tune_ms": 1000,  # TUNE step length, at most
     "tune_margin": 20,  # pulses kept from soft_max during TUNE
     "state_hz": 50,  # P/V_Controller_State rate, each
+    "quiet_state_hz": 6,  # DRIVE, no set point or command for a state period: one
+    # P_Controller_State at this rate, the channels in turn, no V state (a WiFi gap must
+    # not fill lwIP's window: motor/node.py publish_telemetry)
     "status_ms": 5000,  # retained status refresh
     "wdt_ms": 1200,  # machine.WDT timeout; 0 = no watchdog. Over the longest blocking
     # call (a connect attempt, ~1.0 s on the port), short enough that a hung board's legs

@@ -5,7 +5,7 @@
 # tick folds the hall counts, runs the state's logic and the cascade of each channel. Message
 # handling and publishing may allocate; the control tick does not.
 import json
-from time import ticks_diff, ticks_ms, ticks_us
+from time import ticks_add, ticks_diff, ticks_ms, ticks_us
 from micropython import const
 
 from common import wire
@@ -27,6 +27,7 @@ STATE_NAMES = ("START", "IDLE", "DRIVE", "ERROR", "TUNE")
 _GAIN_KEYS = ("p", "i", "d", "i_clamp", "antiwindup")
 _NOTICE_PER_MILLE = const(20)  # a learned speed that moved by 2 % is news (status, flash)
 _NOTICE_MS = const(1000)  # ... published at most this often
+_QUIET_AFTER_MIN_MS = const(20)  # two of the controller's 100 Hz set points
 
 
 class MotorNode(Node):
@@ -49,6 +50,11 @@ class MotorNode(Node):
         self._tick_n = 0
         self._position_every = channels[0].position_every
         self._telemetry = Every(1000 // self.motion["state_hz"], now)
+        # DRIVE with a stale downlink: quiet telemetry (publish_telemetry)
+        self._quiet_after_ms = max(self._telemetry.period_ms, _QUIET_AFTER_MIN_MS)
+        self._quiet_every = Every(1000 // self.motion["quiet_state_hz"], now)
+        self._quiet_k = 0  # the channel whose P_Controller_State goes out next when quiet
+        self._heard_ms = now  # the last set point or command from the host
         self._status_every = Every(self.motion["status_ms"], now)
         self._notice_every = Every(_NOTICE_MS, now)
         self.drift_mp = [None for _ in channels]  # count at the end stop at the last re-home
@@ -89,8 +95,7 @@ class MotorNode(Node):
         if self._tick.due(now):
             self.control_tick(ticks_us(), now)
             self._uptime.update(now)
-            if self._telemetry.due(now):
-                self.publish_state()
+            self.publish_telemetry(now)
             if self._status_every.due(now):
                 self.publish_status()
             elif self._notice_every.due(now) and self._changed(self._published_speeds):
@@ -328,7 +333,12 @@ class MotorNode(Node):
         self._enter(START)
 
     # -- messages --------------------------------------------------------------------------
+    def _on_cmd(self, msg):
+        self._heard_ms = ticks_ms()  # the downlink is alive (publish_telemetry)
+        Node._on_cmd(self, msg)
+
     def _on_setpoints(self, msg):
+        self._heard_ms = ticks_ms()
         # One pose (SPEC §9.3): all six legs' entries are checked, not only this board's, so
         # every board refuses the same messages and the platform never takes half a pose.
         # The soft range is the platform's (each board checks against its own copy of it).
@@ -490,13 +500,43 @@ class MotorNode(Node):
             self.report("learned", "cannot write %s: %s" % (self._learned.path, e))
         self._feed()
 
-    def publish_state(self):
+    def downlink_stale(self, now_ms):
+        """DRIVE, and no set point or command from the host for more than one state period
+        (at least _QUIET_AFTER_MIN_MS): a WiFi gap, or the controller holding."""
+        return self.state == DRIVE and ticks_diff(now_ms, self._heard_ms) > self._quiet_after_ms
+
+    def publish_telemetry(self, now_ms):
+        """P/V_Controller_State at state_hz; while the downlink is stale (downlink_stale),
+        quiet: one channel's P_Controller_State at a time, in turn, at quiet_state_hz.
+        In a two-way WiFi gap lwIP keeps what the board sends in its 4380-byte window
+        (docs/WIFI_PROFILES.md); once the window is full nothing goes out after the gap to
+        earn the three duplicate ACKs of a fast retransmit, and the uplink stays silent
+        until lwIP's timer, 1.0-1.5 s. At full rate (4 x ~345 bytes per state period) that
+        takes 60-160 ms. Quiet at 6 Hz, a boat's longest gap (500 ms) costs one full period,
+        three quiet messages and, past link_timeout_ms, the halt's status and error: about
+        3100 bytes, room for three more after the gap; the heartbeat (SPEC §9.3 rule 7)
+        still comes every 167 ms, and the full rate is back at the next set point."""
+        if self.downlink_stale(now_ms):
+            self._telemetry.at(now_ms)  # the full rate at once when the downlink is back
+            if self._quiet_every.due(now_ms):
+                k = self._quiet_k
+                self._quiet_k = (k + 1) % len(self.channels)
+                self.publish_state(k)
+            return
+        self._quiet_every.at(ticks_add(now_ms, self._quiet_every.period_ms))
+        if self._telemetry.due(now_ms):
+            self.publish_state()
+
+    def publish_state(self, only=None):
+        """Both loops' states of every channel; only=k: channel k's P_Controller_State."""
         if not self.link.connected:
             return
         self._seq += 1
         stamp = self._uptime.ms / 1000
         state = STATE_NAMES[self.state]
         for k, ch in enumerate(self.channels):
+            if only is not None and k != only:
+                continue
             p_topic, v_topic, _ = self._topics[k]
             pg = ch.gains["position"]
             vg = ch.gains["velocity"]
@@ -524,6 +564,8 @@ class MotorNode(Node):
                     state,
                 ),
             )
+            if only is not None:
+                continue
             self.link.publish(
                 v_topic,
                 head

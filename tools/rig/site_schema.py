@@ -61,6 +61,7 @@ RANGES = {  # "kind.section.key[.key]": schema keywords added to the default's t
     "motor.motion.tune_ms": {"minimum": 10},
     "motor.motion.tune_margin": {"minimum": 0, "maximum": STROKE_PULSES},
     "motor.motion.state_hz": {"minimum": 1, "maximum": 100},
+    "motor.motion.quiet_state_hz": {"minimum": 1, "maximum": 100},
     "motor.motion.status_ms": {"minimum": 100},
     "motor.motion.wdt_ms": {"minimum": 0},
     "motor.motion.slew_ms": {"minimum": 0},
