@@ -89,7 +89,10 @@ def test_a_bno055_reset_is_held_and_resumed(platform):
     assert "imu" in p.ctl.gap.causes and p.ctl.imu_gaps == 1
     p.run(100)
     assert all(b.node.halted == "stop" for b in p.motors)  # held: stopped
-    assert not p.on("stewart/setpoints", p.ls.now_ms - 50)  # nothing to compensate with
+    held = p.on("stewart/setpoints", p.ls.now_ms - 50)  # nothing to compensate with: the
+    assert held and all(  # legs' positions held, at zero speed
+        m["set_point"] == held[0]["set_point"] and not any(m["set_point_dot"]) for m in held
+    )
     assert p.run(3000, lambda: p.ctl.gap is None)
     back = p.ls.now_ms
     assert 1000 <= back - t0 <= 1600 and p.ctl.state == "DRIVE" and p.ctl.board_gaps == 0

@@ -283,10 +283,12 @@ def test_node_expectations(runs):
     assert r["published"] == sum(topics.values()) > 0
     assert topics["stewart/node/motor1/status"] == len(r["status"])
     assert topics["stewart/node/motor1/error"] == len(r["errors"]) == 6
-    state_counts = {
-        topics["stewart/M%d/%s_Controller_State" % (m, pv)] for m in (1, 2) for pv in "PV"
-    }
-    assert len(state_counts) == 1 and state_counts.pop() > 400  # 50 Hz each, ~9.9 s
+    p1, p2, v1, v2 = (
+        topics["stewart/M%d/%s_Controller_State" % (m, pv)] for pv in "PV" for m in (1, 2)
+    )
+    # 50 Hz each, ~9.9 s; in DRIVE with no set point for a state period, one leg's P state
+    # at a time at quiet_state_hz and no V state
+    assert abs(p1 - p2) <= 1 and v1 == v2 and min(p1, p2) >= v1 > 300
     assert [s[0] for s in r["status"]][-2:] == ["ERROR", "START"]
     assert "stewart/setpoints" in r["subscriptions"] and "stewart/cmd" in r["subscriptions"]
     assert r["will"] == ["stewart/node/motor1/status", {"online": False, "node": "motor1"}]

@@ -77,7 +77,9 @@ DEFAULTS = {
     "imu_hold_s": 0.2,  # the IMU silent this long: hold the legs still ...
     "imu_abort_s": 2.0,  # ... and this long: abort (a BNO055 reset takes 1.1-1.35 s)
     "resume_ramp_s": 0.25,  # a hold over: ramp in again over this
-    "hold_every_s": 0.05,  # the held set point re-sent this often (the boards' link_timeout)
+    "hold_every_s": 0.02,  # in a hold, the held set point sent this often: no board times
+    # out, and a board's downlink carries data, so that the broker's TCP repairs a loss by
+    # fast retransmit within three of them once the air is back (holds.py)
     "duration_s": None,  # stop cleanly after this long in DRIVE (None: run until stopped)
     "status_s": 1.0,
 }

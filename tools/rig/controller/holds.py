@@ -14,7 +14,10 @@ A gap begins when a motor board's P_Controller_State stream has been silent for 
 or "link_lost": its downlink fell silent), or the IMU stream has been silent for more than
 `imu_hold_s` (the controller has nothing to compensate with). Then:
     hold     {"cmd": "stop"} to every motor board: each one stands still at once (its drives
-             ramp down over slew_ms, the ESCON's lag); no set points go out
+             ramp down over slew_ms, the ESCON's lag); the legs' reported positions go out as
+             the set point (zero speed) every `hold_every_s` (0.02 s): a stopped board takes
+             them as no motion, and its downlink keeps carrying data, so that TCP repairs a
+             loss there by fast retransmit once the air is back (docs/WIFI_PROFILES.md)
     rearm    once every motor board's stream and the IMU's are fresh again, {"cmd": "drive"}
              to every motor board (a board leaves a halt only on a new drive), again every
              `rearm_every_s` to one that has not confirmed it, and the legs' reported
@@ -54,7 +57,7 @@ class BoardGap:
         self.confirmed = {}  # node -> host time its status showed the drive taken
         self.drive_at = None  # host time the first drive went out (all fresh), or None
         self.last_drive = {}  # node -> host time of its last drive command
-        self.held = None  # the set point held after the drive went out
+        self.held = None  # the set point held (where the legs stood; again once all fresh)
         self.last_hold = None
 
     def add(self, node, why, since, motor=True):
@@ -171,6 +174,7 @@ def begin_gap(ctl, b, why, since):
         return
     g = ctl.gap = BoardGap(min(since, now), now)
     g.add(b.node, why, g.since, motor)
+    g.held = where_the_legs_stand(ctl)
     if b.status and b.status.get("halted"):
         g.halted_seen.add(b.node)
     if not motor:
@@ -205,6 +209,11 @@ def gap_poll(ctl, now):
     )
     if g.drive_at is None:
         if not fresh:
+            # the held set point goes on meanwhile (the boards stopped take it as no
+            # motion): each board's downlink keeps carrying data, so the broker's TCP
+            # repairs a loss in a gap by fast retransmit once the air is back, not by its
+            # timer (200 ms, then 400 ms later ...; docs/WIFI_PROFILES.md)
+            g.last_hold = _send_held(ctl, g.held, now, g.last_hold)
             return None
         g.drive_at = now
         g.held = where_the_legs_stand(ctl)
