@@ -16,8 +16,8 @@ Sequencing (one state machine for the whole platform):
                  data: {"cmd": "stop"} to every motor board; `reason` says why.
 The watch in DRIVE (SPEC §9.3; watch.py; the holds: holds.py). Each motor board's
 P_Controller_State stream is its heartbeat (50 Hz by default, ≥ 20 Hz; 6 Hz while no set
-point reaches it: quiet_state_hz), the IMU stream (100 Hz) the IMU board's. Below the bounds nothing is held: the set points go on, and
-through an IMU silence past `imu_late_s` (30 ms) they are predicted on from the last sample
+point reaches it: quiet_state_hz), the IMU stream (100 Hz) the IMU board's. Below the bounds
+nothing is held: the set points go on, and through an IMU silence past `imu_late_s` (30 ms) they are predicted on from the last sample
 (a WiFi spike). A motor board silent for more than `heartbeat_s` (0.25 s), a board halted by
 its own link rule, or the IMU silent for more than `imu_hold_s` (0.2 s) is a gap: every
 motor board is stopped at once and, once every stream is fresh again, driven again and
