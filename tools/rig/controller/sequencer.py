@@ -15,9 +15,9 @@ Sequencing (one state machine for the whole platform):
                  DRIVE, halting, or silent past the ride-through, a step timeout, no IMU
                  data: {"cmd": "stop"} to every motor board; `reason` says why.
 The watch in DRIVE (SPEC §9.3; watch.py; the holds: holds.py). Each motor board's
-P_Controller_State stream is its heartbeat (50 Hz by default, ≥ 20 Hz; 6 Hz while no set
-point reaches it: quiet_state_hz), the IMU stream (100 Hz) the IMU board's. Below the bounds
-nothing is held: the set points go on, and through an IMU silence past `imu_late_s` (30 ms) they are predicted on from the last sample
+P_Controller_State stream is its heartbeat (50 Hz by default, ≥ 20 Hz), the IMU stream
+(100 Hz) the IMU board's. Below the bounds nothing is held: the set points go on, and
+through an IMU silence past `imu_late_s` (30 ms) they are predicted on from the last sample
 (a WiFi spike). A motor board silent for more than `heartbeat_s` (0.25 s), a board halted by
 its own link rule, or the IMU silent for more than `imu_hold_s` (0.2 s) is a gap: every
 motor board is stopped at once and, once every stream is fresh again, driven again and
@@ -29,7 +29,8 @@ heartbeat_s / 4 (a busy host), it lets the messages that arrived meanwhile in be
 judges a silence. The status reports the longest silence of each stream in DRIVE
 (worst_silence_ms, "controller": its own loop), the IMU gaps held (imu_gaps) and the board
 gaps ridden through (board_gaps, last_hold, and `hold` while one lasts); every hold is
-reported on <prefix>/controller/error as well.
+reported on <prefix>/controller/error as well. A motor board whose set points stopped (a
+gap, a hold) sends its heartbeat at its quiet_state_hz (6 Hz), one leg at a time.
 
 Core use (no threads, no I/O; the CLI and the tests wrap it):
     ctl = PlatformController(publish, now, config)   # publish(topic, payload_str, retain)
