@@ -160,8 +160,9 @@ def test_a_450_ms_wifi_gap_on_one_board_is_repaired_by_fast_retransmit_and_held_
     4380-byte window and coarse timer on the uplink, host_emulator/wifi.py): with its
     downlink stale the board's state stream goes quiet (motor/node.py), so its window keeps
     room for the segments that earn the duplicate ACKs once the air is back, the loss is
-    resent by fast retransmit instead of lwIP's timer (1.0-1.5 s), and every leg is held
-    for little more than the gap."""
+    resent by fast retransmit instead of lwIP's timer (1.0-1.5 s); the held set points keep
+    its downlink carrying data, so the broker's side is resent the same way instead of by
+    Linux's timer; every leg is held for little more than the gap."""
     p = platform()
     link = WifiBus(p.ls.bus, W.profile({"base_ms": 2.0}), seed=1)  # no episodes of its own
     p.ls.hooks.append(link.pump)
@@ -170,9 +171,10 @@ def test_a_450_ms_wifi_gap_on_one_board_is_repaired_by_fast_retransmit_and_held_
     start_us = p.ls.clock.now_us() + 5000
     link._channel("motor3")._episodes = [(start_us, start_us + 450_000, W.LOSS)]
     assert p.run(3000, lambda: p.ctl.last_hold is not None), p.ctl.reason
-    up = link._up["motor3"]
+    up, down = link._up["motor3"], link._down["motor3"]
     assert up.losses == 1 and up.fast == 1  # the old stream filled the window: the timer
+    assert down.losses == 1 and down.fast == 1  # the held set points earned the dup ACKs
     assert p.ctl.last_hold["ended"] == "resumed" and p.ctl.last_hold["boards"] == ["motor3"]
-    assert p.ctl.last_hold["held_s"] < 0.7  # the timer's resend came 1.0-1.5 s after the loss
+    assert p.ctl.last_hold["held_s"] < 0.6  # lwIP's timer: 1.1 s; Linux's alone: 0.65 s
     p.run(1000)
     assert p.ctl.state == "DRIVE" and all(b.node.halted is None for b in p.motors)
