@@ -29,7 +29,8 @@ heartbeat_s / 4 (a busy host), it lets the messages that arrived meanwhile in be
 judges a silence. The status reports the longest silence of each stream in DRIVE
 (worst_silence_ms, "controller": its own loop), the IMU gaps held (imu_gaps) and the board
 gaps ridden through (board_gaps, last_hold, and `hold` while one lasts); every hold is
-reported on <prefix>/controller/error as well.
+reported on <prefix>/controller/error as well. A motor board whose set points stopped (a
+gap, a hold) sends its heartbeat at its quiet_state_hz (6 Hz), one leg at a time.
 
 Core use (no threads, no I/O; the CLI and the tests wrap it):
     ctl = PlatformController(publish, now, config)   # publish(topic, payload_str, retain)
