@@ -482,3 +482,24 @@ def test_a_leg_stopping_on_a_boundary_counts_its_dither_there_and_back():
     assert est.half == half
     assert worst < HALF_MP
     assert est.edge_faults == 0 and est.debounce_fixes == 0
+
+
+@pytest.mark.parametrize("command", [3000, -3000])
+def test_a_leg_standing_after_a_move_is_modelled_standing(command):
+    # the slip of bench/calibration.py (seed 5, leg 6): after a move the lag's integer step
+    # rounded to nothing a few units short of 0, so a leg standing still was modelled creeping
+    # at 0.1 mm/s; in 3 s its estimate had drifted 0.2 mm through its half, and the next
+    # edge, signed by the nearer boundary as a turn's are, was counted the wrong way: a pulse
+    with runtime.installed():
+        from motor.estimator import Estimator
+        from motor.hall import HallCounter
+    ticks = _Ticks(1000000)
+    hall = HallCounter(_LevelPin(1), debounce_us=2000, ticks_us=ticks)
+    est = Estimator(hall, {"v_max_mm_s": 70.0, "lag_ms": 57.5})
+    at = []
+    for k, c in enumerate([command] + [0] * 300):  # a 10 ms nudge, then 3 s of standstill
+        ticks.t += 10000
+        est.update(c, ticks.t, 10)
+        at.append(est.position_mp)
+    assert est.model == 0
+    assert at[-1] == at[100]  # no dead-reckoned creep while it stands

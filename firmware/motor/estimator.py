@@ -501,7 +501,14 @@ class Estimator:
         target4 = command * (self.v_out if command > 0 else self.v_in) * 4 // FULL
         self._target4 = target4
         m0 = self._model4
-        m1 = m0 + (((target4 - m0) * a + 16384) >> 15)
+        d = target4 - m0
+        step = (d * a + 16384) >> 15
+        if step == 0 and d != 0:
+            # rounded to nothing, the lag would stand a few units off its target for good:
+            # a leg standing still modelled creeping (0.1-0.2 mm/s), its dead-reckoned position
+            # drifting through its half pitch until the next edge is signed wrong (a pulse)
+            step = 1 if d > 0 else -1
+        m1 = m0 + step
         self._model4 = m1
         v1 = (m1 + 2) >> 2
         self.model = v1
