@@ -497,7 +497,7 @@ def test_a_leg_standing_after_a_move_is_modelled_standing(command):
     hall = HallCounter(_LevelPin(1), debounce_us=2000, ticks_us=ticks)
     est = Estimator(hall, {"v_max_mm_s": 70.0, "lag_ms": 57.5})
     at = []
-    for k, c in enumerate([command] + [0] * 300):  # a 10 ms nudge, then 3 s of standstill
+    for c in [command] + [0] * 300:  # a 10 ms nudge, then 3 s of standstill
         ticks.t += 10000
         est.update(c, ticks.t, 10)
         at.append(est.position_mp)
