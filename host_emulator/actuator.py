@@ -170,6 +170,12 @@ class Actuator:
     def position_pulses(self):
         return self.x / self.pulse_mm
 
+    @property
+    def half(self):
+        """The index of the hall's half pitch the actuator is in (ground truth: a count that
+        keeps its offset to it has lost no edge)."""
+        return self._m
+
     def step(self, t0, t1):
         # every step of every actuator (6 x 200/s and more): attributes read once
         if self.dead_us:

@@ -1,6 +1,7 @@
 # One actuator: hall counter -> position and speed; position loop -> speed set point (+ feed-
 # forward) -> speed PID -> command -> ESCON (thesis Fig. 5.10 cascade). The thesis had every
 # piece twice (M1_/M2_); here a board holds two Channel objects.
+from time import ticks_diff
 from micropython import const
 
 from common.pid import PID
@@ -18,6 +19,8 @@ _GAIN_SCALE = {"position": (0.0127, 12.7), "velocity": (0.01, 100.0)}
 _HOLD_BAND_MP = const(200)
 _FOLLOW_MS = const(50)  # a set point's target moves on with its speed for this long at most
 STALL_TRAVEL_MP = const(3000)  # driven one way, modelled three pitches on, no edge: stalled
+_HELD_UNIT_US = const(100)  # the commands held between two ticks are weighed in these ...
+_HELD_MAX = const(20000)  # ... over 2 s at most (command · time stays below 2**30)
 _BRAKE_MARGIN_MP = const(1500)  # braking aims this far inside the soft range: the
 # estimate's error (where the end stop sits in its half pitch, the hall's duty, dead
 # reckoning) stays within a pulse and a half
@@ -64,6 +67,14 @@ class Channel:
         self.speed_set = 0  # speed set point of the speed loop, speed units
         self.command = 0  # last command, 0.01 % of full speed
         self.enabled = False
+        # what the ESCON was driven with since the last sense(): a command applied between
+        # ticks (a stop, a blocking connect's standstill) holds from then on, the one before
+        # up to then (on the hall's clock: the ticks' own)
+        self._ticks_us = hall.ticks_us
+        self._sensed_us = hall.ticks_us()
+        self._held = 0  # ∫ command dt over the pieces before the present one (· 100 µs)
+        self._piece_at = 0  # when the present one began (100 µs since the last sense())
+        self._changed = False  # the command changed since the last sense()
         self.homing = False  # homing may drive below soft_min
         # the stall watch (SPEC §9.3 rule 3): how long, and how far by the model, the leg has
         # been driven one way (_driven_sign) since its last hall edge; every run starts at 0
@@ -105,7 +116,7 @@ class Channel:
         target, dithering across it, is not stalled."""
         est = self.est
         dt = 1 if dt_ms < 1 else dt_ms
-        n = est.update(self.command if self.enabled else 0, now_us, dt)
+        n = est.update(self._held_command(now_us), now_us, dt)
         self.position_mp = est.position_mp
         self.count = est.count
         v = self.speed
@@ -124,6 +135,38 @@ class Channel:
             self._driven_mp += est.step_mp if s > 0 else -est.step_mp
         self.stalled = self.driven_ms >= self.stall_ms or self._driven_mp >= STALL_TRAVEL_MP
         return n
+
+    def _held_command(self, now_us):
+        """The command the ESCON was driven with since the last sense(), weighed by how long
+        each was held: a command applied between two ticks (a stop handled just before this
+        tick, a blocking connect's standstill) did not hold for the whole of it. Taken as
+        the latest, the model misses what the one before did: a full-command burst cut by a
+        stop reads as half its impulse, the leg coasts on past the model, and the next edge,
+        signed by the nearer boundary, is counted the wrong way (a pulse)."""
+        c = self.command if self.enabled else 0
+        if self._changed:
+            whole = self._since_sensed(now_us)
+            if whole > 0:
+                c = (self._held + c * (whole - self._piece_at)) // whole
+        self._sensed_us = now_us
+        self._held = 0
+        self._piece_at = 0
+        self._changed = False
+        return c
+
+    def _since_sensed(self, now_us):
+        """Time since the last sense(), in 100 µs (at most 2 s)."""
+        d = ticks_diff(now_us, self._sensed_us) // _HELD_UNIT_US
+        return 0 if d < 0 else (_HELD_MAX if d > _HELD_MAX else d)
+
+    def _carry(self, command):
+        """The ESCON is driven with `command` (0 while disabled) from now on."""
+        was = self.command if self.enabled else 0
+        if command != was:
+            at = self._since_sensed(self._ticks_us())
+            self._held += was * (at - self._piece_at)
+            self._piece_at = at
+            self._changed = True
 
     # -- control ---------------------------------------------------------------------------
     def follow(self, target_mp, speed, stamp_ms):
@@ -238,9 +281,10 @@ class Channel:
                 else:
                     c = self._brake(room, self.est.v_in)
                     command = -c if command < -c else command
-        self.command = command
         if self.enabled:
+            self._carry(command)
             self.drive.command(command)
+        self.command = command
 
     def _brake(self, room_mp, v_full):
         """The largest command (0 … FULL) whose speed stops within room_mp over brake_ms."""
@@ -262,6 +306,7 @@ class Channel:
         self.apply(0)
 
     def enable(self, on):
+        self._carry(0)
         self.enabled = on
         self.command = 0
         self.speed_set = 0

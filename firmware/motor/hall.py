@@ -24,7 +24,7 @@ class HallCounter:
 
     def __init__(self, pin, debounce_us=2000, ticks_us=ticks_us):
         self.debounce_us = debounce_us
-        self._ticks_us = ticks_us
+        self.ticks_us = ticks_us  # the clock of its edges (the control ticks' own)
         self._pin = pin
         self.edges = 0  # accepted edges, modulo EDGE_MASK + 1
         self.last_us = ticks_us()  # time of the last accepted edge
@@ -38,7 +38,7 @@ class HallCounter:
             pin.irq(handler=self._handler, trigger=Pin.IRQ_RISING | Pin.IRQ_FALLING)
 
     def on_edge(self, _pin):
-        now = self._ticks_us()
+        now = self.ticks_us()
         d = ticks_diff(now, self.last_us)
         if 0 <= d < self.debounce_us:  # d < 0: the last edge is older than ticks' half period
             self.rejected = (self.rejected + 1) & EDGE_MASK
