@@ -1,6 +1,7 @@
 """How still the platform stays: the whole emulated platform, figures printed, not asserted.
 
-    .venv/bin/python bench/compensation.py [--seconds 20] [--quick] [--wifi boat]
+    .venv/bin/python bench/compensation.py [--seconds 20] [--quick] [--wifi boat] [--seed 1]
+    .venv/bin/python bench/compensation.py --wifi-rows bad --seed 3 --seconds 10   those only
 
 Side by side in one run, in the lockstep emulator (host_emulator/platform.py: three motor
 boards and the IMU board running their firmware, the platform controller, ground truth by
@@ -78,6 +79,13 @@ ATTITUDES = ("chip", "own")
 V_MAX = (72.1, 112.0)
 LATENCY_MS = (0, 20, 100)
 SEED = 1
+
+
+def _use_seed(seed):
+    """The seed of the seas, the actuators' spread, the link and the build (--seed), in this
+    process and in the pool's."""
+    global SEED
+    SEED = seed
 
 
 def link_of(link):
@@ -227,24 +235,32 @@ def main(argv=None):
         help="the WiFi profile of the spread runs (default %s)" % wifi.DEFAULT,
     )
     ap.add_argument("--no-realtime", action="store_true", help="skip the Mosquitto run")
+    ap.add_argument("--seed", type=int, default=SEED, help="seas, spreads, links (default 1)")
+    ap.add_argument(
+        "--wifi-rows",
+        nargs="*",
+        choices=wifi.NAMES,
+        help="only the rows over these WiFi profiles (none named: all of them)",
+    )
     add_imu_arguments(ap)
     args = ap.parse_args(argv)
+    _use_seed(args.seed)
     imu = {"imu": "ideal" if args.ideal_imu else "chip", "lever_arm_m": args.lever_arm}
     v_maxes = (72.1,) if args.quick else V_MAX
     latencies = (20,) if args.quick else LATENCY_MS
-    runs = [
+    ideal_rows = [
         (c, s, v, lat, args.seconds, "ideal", v, imu)
         for v in v_maxes
         for lat in latencies
         for s in SEAS
         for c in CONFIGS
     ]
-    runs += [
+    wifi_rows = [
         ("this project", s, 72.1, profile, args.seconds, "realistic", 72.1, imu, "own")
-        for profile in wifi.NAMES
+        for profile in args.wifi_rows or wifi.NAMES
         for s in SEAS
     ]
-    runs += [
+    spread_rows = [
         ("this project", s, board, args.wifi, args.seconds, act, nominal, imu)
         for board, act, nominal in (
             (72.1, "realistic", 57.5),
@@ -252,12 +268,14 @@ def main(argv=None):
         )
         for s in SEAS
     ]
-    runs += [
+    attitude_rows = [
         ("this project", s, 72.1, 20, args.seconds, "realistic", 72.1, imu, att)
         for s in ATTITUDE_SEAS
         for att in ATTITUDES
         if s not in SEAS or att == "own"  # the chip on the pontoon seas: the rows above
     ]
+    only = args.wifi_rows is not None
+    runs = wifi_rows if only else ideal_rows + wifi_rows + spread_rows + attitude_rows
     print(
         "# .venv/bin/python bench/compensation.py%s"
         % (" " + " ".join(argv or sys.argv[1:]) if (argv or sys.argv[1:]) else "")
@@ -301,7 +319,7 @@ def main(argv=None):
     )
     print(head)
     print("-" * len(head))
-    with ProcessPoolExecutor(max_workers=args.jobs) as pool:
+    with ProcessPoolExecutor(args.jobs, initializer=_use_seed, initargs=(SEED,)) as pool:
         rows = list(pool.map(one_run, runs))
     for r in rows:
         print(
@@ -366,6 +384,8 @@ def main(argv=None):
                     ),
                 )
             )
+    if only:
+        return 0
     speeds = [r["speed"] for r in rows]
     print(
         "lockstep emulator, whole platform, %d runs side by side: %.1f× real time (mean; "
