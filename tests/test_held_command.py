@@ -4,9 +4,8 @@ latest command for the whole tick."""
 
 import pytest
 
-from host_emulator.lockstep import BUS_HOST, BUS_PORT
 from support import Rig
-from test_rehoming import POSITION_P, V_BOARD, drive_to
+from test_rehoming import POSITION_P, board_config, drive_to
 
 # leg 5 of the realistic spread, seed 1 (bench/compensation.py's bad WiFi rows lost a pulse
 # on it): a slow ESCON, a narrow high half
@@ -17,14 +16,7 @@ JUMP = 3  # pulses: the set point's jump, full command for a tick or two
 
 @pytest.fixture
 def rig():
-    cfg = {
-        "node": "motor1",
-        "kind": "motor",
-        "legs": [1, 2],
-        "mqtt": {"host": BUS_HOST, "port": BUS_PORT},
-        "motion": {"v_max_mm_s": V_BOARD},
-    }
-    r = Rig(config=cfg, positions_mm=(30.0, 50.0), params=[LEG, LEG])
+    r = Rig(config=board_config(), positions_mm=(30.0, 50.0), params=[LEG, LEG])
     for leg in (1, 2):  # the controller's position gain
         r.publish("stewart/M%d/P_Controller_Setting" % leg, {"p": POSITION_P})
     r.home()

@@ -23,17 +23,21 @@ PARKED_PULSES = 1.5  # parked: within this of 100 true (the estimate's error at 
 POSITION_P = 60  # the controller's position gain, 1/s (SPEC §7: GAINS)
 
 
-def rig_at_power_on(positions_mm, seed):
-    """One motor board, booted with its legs at positions_mm: the realistic actuator spread
-    drawn with `seed`, board.json with the datasheet speed."""
-    cfg = {
+def board_config():
+    """motor1's board.json on the lockstep bus, with the datasheet speed."""
+    return {
         "node": "motor1",
         "kind": "motor",
         "legs": [1, 2],
         "mqtt": {"host": BUS_HOST, "port": BUS_PORT},
         "motion": {"v_max_mm_s": V_BOARD},
     }
-    return Rig(config=cfg, positions_mm=positions_mm, params=spread(seed, 2))
+
+
+def rig_at_power_on(positions_mm, seed):
+    """One motor board, booted with its legs at positions_mm: the realistic actuator spread
+    drawn with `seed`, board.json with the datasheet speed."""
+    return Rig(config=board_config(), positions_mm=positions_mm, params=spread(seed, 2))
 
 
 def drive_to(rig, pulses, ms=9000):
