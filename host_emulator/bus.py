@@ -61,6 +61,9 @@ class Message:
         )
 
 
+PINGRESP = "PINGRESP"  # in an inbox: the answer to the session's PINGREQ, in order (§3.13)
+
+
 class Delivery(tuple):
     """`(topic: bytes, payload: bytes)` in an inbox; `.retain` is the RETAIN flag it arrived
     with: 1 only for retained messages sent because of a new subscription (§3.3.1.3)."""
@@ -198,8 +201,15 @@ class BusSession:
         self.bus.publish(topic, payload, retain, sender=self.client_id)
 
     def ping(self):
-        """PINGREQ: only keeps the session alive (§3.12)."""
+        """A packet that only keeps the session alive (a PUBACK)."""
         self._active()
+
+    def pingreq(self):
+        """PINGREQ (§3.12): keeps the session alive and is answered with a PINGRESP in the
+        inbox, behind what was queued before it, as Mosquitto answers every one, however
+        often (tests/test_umqtt_emulation.py)."""
+        self._active()
+        self.bus.pingreq(self)
 
     def disconnect(self):
         """Clean DISCONNECT: the will is discarded, not published (§3.14.4 [MQTT-3.14.4-3])."""
@@ -278,6 +288,8 @@ class Bus:
     - `on_route(session, msg) -> bool`: called for every session a routed message goes to;
       return True to hold that copy and hand it over later with `session._offer(msg)` (a
       link per subscriber: host_emulator/wifi_bus.py).
+    - `on_ping(session) -> bool`: called for every PINGREQ; return True to hold it and
+      answer it later with `bus.pingresp(session)` (the link's latency both ways).
     - `on_block(session)`: called when an emulated client blocks (`wait_msg`) on an empty
       inbox; it should advance the world until something arrives. Unset, that is a deadlock.
     - `users`: None (anonymous allowed) or {user: password}; other logins get CONNACK 5.
@@ -288,6 +300,7 @@ class Bus:
         self.users = users
         self.on_publish = None
         self.on_route = None
+        self.on_ping = None
         self.on_block = None
         self.published = 0
         self.delivered = 0
@@ -439,6 +452,16 @@ class Bus:
             if route is None or not route(s, msg):
                 s._offer(msg)
         self._run_callbacks()
+
+    def pingreq(self, session):
+        """A PINGREQ from `session` (its keep-alive already reset): answered now, or by the
+        on_ping hook later."""
+        if self.on_ping is None or not self.on_ping(session):
+            self.pingresp(session)
+
+    def pingresp(self, session):
+        if session.connected and self.running:
+            session.inbox.append(PINGRESP)
 
     def retained(self):
         """{topic: payload} of the retained messages."""

@@ -3,9 +3,10 @@ own air, the host and the broker wired.
 
 What a board publishes crosses its uplink (its lwIP's TCP stream to the broker) before the
 broker routes it; what the broker sends a board crosses that board's downlink (Linux's TCP
-stream from the broker), one copy per board, each late in its own way. The host's clients
-(the controller, tests) sit on the broker's wire: nothing of theirs is held. A last will is
-the broker's own message: not held on the way in.
+stream from the broker), one copy per board, each late in its own way. A board's PINGREQ
+takes its uplink, in order with its PUBLISHes, and the broker's PINGRESP its downlink. The
+host's clients (the controller, tests) sit on the broker's wire: nothing of theirs is held.
+A last will is the broker's own message: not held on the way in.
 
     link = WifiBus(bus, "boat", seed=1)
     ... link.pump(now_us) every step; link.next_us() says when something is due
@@ -13,12 +14,25 @@ the broker's own message: not held on the way in.
 
 import random
 
+from host_emulator import bus as bus_mod
 from host_emulator import clock, wifi
 from host_emulator.bus import HostClient
 
 
+PING_BYTES = 2  # PINGREQ and PINGRESP (§3.12, §3.13)
+
+
 def _nbytes(msg):
     return len(msg.topic) + len(msg.payload)
+
+
+class _Ping:
+    """A board's PINGREQ on its uplink."""
+
+    __slots__ = ("session",)
+
+    def __init__(self, session):
+        self.session = session
 
 
 class WifiBus:
@@ -32,6 +46,7 @@ class WifiBus:
         self._down = {}  # station -> Stream of (session, Message)
         bus.on_publish = self._uplink
         bus.on_route = self._downlink
+        bus.on_ping = self._ping
 
     def _rng(self, station, what):
         return random.Random("%s/%s/%s" % (self.seed, station, what))
@@ -69,6 +84,18 @@ class WifiBus:
         stream.send(clock.now_us(), (session, msg), _nbytes(msg))
         return True
 
+    def _ping(self, session):
+        if self._station(session.client_id) is None:
+            return False
+        self._stream(self._up, session.client_id, wifi.LWIP).send(
+            clock.now_us(), _Ping(session), PING_BYTES
+        )
+        return True
+
+    def _pong(self, session):
+        stream = self._stream(self._down, session.client_id, wifi.LINUX)
+        stream.send(clock.now_us(), (session, bus_mod.PINGRESP), PING_BYTES)
+
     @property
     def lost(self):
         """Segments lost on the air so far (each resent by TCP: late, not gone)."""
@@ -87,8 +114,13 @@ class WifiBus:
         bus = self.bus
         for s in list(self._up.values()):
             for msg in s.pop_ready(now_us):
-                bus.deliver(msg)  # at the broker: retained, the host, the boards' downlinks
+                if isinstance(msg, _Ping):
+                    self._pong(msg.session)  # Mosquitto answers at once
+                else:
+                    bus.deliver(msg)  # at the broker: retained, the host, the boards' downlinks
         for s in list(self._down.values()):
             for session, msg in s.pop_ready(now_us):
-                if session.connected and bus.running:
+                if msg is bus_mod.PINGRESP:
+                    bus.pingresp(session)
+                elif session.connected and bus.running:
                     session._offer(msg)

@@ -49,6 +49,20 @@ def _gap(p, ms, during=None):
     return t0
 
 
+def _air_lost(p, station, ms):
+    """In DRIVE past the ramp, `station`'s air lost both ways for `ms` (TCP over the WiFi
+    model, host_emulator/wifi.py, with no episodes of its own) until the controller ended a
+    hold; the WifiBus."""
+    link = WifiBus(p.ls.bus, W.profile({"base_ms": 2.0}), seed=1)
+    p.ls.hooks.append(link.pump)
+    assert p.until_state("DRIVE")
+    p.run(2500)  # past the ramp
+    start_us = p.ls.clock.now_us() + 5000
+    link._channel(station)._episodes = [(start_us, start_us + ms * 1000, W.LOSS)]
+    assert p.run(3000, lambda: p.ctl.last_hold is not None), p.ctl.reason
+    return link
+
+
 def test_a_one_second_board_gap_is_ridden_through(platform):
     """A WiFi gap of 1 s on one motor board: every leg is held still (the others stopped by
     the controller, the cut-off board by its own link timeout), then every board is driven
@@ -164,13 +178,7 @@ def test_a_450_ms_wifi_gap_on_one_board_is_repaired_by_fast_retransmit_and_held_
     its downlink carrying data, so the broker's side is resent the same way instead of by
     Linux's timer; every leg is held for little more than the gap."""
     p = platform()
-    link = WifiBus(p.ls.bus, W.profile({"base_ms": 2.0}), seed=1)  # no episodes of its own
-    p.ls.hooks.append(link.pump)
-    assert p.until_state("DRIVE")
-    p.run(2500)  # past the ramp
-    start_us = p.ls.clock.now_us() + 5000
-    link._channel("motor3")._episodes = [(start_us, start_us + 450_000, W.LOSS)]
-    assert p.run(3000, lambda: p.ctl.last_hold is not None), p.ctl.reason
+    link = _air_lost(p, "motor3", 450)
     up, down = link._up["motor3"], link._down["motor3"]
     assert up.losses == 1 and up.fast == 1  # the old stream filled the window: the timer
     assert down.losses == 1 and down.fast == 1  # the held set points earned the dup ACKs
@@ -178,3 +186,27 @@ def test_a_450_ms_wifi_gap_on_one_board_is_repaired_by_fast_retransmit_and_held_
     assert p.ctl.last_hold["held_s"] < 0.6  # lwIP's timer: 1.1 s; Linux's alone: 0.65 s
     p.run(1000)
     assert p.ctl.state == "DRIVE" and all(b.node.halted is None for b in p.motors)
+
+
+def test_a_450_ms_wifi_gap_on_the_imu_is_repaired_by_fast_retransmit_and_held_briefly(
+    platform,
+):
+    """A 450 ms two-way loss on the IMU board's air: its samples' PINGREQs go unanswered, it
+    goes quiet (imu/node.py: no samples, a PINGREQ every quiet_probe_ms), so its window keeps
+    room for the PINGREQs that earn the duplicate ACKs once the air is back; the loss is
+    resent by fast retransmit instead of lwIP's timer (1.0-1.5 s: 1.43 s held with the
+    stream at full rate), their PINGRESPs bring the full rate back, and the legs are held
+    for little more than the gap."""
+    p = platform()
+    link = _air_lost(p, "imu", 450)
+    up = link._up["imu"]
+    assert up.losses == 1 and up.fast == 1
+    assert p.ctl.last_hold["ended"] == "resumed" and p.ctl.last_hold["boards"] == ["imu"]
+    assert p.ctl.last_hold["held_s"] < 0.7
+    assert p.imu.node.quieted > 30  # the samples of the gap, not sent
+    p.run(1000)
+    assert p.ctl.state == "DRIVE" and p.ctl.imu_gaps == 1
+    st = p.imu.node.status()
+    assert st["quieted"] == p.imu.node.quieted
+    fresh = p.on("stewart/imu", p.ls.now_ms - 500)
+    assert len(fresh) >= 48  # the full rate again

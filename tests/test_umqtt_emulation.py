@@ -242,6 +242,44 @@ def test_bus_pingresp_is_read_by_check_msg(bus):
     assert c.check_msg() == 0x30 and got == [b"after ping"]
 
 
+_CONNECT = b"\x10\x0e\x00\x04MQTT\x04\x02\x00\x0a\x00\x02pp"  # clean, keepalive 10, id "pp"
+
+
+@pytest.mark.parametrize("where", ["bus", "mosquitto"])
+def test_every_pingreq_is_answered_however_often(where, request):
+    """MQTT 3.1.1 lets a client send PINGREQ at any time (§3.12); Mosquitto answers each,
+    20 back to back or one every 10 ms (the IMU board's probes, docs/WIFI.md), and so does
+    the bus."""
+    if where == "bus":
+        request.getfixturevalue("bus")
+        sock = bus_stream.BusStream(B.lookup("10.99.0.1", 1883))
+        sock.connect(("10.99.0.1", 1883))
+        sock.setblocking(False)
+
+        def read(n):
+            return sock.read(n) or b""
+    else:
+        m = request.getfixturevalue("mosquitto")
+        sock = socket.create_connection((m.host, m.port), timeout=3)
+
+        def read(n):
+            got = b""
+            while len(got) < n:
+                got += sock.recv(n - len(got))
+            return got
+
+    sock.write(_CONNECT) if where == "bus" else sock.sendall(_CONNECT)
+    assert read(4) == b"\x20\x02\x00\x00"
+    send = sock.write if where == "bus" else sock.sendall
+    send(b"\xc0\x00" * 20)
+    assert read(40) == b"\xd0\x00" * 20
+    for _ in range(10):
+        send(b"\xc0\x00")
+        time.sleep(0.01)
+    assert read(20) == b"\xd0\x00" * 10
+    sock.close()
+
+
 def test_bus_session_present(bus):
     c = MQTTClient("m", "10.99.0.1")
     assert c.connect(clean_session=False) == 0

@@ -7,6 +7,7 @@ import random
 import pytest
 
 from host_emulator import wifi as W
+from host_emulator import bus as B
 from host_emulator.bus import Bus
 from host_emulator.wifi_bus import WifiBus
 
@@ -124,6 +125,35 @@ def test_on_the_bus_each_board_is_a_station_and_the_host_is_wired(vclock):
     assert [t for t, _ in a.inbox] == [b"stewart/setpoints"]
     a.drop()  # its will is the broker's own message: not held
     assert host_seen[-1] == "stewart/node/motor1/status"
+
+
+def test_on_the_bus_a_boards_pingreq_crosses_its_air_both_ways_in_order(vclock):
+    """A board's PINGREQ waits behind its PUBLISHes on its uplink, and the broker's PINGRESP
+    crosses its downlink: it comes back after the round trip, and not at all while the air
+    is lost (what the IMU board tells a gap from, docs/WIFI.md)."""
+    bus = Bus()
+    link = WifiBus(bus, W.fixed(5.0), seed=1)
+    host_seen = []
+    bus.host_client("host").subscribe("stewart/#", lambda t, p: host_seen.append(t))
+    imu = bus.connect("imu")
+    imu.publish("stewart/imu/raw", b"{}")
+    imu.pingreq()
+    assert not imu.inbox and host_seen == []
+    vclock.advance_to(5000)
+    link.pump(5000)
+    assert host_seen == ["stewart/imu/raw"] and not imu.inbox  # the answer is on its way
+    vclock.advance_to(10000)
+    link.pump(10000)
+    assert list(imu.inbox) == [B.PINGRESP]
+    imu.inbox.clear()
+    link._channel("imu")._episodes = [(10000, 300_000, W.LOSS)]
+    imu.pingreq()
+    for t in range(11000, 300_000, 1000):
+        vclock.advance_to(t)
+        link.pump(t)
+    assert not imu.inbox  # lost: resent by lwIP's timer, 1.0-1.5 s after
+    host = bus.host_client("host2")
+    assert host.pingreq() is None and list(host.inbox) == [B.PINGRESP]  # wired: at once
 
 
 def test_the_realtime_hop_keys_each_message_by_its_board():

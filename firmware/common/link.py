@@ -44,7 +44,11 @@ class Link:
     counts: on_message() is tried on the newest, then the next older while it returns
     False (refused), at most NEWEST_TRIES; the rest of the backlog is dropped unparsed),
     will, on_message(topic, msg), on_oversize(topic, length), on_up(), on_down(),
-    before_block(), after_poll(now_ms) before the first poll(now_ms)."""
+    before_block(), after_poll(now_ms) before the first poll(now_ms).
+
+    probe(now_ms) sends a PINGREQ at once (besides the keepalive's); unanswered_ms(now_ms)
+    says for how long the link has been silent since one: a node that streams and has no
+    downlink traffic to watch (the IMU board) tells a WiFi gap from it (docs/WIFI.md)."""
 
     def __init__(
         self,
@@ -86,7 +90,8 @@ class Link:
         self._backoff_ms = _BACKOFF_MS[0]
         self._retry_ms = None  # ticks_ms of the next connect attempt (None: now)
         self._ping_ms = 0  # when the next PINGREQ is due
-        self._pong_ms = None  # when the PINGREQ in flight was sent, None: none in flight
+        self._pong_ms = None  # when the first PINGREQ since the last PINGRESP was sent, or None
+        self._heard_ms = 0  # when the last byte came from the broker
         self._stalled_ms = None  # since when the send backlog has not moved
         self._partial_ms = None  # since when a packet begun has had no byte
         self._wifi_started = False
@@ -123,6 +128,8 @@ class Link:
                     self._pong_ms = None
                 elif kind == mqtt.SUBACK:
                     self._suback()
+            if r.received != start:
+                self._heard_ms = now_ms
             if r.kind == 0 or r.received != start:
                 self._partial_ms = None if r.kind == 0 else now_ms
             elif self._partial_ms is None:
@@ -140,12 +147,34 @@ class Link:
                 if ticks_diff(now_ms, self._pong_ms) > self.keepalive_s * 500:
                     raise OSError(-1, "no PINGRESP within %d ms" % (self.keepalive_s * 500))
             elif ticks_diff(now_ms, self._ping_ms) >= 0:
-                self._send(mqtt.PINGREQ_PACKET)  # the broker drops us after 1.5 x keepalive
-                self._pong_ms = now_ms
-                self._ping_ms = ticks_add(now_ms, self.keepalive_s * 500)
+                self._ping(now_ms)  # the broker drops us after 1.5 x keepalive
         except (OSError, mqtt.ProtocolError) as e:
             self._lost("connection lost: %s" % _why(e), now_ms)
         self._deliver_newest()
+
+    def _ping(self, now_ms):
+        self._send(mqtt.PINGREQ_PACKET)
+        if self._pong_ms is None:
+            self._pong_ms = now_ms
+        self._ping_ms = ticks_add(now_ms, self.keepalive_s * 500)
+
+    def probe(self, now_ms):
+        """A PINGREQ now (MQTT 3.1.1 allows one at any time, §3.12; the broker answers each)."""
+        if not self.connected:
+            return
+        try:
+            self._ping(now_ms)
+        except Exception as e:  # OSError, MemoryError: a link fault
+            self._lost("ping failed: %s" % _why(e), now_ms)
+
+    def unanswered_ms(self, now_ms):
+        """How long a PINGREQ has waited with nothing at all from the broker since (0: none
+        waits, or the broker spoke since it was sent)."""
+        if not self.connected or self._pong_ms is None:
+            return 0
+        waited = ticks_diff(now_ms, self._pong_ms)
+        silent = ticks_diff(now_ms, self._heard_ms)
+        return max(0, min(waited, silent))
 
     def _publish_in(self):
         r = self._reader
@@ -286,6 +315,7 @@ class Link:
         self._stalled_ms = None
         self._partial_ms = None
         self._pong_ms = None
+        self._heard_ms = now_ms
         self._ping_ms = ticks_add(now_ms, self.keepalive_s * 500)
         self.connected = True
         self._backoff_ms = _BACKOFF_MS[0]

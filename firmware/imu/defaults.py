@@ -35,4 +35,9 @@ IMU = {
     "backoff_ms": 100,  # first wait before re-initialising after an I2C fault; doubles ...
     "backoff_max_ms": 5000,  # ... up to this
     "wdt_ms": 5000,  # machine.WDT timeout; 0 = no watchdog
+    # quiet in a WiFi gap (docs/WIFI.md): a PINGREQ after every sample; when one has waited
+    # more than stale_ms with nothing from the broker, no samples, a PINGREQ every
+    # quiet_probe_ms, until anything arrives; stale_ms 0 = never quiet (no probes)
+    "stale_ms": 15,
+    "quiet_probe_ms": 25,
 }

@@ -17,6 +17,9 @@
 # the chip's offsets). Only a sample read this period, from a chip in its mode (a fusion mode:
 # with a unit quaternion), is published: never stale data as fresh.
 #
+# In a WiFi gap the board goes quiet: a PINGREQ after every sample tells it the link is
+# stale, and then only PINGREQs go out until the broker answers (_quiet, docs/WIFI.md).
+#
 # poll() is the whole node; the chip's waits (reset, mode switches) are steps of a
 # generator, so the link keeps being served. Reading a sample allocates nothing; formatting
 # the messages does.
@@ -78,6 +81,8 @@ class ImuNode(Node):
         self._calibration = Every(c["calibration_ms"], now)
         self._status_every = Every(c["status_ms"], now)
         self._mag_n = 0
+        self.quieted = 0  # samples not sent: the link stale (a WiFi gap, docs/WIFI.md)
+        self._quiet_probe = Every(c["quiet_probe_ms"], now)
         self._good = 0  # samples since the last (re)configuration
         self._backoff_ms = c["backoff_ms"]
         self._less = ((0, 0, 0),) * 3  # accel, mag, gyro offsets the node takes off (LSB)
@@ -225,7 +230,7 @@ class ImuNode(Node):
             self._backoff_ms = self.cfg["backoff_ms"]
         self.samples += 1
         self._seq += 1
-        if not self.link.connected:
+        if not self.link.connected or self._quiet(now):
             return
         stamp = self._uptime.ms / 1000  # poll() brought it up to `now`
         if fused:
@@ -237,6 +242,28 @@ class ImuNode(Node):
             self.publish_mag(stamp)
         if self._calibration.due(now):
             self.publish_calibration()
+        if self.cfg["stale_ms"]:
+            self.link.probe(now)  # behind the sample: its round trip says the link is up
+
+    def _quiet(self, now):
+        """True while the link is stale: a PINGREQ has waited more than stale_ms with nothing
+        from the broker since (a WiFi gap). Then no sample is sent, only a PINGREQ every
+        quiet_probe_ms. In a two-way gap lwIP keeps what the board sends in its 4380-byte
+        window (docs/WIFI_PROFILES.md); once it is full nothing goes out after the gap to
+        earn the three duplicate ACKs of a fast retransmit, and the uplink stays silent until
+        lwIP's timer, 1.0-1.5 s. The full stream (up to ~1230 bytes a sample) fills it in
+        36-60 ms; quiet from the second sample into the gap, a 500 ms gap costs at most two
+        samples and ~20 PINGREQs (~3470 bytes), room for three more PINGREQs after it,
+        whose duplicate ACKs resend the loss; their PINGRESPs bring the full rate back at
+        the next sample."""
+        stale = self.cfg["stale_ms"]
+        if not stale or self.link.unanswered_ms(now) <= stale:
+            self._quiet_probe.at(ticks_add(now, self._quiet_probe.period_ms))
+            return False
+        self.quieted += 1
+        if self._quiet_probe.due(now):
+            self.link.probe(now)
+        return True
 
     # -- commands -----------------------------------------------------------------------------
     def _cmd_calibrate(self, d):
@@ -287,6 +314,7 @@ class ImuNode(Node):
         d["skipped"] = self.skipped
         d["i2c_faults"] = self.i2c_faults
         d["i2c_retried"] = self.chip.retried
+        d["quieted"] = self.quieted
         d["calibration"] = {
             "sys": levels[0],
             "gyro": levels[1],

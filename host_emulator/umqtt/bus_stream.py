@@ -154,6 +154,9 @@ class BusStream(Stream):
             return
         while s.inbox:
             d = s.inbox.popleft()
+            if d is _bus.PINGRESP:
+                self._arrive(b"\xd0\x00")
+                continue
             retain = 1 if getattr(d, "retain", False) else 0
             self._arrive(packet(0x30 | retain, struct.pack("!H", len(d[0])) + d[0] + d[1]))
         if not s.connected:
@@ -232,9 +235,8 @@ class BusStream(Stream):
             self._pump()
             self._arrive(packet(0xB0, struct.pack("!H", pid)))
         elif kind == _PINGREQ:
-            s.ping()
+            s.pingreq()
             self._pump()
-            self._arrive(b"\xd0\x00")
         elif kind == _DISCONNECT:
             s.disconnect()
             self._eof = True

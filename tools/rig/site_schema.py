@@ -99,6 +99,8 @@ RANGES = {  # "kind.section.key[.key]": schema keywords added to the default's t
     "imu.imu.backoff_ms": {"minimum": 1},
     "imu.imu.backoff_max_ms": {"minimum": 1},
     "imu.imu.wdt_ms": {"minimum": 0},
+    "imu.imu.stale_ms": {"minimum": 0},
+    "imu.imu.quiet_probe_ms": {"minimum": 1},
 }
 
 IMU_MOUNTS = ("base", "top")
