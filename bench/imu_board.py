@@ -4,7 +4,8 @@
 
 1. Heap bytes per call in the genuine MicroPython VM (tools.dev.mpvm.heap_and_output): the node and
    driver on the fake BNO055 bus of tests/vm/fakehw.py, after a warm-up, mean of N calls less
-   an empty call. Reading and checking a sample should show 0; publishing it (three messages,
+   an empty call. Reading and checking a sample should show 0, also quiet (the link stale,
+   docs/WIFI.md: the fake link's PINGREQ costs nothing); publishing it (three messages,
    formatted with %) allocates and is shown for scale.
 2. The publication rate the node holds in the lockstep emulator: an IMU board on the
    register-level BNO055 model and the sine sea, over the in-process bus, 20 s of virtual
@@ -55,6 +56,12 @@ chip.quaternion_ok()
     (
         "ImuNode.sample, link down (read and checks only)",
         SETUP + "link.connected = False\n",
+        "node.sample(NOW)\n",
+        CHECK,
+    ),
+    (
+        "ImuNode.sample, link stale (quiet: read, checks, a PINGREQ)",
+        SETUP + "link.unanswered = 1000\n",
         "node.sample(NOW)\n",
         CHECK,
     ),

@@ -9,7 +9,9 @@ main.py runs; only the loop around it is the harness's. A board whose watchdog b
 A board's board.json may have a "wifi" section (`board_config(wifi={"ssid": "x"})`, or
 `Lockstep(wifi=...)` for every board it configures): its firmware then brings the emulated
 WLAN up (host_emulator.network) and its radio's power save holds what the bus sends it
-(modem sleep, docs/WIFI.md).
+(modem sleep, docs/WIFI.md). An IMU board on a real broker (its board.json's mqtt.host not
+the bus) is not quiet in a gap (imu.stale_ms 0, unless set): the broker's round trip is wall
+time, not the board's.
 """
 
 import copy
@@ -143,6 +145,11 @@ class Lockstep:
         from imu import board as imu_board
 
         cfg = config if config is not None else self.imu_config()
+        if cfg.get("mqtt", {}).get("host") != BUS_HOST and "stale_ms" not in cfg.get("imu", {}):
+            # a real broker answers in wall time while the virtual clock runs ahead: every
+            # PINGREQ would look unanswered and the board quiet (docs/WIFI.md)
+            cfg = copy.deepcopy(cfg)
+            cfg.setdefault("imu", {})["stale_ms"] = 0
         pins = imu_board.settings(cfg)["pins"]
         hw = self.world.add_board(emulated.EmulatedBoard(cfg["node"]))
         model = BNO055(motion if motion is not None else SineSea(), **chip)

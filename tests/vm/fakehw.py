@@ -68,6 +68,8 @@ class Link:
         self.last_topic = None
         self.last_payload = None
         self.polls = 0
+        self.probes = 0
+        self.unanswered = 0  # ms a PINGREQ has waited (the IMU node goes quiet past stale_ms)
         # set by MotorNode
         self.subscriptions = []
         self.latest = set()
@@ -90,6 +92,12 @@ class Link:
         if self.record:
             self.published.append((topic, payload, retain))
         return True
+
+    def probe(self, now_ms):
+        self.probes += 1  # a PINGREQ
+
+    def unanswered_ms(self, now_ms):
+        return self.unanswered  # 0: every PINGREQ answered at once
 
     def poll(self, now_ms):
         self.polls += 1
