@@ -152,6 +152,28 @@ def test_a_half_open_connection_is_a_link_fault(realtime, mosquitto, proxy):
         host.close()
 
 
+def test_a_probe_tells_a_silent_link_from_a_live_one(realtime, mosquitto, proxy):
+    """probe() sends a PINGREQ at once; unanswered_ms() is 0 once Mosquitto answered, and
+    grows while nothing comes back (the IMU board's quiet, docs/WIFI.md), long before the
+    keepalive's fault."""
+    link = make_link(proxy.host, proxy.port)
+    host = Host(mosquitto)
+    try:
+        connected(link, host)
+        for _ in range(5):
+            link.probe(_ticks())
+            time.sleep(0.05)
+            link.poll(_ticks())
+            assert link.unanswered_ms(_ticks()) == 0
+        proxy.half_open()
+        link.probe(_ticks())
+        time.sleep(0.1)
+        link.poll(_ticks())
+        assert link.unanswered_ms(_ticks()) >= 100 and link.connected
+    finally:
+        host.close()
+
+
 def test_a_connection_closed_mid_message_is_a_link_fault_and_reconnects(realtime, mosquitto, proxy):
     link = make_link(proxy.host, proxy.port)
     downs = []
