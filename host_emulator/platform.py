@@ -234,6 +234,7 @@ class Platform:
         speed_hz=10.0,
         build="drawn",
         top_imu=False,
+        top_imu_mode="NDOF",
     ):
         """controller_factory(publish(topic, payload, retain=False), now() -> s) -> an object
         with on_message(topic, payload) and poll(), and a `state` attribute.
@@ -256,7 +257,10 @@ class Platform:
         build: the platform as built (host_emulator.build): "drawn" (seeded build errors,
         `seed`), "designed" (exactly the controller's geometry) or a Build. top_imu: a second
         IMU board (node TOP_IMU_NODE, topic <prefix>/TOP_IMU_NODE) on the top plate, its
-        BNO055 model moved by the boat times the as-built pose, with its own mounting."""
+        BNO055 model moved by the boat times the as-built pose, with its own mounting;
+        top_imu_mode its imu.mode (AMG: raw rates, which a fusion mode holds at zero under
+        the slow motion of a compensated plate, FACTS A8: what the mounting yaw's estimate
+        needs)."""
         self.sea = sea
         self.build = Build.choose(build, seed)
         # the actuators move in 5 ms steps (the lag's exact solution; edges at their exact
@@ -306,7 +310,10 @@ class Platform:
         if top_imu:
             self.pose_now = PlatformPose(self.build, actuators)
             self.top_imu_board = ls.add_imu_board(
-                ls.imu_config(node=TOP_IMU_NODE, imu=dict(TOP_IMU_TOPICS, mag_every=mag_every)),
+                ls.imu_config(
+                    node=TOP_IMU_NODE,
+                    imu=dict(TOP_IMU_TOPICS, mag_every=mag_every, mode=top_imu_mode),
+                ),
                 motion=TopPlate(sea, self.pose_now, self.build.top_imu),
                 seed=seed + 1000,  # its own noise (and fusion: a chip of its own)
                 fusion=imu,

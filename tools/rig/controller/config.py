@@ -30,6 +30,12 @@ DEFAULTS = {
     "trim_rate_deg_s": 0.05,  # the fastest it moves, °/s each axis
     "trim_limit_deg": 2.0,  # the furthest, ° each axis
     "trim_disagree_deg": 3.0,  # the top IMU against the model beyond this: frozen
+    # the base IMU's mounting yaw estimated at sea (mount_yaw.py), in DRIVE with a top IMU
+    "mount_yaw": True,
+    "mount_yaw_tau_s": 30.0,  # s: the yaw in use follows the fit
+    "mount_yaw_window_s": 20.0,  # s: the fit's decaying window
+    "mount_yaw_rate_deg_s": 0.1,  # the fastest it moves, °/s
+    "mount_yaw_limit_deg": 5.0,  # the furthest from the calibration's yaw, °
     "rig": "",  # the rig's name (the site's): a calibration file must be this rig's
     # control law
     "reference": "level",  # "level" | "first" | "drive" (see the module docstring)

@@ -30,6 +30,15 @@ DEG = math.pi / 180.0
 IDENTITY = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
 
 
+def _vector(v):
+    """(x, y, z) floats of a geometry_msgs/Vector3 payload, or None."""
+    try:
+        v = (float(v["x"]), float(v["y"]), float(v["z"]))
+    except (KeyError, TypeError, ValueError):
+        return None
+    return v if all(math.isfinite(x) for x in v) else None
+
+
 def tilt_of(r):
     """Angle (rad) of the z axis of r (row-major 9-tuple) from the vertical."""
     return math.acos(max(-1.0, min(1.0, r[8])))
@@ -73,6 +82,7 @@ class Residual:
         self._published = None
         self.force = None  # <topic>/raw's last specific force (m/s², its frame), and when
         self.force_t = None
+        self.rate = None  # ... and its gyro (rad/s, its frame; mount_yaw.py)
 
     def set_mountings(self, base, top):
         self.base_mounting, self.top_mounting = tuple(base), tuple(top)
@@ -85,17 +95,16 @@ class Residual:
         return self.last_t is not None and now - self.last_t <= self.silent_s
 
     def on_raw(self, body, now):
-        """One <topic>/raw sample: its specific force (calibrate.py's vertical)."""
-        try:
-            f = body["linear_acceleration"]
-            f = (float(f["x"]), float(f["y"]), float(f["z"]))
-        except (KeyError, TypeError, ValueError):
-            self.bad += 1
-            return
-        if not all(math.isfinite(v) for v in f):
+        """One <topic>/raw sample: its specific force (calibrate.py's vertical) and its gyro
+        (mount_yaw.py's plate rate; None without one)."""
+        if not isinstance(body, dict):
+            body = {}
+        f = _vector(body.get("linear_acceleration"))
+        if f is None:
             self.bad += 1
             return
         self.force, self.force_t = f, now
+        self.rate = _vector(body.get("angular_velocity"))
 
     def force_fresh(self, now):
         return self.force_t is not None and now - self.force_t <= self.silent_s

@@ -261,7 +261,7 @@ class PlatformController:
             self.rates.count("top_imu")
             plate.on_top_imu(self, body, now)
         elif top_raw:
-            self.residual.on_raw(body, now)
+            plate.on_top_raw(self, body, now)
         elif sub in ATTITUDE_TOPICS:
             self._on_attitude(sub, body, now)
         elif sub.startswith("node/"):
@@ -551,6 +551,7 @@ class PlatformController:
         q, omega, acc, stamp = sample.q, sample.omega, sample.acc, sample.stamp
         self.last_imu_t = now
         self.last_raw_q = q
+        plate.on_base_imu(self, omega, now)
         q, omega, acc = self.base_mounting.sample(q, omega, acc)
         self.last_q = q
         self.heartbeats.heard(self.imu.node, now)

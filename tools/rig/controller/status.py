@@ -89,6 +89,8 @@ def status_of(ctl, now):
     d["residual"] = not_measured() if ctl.residual is None else ctl.residual.report(now)
     if ctl.trim is not None:
         d["trim"] = ctl.trim.report(ctl.residual, now)
+    if ctl.mount_yaw is not None:
+        d["mount_yaw"] = ctl.mount_yaw.report(ctl.residual.force_fresh(now))
     cmd = ctl.last_cmd
     if cmd is not None and ctl.state in (State.DRIVE, State.STOPPED, State.ABORTED):
         pose = cmd.pose
@@ -147,6 +149,12 @@ def format_status(d):
                 if trim["frozen"]
                 else "%+.3f %+.3f°" % (trim["roll_deg"], trim["pitch_deg"])
             )
+        )
+    yaw = d.get("mount_yaw")
+    if yaw:
+        out.append(
+            "imu yaw %s"
+            % ("FROZEN: " + yaw["frozen"] if yaw["frozen"] else "%+.3f°" % yaw["yaw_deg"])
         )
     out.append("imu %.0f/s sp %.0f/s" % (d["imu_hz"], d["setpoints_hz"]))
     if d.get("hold_hz"):
