@@ -15,7 +15,11 @@ For each seed, in the lockstep emulator (host_emulator/platform.py, realistic ac
      TRIM_WARMUP_S to settle first), and after calibrate level with the trim (which then
      refers to the plate: the level calibration found the top IMU's tilt on it): the
      compensation ratio and the platform's mean tilt from level (ground truth), and the top
-     IMU's own (what is mounted with it).
+     IMU's own (what is mounted with it);
+  4. the cases with a top IMU again with the base IMU's mounting yaw estimated at sea
+     ("<case> + yaw": tools/rig/controller/mount_yaw.py, the top IMU board in AMG for its raw
+     rates, the estimate given TRIM_WARMUP_S to settle first), the yaw it reached against
+     the drawn one in the notes.
 """
 
 import argparse
@@ -50,6 +54,9 @@ CASES = (
     "trim only",
     "level + trim",
 )
+YAW = " + yaw"  # the case with the mounting yaw's estimate (mount_yaw.py)
+YAW_CASES = ("calibrate level", "level, platform", "trim only", "level + trim")
+CASES += tuple(c + YAW for c in YAW_CASES)
 CALIBRATED = {  # case -> the calibration it runs with
     "calibrate platform": "platform",
     "calibrate level": "level",
@@ -58,7 +65,7 @@ CALIBRATED = {  # case -> the calibration it runs with
 }
 
 
-def _platform(build, seed, motion, make, top, imu_mode="NDOF"):
+def _platform(build, seed, motion, make, top, imu_mode="NDOF", top_mode="NDOF"):
     from host_emulator.platform import Platform
 
     with contextlib.redirect_stdout(io.StringIO()):
@@ -70,6 +77,7 @@ def _platform(build, seed, motion, make, top, imu_mode="NDOF"):
             top_imu=top,
             hop_ms=LATENCY_MS / 2,
             imu_mode=imu_mode,
+            top_imu_mode=top_mode,
         )
 
 
@@ -170,29 +178,43 @@ def compensate(args):
     from host_emulator.build import Build
     from host_emulator.run import make_sea
 
-    build = Build.designed() if case == "as designed" else Build.draw(seed)
-    trim = case in ("trim only", "level + trim")
-    top = trim or case in ("calibrate platform", "level, platform")
-    cfg = {"top_imu": "imu2", "trim": trim} if top else {}
+    base, yaw = split_case(case)
+    build = Build.designed() if base == "as designed" else Build.draw(seed)
+    trim = base in ("trim only", "level + trim")
+    top = trim or yaw or base in ("calibrate platform", "level, platform")
+    cfg = {"top_imu": "imu2", "trim": trim, "mount_yaw": yaw} if top else {}
     # compensating the attitude a rig compensates: the base IMU board in AMG, the controller's
     # own estimate with the lever arm (docs/ATTITUDE.md); the calibrations ran in NDOF
     cfg.update(attitude="own", lever_arm=LEVER_ARM_M)
     holder = []
     t0 = time.perf_counter()
     motion = make_sea(sea_name, seed)
-    p = _platform(build, seed, motion, _controller(holder, cfg, cal), top, imu_mode="AMG")
+    top_mode = "AMG" if yaw else "NDOF"  # the estimate needs its raw rates (FACTS A8)
+    make = _controller(holder, cfg, cal)
+    p = _platform(build, seed, motion, make, top, imu_mode="AMG", top_mode=top_mode)
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
-            p.measure(seconds, settle_s=TRIM_WARMUP_S if trim else 2.0)
+            p.measure(seconds, settle_s=TRIM_WARMUP_S if trim or yaw else 2.0)
         r = p.report()
         r.update(frame_figures(p.truth.rows, p.build.mounting_matrix("top")))
-        if holder and holder[0].trim is not None:
-            r["trim"] = holder[0].trim.report(holder[0].residual, holder[0].now())
+        ctl = holder[0] if holder else None
+        if ctl is not None and ctl.trim is not None:
+            r["trim"] = ctl.trim.report(ctl.residual, ctl.now())
+        if ctl is not None and ctl.mount_yaw is not None and yaw:
+            r["mount_yaw"] = ctl.mount_yaw.report(ctl.residual.force_fresh(ctl.now()))
+            r["drawn_yaw_deg"] = math.degrees(build.base_imu[2])
     finally:
         p.close()
     r.update(seed=seed, sea=sea_name, case=case, wall_s=time.perf_counter() - t0)
     return r
+
+
+def split_case(case):
+    """(the case without the yaw estimate, whether it has it)."""
+    if case.endswith(YAW):
+        return case[: -len(YAW)], True
+    return case, False
 
 
 def _z_axis(roll_deg, pitch_deg, mounting=None):
@@ -337,6 +359,9 @@ def main(argv=None):
     ap.add_argument("--seconds", type=float, default=20.0, help="measured compensation per run")
     ap.add_argument("--quick", action="store_true", help="seed 1, the sine sea, 10 s")
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
+    ap.add_argument(
+        "--cases", nargs="+", choices=CASES, metavar="CASE", help="only these (default: all)"
+    )
     args = ap.parse_args(argv)
     seeds, seas = (args.seeds, SEAS) if not args.quick else ([1], ("sine",))
     seconds = 10.0 if args.quick else args.seconds
@@ -363,9 +388,11 @@ def main(argv=None):
         for s in seeds:
             for sea_name in seas:
                 for case in CASES:
-                    cal = None
-                    if case in CALIBRATED:
-                        cal = cals.get((s, CALIBRATED[case]), (None,))[0]
+                    if args.cases and case not in args.cases:
+                        continue
+                    cal, method = None, CALIBRATED.get(split_case(case)[0])
+                    if method is not None:
+                        cal = cals.get((s, method), (None,))[0]
                         if cal is None:
                             continue  # that calibration failed (reported above)
                     runs.append((s, sea_name, case, cal, seconds))
@@ -381,8 +408,8 @@ def calibrate_pair(a):
 
 
 def print_table(rows):
-    head = "%-4s %-9s %-19s | %-16s | %-16s | %s" % ("", "", "", "plate", "top IMU's frame", "")
-    cols = "%-4s %-9s %-19s | %6s %9s | %6s %9s | %s" % (
+    head = "%-4s %-9s %-25s | %-16s | %-16s | %s" % ("", "", "", "plate", "top IMU's frame", "")
+    cols = "%-4s %-9s %-25s | %6s %9s | %6s %9s | %s" % (
         "seed",
         "sea",
         "case",
@@ -404,10 +431,19 @@ def print_table(rows):
                 t["pitch_deg"],
                 ", frozen: %s" % t["frozen"] if t["frozen"] else "",
             )
+        if r.get("mount_yaw"):
+            y = r["mount_yaw"]
+            note += "%syaw %+.2f° (drawn %+.2f°, fit %s)%s" % (
+                "; " if note else "",
+                y["yaw_deg"],
+                r["drawn_yaw_deg"],
+                "-" if y["fit_deg"] is None else "%+.2f°" % y["fit_deg"],
+                ", frozen: %s" % y["frozen"] if y["frozen"] else "",
+            )
         if r["controller_state"] != "DRIVE":
             note += " ! controller %s" % r["controller_state"]
         print(
-            "%-4d %-9s %-19s | %6.3f %8.3f° | %6.3f %8.3f° | %s"
+            "%-4d %-9s %-25s | %6.3f %8.3f° | %6.3f %8.3f° | %s"
             % (
                 r["seed"],
                 r["sea"],
@@ -430,7 +466,7 @@ def print_table(rows):
         got = [r for r in rows if r["case"] == case]
         if got:
             print(
-                "  %-19s plate ratio %.3f .. %.3f, static %.3f .. %.3f°; top IMU's ratio "
+                "  %-25s plate ratio %.3f .. %.3f, static %.3f .. %.3f°; top IMU's ratio "
                 "%.3f .. %.3f, static %.3f .. %.3f°"
                 % (
                     case,

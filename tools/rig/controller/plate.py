@@ -139,6 +139,9 @@ def on_top_raw(ctl, body, now):
         )
     if est is None:
         return
+    if ctl.top_fused_t is not None and now - ctl.top_fused_t <= res.silent_s:
+        est.hold("the top IMU runs a fusion mode: its rates held at zero under slow motion")
+        return
     cmd = ctl.last_cmd
     if ctl.state != State.DRIVE or cmd is None or ctl.procedure is not None:
         est.hold("not driving")
