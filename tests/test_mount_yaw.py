@@ -140,3 +140,42 @@ def test_the_controller_turns_the_base_imus_attitude_by_the_estimate_at_sea():
         max(r["leg_speed"] for r in p.truth.rows)
         <= max(a["v_max_mm_s"] for a in p.actuator_params) + 0.5
     )
+
+
+def test_calibrate_yaw_stores_the_estimate_and_the_file_stays_readable(tmp_path):
+    from tools.rig.controller import calibration_file as cf
+    from tools.rig.controller.calibrate_cli import store_yaw
+
+    old = {  # a level calibration as written before: no yaw, no yaw_at_sea
+        "kind": "stewart-calibration",
+        "version": 1,
+        "rig": "thesis-rig",
+        "method": "level",
+        "created": "2026-12-25T03:10:00Z",
+        "base_imu_deg": [-0.406, 0.43, 0.0],
+        "plate_deg": [0.0, 0.0],
+        "top_imu_deg": [-0.048, 0.011, 0.0],
+        "levels": "plate",
+        "fit": {"jogs": 9},
+    }
+    path = tmp_path / "thesis-rig.calibration.json"
+    path.write_text(__import__("json").dumps(old))
+    cal = cf.load(path, "thesis-rig")
+    lines = []
+    frozen = {"frozen": "base IMU silent", "updates": 0, "yaw": 0.0}
+    assert store_yaw(cal, frozen, path, 180.0, lines.append) == 1  # it never moved
+    assert cf.load(path, "thesis-rig").base_imu[2] == 0.0
+    got = {"yaw_deg": 4.07, "fit_deg": 4.06, "lag_ms": -1.8, "misfit": 0.07, "frozen": None}
+    got.update(updates=9000, yaw=4.07 * DEG)
+    assert store_yaw(cal, got, path, 180.0, lines.append) == 0
+    new = cf.load(path, "thesis-rig")
+    assert abs(new.base_imu[2] - 4.07 * DEG) < 1e-6
+    assert new.base_imu[:2] == cal.base_imu[:2] and new.levels == "plate"
+    assert new.top_imu == cal.top_imu and new.fit["jogs"] == 9
+    assert new.fit["yaw_at_sea"]["fit_deg"] == 4.06 and new.fit["yaw_at_sea"]["seconds"] == 180
+    held = []
+    ctl = PlatformController(lambda *a: None, lambda: 0.0, {"top_imu": "imu2"})
+    ctl.log = held.append
+    ctl.use_calibration(new)  # the estimate starts from the stored yaw, bounded around it
+    assert abs(ctl.mount_yaw.yaw0 - 4.07 * DEG) < 1e-6 and ctl.mount_yaw.yaw == ctl.mount_yaw.yaw0
+    assert abs(ctl.base_mounting.rpy[2] - 4.07 * DEG) < 1e-6

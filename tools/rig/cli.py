@@ -10,7 +10,7 @@
     stewart cmd NODE|all home|idle|drive|stop|tune|reset|calibrate
     stewart jog LEG PULSES                one leg, from a homed board in IDLE
     stewart calibrate imu                 CALIB_STAT live until 3/3/3/3, then store the offsets
-    stewart calibrate platform|level      the platform as built (docs/CALIBRATION.md)
+    stewart calibrate platform|level|yaw  the platform as built (docs/CALIBRATION.md)
     stewart run                           the platform controller
     stewart record|replay|plot            recordings of the rig's topics
     stewart demo                          the whole platform emulated, compensating a sea
@@ -177,12 +177,14 @@ def cmd_jog(args):
 
 
 def cmd_calibrate(args):
-    if args.what in ("platform", "level"):  # docs/CALIBRATION.md
+    if args.what in ("platform", "level", "yaw"):  # docs/CALIBRATION.md
         site = args.site or os.environ.get(SITE_ENV)
         if not site:
             print("calibrate %s: --site SITE (or $%s)" % (args.what, SITE_ENV), file=sys.stderr)
             return 2
         calibrate_cli = importlib.import_module("tools.rig.controller.calibrate_cli")
+        if args.what == "yaw":
+            return calibrate_cli.run_yaw(site, args.seconds)
         return calibrate_cli.run(args.what, site)
     bringup = _rig_module("bringup")
     with _link(args) as link:
@@ -358,9 +360,14 @@ def build_parser():
         "figure-eights), then have the board store the offsets. platform: the boat still, "
         "the controller visits poses and fits both IMUs (needs a top IMU); level: jog the "
         "platform level against a spirit level and confirm. Both write "
-        "site/<rig>.calibration.json (docs/CALIBRATION.md).",
+        "site/<rig>.calibration.json (docs/CALIBRATION.md). yaw: at sea, compensate with "
+        "the base IMU's mounting yaw estimated from both IMUs' rates (a top IMU in AMG), "
+        "then store it in that file.",
     )
-    p.add_argument("what", choices=["imu", "platform", "level"])
+    p.add_argument("what", choices=["imu", "platform", "level", "yaw"])
+    p.add_argument(
+        "--seconds", type=float, default=180.0, help="yaw: compensating at sea this long"
+    )
     p.add_argument("--node", help="the IMU board (default: the site's)")
     p.add_argument(
         "--force", action="store_true", help="store the offsets now, whatever CALIB_STAT says"

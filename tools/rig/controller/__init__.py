@@ -21,8 +21,9 @@ One concept per module:
     correction.py the build as calibrated: the base IMU's mounting, the plate's tilt
     calibrate.py  calibrate platform / level: the procedures and the fit
     calibration_file.py  the calibration file beside the site (checked, or refused)
-    calibrate_cli.py     stewart calibrate platform|level
+    calibrate_cli.py     stewart calibrate platform|level|yaw
     trim.py       the slow trim in DRIVE with a top IMU
+    mount_yaw.py  the base IMU's mounting yaw estimated at sea (with a top IMU)
     link.py       the core over paho-mqtt (run_with_paho)
     cli.py        the command line (python -m tools.rig.controller)
 """

@@ -10,6 +10,11 @@ the site (site/<rig>.calibration.json) and used by the controller from then on
      "levels": "plate" | "top_imu",            # what plate_deg levels
      "fit": {...}}                             # residual, confidence, observability (reported)
 
+`stewart calibrate yaw` (at sea, mount_yaw.py) stores the base IMU's mounting yaw it
+estimated as base_imu_deg's yaw (the still calibrations leave it 0: they cannot see it) and
+what the estimate said as fit["yaw_at_sea"] ({"yaw_deg", "fit_deg", "lag_ms", "misfit",
+"seconds", "created"}): the format is unchanged, a file without it is read as before.
+
 Angles in degrees, ZYX (roll, pitch, yaw) mountings as host_emulator.build's. `plate_deg`:
 the constant tilt the controller adds to every commanded pose (the compensating pose's
 rotation times Rz·Ry·Rx of it): what levels, when the base is level, the top plate
@@ -58,6 +63,11 @@ SCHEMA = {
 DEG = math.pi / 180.0
 
 
+def utc_now():
+    """Now, as the file's `created`: 2026-12-25T03:10:00Z."""
+    return datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
 class CalibrationError(ValueError):
     """The calibration file cannot be used; the message says why."""
 
@@ -83,9 +93,7 @@ class Calibration:
         self.top_imu = None if top_imu is None else tuple(top_imu)
         self.method = method
         self.rig = rig
-        self.created = created or datetime.datetime.now(datetime.timezone.utc).strftime(
-            "%Y-%m-%dT%H:%M:%SZ"
-        )
+        self.created = created or utc_now()
         self.fit = fit or {}
         self.path = None
 
@@ -129,6 +137,18 @@ class Calibration:
             self.path or "not saved",
             "plate" if self.levels == "plate" else "top IMU",
         )
+
+
+def with_yaw(cal, yaw, at_sea):
+    """`cal` with the base IMU's mounting yaw (rad) estimated at sea, and what the estimate
+    said (`at_sea`, a dict: fit["yaw_at_sea"]); the rest as it was."""
+    fit = dict(cal.fit, yaw_at_sea=at_sea)
+    base = (cal.base_imu[0], cal.base_imu[1], yaw)
+    out = Calibration(
+        base, cal.plate, cal.top_imu, cal.method, cal.rig, cal.created, fit, cal.levels
+    )
+    out.path = cal.path
+    return out
 
 
 def path_beside(site_path):
