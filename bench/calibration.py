@@ -174,7 +174,7 @@ def calibrate(seed, method, top_on_plate=None):
 
 def compensate(args):
     """One measured run: (seed, sea, case, calibration or None, seconds) -> figures."""
-    seed, sea_name, case, cal, seconds = args
+    seed, sea_name, case, cal, seconds, settle_s = args
     from host_emulator.build import Build
     from host_emulator.run import make_sea
 
@@ -195,7 +195,9 @@ def compensate(args):
     try:
         with contextlib.redirect_stdout(io.StringIO()):
             p.start()
-            p.measure(seconds, settle_s=TRIM_WARMUP_S if trim or yaw else 2.0)
+            if settle_s is None:
+                settle_s = TRIM_WARMUP_S if trim or yaw else 2.0
+            p.measure(seconds, settle_s=settle_s)
         r = p.report()
         r.update(frame_figures(p.truth.rows, p.build.mounting_matrix("top")))
         ctl = holder[0] if holder else None
@@ -360,6 +362,13 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="seed 1, the sine sea, 10 s")
     ap.add_argument("--jobs", type=int, default=2, help="runs in parallel (processes)")
     ap.add_argument(
+        "--settle",
+        type=float,
+        help="s of compensation before each measured run (default: TRIM_WARMUP_S with the "
+        "trim or the yaw estimate, else 2): the same for all to compare cases on the same "
+        "stretch of sea",
+    )
+    ap.add_argument(
         "--cases", nargs="+", choices=CASES, metavar="CASE", help="only these (default: all)"
     )
     args = ap.parse_args(argv)
@@ -395,7 +404,7 @@ def main(argv=None):
                         cal = cals.get((s, method), (None,))[0]
                         if cal is None:
                             continue  # that calibration failed (reported above)
-                    runs.append((s, sea_name, case, cal, seconds))
+                    runs.append((s, sea_name, case, cal, seconds, args.settle))
         rows = list(pool.map(compensate, runs))
     print()
     print_table(rows)

@@ -36,6 +36,8 @@ import pathlib
 
 import jsonschema
 
+from tools.geometry import kinematics as K
+
 KIND = "stewart-calibration"
 VERSION = 1
 LIMIT_DEG = 10.0  # no mounting or correction is this far off: a file saying so is wrong
@@ -127,6 +129,15 @@ class Calibration:
             d.get("fit"),
             d.get("levels"),
         )
+
+    def vertical(self):
+        """The vertical the base saw at the calibration, in the base's frame (a level
+        calibration's pose's z axis), or None (not known: a platform calibration's)."""
+        pose = self.fit.get("pose_deg") if self.method == "level" else None
+        if not pose or len(pose) != 3:
+            return None
+        r = K.rot_xyz(*(v * DEG for v in pose))
+        return (r[2], r[5], r[8])
 
     def describe(self):
         """One line for the status and the log."""

@@ -17,11 +17,19 @@ from tools.geometry import kinematics as K
 
 
 class BaseMounting:
-    def __init__(self, rpy=(0.0, 0.0, 0.0)):
-        self.rpy = tuple(rpy)
+    """M = R(about, turn)·Rz·Ry·Rx(rpy): `turn` a yaw (rad) about `about`, the vertical the
+    calibration saw in the base's frame (a unit vector; the base's z without one): the
+    mounting's yaw, which the still calibrations cannot see, turns it about the one
+    direction they fixed (mount_yaw.py)."""
+
+    def __init__(self, rpy=(0.0, 0.0, 0.0), turn=0.0, about=(0.0, 0.0, 1.0)):
+        self.rpy = (rpy[0], rpy[1], rpy[2] + turn)
         self.identity = not any(self.rpy)
-        self.m = K.rot_zyx(*self.rpy)
-        self.q_inv = K.quat_conj(K.quat_from_rpy(*self.rpy))
+        s = math.sin(0.5 * turn)
+        q_turn = (math.cos(0.5 * turn), s * about[0], s * about[1], s * about[2])
+        q = K.quat_normalize(K.quat_mul(q_turn, K.quat_from_rpy(*rpy)))
+        self.m = K.quat_to_matrix(q)
+        self.q_inv = K.quat_conj(q)
 
     def sample(self, q, omega, acc):
         """(q, ω, a) of the base from the IMU's."""

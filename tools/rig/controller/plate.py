@@ -11,6 +11,7 @@ from tools.rig.controller.residual import Residual
 from tools.rig.controller.states import State
 from tools.rig.controller.trim import Trim
 
+UP = (0.0, 0.0, 1.0)
 __all__ = [
     "BaseMounting",
     "attach_top_imu",
@@ -43,6 +44,7 @@ def attach_top_imu(ctl, c):
     # estimate of its raw stream stands in for it (attitude.py, as for the base's)
     ctl.top_attitude = None if ctl.residual is None else AttitudeEstimator()
     ctl.top_fused_t = None  # when the top IMU's own fusion was last heard
+    ctl.base_vertical = UP  # the vertical the calibration saw (use_calibration)
     ctl.mount_yaw = None
     if ctl.residual is not None and c["mount_yaw"]:
         ctl.mount_yaw = MountYaw(
@@ -65,11 +67,13 @@ def use_calibration(ctl, cal, note=None):
             ctl.residual.set_mountings(ctl.base_mounting.m, K.rot_zyx(0.0, 0.0, 0.0))
     else:
         ctl.calibration_note = cal.describe()
-        ctl.base_mounting = BaseMounting(cal.base_imu)
+        r, p, y = cal.base_imu  # its yaw (calibrate yaw's) about the vertical it saw
+        ctl.base_mounting = BaseMounting((r, p, 0.0), y, cal.vertical() or UP)
         ctl.law.correction = PlateCorrection(cal.plate)
         if ctl.residual is not None:  # the top IMU's mounting on the plate, if known
             top = cal.top_imu if cal.levels == "plate" and cal.top_imu else (0.0, 0.0, 0.0)
             ctl.residual.set_mountings(ctl.base_mounting.m, K.rot_zyx(*top))
+    ctl.base_vertical = UP if cal is None else cal.vertical() or UP
     if ctl.mount_yaw is not None:  # from the calibration's yaw
         r, p, y = ctl.base_mounting.rpy
         ctl.mount_yaw.reset(K.rot_zyx(r, p, 0.0), y)
@@ -157,5 +161,5 @@ def on_top_raw(ctl, body, now):
     yaw = est.update(plate_rate, now)
     if yaw != before:
         r, p, _ = ctl.base_mounting.rpy
-        ctl.base_mounting = BaseMounting((r, p, yaw))
+        ctl.base_mounting = BaseMounting((r, p, 0.0), yaw, ctl.base_vertical)
         res.set_mountings(ctl.base_mounting.m, res.top_mounting)
