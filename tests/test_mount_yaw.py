@@ -179,3 +179,19 @@ def test_calibrate_yaw_stores_the_estimate_and_the_file_stays_readable(tmp_path)
     ctl.use_calibration(new)  # the estimate starts from the stored yaw, bounded around it
     assert abs(ctl.mount_yaw.yaw0 - 4.07 * DEG) < 1e-6 and ctl.mount_yaw.yaw == ctl.mount_yaw.yaw0
     assert abs(ctl.base_mounting.rpy[2] - 4.07 * DEG) < 1e-6
+
+
+def test_the_yaw_turns_the_mounting_about_the_vertical_the_level_calibration_saw():
+    from tools.geometry import kinematics as K
+    from tools.rig.controller.correction import BaseMounting
+
+    cal = Calibration((-0.4 * DEG, 0.43 * DEG, 0.0), (0.0, 0.0), method="level")
+    cal.fit = {"pose_deg": [1.1, -0.6, 0.2]}  # the level pose: the dock's tilt and the plate's
+    u = cal.vertical()
+    still = K.mat_vec(K.transpose(BaseMounting(cal.base_imu).m), u)  # what the IMU read
+    turned = BaseMounting(cal.base_imu, 4.0 * DEG, u)
+    again = K.mat_vec(K.transpose(turned.m), u)
+    assert max(abs(a - b) for a, b in zip(still, again)) < 1e-12  # still what it read
+    about_z = BaseMounting((cal.base_imu[0], cal.base_imu[1], 4.0 * DEG))
+    moved = K.mat_vec(K.transpose(about_z.m), u)
+    assert math.acos(min(1.0, sum(a * b for a, b in zip(still, moved)))) > 0.05 * DEG
