@@ -2,9 +2,10 @@
 mounting, taken out of every sample, and a constant tilt of the top plate added to every
 commanded pose (the calibration's plus the slow trim's, trim.py).
 
-- BaseMounting(rpy): the IMU's frame is the base's times M = Rz·Ry·Rx(rpy), so
-  R_base = R_imu·Mᵀ: q_base = q_imu ⊗ q_M⁻¹; its rates and accelerations, measured in its own
-  frame, are M·ω and M·a in the base's.
+- BaseMounting(rpy, turn, about): the IMU's frame is the base's times M = R(about, turn)·
+  Rz·Ry·Rx(rpy), so R_base = R_imu·Mᵀ: q_base = q_imu ⊗ q_M⁻¹; its rates and accelerations,
+  measured in its own frame, are M·ω and M·a in the base's (turn: the mounting's yaw found
+  at sea, about the vertical the level calibration saw; mount_yaw.py).
 - PlateCorrection: the commanded pose's rotation R becomes R·C, C = Rz·Ry·Rx(roll, pitch, 0)
   of the calibration's plate correction plus the trim's; the platform origin stays where the
   compensation puts it. The limiter then limits the corrected pose like any other: the

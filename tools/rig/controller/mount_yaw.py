@@ -24,9 +24,11 @@ working): the top IMU's own mounting yaw, unknown, matters to second order only.
 
 The sums decay with `window_s` (20 s); the yaw in use moves toward the fit with time
 constant `tau_s` (30 s), at most `rate_deg_s` (0.1°/s), never more than `limit_deg` (5°) from
-the calibration's yaw: slow beside the waves, the axes of the compensation turn by at most
-0.1°/s, and the limiter limits every pose as before. It freezes (keeps its value, says why)
-while not driving, while either IMU is silent, while the sea is too calm to tell
+the calibration's yaw (the controller turns the base IMU's mounting by it about the vertical
+the level calibration saw: plate.py, correction.py): slow beside the waves, the axes of the
+compensation turn by at most 0.1°/s, and the limiter limits every pose as before. It
+freezes (keeps its value, says why) while not driving, while either IMU is silent, while
+the sea is too calm to tell
 (`min_rate_deg_s` rms), while the fit is ill-conditioned (`max_cond`), disagrees with the
 rates (`max_misfit`: the rms of what the fit leaves over the rms of s) or puts the yaw
 beyond its bound.
