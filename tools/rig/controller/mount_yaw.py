@@ -28,10 +28,9 @@ the calibration's yaw (the controller turns the base IMU's mounting by it about 
 the level calibration saw: plate.py, correction.py): slow beside the waves, the axes of the
 compensation turn by at most 0.1°/s, and the limiter limits every pose as before. It
 freezes (keeps its value, says why) while not driving, while either IMU is silent, while
-the sea is too calm to tell
-(`min_rate_deg_s` rms), while the fit is ill-conditioned (`max_cond`), disagrees with the
-rates (`max_misfit`: the rms of what the fit leaves over the rms of s) or puts the yaw
-beyond its bound.
+the sea is too calm to tell (`min_rate_deg_s` rms), while the fit is ill-conditioned
+(`max_cond`), disagrees with the rates (`max_misfit`: the rms of what the fit leaves over
+the rms of s) or puts the yaw beyond its bound.
 """
 
 import math
