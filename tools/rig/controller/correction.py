@@ -2,9 +2,10 @@
 mounting, taken out of every sample, and a constant tilt of the top plate added to every
 commanded pose (the calibration's plus the slow trim's, trim.py).
 
-- BaseMounting(rpy): the IMU's frame is the base's times M = Rz·Ry·Rx(rpy), so
-  R_base = R_imu·Mᵀ: q_base = q_imu ⊗ q_M⁻¹; its rates and accelerations, measured in its own
-  frame, are M·ω and M·a in the base's.
+- BaseMounting(rpy, turn, about): the IMU's frame is the base's times M = R(about, turn)·
+  Rz·Ry·Rx(rpy), so R_base = R_imu·Mᵀ: q_base = q_imu ⊗ q_M⁻¹; its rates and accelerations,
+  measured in its own frame, are M·ω and M·a in the base's (turn: the mounting's yaw found
+  at sea, about the vertical the level calibration saw; mount_yaw.py).
 - PlateCorrection: the commanded pose's rotation R becomes R·C, C = Rz·Ry·Rx(roll, pitch, 0)
   of the calibration's plate correction plus the trim's; the platform origin stays where the
   compensation puts it. The limiter then limits the corrected pose like any other: the
@@ -17,11 +18,19 @@ from tools.geometry import kinematics as K
 
 
 class BaseMounting:
-    def __init__(self, rpy=(0.0, 0.0, 0.0)):
-        self.rpy = tuple(rpy)
+    """M = R(about, turn)·Rz·Ry·Rx(rpy): `turn` a yaw (rad) about `about`, the vertical the
+    calibration saw in the base's frame (a unit vector; the base's z without one): the
+    mounting's yaw, which the still calibrations cannot see, turns it about the one
+    direction they fixed (mount_yaw.py)."""
+
+    def __init__(self, rpy=(0.0, 0.0, 0.0), turn=0.0, about=(0.0, 0.0, 1.0)):
+        self.rpy = (rpy[0], rpy[1], rpy[2] + turn)
         self.identity = not any(self.rpy)
-        self.m = K.rot_zyx(*self.rpy)
-        self.q_inv = K.quat_conj(K.quat_from_rpy(*self.rpy))
+        s = math.sin(0.5 * turn)
+        q_turn = (math.cos(0.5 * turn), s * about[0], s * about[1], s * about[2])
+        q = K.quat_normalize(K.quat_mul(q_turn, K.quat_from_rpy(*rpy)))
+        self.m = K.quat_to_matrix(q)
+        self.q_inv = K.quat_conj(q)
 
     def sample(self, q, omega, acc):
         """(q, ω, a) of the base from the IMU's."""
