@@ -142,7 +142,7 @@ def _late(cells):
     still = cells[3]
     if still.isdigit():
         return "%s %s ms" % (cells[0], still) if int(still) > STILL_TARGET_MS else None
-    m = re.match(r"^(\d+) / (\d+)$", still)  # a hung board: the others / its own legs
+    m = re.match(r"^(\d+) / (?:own )?(\d+)$", still)  # a hung board: the others / its own
     if m and (int(m.group(1)) > STILL_TARGET_MS or int(m.group(2)) > HUNG_TARGET_MS):
         return "%s %s ms" % (cells[0], still)
     return None
