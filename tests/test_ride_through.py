@@ -210,3 +210,71 @@ def test_a_450_ms_wifi_gap_on_the_imu_is_repaired_by_fast_retransmit_and_held_br
     assert st["quieted"] == p.imu.node.quieted
     fresh = p.on("stewart/imu", p.ls.now_ms - 500)
     assert len(fresh) >= 48  # the full rate again
+
+
+class _NoBroker:
+    """The host's client while the broker is gone: what it sends is lost."""
+
+    def publish(self, *args, **kwargs):
+        pass
+
+    def subscribe(self, *args, **kwargs):
+        pass
+
+
+def test_after_a_broker_restart_the_rearm_holds_every_leg_where_it_stands(platform):
+    """The broker gone for 0.5 s: every board loses its link and stops its legs (link_lost),
+    and what it sent meanwhile is lost. Back, each board's stream is quiet until the first
+    set point reaches it (one leg's P_Controller_State at a time, motor/node.py): its first
+    message makes it fresh while its other leg's last report is from before the gap. The
+    drive then goes out with the legs' reported positions as the held set point: each leg
+    reported since the hold began, or the board drives that leg back to where it was
+    before it stopped (up to a pulse here, at full command) while the controller says it
+    holds. Over the lab profile's median hop (1.5 ms, docs/WIFI_PROFILES.md) each board's
+    first message after the restart comes before the first set point reaches it."""
+    p = platform()
+    link = WifiBus(p.ls.bus, W.profile({"base_ms": W.PROFILES["lab"]["base_ms"]}), seed=1)
+    p.ls.hooks.append(link.pump)
+    assert p.until_state("DRIVE")
+    p.run(2500)  # past the ramp
+    ls = p.ls
+    ls.bus.stop()
+    ls.host = _NoBroker()
+    p.run(500)
+    ls.bus.start()
+    ls.host = ls.bus.host_client("host")  # the controller reconnects and resubscribes
+    ls.host.subscribe("stewart/#", p._on)
+    back = ls.now_ms
+    legs = [a for b in p.motors for a in b.actuators]
+    moving = []  # (ms, leg, mm/s) while the drive is out and the controller still holds
+    rearming = []
+    off = []  # pulses between each leg's held set point and where it stands
+    first_drive = []
+
+    def watch():
+        g = p.ctl.gap
+        if g is not None and g.drive_at is not None:
+            if not rearming:  # the set point held from the drive on, against the truth
+                off.extend(abs(h - a.position_pulses) for h, a in zip(g.held, legs))
+                first_drive.append((p.ls.now_ms, list(g.held)))
+            rearming.append(p.ls.now_ms)
+            moving.extend(
+                (p.ls.now_ms, k + 1, round(a.v, 1))
+                for k, a in enumerate(legs)
+                if abs(a.v) >= 1.0  # still: under 1 mm/s (bench/faults.py)
+            )
+        return p.ctl.holding is False and rearming
+
+    assert p.run(2000, watch), p.ctl.reason
+    assert p.ctl.state == "DRIVE" and p.ctl.last_hold["ended"] == "resumed"
+    assert all(b.node.halted is None for b in p.motors)
+    assert max(off) < 0.3, off  # the hold band is 0.2 pulse (motor/channel.py)
+    # a board handles the newest set point a poll read after that poll's commands
+    # (common/link.py): the one before the drive is the held one, not an older one
+    out = [(tp, json.loads(pl)) for t, tp, pl in p.messages if back <= t <= first_drive[0][0]]
+    drive = next(
+        k for k, (tp, m) in enumerate(out) if tp.endswith("/cmd") and m == {"cmd": "drive"}
+    )
+    before = [m for tp, m in out[:drive] if tp == "stewart/setpoints"][-1]
+    assert before["set_point"] == pytest.approx(first_drive[0][1], abs=1e-3)
+    assert not moving, moving[:3]

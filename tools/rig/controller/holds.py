@@ -18,7 +18,11 @@ or "link_lost": its downlink fell silent), or the IMU stream has been silent for
              the set point (zero speed) every `hold_every_s` (0.02 s): a stopped board takes
              them as no motion, and its downlink keeps carrying data, so that TCP repairs a
              loss there by fast retransmit once the air is back (docs/WIFI_PROFILES.md)
-    rearm    once every motor board's stream and the IMU's are fresh again, {"cmd": "drive"}
+    rearm    once every motor board's stream and the IMU's are fresh again and each board
+             reported each of its legs since the hold began (a board's stream is quiet
+             after a gap, one leg at a time, until a set point reaches it: its first
+             message makes it fresh while its other leg's last report is from before the
+             gap, and holding that drove the leg back to it), {"cmd": "drive"}
              to every motor board (a board leaves a halt only on a new drive), again every
              `rearm_every_s` to one that has not confirmed it, and the legs' reported
              positions as the set point (zero speed) every `hold_every_s`, so that no board
@@ -205,7 +209,8 @@ def gap_poll(ctl, now):
     if imu_silent > c["imu_abort_s"]:
         return ctl.abort("no IMU data for %.2f s in DRIVE" % imu_silent)
     fresh = imu_silent <= c["imu_hold_s"] and all(
-        beats.silent(b.node, now) <= c["heartbeat_s"] for b in ctl.motors
+        beats.silent(b.node, now) <= c["heartbeat_s"] and _reported_since(ctl, b, g.began)
+        for b in ctl.motors
     )
     if g.drive_at is None:
         if not fresh:
@@ -217,6 +222,11 @@ def gap_poll(ctl, now):
             return None
         g.drive_at = now
         g.held = where_the_legs_stand(ctl)
+        # sent again before the drive: a board handles the newest set point a poll read
+        # after that poll's commands (common/link.py, newest-only topics), so the one it
+        # takes with the drive is this one, not the one held from reports from before the
+        # legs stood (that drove them off where the drive holds them)
+        g.last_hold = _send_held(ctl, g.held, now, None)
     for b in ctl.motors:
         if (
             b.node not in g.confirmed
@@ -230,16 +240,21 @@ def gap_poll(ctl, now):
     return None
 
 
+def _reported_since(ctl, b, t):
+    """Motor board `b` reported each of its legs (P_Controller_State) since host time t."""
+    for leg in b.legs:
+        e = ctl.p_state.get(leg)
+        if e is None or e[0] < t:
+            return False
+    return True
+
+
 def _confirmed(ctl, g):
     """Every motor board took the drive and reported each of its legs since."""
     for b in ctl.motors:
         t = g.confirmed.get(b.node)
-        if t is None:
+        if t is None or not _reported_since(ctl, b, t):
             return False
-        for leg in b.legs:
-            e = ctl.p_state.get(leg)
-            if e is None or e[0] < t:
-                return False
     return True
 
 
