@@ -198,7 +198,11 @@ def built_rows(seconds, jobs):
             told = CAL.calibrate(SEED, "platform", level[0].top_imu)
         by = {"platform": platform[0], "level": level[0], "level, platform": told[0]}
         cals = {case: by[method] for case, method in CAL.CALIBRATED.items()}
-        runs = [(SEED, s, c, cals.get(c), seconds) for s in SEAS for c in CAL.CASES]
+        runs = [
+            (SEED, s, c, cals.get(CAL.split_case(c)[0]), seconds, None)
+            for s in SEAS
+            for c in CAL.CASES
+        ]
         CAL.print_table(list(pool.map(CAL.compensate, runs)))
 
 
