@@ -109,6 +109,7 @@ class MountYaw:
             return self.hold("base IMU silent")
         if prev is None or not 0.0 < now - prev <= self.silent_s:
             self.frozen = "starting"
+            self._clear()  # after a silence of the top IMU the sums start again
             return self.yaw
         dt = now - prev
         _, w, wb, alpha = base
@@ -157,16 +158,15 @@ class MountYaw:
         return None
 
     def report(self, fresh):
-        """The status (°): frozen (None or why), the yaw in use, its correction beyond the
-        calibration's, the last fit, the legs' lag it found (ms), the misfit."""
-        if not fresh:
-            self.hold("top IMU silent")
+        """The status (°): frozen (None or why; `fresh` False: the top IMU silent now), the
+        yaw in use, its correction beyond the calibration's, the last fit, the legs' lag it
+        found (ms), the misfit."""
 
         def deg(v):
             return None if v is None else round(v / DEG, 4)
 
         return {
-            "frozen": self.frozen,
+            "frozen": self.frozen if fresh else "top IMU silent",
             "yaw_deg": deg(self.yaw),
             "correction_deg": deg(self.yaw - self.yaw0),
             "fit_deg": deg(self.fit),
