@@ -148,6 +148,13 @@ def plot_recording(paths, out, title=None):
     s.position = {leg: drive(x) for leg, x in s.position.items()}
 
     att = [r for r in s.attitude if r[2] is not None]
+
+    def truth(ax, label):  # the platform's tilt as emulated, where the recording has it
+        if s.truth:
+            ax.plot(
+                tt(s.truth), [r[2] for r in s.truth], label=label, color="black", lw=0.8, ls="--"
+            )
+
     a.plot(tt(s.attitude), [r[1] for r in s.attitude], label="boat tilt (IMU)", color="tab:blue")
     a.plot(
         tt(att),
@@ -155,29 +162,13 @@ def plot_recording(paths, out, title=None):
         label="platform tilt (IMU × FK of the counts)",
         color="tab:red",
     )
-    if s.truth:
-        a.plot(
-            tt(s.truth),
-            [r[2] for r in s.truth],
-            label="platform tilt (ground truth)",
-            color="black",
-            lw=0.8,
-            ls="--",
-        )
+    truth(a, "platform tilt (ground truth)")
     a.set_ylabel("tilt from vertical (°)")
     a.legend(loc="upper right", fontsize="small")
     if title:
         a.set_title(title)
     b.plot(tt(att), [r[2] for r in att], label="residual (FK of the counts)", color="tab:red")
-    if s.truth:
-        b.plot(
-            tt(s.truth),
-            [r[2] for r in s.truth],
-            label="residual (ground truth)",
-            color="black",
-            lw=0.8,
-            ls="--",
-        )
+    truth(b, "residual (ground truth)")
     if s.measured:
         b.plot(
             tt(s.measured),
