@@ -73,27 +73,15 @@ def absurd_gains(p):
         p.ls.host.publish("stewart/M%d/V_Controller_Setting" % m, json.dumps({"i": -5}))
 
 
-class _NoBroker:
-    """The host's client while the broker is gone: what it sends is lost."""
-
-    def publish(self, *args, **kwargs):
-        pass
-
-    def subscribe(self, *args, **kwargs):
-        pass
-
-
 def broker_restart(p):
     ls = p.ls
-    ls.bus.stop()
-    ls.host = _NoBroker()
+    ls.broker_gone()
 
     def back(now_us):
         if now_us >= p.fault_us + 500_000 and not ls.bus.running:
-            ls.bus.start()
-            ls.host = ls.bus.host_client("host")  # the controller reconnects and resubscribes
-            ls.host.subscribe("stewart/#", p.controller.on_message)
-            ls.host.subscribe("stewart/node/+/error", p.on_error)
+            ls.broker_back(  # the controller reconnects and resubscribes
+                (("stewart/#", p.controller.on_message), ("stewart/node/+/error", p.on_error))
+            )
 
     ls.hooks.append(back)
 

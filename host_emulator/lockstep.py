@@ -66,6 +66,16 @@ class ImuBoard(Board):
         self.chip = chip
 
 
+class _NoBroker:
+    """The host's client while the broker is gone: what it sends is lost."""
+
+    def publish(self, *args, **kwargs):
+        pass
+
+    def subscribe(self, *args, **kwargs):
+        pass
+
+
 class Lockstep:
     def __init__(self, step_us=500, ticks_offset_ms=0, sleep=False, wifi=None):
         """sleep=True: a board polls again only when the sleep its poll() asked for is over,
@@ -84,6 +94,20 @@ class Lockstep:
         self.host = self.bus.host_client("host")
         self.hooks = []  # hook(now_us), each step after the world moved, before the boards poll
         self._flash = None
+
+    def broker_gone(self):
+        """The broker stops (every board's connection drops); the host's client, its broker
+        gone, loses what it sends until broker_back()."""
+        self.bus.stop()
+        self.host = _NoBroker()
+
+    def broker_back(self, subscriptions):
+        """The broker runs again; the host reconnects and subscribes ((topic, callback)
+        pairs)."""
+        self.bus.start()
+        self.host = self.bus.host_client("host")
+        for topic, callback in subscriptions:
+            self.host.subscribe(topic, callback)
 
     def close(self):
         message_bus.unregister(BUS_HOST, BUS_PORT)

@@ -212,16 +212,6 @@ def test_a_450_ms_wifi_gap_on_the_imu_is_repaired_by_fast_retransmit_and_held_br
     assert len(fresh) >= 48  # the full rate again
 
 
-class _NoBroker:
-    """The host's client while the broker is gone: what it sends is lost."""
-
-    def publish(self, *args, **kwargs):
-        pass
-
-    def subscribe(self, *args, **kwargs):
-        pass
-
-
 def test_after_a_broker_restart_the_rearm_holds_every_leg_where_it_stands(platform):
     """The broker gone for 0.5 s: every board loses its link and stops its legs (link_lost),
     and what it sent meanwhile is lost. Back, each board's stream is quiet until the first
@@ -238,12 +228,9 @@ def test_after_a_broker_restart_the_rearm_holds_every_leg_where_it_stands(platfo
     assert p.until_state("DRIVE")
     p.run(2500)  # past the ramp
     ls = p.ls
-    ls.bus.stop()
-    ls.host = _NoBroker()
+    ls.broker_gone()
     p.run(500)
-    ls.bus.start()
-    ls.host = ls.bus.host_client("host")  # the controller reconnects and resubscribes
-    ls.host.subscribe("stewart/#", p._on)
+    ls.broker_back((("stewart/#", p._on),))  # the controller reconnects and resubscribes
     back = ls.now_ms
     legs = [a for b in p.motors for a in b.actuators]
     moving = []  # (ms, leg, mm/s) while the drive is out and the controller still holds
